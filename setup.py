@@ -1,0 +1,54 @@
+"""ament_python / setuptools build for deformable_haptics."""
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+package_name = 'deformable_haptics'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        (os.path.join('share', package_name, 'config'), glob('config/*.yaml')),
+        (os.path.join('share', package_name, 'launch'), glob('launch/*.launch.py')),
+    ],
+    python_requires='>=3.10',
+    install_requires=[
+        'setuptools',
+        'numpy>=1.26,<3',
+        'scipy>=1.11',
+        'trimesh>=4.0',
+        'numba>=0.59',
+        'pyyaml>=6.0',
+    ],
+    extras_require={
+        # Without a sourced ROS 2 install the nodes run on Cyclone DDS.
+        'dds': ['cyclonedds==11.0.1'],
+        'test': [
+            'cyclonedds==11.0.1',
+            'pytest>=8',
+            'hypothesis>=6.100',
+            'mcap-ros2-support>=0.5',
+            'matplotlib>=3.7',
+        ],
+        'plots': ['matplotlib>=3.7'],
+        # Peer simulators, only for the scaling benchmark.
+        'peers': ['warp-lang>=1.5', 'newton>=1.0', 'mujoco>=3.3'],
+    },
+    zip_safe=True,
+    maintainer='deformable_haptics developers',
+    maintainer_email='dev@deformable-haptics.invalid',
+    description='Haptic teleoperation of irregular surface mass-spring soft bodies.',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'simulator = deformable_sim.node:main',
+            'haptic_bridge = haptic_bridge.node:main',
+        ],
+    },
+)
