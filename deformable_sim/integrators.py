@@ -1,0 +1,238 @@
+"""Integrators: objects with ``step(model, state_in, state_out, dt, control=None)``.
+
+* :class:`SemiImplicitEuler` - symplectic Euler, explicit; substeps
+  automatically so the step never exceeds the model's stable explicit step
+  (``substeps='auto'``), so it is stable by construction at any dt.
+* :class:`ImplicitEuler` - backward Euler with Newton iterations on a
+  positive semi-definite spring Hessian, solved by block-Jacobi CG in a
+  compiled kernel; unconditionally stable, for stiff tissue-like moduli.
+
+Both are compiled (numba), allocate their work arrays once per model and
+nothing per step, and skip the gravity and external-force terms when a scene
+has none. ``state_in`` and ``state_out`` may be the same object.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import numbers
+
+import numpy as np
+
+from . import kernels
+from .model import Control, Model, State
+
+__all__ = ['Integrator', 'SemiImplicitEuler', 'ImplicitEuler', 'StepStats', 'make_integrator',
+           'INTEGRATORS']
+
+
+@dataclass
+class StepStats:
+    """What the last step did (for diagnostics)."""
+
+    substeps: int = 1
+    newton_iterations: int = 0
+    cg_iterations: int = 0
+    cg_residual: float = 0.0
+    external_work_j: float = 0.0
+
+
+def _check_dt(dt) -> float:
+    if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not math.isfinite(dt) \
+            or dt <= 0:
+        raise ValueError(f'dt must be a finite positive number of seconds, got {dt!r}')
+    return float(dt)
+
+
+class Integrator:
+    """Base: shared bookkeeping (external-force view, gravity flag, state copy)."""
+
+    name = 'base'
+
+    def __init__(self):
+        self.stats = StepStats()
+        self._model = None
+        self._no_ext_f = None
+        self._no_ext_idx = np.zeros(0, dtype=np.int64)
+
+    def _prepare(self, model: Model) -> None:
+        """Allocate per-model work arrays (once per model)."""
+        self._no_ext_f = np.zeros((model.particle_count, 3))
+        self._f = np.zeros((model.particle_count, 3))
+        self._use_gravity = model.has_gravity
+
+    def _bind(self, model: Model) -> None:
+        if self._model is not model:
+            self._prepare(model)
+            self._model = model
+
+    def _external(self, model: Model, control: Control | None):
+        if control is None or control.empty:
+            return self._no_ext_f, self._no_ext_idx, False
+        if control.particle_f.shape != (model.particle_count, 3):
+            raise ValueError(f'control.particle_f must have shape ({model.particle_count}, 3), '
+                             f'got {control.particle_f.shape}')
+        if control.active is None:
+            return control.particle_f, self._no_ext_idx, True
+        return control.particle_f, control.active, False
+
+    @staticmethod
+    def _copy_in(state_in: State, state_out: State) -> None:
+        if state_out is not state_in:
+            np.copyto(state_out.particle_q, state_in.particle_q)
+            np.copyto(state_out.particle_qd, state_in.particle_qd)
+
+    def step(self, model: Model, state_in: State, state_out: State, dt: float,
+             control: Control | None = None) -> StepStats:
+        raise NotImplementedError
+
+
+class SemiImplicitEuler(Integrator):
+    """Symplectic (semi-implicit) Euler: v += h f/m; x += h v.
+
+    Args:
+        substeps: substeps per ``step`` call, or 'auto' (default): the fewest
+            substeps whose size stays under ``safety`` times the model's stable
+            explicit step (:meth:`Model.stable_dt_explicit`).
+        safety: fraction of the stable step used by 'auto'.
+    """
+
+    name = 'semi_implicit_euler'
+
+    def __init__(self, *, substeps: int | str = 'auto', safety: float = 0.9):
+        super().__init__()
+        if substeps != 'auto' and (isinstance(substeps, bool)
+                                   or not isinstance(substeps, numbers.Integral) or substeps < 1):
+            raise ValueError(f"substeps must be a positive integer or 'auto', got {substeps!r}")
+        if not (0 < safety <= 1):
+            raise ValueError(f'safety must be in (0, 1], got {safety!r}')
+        self.substeps = substeps
+        self.safety = float(safety)
+        self._stable_dt = None
+
+    def _prepare(self, model: Model) -> None:
+        super()._prepare(model)
+        self._stable_dt = model.stable_dt_explicit()
+
+    def substeps_for(self, model: Model, dt: float) -> int:
+        """Substeps one ``step(dt)`` takes on ``model``."""
+        self._bind(model)
+        if self.substeps != 'auto':
+            return int(self.substeps)
+        return max(1, int(math.ceil(dt / (self.safety * self._stable_dt))))
+
+    def step(self, model, state_in, state_out, dt, control=None) -> StepStats:
+        dt = _check_dt(dt)
+        self._bind(model)
+        n_sub = self.substeps_for(model, dt)
+        ext_f, ext_idx, ext_all = self._external(model, control)
+        self._copy_in(state_in, state_out)
+        work = kernels.symplectic_euler(
+            state_out.particle_q, state_out.particle_qd, self._f, model.particle_inv_mass,
+            model.particle_mass, model.inner_anchor, model.inner_stiffness, model.spring_indices,
+            model.spring_rest_length, model.spring_stiffness, model.mass_damping_per_s,
+            model.stiffness_damping_s, model.gravity, self._use_gravity, ext_f, ext_idx, ext_all,
+            dt / n_sub, n_sub)
+        state_out.time = state_in.time + dt
+        state_out.step_count = state_in.step_count + 1
+        self.stats.substeps = n_sub
+        self.stats.external_work_j = work
+        return self.stats
+
+
+def block_sparsity(particle_count: int, springs: np.ndarray):
+    """Block-CSR pattern of the node adjacency (with diagonal) and spring slots.
+
+    Returns row_ptr (N+1,), cols (nnz,), diag_pos (N,), pos_ij (S,), pos_ji (S,).
+    """
+    n = particle_count
+    i, j = springs[:, 0], springs[:, 1]
+    rows = np.concatenate([np.arange(n), i, j])
+    cols = np.concatenate([np.arange(n), j, i])
+    order = np.lexsort((cols, rows))
+    rows_s, cols_s = rows[order], cols[order]
+    row_ptr = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(row_ptr, rows_s + 1, 1)
+    row_ptr = np.cumsum(row_ptr)
+    slot = np.empty_like(order)
+    slot[order] = np.arange(order.shape[0])
+    diag_pos = slot[:n]
+    pos_ij = slot[n:n + springs.shape[0]]
+    pos_ji = slot[n + springs.shape[0]:]
+    return (row_ptr, np.ascontiguousarray(cols_s, dtype=np.int64), diag_pos.astype(np.int64),
+            pos_ij.astype(np.int64), pos_ji.astype(np.int64))
+
+
+class ImplicitEuler(Integrator):
+    """Backward Euler with Newton iterations and a sparse PCG solve.
+
+    Args:
+        newton_iterations: Newton iterations per step (1 = the classic
+            linearised backward Euler of Baraff and Witkin).
+        cg_tolerance: relative residual at which CG stops.
+        cg_max_iterations: CG iteration cap per Newton iteration.
+    """
+
+    name = 'implicit_euler'
+
+    def __init__(self, *, newton_iterations: int = 1, cg_tolerance: float = 1e-6,
+                 cg_max_iterations: int = 200):
+        super().__init__()
+        if not isinstance(newton_iterations, numbers.Integral) or newton_iterations < 1:
+            raise ValueError(f'newton_iterations must be an integer >= 1, got {newton_iterations!r}')
+        if not (0 < cg_tolerance < 1):
+            raise ValueError(f'cg_tolerance must be in (0, 1), got {cg_tolerance!r}')
+        if not isinstance(cg_max_iterations, numbers.Integral) or cg_max_iterations < 1:
+            raise ValueError(f'cg_max_iterations must be an integer >= 1, got {cg_max_iterations!r}')
+        self.newton_iterations = int(newton_iterations)
+        self.cg_tolerance = float(cg_tolerance)
+        self.cg_max_iterations = int(cg_max_iterations)
+        self._stats = np.zeros(3)
+
+    def _prepare(self, model: Model) -> None:
+        super()._prepare(model)
+        n = model.particle_count
+        (self._row_ptr, self._cols, self._diag_pos, self._pos_ij,
+         self._pos_ji) = block_sparsity(n, model.spring_indices)
+        self._data = np.zeros((self._cols.shape[0], 3, 3))
+        self._dinv = np.zeros((n, 3, 3))
+        self._vecs = [np.zeros((n, 3)) for _ in range(8)]
+
+    def step(self, model, state_in, state_out, dt, control=None) -> StepStats:
+        dt = _check_dt(dt)
+        self._bind(model)
+        ext_f, ext_idx, ext_all = self._external(model, control)
+        self._copy_in(state_in, state_out)
+        v0, qk, rhs, dv, r, z, p, ap = self._vecs
+        work = kernels.backward_euler(
+            state_out.particle_q, state_out.particle_qd, self._f, model.particle_mass,
+            model.particle_inv_mass, model.particle_fixed, model.inner_anchor,
+            model.inner_stiffness, model.spring_indices, model.spring_rest_length,
+            model.spring_stiffness, model.mass_damping_per_s, model.stiffness_damping_s,
+            model.gravity, self._use_gravity, ext_f, ext_idx, ext_all, dt,
+            self.newton_iterations, self.cg_tolerance, self.cg_max_iterations,
+            self._row_ptr, self._cols, self._diag_pos, self._pos_ij, self._pos_ji, self._data,
+            self._dinv, v0, qk, rhs, dv, r, z, p, ap, self._stats)
+        state_out.time = state_in.time + dt
+        state_out.step_count = state_in.step_count + 1
+        self.stats.substeps = 1
+        self.stats.newton_iterations = int(self._stats[0])
+        self.stats.cg_iterations = int(self._stats[1])
+        self.stats.cg_residual = float(self._stats[2])
+        self.stats.external_work_j = work
+        return self.stats
+
+
+INTEGRATORS = {
+    'semi_implicit_euler': SemiImplicitEuler,
+    'implicit_euler': ImplicitEuler,
+}
+
+
+def make_integrator(name: str, **options) -> Integrator:
+    """Integrator by name ('semi_implicit_euler', 'implicit_euler') with keyword options."""
+    try:
+        cls = INTEGRATORS[name]
+    except KeyError:
+        raise ValueError(f'integrator must be one of {sorted(INTEGRATORS)}, got {name!r}') from None
+    return cls(**options)

@@ -1,0 +1,473 @@
+"""Model, State and Control: the irregular surface mass-spring model.
+
+A :class:`Model` is built once from a validated :class:`SurfaceMesh` and a
+:class:`Material` by :func:`build_model`; it holds topology and per-node /
+per-spring properties estimated as in METHOD.md (eq. 1-3, Van Gelder surface
+stiffness, schemes A, B, C). A :class:`State` holds what changes every step.
+Integrators (``deformable_sim.integrators``) step a State.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+import enum
+import numbers
+import warnings
+from typing import Sequence
+
+import numpy as np
+
+from .mesh import MeshError, SurfaceMesh, check_centre, unique_edges
+from .volume import mesh_volume
+
+__all__ = [
+    'Scheme', 'Material', 'Model', 'State', 'Control', 'build_model', 'estimate_properties',
+    'tetra_volumes', 'surface_spring_stiffness', 'CentreMode',
+]
+
+
+class Scheme(enum.Enum):
+    """How mass and inner-spring stiffness are distributed over the nodes.
+
+    A: uniform mass M/N and uniform inner stiffness (regular estimation).
+    B: irregular mass (eq. 1-2), uniform inner stiffness.
+    C: irregular mass (eq. 1-2) and irregular inner stiffness (eq. 3): the paper's.
+    C_BARYCENTRIC: eq. 1 with C_i^t = 1/3 (no distance correction), eq. 3 stiffness.
+    """
+
+    A = 'A'
+    B = 'B'
+    C = 'C'
+    C_BARYCENTRIC = 'C_barycentric'
+
+    @classmethod
+    def parse(cls, value: 'Scheme | str') -> 'Scheme':
+        """Accept a Scheme or its name/value (case-insensitive)."""
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            for s in cls:
+                if value.strip().lower() in (s.value.lower(), s.name.lower()):
+                    return s
+        raise ValueError(f'scheme must be one of {[s.value for s in cls]}, got {value!r}')
+
+
+class CentreMode(enum.Enum):
+    """What to do when some centre-triangle tetrahedra have negative volume.
+
+    That happens when the surface is not star-shaped around the centre (the
+    paper assumes a convex object). REJECT raises; ABSOLUTE uses |V_t| in
+    eq. 1-3, which keeps masses and stiffness positive and still sums to M.
+    """
+
+    REJECT = 'reject'
+    ABSOLUTE = 'absolute'
+
+
+def _check_real(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
+        raise ValueError(f'{name} must be a finite number, got {value!r}')
+    if positive and value <= 0:
+        raise ValueError(f'{name} must be > 0, got {value!r}')
+    if nonnegative and value < 0:
+        raise ValueError(f'{name} must be >= 0, got {value!r}')
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Material:
+    """Material and scene constants.
+
+    Attributes:
+        mass_kg: total mass M [kg].
+        surface_modulus_pa: surface (membrane) Young's modulus E_surface [N/m^2]
+            for Van Gelder spring stiffness.
+        inner_modulus_pa: inner-volume elasticity E_inner [N/m^2] for eq. 3.
+        mass_damping_per_s: Rayleigh mass-proportional damping alpha [1/s]
+            (nodal damping force -alpha m_i v_i).
+        stiffness_damping_s: Rayleigh stiffness-proportional damping beta [s]
+            (spring damping along each spring, beta k_e, and beta K_i on the
+            inner springs).
+        gravity_m_s2: gravity vector [m/s^2], shape (3,).
+    """
+
+    mass_kg: float = 0.05
+    surface_modulus_pa: float = 1.0
+    inner_modulus_pa: float = 10.0
+    mass_damping_per_s: float = 4.0
+    stiffness_damping_s: float = 0.002
+    gravity_m_s2: tuple = (0.0, 0.0, -9.81)
+
+    def __post_init__(self):
+        _check_real('mass_kg', self.mass_kg, positive=True)
+        _check_real('surface_modulus_pa', self.surface_modulus_pa, nonnegative=True)
+        _check_real('inner_modulus_pa', self.inner_modulus_pa, nonnegative=True)
+        _check_real('mass_damping_per_s', self.mass_damping_per_s, nonnegative=True)
+        _check_real('stiffness_damping_s', self.stiffness_damping_s, nonnegative=True)
+        g = np.asarray(self.gravity_m_s2, dtype=np.float64)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise ValueError(f'gravity_m_s2 must be 3 finite numbers, got {self.gravity_m_s2!r}')
+        object.__setattr__(self, 'gravity_m_s2', tuple(float(x) for x in g))
+
+    @classmethod
+    def paper(cls, **overrides) -> 'Material':
+        """The paper's parameters: 50 g, E_surface 1 N/m^2, E_inner 10 N/m^2."""
+        return replace(cls(), **overrides)
+
+    @classmethod
+    def tissue(cls, **overrides) -> 'Material':
+        """A stiff tissue-like set: 200 g, E_surface 500 N/m^2, E_inner 3 kPa."""
+        base = cls(mass_kg=0.2, surface_modulus_pa=500.0, inner_modulus_pa=3000.0,
+                   mass_damping_per_s=6.0, stiffness_damping_s=0.001)
+        return replace(base, **overrides)
+
+    def with_gravity(self, on: bool) -> 'Material':
+        """A copy with gravity set to -9.81 z (on) or zero (off)."""
+        return replace(self, gravity_m_s2=(0.0, 0.0, -9.81) if on else (0.0, 0.0, 0.0))
+
+
+def tetra_volumes(vertices: np.ndarray, faces: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Signed volume [m^3] of each centre-triangle tetrahedron, shape (F,)."""
+    a = vertices[faces[:, 0]] - centre
+    b = vertices[faces[:, 1]] - centre
+    c = vertices[faces[:, 2]] - centre
+    return np.einsum('ij,ij->i', a, np.cross(b, c)) / 6.0
+
+
+def surface_spring_stiffness(vertices: np.ndarray, faces: np.ndarray, edges: np.ndarray,
+                             modulus_pa: float) -> np.ndarray:
+    """Van Gelder (1998) edge stiffness k_e = E sum_{T adj e} area(T) / |e|^2 [N/m], shape (E,)."""
+    area = 0.5 * np.linalg.norm(np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
+                                         vertices[faces[:, 2]] - vertices[faces[:, 0]]), axis=1)
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    directed.sort(axis=1)
+    n = vertices.shape[0]
+    key_all = directed[:, 0] * n + directed[:, 1]
+    key_edges = edges[:, 0] * n + edges[:, 1]
+    idx = np.searchsorted(key_edges, key_all)
+    area_sum = np.bincount(idx, weights=np.tile(area, 3), minlength=edges.shape[0])
+    length2 = np.sum((vertices[edges[:, 1]] - vertices[edges[:, 0]]) ** 2, axis=1)
+    return modulus_pa * area_sum / length2
+
+
+def estimate_properties(vertices: np.ndarray, faces: np.ndarray, *, centre: np.ndarray,
+                        scheme: Scheme | str, total_mass_kg: float, inner_modulus_pa: float,
+                        centre_mode: CentreMode = CentreMode.ABSOLUTE
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Nodal masses and inner-spring stiffness (METHOD.md eq. 1-3).
+
+    Args:
+        vertices: rest positions [m], shape (N, 3).
+        faces: outward triangles, shape (F, 3).
+        centre: object centre c [m], shape (3,).
+        scheme: A, B, C or C_BARYCENTRIC.
+        total_mass_kg: M [kg].
+        inner_modulus_pa: E_inner [N/m^2].
+        centre_mode: handling of negative tetrahedra (non-star-shaped surfaces).
+
+    Returns:
+        (mass [kg] shape (N,), inner_stiffness [N/m] shape (N,)); masses sum to M.
+    """
+    scheme = Scheme.parse(scheme)
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    c = np.asarray(centre, dtype=np.float64)
+    n = v.shape[0]
+    vt = tetra_volumes(v, f, c)
+    if np.any(vt <= 0):
+        if CentreMode(centre_mode) is CentreMode.REJECT:
+            raise MeshError(f'{int(np.sum(vt <= 0))} of {f.shape[0]} centre-triangle tetrahedra '
+                            'have non-positive volume: the surface is not star-shaped around the '
+                            'centre; move the centre or use centre_mode="absolute".')
+        vt = np.abs(vt)
+    vtot = vt.sum()
+    dist = np.linalg.norm(v - c, axis=1)
+    if np.any(dist <= 0):
+        raise MeshError('a node coincides with the centre; move the centre.')
+    if scheme is Scheme.A:
+        mass = np.full(n, total_mass_kg / n)
+    elif scheme is Scheme.C_BARYCENTRIC:
+        mass = np.bincount(f.reshape(-1), weights=np.repeat(vt / 3.0, 3), minlength=n)
+        mass *= total_mass_kg / vtot
+    else:
+        lf = dist[f]                                   # (F, 3)
+        lt = lf.sum(axis=1, keepdims=True)             # L_t
+        coeff = (lt - lf) / (2.0 * lt)                 # C_i^t, rows sum to 1
+        mass = np.bincount(f.reshape(-1), weights=(coeff * vt[:, None]).reshape(-1), minlength=n)
+        mass *= total_mass_kg / vtot
+    k_irregular = inner_modulus_pa * np.bincount(
+        f.reshape(-1), weights=np.repeat(vt, 3), minlength=n) / dist ** 2
+    if scheme in (Scheme.A, Scheme.B):
+        # Same total inner stiffness as eq. 3, spread evenly.
+        inner = np.full(n, k_irregular.mean())
+    else:
+        inner = k_irregular
+    return mass, inner
+
+
+@dataclass
+class Model:
+    """Topology and properties of one soft body; built once, read by integrators.
+
+    Attributes (N nodes, S surface springs, F triangles):
+        particle_count: N.
+        particle_rest_q: rest positions [m], (N, 3).
+        particle_mass: nodal mass m_i [kg], (N,).
+        particle_inv_mass: 1/m_i, 0 for fixed nodes [1/kg], (N,).
+        particle_fixed: nodes held at their rest position, (N,) bool.
+        spring_indices: node pairs i < j, (S, 2) int64.
+        spring_rest_length: [m], (S,).
+        spring_stiffness: Van Gelder k_e [N/m], (S,).
+        inner_anchor: inner-spring anchors X_i [m], (N, 3).
+        inner_stiffness: K_i [N/m], (N,).
+        mass_damping_per_s: alpha [1/s].
+        stiffness_damping_s: beta [s].
+        gravity: [m/s^2], (3,).
+        tri_indices: outward triangles, (F, 3) int64.
+        centre: object centre [m], (3,).
+        rest_volume: eq. 4 volume at rest [m^3].
+        scheme, material: what the properties were estimated with.
+        mesh: the validated rest mesh.
+    """
+
+    particle_count: int
+    particle_rest_q: np.ndarray
+    particle_mass: np.ndarray
+    particle_inv_mass: np.ndarray
+    particle_fixed: np.ndarray
+    spring_indices: np.ndarray
+    spring_rest_length: np.ndarray
+    spring_stiffness: np.ndarray
+    inner_anchor: np.ndarray
+    inner_stiffness: np.ndarray
+    mass_damping_per_s: float
+    stiffness_damping_s: float
+    gravity: np.ndarray
+    tri_indices: np.ndarray
+    centre: np.ndarray
+    rest_volume: float
+    scheme: Scheme
+    material: Material
+    mesh: SurfaceMesh
+    negative_tetra_count: int = 0
+
+    @property
+    def spring_count(self) -> int:
+        return int(self.spring_indices.shape[0])
+
+    @property
+    def has_gravity(self) -> bool:
+        return bool(np.any(self.gravity != 0.0))
+
+    def state(self) -> 'State':
+        """A State at rest (positions = rest positions, zero velocity)."""
+        return State(self.particle_rest_q.copy(), np.zeros_like(self.particle_rest_q))
+
+    def control(self) -> 'Control':
+        """A Control with no external force, sized for this model."""
+        return Control(np.zeros_like(self.particle_rest_q))
+
+    def node_stiffness_bound(self) -> np.ndarray:
+        """Gershgorin bound on each node's stiffness [N/m], (N,): K_i + 2 sum of adjacent k_e."""
+        bound = self.inner_stiffness.copy()
+        np.add.at(bound, self.spring_indices[:, 0], 2.0 * self.spring_stiffness)
+        np.add.at(bound, self.spring_indices[:, 1], 2.0 * self.spring_stiffness)
+        return bound
+
+    def max_angular_frequency(self) -> float:
+        """Upper bound on the highest natural angular frequency [rad/s] of the free nodes."""
+        free = ~self.particle_fixed
+        if not free.any():
+            return 0.0
+        return float(np.sqrt(np.max(self.node_stiffness_bound()[free] / self.particle_mass[free])))
+
+    def stable_dt_explicit(self) -> float:
+        """Largest stable step [s] of semi-implicit Euler (2/omega_max, damping included)."""
+        w = self.max_angular_frequency()
+        if w == 0.0:
+            return np.inf
+        # Damping shrinks the region: h < 2 / (w (sqrt(1 + z^2) + z)) with
+        # z the damping ratio of the fastest mode (Rayleigh: alpha/(2w) + beta w/2).
+        z = self.mass_damping_per_s / (2 * w) + self.stiffness_damping_s * w / 2
+        return float(2.0 / (w * (np.sqrt(1 + z * z) + z)))
+
+    def volume(self, q: np.ndarray) -> float:
+        """Eq. 4 volume [m^3] of positions q (N, 3)."""
+        from .volume import volume_kernel
+        return float(volume_kernel(q, self.tri_indices))
+
+    def energy(self, state: 'State') -> dict:
+        """Kinetic, surface-spring, inner-spring and gravity energy [J] of a state."""
+        q, qd = state.particle_q, state.particle_qd
+        ke = 0.5 * float(np.sum(self.particle_mass[:, None] * qd * qd))
+        i, j = self.spring_indices[:, 0], self.spring_indices[:, 1]
+        stretch = np.linalg.norm(q[j] - q[i], axis=1) - self.spring_rest_length
+        pe_s = 0.5 * float(np.sum(self.spring_stiffness * stretch ** 2))
+        pe_in = 0.5 * float(np.sum(self.inner_stiffness[:, None] * (q - self.inner_anchor) ** 2))
+        pe_g = -float(np.sum(self.particle_mass[:, None] * (q - self.particle_rest_q)
+                             * self.gravity[None, :]))
+        return {'kinetic': ke, 'surface': pe_s, 'inner': pe_in, 'gravity': pe_g,
+                'total': ke + pe_s + pe_in + pe_g}
+
+
+@dataclass
+class State:
+    """Per-step state of one body.
+
+    Attributes:
+        particle_q: positions [m], (N, 3) float64, C-contiguous.
+        particle_qd: velocities [m/s], (N, 3) float64.
+        time: simulated time [s].
+        step_count: steps taken.
+    """
+
+    particle_q: np.ndarray
+    particle_qd: np.ndarray
+    time: float = 0.0
+    step_count: int = 0
+
+    def copy(self) -> 'State':
+        return State(self.particle_q.copy(), self.particle_qd.copy(), self.time, self.step_count)
+
+    def assign(self, other: 'State') -> None:
+        """Copy ``other`` into this state without allocating."""
+        np.copyto(self.particle_q, other.particle_q)
+        np.copyto(self.particle_qd, other.particle_qd)
+        self.time = other.time
+        self.step_count = other.step_count
+
+
+@dataclass
+class Control:
+    """External input for one step.
+
+    Attributes:
+        particle_f: external nodal forces [N], (N, 3); only rows listed in
+            ``active`` are read when ``active`` is given.
+        active: indices of nodes with a non-zero external force, (K,) int64, or
+            None for "scan all rows". An empty array means no external force,
+            and the integrator skips the term entirely.
+    """
+
+    particle_f: np.ndarray
+    active: np.ndarray | None = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def set_force(self, node: int | Sequence[int] | np.ndarray, force_n) -> None:
+        """Set the external force [N] on one node or several (replaces earlier forces)."""
+        self.clear()
+        self.add_force(node, force_n)
+
+    def add_force(self, node, force_n) -> None:
+        """Add a force [N], shape (3,) or (K, 3), to node(s)."""
+        nodes = np.atleast_1d(np.asarray(node, dtype=np.int64))
+        f = np.asarray(force_n, dtype=np.float64)
+        if f.shape == (3,):
+            f = np.broadcast_to(f, (nodes.shape[0], 3))
+        if f.shape != (nodes.shape[0], 3):
+            raise ValueError(f'force_n must have shape (3,) or ({nodes.shape[0]}, 3), got {f.shape}')
+        if not np.all(np.isfinite(f)):
+            raise ValueError('force_n must be finite')
+        if nodes.size and (nodes.min() < 0 or nodes.max() >= self.particle_f.shape[0]):
+            raise ValueError(f'node index out of range [0, {self.particle_f.shape[0] - 1}]')
+        np.add.at(self.particle_f, nodes, f)
+        current = self.active if self.active is not None else np.zeros(0, dtype=np.int64)
+        self.active = np.union1d(current, nodes).astype(np.int64)
+
+    def clear(self) -> None:
+        """Remove every external force."""
+        if self.active is None:
+            self.particle_f[:] = 0.0
+        else:
+            self.particle_f[self.active] = 0.0
+        self.active = np.zeros(0, dtype=np.int64)
+
+    @property
+    def empty(self) -> bool:
+        return self.active is not None and self.active.shape[0] == 0
+
+
+def build_model(mesh: SurfaceMesh, *, scheme: Scheme | str = Scheme.C,
+                material: Material | None = None, centre: Sequence[float] | None = None,
+                fixed_nodes: Sequence[int] | np.ndarray | None = None,
+                centre_mode: CentreMode | str = CentreMode.ABSOLUTE) -> Model:
+    """Build a Model from a validated mesh.
+
+    Args:
+        mesh: the rest surface (from :func:`deformable_sim.mesh.load_mesh` or a
+            shape generator).
+        scheme: property-estimation scheme (A, B, C, C_BARYCENTRIC).
+        material: material constants; default :meth:`Material.paper`.
+        centre: object centre c [m]; default the volume centroid.
+        fixed_nodes: node indices (or a boolean mask of length N) held still.
+        centre_mode: handling of non-star-shaped surfaces (see CentreMode).
+
+    Returns:
+        The Model.
+    """
+    if not isinstance(mesh, SurfaceMesh):
+        raise TypeError(f'mesh must be a SurfaceMesh (use load_mesh or validate_surface), '
+                        f'got {type(mesh).__name__}')
+    scheme = Scheme.parse(scheme)
+    material = Material.paper() if material is None else material
+    if not isinstance(material, Material):
+        raise TypeError(f'material must be a Material, got {type(material).__name__}')
+    centre_mode = CentreMode(centre_mode)
+    v = mesh.vertices
+    f = mesh.faces
+    n = v.shape[0]
+    if centre is None:
+        c = mesh.centroid()
+    else:
+        c = np.asarray(centre, dtype=np.float64)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise ValueError(f'centre must be 3 finite numbers [m], got {centre!r}')
+    check_centre(v, f, c, name=mesh.name)
+    vt = tetra_volumes(v, f, c)
+    negative = int(np.sum(vt <= 0))
+    if negative and centre_mode is CentreMode.ABSOLUTE:
+        warnings.warn(f'{mesh.name}: {negative} of {f.shape[0]} centre-triangle tetrahedra are '
+                      'inverted (surface not star-shaped around the centre); eq. 1-3 use |V_t|.',
+                      stacklevel=2)
+    mass, inner = estimate_properties(v, f, centre=c, scheme=scheme,
+                                      total_mass_kg=material.mass_kg,
+                                      inner_modulus_pa=material.inner_modulus_pa,
+                                      centre_mode=centre_mode)
+    edges = unique_edges(f)
+    rest_length = np.linalg.norm(v[edges[:, 1]] - v[edges[:, 0]], axis=1)
+    if np.any(rest_length <= 0):
+        raise MeshError(f'{mesh.name}: zero-length springs; validate the mesh first.')
+    k_s = surface_spring_stiffness(v, f, edges, material.surface_modulus_pa)
+    fixed = np.zeros(n, dtype=bool)
+    if fixed_nodes is not None:
+        fn = np.asarray(fixed_nodes)
+        if fn.dtype == bool:
+            if fn.shape != (n,):
+                raise ValueError(f'fixed_nodes mask must have length {n}, got {fn.shape}')
+            fixed = fn.copy()
+        else:
+            fn = fn.astype(np.int64).reshape(-1)
+            if fn.size and (fn.min() < 0 or fn.max() >= n):
+                raise ValueError(f'fixed_nodes indices must be in [0, {n - 1}]')
+            fixed[fn] = True
+    inv_mass = np.where(fixed, 0.0, 1.0 / mass)
+    return Model(
+        particle_count=n,
+        particle_rest_q=np.ascontiguousarray(v, dtype=np.float64),
+        particle_mass=mass,
+        particle_inv_mass=inv_mass,
+        particle_fixed=fixed,
+        spring_indices=np.ascontiguousarray(edges, dtype=np.int64),
+        spring_rest_length=rest_length,
+        spring_stiffness=k_s,
+        inner_anchor=np.ascontiguousarray(v, dtype=np.float64).copy(),
+        inner_stiffness=inner,
+        mass_damping_per_s=float(material.mass_damping_per_s),
+        stiffness_damping_s=float(material.stiffness_damping_s),
+        gravity=np.asarray(material.gravity_m_s2, dtype=np.float64),
+        tri_indices=np.ascontiguousarray(f, dtype=np.int64),
+        centre=c,
+        rest_volume=mesh_volume(v, f),
+        scheme=scheme,
+        material=material,
+        mesh=mesh,
+        negative_tetra_count=negative,
+    )
