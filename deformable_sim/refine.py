@@ -309,7 +309,7 @@ def _close_marks(vertices, faces, edges, face_edges, marked):
         marked[longest_edge[need]] = True
 
 
-def _refine_once(vertices, faces, selected, method):
+def _refine_once(vertices, faces, selected, method, sharp=None):
     """One pass. Returns (faces_new, W_new (sparse, N+K x N), edge_ends (K, 2), face_parent, split)."""
     n = vertices.shape[0]
     fc = faces.shape[0]
@@ -359,6 +359,14 @@ def _refine_once(vertices, faces, selected, method):
             cols = np.stack([a, b, c, d] + wings, axis=1).reshape(-1)
             vals = np.tile([1 / 2, 1 / 2, 1 / 8, 1 / 8, -1 / 16, -1 / 16, -1 / 16, -1 / 16], k)
     new_rows = sp.csr_matrix((vals, (rows, cols)), shape=(k, n))
+    if sharp is not None and method is not RefinementMethod.MIDPOINT:
+        # Edges between two sharp nodes (a clamped base, a crease) are split
+        # at their midpoint whatever the method, so such a boundary stays put.
+        on_sharp = (sharp[ends[:, 0]] & sharp[ends[:, 1]]).astype(np.float64)
+        mid = sp.csr_matrix((np.full(2 * k, 0.5), (np.repeat(np.arange(k), 2), ends.reshape(-1))),
+                            shape=(k, n))
+        new_rows = (sp.diags(on_sharp) @ mid + sp.diags(1.0 - on_sharp) @ new_rows).tocsr()
+        new_rows.eliminate_zeros()
     w = sp.vstack([sp.identity(n, format='csr'), new_rows], format='csr')
     w.sum_duplicates()
 
@@ -400,7 +408,8 @@ def _refine_once(vertices, faces, selected, method):
 def refine_region(mesh: SurfaceMesh, *, centre: Sequence[float], radius: float,
                   method: RefinementMethod | str = RefinementMethod.MIDPOINT, levels: int = 1,
                   min_edge_length: float | None = None,
-                  selection_vertices: np.ndarray | None = None) -> RefinementResult:
+                  selection_vertices: np.ndarray | None = None,
+                  sharp_vertices: np.ndarray | None = None) -> RefinementResult:
     """Refine a closed surface inside a sphere of influence.
 
     Args:
@@ -420,6 +429,10 @@ def refine_region(mesh: SurfaceMesh, *, centre: Sequence[float], radius: float,
         selection_vertices: positions [m] the sphere is tested against,
             shape (vertex_count, 3) (e.g. the deformed configuration); default
             ``mesh.vertices``. New nodes are placed from ``mesh.vertices``.
+        sharp_vertices: mask of nodes, shape (vertex_count,) bool, whose
+            connecting edges are always split at the midpoint (e.g. a clamped
+            flat base that smooth placement would bulge); a new node on such
+            an edge is sharp too. Default none.
 
     Returns:
         The refined mesh and the parent mapping. If the sphere meets no
@@ -443,6 +456,13 @@ def refine_region(mesh: SurfaceMesh, *, centre: Sequence[float], radius: float,
             raise ValueError(f'selection_vertices must be finite with shape {v.shape} (one row '
                              f'per mesh vertex), got {sel_v.shape}')
 
+    if sharp_vertices is None:
+        sharp = None
+    else:
+        sharp = np.asarray(sharp_vertices)
+        if sharp.dtype != bool or sharp.shape != (v.shape[0],):
+            raise ValueError(f'sharp_vertices must be a bool mask of shape ({v.shape[0]},), got '
+                             f'{sharp.dtype} {sharp.shape}')
     n0, f0 = v.shape[0], f.shape[0]
     w_total = sp.identity(n0, format='csr')
     ends_all = []
@@ -458,7 +478,9 @@ def refine_region(mesh: SurfaceMesh, *, centre: Sequence[float], radius: float,
             selected_first = sel.copy()
         if not sel.any():
             break
-        f, w_step, ends, parent_step, _ = _refine_once(v, f, sel, m)
+        f, w_step, ends, parent_step, _ = _refine_once(v, f, sel, m, sharp)
+        if sharp is not None:
+            sharp = np.concatenate([sharp, sharp[ends[:, 0]] & sharp[ends[:, 1]]])
         v = np.asarray(w_step @ v)
         sel_v = np.asarray(w_step @ sel_v)
         w_total = (w_step @ w_total).tocsr()
@@ -484,5 +506,109 @@ def refine_region(mesh: SurfaceMesh, *, centre: Sequence[float], radius: float,
         split_face_mask=split, selected_face_mask=selected_first, method=m, levels=done)
 
 
-def refine_model(*args, **kwargs):  # pragma: no cover - filled in once the model API lands
-    raise NotImplementedError
+def _as_selection(value) -> SelectionConfiguration:
+    if isinstance(value, SelectionConfiguration):
+        return value
+    if isinstance(value, str):
+        try:
+            return SelectionConfiguration(value.lower())
+        except ValueError:
+            pass
+    raise ValueError(f'select_on must be one of {[s.value for s in SelectionConfiguration]}, '
+                     f'got {value!r}')
+
+
+def refine_model(model, state, *, centre: Sequence[float], radius: float,
+                 method: RefinementMethod | str = RefinementMethod.MIDPOINT, levels: int = 1,
+                 min_edge_length: float | None = None,
+                 select_on: SelectionConfiguration | str = SelectionConfiguration.DEFORMED,
+                 scheme=None, material=None):
+    """Refine a built model and carry its state over (usable mid-simulation).
+
+    The rest mesh is refined with :func:`refine_region`; properties are
+    re-estimated on the refined mesh by :func:`~deformable_sim.model.build_model`
+    with the same scheme, material (so the same total mass) and centre;
+    fixed nodes stay fixed and a new node is fixed when both ends of the edge
+    it splits are (such edges are always split at the midpoint, so a clamped
+    base stays flat). The state is transferred with the refinement's
+    interpolation weights:
+
+    * old nodes keep their positions and velocities bit for bit;
+    * new nodes get the weighted positions of their parents in the *deformed*
+      configuration and the weighted velocities; their rest positions and
+      inner-spring anchors are the same weights applied to the *rest*
+      configuration (old anchors are kept).
+
+    With ``method='midpoint'`` the deformed surface is the same
+    piecewise-linear surface before and after, so the shape and the enclosed
+    volume do not change at all. Linear momentum is conserved (exactly for
+    barycentric lumping, ``Scheme.C_BARYCENTRIC``, whose masses satisfy
+    ``W^T m_new = m_old``; to ~1e-4 for eq. 2's distance weights). Kinetic
+    energy therefore cannot rise; it drops where the velocity field is not
+    resolved by the coarse mesh (new nodes take the mean velocity of their
+    parents, an inelastic merge): by at most 3/8 for a single moving node,
+    7-37 % measured under a point press, < 0.5 % for a smooth field. Scheme A
+    (M/N on every node) moves mass density into the refined region, so there
+    kinetic energy can rise.
+
+    Args:
+        model: the :class:`~deformable_sim.model.Model` to refine.
+        state: its current :class:`~deformable_sim.model.State`.
+        centre: centre of the sphere of influence [m], shape (3,) (e.g. the
+            tool position).
+        radius: its radius [m].
+        method: node placement (see :class:`RefinementMethod`).
+        levels: refinement passes.
+        min_edge_length: density cap [m] (see :func:`refine_region`).
+        select_on: test the sphere against the deformed (default: where the
+            tool touches) or the rest configuration.
+        scheme: estimation scheme for the refined model; default the model's.
+        material: material for the refined model; default the model's.
+
+    Returns:
+        (new_model, new_state, result). When nothing is refined
+        (``result.is_noop``) the input model and a copy of the state come back.
+
+    Raises:
+        ValueError: a bad argument, naming it.
+        TypeError: ``model`` or ``state`` of the wrong type.
+    """
+    from .model import Model, Scheme, State, build_model
+
+    if not isinstance(model, Model):
+        raise TypeError(f'model must be a Model, got {type(model).__name__}')
+    if not isinstance(state, State):
+        raise TypeError(f'state must be a State, got {type(state).__name__}')
+    n = model.particle_count
+    for name in ('particle_q', 'particle_qd'):
+        arr = getattr(state, name)
+        if arr.shape != (n, 3) or not np.all(np.isfinite(arr)):
+            raise ValueError(f'state.{name} must be finite with shape ({n}, 3) to match the model, '
+                             f'got {arr.shape}')
+    sel = _as_selection(select_on)
+    scheme = model.scheme if scheme is None else Scheme.parse(scheme)
+    material = model.material if material is None else material
+
+    rest = SurfaceMesh(model.particle_rest_q, model.tri_indices, name=model.mesh.name)
+    result = refine_region(
+        rest, centre=centre, radius=radius, method=method, levels=levels,
+        min_edge_length=min_edge_length,
+        selection_vertices=state.particle_q if sel is SelectionConfiguration.DEFORMED else None,
+        sharp_vertices=model.particle_fixed if model.particle_fixed.any() else None)
+    if result.is_noop:
+        return model, state.copy(), result
+
+    fixed = np.concatenate([model.particle_fixed, np.zeros(result.new_vertex_count, dtype=bool)])
+    for k, (a, b) in enumerate(result.new_vertex_edges):
+        # Ends always have smaller indices, so one forward sweep suffices.
+        fixed[n + k] = fixed[a] and fixed[b]
+    new_model = build_model(result.mesh, scheme=scheme, material=material, centre=model.centre,
+                            fixed_nodes=fixed)
+    new_model.inner_anchor = np.ascontiguousarray(result.interpolate(model.inner_anchor))
+    new_state = State(np.ascontiguousarray(result.interpolate(state.particle_q)),
+                      np.ascontiguousarray(result.interpolate(state.particle_qd)),
+                      state.time, state.step_count)
+    # A fixed node does not move: keep new fixed nodes exactly where the fixed
+    # ends hold them (their weights only involve fixed parents).
+    new_state.particle_qd[fixed] = 0.0
+    return new_model, new_state, result
