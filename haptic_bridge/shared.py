@@ -1,0 +1,251 @@
+"""Lock-free exchange between the bridge and the servo loop (same or separate process).
+
+One flat buffer holds:
+
+* three seqlock blocks of float64 slots: ``proxy`` and ``feedback`` (bridge
+  writes, servo reads) and ``output`` (servo writes the latest device sample,
+  force and status; bridge reads);
+* a few control words (stop request, state);
+* two rings of per-tick figures (interval between ticks, tick work time)
+  with a monotonically increasing write count.
+
+The servo never waits on the bridge: a seqlock reader that finds a write in
+progress retries a few times and otherwise keeps its previous value. This is
+why a lock is not used: a Python writer holding a lock can lose the GIL to
+another of its threads for a whole switch interval (5 ms) and stall the servo.
+
+Each block has exactly one writer (the bridge side serialises its own
+threads with a local lock). The protocol relies on stores becoming visible in
+program order, which holds on x86-64 (TSO); on weakly ordered CPUs a torn read
+of a block is possible in principle (values mixed from two consecutive
+writes), which the consumers tolerate because consecutive values are close
+and all are checked for finiteness.
+"""
+from __future__ import annotations
+
+import enum
+from multiprocessing import shared_memory
+from typing import Optional
+
+import numpy as np
+
+__all__ = ['OutputSlot', 'SeqlockBlock', 'ServoShared', 'ServoState']
+
+PROXY_SLOTS = 4      # x, y, z [m], receipt time [s, monotonic]
+FEEDBACK_SLOTS = 4   # fx, fy, fz [N], receipt time [s, monotonic]
+
+
+class OutputSlot(enum.IntEnum):
+    """Slot indices in the output block (all float64)."""
+
+    POS = 0             # 0..2 position [m]
+    VEL = 3             # 3..5 velocity [m/s]
+    ROT = 6             # 6..14 rotation, row-major
+    BUTTONS = 15
+    DEVICE_TIME = 16    # device timestamp [s]
+    USER_FORCE = 17     # 17..19 user force [N] (NaN when the device cannot tell)
+    FORCE = 20          # 20..22 force written [N]
+    TICK_TIME = 23      # monotonic time of the tick [s]
+    TICK_COUNT = 24
+    MISSED = 25         # ticks missed (intervals beyond one period)
+    GAPS_5MS = 26       # intervals > 5 ms
+    STALE = 27          # 1.0 when inputs were stale this tick
+    CLAMP = 28          # 1.0 when the force clamp acted this tick
+    SLEW = 29           # 1.0 when the slew limit acted this tick
+    GAIN = 30           # ramp gain
+    FAULTED = 31        # 1.0 after a device fault
+    PEAK_FORCE = 32     # largest |force| written [N]
+    CLAMP_COUNT = 33
+    STALE_COUNT = 34
+    NONFINITE_COUNT = 35
+    MAX_INTERVAL = 36   # largest tick interval [s]
+    COUNT = 37
+
+
+class ServoState(enum.IntEnum):
+    """Life-cycle word of the servo side."""
+
+    STARTING = 0
+    RUNNING = 1
+    FAILED = 2
+    FAULTED = 3
+    STOPPED = 4
+
+
+class SeqlockBlock:
+    """Single-writer, many-reader seqlock over ``n`` float64 slots.
+
+    Args:
+        buf: Writable buffer (bytearray or shared memory ``buf``).
+        offset: Byte offset, multiple of 8.
+        n: Number of float64 slots.
+    """
+
+    def __init__(self, buf, offset: int, n: int):
+        self._seq = np.ndarray((1,), dtype=np.uint64, buffer=buf, offset=offset)
+        self._data = np.ndarray((n,), dtype=np.float64, buffer=buf, offset=offset + 8)
+        self.n = n
+
+    @staticmethod
+    def nbytes(n: int) -> int:
+        """Bytes needed for ``n`` slots."""
+        return 8 + 8 * n
+
+    def write(self, values) -> None:
+        """Publish ``values``, shape (n,). Only one thread/process may write a block."""
+        s = int(self._seq[0])
+        self._seq[0] = s + 1          # odd: write in progress
+        self._data[:] = values
+        self._seq[0] = s + 2
+
+    def read(self, out: np.ndarray, *, tries: int = 8) -> bool:
+        """Copy a consistent snapshot into ``out``, shape (n,).
+
+        Returns:
+            True on success; False (``out`` untouched) when every try met a
+            write in progress or nothing has been written yet.
+        """
+        for _ in range(tries):
+            s1 = int(self._seq[0])
+            if s1 == 0:
+                return False
+            if s1 & 1:
+                continue
+            snap = self._data.copy()
+            if int(self._seq[0]) == s1:
+                out[:] = snap
+                return True
+        return False
+
+    @property
+    def version(self) -> int:
+        """Number of completed writes."""
+        return int(self._seq[0]) // 2
+
+
+class ServoShared:
+    """The exchange buffer, over a bytearray (same process) or named shared memory.
+
+    Args:
+        ring_size: Entries in each per-tick ring (65536 = 65 s at 1 kHz).
+        name: Attach to an existing shared-memory block of this name;
+            None creates a new one (with ``shared=True``) or a private one.
+        shared: Create the block in shared memory (for a servo process).
+    """
+
+    _CONTROL_WORDS = 4   # stop request, state, ring count, spare
+
+    def __init__(self, *, ring_size: int = 65536, name: Optional[str] = None, shared: bool = False):
+        if ring_size < 16:
+            raise ValueError('ring_size must be >= 16')
+        self.ring_size = int(ring_size)
+        size = (SeqlockBlock.nbytes(PROXY_SLOTS) + SeqlockBlock.nbytes(FEEDBACK_SLOTS)
+                + SeqlockBlock.nbytes(OutputSlot.COUNT) + 8 * self._CONTROL_WORDS + 2 * 8 * self.ring_size)
+        self._shm: Optional[shared_memory.SharedMemory] = None
+        self._owner = False
+        if name is not None:
+            self._shm = shared_memory.SharedMemory(name=name)
+            # Python < 3.13 registers attached blocks with the resource tracker
+            # too, which would unlink the creator's block when this process
+            # exits; only the creator owns it.
+            try:
+                from multiprocessing import resource_tracker
+                resource_tracker.unregister(self._shm._name, 'shared_memory')
+            except Exception:  # pragma: no cover - tracker internals vary
+                pass
+            buf = self._shm.buf
+        elif shared:
+            self._shm = shared_memory.SharedMemory(create=True, size=size)
+            self._owner = True
+            buf = self._shm.buf
+            buf[:size] = bytes(size)
+        else:
+            buf = bytearray(size)
+        self._buf = buf
+        off = 0
+        self.proxy = SeqlockBlock(buf, off, PROXY_SLOTS)
+        off += SeqlockBlock.nbytes(PROXY_SLOTS)
+        self.feedback = SeqlockBlock(buf, off, FEEDBACK_SLOTS)
+        off += SeqlockBlock.nbytes(FEEDBACK_SLOTS)
+        self.output = SeqlockBlock(buf, off, OutputSlot.COUNT)
+        off += SeqlockBlock.nbytes(OutputSlot.COUNT)
+        self._control = np.ndarray((self._CONTROL_WORDS,), dtype=np.int64, buffer=buf, offset=off)
+        off += 8 * self._CONTROL_WORDS
+        self.interval_ring = np.ndarray((self.ring_size,), dtype=np.float64, buffer=buf, offset=off)
+        off += 8 * self.ring_size
+        self.work_ring = np.ndarray((self.ring_size,), dtype=np.float64, buffer=buf, offset=off)
+
+    @property
+    def name(self) -> Optional[str]:
+        """Shared-memory name to attach from another process (None if private)."""
+        return self._shm.name if self._shm is not None else None
+
+    # --- control words ---
+    @property
+    def stop_requested(self) -> bool:
+        """Set by the bridge to end the servo loop."""
+        return bool(self._control[0])
+
+    def request_stop(self) -> None:
+        """Ask the servo loop to stop (it zeroes the force first)."""
+        self._control[0] = 1
+
+    @property
+    def state(self) -> ServoState:
+        """Life-cycle state written by the servo side."""
+        return ServoState(int(self._control[1]))
+
+    @state.setter
+    def state(self, value: ServoState) -> None:
+        self._control[1] = int(value)
+
+    # --- rings ---
+    @property
+    def ring_count(self) -> int:
+        """Ticks recorded so far (the rings hold the last ``ring_size``)."""
+        return int(self._control[2])
+
+    def push_tick(self, interval_s: float, work_s: float) -> None:
+        """Record one tick's interval and work time (servo side only)."""
+        i = int(self._control[2])
+        j = i % self.ring_size
+        self.interval_ring[j] = interval_s
+        self.work_ring[j] = work_s
+        self._control[2] = i + 1
+
+    def recent_ticks(self, count: Optional[int] = None, *, since: Optional[int] = None):
+        """Copy recent ring entries, oldest first.
+
+        Args:
+            count: Most entries to return (default: all the ring holds).
+            since: Return only entries recorded after this ring count.
+
+        Returns:
+            ``(intervals [s], work [s], ring_count)``; the arrays have the same
+            shape (m,).
+        """
+        total = self.ring_count
+        avail = min(total, self.ring_size)
+        if since is not None:
+            avail = min(avail, max(0, total - since))
+        if count is not None:
+            avail = min(avail, int(count))
+        idx = (np.arange(total - avail, total) % self.ring_size)
+        return self.interval_ring[idx].copy(), self.work_ring[idx].copy(), total
+
+    def close(self) -> None:
+        """Detach (and unlink if this object created the shared memory)."""
+        # Drop the numpy views before closing or SharedMemory refuses (exported buffers).
+        for attr in ('proxy', 'feedback', 'output'):
+            setattr(self, attr, None)
+        self._control = None
+        self.interval_ring = None
+        self.work_ring = None
+        self._buf = None
+        if self._shm is not None:
+            shm, self._shm = self._shm, None
+            try:
+                shm.close()
+            finally:
+                if self._owner:
+                    shm.unlink()
