@@ -303,6 +303,16 @@ def validate_surface(vertices, faces, *, repair: bool = True, weld_tolerance: fl
         v, f = v2, f2
         log.welded_vertices = welded
 
+    # Zero-length edges between distinct vertices (welding removes those within the weld
+    # tolerance; what is left would make spring directions undefined).
+    edges = unique_edges(f)
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    length = np.linalg.norm(v[edges[:, 1]] - v[edges[:, 0]], axis=1)
+    short = length < min_edge
+    if short.any():
+        raise MeshError(f'{name}: {int(short.sum())} zero-length edges (shorter than '
+                        f'{min_edge:.3g} m); weld the vertices (repair=True) or remesh.')
+
     # Degenerate faces: repeated index or zero area.
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
     area2 = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
@@ -336,14 +346,6 @@ def validate_surface(vertices, faces, *, repair: bool = True, weld_tolerance: fl
         v = v[used]
         f = remap[f]
         log.unused_vertices = int((~used).sum())
-
-    # Zero-length edges (after welding these only survive when repair=False).
-    edges = unique_edges(f)
-    length = np.linalg.norm(v[edges[:, 1]] - v[edges[:, 0]], axis=1)
-    short = length < min_edge
-    if short.any():
-        raise MeshError(f'{name}: {int(short.sum())} zero-length edges (shorter than '
-                        f'{min_edge:.3g} m); weld the vertices (repair=True) or remesh.')
 
     # Closed and 2-manifold: every undirected edge in exactly two faces.
     directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
@@ -404,17 +406,16 @@ def validate_surface(vertices, faces, *, repair: bool = True, weld_tolerance: fl
 def check_centre(vertices: np.ndarray, faces: np.ndarray, centre: np.ndarray, *,
                  name: str = 'mesh') -> None:
     """Raise MeshError if ``centre`` is outside the surface or on it."""
-    w = winding_number(vertices, faces, centre)
-    if w < 0.5:
-        raise MeshError(f'{name}: the centre {np.round(centre, 6).tolist()} m lies outside the '
-                        f'surface (winding number {w:.3f}); give a point inside the object or '
-                        'leave the centre unset to use the volume centroid.')
-    # Distance to the nearest triangle plane within the triangle: cheap bound by vertices/faces.
     dist = _point_surface_distance(vertices, faces, centre)
     diag = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
     if dist < 1e-6 * diag:
         raise MeshError(f'{name}: the centre {np.round(centre, 6).tolist()} m lies on the surface; '
                         'give a point strictly inside the object.')
+    w = winding_number(vertices, faces, centre)
+    if w < 0.5:
+        raise MeshError(f'{name}: the centre {np.round(centre, 6).tolist()} m lies outside the '
+                        f'surface (winding number {w:.3f}); give a point inside the object or '
+                        'leave the centre unset to use the volume centroid.')
 
 
 def _point_surface_distance(vertices: np.ndarray, faces: np.ndarray, p: np.ndarray) -> float:

@@ -1,0 +1,1 @@
+"""The paper's experiments: ``python -m deformable_sim.experiments {gravity,force,refinement} --out DIR``."""

@@ -1,0 +1,269 @@
+"""The paper's gravity (Figures 7-8) and constant-nodal-force (Figure 9) experiments.
+
+Shapes: an irregular sphere, an irregular ellipsoid and a breast-like
+phantom (dome on a fixed chest-wall base). Parameter sets: the paper's
+(50 g, E_surface 1 N/m^2, E_inner 10 N/m^2, dt 0.01 s) and a stiff
+tissue-like set. Schemes A, B, C and C with barycentric (1/3) coefficients.
+
+Each experiment writes DIR/results.json, DIR/report.md and PNG plots.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import asdict
+
+import numpy as np
+
+from .. import shapes
+from ..integrators import ImplicitEuler
+from ..model import Material, Scheme, build_model
+from ..simulation import Simulation
+
+SCHEMES = [Scheme.A, Scheme.B, Scheme.C, Scheme.C_BARYCENTRIC]
+SIZE_M = 0.1          # sphere radius / ellipsoid major semi-axis / phantom base radius
+
+
+def material_sets():
+    """The two parameter sets: name -> (Material, force sweep [N])."""
+    return {
+        'paper': (Material.paper(), [0.002, 0.005, 0.01, 0.02, 0.04]),
+        'tissue': (Material.tissue(), [0.1, 0.2, 0.5, 1.0, 2.0]),
+    }
+
+
+def scene_shapes(subdivisions: int):
+    """name -> (mesh, fixed mask or None, known centre or None, pressed node)."""
+    sphere = shapes.irregular_sphere(subdivisions, SIZE_M)
+    ellipsoid = shapes.irregular_ellipsoid(subdivisions, (SIZE_M, 0.75 * SIZE_M, 0.6 * SIZE_M))
+    phantom = shapes.breast_phantom(subdivisions, SIZE_M, 0.8 * SIZE_M)
+    # Press where the mesh is densest (the paper's "detail where contact is").
+    top = int(np.argmax(sphere.vertices[:, 2]))
+    tip = int(np.argmax(ellipsoid.vertices[:, 0]))
+    return {
+        'irregular_sphere': (sphere, None, np.zeros(3), top),
+        'irregular_ellipsoid': (ellipsoid, None, np.zeros(3), tip),
+        'breast_phantom': (phantom.mesh, phantom.fixed, None, phantom.apex),
+    }
+
+
+def _inward_normal(mesh, node: int) -> np.ndarray:
+    v, f = mesh.vertices, mesh.faces
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    normal = n[np.any(f == node, axis=1)].sum(axis=0)
+    return -normal / np.linalg.norm(normal)
+
+
+def _run(model, *, dt, duration, force_node=None, force=None):
+    sim = Simulation(model, ImplicitEuler(newton_iterations=1))
+    if force_node is not None:
+        sim.control.set_force(force_node, force)
+    steps = int(round(duration / dt))
+    variation = np.empty(steps + 1)
+    variation[0] = 0.0
+    t0 = time.perf_counter()
+    for k in range(steps):
+        sim.step(dt)
+        variation[k + 1] = sim.volume_variation_pct()
+    wall = time.perf_counter() - t0
+    return sim, variation, wall
+
+
+def _meta(args) -> dict:
+    import numba
+    return {'python': platform.python_version(), 'numpy': np.__version__,
+            'numba': numba.__version__, 'cpu_count': os.cpu_count(),
+            'machine': platform.machine(), 'args': vars(args)}
+
+
+def gravity(args) -> dict:
+    """Figures 7-8: gravity on, volume variation over time."""
+    results = {}
+    series = {}
+    for shape_name, (mesh, fixed, centre, _node) in scene_shapes(args.subdivisions).items():
+        for set_name, (material, _forces) in material_sets().items():
+            material = material.with_gravity(True)
+            for scheme in SCHEMES:
+                model = build_model(mesh, scheme=scheme, material=material, centre=centre,
+                                    fixed_nodes=fixed)
+                sim, var, wall = _run(model, dt=args.dt, duration=args.duration)
+                d = sim.state.particle_q - model.particle_rest_q
+                sag = float(-d[:, 2].mean())
+                # Shape distortion: spread of the displacement field around its mean.
+                distortion = float(np.sqrt(np.mean(np.sum((d - d.mean(axis=0)) ** 2, axis=1))))
+                entry = {
+                    'max_volume_variation_pct': float(np.max(np.abs(var))),
+                    'final_volume_variation_pct': float(var[-1]),
+                    'mean_sag_m': sag,
+                    'distortion_rms_m': distortion,
+                    'wall_time_s': wall,
+                    'node_count': model.particle_count,
+                    'recoveries': sim.health.recoveries,
+                }
+                results.setdefault(shape_name, {}).setdefault(set_name, {})[scheme.value] = entry
+                series.setdefault(shape_name, {}).setdefault(set_name, {})[scheme.value] = var
+    return {'experiment': 'gravity', 'results': results}, series
+
+
+def force(args) -> dict:
+    """Figure 9: a constant inward force on one node, mean volume variation per force."""
+    results = {}
+    for shape_name, (mesh, fixed, centre, node) in scene_shapes(args.subdivisions).items():
+        direction = _inward_normal(mesh, node)
+        for set_name, (material, forces) in material_sets().items():
+            material = material.with_gravity(False)
+            for scheme in SCHEMES:
+                model = build_model(mesh, scheme=scheme, material=material, centre=centre,
+                                    fixed_nodes=fixed)
+                rows = {'forces_N': [], 'mean_volume_variation_pct': [],
+                        'equilibrium_volume_variation_pct': [], 'node_displacement_m': []}
+                for magnitude in forces:
+                    sim, var, _ = _run(model, dt=args.dt, duration=args.duration,
+                                       force_node=node, force=magnitude * direction)
+                    rows['forces_N'].append(magnitude)
+                    rows['mean_volume_variation_pct'].append(float(np.mean(np.abs(var[1:]))))
+                    rows['equilibrium_volume_variation_pct'].append(float(var[-1]))
+                    disp = float(np.linalg.norm(
+                        sim.state.particle_q[node] - model.particle_rest_q[node]))
+                    rows['node_displacement_m'].append(disp)
+                    # Volume change per unit indentation: separates "the node went further"
+                    # (softer there) from "the body lost more volume for the same dent".
+                    rows.setdefault('volume_variation_pct_per_mm', []).append(
+                        float(abs(var[-1]) / (1e3 * disp)) if disp > 0 else 0.0)
+                results.setdefault(shape_name, {}).setdefault(set_name, {})[scheme.value] = rows
+    return {'experiment': 'force', 'results': results}, None
+
+
+def _plot_gravity(series, out, dt):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    paths = []
+    for set_name in ('paper', 'tissue'):
+        fig, axes = plt.subplots(1, len(series), figsize=(5 * len(series), 3.6), squeeze=False)
+        for ax, (shape_name, per_set) in zip(axes[0], series.items()):
+            for scheme, var in per_set[set_name].items():
+                ax.plot(np.arange(var.shape[0]) * dt, var, label=scheme)
+            ax.set_title(f'{shape_name} ({set_name})')
+            ax.set_xlabel('time [s]')
+            ax.set_ylabel('volume variation [%]')
+            ax.grid(alpha=0.3)
+            ax.legend()
+        fig.tight_layout()
+        path = os.path.join(out, f'gravity_volume_{set_name}.png')
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(os.path.basename(path))
+    return paths
+
+
+def _plot_force(results, out):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    paths = []
+    for set_name in ('paper', 'tissue'):
+        fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 3.6), squeeze=False)
+        for ax, (shape_name, per_set) in zip(axes[0], results.items()):
+            for scheme, rows in per_set[set_name].items():
+                ax.plot(rows['forces_N'], rows['mean_volume_variation_pct'], 'o-', label=scheme)
+            ax.set_title(f'{shape_name} ({set_name})')
+            ax.set_xlabel('force [N]')
+            ax.set_ylabel('mean |volume variation| [%]')
+            ax.grid(alpha=0.3)
+            ax.legend()
+        fig.tight_layout()
+        path = os.path.join(out, f'force_volume_{set_name}.png')
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(os.path.basename(path))
+    return paths
+
+
+def _report_gravity(doc) -> str:
+    lines = ['# Gravity experiment (paper Figures 7-8)', '',
+             'Max |volume variation| over the run [%] (paper: about 0.03 % with scheme C).', '',
+             '| shape | set | ' + ' | '.join(s.value for s in SCHEMES) + ' | C mean sag [m] |',
+             '|---|---|' + '---|' * len(SCHEMES) + '---|']
+    for shape_name, per_set in doc['results'].items():
+        for set_name, per_scheme in per_set.items():
+            cells = [f"{per_scheme[s.value]['max_volume_variation_pct']:.4f}" for s in SCHEMES]
+            lines.append(f'| {shape_name} | {set_name} | ' + ' | '.join(cells)
+                         + f" | {per_scheme['C']['mean_sag_m']:.4g} |")
+    lines += ['', 'Shape distortion (RMS of displacement about its mean) [m]:', '',
+              '| shape | set | ' + ' | '.join(s.value for s in SCHEMES) + ' |',
+              '|---|---|' + '---|' * len(SCHEMES)]
+    for shape_name, per_set in doc['results'].items():
+        for set_name, per_scheme in per_set.items():
+            cells = [f"{per_scheme[s.value]['distortion_rms_m']:.3g}" for s in SCHEMES]
+            lines.append(f'| {shape_name} | {set_name} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines) + '\n'
+
+
+def _report_force(doc) -> str:
+    lines = ['# Constant nodal force experiment (paper Figure 9)', '',
+             'Mean |volume variation| over the run [%] per force (paper: C least of A, B, C).',
+             '']
+    for shape_name, per_set in doc['results'].items():
+        for set_name, per_scheme in per_set.items():
+            forces = per_scheme['C']['forces_N']
+            lines += [f'## {shape_name}, {set_name} set', '',
+                      '| scheme | ' + ' | '.join(f'{f:g} N' for f in forces) + ' | least at |',
+                      '|---|' + '---|' * len(forces) + '---|']
+            for scheme in SCHEMES:
+                rows = per_scheme[scheme.value]
+                least = sum(
+                    1 for k in range(len(forces))
+                    if rows['mean_volume_variation_pct'][k] <= min(
+                        per_scheme[s.value]['mean_volume_variation_pct'][k]
+                        for s in (Scheme.A, Scheme.B, Scheme.C)) + 1e-15)
+                cells = [f'{x:.4f}' for x in rows['mean_volume_variation_pct']]
+                lines.append(f'| {scheme.value} | ' + ' | '.join(cells)
+                             + f' | {least}/{len(forces)} |')
+            lines += ['', 'Pressed-node displacement at equilibrium [mm] and |volume variation| '
+                      'per mm of indentation [%/mm]:', '',
+                      '| scheme | ' + ' | '.join(f'{f:g} N' for f in forces) + ' |',
+                      '|---|' + '---|' * len(forces)]
+            for scheme in SCHEMES:
+                rows = per_scheme[scheme.value]
+                cells = [f'{1e3 * d:.2f} / {r:.3f}' for d, r in
+                         zip(rows['node_displacement_m'], rows['volume_variation_pct_per_mm'])]
+                lines.append(f'| {scheme.value} | ' + ' | '.join(cells) + ' |')
+            lines.append('')
+    return '\n'.join(lines) + '\n'
+
+
+def main(name: str, argv=None) -> int:
+    parser = argparse.ArgumentParser(prog=f'python -m deformable_sim.experiments {name}')
+    parser.add_argument('--out', required=True, help='output directory')
+    parser.add_argument('--subdivisions', type=int, default=3,
+                        help='icosphere level of the shapes (3: 642 nodes)')
+    parser.add_argument('--dt', type=float, default=0.01, help='time step [s] (paper: 0.01)')
+    parser.add_argument('--duration', type=float, default=4.0 if name == 'gravity' else 2.5,
+                        help='simulated time [s]')
+    args = parser.parse_args(argv)
+    if args.dt <= 0 or args.duration <= 0:
+        parser.error('--dt and --duration must be positive')
+    os.makedirs(args.out, exist_ok=True)
+    t0 = time.perf_counter()
+    if name == 'gravity':
+        doc, series = gravity(args)
+        doc['plots'] = _plot_gravity(series, args.out, args.dt)
+        report = _report_gravity(doc)
+    else:
+        doc, _ = force(args)
+        doc['plots'] = _plot_force(doc['results'], args.out)
+        report = _report_force(doc)
+    doc['meta'] = _meta(args)
+    doc['wall_time_s'] = time.perf_counter() - t0
+    with open(os.path.join(args.out, 'results.json'), 'w') as fh:
+        json.dump(doc, fh, indent=1)
+    with open(os.path.join(args.out, 'report.md'), 'w') as fh:
+        fh.write(report)
+    print(report)
+    print(f'wrote {args.out}/results.json, report.md, {", ".join(doc["plots"])} '
+          f'in {doc["wall_time_s"]:.1f} s')
+    return 0
