@@ -1,0 +1,79 @@
+"""Runtime seam: write a node once, run it under rclpy or on bare Cyclone DDS.
+
+With rclpy importable (a sourced ROS 2 Jazzy) the names below are plain
+rclpy objects. Without it (or with ``DEFORMABLE_HAPTICS_BACKEND=cyclonedds``)
+they come from a small runtime over Eclipse Cyclone DDS that is a ROS 2 peer
+on the wire: same topic and type names, same CDR bytes, REP-2011 type
+hashes, and ``ros_discovery_info`` so ``ros2 node list`` sees the node.
+
+Usage::
+
+    import sys
+    import ros_runtime as rt
+    from ros_runtime.msgs import PoseStamped, WrenchStamped
+
+    class Simulator(rt.Node):
+        def __init__(self):
+            super().__init__('simulator')
+            self.declare_parameter('dt', 0.001, rt.ParameterDescriptor(
+                description='time step [s]', floating_point_range=(1e-5, 0.1)))
+            self.feedback = self.create_publisher(WrenchStamped, 'haptic/feedback',
+                                                  rt.QOS_SENSOR_DATA)
+            self.create_subscription(PoseStamped, 'haptic/pose', self.on_pose,
+                                     rt.QOS_SENSOR_DATA)
+            self.create_timer(self.get_parameter('dt').value, self.step)
+
+    def main(args=None):
+        rt.init(args=sys.argv if args is None else args)
+        node = None
+        try:
+            node = Simulator()
+            rt.spin(node)            # Ctrl-C / SIGTERM return normally
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rt.try_shutdown()
+
+Public names: ``init(args=None)``, ``Node(name, *, namespace=None)``,
+``spin(node)``, ``spin_once(node, timeout_sec=None)``, ``try_shutdown()``,
+``shutdown()``, ``ok()``, ``QOS_DEFAULT`` (keep-last 10, reliable, volatile),
+``QOS_SENSOR_DATA`` (keep-last 5, best effort, volatile), ``QOS_LATCHED``
+(keep-last 1, reliable, transient-local), ``ParameterDescriptor(description=,
+read_only=, floating_point_range=(lo, hi), integer_range=(lo, hi),
+additional_constraints=)``, ``Parameter``, ``SetParametersResult``, ``Time``,
+``Duration``, ``remove_ros_args(args)``, the exceptions
+``InvalidParameterValueException`` / ``InvalidParameterTypeException``
+raised for bad parameter values (the message names the parameter), and
+``backend()`` -> ``'rclpy'`` or ``'cyclonedds'``. Message classes live in
+``ros_runtime.msgs``.
+"""
+import os as _os
+
+from ros_runtime._select import choose_backend as _choose_backend
+
+_BACKEND = _choose_backend(_os.environ)
+
+if _BACKEND == 'rclpy':
+    from ros_runtime._rclpy_backend import (  # noqa: F401
+        Duration, InvalidParameterTypeException, InvalidParameterValueException, Node,
+        Parameter, ParameterDescriptor, QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA,
+        SetParametersResult, Time, init, ok, remove_ros_args, shutdown, spin, spin_once,
+        try_shutdown)
+else:
+    from ros_runtime._cyclone_backend import (  # noqa: F401
+        Node, init, ok, remove_ros_args, shutdown, spin, spin_once, try_shutdown)
+    from ros_runtime.clock import Duration, Time  # noqa: F401
+    from ros_runtime.parameters import (  # noqa: F401
+        InvalidParameterTypeException, InvalidParameterValueException, Parameter,
+        ParameterDescriptor, SetParametersResult)
+    from ros_runtime.qos import QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA  # noqa: F401
+
+__all__ = ['init', 'Node', 'spin', 'spin_once', 'try_shutdown', 'shutdown', 'ok',
+           'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
+           'SetParametersResult', 'Time', 'Duration', 'remove_ros_args',
+           'InvalidParameterValueException', 'InvalidParameterTypeException', 'backend']
+
+
+def backend() -> str:
+    """'rclpy' or 'cyclonedds': the runtime in use (fixed at import)."""
+    return _BACKEND

@@ -1,0 +1,995 @@
+"""A ROS 2 node runtime over Eclipse Cyclone DDS, without rclpy.
+
+The process holds one DDS participant (as rmw_cyclonedds_cpp does) shared by
+all its nodes. Endpoints follow the ROS 2 wire conventions: topic
+``rt/<fully qualified name>``, type ``pkg::msg::dds_::Name_``, plain CDR,
+USER_DATA ``typehash=RIHS01_...;`` on endpoints and ``enclave=/;`` on the
+participant, and the participant publishes its nodes and their endpoint GIDs
+on ``ros_discovery_info`` so ``ros2 node list`` shows them.
+
+Callbacks (subscriptions and timers) run on the thread that spins. Spinning
+blocks in a DDS WaitSet until data arrives, a timer is due, or a guard
+condition fires (new entities, shutdown, SIGINT / SIGTERM); it never polls.
+
+Use it through ``ros_runtime`` (``rt.init``, ``rt.Node``, ``rt.spin``);
+this module is the backend when rclpy is not importable.
+"""
+import os
+import signal
+import socket
+import threading
+import time
+from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+
+from cyclonedds.core import (DDSException, GuardCondition, InstanceState, Policy, Qos,
+                             ReadCondition, SampleState, ViewState, WaitSet)
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.pub import DataWriter, Publisher as DdsPublisher
+from cyclonedds.sub import DataReader, Subscriber as DdsSubscriber
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+
+from ros_runtime import dds_config, rosargs
+from ros_runtime._idl_msgs import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo
+from ros_runtime._logging import RcutilsLogger, set_logger_levels
+from ros_runtime.clock import Clock
+from ros_runtime.parameters import (InvalidParameterValueException, Parameter,
+                                    ParameterAlreadyDeclaredException, ParameterDescriptor,
+                                    ParameterImmutableException, ParameterNotDeclaredException,
+                                    ParameterType, ParameterUninitializedException,
+                                    SetParametersResult, check_value, infer_type)
+from ros_runtime.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                             as_profile)
+from ros_runtime.typehash import type_hash
+
+__all__ = ['init', 'shutdown', 'try_shutdown', 'ok', 'Node', 'spin', 'spin_once',
+           'Publisher', 'Subscription', 'Timer', 'get_context']
+
+DISCOVERY_TOPIC = 'ros_discovery_info'
+_RELIABLE_BLOCKING = duration(milliseconds=100)
+_MAX_WAIT_NS = 1_000_000_000  # upper bound of one wait, in case a wake-up is lost
+_TAKE_BATCH = 64
+
+
+def gid_of(entity) -> Gid:
+    """rmw_dds_common/Gid of a DDS entity: its 16-byte GUID (Jazzy)."""
+    return Gid(data=list(entity.guid.bytes))
+
+
+def _dds_qos(profile: QoSProfile, *, type_hash_text: Optional[str]) -> Qos:
+    policies = []
+    if profile.history is HistoryPolicy.KEEP_LAST:
+        policies.append(Policy.History.KeepLast(profile.depth))
+    else:
+        policies.append(Policy.History.KeepAll)
+    if profile.reliability is ReliabilityPolicy.RELIABLE:
+        policies.append(Policy.Reliability.Reliable(max_blocking_time=_RELIABLE_BLOCKING))
+    else:
+        policies.append(Policy.Reliability.BestEffort)
+    if profile.durability is DurabilityPolicy.TRANSIENT_LOCAL:
+        policies.append(Policy.Durability.TransientLocal)
+    else:
+        policies.append(Policy.Durability.Volatile)
+    # ROS 2 peers speak plain CDR (XCDR1) only.
+    policies.append(Policy.DataRepresentation(use_cdrv0_representation=True))
+    if type_hash_text is not None:
+        policies.append(Policy.Userdata(f'typehash={type_hash_text};'.encode('ascii')))
+    return Qos(*policies)
+
+
+class _Context:
+    """Process-wide state: parsed arguments, the DDS participant, the nodes."""
+
+    def __init__(self, args: Optional[Sequence[str]], environ=None):
+        self.environ = os.environ if environ is None else environ
+        self.ros_args, self.remaining_args = rosargs.parse_ros_args(args)
+        set_logger_levels(self.ros_args.log_levels)
+        self.domain_id = dds_config.domain_id_from_env(self.environ)
+        self.lock = threading.RLock()
+        self.nodes: List['Node'] = []
+        self._participant: Optional[DomainParticipant] = None
+        self._dds_publisher = None
+        self._dds_subscriber = None
+        self._topics: Dict[Tuple[str, type], Topic] = {}
+        self._discovery_writer: Optional[DataWriter] = None
+        self._shutdown = False
+        self._guards: List[GuardCondition] = []
+        self._signals: Optional['_SignalWaker'] = None
+
+    def install_signal_handlers(self) -> None:
+        if self._signals is None and threading.current_thread() is threading.main_thread():
+            self._signals = _SignalWaker(self)
+
+    # -- participant --------------------------------------------------------
+    @property
+    def participant(self) -> DomainParticipant:
+        with self.lock:
+            if self._shutdown and self._participant is None:
+                raise RuntimeError('ros_runtime: the context is shut down')
+            if self._participant is None:
+                self._create_participant()
+            return self._participant
+
+    def _create_participant(self) -> None:
+        uri = dds_config.cyclonedds_uri(self.environ)
+        if uri is not None and uri != self.environ.get('CYCLONEDDS_URI'):
+            # Cyclone reads CYCLONEDDS_URI when the domain is first created.
+            os.environ['CYCLONEDDS_URI'] = uri
+        enclave = self.ros_args.enclave or '/'
+        qos = Qos(Policy.Userdata(f'enclave={enclave};'.encode('utf-8')))
+        self._participant = DomainParticipant(self.domain_id, qos=qos)
+        self._dds_publisher = DdsPublisher(self._participant)
+        self._dds_subscriber = DdsSubscriber(self._participant)
+        topic = Topic(self._participant, DISCOVERY_TOPIC, ParticipantEntitiesInfo)
+        self._topics[(DISCOVERY_TOPIC, ParticipantEntitiesInfo)] = topic
+        profile = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self._discovery_writer = DataWriter(
+            self._dds_publisher, topic,
+            qos=_dds_qos(profile, type_hash_text=type_hash(ParticipantEntitiesInfo)))
+
+    def topic(self, name: str, msg_type: type) -> Topic:
+        with self.lock:
+            key = (name, msg_type)
+            topic = self._topics.get(key)
+            if topic is None:
+                topic = self._topics[key] = Topic(self.participant, name, msg_type)
+            return topic
+
+    @property
+    def dds_publisher(self):
+        self.participant  # noqa: B018 - creates it on first use
+        return self._dds_publisher
+
+    @property
+    def dds_subscriber(self):
+        self.participant  # noqa: B018
+        return self._dds_subscriber
+
+    def participant_gid(self) -> Gid:
+        return gid_of(self.participant)
+
+    def publish_graph(self) -> None:
+        """Write this participant's nodes and endpoints to ros_discovery_info."""
+        with self.lock:
+            if self._participant is None or self._discovery_writer is None:
+                return
+            info = ParticipantEntitiesInfo(gid=gid_of(self._participant))
+            for node in self.nodes:
+                info.node_entities_info_seq.append(NodeEntitiesInfo(
+                    node_namespace=node.get_namespace(), node_name=node.get_name(),
+                    reader_gid_seq=[s.gid for s in node.subscriptions],
+                    writer_gid_seq=[p.gid for p in node.publishers]))
+            self._discovery_writer.write(info)
+
+    # -- wake-ups and shutdown ---------------------------------------------
+    def new_guard(self) -> GuardCondition:
+        with self.lock:
+            guard = GuardCondition(self.participant)
+            self._guards.append(guard)
+            return guard
+
+    def drop_guard(self, guard: GuardCondition) -> None:
+        with self.lock:
+            if guard in self._guards:
+                self._guards.remove(guard)
+
+    def wake_all(self) -> None:
+        with self.lock:
+            for guard in self._guards:
+                guard.set(True)
+
+    def request_shutdown(self) -> None:
+        """Make ok() false and wake every spin; entities stay usable until shutdown()."""
+        self._shutdown = True
+        self.wake_all()
+
+    @property
+    def is_shutdown(self) -> bool:
+        return self._shutdown
+
+    def close(self) -> None:
+        if self._signals is not None:
+            self._signals.close()
+            self._signals = None
+        with self.lock:
+            self._shutdown = True
+            self.wake_all()
+            for node in list(self.nodes):
+                node.destroy_node()
+            self._topics.clear()
+            self._discovery_writer = None
+            self._guards.clear()
+            participant, self._participant = self._participant, None
+            if participant is not None:
+                participant.__del__()  # dds_delete: deletes every child entity
+
+
+_context: Optional[_Context] = None
+_context_lock = threading.Lock()
+
+
+def init(args: Optional[Sequence[str]] = None, *, environ=None,
+         install_signal_handlers: bool = True) -> None:
+    """Initialise the runtime: parse ``--ros-args`` from ``args`` (e.g. sys.argv).
+
+    Args:
+        args: argument vector, e.g. sys.argv; None for none.
+        environ: environment to read ROS_* variables from (default os.environ).
+        install_signal_handlers: make SIGINT / SIGTERM end spin normally (main
+            thread only); a second SIGINT raises KeyboardInterrupt as usual.
+
+    Raises:
+        RuntimeError: already initialised and not shut down.
+        ValueError: malformed ROS arguments or ROS_DOMAIN_ID.
+    """
+    global _context
+    with _context_lock:
+        if _context is not None and not _context.is_shutdown:
+            raise RuntimeError('ros_runtime.init() was already called; call try_shutdown() first')
+        _context = _Context(args, environ)
+        if install_signal_handlers:
+            _context.install_signal_handlers()
+
+
+def get_context() -> _Context:
+    """The initialised context.
+
+    Raises:
+        RuntimeError: init() has not been called.
+    """
+    if _context is None or (_context.is_shutdown and _context._participant is None):
+        raise RuntimeError('ros_runtime.init() has not been called')
+    return _context
+
+
+def ok() -> bool:
+    """True between init() and shutdown (or a SIGINT / SIGTERM during spin)."""
+    return _context is not None and not _context.is_shutdown
+
+
+def shutdown() -> None:
+    """Destroy all nodes and the DDS participant.
+
+    Raises:
+        RuntimeError: not initialised.
+    """
+    global _context
+    with _context_lock:
+        if _context is None:
+            raise RuntimeError('ros_runtime.shutdown(): init() has not been called')
+        context, _context = _context, None
+    context.close()
+
+
+def try_shutdown() -> None:
+    """shutdown() if initialised; otherwise nothing."""
+    if _context is not None:
+        shutdown()
+
+
+def remove_ros_args(args: Optional[Sequence[str]] = None) -> List[str]:
+    """``args`` without its ``--ros-args`` sections (rclpy.utilities.remove_ros_args)."""
+    return rosargs.parse_ros_args(args)[1]
+
+
+class Publisher:
+    """A ROS 2 publisher (DDS DataWriter on ``rt/<topic>``)."""
+
+    def __init__(self, node: 'Node', msg_type: type, topic_name: str, qos: QoSProfile):
+        self.node = node
+        self.msg_type = msg_type
+        self.topic_name = topic_name
+        self.qos_profile = qos
+        topic = node.context.topic(rosargs.dds_topic_name(topic_name), msg_type)
+        self._writer = DataWriter(node.context.dds_publisher, topic,
+                                  qos=_dds_qos(qos, type_hash_text=type_hash(msg_type)))
+        self.gid = gid_of(self._writer)
+
+    def publish(self, msg) -> None:
+        """Send ``msg`` (an instance of the publisher's message type).
+
+        Raises:
+            TypeError: wrong message type.
+            RuntimeError: the publisher was destroyed.
+        """
+        if self._writer is None:
+            raise RuntimeError(f'publisher on {self.topic_name} was destroyed')
+        if type(msg) is not self.msg_type:
+            raise TypeError(f'publish on {self.topic_name}: expected {self.msg_type.__name__}, '
+                            f'got {type(msg).__name__}')
+        try:
+            self._writer.write(msg)
+        except DDSException as exc:
+            # A reliable write blocks at most _RELIABLE_BLOCKING when a reader lags.
+            if 'TIMEOUT' in str(exc).upper() or getattr(exc, 'code', None) == 10:
+                self.node.get_logger().warning(
+                    f'publish on {self.topic_name}: a reliable reader is not keeping up; '
+                    'sample dropped', throttle_duration_sec=1.0)
+                return
+            raise
+
+    def get_subscription_count(self) -> int:
+        """Number of matched subscriptions (DDS readers) right now."""
+        if self._writer is None:
+            return 0
+        return int(self._writer.get_publication_matched_status().current_count)
+
+    def wait_for_subscriptions(self, count: int = 1, timeout_sec: float = 5.0) -> bool:
+        """Block (without polling DDS hard) until ``count`` readers matched; True on success."""
+        deadline = time.monotonic() + timeout_sec
+        while self.get_subscription_count() < count:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def destroy(self) -> None:
+        """Delete the DataWriter (also done by node.destroy_publisher)."""
+        self.node.destroy_publisher(self)
+
+    def _delete(self) -> None:
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            writer.__del__()
+
+
+class Subscription:
+    """A ROS 2 subscription (DDS DataReader on ``rt/<topic>``)."""
+
+    def __init__(self, node: 'Node', msg_type: type, topic_name: str,
+                 callback: Callable[[Any], None], qos: QoSProfile):
+        self.node = node
+        self.msg_type = msg_type
+        self.topic_name = topic_name
+        self.callback = callback
+        self.qos_profile = qos
+        topic = node.context.topic(rosargs.dds_topic_name(topic_name), msg_type)
+        self._reader = DataReader(node.context.dds_subscriber, topic,
+                                  qos=_dds_qos(qos, type_hash_text=type_hash(msg_type)))
+        self.condition = ReadCondition(
+            self._reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
+        self.gid = gid_of(self._reader)
+
+    def get_publisher_count(self) -> int:
+        """Number of matched publications (DDS writers) right now."""
+        if self._reader is None:
+            return 0
+        return int(self._reader.get_subscription_matched_status().current_count)
+
+    def take(self) -> List[Any]:
+        """Take up to a batch of new samples (valid data only)."""
+        if self._reader is None:
+            return []
+        samples = self._reader.take(N=_TAKE_BATCH, condition=self.condition)
+        return [s for s in samples if getattr(s, 'sample_info', None) is None
+                or s.sample_info.valid_data]
+
+    def destroy(self) -> None:
+        """Delete the DataReader (also done by node.destroy_subscription)."""
+        self.node.destroy_subscription(self)
+
+    def _delete(self) -> None:
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            self.condition.__del__()
+            reader.__del__()
+
+
+class Timer:
+    """A periodic callback run by spin; the first call is one period after creation."""
+
+    def __init__(self, node: 'Node', period_sec: float, callback: Callable[[], None],
+                 autostart: bool = True):
+        if not isinstance(period_sec, (int, float)) or not period_sec > 0:
+            raise ValueError(f'timer_period_sec: expected a positive number of seconds, '
+                             f'got {period_sec!r}')
+        self.node = node
+        self.callback = callback
+        self.timer_period_ns = max(1, int(round(period_sec * 1e9)))
+        self._canceled = not autostart
+        self._next_ns = time.monotonic_ns() + self.timer_period_ns
+
+    def is_canceled(self) -> bool:
+        """Whether cancel() was called (and not reset())."""
+        return self._canceled
+
+    def cancel(self) -> None:
+        """Stop calling the callback."""
+        self._canceled = True
+
+    def reset(self) -> None:
+        """Restart: next call one period from now."""
+        self._canceled = False
+        self._next_ns = time.monotonic_ns() + self.timer_period_ns
+        self.node._wake()
+
+    def is_ready(self, now_ns: Optional[int] = None) -> bool:
+        """Whether a call is due."""
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        return not self._canceled and now_ns >= self._next_ns
+
+    def time_until_next_call(self) -> Optional[int]:
+        """Nanoseconds until the next call (None when canceled)."""
+        if self._canceled:
+            return None
+        return max(0, self._next_ns - time.monotonic_ns())
+
+    def _advance(self, now_ns: int) -> None:
+        # Like rclpy: missed periods are skipped, the phase is kept.
+        self._next_ns += self.timer_period_ns
+        if self._next_ns <= now_ns:
+            missed = (now_ns - self._next_ns) // self.timer_period_ns + 1
+            self._next_ns += missed * self.timer_period_ns
+
+    def destroy(self) -> None:
+        """Remove the timer from its node."""
+        self.node.destroy_timer(self)
+
+
+class _ParameterEntry:
+    __slots__ = ('value', 'type_', 'descriptor')
+
+    def __init__(self, value, type_, descriptor):
+        self.value, self.type_, self.descriptor = value, type_, descriptor
+
+
+class Node:
+    """A ROS 2 node with rclpy's API (the subset this project uses).
+
+    Args:
+        node_name: node name (``__node`` remapping may replace it).
+        namespace: node namespace (``__ns`` remapping may replace it).
+        context: unused, for rclpy compatibility.
+        cli_args: extra ROS arguments for this node only, e.g. ``['--ros-args', '-p', 'k:=1']``.
+        parameter_overrides: list of Parameter that override declared defaults.
+        allow_undeclared_parameters: allow set_parameters on undeclared names.
+        automatically_declare_parameters_from_overrides: declare every override.
+    """
+
+    def __init__(self, node_name: str, *, namespace: Optional[str] = None, context=None,
+                 cli_args: Optional[Sequence[str]] = None,
+                 parameter_overrides: Optional[Iterable[Parameter]] = None,
+                 allow_undeclared_parameters: bool = False,
+                 automatically_declare_parameters_from_overrides: bool = False,
+                 **_ignored_rclpy_options):
+        self.context = get_context()
+        args = self.context.ros_args
+        local_args = None
+        if cli_args:
+            local_args, _ = rosargs.parse_ros_args(['node'] + list(cli_args))
+        rosargs.validate_node_name(node_name)
+        name = ((local_args and local_args.node_name_override(node_name))
+                or args.node_name_override(node_name) or node_name)
+        self._name = rosargs.validate_node_name(name)
+        ns = ((local_args and local_args.namespace_override(node_name))
+              or args.namespace_override(node_name) or namespace)
+        self._namespace = rosargs.normalize_namespace(ns)
+        self._remaps = list(local_args.remaps if local_args else []) + list(args.remaps)
+        self._logger = RcutilsLogger(self._name)
+        self._clock = Clock()
+        self.publishers: List[Publisher] = []
+        self.subscriptions: List[Subscription] = []
+        self.timers: List[Timer] = []
+        self._lock = threading.RLock()
+        self._version = 0
+        self._guard: Optional[GuardCondition] = None
+        self._destroyed = False
+
+        overrides = args.parameter_overrides(self.get_fully_qualified_name())
+        if local_args is not None:
+            overrides.update(local_args.parameter_overrides(self.get_fully_qualified_name()))
+        for parameter in parameter_overrides or ():
+            overrides[parameter.name] = parameter.value
+        self._overrides = overrides
+        self._parameters: Dict[str, _ParameterEntry] = {}
+        self._allow_undeclared = allow_undeclared_parameters
+        self._set_callbacks: List[Callable[[List[Parameter]], SetParametersResult]] = []
+        self.declare_parameter('use_sim_time', False, ParameterDescriptor(
+            description='Use /clock for ROS time (not supported by this backend)'))
+        if self._parameters['use_sim_time'].value:
+            self._logger.warning('use_sim_time is true, but this runtime has no /clock support; '
+                                 'using system time')
+        if automatically_declare_parameters_from_overrides:
+            for pname, value in overrides.items():
+                if pname not in self._parameters:
+                    self.declare_parameter(pname, value)
+
+        with self.context.lock:
+            self.context.participant  # noqa: B018 - start DDS now, not on first publish
+            self.context.nodes.append(self)
+            self._guard = self.context.new_guard()
+        self.context.publish_graph()
+
+    # -- names, logger, clock ---------------------------------------------
+    def get_name(self) -> str:
+        """Node name."""
+        return self._name
+
+    def get_namespace(self) -> str:
+        """Node namespace, ``'/'`` at the root."""
+        return self._namespace
+
+    def get_fully_qualified_name(self) -> str:
+        """``/namespace/name``."""
+        return self._namespace.rstrip('/') + '/' + self._name
+
+    def get_logger(self) -> RcutilsLogger:
+        """The node's logger."""
+        return self._logger
+
+    def get_clock(self) -> Clock:
+        """The node's clock (system time)."""
+        return self._clock
+
+    def resolve_topic_name(self, topic: str, *, only_expand: bool = False) -> str:
+        """Fully qualified topic name after expansion and remapping."""
+        if only_expand:
+            return rosargs.expand_topic_name(topic, self._name, self._namespace)
+        return rosargs.resolve_topic_name(topic, self._name, self._namespace, self._remaps)
+
+    # -- entities ----------------------------------------------------------
+    def _check_type(self, msg_type: type) -> None:
+        if not hasattr(msg_type, '__idl_typename__'):
+            raise TypeError(f'msg_type: {msg_type!r} is not a ros_runtime.msgs message class')
+
+    def _changed(self, graph: bool) -> None:
+        with self._lock:
+            self._version += 1
+        self._wake()
+        if graph:
+            self.context.publish_graph()
+
+    def _wake(self) -> None:
+        if self._guard is not None:
+            self._guard.set(True)
+
+    def create_publisher(self, msg_type: type, topic: str, qos_profile, **_ignored) -> Publisher:
+        """Publisher of ``msg_type`` on ``topic`` (relative names resolve under the namespace).
+
+        Args:
+            msg_type: a ros_runtime.msgs class.
+            topic: topic name, e.g. ``'haptic/feedback'``.
+            qos_profile: a QoS profile (rt.QOS_*) or a keep-last depth.
+        """
+        self._check_type(msg_type)
+        publisher = Publisher(self, msg_type, self.resolve_topic_name(topic),
+                              as_profile(qos_profile))
+        with self._lock:
+            self.publishers.append(publisher)
+        self._changed(graph=True)
+        return publisher
+
+    def create_subscription(self, msg_type: type, topic: str, callback: Callable[[Any], None],
+                            qos_profile, **_ignored) -> Subscription:
+        """Subscription calling ``callback(msg)`` on the spin thread for each message."""
+        self._check_type(msg_type)
+        if not callable(callback):
+            raise TypeError(f'callback: expected a callable, got {callback!r}')
+        subscription = Subscription(self, msg_type, self.resolve_topic_name(topic), callback,
+                                    as_profile(qos_profile))
+        with self._lock:
+            self.subscriptions.append(subscription)
+        self._changed(graph=True)
+        return subscription
+
+    def create_timer(self, timer_period_sec: float, callback: Callable[[], None],
+                     callback_group=None, clock=None, autostart: bool = True) -> Timer:
+        """Timer calling ``callback()`` every ``timer_period_sec`` [s] on the spin thread."""
+        if not callable(callback):
+            raise TypeError(f'callback: expected a callable, got {callback!r}')
+        timer = Timer(self, timer_period_sec, callback, autostart)
+        with self._lock:
+            self.timers.append(timer)
+        self._changed(graph=False)
+        return timer
+
+    def destroy_publisher(self, publisher: Publisher) -> bool:
+        """Delete a publisher; False if it is not this node's."""
+        with self._lock:
+            if publisher not in self.publishers:
+                return False
+            self.publishers.remove(publisher)
+        publisher._delete()
+        self._changed(graph=True)
+        return True
+
+    def destroy_subscription(self, subscription: Subscription) -> bool:
+        """Delete a subscription; False if it is not this node's."""
+        with self._lock:
+            if subscription not in self.subscriptions:
+                return False
+            self.subscriptions.remove(subscription)
+        executor = getattr(self, '_executor', None)
+        if executor is not None:
+            executor.forget(subscription)
+        subscription._delete()
+        self._changed(graph=True)
+        return True
+
+    def destroy_timer(self, timer: Timer) -> bool:
+        """Remove a timer; False if it is not this node's."""
+        with self._lock:
+            if timer not in self.timers:
+                return False
+            self.timers.remove(timer)
+        timer.cancel()
+        self._changed(graph=False)
+        return True
+
+    def destroy_node(self) -> None:
+        """Delete every entity of the node and drop it from ros_discovery_info."""
+        if self._destroyed:
+            return
+        self._destroyed = True
+        for publisher in list(self.publishers):
+            self.destroy_publisher(publisher)
+        for subscription in list(self.subscriptions):
+            self.destroy_subscription(subscription)
+        for timer in list(self.timers):
+            self.destroy_timer(timer)
+        executor = getattr(self, '_executor', None)
+        if executor is not None:
+            self._executor = None
+            executor.close()
+        with self.context.lock:
+            if self in self.context.nodes:
+                self.context.nodes.remove(self)
+            if self._guard is not None:
+                self._guard.set(True)
+                self.context.drop_guard(self._guard)
+        self.context.publish_graph()
+
+    def count_subscribers(self, topic_name: str) -> int:
+        """Matched subscriptions of this node's publishers on ``topic_name``."""
+        name = self.resolve_topic_name(topic_name)
+        return sum(p.get_subscription_count() for p in self.publishers if p.topic_name == name)
+
+    def count_publishers(self, topic_name: str) -> int:
+        """Matched publishers of this node's subscriptions on ``topic_name``."""
+        name = self.resolve_topic_name(topic_name)
+        return sum(s.get_publisher_count() for s in self.subscriptions if s.topic_name == name)
+
+    # -- parameters --------------------------------------------------------
+    def declare_parameter(self, name: str, value: Any = None,
+                          descriptor: Optional[ParameterDescriptor] = None,
+                          ignore_override: bool = False) -> Parameter:
+        """Declare a parameter with a typed default; an override (-p, params file) wins.
+
+        Args:
+            name: parameter name (dotted for nested YAML keys).
+            value: default value, or a Parameter.Type to declare without a default.
+            descriptor: description, read_only, ranges.
+            ignore_override: ignore -p / params-file values.
+
+        Raises:
+            ParameterAlreadyDeclaredException: declared twice.
+            InvalidParameterTypeException: an override of another type than the default.
+            InvalidParameterValueException: the value is outside the descriptor's range.
+        """
+        if not isinstance(name, str) or not name:
+            raise TypeError(f'name: expected a non-empty str, got {name!r}')
+        descriptor = descriptor or ParameterDescriptor()
+        if not isinstance(descriptor, ParameterDescriptor):
+            raise TypeError(f'descriptor of {name!r}: expected a ros_runtime.ParameterDescriptor')
+        if name in self._parameters:
+            raise ParameterAlreadyDeclaredException(name)
+        if isinstance(value, ParameterType):
+            type_, value = value, None
+        else:
+            try:
+                type_ = infer_type(value)
+            except TypeError as exc:
+                raise InvalidParameterValueException(name, value, str(exc)) from None
+        if not ignore_override and name in self._overrides:
+            value = self._overrides[name]
+            if type_ is ParameterType.NOT_SET:
+                type_ = infer_type(value)
+        if value is not None:
+            check_value(name, value, type_, descriptor)
+            value = list(value) if isinstance(value, tuple) else value
+        entry = _ParameterEntry(value, type_, descriptor)
+        if value is not None and self._set_callbacks:
+            self._run_set_callbacks([Parameter(name, type_, value)], raise_on_failure=True)
+        self._parameters[name] = entry
+        return Parameter(name, type_, value)
+
+    def declare_parameters(self, namespace: str,
+                           parameters: Sequence[Tuple]) -> List[Parameter]:
+        """Declare several ``(name, value[, descriptor])`` under ``namespace.``."""
+        declared = []
+        for item in parameters:
+            pname = f'{namespace}.{item[0]}' if namespace else item[0]
+            declared.append(self.declare_parameter(pname, *item[1:]))
+        return declared
+
+    def undeclare_parameter(self, name: str) -> None:
+        """Forget a declared parameter."""
+        entry = self._parameters.get(name)
+        if entry is None:
+            raise ParameterNotDeclaredException(name)
+        if entry.descriptor.read_only:
+            raise ParameterImmutableException(name)
+        del self._parameters[name]
+
+    def has_parameter(self, name: str) -> bool:
+        """Whether ``name`` is declared."""
+        return name in self._parameters
+
+    def get_parameter(self, name: str) -> Parameter:
+        """The declared parameter ``name`` (``.value`` holds its value).
+
+        Raises:
+            ParameterNotDeclaredException: never declared.
+            ParameterUninitializedException: declared by type only and never set.
+        """
+        entry = self._parameters.get(name)
+        if entry is None:
+            raise ParameterNotDeclaredException(name)
+        if entry.value is None and entry.type_ is not ParameterType.NOT_SET:
+            raise ParameterUninitializedException(name)
+        return Parameter(name, entry.type_, entry.value)
+
+    def get_parameter_or(self, name: str, alternative_value: Optional[Parameter] = None):
+        """The parameter, or ``alternative_value`` when it is not declared."""
+        if name not in self._parameters:
+            return alternative_value if alternative_value is not None else Parameter(name)
+        return self.get_parameter(name)
+
+    def get_parameters(self, names: Sequence[str]) -> List[Parameter]:
+        """get_parameter for each name."""
+        return [self.get_parameter(n) for n in names]
+
+    def get_parameters_by_prefix(self, prefix: str) -> Dict[str, Parameter]:
+        """Declared parameters under ``prefix.``, keyed by the rest of the name."""
+        start = prefix + '.' if prefix else ''
+        return {n[len(start):]: self.get_parameter(n) for n in self._parameters
+                if n.startswith(start)}
+
+    def get_parameter_descriptor(self, name: str) -> ParameterDescriptor:
+        """Descriptor of a declared parameter."""
+        entry = self._parameters.get(name)
+        if entry is None:
+            raise ParameterNotDeclaredException(name)
+        return entry.descriptor
+
+    def add_on_set_parameters_callback(
+            self, callback: Callable[[List[Parameter]], SetParametersResult]) -> Callable:
+        """Call ``callback(parameters)`` before values change; it may refuse them."""
+        self._set_callbacks.insert(0, callback)
+        return callback
+
+    def remove_on_set_parameters_callback(self, callback: Callable) -> None:
+        """Undo add_on_set_parameters_callback."""
+        self._set_callbacks.remove(callback)
+
+    def _run_set_callbacks(self, parameters: List[Parameter], *,
+                           raise_on_failure: bool) -> SetParametersResult:
+        for callback in self._set_callbacks:
+            result = callback(parameters)
+            if not getattr(result, 'successful', False):
+                if raise_on_failure:
+                    raise InvalidParameterValueException(
+                        parameters[0].name, parameters[0].value,
+                        getattr(result, 'reason', '') or 'refused by the node')
+                return result
+        return SetParametersResult(successful=True)
+
+    def set_parameters(self, parameter_list: Sequence[Parameter]) -> List[SetParametersResult]:
+        """Set declared parameters one by one; a result per parameter (failures not raised).
+
+        Raises:
+            ParameterNotDeclaredException: a name was never declared (unless undeclared
+                parameters are allowed).
+        """
+        return [self._set_one(p) for p in parameter_list]
+
+    def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
+        """Set all or none."""
+        checks = [self._check_set(p) for p in parameter_list]
+        for result in checks:
+            if not result.successful:
+                return result
+        result = self._run_set_callbacks(list(parameter_list), raise_on_failure=False)
+        if result.successful:
+            for parameter in parameter_list:
+                self._store(parameter)
+        return result
+
+    def _check_set(self, parameter: Parameter) -> SetParametersResult:
+        entry = self._parameters.get(parameter.name)
+        if entry is None:
+            if not self._allow_undeclared:
+                raise ParameterNotDeclaredException(parameter.name)
+            return SetParametersResult(successful=True)
+        if entry.descriptor.read_only:
+            return SetParametersResult(False, str(ParameterImmutableException(parameter.name)))
+        try:
+            check_value(parameter.name, parameter.value, entry.type_, entry.descriptor)
+        except (TypeError, ValueError) as exc:
+            return SetParametersResult(False, str(exc))
+        return SetParametersResult(successful=True)
+
+    def _store(self, parameter: Parameter) -> None:
+        entry = self._parameters.get(parameter.name)
+        if entry is None:
+            self._parameters[parameter.name] = _ParameterEntry(
+                parameter.value, parameter.type_, ParameterDescriptor(dynamic_typing=True))
+        else:
+            entry.value = parameter.value
+
+    def _set_one(self, parameter: Parameter) -> SetParametersResult:
+        result = self._check_set(parameter)
+        if not result.successful:
+            return result
+        result = self._run_set_callbacks([parameter], raise_on_failure=False)
+        if result.successful:
+            self._store(parameter)
+        return result
+
+
+# -- spinning ---------------------------------------------------------------
+
+class _SignalWaker:
+    """Turns SIGINT / SIGTERM into a normal return of spin.
+
+    Python runs signal handlers only between bytecodes, and the spinning
+    thread sits in a C wait; so the C-level handler's wake-up byte (via
+    signal.set_wakeup_fd) is read by a helper thread that fires the guard
+    conditions, the wait returns and the Python handler runs.
+    """
+
+    def __init__(self, context: _Context):
+        self.context = context
+        self._reader, self._writer = socket.socketpair()
+        self._reader.setblocking(True)
+        self._writer.setblocking(False)
+        self._old_handlers = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old_handlers[sig] = signal.signal(sig, self._handle)
+        self._old_fd = signal.set_wakeup_fd(self._writer.fileno(), warn_on_full_buffer=False)
+        self._thread = threading.Thread(target=self._pump, name='ros_runtime-signals',
+                                        daemon=True)
+        self._thread.start()
+
+    def _handle(self, signum, frame) -> None:
+        if signum == signal.SIGINT and self.context.is_shutdown:
+            raise KeyboardInterrupt  # a second Ctrl-C interrupts a hanging clean-up
+        self.context.request_shutdown()
+
+    def _pump(self) -> None:
+        while True:
+            try:
+                data = self._reader.recv(64)
+            except OSError:
+                return
+            if not data or data == b'\xff':
+                return
+            self.context.wake_all()
+
+    def close(self) -> None:
+        signal.set_wakeup_fd(self._old_fd)
+        for sig, handler in self._old_handlers.items():
+            signal.signal(sig, handler)
+        try:
+            self._writer.send(b'\xff')
+        except OSError:
+            pass
+        self._thread.join(timeout=1.0)
+        self._reader.close()
+        self._writer.close()
+
+
+class _Executor:
+    """Single-threaded executor for one node."""
+
+    def __init__(self, node: Node):
+        self.node = node
+        self.waitset = WaitSet(node.context.participant)
+        self._attached_version = -1
+        self._attached: List[Subscription] = []
+        self.waitset.attach(node._guard)
+
+    def _sync(self) -> None:
+        node = self.node
+        if node._version == self._attached_version:
+            return
+        with node._lock:
+            current = list(node.subscriptions)
+            version = node._version
+        for sub in self._attached:
+            if sub not in current:
+                try:
+                    self.waitset.detach(sub.condition)
+                except DDSException:
+                    pass
+        for sub in current:
+            if sub not in self._attached:
+                self.waitset.attach(sub.condition)
+        self._attached = current
+        self._attached_version = version
+
+    def forget(self, sub: Subscription) -> None:
+        if sub in self._attached:
+            try:
+                self.waitset.detach(sub.condition)
+            except DDSException:
+                pass
+            self._attached = [s for s in self._attached if s is not sub]
+
+    def close(self) -> None:
+        for sub in self._attached:
+            try:
+                self.waitset.detach(sub.condition)
+            except DDSException:
+                pass
+        self._attached = []
+        try:
+            self.waitset.detach(self.node._guard)
+        except DDSException:
+            pass
+        self.waitset.__del__()
+
+    def spin_once(self, timeout_ns: Optional[int]) -> bool:
+        """Wait up to ``timeout_ns`` (None: until something happens); run ready callbacks.
+
+        Returns:
+            True if any callback ran.
+        """
+        node = self.node
+        self._sync()
+        timers = list(node.timers)
+        wait_ns = _MAX_WAIT_NS if timeout_ns is None else max(0, min(timeout_ns, _MAX_WAIT_NS))
+        for timer in timers:
+            due = timer.time_until_next_call()
+            if due is not None:
+                wait_ns = min(wait_ns, due)
+        if not self._anything_ready(timers):
+            if wait_ns > 0:
+                self.waitset.wait(wait_ns)
+        node._guard.take()
+        ran = False
+        for sub in list(node.subscriptions):
+            for msg in sub.take():
+                sub.callback(msg)
+                ran = True
+        now = time.monotonic_ns()
+        for timer in list(node.timers):
+            if timer.is_ready(now):
+                timer._advance(now)
+                timer.callback()
+                ran = True
+        return ran
+
+    def _anything_ready(self, timers: List[Timer]) -> bool:
+        now = time.monotonic_ns()
+        if any(t.is_ready(now) for t in timers):
+            return True
+        return any(s.condition.is_triggered() for s in self._attached) or bool(
+            self.node._guard.read())
+
+
+def _executor(node: Node) -> _Executor:
+    executor = getattr(node, '_executor', None)
+    if executor is None:
+        executor = node._executor = _Executor(node)
+    return executor
+
+
+def spin_once(node: Node, timeout_sec: Optional[float] = None) -> None:
+    """Process what is ready, waiting up to ``timeout_sec`` [s] (None: until an event)."""
+    timeout_ns = None if timeout_sec is None else int(timeout_sec * 1e9)
+    deadline = None if timeout_ns is None else time.monotonic_ns() + timeout_ns
+    executor = _executor(node)
+    while True:
+        remaining = None if deadline is None else max(0, deadline - time.monotonic_ns())
+        if executor.spin_once(remaining) or node.context.is_shutdown or node._destroyed:
+            return
+        if remaining == 0:
+            return
+
+
+def spin(node: Node) -> None:
+    """Run the node's callbacks until shutdown, SIGINT or SIGTERM; then return normally."""
+    executor = _executor(node)
+    while not node.context.is_shutdown and not node._destroyed:
+        executor.spin_once(None)
