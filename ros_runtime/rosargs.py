@@ -119,7 +119,8 @@ def parse_parameter_value(text: str) -> Any:
     if value is None:
         return text
     if isinstance(value, str):
-        return _number_or_text(value)
+        quoted = text.strip()[:1] in ('"', "'")
+        return value if quoted else _number_or_text(value)
     if isinstance(value, list):
         return [_number_or_text(v) if isinstance(v, str) else v for v in value]
     if isinstance(value, (bool, int, float)):
@@ -324,7 +325,8 @@ def expand_topic_name(name: str, node_name: str, namespace: str) -> str:
         expanded = private + expanded[1:]
     elif not expanded.startswith('/'):
         expanded = ns.rstrip('/') + '/' + expanded
-    expanded = re.sub('/+', '/', expanded)
+    if '//' in expanded:
+        raise ValueError(f'topic name {name!r}: must not contain "//"')
     if expanded != '/' and expanded.endswith('/'):
         raise ValueError(f'topic name {name!r}: must not end with "/"')
     for token in expanded[1:].split('/'):
