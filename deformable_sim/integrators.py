@@ -54,6 +54,8 @@ class Integrator:
         self._model = None
         self._no_ext_f = None
         self._no_ext_idx = np.zeros(0, dtype=np.int64)
+        self._no_att_target = np.zeros((0, 3))
+        self._no_att_k = np.zeros(0)
 
     def _prepare(self, model: Model) -> None:
         """Allocate per-model work arrays (once per model)."""
@@ -75,6 +77,11 @@ class Integrator:
         if control.active is None:
             return control.particle_f, self._no_ext_idx, True
         return control.particle_f, control.active, False
+
+    def _attachments(self, control: Control | None):
+        if control is None or control.attach_nodes.shape[0] == 0:
+            return self._no_ext_idx, self._no_att_target, self._no_att_k
+        return control.attach_nodes, control.attach_target, control.attach_stiffness
 
     @staticmethod
     def _copy_in(state_in: State, state_out: State) -> None:
@@ -114,25 +121,32 @@ class SemiImplicitEuler(Integrator):
         super()._prepare(model)
         self._stable_dt = model.stable_dt_explicit()
 
-    def substeps_for(self, model: Model, dt: float) -> int:
-        """Substeps one ``step(dt)`` takes on ``model``."""
+    def substeps_for(self, model: Model, dt: float, control: Control | None = None) -> int:
+        """Substeps one ``step(dt)`` takes on ``model`` (attachment springs included)."""
         self._bind(model)
         if self.substeps != 'auto':
             return int(self.substeps)
-        return max(1, int(math.ceil(dt / (self.safety * self._stable_dt))))
+        stable = self._stable_dt
+        if control is not None and control.attach_nodes.shape[0]:
+            w_model = 2.0 / stable if math.isfinite(stable) else 0.0
+            w_att2 = float(np.max(control.attach_stiffness
+                                  * model.particle_inv_mass[control.attach_nodes]))
+            stable = 2.0 / math.sqrt(w_model * w_model + w_att2) if w_att2 > 0 else stable
+        return max(1, int(math.ceil(dt / (self.safety * stable))))
 
     def step(self, model, state_in, state_out, dt, control=None) -> StepStats:
         dt = _check_dt(dt)
         self._bind(model)
-        n_sub = self.substeps_for(model, dt)
+        n_sub = self.substeps_for(model, dt, control)
         ext_f, ext_idx, ext_all = self._external(model, control)
+        att_nodes, att_target, att_k = self._attachments(control)
         self._copy_in(state_in, state_out)
         work = kernels.symplectic_euler(
             state_out.particle_q, state_out.particle_qd, self._f, model.particle_inv_mass,
             model.particle_mass, model.inner_anchor, model.inner_stiffness, model.spring_indices,
             model.spring_rest_length, model.spring_stiffness, model.mass_damping_per_s,
             model.stiffness_damping_s, model.gravity, self._use_gravity, ext_f, ext_idx, ext_all,
-            dt / n_sub, n_sub)
+            att_nodes, att_target, att_k, dt / n_sub, n_sub)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         self.stats.substeps = n_sub
@@ -202,6 +216,7 @@ class ImplicitEuler(Integrator):
         dt = _check_dt(dt)
         self._bind(model)
         ext_f, ext_idx, ext_all = self._external(model, control)
+        att_nodes, att_target, att_k = self._attachments(control)
         self._copy_in(state_in, state_out)
         v0, qk, rhs, dv, r, z, p, ap = self._vecs
         work = kernels.backward_euler(
@@ -209,7 +224,8 @@ class ImplicitEuler(Integrator):
             model.particle_inv_mass, model.particle_fixed, model.inner_anchor,
             model.inner_stiffness, model.spring_indices, model.spring_rest_length,
             model.spring_stiffness, model.mass_damping_per_s, model.stiffness_damping_s,
-            model.gravity, self._use_gravity, ext_f, ext_idx, ext_all, dt,
+            model.gravity, self._use_gravity, ext_f, ext_idx, ext_all,
+            att_nodes, att_target, att_k, dt,
             self.newton_iterations, self.cg_tolerance, self.cg_max_iterations,
             self._row_ptr, self._cols, self._diag_pos, self._pos_ij, self._pos_ji, self._data,
             self._dinv, v0, qk, rhs, dv, r, z, p, ap, self._stats)

@@ -17,8 +17,13 @@ _JIT = dict(cache=True, nogil=True, fastmath=False, error_model='numpy')
 
 @nb.njit(**_JIT)
 def accumulate_forces(q, qd, f, mass, anchor, k_in, springs, rest_len, k_s,
-                      alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all):
-    """f <- total force [N] on every node (overwrites f, shape (N, 3))."""
+                      alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
+                      att_nodes, att_target, att_k):
+    """f <- total force [N] on every node (overwrites f, shape (N, 3)).
+
+    att_*: attachment springs (zero rest length, node -> moving target) used for
+    tool contact; (K,) nodes, (K, 3) targets [m], (K,) stiffness [N/m].
+    """
     n = q.shape[0]
     gx = gravity[0]
     gy = gravity[1]
@@ -73,6 +78,24 @@ def accumulate_forces(q, qd, f, mass, anchor, k_in, springs, rest_len, k_s,
             f[i, 0] += ext_f[i, 0]
             f[i, 1] += ext_f[i, 1]
             f[i, 2] += ext_f[i, 2]
+    for a in range(att_nodes.shape[0]):
+        i = att_nodes[a]
+        k = att_k[a]
+        f[i, 0] += k * (att_target[a, 0] - q[i, 0])
+        f[i, 1] += k * (att_target[a, 1] - q[i, 1])
+        f[i, 2] += k * (att_target[a, 2] - q[i, 2])
+
+
+@nb.njit(**_JIT)
+def attachment_power(q, qd, att_nodes, att_target, att_k):
+    """Power [W] the attachment springs deliver at state (q, qd)."""
+    p = 0.0
+    for a in range(att_nodes.shape[0]):
+        i = att_nodes[a]
+        k = att_k[a]
+        p += k * ((att_target[a, 0] - q[i, 0]) * qd[i, 0] + (att_target[a, 1] - q[i, 1]) * qd[i, 1]
+                  + (att_target[a, 2] - q[i, 2]) * qd[i, 2])
+    return p
 
 
 @nb.njit(**_JIT)
@@ -91,13 +114,15 @@ def external_power(qd, ext_f, ext_active, ext_all):
 
 @nb.njit(**_JIT)
 def symplectic_euler(q, qd, f, inv_mass, mass, anchor, k_in, springs, rest_len, k_s,
-                     alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all, h, substeps):
+                     alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
+                     att_nodes, att_target, att_k, h, substeps):
     """``substeps`` semi-implicit Euler steps of size h [s] in place; returns external work [J]."""
     work = 0.0
     n = q.shape[0]
     for _ in range(substeps):
         accumulate_forces(q, qd, f, mass, anchor, k_in, springs, rest_len, k_s,
-                          alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all)
+                          alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
+                          att_nodes, att_target, att_k)
         for i in range(n):
             w = inv_mass[i]
             if w == 0.0:
@@ -111,7 +136,8 @@ def symplectic_euler(q, qd, f, inv_mass, mass, anchor, k_in, springs, rest_len, 
             q[i, 0] += h * qd[i, 0]
             q[i, 1] += h * qd[i, 1]
             q[i, 2] += h * qd[i, 2]
-        work += h * external_power(qd, ext_f, ext_active, ext_all)
+        work += h * (external_power(qd, ext_f, ext_active, ext_all)
+                     + attachment_power(q, qd, att_nodes, att_target, att_k))
     return work
 
 
@@ -151,7 +177,7 @@ def energies(q, qd, mass, anchor, rest_q, k_in, springs, rest_len, k_s, gravity,
 
 @nb.njit(**_JIT)
 def assemble_system(q, qd, mass, k_in, springs, rest_len, k_s, alpha, beta, h,
-                    diag_pos, pos_ij, pos_ji, data):
+                    diag_pos, pos_ij, pos_ji, data, att_nodes, att_k):
     """data <- blocks of J = M + h D + h^2 K (K: positive semi-definite spring Hessian).
 
     D = alpha M + beta (K_in + K_axial) matches the damping in accumulate_forces.
@@ -166,6 +192,12 @@ def assemble_system(q, qd, mass, k_in, springs, rest_len, k_s, alpha, beta, h,
         data[p, 0, 0] = d
         data[p, 1, 1] = d
         data[p, 2, 2] = d
+    for a in range(att_nodes.shape[0]):
+        p = diag_pos[att_nodes[a]]
+        d = h2 * att_k[a]
+        data[p, 0, 0] += d
+        data[p, 1, 1] += d
+        data[p, 2, 2] += d
     for s in range(springs.shape[0]):
         i = springs[s, 0]
         j = springs[s, 1]
@@ -330,7 +362,8 @@ def pcg(row_ptr, cols, data, fixed, dinv, b, x, r, z, p, ap, tol, max_iter):
 
 @nb.njit(**_JIT)
 def backward_euler(q, qd, f, mass, inv_mass, fixed, anchor, k_in, springs, rest_len, k_s,
-                   alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all, h,
+                   alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
+                   att_nodes, att_target, att_k, h,
                    newton_iterations, cg_tol, cg_max_iter,
                    row_ptr, cols, diag_pos, pos_ij, pos_ji, data, dinv,
                    v0, qk, rhs, dv, r, z, p, ap, stats):
@@ -354,7 +387,8 @@ def backward_euler(q, qd, f, mass, inv_mass, fixed, anchor, k_in, springs, rest_
             for c in range(3):
                 qk[i, c] = q[i, c] + h * qd[i, c]
         accumulate_forces(qk, qd, f, mass, anchor, k_in, springs, rest_len, k_s,
-                          alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all)
+                          alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
+                          att_nodes, att_target, att_k)
         for i in range(n):
             if fixed[i]:
                 for c in range(3):
@@ -363,7 +397,7 @@ def backward_euler(q, qd, f, mass, inv_mass, fixed, anchor, k_in, springs, rest_
                 for c in range(3):
                     rhs[i, c] = h * f[i, c] - mass[i] * (qd[i, c] - v0[i, c])
         assemble_system(qk, qd, mass, k_in, springs, rest_len, k_s, alpha, beta, h,
-                        diag_pos, pos_ij, pos_ji, data)
+                        diag_pos, pos_ij, pos_ji, data, att_nodes, att_k)
         invert_diagonal_blocks(diag_pos, data, fixed, dinv)
         if it > 0:
             for i in range(n):
@@ -385,4 +419,5 @@ def backward_euler(q, qd, f, mass, inv_mass, fixed, anchor, k_in, springs, rest_
     stats[0] = it + 1
     stats[1] = total_cg
     stats[2] = res
-    return h * external_power(qd, ext_f, ext_active, ext_all)
+    return h * (external_power(qd, ext_f, ext_active, ext_all)
+                + attachment_power(q, qd, att_nodes, att_target, att_k))

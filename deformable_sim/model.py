@@ -346,10 +346,40 @@ class Control:
         active: indices of nodes with a non-zero external force, (K,) int64, or
             None for "scan all rows". An empty array means no external force,
             and the integrator skips the term entirely.
+        attach_nodes: nodes tied to moving targets by zero-rest-length springs
+            (tool contact), (A,) int64; the integrators treat these springs
+            like the inner springs (implicitly in ImplicitEuler, inside the
+            substep bound in SemiImplicitEuler).
+        attach_target: target positions [m], (A, 3).
+        attach_stiffness: spring stiffness [N/m], (A,).
     """
 
     particle_f: np.ndarray
     active: np.ndarray | None = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    attach_nodes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    attach_target: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    attach_stiffness: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def set_attachments(self, nodes, targets, stiffness) -> None:
+        """Replace the attachment springs: nodes (A,), targets [m] (A, 3), stiffness [N/m] (A,)."""
+        nodes = np.ascontiguousarray(np.atleast_1d(nodes), dtype=np.int64)
+        targets = np.ascontiguousarray(np.asarray(targets, dtype=np.float64).reshape(-1, 3))
+        k = np.ascontiguousarray(np.broadcast_to(np.asarray(stiffness, dtype=np.float64),
+                                                 nodes.shape))
+        if targets.shape[0] != nodes.shape[0]:
+            raise ValueError(f'targets must have shape ({nodes.shape[0]}, 3), got {targets.shape}')
+        if not (np.all(np.isfinite(targets)) and np.all(np.isfinite(k)) and np.all(k >= 0)):
+            raise ValueError('attachment targets and stiffness must be finite, stiffness >= 0')
+        if nodes.size and (nodes.min() < 0 or nodes.max() >= self.particle_f.shape[0]):
+            raise ValueError(f'attachment node index out of range [0, {self.particle_f.shape[0] - 1}]')
+        self.attach_nodes, self.attach_target, self.attach_stiffness = nodes, targets, k
+
+    def clear_attachments(self) -> None:
+        """Remove every attachment spring."""
+        if self.attach_nodes.shape[0]:
+            self.attach_nodes = np.zeros(0, dtype=np.int64)
+            self.attach_target = np.zeros((0, 3))
+            self.attach_stiffness = np.zeros(0)
 
     def set_force(self, node: int | Sequence[int] | np.ndarray, force_n) -> None:
         """Set the external force [N] on one node or several (replaces earlier forces)."""

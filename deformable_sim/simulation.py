@@ -177,7 +177,7 @@ class Simulation:
         step_index = self.state.step_count
         attempts = []
         base = self.integrator
-        n_sub = base.substeps_for(self.model, dt) if isinstance(base, SemiImplicitEuler) else 1
+        n_sub = base.substeps_for(self.model, dt, self.control) if isinstance(base, SemiImplicitEuler) else 1
         for k in range(self.max_recoveries_per_step):
             if isinstance(base, SemiImplicitEuler) and k < self.max_recoveries_per_step - 1:
                 retry: Integrator = SemiImplicitEuler(substeps=n_sub * 4 ** (k + 1))

@@ -193,7 +193,8 @@ def test_spring_forces_are_equal_and_opposite(sphere):
     kernels.accumulate_forces(q, qd, f, model.particle_mass, model.inner_anchor,
                               model.inner_stiffness, model.spring_indices,
                               model.spring_rest_length, model.spring_stiffness, 0.0, 0.01,
-                              model.gravity, False, f * 0, np.zeros(0, np.int64), False)
+                              model.gravity, False, f * 0, np.zeros(0, np.int64), False,
+                              np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
     assert np.abs(f.sum(axis=0)).max() < 1e-12 * np.abs(f).max() * len(f)
 
 
