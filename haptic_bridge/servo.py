@@ -311,6 +311,8 @@ class ServoLoop:
         self._max_interval = 0.0
         self._fault: Optional[DeviceFault] = None
         self._opened = False
+        self._count_missed_from_intervals = bool(device.scheduler_driven)
+        self._last_interval = math.nan
         self.realtime_note = 'not requested'
 
     # --- life cycle ---
@@ -441,10 +443,11 @@ class ServoLoop:
         else:
             iv = now - self._last_tick
             self._last_interval = iv
-            period = self.core.period_s
-            late = int(round(iv / period)) - 1
-            if late > 0:
-                self._missed += late
+            if self._count_missed_from_intervals:
+                # The device's scheduler keeps its own grid: periods without a call are missed.
+                late = int(round(iv / self.core.period_s)) - 1
+                if late > 0:
+                    self._missed += late
             if iv > GAP_THRESHOLD_S:
                 self._gaps += 1
             if iv > self._max_interval:
@@ -522,7 +525,9 @@ class ServoLoop:
             next_deadline += period
             now = clock()
             if now > next_deadline:
-                next_deadline += math.ceil((now - next_deadline) / period) * period
+                skipped = math.ceil((now - next_deadline) / period)
+                self._missed += skipped
+                next_deadline += skipped * period
         self.shared.state = ServoState.STOPPED
 
     def summary(self) -> dict:
