@@ -63,6 +63,15 @@ PEER = textwrap.dedent('''
         def echo(msg):
             out.publish(Float64(data=msg.data * 2.0))
         node.create_subscription(Float64, topic + '_in', echo, rt.QOS_DEFAULT)
+    elif mode == 'listen':
+        got = []
+
+        def heard(msg):
+            got.append(msg)
+            if len(got) == 5:
+                print('GOT 5', flush=True)
+                node.context.request_shutdown() if rt.backend() == 'cyclonedds' else None
+        node.create_subscription(WrenchStamped, topic, heard, rt.QOS_SENSOR_DATA)
     elif mode == 'param':
         node.declare_parameter('dt', 0.001, rt.ParameterDescriptor(
             description='time step [s]', floating_point_range=(1e-5, 0.1)))
@@ -255,3 +264,24 @@ def test_bad_parameter_value_makes_the_node_exit_nonzero(peer_script):
                              timeout=60)
         assert bad.returncode != 0
         assert "'dt'" in bad.stderr and words in bad.stderr
+
+
+@pytest.mark.parametrize('discovery_env', [
+    {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'},
+    {'ROS_LOCALHOST_ONLY': '1'},
+    {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_STATIC_PEERS': '127.0.0.1'},
+])
+def test_two_peers_with_restricted_discovery(peer_script, discovery_env, monkeypatch):
+    for key, value in discovery_env.items():
+        monkeypatch.setenv(key, value)
+    topic = _topic()
+    talker = _start(peer_script, 'talker', topic)
+    listener = _start(peer_script, 'listen', topic)
+    try:
+        out, err = listener.communicate(timeout=WAIT_S * 2)
+    finally:
+        if listener.poll() is None:
+            listener.kill()
+        _stop(talker)
+    assert 'GOT 5' in out, err
+    assert listener.returncode == 0, err
