@@ -1,0 +1,90 @@
+"""Tool contact: god-object proxy, reaction along the outward normal, growing with depth."""
+import numpy as np
+import pytest
+
+from deformable_sim import ImplicitEuler, Material, build_model, shapes
+from deformable_sim.contact import ToolContact, closest_point_on_triangle
+from deformable_sim.simulation import Simulation
+
+
+@pytest.fixture(scope='module')
+def model():
+    mesh = shapes.irregular_sphere(3, 0.05)
+    return build_model(mesh, material=Material.tissue(gravity_m_s2=(0, 0, 0)), centre=(0, 0, 0))
+
+
+def _press(model, direction, depths, steps=60):
+    sim = Simulation(model, ImplicitEuler())
+    tool = ToolContact(model, radius_m=0.005)
+    out = []
+    for depth in depths:
+        device = direction * (0.05 + 0.005 - depth)
+        for _ in range(steps):
+            res = tool.update(device, sim.state.particle_q, sim.control)
+            sim.step(0.01)
+        out.append(res)
+    return sim, out
+
+
+@pytest.mark.parametrize('direction', [(0, 0, 1.0), (1.0, 0, 0), (0.6, -0.48, 0.64)])
+def test_reaction_along_outward_normal_and_growing_with_depth(model, direction):
+    n = np.asarray(direction) / np.linalg.norm(direction)
+    sim, results = _press(model, n, [-0.003, 0.003, 0.006, 0.01])
+    assert not results[0].in_contact and np.all(results[0].force_n == 0)
+    mags = [float(r.force_n @ n) for r in results[1:]]
+    assert all(r.in_contact for r in results[1:])
+    assert mags[0] > 0 and mags == sorted(mags)
+    for r in results[1:]:
+        cosine = r.force_n @ n / np.linalg.norm(r.force_n)
+        assert cosine > 0.95
+    # The pressed surface moved inward, the body stays finite.
+    assert np.all(np.isfinite(sim.state.particle_q))
+
+
+def test_proxy_stays_outside_when_device_is_deep(model):
+    """A device 2 cm inside keeps the proxy near the surface on its entry side."""
+    n = np.array([0.0, 0.0, 1.0])
+    sim, results = _press(model, n, [0.0, 0.01, 0.02, 0.03], steps=40)
+    last = results[-1]
+    assert last.in_contact
+    assert last.proxy[2] > 0.0                       # never popped through to the far side
+    assert last.proxy[2] > (0.05 + 0.005 - 0.03)     # the proxy is above the device point
+    assert last.depth_m > 0.001
+
+
+def test_release_clears_contact(model):
+    n = np.array([0.0, 0.0, 1.0])
+    sim = Simulation(model, ImplicitEuler())
+    tool = ToolContact(model, radius_m=0.005)
+    for _ in range(30):
+        tool.update(n * 0.048, sim.state.particle_q, sim.control)
+        sim.step(0.01)
+    assert sim.control.attach_nodes.size > 0
+    res = tool.update(n * 0.08, sim.state.particle_q, sim.control)
+    assert not res.in_contact and np.all(res.force_n == 0)
+    assert sim.control.attach_nodes.size == 0
+    assert np.allclose(res.proxy, n * 0.08)
+
+
+def test_closest_point_on_triangle_regions():
+    a, b, c = np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
+    pt, w = closest_point_on_triangle([0.2, 0.2, 1.0], a, b, c)
+    assert np.allclose(pt, [0.2, 0.2, 0]) and np.isclose(w.sum(), 1)
+    pt, w = closest_point_on_triangle([-1, -1, 0], a, b, c)
+    assert np.allclose(pt, a) and np.allclose(w, [1, 0, 0])
+    pt, _ = closest_point_on_triangle([1, 1, 0], a, b, c)
+    assert np.allclose(pt, [0.5, 0.5, 0])
+
+
+@pytest.mark.parametrize('bad', [[np.nan, 0, 0], [0, 0], [np.inf, 0, 0]])
+def test_bad_device_point_raises(model, bad):
+    tool = ToolContact(model)
+    with pytest.raises(ValueError, match='device_point'):
+        tool.update(bad, model.particle_rest_q, model.control())
+
+
+def test_bad_parameters_raise(model):
+    with pytest.raises(ValueError, match='radius_m'):
+        ToolContact(model, radius_m=0)
+    with pytest.raises(ValueError, match='coupling_stiffness'):
+        ToolContact(model, coupling_stiffness_n_per_m=float('nan'))
