@@ -169,10 +169,18 @@ def node_response(model, *, nodes, forces, watch: int, dt: float, steps: int) ->
     return out
 
 
-def deviation_stats(u_coarse: np.ndarray, u_fine: np.ndarray) -> dict:
-    """Mean, std and final value [m] of e(t) = |u_fine - u_coarse| over t > 0."""
+def deviation_stats(u_coarse: np.ndarray, u_fine: np.ndarray, *, late_from: int = 0) -> dict:
+    """Statistics [m] of e(t) = |u_fine - u_coarse| over the samples t > 0.
+
+    Returns mean, std, final value, and the std over samples ``late_from``
+    onwards (the run without its start transient).
+    """
+    if u_coarse.shape != u_fine.shape or u_coarse.shape[0] < 2:
+        raise ValueError('u_coarse and u_fine must have the same shape (steps + 1, 3), steps >= 1')
     e = np.linalg.norm(u_fine[1:] - u_coarse[1:], axis=1)
-    return {'mean': float(e.mean()), 'std': float(e.std()), 'final': float(e[-1])}
+    late = e[max(0, late_from - 1):]
+    return {'mean': float(e.mean()), 'std': float(e.std()), 'final': float(e[-1]),
+            'std_late': float(late.std())}
 
 
 def run_experiment(args) -> tuple[dict, dict]:
@@ -184,9 +192,11 @@ def run_experiment(args) -> tuple[dict, dict]:
     doc = {'experiment': 'refinement', 'paper_claim': (
         'Arnab & Raja 2007, Figure 6: scheme C has the smallest standard deviation and mean of '
         'the difference between the coarse and refined displacement curves of the pressed node'),
-        'setup': {}, 'results': {}}
+        'setup': {}, 'results': {}, 'diagnostics': {}}
     curves = {}
     mid = len(args.forces) // 2
+    # "Late" statistics skip the first 10 % of the run (the start transient).
+    late_from = max(1, int(round(0.1 * steps)))
     for scene in scenes(args.subdivisions, args.shapes):
         refine_radius = args.refine_radius * scene.edge_length
         patch_radius = args.patch_radius * scene.edge_length
@@ -224,7 +234,8 @@ def run_experiment(args) -> tuple[dict, dict]:
                                              centre=scene.centre, fixed_nodes=fixed)
                           for label, (mesh, fixed) in meshes.items()}
                 rows = {'forces_N': [], 'std_deviation_m': [], 'mean_deviation_m': [],
-                        'final_deviation_m': [], 'final_displacement_coarse_m': [],
+                        'final_deviation_m': [], 'std_deviation_late_m': [],
+                        'final_displacement_coarse_m': [],
                         'final_displacement_refined_m': []}
                 for k, magnitude in enumerate(args.forces):
                     u = {}
@@ -232,11 +243,12 @@ def run_experiment(args) -> tuple[dict, dict]:
                         nodes, unit = loads[label, mode]
                         u[label] = node_response(model, nodes=nodes, forces=magnitude * unit,
                                                  watch=scene.node, dt=args.dt, steps=steps)
-                    stats = deviation_stats(u['coarse'], u['refined'])
+                    stats = deviation_stats(u['coarse'], u['refined'], late_from=late_from)
                     rows['forces_N'].append(float(magnitude))
                     rows['std_deviation_m'].append(stats['std'])
                     rows['mean_deviation_m'].append(stats['mean'])
                     rows['final_deviation_m'].append(stats['final'])
+                    rows['std_deviation_late_m'].append(stats['std_late'])
                     rows['final_displacement_coarse_m'].append(float(np.linalg.norm(
                         u['coarse'][-1])))
                     rows['final_displacement_refined_m'].append(float(np.linalg.norm(
@@ -245,8 +257,40 @@ def run_experiment(args) -> tuple[dict, dict]:
                         curves[scene.name, mode, scheme.value] = (magnitude, u['coarse'],
                                                                   u['refined'])
                 doc['results'].setdefault(scene.name, {}).setdefault(mode, {})[scheme.value] = rows
+        if not args.no_diagnostics:
+            doc['diagnostics'][scene.name] = _diagnose(args, scene, meshes, loads, schemes,
+                                                       steps, material, args.forces[mid])
     doc['verdict'] = verdict(doc['results'])
     return doc, curves
+
+
+def _diagnose(args, scene, meshes, loads, schemes, steps, material, force):
+    """Where the deviation comes from: static refined/coarse displacement ratios.
+
+    Once with the full material and once with the surface springs switched
+    off (inner springs only, small force so the response is linear): a ratio
+    of 1 means the re-estimated model responds exactly as the coarse one.
+    """
+    from dataclasses import replace
+    variants = {'full': (material, force),
+                'inner_springs_only': (replace(material, surface_modulus_pa=0.0), 1e-5)}
+    out = {}
+    for variant, (mat, magnitude) in variants.items():
+        for scheme in schemes:
+            models = {label: build_model(mesh, scheme=scheme, material=mat, centre=scene.centre,
+                                         fixed_nodes=fixed)
+                      for label, (mesh, fixed) in meshes.items()}
+            for mode in args.modes:
+                final = {}
+                for label, model in models.items():
+                    nodes, unit = loads[label, mode]
+                    u = node_response(model, nodes=nodes, forces=magnitude * unit,
+                                      watch=scene.node, dt=args.dt, steps=steps)
+                    final[label] = float(np.linalg.norm(u[-1]))
+                out.setdefault(variant, {}).setdefault(mode, {})[scheme.value] = {
+                    'force_N': magnitude, 'coarse_m': final['coarse'],
+                    'refined_m': final['refined'], 'ratio': final['refined'] / final['coarse']}
+    return out
 
 
 def _least_counts(per_scheme: dict, key: str, among) -> dict:
@@ -360,6 +404,13 @@ def _report(doc) -> str:
                 lm = v['least_mean_deviation_m_paper_schemes'].get(scheme, '-')
                 ls = v['least_std_deviation_m_paper_schemes'].get(scheme, '-')
                 lines.append(f'| {scheme} | ' + ' | '.join(cells) + f' | {lm} | {ls} |')
+            lines += ['', 'Standard deviation without the start transient (first 10 % of the run) '
+                      '[mm]:', '',
+                      '| scheme | ' + ' | '.join(f'{1e3 * f:g} mN' for f in forces) + ' |',
+                      '|---|' + '---|' * len(forces)]
+            for scheme, rows in per_scheme.items():
+                cells = [f'{1e3 * d:.3f}' for d in rows['std_deviation_late_m']]
+                lines.append(f'| {scheme} | ' + ' | '.join(cells) + ' |')
             lines += ['', 'Final displacement coarse -> refined [mm] (static part):', '',
                       '| scheme | ' + ' | '.join(f'{1e3 * f:g} mN' for f in forces) + ' |',
                       '|---|' + '---|' * len(forces)]
@@ -370,6 +421,22 @@ def _report(doc) -> str:
                 lines.append(f'| {scheme} | ' + ' | '.join(cells) + ' |')
             lines += ['', f"Claim (C least in both mean and std at every force, among A, B, C): "
                       f"**{'holds' if v['claim_holds'] else 'does not hold'}**.", '']
+        diag = doc.get('diagnostics', {}).get(shape)
+        if diag:
+            first_mode = next(iter(diag['full'].values()))
+            names = list(first_mode)
+            lines += ['### Where the deviation comes from', '',
+                      'Static displacement ratio refined / coarse at the end of the run (1 = the '
+                      're-estimated model responds exactly as the coarse one). "full": the '
+                      'material above at the middle force; "inner springs only": surface '
+                      'modulus 0, 1e-5 N (linear).', '',
+                      '| variant | mode | ' + ' | '.join(names) + ' |',
+                      '|---|---|' + '---|' * len(names)]
+            for variant, per_mode in diag.items():
+                for mode, per_scheme in per_mode.items():
+                    cells = [f"{row['ratio']:.4f}" for row in per_scheme.values()]
+                    lines.append(f'| {variant} | {mode} | ' + ' | '.join(cells) + ' |')
+            lines.append('')
     return '\n'.join(lines) + '\n'
 
 
@@ -404,6 +471,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--levels', type=int, default=1, help='refinement passes')
     parser.add_argument('--refine-radius', type=float, default=2.5,
                         help='radius of refinement, in local edge lengths at the pressed node')
+    parser.add_argument('--no-diagnostics', action='store_true',
+                        help='skip the static refined/coarse ratio diagnostics')
     parser.add_argument('--patch-radius', type=float, default=1.5,
                         help='contact-patch radius, in local edge lengths (must be less than '
                              '--refine-radius so the whole patch is refined)')
