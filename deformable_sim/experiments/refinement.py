@@ -364,6 +364,9 @@ def _plot(doc, curves, out) -> list[str]:
                     ax.plot(t, 1e3 * np.linalg.norm(uf, axis=1), '--', color=line.get_color(),
                             label=f'{scheme} refined')
                     ax.set_title(f'{shape}, {mode} load, {magnitude:g} N')
+                if not ax.lines:
+                    ax.set_visible(False)       # mode not run
+                    continue
                 ax.set_xlabel('time [s]')
                 ax.set_ylabel('|displacement| [mm]')
                 ax.grid(alpha=0.3)
