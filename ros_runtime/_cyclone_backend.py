@@ -401,7 +401,7 @@ class Timer:
         """Restart: next call one period from now."""
         self._canceled = False
         self._next_ns = time.monotonic_ns() + self.timer_period_ns
-        self.node._wake()
+        self.node._rt_wake()
 
     def is_ready(self, now_ns: Optional[int] = None) -> bool:
         """Whether a call is due."""
@@ -452,96 +452,116 @@ class Node:
                  allow_undeclared_parameters: bool = False,
                  automatically_declare_parameters_from_overrides: bool = False,
                  **_ignored_rclpy_options):
-        self.context = get_context()
-        args = self.context.ros_args
+        self._rt_context = get_context()
+        args = self._rt_context.ros_args
         local_args = None
         if cli_args:
             local_args, _ = rosargs.parse_ros_args(['node'] + list(cli_args))
         rosargs.validate_node_name(node_name)
         name = ((local_args and local_args.node_name_override(node_name))
                 or args.node_name_override(node_name) or node_name)
-        self._name = rosargs.validate_node_name(name)
+        self._rt_name = rosargs.validate_node_name(name)
         ns = ((local_args and local_args.namespace_override(node_name))
               or args.namespace_override(node_name) or namespace)
-        self._namespace = rosargs.normalize_namespace(ns)
-        self._remaps = list(local_args.remaps if local_args else []) + list(args.remaps)
-        self._logger = RcutilsLogger(self._name)
-        self._clock = Clock()
-        self.publishers: List[Publisher] = []
-        self.subscriptions: List[Subscription] = []
-        self.timers: List[Timer] = []
-        self._lock = threading.RLock()
-        self._version = 0
-        self._guard: Optional[GuardCondition] = None
-        self._destroyed = False
+        self._rt_namespace = rosargs.normalize_namespace(ns)
+        self._rt_remaps = list(local_args.remaps if local_args else []) + list(args.remaps)
+        self._rt_logger = RcutilsLogger(self._rt_name)
+        self._rt_clock = Clock()
+        self._rt_publishers: List[Publisher] = []
+        self._rt_subscriptions: List[Subscription] = []
+        self._rt_timers: List[Timer] = []
+        self._rt_lock = threading.RLock()
+        self._rt_version = 0
+        self._rt_guard: Optional[GuardCondition] = None
+        self._rt_destroyed = False
 
         overrides = args.parameter_overrides(self.get_fully_qualified_name())
         if local_args is not None:
             overrides.update(local_args.parameter_overrides(self.get_fully_qualified_name()))
         for parameter in parameter_overrides or ():
             overrides[parameter.name] = parameter.value
-        self._overrides = overrides
-        self._parameters: Dict[str, _ParameterEntry] = {}
-        self._allow_undeclared = allow_undeclared_parameters
-        self._set_callbacks: List[Callable[[List[Parameter]], SetParametersResult]] = []
+        self._rt_overrides = overrides
+        self._rt_parameters: Dict[str, _ParameterEntry] = {}
+        self._rt_allow_undeclared = allow_undeclared_parameters
+        self._rt_set_callbacks: List[Callable[[List[Parameter]], SetParametersResult]] = []
         self.declare_parameter('use_sim_time', False, ParameterDescriptor(
             description='Use /clock for ROS time (not supported by this backend)'))
-        if self._parameters['use_sim_time'].value:
-            self._logger.warning('use_sim_time is true, but this runtime has no /clock support; '
+        if self._rt_parameters['use_sim_time'].value:
+            self._rt_logger.warning('use_sim_time is true, but this runtime has no /clock support; '
                                  'using system time')
         if automatically_declare_parameters_from_overrides:
             for pname, value in overrides.items():
-                if pname not in self._parameters:
+                if pname not in self._rt_parameters:
                     self.declare_parameter(pname, value)
 
-        with self.context.lock:
-            self.context.participant  # noqa: B018 - start DDS now, not on first publish
-            self.context.nodes.append(self)
-            self._guard = self.context.new_guard()
-        self.context.publish_graph()
+        with self._rt_context.lock:
+            self._rt_context.participant  # noqa: B018 - start DDS now, not on first publish
+            self._rt_context.nodes.append(self)
+            self._rt_guard = self._rt_context.new_guard()
+        self._rt_context.publish_graph()
+
+    @property
+    def context(self):
+        """The runtime context the node belongs to."""
+        return self._rt_context
+
+    @property
+    def publishers(self) -> List['Publisher']:
+        """The node's publishers."""
+        return list(self._rt_publishers)
+
+    @property
+    def subscriptions(self) -> List['Subscription']:
+        """The node's subscriptions."""
+        return list(self._rt_subscriptions)
+
+    @property
+    def timers(self) -> List['Timer']:
+        """The node's timers."""
+        return list(self._rt_timers)
 
     # -- names, logger, clock ---------------------------------------------
     def get_name(self) -> str:
         """Node name."""
-        return self._name
+        return self._rt_name
 
     def get_namespace(self) -> str:
         """Node namespace, ``'/'`` at the root."""
-        return self._namespace
+        return self._rt_namespace
 
     def get_fully_qualified_name(self) -> str:
         """``/namespace/name``."""
-        return self._namespace.rstrip('/') + '/' + self._name
+        return self._rt_namespace.rstrip('/') + '/' + self._rt_name
 
     def get_logger(self) -> RcutilsLogger:
         """The node's logger."""
-        return self._logger
+        return self._rt_logger
 
     def get_clock(self) -> Clock:
         """The node's clock (system time)."""
-        return self._clock
+        return self._rt_clock
 
     def resolve_topic_name(self, topic: str, *, only_expand: bool = False) -> str:
         """Fully qualified topic name after expansion and remapping."""
         if only_expand:
-            return rosargs.expand_topic_name(topic, self._name, self._namespace)
-        return rosargs.resolve_topic_name(topic, self._name, self._namespace, self._remaps)
+            return rosargs.expand_topic_name(topic, self._rt_name, self._rt_namespace)
+        return rosargs.resolve_topic_name(topic, self._rt_name, self._rt_namespace, self._rt_remaps)
 
     # -- entities ----------------------------------------------------------
-    def _check_type(self, msg_type: type) -> None:
+    def _rt_check_type(self, msg_type: type) -> None:
         if not hasattr(msg_type, '__idl_typename__'):
             raise TypeError(f'msg_type: {msg_type!r} is not a ros_runtime.msgs message class')
 
-    def _changed(self, graph: bool) -> None:
-        with self._lock:
-            self._version += 1
-        self._wake()
+    def _rt_changed(self, graph: bool) -> None:
+        with self._rt_lock:
+            self._rt_version += 1
+        self._rt_wake()
         if graph:
-            self.context.publish_graph()
+            self._rt_context.publish_graph()
 
-    def _wake(self) -> None:
-        if self._guard is not None:
-            self._guard.set(True)
+    def _rt_wake(self) -> None:
+        if self._rt_guard is not None:
+            self._rt_guard.set(True)
 
     def create_publisher(self, msg_type: type, topic: str, qos_profile, **_ignored) -> Publisher:
         """Publisher of ``msg_type`` on ``topic`` (relative names resolve under the namespace).
@@ -551,25 +571,25 @@ class Node:
             topic: topic name, e.g. ``'haptic/feedback'``.
             qos_profile: a QoS profile (rt.QOS_*) or a keep-last depth.
         """
-        self._check_type(msg_type)
+        self._rt_check_type(msg_type)
         publisher = Publisher(self, msg_type, self.resolve_topic_name(topic),
                               as_profile(qos_profile))
-        with self._lock:
-            self.publishers.append(publisher)
-        self._changed(graph=True)
+        with self._rt_lock:
+            self._rt_publishers.append(publisher)
+        self._rt_changed(graph=True)
         return publisher
 
     def create_subscription(self, msg_type: type, topic: str, callback: Callable[[Any], None],
                             qos_profile, **_ignored) -> Subscription:
         """Subscription calling ``callback(msg)`` on the spin thread for each message."""
-        self._check_type(msg_type)
+        self._rt_check_type(msg_type)
         if not callable(callback):
             raise TypeError(f'callback: expected a callable, got {callback!r}')
         subscription = Subscription(self, msg_type, self.resolve_topic_name(topic), callback,
                                     as_profile(qos_profile))
-        with self._lock:
-            self.subscriptions.append(subscription)
-        self._changed(graph=True)
+        with self._rt_lock:
+            self._rt_subscriptions.append(subscription)
+        self._rt_changed(graph=True)
         return subscription
 
     def create_timer(self, timer_period_sec: float, callback: Callable[[], None],
@@ -578,76 +598,76 @@ class Node:
         if not callable(callback):
             raise TypeError(f'callback: expected a callable, got {callback!r}')
         timer = Timer(self, timer_period_sec, callback, autostart)
-        with self._lock:
-            self.timers.append(timer)
-        self._changed(graph=False)
+        with self._rt_lock:
+            self._rt_timers.append(timer)
+        self._rt_changed(graph=False)
         return timer
 
     def destroy_publisher(self, publisher: Publisher) -> bool:
         """Delete a publisher; False if it is not this node's."""
-        with self._lock:
-            if publisher not in self.publishers:
+        with self._rt_lock:
+            if publisher not in self._rt_publishers:
                 return False
-            self.publishers.remove(publisher)
+            self._rt_publishers.remove(publisher)
         publisher._delete()
-        self._changed(graph=True)
+        self._rt_changed(graph=True)
         return True
 
     def destroy_subscription(self, subscription: Subscription) -> bool:
         """Delete a subscription; False if it is not this node's."""
-        with self._lock:
-            if subscription not in self.subscriptions:
+        with self._rt_lock:
+            if subscription not in self._rt_subscriptions:
                 return False
-            self.subscriptions.remove(subscription)
-        executor = getattr(self, '_executor', None)
+            self._rt_subscriptions.remove(subscription)
+        executor = getattr(self, '_rt_executor', None)
         if executor is not None:
             executor.forget(subscription)
         subscription._delete()
-        self._changed(graph=True)
+        self._rt_changed(graph=True)
         return True
 
     def destroy_timer(self, timer: Timer) -> bool:
         """Remove a timer; False if it is not this node's."""
-        with self._lock:
-            if timer not in self.timers:
+        with self._rt_lock:
+            if timer not in self._rt_timers:
                 return False
-            self.timers.remove(timer)
+            self._rt_timers.remove(timer)
         timer.cancel()
-        self._changed(graph=False)
+        self._rt_changed(graph=False)
         return True
 
     def destroy_node(self) -> None:
         """Delete every entity of the node and drop it from ros_discovery_info."""
-        if self._destroyed:
+        if self._rt_destroyed:
             return
-        self._destroyed = True
-        for publisher in list(self.publishers):
+        self._rt_destroyed = True
+        for publisher in list(self._rt_publishers):
             self.destroy_publisher(publisher)
-        for subscription in list(self.subscriptions):
+        for subscription in list(self._rt_subscriptions):
             self.destroy_subscription(subscription)
-        for timer in list(self.timers):
+        for timer in list(self._rt_timers):
             self.destroy_timer(timer)
-        executor = getattr(self, '_executor', None)
+        executor = getattr(self, '_rt_executor', None)
         if executor is not None:
-            self._executor = None
+            self._rt_executor = None
             executor.close()
-        with self.context.lock:
-            if self in self.context.nodes:
-                self.context.nodes.remove(self)
-            if self._guard is not None:
-                self._guard.set(True)
-                self.context.drop_guard(self._guard)
-        self.context.publish_graph()
+        with self._rt_context.lock:
+            if self in self._rt_context.nodes:
+                self._rt_context.nodes.remove(self)
+            if self._rt_guard is not None:
+                self._rt_guard.set(True)
+                self._rt_context.drop_guard(self._rt_guard)
+        self._rt_context.publish_graph()
 
     def count_subscribers(self, topic_name: str) -> int:
         """Matched subscriptions of this node's publishers on ``topic_name``."""
         name = self.resolve_topic_name(topic_name)
-        return sum(p.get_subscription_count() for p in self.publishers if p.topic_name == name)
+        return sum(p.get_subscription_count() for p in self._rt_publishers if p.topic_name == name)
 
     def count_publishers(self, topic_name: str) -> int:
         """Matched publishers of this node's subscriptions on ``topic_name``."""
         name = self.resolve_topic_name(topic_name)
-        return sum(s.get_publisher_count() for s in self.subscriptions if s.topic_name == name)
+        return sum(s.get_publisher_count() for s in self._rt_subscriptions if s.topic_name == name)
 
     # -- parameters --------------------------------------------------------
     def declare_parameter(self, name: str, value: Any = None,
@@ -671,7 +691,7 @@ class Node:
         descriptor = descriptor or ParameterDescriptor()
         if not isinstance(descriptor, ParameterDescriptor):
             raise TypeError(f'descriptor of {name!r}: expected a ros_runtime.ParameterDescriptor')
-        if name in self._parameters:
+        if name in self._rt_parameters:
             raise ParameterAlreadyDeclaredException(name)
         if isinstance(value, ParameterType):
             type_, value = value, None
@@ -680,17 +700,17 @@ class Node:
                 type_ = infer_type(value)
             except TypeError as exc:
                 raise InvalidParameterValueException(name, value, str(exc)) from None
-        if not ignore_override and name in self._overrides:
-            value = self._overrides[name]
+        if not ignore_override and name in self._rt_overrides:
+            value = self._rt_overrides[name]
             if type_ is ParameterType.NOT_SET:
                 type_ = infer_type(value)
         if value is not None:
             check_value(name, value, type_, descriptor)
             value = list(value) if isinstance(value, tuple) else value
         entry = _ParameterEntry(value, type_, descriptor)
-        if value is not None and self._set_callbacks:
-            self._run_set_callbacks([Parameter(name, type_, value)], raise_on_failure=True)
-        self._parameters[name] = entry
+        if value is not None and self._rt_set_callbacks:
+            self._rt_run_set_callbacks([Parameter(name, type_, value)], raise_on_failure=True)
+        self._rt_parameters[name] = entry
         return Parameter(name, type_, value)
 
     def declare_parameters(self, namespace: str,
@@ -704,16 +724,16 @@ class Node:
 
     def undeclare_parameter(self, name: str) -> None:
         """Forget a declared parameter."""
-        entry = self._parameters.get(name)
+        entry = self._rt_parameters.get(name)
         if entry is None:
             raise ParameterNotDeclaredException(name)
         if entry.descriptor.read_only:
             raise ParameterImmutableException(name)
-        del self._parameters[name]
+        del self._rt_parameters[name]
 
     def has_parameter(self, name: str) -> bool:
         """Whether ``name`` is declared."""
-        return name in self._parameters
+        return name in self._rt_parameters
 
     def get_parameter(self, name: str) -> Parameter:
         """The declared parameter ``name`` (``.value`` holds its value).
@@ -722,7 +742,7 @@ class Node:
             ParameterNotDeclaredException: never declared.
             ParameterUninitializedException: declared by type only and never set.
         """
-        entry = self._parameters.get(name)
+        entry = self._rt_parameters.get(name)
         if entry is None:
             raise ParameterNotDeclaredException(name)
         if entry.value is None and entry.type_ is not ParameterType.NOT_SET:
@@ -731,7 +751,7 @@ class Node:
 
     def get_parameter_or(self, name: str, alternative_value: Optional[Parameter] = None):
         """The parameter, or ``alternative_value`` when it is not declared."""
-        if name not in self._parameters:
+        if name not in self._rt_parameters:
             return alternative_value if alternative_value is not None else Parameter(name)
         return self.get_parameter(name)
 
@@ -742,12 +762,12 @@ class Node:
     def get_parameters_by_prefix(self, prefix: str) -> Dict[str, Parameter]:
         """Declared parameters under ``prefix.``, keyed by the rest of the name."""
         start = prefix + '.' if prefix else ''
-        return {n[len(start):]: self.get_parameter(n) for n in self._parameters
+        return {n[len(start):]: self.get_parameter(n) for n in self._rt_parameters
                 if n.startswith(start)}
 
     def get_parameter_descriptor(self, name: str) -> ParameterDescriptor:
         """Descriptor of a declared parameter."""
-        entry = self._parameters.get(name)
+        entry = self._rt_parameters.get(name)
         if entry is None:
             raise ParameterNotDeclaredException(name)
         return entry.descriptor
@@ -755,16 +775,16 @@ class Node:
     def add_on_set_parameters_callback(
             self, callback: Callable[[List[Parameter]], SetParametersResult]) -> Callable:
         """Call ``callback(parameters)`` before values change; it may refuse them."""
-        self._set_callbacks.insert(0, callback)
+        self._rt_set_callbacks.insert(0, callback)
         return callback
 
     def remove_on_set_parameters_callback(self, callback: Callable) -> None:
         """Undo add_on_set_parameters_callback."""
-        self._set_callbacks.remove(callback)
+        self._rt_set_callbacks.remove(callback)
 
-    def _run_set_callbacks(self, parameters: List[Parameter], *,
+    def _rt_run_set_callbacks(self, parameters: List[Parameter], *,
                            raise_on_failure: bool) -> SetParametersResult:
-        for callback in self._set_callbacks:
+        for callback in self._rt_set_callbacks:
             result = callback(parameters)
             if not getattr(result, 'successful', False):
                 if raise_on_failure:
@@ -781,24 +801,24 @@ class Node:
             ParameterNotDeclaredException: a name was never declared (unless undeclared
                 parameters are allowed).
         """
-        return [self._set_one(p) for p in parameter_list]
+        return [self._rt_set_one(p) for p in parameter_list]
 
     def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
         """Set all or none."""
-        checks = [self._check_set(p) for p in parameter_list]
+        checks = [self._rt_check_set(p) for p in parameter_list]
         for result in checks:
             if not result.successful:
                 return result
-        result = self._run_set_callbacks(list(parameter_list), raise_on_failure=False)
+        result = self._rt_run_set_callbacks(list(parameter_list), raise_on_failure=False)
         if result.successful:
             for parameter in parameter_list:
-                self._store(parameter)
+                self._rt_store(parameter)
         return result
 
-    def _check_set(self, parameter: Parameter) -> SetParametersResult:
-        entry = self._parameters.get(parameter.name)
+    def _rt_check_set(self, parameter: Parameter) -> SetParametersResult:
+        entry = self._rt_parameters.get(parameter.name)
         if entry is None:
-            if not self._allow_undeclared:
+            if not self._rt_allow_undeclared:
                 raise ParameterNotDeclaredException(parameter.name)
             return SetParametersResult(successful=True)
         if entry.descriptor.read_only:
@@ -809,21 +829,21 @@ class Node:
             return SetParametersResult(False, str(exc))
         return SetParametersResult(successful=True)
 
-    def _store(self, parameter: Parameter) -> None:
-        entry = self._parameters.get(parameter.name)
+    def _rt_store(self, parameter: Parameter) -> None:
+        entry = self._rt_parameters.get(parameter.name)
         if entry is None:
-            self._parameters[parameter.name] = _ParameterEntry(
+            self._rt_parameters[parameter.name] = _ParameterEntry(
                 parameter.value, parameter.type_, ParameterDescriptor(dynamic_typing=True))
         else:
             entry.value = parameter.value
 
-    def _set_one(self, parameter: Parameter) -> SetParametersResult:
-        result = self._check_set(parameter)
+    def _rt_set_one(self, parameter: Parameter) -> SetParametersResult:
+        result = self._rt_check_set(parameter)
         if not result.successful:
             return result
-        result = self._run_set_callbacks([parameter], raise_on_failure=False)
+        result = self._rt_run_set_callbacks([parameter], raise_on_failure=False)
         if result.successful:
-            self._store(parameter)
+            self._rt_store(parameter)
         return result
 
 
@@ -887,15 +907,15 @@ class _Executor:
         self.waitset = WaitSet(node.context.participant)
         self._attached_version = -1
         self._attached: List[Subscription] = []
-        self.waitset.attach(node._guard)
+        self.waitset.attach(node._rt_guard)
 
     def _sync(self) -> None:
         node = self.node
-        if node._version == self._attached_version:
+        if node._rt_version == self._attached_version:
             return
-        with node._lock:
-            current = list(node.subscriptions)
-            version = node._version
+        with node._rt_lock:
+            current = list(node._rt_subscriptions)
+            version = node._rt_version
         for sub in self._attached:
             if sub not in current:
                 try:
@@ -924,7 +944,7 @@ class _Executor:
                 pass
         self._attached = []
         try:
-            self.waitset.detach(self.node._guard)
+            self.waitset.detach(self.node._rt_guard)
         except DDSException:
             pass
         self.waitset.__del__()
@@ -937,7 +957,7 @@ class _Executor:
         """
         node = self.node
         self._sync()
-        timers = list(node.timers)
+        timers = list(node._rt_timers)
         wait_ns = _MAX_WAIT_NS if timeout_ns is None else max(0, min(timeout_ns, _MAX_WAIT_NS))
         for timer in timers:
             due = timer.time_until_next_call()
@@ -946,14 +966,14 @@ class _Executor:
         if not self._anything_ready(timers):
             if wait_ns > 0:
                 self.waitset.wait(wait_ns)
-        node._guard.take()
+        node._rt_guard.take()
         ran = False
-        for sub in list(node.subscriptions):
+        for sub in list(node._rt_subscriptions):
             for msg in sub.take():
                 sub.callback(msg)
                 ran = True
         now = time.monotonic_ns()
-        for timer in list(node.timers):
+        for timer in list(node._rt_timers):
             if timer.is_ready(now):
                 timer._advance(now)
                 timer.callback()
@@ -965,13 +985,13 @@ class _Executor:
         if any(t.is_ready(now) for t in timers):
             return True
         return any(s.condition.is_triggered() for s in self._attached) or bool(
-            self.node._guard.read())
+            self.node._rt_guard.read())
 
 
 def _executor(node: Node) -> _Executor:
-    executor = getattr(node, '_executor', None)
+    executor = getattr(node, '_rt_executor', None)
     if executor is None:
-        executor = node._executor = _Executor(node)
+        executor = node._rt_executor = _Executor(node)
     return executor
 
 
@@ -982,7 +1002,7 @@ def spin_once(node: Node, timeout_sec: Optional[float] = None) -> None:
     executor = _executor(node)
     while True:
         remaining = None if deadline is None else max(0, deadline - time.monotonic_ns())
-        if executor.spin_once(remaining) or node.context.is_shutdown or node._destroyed:
+        if executor.spin_once(remaining) or node.context.is_shutdown or node._rt_destroyed:
             return
         if remaining == 0:
             return
@@ -991,5 +1011,5 @@ def spin_once(node: Node, timeout_sec: Optional[float] = None) -> None:
 def spin(node: Node) -> None:
     """Run the node's callbacks until shutdown, SIGINT or SIGTERM; then return normally."""
     executor = _executor(node)
-    while not node.context.is_shutdown and not node._destroyed:
+    while not node.context.is_shutdown and not node._rt_destroyed:
         executor.spin_once(None)

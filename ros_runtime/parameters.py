@@ -251,12 +251,39 @@ class Parameter:
         """Parameter value (None when not set)."""
         return self._value
 
+    def get_parameter_value(self) -> 'ParameterValue':
+        """The value in rcl_interfaces/msg/ParameterValue shape (``.double_value`` etc.)."""
+        return ParameterValue(self._type, self._value)
+
     def __repr__(self) -> str:
         return f'Parameter({self._name!r}, {self._type.name}, {self._value!r})'
 
     def __eq__(self, other: object) -> bool:
         return (isinstance(other, Parameter) and other.name == self.name
                 and other.type_ == self.type_ and other.value == self.value)
+
+
+class ParameterValue:
+    """rcl_interfaces/msg/ParameterValue look-alike: ``type`` and one ``*_value`` set."""
+
+    _FIELDS = {
+        ParameterType.BOOL: 'bool_value', ParameterType.INTEGER: 'integer_value',
+        ParameterType.DOUBLE: 'double_value', ParameterType.STRING: 'string_value',
+        ParameterType.BYTE_ARRAY: 'byte_array_value', ParameterType.BOOL_ARRAY: 'bool_array_value',
+        ParameterType.INTEGER_ARRAY: 'integer_array_value',
+        ParameterType.DOUBLE_ARRAY: 'double_array_value',
+        ParameterType.STRING_ARRAY: 'string_array_value',
+    }
+
+    def __init__(self, type_: ParameterType, value: Any):
+        self.type = int(type_)
+        self.bool_value, self.integer_value, self.double_value, self.string_value = (
+            False, 0, 0.0, '')
+        self.byte_array_value, self.bool_array_value, self.integer_array_value = [], [], []
+        self.double_array_value, self.string_array_value = [], []
+        name = self._FIELDS.get(type_)
+        if name is not None and value is not None:
+            setattr(self, name, list(value) if name.endswith('array_value') else value)
 
 
 @dataclass

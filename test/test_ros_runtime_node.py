@@ -73,6 +73,30 @@ def test_names_namespace_and_remaps_from_args(runtime):
     assert other.get_fully_qualified_name() == '/lab/bridge'  # __ns applies to every node
 
 
+def test_subclass_attribute_names_do_not_clash(runtime):
+    runtime()
+
+    class Simulator(cyc.Node):
+        def __init__(self):
+            super().__init__('simulator')
+            # Names a node author may well pick; the runtime must not depend on them.
+            self._lock = self._name = self._logger = self._clock = self._parameters = None
+            self._store = self._changed = self._wake = self._executor = None
+            self.declare_parameter('k', 1.0)
+            self.hits = []
+            self.create_subscription(msgs.Float64, 'sim_in', self.hits.append, 10)
+            self.out = self.create_publisher(msgs.Float64, 'sim_in', 10)
+
+    node = Simulator()
+    node.out.publish(msgs.Float64(data=1.0))
+    assert _spin_until(node, lambda: node.hits)
+    assert node.get_name() == 'simulator' and node.get_parameter('k').value == 1.0
+    assert len(node.publishers) == 1
+    with pytest.raises(AttributeError):
+        node.publishers = []  # read-only, as in rclpy
+    assert node.get_parameter('k').get_parameter_value().double_value == 1.0
+
+
 def test_bad_node_name_raises(runtime):
     runtime()
     with pytest.raises(ValueError, match='node name'):

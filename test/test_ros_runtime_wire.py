@@ -54,8 +54,9 @@ PEER = textwrap.dedent('''
         node.create_timer(0.005, tick)
     elif mode == 'latched':
         pub = node.create_publisher(Mesh, topic, rt.QOS_LATCHED)
-        mesh = Mesh(vertices=[Point(x=0.0), Point(x=1.0), Point(y=1.0)],
-                    triangles=[MeshTriangle(vertex_indices=[0, 1, 2])])
+        # Big enough (about 1 MB) to need DDS fragmentation.
+        mesh = Mesh(vertices=[Point(x=float(i)) for i in range(40000)],
+                    triangles=[MeshTriangle(vertex_indices=[0, 1, i]) for i in range(2, 5000)])
         pub.publish(mesh)
     elif mode == 'echo':
         out = node.create_publisher(Float64, topic + '_out', rt.QOS_DEFAULT)
@@ -175,8 +176,8 @@ def test_latched_topic_reaches_late_joiner(peer_script, runtime):
         got = []
         node.create_subscription(msgs.Mesh, topic, got.append, qos.QOS_LATCHED)
         assert _spin_until(node, lambda: len(got) == 1)
-        assert [v.x for v in got[0].vertices] == [0.0, 1.0, 0.0]
-        assert got[0].triangles[0].vertex_indices == [0, 1, 2]
+        assert [v.x for v in got[0].vertices] == [float(i) for i in range(40000)]
+        assert [t.vertex_indices for t in got[0].triangles] == [[0, 1, i] for i in range(2, 5000)]
     finally:
         _stop(proc)
 
