@@ -310,7 +310,7 @@ def _close_marks(vertices, faces, edges, face_edges, marked):
 
 
 def _refine_once(vertices, faces, selected, method, sharp=None):
-    """One pass. Returns (faces_new, W_new (sparse, N+K x N), edge_ends (K, 2), face_parent, split)."""
+    """One pass: (new faces, W (N+K, N) sparse, split edge ends (K, 2), face parent, split mask)."""
     n = vertices.shape[0]
     fc = faces.shape[0]
     edges, face_edges = _edge_table(faces)

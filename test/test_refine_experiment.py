@@ -122,7 +122,8 @@ def test_deviation_stats():
     same = deviation_stats(t, t.copy())
     assert same == {'mean': 0.0, 'std': 0.0, 'final': 0.0, 'std_late': 0.0}
     shifted = deviation_stats(t, t + np.array([0.0, 0.0, 0.002]))
-    assert shifted['mean'] == pytest.approx(0.002) and shifted['std'] == pytest.approx(0.0, abs=1e-15)
+    assert shifted['mean'] == pytest.approx(0.002)
+    assert shifted['std'] == pytest.approx(0.0, abs=1e-15)
     with pytest.raises(ValueError, match='u_coarse'):
         deviation_stats(t, t[:-1])
 

@@ -280,8 +280,9 @@ def test_non_convex_mesh_refines_validly():
     cow = load_mesh('/work/shared/data/meshes/cow.obj')
     chi = cow.vertex_count - cow.edges().shape[0] + cow.face_count
     pinched = pinch_vertices(cow.faces)  # the input has one; refinement must add none
-    r = refine_region(cow, centre=cow.vertices[100], radius=0.05 * np.ptp(cow.vertices, axis=0).max(),
-                      method='butterfly', levels=2)
+    size = np.ptp(cow.vertices, axis=0).max()
+    r = refine_region(cow, centre=cow.vertices[100], radius=0.05 * size, method='butterfly',
+                      levels=2)
     assert r.new_vertex_count > 0
     assert_closed_oriented_manifold(r.mesh, euler_characteristic=chi, known_pinches=pinched)
 
