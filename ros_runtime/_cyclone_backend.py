@@ -112,12 +112,20 @@ class _Context:
 
     def _create_participant(self) -> None:
         uri = dds_config.cyclonedds_uri(self.environ)
-        if uri is not None and uri != self.environ.get('CYCLONEDDS_URI'):
-            # Cyclone reads CYCLONEDDS_URI when the domain is first created.
-            os.environ['CYCLONEDDS_URI'] = uri
         enclave = self.ros_args.enclave or '/'
         qos = Qos(Policy.Userdata(f'enclave={enclave};'.encode('utf-8')))
-        self._participant = DomainParticipant(self.domain_id, qos=qos)
+        previous = os.environ.get('CYCLONEDDS_URI')
+        try:
+            # Cyclone reads CYCLONEDDS_URI when it creates the domain, i.e. here;
+            # restore it afterwards so child processes see the user's value.
+            if uri is not None:
+                os.environ['CYCLONEDDS_URI'] = uri
+            self._participant = DomainParticipant(self.domain_id, qos=qos)
+        finally:
+            if previous is None:
+                os.environ.pop('CYCLONEDDS_URI', None)
+            else:
+                os.environ['CYCLONEDDS_URI'] = previous
         self._dds_publisher = DdsPublisher(self._participant)
         self._dds_subscriber = DdsSubscriber(self._participant)
         topic = Topic(self._participant, DISCOVERY_TOPIC, ParticipantEntitiesInfo)
@@ -224,8 +232,11 @@ def init(args: Optional[Sequence[str]] = None, *, environ=None,
     """
     global _context
     with _context_lock:
-        if _context is not None and not _context.is_shutdown:
-            raise RuntimeError('ros_runtime.init() was already called; call try_shutdown() first')
+        if _context is not None:
+            if not _context.is_shutdown:
+                raise RuntimeError(
+                    'ros_runtime.init() was already called; call try_shutdown() first')
+            _context.close()  # shut down by a signal but never cleaned up
         _context = _Context(args, environ)
         if install_signal_handlers:
             _context.install_signal_handlers()
@@ -301,7 +312,7 @@ class Publisher:
             self._writer.write(msg)
         except DDSException as exc:
             # A reliable write blocks at most _RELIABLE_BLOCKING when a reader lags.
-            if 'TIMEOUT' in str(exc).upper() or getattr(exc, 'code', None) == 10:
+            if exc.code == DDSException.DDS_RETCODE_TIMEOUT:
                 self.node.get_logger().warning(
                     f'publish on {self.topic_name}: a reliable reader is not keeping up; '
                     'sample dropped', throttle_duration_sec=1.0)
@@ -882,7 +893,7 @@ class _SignalWaker:
                 data = self._reader.recv(64)
             except OSError:
                 return
-            if not data or data == b'\xff':
+            if not data or b'\xff' in data:
                 return
             self.context.wake_all()
 

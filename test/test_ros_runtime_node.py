@@ -59,6 +59,18 @@ def test_node_needs_init_and_ok_follows_shutdown(runtime):
     assert node.get_name() == 'n'
 
 
+def test_init_twice_raises_but_init_after_signal_shutdown_works(runtime):
+    runtime()
+    with pytest.raises(RuntimeError, match='already'):
+        cyc.init(['again'], environ={'ROS_DOMAIN_ID': str(DOMAIN)},
+                 install_signal_handlers=False)
+    node = cyc.Node('first')
+    node.context.request_shutdown()  # what SIGINT does
+    assert not cyc.ok()
+    runtime()
+    assert cyc.ok() and cyc.Node('second').get_name() == 'second'
+
+
 def test_names_namespace_and_remaps_from_args(runtime):
     runtime('-r', '__ns:=/lab', '-r', 'sim:__node:=sim2', '-r', 'haptic/pose:=/device/pose')
     node = cyc.Node('sim', namespace='ignored')
