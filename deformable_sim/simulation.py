@@ -57,6 +57,10 @@ class StabilityMonitor:
         self.energy_band = float(energy_band)
         size = float(np.linalg.norm(np.ptp(model.particle_rest_q, axis=0)))
         self.displacement_limit = displacement_limit * size
+        # Energies below this are round-off: the energy of every inner spring stretched
+        # by a micrometre per metre of body size.
+        self.energy_floor = 0.5 * float(np.sum(model.inner_stiffness)
+                                        + np.sum(model.spring_stiffness)) * (1e-6 * size) ** 2
         self._e = np.zeros(4)
         self.reset()
 
@@ -91,8 +95,8 @@ class StabilityMonitor:
         h = self.last['total'] - work
         scale_now = max(self.last['kinetic'] + self.last['surface'] + self.last['inner'],
                         abs(self.last['gravity']), abs(work))
-        limit = self.energy_band * max(self.scale, 1e-30)
-        if h - self.h_start > limit and scale_now > 2.0 * self.scale and self.scale > 0:
+        scale = max(self.scale, self.energy_floor)
+        if h - self.h_start > self.energy_band * scale and scale_now > 2.0 * scale:
             return 'energy growth'
         disp = np.abs(state.particle_q - self.model.inner_anchor).max()
         if disp > self.displacement_limit:
