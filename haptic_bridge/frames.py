@@ -18,6 +18,7 @@ import numpy as np
 __all__ = [
     'DEVICE_TO_ROS',
     'device_to_ros',
+    'quaternion_from_rotation',
     'ros_to_device',
     'rotation_device_to_ros',
     'rotation_ros_to_device',
@@ -97,3 +98,36 @@ def rotation_ros_to_device(rotation) -> np.ndarray:
     """
     r = _rotation(rotation, 'rotation')
     return DEVICE_TO_ROS.T @ r @ DEVICE_TO_ROS
+
+
+def quaternion_from_rotation(rotation) -> np.ndarray:
+    """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (ROS message order).
+
+    Uses the largest of the four candidate divisors (Shepperd), so it is
+    accurate for every rotation; ``w >= 0``.
+
+    Args:
+        rotation: Rotation matrix, shape (3, 3).
+
+    Returns:
+        Quaternion ``(x, y, z, w)``, shape (4,).
+    """
+    m = _rotation(rotation, 'rotation')
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
+    n = np.linalg.norm(q)
+    if not np.isfinite(n) or n == 0.0:
+        raise ValueError('rotation is not a rotation matrix (NaN or zero quaternion)')
+    q /= n
+    return -q if q[3] < 0.0 else q

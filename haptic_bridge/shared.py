@@ -146,13 +146,8 @@ class ServoShared:
         if name is not None:
             self._shm = shared_memory.SharedMemory(name=name)
             # Python < 3.13 registers attached blocks with the resource tracker
-            # too, which would unlink the creator's block when this process
-            # exits; only the creator owns it.
-            try:
-                from multiprocessing import resource_tracker
-                resource_tracker.unregister(self._shm._name, 'shared_memory')
-            except Exception:  # pragma: no cover - tracker internals vary
-                pass
+            # too; a spawned servo process shares its parent's tracker, whose
+            # registry is a set, so the creator's unlink still balances it.
             buf = self._shm.buf
         elif shared:
             self._shm = shared_memory.SharedMemory(create=True, size=size)

@@ -220,3 +220,20 @@ def test_frames_batch_and_bad_shape():
         device_to_ros([1.0, 2.0])
     with pytest.raises(ValueError, match='shape'):
         rotation_device_to_ros(np.eye(4))
+
+
+@settings(max_examples=50, deadline=None)
+@given(q=st.lists(st.floats(-1, 1), min_size=4, max_size=4))
+def test_quaternion_from_rotation_round_trip(q):
+    from haptic_bridge.frames import quaternion_from_rotation
+    q = np.array(q)
+    if np.linalg.norm(q) < 1e-3:
+        q = np.array([0.0, 0.0, 0.0, 1.0])
+    x, y, z, w = q / np.linalg.norm(q)
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    expected = np.array([x, y, z, w]) * (1 if w >= 0 else -1)
+    got = quaternion_from_rotation(r)
+    # q and -q are the same rotation; at w == 0 either sign is right.
+    assert np.allclose(got, expected, atol=1e-9) or (abs(w) < 1e-9 and np.allclose(got, -expected, atol=1e-9))
