@@ -120,6 +120,8 @@ class _Context:
             # restore it afterwards so child processes see the user's value.
             if uri is not None:
                 os.environ['CYCLONEDDS_URI'] = uri
+            else:  # self.environ is authoritative, even when it is not os.environ
+                os.environ.pop('CYCLONEDDS_URI', None)
             self._participant = DomainParticipant(self.domain_id, qos=qos)
         finally:
             if previous is None:

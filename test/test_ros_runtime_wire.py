@@ -98,19 +98,22 @@ def peer_script(tmp_path_factory):
     return path
 
 
-def _env():
+def _env(extra=None):
     env = dict(os.environ)
+    for key in ('CYCLONEDDS_URI', 'ROS_LOCALHOST_ONLY', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                'ROS_STATIC_PEERS'):
+        env.pop(key, None)  # the test process itself uses the defaults
     env.update(ROS_DOMAIN_ID=str(DOMAIN), PYTHONPATH=str(REPO),
                DEFORMABLE_HAPTICS_BACKEND='cyclonedds')
-    env.pop('CYCLONEDDS_URI', None)
+    env.update(extra or {})
     return env
 
 
-def _start(peer_script, mode, topic, *ros_args):
+def _start(peer_script, mode, topic, *ros_args, extra_env=None):
     argv = [sys.executable, str(peer_script), mode, topic]
     if ros_args:
         argv += ['--ros-args', *ros_args]
-    proc = subprocess.Popen(argv, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    proc = subprocess.Popen(argv, env=_env(extra_env), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     line = proc.stdout.readline()
     if line.strip() != 'READY':
@@ -272,12 +275,10 @@ def test_bad_parameter_value_makes_the_node_exit_nonzero(peer_script):
     {'ROS_LOCALHOST_ONLY': '1'},
     {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_STATIC_PEERS': '127.0.0.1'},
 ])
-def test_two_peers_with_restricted_discovery(peer_script, discovery_env, monkeypatch):
-    for key, value in discovery_env.items():
-        monkeypatch.setenv(key, value)
+def test_two_peers_with_restricted_discovery(peer_script, discovery_env):
     topic = _topic()
-    talker = _start(peer_script, 'talker', topic)
-    listener = _start(peer_script, 'listen', topic)
+    talker = _start(peer_script, 'talker', topic, extra_env=discovery_env)
+    listener = _start(peer_script, 'listen', topic, extra_env=discovery_env)
     try:
         out, err = listener.communicate(timeout=WAIT_S * 2)
     finally:
