@@ -10,20 +10,38 @@
 Both are compiled (numba), allocate their work arrays once per model and
 nothing per step, and skip the gravity and external-force terms when a scene
 has none. ``state_in`` and ``state_out`` may be the same object.
+
+An integrator caches per model (bound on first use): sorted copies of the
+spring arrays, per-node damping, work arrays. After changing a model's arrays
+in place, call :meth:`Integrator.invalidate`.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+import enum
 import math
 import numbers
 
+import numba as nb
 import numpy as np
 
 from . import kernels
 from .model import Control, Model, State
 
 __all__ = ['Integrator', 'SemiImplicitEuler', 'ImplicitEuler', 'StepStats', 'make_integrator',
-           'INTEGRATORS']
+           'INTEGRATORS', 'KernelVariant', 'sorted_springs']
+
+
+class KernelVariant(enum.Enum):
+    """Which compiled kernels an integrator runs.
+
+    FAST: sorted springs, blocked vectorised spring loop, symmetric spring blocks in
+    the implicit solve (the default). REFERENCE: the first kernels (one spring at a time,
+    block-CSR matrix), kept as the step benchmark's baseline.
+    """
+
+    FAST = 'fast'
+    REFERENCE = 'reference'
 
 
 @dataclass
@@ -44,13 +62,29 @@ def _check_dt(dt) -> float:
     return float(dt)
 
 
+def sorted_springs(model: Model):
+    """The model's springs sorted by (i, j) as kernel arrays.
+
+    Returns si, sj (S,) uint32, rest_length (S,), stiffness (S,), order (S,) int64 (the
+    model's spring index of each sorted slot).
+    """
+    sp = model.spring_indices
+    order = np.lexsort((sp[:, 1], sp[:, 0])).astype(np.int64)
+    idx_type = np.uint32 if model.particle_count < 2 ** 32 else np.uint64
+    return (np.ascontiguousarray(sp[order, 0], dtype=idx_type),
+            np.ascontiguousarray(sp[order, 1], dtype=idx_type),
+            np.ascontiguousarray(model.spring_rest_length[order], dtype=np.float64),
+            np.ascontiguousarray(model.spring_stiffness[order], dtype=np.float64), order)
+
+
 class Integrator:
     """Base: shared bookkeeping (external-force view, gravity flag, state copy)."""
 
     name = 'base'
 
-    def __init__(self):
+    def __init__(self, *, kernel: KernelVariant | str = KernelVariant.FAST):
         self.stats = StepStats()
+        self.kernel = KernelVariant(kernel)
         self._model = None
         self._no_ext_f = None
         self._no_ext_idx = np.zeros(0, dtype=np.int64)
@@ -59,14 +93,28 @@ class Integrator:
 
     def _prepare(self, model: Model) -> None:
         """Allocate per-model work arrays (once per model)."""
-        self._no_ext_f = np.zeros((model.particle_count, 3))
-        self._f = np.zeros((model.particle_count, 3))
+        n = model.particle_count
+        self._no_ext_f = np.zeros((n, 3))
+        self._f = np.zeros((n, 3))
         self._use_gravity = model.has_gravity
+        self._si, self._sj, self._rest, self._ks, self._spring_order = sorted_springs(model)
+        self._spring_count = int(self._si.shape[0])
+        self._damp_node = model.mass_damping_per_s * model.particle_mass \
+            + model.stiffness_damping_s * model.inner_stiffness
+        free = np.flatnonzero(~model.particle_fixed)
+        self._nodes = np.ascontiguousarray(free, dtype=self._si.dtype)
+        self._node_count = int(free.shape[0])
+        self._fixed_idx = np.flatnonzero(model.particle_fixed).astype(np.int64)
+        self._scratch = np.zeros((5, kernels.SPRING_BLOCK))
 
     def _bind(self, model: Model) -> None:
         if self._model is not model:
             self._prepare(model)
             self._model = model
+
+    def invalidate(self) -> None:
+        """Drop the per-model cache (call after changing a model's arrays in place)."""
+        self._model = None
 
     def _external(self, model: Model, control: Control | None):
         if control is None or control.empty:
@@ -83,15 +131,39 @@ class Integrator:
             return self._no_ext_idx, self._no_att_target, self._no_att_k
         return control.attach_nodes, control.attach_target, control.attach_stiffness
 
-    @staticmethod
-    def _copy_in(state_in: State, state_out: State) -> None:
+    def _copy_in(self, state_in: State, state_out: State) -> None:
         if state_out is not state_in:
             np.copyto(state_out.particle_q, state_in.particle_q)
             np.copyto(state_out.particle_qd, state_in.particle_qd)
+        if self._fixed_idx.shape[0]:
+            kernels_zero_rows(state_out.particle_qd, self._fixed_idx)
 
     def step(self, model: Model, state_in: State, state_out: State, dt: float,
              control: Control | None = None) -> StepStats:
         raise NotImplementedError
+
+
+def kernels_zero_rows(a: np.ndarray, rows: np.ndarray) -> None:
+    """a[rows] = 0 without a temporary."""
+    _zero_rows(a, rows)
+
+
+@nb.njit(cache=True, nogil=True)
+def _zero_rows(a, rows):
+    for k in range(rows.shape[0]):
+        for c in range(a.shape[1]):
+            a[rows[k], c] = 0.0
+
+
+@nb.njit(cache=True, nogil=True)
+def _max_attachment_rate(att_nodes, att_k, inv_mass):
+    """max k_a / m_i over attachment springs [1/s^2]."""
+    w = 0.0
+    for a in range(att_nodes.shape[0]):
+        v = att_k[a] * inv_mass[att_nodes[a]]
+        if v > w:
+            w = v
+    return w
 
 
 class SemiImplicitEuler(Integrator):
@@ -100,18 +172,22 @@ class SemiImplicitEuler(Integrator):
     Args:
         substeps: substeps per ``step`` call, or 'auto' (default): the fewest
             substeps whose size stays under ``safety`` times the model's stable
-            explicit step (:meth:`Model.stable_dt_explicit`).
+            explicit step (:meth:`Model.stable_dt_explicit`), attachment springs
+            included.
         safety: fraction of the stable step used by 'auto'.
+        kernel: compiled kernel variant (benchmark knob).
     """
 
     name = 'semi_implicit_euler'
 
-    def __init__(self, *, substeps: int | str = 'auto', safety: float = 0.9):
-        super().__init__()
+    def __init__(self, *, substeps: int | str = 'auto', safety: float = 0.9,
+                 kernel: KernelVariant | str = KernelVariant.FAST):
+        super().__init__(kernel=kernel)
         if substeps != 'auto' and (isinstance(substeps, bool)
                                    or not isinstance(substeps, numbers.Integral) or substeps < 1):
             raise ValueError(f"substeps must be a positive integer or 'auto', got {substeps!r}")
-        if not (0 < safety <= 1):
+        if isinstance(safety, bool) or not isinstance(safety, numbers.Real) \
+                or not (0 < safety <= 1):
             raise ValueError(f'safety must be in (0, 1], got {safety!r}')
         self.substeps = substeps
         self.safety = float(safety)
@@ -129,8 +205,8 @@ class SemiImplicitEuler(Integrator):
         stable = self._stable_dt
         if control is not None and control.attach_nodes.shape[0]:
             w_model = 2.0 / stable if math.isfinite(stable) else 0.0
-            w_att2 = float(np.max(control.attach_stiffness
-                                  * model.particle_inv_mass[control.attach_nodes]))
+            w_att2 = _max_attachment_rate(control.attach_nodes, control.attach_stiffness,
+                                          model.particle_inv_mass)
             stable = 2.0 / math.sqrt(w_model * w_model + w_att2) if w_att2 > 0 else stable
         return max(1, int(math.ceil(dt / (self.safety * stable))))
 
@@ -141,12 +217,22 @@ class SemiImplicitEuler(Integrator):
         ext_f, ext_idx, ext_all = self._external(model, control)
         att_nodes, att_target, att_k = self._attachments(control)
         self._copy_in(state_in, state_out)
-        work = kernels.symplectic_euler(
-            state_out.particle_q, state_out.particle_qd, self._f, model.particle_inv_mass,
-            model.particle_mass, model.inner_anchor, model.inner_stiffness, model.spring_indices,
-            model.spring_rest_length, model.spring_stiffness, model.mass_damping_per_s,
-            model.stiffness_damping_s, model.gravity, self._use_gravity, ext_f, ext_idx, ext_all,
-            att_nodes, att_target, att_k, dt / n_sub, n_sub)
+        if self.kernel is KernelVariant.REFERENCE:
+            work = kernels.symplectic_euler(
+                state_out.particle_q, state_out.particle_qd, self._f, model.particle_inv_mass,
+                model.particle_mass, model.inner_anchor, model.inner_stiffness,
+                model.spring_indices, model.spring_rest_length, model.spring_stiffness,
+                model.mass_damping_per_s, model.stiffness_damping_s, model.gravity,
+                self._use_gravity, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k,
+                dt / n_sub, n_sub)
+        else:
+            work = kernels.symplectic_euler_fast(
+                state_out.particle_q, state_out.particle_qd, self._f, self._nodes,
+                self._node_count, model.particle_inv_mass, self._damp_node, model.inner_anchor,
+                model.inner_stiffness, model.particle_mass, model.gravity, self._use_gravity,
+                self._si, self._sj, self._rest, self._ks, self._spring_count,
+                model.stiffness_damping_s, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k,
+                dt / n_sub, n_sub, self._scratch)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         self.stats.substeps = n_sub
@@ -185,18 +271,24 @@ class ImplicitEuler(Integrator):
             linearised backward Euler of Baraff and Witkin).
         cg_tolerance: relative residual at which CG stops.
         cg_max_iterations: CG iteration cap per Newton iteration.
+        kernel: compiled kernel variant (benchmark knob).
     """
 
     name = 'implicit_euler'
 
     def __init__(self, *, newton_iterations: int = 1, cg_tolerance: float = 1e-6,
-                 cg_max_iterations: int = 200):
-        super().__init__()
-        if not isinstance(newton_iterations, numbers.Integral) or newton_iterations < 1:
+                 cg_max_iterations: int = 200, kernel: KernelVariant | str = KernelVariant.FAST):
+        super().__init__(kernel=kernel)
+        if isinstance(newton_iterations, bool) or not isinstance(newton_iterations,
+                                                                 numbers.Integral) \
+                or newton_iterations < 1:
             raise ValueError(f'newton_iterations must be an integer >= 1, got {newton_iterations!r}')
-        if not (0 < cg_tolerance < 1):
+        if isinstance(cg_tolerance, bool) or not isinstance(cg_tolerance, numbers.Real) \
+                or not (0 < cg_tolerance < 1):
             raise ValueError(f'cg_tolerance must be in (0, 1), got {cg_tolerance!r}')
-        if not isinstance(cg_max_iterations, numbers.Integral) or cg_max_iterations < 1:
+        if isinstance(cg_max_iterations, bool) or not isinstance(cg_max_iterations,
+                                                                 numbers.Integral) \
+                or cg_max_iterations < 1:
             raise ValueError(f'cg_max_iterations must be an integer >= 1, got {cg_max_iterations!r}')
         self.newton_iterations = int(newton_iterations)
         self.cg_tolerance = float(cg_tolerance)
@@ -206,10 +298,17 @@ class ImplicitEuler(Integrator):
     def _prepare(self, model: Model) -> None:
         super()._prepare(model)
         n = model.particle_count
-        (self._row_ptr, self._cols, self._diag_pos, self._pos_ij,
-         self._pos_ji) = block_sparsity(n, model.spring_indices)
-        self._data = np.zeros((self._cols.shape[0], 3, 3))
-        self._dinv = np.zeros((n, 3, 3))
+        if self.kernel is KernelVariant.REFERENCE:
+            (self._row_ptr, self._cols, self._diag_pos, self._pos_ij,
+             self._pos_ji) = block_sparsity(n, model.spring_indices)
+            self._data = np.zeros((self._cols.shape[0], 3, 3))
+            self._dinv = np.zeros((n, 3, 3))
+        else:
+            self._sb = np.zeros((self._spring_count, 5))
+            self._diag = np.zeros((n, 6))
+            self._dinv = np.zeros((n, 6))
+            self._qk = np.zeros((n, 3))
+        # Rows of fixed nodes stay zero in every work vector (the kernels rely on it).
         self._vecs = [np.zeros((n, 3)) for _ in range(8)]
 
     def step(self, model, state_in, state_out, dt, control=None) -> StepStats:
@@ -219,16 +318,29 @@ class ImplicitEuler(Integrator):
         att_nodes, att_target, att_k = self._attachments(control)
         self._copy_in(state_in, state_out)
         v0, qk, rhs, dv, r, z, p, ap = self._vecs
-        work = kernels.backward_euler(
-            state_out.particle_q, state_out.particle_qd, self._f, model.particle_mass,
-            model.particle_inv_mass, model.particle_fixed, model.inner_anchor,
-            model.inner_stiffness, model.spring_indices, model.spring_rest_length,
-            model.spring_stiffness, model.mass_damping_per_s, model.stiffness_damping_s,
-            model.gravity, self._use_gravity, ext_f, ext_idx, ext_all,
-            att_nodes, att_target, att_k, dt,
-            self.newton_iterations, self.cg_tolerance, self.cg_max_iterations,
-            self._row_ptr, self._cols, self._diag_pos, self._pos_ij, self._pos_ji, self._data,
-            self._dinv, v0, qk, rhs, dv, r, z, p, ap, self._stats)
+        if self.kernel is KernelVariant.REFERENCE:
+            work = kernels.backward_euler(
+                state_out.particle_q, state_out.particle_qd, self._f, model.particle_mass,
+                model.particle_inv_mass, model.particle_fixed, model.inner_anchor,
+                model.inner_stiffness, model.spring_indices, model.spring_rest_length,
+                model.spring_stiffness, model.mass_damping_per_s, model.stiffness_damping_s,
+                model.gravity, self._use_gravity, ext_f, ext_idx, ext_all,
+                att_nodes, att_target, att_k, dt,
+                self.newton_iterations, self.cg_tolerance, self.cg_max_iterations,
+                self._row_ptr, self._cols, self._diag_pos, self._pos_ij, self._pos_ji,
+                self._data, self._dinv, v0, qk, rhs, dv, r, z, p, ap, self._stats)
+        else:
+            # Unlisted (fixed) nodes are read by the springs at their current position.
+            np.copyto(qk, state_out.particle_q)
+            work = kernels.backward_euler_fast(
+                state_out.particle_q, state_out.particle_qd, self._f, self._nodes,
+                self._node_count, model.particle_mass, self._damp_node, model.inner_anchor,
+                model.inner_stiffness, model.mass_damping_per_s, model.stiffness_damping_s,
+                model.gravity, self._use_gravity, self._si, self._sj, self._rest, self._ks,
+                self._spring_count, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k, dt,
+                self.newton_iterations, self.cg_tolerance, self.cg_max_iterations, self._sb,
+                self._diag, self._dinv, v0, qk, rhs, dv, r, z, p, ap, self._scratch,
+                self._stats)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         self.stats.substeps = 1

@@ -1,0 +1,49 @@
+"""``python -m benchmarks <name> --out DIR [--quick]``."""
+from __future__ import annotations
+
+import importlib
+import sys
+
+# name -> (module, one-line description). Modules are imported lazily so that one
+# benchmark's optional dependency never breaks another.
+BENCHMARKS = {
+    'step': ('benchmarks.step', 'step time per integrator and kernel, 642..40962 nodes'),
+    'work_precision': ('benchmarks.work_precision',
+                       'run time against error per integrator setting; Pareto front'),
+    'stability': ('benchmarks.stability', 'stress map: stable / recovered / failed'),
+    'skip': ('benchmarks.skip', 'what a scene does not need costs nothing: speedups, errors'),
+    'scaling': ('benchmarks.scaling', 'step time vs node count, with peers (Newton, MuJoCo)'),
+    'servo': ('benchmarks.servo_loop', '1 kHz haptic servo loop (haptics developer)'),
+}
+
+
+def usage() -> str:
+    lines = ['usage: python -m benchmarks <name> --out DIR [--quick]', '', 'benchmarks:']
+    lines += [f'  {name:15s} {desc}' for name, (_, desc) in BENCHMARKS.items()]
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ('-h', '--help'):
+        print(usage())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in BENCHMARKS:
+        print(f'unknown benchmark {name!r}\n\n{usage()}', file=sys.stderr)
+        return 2
+    module_name = BENCHMARKS[name][0]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name == module_name:
+            print(f'benchmark {name!r} is not available: module {module_name} does not exist '
+                  'yet (the servo-loop benchmark belongs to the haptics developer).',
+                  file=sys.stderr)
+            return 3
+        raise
+    return int(module.main(rest) or 0)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
