@@ -213,7 +213,8 @@ def test_sigint_and_sigterm_end_spin_normally(peer_script):
         assert 'CLEAN EXIT' in out and '[peer_talker]: sent 0' in err
 
 
-def test_discovery_info_of_other_process_has_its_endpoint_gids(peer_script):
+def test_discovery_info_of_other_process_has_its_endpoint_gids(peer_script, monkeypatch):
+    monkeypatch.delenv('CYCLONEDDS_URI', raising=False)  # raw participant: default config
     topic = _topic()
     proc = _start(peer_script, 'echo', topic)
     participant = DomainParticipant(DOMAIN)
