@@ -19,7 +19,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider test
 
 demo: $(STAMP)
-	$(PY) -m deformable_sim.experiments gravity --out $(OUT)/demo
+	$(PY) -m deformable_sim.demo --out $(OUT)/demo
 
 experiments: $(STAMP)
 	$(PY) -m deformable_sim.experiments gravity --out $(OUT)/gravity

@@ -99,10 +99,12 @@ class InputGate:
         self.topic = topic
         self.frame_id = frame_id
         self.max_age_ns = int(max_age_s * 1e9)
-        self.min_period_ns = int(1e9 / max_rate_hz)
+        # Token bucket: bursts (DDS delivers in batches) pass, a sustained flood does not.
+        self.rate_hz = float(max_rate_hz)
+        self._tokens = self.rate_hz
+        self._last_ns = None
         self.accepted = 0
         self.dropped: dict[str, int] = {}
-        self._last_accept_ns = None
 
     def check(self, header, now_ns: int) -> str | None:
         """Reason to drop a message with this header at ``now_ns``, or None to accept."""
@@ -115,13 +117,17 @@ class InputGate:
             return f'stale by {(now_ns - stamp) / 1e6:.0f} ms'
         if stamp - now_ns > self.max_age_ns:
             return f'stamped {(stamp - now_ns) / 1e6:.0f} ms in the future'
-        if self._last_accept_ns is not None and now_ns - self._last_accept_ns < self.min_period_ns:
+        if self._last_ns is not None:
+            self._tokens = min(self.rate_hz,
+                               self._tokens + (now_ns - self._last_ns) * 1e-9 * self.rate_hz)
+        self._last_ns = now_ns
+        if self._tokens < 1.0:
             return 'flood (above input.max_rate_hz)'
         return None
 
     def accept(self, now_ns: int) -> None:
         self.accepted += 1
-        self._last_accept_ns = now_ns
+        self._tokens -= 1.0
 
     def drop(self, reason: str) -> None:
         key = reason.split(' (')[0].split(' by ')[0]
@@ -174,8 +180,9 @@ class SimulatorNode(rt.Node):
         self.pub_topology = self.create_publisher(Mesh, 'mesh/topology', rt.QOS_LATCHED)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', rt.QOS_DEFAULT)
         self.create_subscription(PoseStamped, 'haptic/pose', self._on_pose, rt.QOS_SENSOR_DATA)
-        self.create_subscription(WrenchStamped, 'haptic/wrench', self._on_wrench,
-                                 rt.QOS_SENSOR_DATA)
+        if p['interaction'] == 'force':     # contact mode needs no wrench: no subscription
+            self.create_subscription(WrenchStamped, 'haptic/wrench', self._on_wrench,
+                                     rt.QOS_SENSOR_DATA)
         self.create_subscription(Float64, '~/refine', self._on_refine, rt.QOS_DEFAULT)
         self._publish_topology()
         self.create_timer(self.dt, self._step)

@@ -1,0 +1,33 @@
+"""Simulator + haptic bridge: ``ros2 launch deformable_haptics teleop.launch.py``.
+
+Arguments: ``device`` (mock | openhaptics), ``scenario`` (mock motion: hold,
+press, poke, circle, replay), ``simulator_params`` and ``bridge_params``
+(parameter files; default the installed config/*.yaml).
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    share = get_package_share_directory('deformable_haptics')
+    sim_params = LaunchConfiguration('simulator_params')
+    bridge_params = LaunchConfiguration('bridge_params')
+    return LaunchDescription([
+        DeclareLaunchArgument('simulator_params',
+                              default_value=os.path.join(share, 'config', 'simulator.yaml')),
+        DeclareLaunchArgument('bridge_params',
+                              default_value=os.path.join(share, 'config', 'haptic_bridge.yaml')),
+        DeclareLaunchArgument('device', default_value='mock'),
+        DeclareLaunchArgument('scenario', default_value='hold'),
+        Node(package='deformable_haptics', executable='simulator', name='simulator',
+             parameters=[sim_params], output='screen'),
+        Node(package='deformable_haptics', executable='haptic_bridge', name='haptic_bridge',
+             parameters=[bridge_params, {'device': LaunchConfiguration('device'),
+                                         'scenario': LaunchConfiguration('scenario')}],
+             output='screen'),
+    ])
