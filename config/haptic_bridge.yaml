@@ -10,8 +10,10 @@ haptic_bridge:
     device_name: ''
     # where the 1 kHz servo loop runs
     servo_mode: process
-    # SCHED_FIFO priority of the servo loop, 0 = normal scheduling
-    realtime_priority: 0
+    # SCHED_FIFO priority of the servo loop, 0 = normal scheduling; if refused (no
+    # CAP_SYS_NICE / rtprio limit) the loop runs at normal priority with a warning.
+    # benchmarks/servo_loop.py: without it the loop misses its p99 goal on a loaded machine.
+    realtime_priority: 50
     # frame of the published pose/wrench and of accepted proxy/feedback
     frame_id: haptic_base
     # haptic/pose (and haptic/wrench) publish rate [Hz] [1.0, 1000.0]

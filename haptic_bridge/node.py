@@ -58,8 +58,9 @@ PARAMETERS = {
     'library_path': ('libHD.so', _d('OpenHaptics: path or soname of libHD')),
     'device_name': ('', _d('OpenHaptics: device name ("" = HD_DEFAULT_DEVICE, e.g. "Default PHANToM")')),
     'servo_mode': ('process', _d('where the 1 kHz servo loop runs', constraints='process | thread')),
-    'realtime_priority': (0, _d('SCHED_FIFO priority of the servo loop, 0 = normal scheduling',
-                                ilo=0, ihi=99)),
+    'realtime_priority': (50, _d('SCHED_FIFO priority of the servo loop, 0 = normal scheduling; '
+                                 'if refused (no CAP_SYS_NICE / rtprio limit) the loop runs at normal '
+                                 'priority with a warning', ilo=0, ihi=99)),
     'frame_id': ('haptic_base', _d('frame of the published pose/wrench and of accepted proxy/feedback')),
     'pose_rate_hz': (1000.0, _d('haptic/pose (and haptic/wrench) publish rate [Hz]', lo=1.0, hi=1000.0)),
     'buttons_rate_hz': (10.0, _d('haptic/buttons rate [Hz]; changes are published at once', lo=0.1, hi=1000.0)),

@@ -652,12 +652,16 @@ class ServoThread(ServoRunner):
 
     def start(self, *, timeout_s: float = 15.0) -> dict:
         self.info = self.loop.open()
+        self._priority_set = threading.Event()
         self._thread = threading.Thread(target=self._run, name='servo', daemon=True)
         self._thread.start()
+        self._priority_set.wait(timeout_s)
+        self.info['realtime'] = self.loop.realtime_note
         return self.info
 
     def _run(self) -> None:
         self.loop.realtime_note = set_realtime_priority(self.config.realtime_priority)
+        self._priority_set.set()
         try:
             self.loop.run()
         except DeviceFault as exc:
