@@ -1,28 +1,41 @@
-"""A stepped simulation with blow-up detection and recovery.
+"""A stepped simulation with blow-up detection, recovery and sleeping.
 
 :class:`Simulation` owns a Model, an integrator, two ping-pong States and a
 Control. After every step a :class:`StabilityMonitor` checks that the state
-is finite and that the mechanical energy balance holds (for a passive,
-damped body the energy H = kinetic + elastic + gravity - external work can
-only fall; growth beyond a band means the integration is unstable). On a
-violation the step is rolled back and retried with more substeps, then with
-the implicit integrator; if that fails too, :class:`SimulationDiverged`
-is raised naming the step and the cause. Nothing non-finite is ever left in
-the published state.
+is finite, that the mechanical energy balance holds (for a passive, damped
+body the energy H = kinetic + elastic + gravity - external work can only
+fall; growth beyond a band means the integration is unstable) and that no
+node ran away. On a violation the step is rolled back and retried: with 4x
+and 16x the explicit substeps, then with backward Euler (2 Newton
+iterations), then with backward Euler on 4 and 16 sub-steps of dt. After
+``switch_after`` consecutive recovered steps the simulation switches to the
+integrator that recovered them (reported in :class:`Health`). If every retry
+fails, :class:`SimulationDiverged` is raised naming the step and the cause;
+the published state is the last good one, so nothing non-finite is ever
+published.
+
+Sleeping: when the body is at rest (every free node slower than
+``SleepPolicy.speed_m_s`` and the residual force would change no velocity by
+more than that in one step) for ``SleepPolicy.after_steps`` steps, the
+simulation sleeps: ``step`` only advances the clock. It wakes when the
+control (external forces, attachment springs) or the state is changed from
+outside, or on :meth:`Simulation.wake`.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+import numbers
 import time
 
+import numba as nb
 import numpy as np
 
 from . import kernels
-from .integrators import ImplicitEuler, Integrator, SemiImplicitEuler, StepStats
+from .integrators import ImplicitEuler, Integrator, SemiImplicitEuler, StepStats, sorted_springs
 from .model import Control, Model, State
 
-__all__ = ['SimulationDiverged', 'StabilityMonitor', 'Simulation', 'Health']
+__all__ = ['SimulationDiverged', 'StabilityMonitor', 'Simulation', 'Health', 'SleepPolicy']
 
 
 class SimulationDiverged(RuntimeError):
@@ -31,14 +44,19 @@ class SimulationDiverged(RuntimeError):
     Attributes:
         step: index of the step that failed.
         cause: 'non-finite state', 'energy growth' or 'runaway displacement'.
+        attempts: what each retry did and how it ended.
     """
 
     def __init__(self, step: int, cause: str, detail: str = ''):
         self.step = step
         self.cause = cause
+        self.attempts = detail
         super().__init__(f'simulation diverged at step {step}: {cause}'
                          + (f' ({detail})' if detail else '')
                          + '; reduce dt, lower the moduli or use the implicit integrator.')
+
+
+CAUSES = ('non-finite state', 'energy growth', 'runaway displacement')
 
 
 class StabilityMonitor:
@@ -57,11 +75,8 @@ class StabilityMonitor:
         self.energy_band = float(energy_band)
         size = float(np.linalg.norm(np.ptp(model.particle_rest_q, axis=0)))
         self.displacement_limit = displacement_limit * size
-        # Energies below this are round-off: the energy of every inner spring stretched
-        # by a micrometre per metre of body size.
-        self.energy_floor = 0.5 * float(np.sum(model.inner_stiffness)
-                                        + np.sum(model.spring_stiffness)) * (1e-6 * size) ** 2
         self._e = np.zeros(4)
+        self.last = {'kinetic': 0.0, 'surface': 0.0, 'inner': 0.0, 'gravity': 0.0, 'total': 0.0}
         self.reset()
 
     def reset(self) -> None:
@@ -69,7 +84,8 @@ class StabilityMonitor:
         self.h_start = None
         self.scale = 0.0
         self.external_work = 0.0
-        self.last = {'kinetic': 0.0, 'surface': 0.0, 'inner': 0.0, 'gravity': 0.0, 'total': 0.0}
+        for key in self.last:
+            self.last[key] = 0.0
 
     def energy(self, state: State) -> bool:
         """Evaluate the energies of ``state`` into ``self.last``; False if non-finite."""
@@ -79,77 +95,239 @@ class StabilityMonitor:
                               m.spring_indices, m.spring_rest_length, m.spring_stiffness,
                               m.gravity, self._e)
         ke, pe_s, pe_in, pe_g = self._e
-        self.last = {'kinetic': ke, 'surface': pe_s, 'inner': pe_in, 'gravity': pe_g,
-                     'total': ke + pe_s + pe_in + pe_g}
+        last = self.last          # updated in place: the hot path allocates nothing
+        last['kinetic'] = ke
+        last['surface'] = pe_s
+        last['inner'] = pe_in
+        last['gravity'] = pe_g
+        last['total'] = ke + pe_s + pe_in + pe_g
         return bool(ok)
 
     def check(self, state: State, step_work_j: float) -> str | None:
-        """Return the cause of instability after a step, or None when healthy."""
+        """Return the cause of instability after a step, or None when healthy.
+
+        Only a healthy step is committed to the energy history, so a rejected
+        step can be retried against the same reference.
+        """
         if not self.energy(state):
             return 'non-finite state'
-        if self.h_start is None:
-            self.h_start = self.last['total'] - step_work_j
-        work = self.external_work + step_work_j
-        if not math.isfinite(work):
+        if not math.isfinite(step_work_j):
             return 'non-finite state'
-        h = self.last['total'] - work
-        scale_now = max(self.last['kinetic'] + self.last['surface'] + self.last['inner'],
-                        abs(self.last['gravity']), abs(work))
-        scale = max(self.scale, self.energy_floor)
-        if h - self.h_start > self.energy_band * scale and scale_now > 2.0 * scale:
+        last = self.last
+        h_start = last['total'] - step_work_j if self.h_start is None else self.h_start
+        work = self.external_work + step_work_j
+        h = last['total'] - work
+        scale_now = max(last['kinetic'] + last['surface'] + last['inner'],
+                        abs(last['gravity']), abs(work))
+        limit = self.energy_band * max(self.scale, 1e-30)
+        if h - h_start > limit and scale_now > 2.0 * self.scale and self.scale > 0:
             return 'energy growth'
-        disp = np.abs(state.particle_q - self.model.inner_anchor).max()
-        if disp > self.displacement_limit:
-            return 'runaway displacement'
+        disp = kernels.max_abs_displacement(state.particle_q, self.model.inner_anchor)
+        if not disp <= self.displacement_limit:
+            return 'runaway displacement' if math.isfinite(disp) else 'non-finite state'
+        self.h_start = h_start
         self.scale = max(self.scale, scale_now)
         self.external_work = work
         return None
 
 
+@dataclass(frozen=True)
+class SleepPolicy:
+    """When a body at rest stops being integrated.
+
+    Attributes:
+        speed_m_s: every free node slower than this [m/s], and the residual
+            force changes no velocity by more than this in one step.
+        after_steps: consecutive resting steps before sleeping.
+    """
+
+    speed_m_s: float = 1e-7
+    after_steps: int = 20
+
+    def __post_init__(self):
+        if isinstance(self.speed_m_s, bool) or not isinstance(self.speed_m_s, numbers.Real) \
+                or not (self.speed_m_s > 0 and math.isfinite(self.speed_m_s)):
+            raise ValueError(f'speed_m_s must be a finite positive speed, got {self.speed_m_s!r}')
+        if isinstance(self.after_steps, bool) or not isinstance(self.after_steps,
+                                                                numbers.Integral) \
+                or self.after_steps < 1:
+            raise ValueError(f'after_steps must be an integer >= 1, got {self.after_steps!r}')
+
+
 @dataclass
 class Health:
-    """What the simulation reports to diagnostics."""
+    """What the simulation reports to diagnostics.
+
+    Attributes:
+        steps: step calls so far.
+        recoveries: steps that failed a check and were recovered by a retry.
+        recovery_causes: recoveries per cause ('energy growth', ...).
+        last_recovery: text of the last recovery ('step k: cause, recovered with ...').
+        switched_integrator: text of the last switch of the main integrator ('' if none).
+        integrator: name of the integrator now in use.
+        substeps, cg_iterations: of the last integrated step.
+        step_time_s: wall time of the last step call [s].
+        sleeping: whether the body sleeps now; slept_steps: steps skipped asleep.
+        energy: the monitor's last energies [J].
+    """
 
     steps: int = 0
     recoveries: int = 0
+    recovery_causes: dict = field(default_factory=dict)
     last_recovery: str = ''
+    switched_integrator: str = ''
     integrator: str = ''
     substeps: int = 1
     cg_iterations: int = 0
     step_time_s: float = 0.0
+    sleeping: bool = False
+    slept_steps: int = 0
     energy: dict = field(default_factory=dict)
 
 
+@nb.njit(cache=True, nogil=True)
+def _rows_equal(a, rows, snap):
+    """a[rows] == snap exactly (snap shape (len(rows), 3))."""
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        for c in range(a.shape[1]):
+            if a[i, c] != snap[k, c]:
+                return False
+    return True
+
+
+@nb.njit(cache=True, nogil=True)
+def _copy_rows(a, rows, snap):
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        for c in range(a.shape[1]):
+            snap[k, c] = a[i, c]
+
+
+class _ControlSnapshot:
+    """A copy of a Control, compared without allocating (allocates only on change)."""
+
+    def __init__(self, n: int):
+        self.mode = 'empty'
+        self.active = np.zeros(0, dtype=np.int64)
+        self.rows = np.zeros((0, 3))
+        self.full = np.zeros((n, 3))
+        self.att_nodes = np.zeros(0, dtype=np.int64)
+        self.att_target = np.zeros((0, 3))
+        self.att_k = np.zeros(0)
+
+    def take(self, c: Control) -> None:
+        if c.active is None:
+            self.mode = 'all'
+            np.copyto(self.full, c.particle_f)
+        elif c.active.shape[0] == 0:
+            self.mode = 'empty'
+        else:
+            self.mode = 'rows'
+            self.active = c.active.copy()
+            self.rows = np.ascontiguousarray(c.particle_f[c.active])
+        self.att_nodes = c.attach_nodes.copy()
+        self.att_target = c.attach_target.copy()
+        self.att_k = c.attach_stiffness.copy()
+
+    def same(self, c: Control) -> bool:
+        if c.active is None:
+            if self.mode != 'all' or not kernels.arrays_equal(c.particle_f, self.full):
+                return False
+        elif c.active.shape[0] == 0:
+            if self.mode != 'empty':
+                return False
+        else:
+            if self.mode != 'rows' or c.active.shape != self.active.shape \
+                    or not np.array_equal(c.active, self.active) \
+                    or not _rows_equal(c.particle_f, c.active, self.rows):
+                return False
+        if c.attach_nodes.shape != self.att_nodes.shape:
+            return False
+        if c.attach_nodes.shape[0] == 0:
+            return True
+        return (np.array_equal(c.attach_nodes, self.att_nodes)
+                and kernels.arrays_equal(c.attach_target, self.att_target)
+                and kernels.arrays_equal(c.attach_stiffness, self.att_k))
+
+
 class Simulation:
-    """Model + integrator + ping-pong states + control, with recovery.
+    """Model + integrator + ping-pong states + control, with recovery and sleeping.
 
     Args:
         model: the body.
         integrator: any Integrator; default SemiImplicitEuler(substeps='auto').
-        monitor: check every step (on) or not (off; a benchmark knob).
-        max_recoveries_per_step: retries (doubling substeps, then implicit).
+        monitor: check every step (on) or not (off; a benchmark knob: without
+            the monitor nothing stops a non-finite state).
+        max_recoveries_per_step: retries per failed step (see the module
+            docstring for their order); 0 raises at the first failure.
+        switch_after: consecutive recovered steps after which the integrator
+            that recovered them becomes the main one (0: never switch).
+        sleep: a SleepPolicy, or None to integrate every step.
     """
 
     def __init__(self, model: Model, integrator: Integrator | None = None, *,
-                 monitor: bool = True, max_recoveries_per_step: int = 3):
+                 monitor: bool = True, max_recoveries_per_step: int = 5,
+                 switch_after: int = 3, sleep: SleepPolicy | None = SleepPolicy()):
+        if not isinstance(model, Model):
+            raise TypeError(f'model must be a Model, got {type(model).__name__}')
+        if integrator is not None and not isinstance(integrator, Integrator):
+            raise TypeError(f'integrator must be an Integrator, got {type(integrator).__name__}')
+        if isinstance(max_recoveries_per_step, bool) or not isinstance(
+                max_recoveries_per_step, numbers.Integral) or max_recoveries_per_step < 0:
+            raise ValueError('max_recoveries_per_step must be an integer >= 0, got '
+                             f'{max_recoveries_per_step!r}')
+        if sleep is not None and not isinstance(sleep, SleepPolicy):
+            raise TypeError(f'sleep must be a SleepPolicy or None, got {type(sleep).__name__}')
         self.model = model
         self.integrator = integrator or SemiImplicitEuler()
         self.state = model.state()
         self._next = model.state()
-        self._backup = model.state()
         self.control = model.control()
         self.monitor = StabilityMonitor(model) if monitor else None
         self.max_recoveries_per_step = int(max_recoveries_per_step)
+        self.switch_after = int(switch_after)
+        self.sleep_policy = sleep
         self.health = Health(integrator=self.integrator.name)
-        self._fallback: Integrator | None = None
+        self._retry_cache: dict = {}
+        self._consecutive_recoveries = 0
+        self._last_recovered_with: Integrator | None = None
+        # Sleep bookkeeping (buffers allocated once).
+        self._rest_steps = 0
+        self._asleep = False
+        self._snap_control = _ControlSnapshot(model.particle_count)
+        self._snap_q = np.zeros_like(model.particle_rest_q)
+        self._snap_qd = np.zeros_like(model.particle_rest_q)
+        self._rest_f = np.zeros_like(model.particle_rest_q)
+        (self._si, self._sj, self._rest_len, self._ks, _) = sorted_springs(model)
+        self._all_nodes = np.arange(model.particle_count, dtype=self._si.dtype)
+        self._damp_node = model.mass_damping_per_s * model.particle_mass \
+            + model.stiffness_damping_s * model.inner_stiffness
+        self._scratch = np.zeros((5, kernels.SPRING_BLOCK))
+        self._no_idx = np.zeros(0, dtype=np.int64)
+        self._stats_asleep = StepStats(substeps=0)
 
+    # --- public helpers ----------------------------------------------------------------
     def reset(self) -> None:
-        """Back to rest, external forces cleared."""
+        """Back to rest, external forces and attachments cleared, awake."""
         self.state = self.model.state()
         self._next = self.model.state()
         self.control.clear()
+        self.control.clear_attachments()
         if self.monitor:
             self.monitor.reset()
+        self.wake()
+
+    def wake(self) -> None:
+        """Integrate again from the next step on."""
+        self._asleep = False
+        self._rest_steps = 0
+        self.health.sleeping = False
+
+    @property
+    def sleeping(self) -> bool:
+        """Whether the body sleeps (``step`` only advances the clock)."""
+        return self._asleep
 
     def volume(self) -> float:
         """Current eq. 4 volume [m^3]."""
@@ -159,43 +337,140 @@ class Simulation:
         """(V - V_rest) / V_rest in percent."""
         return 100.0 * (self.volume() / self.model.rest_volume - 1.0)
 
+    # --- stepping ----------------------------------------------------------------------
     def step(self, dt: float) -> StepStats:
         """Advance by dt [s]; recovers from instability or raises SimulationDiverged."""
         t0 = time.perf_counter()
+        if self._asleep:
+            if self._still_asleep():
+                self.state.time += dt
+                self.state.step_count += 1
+                self.health.steps += 1
+                self.health.slept_steps += 1
+                self.health.step_time_s = time.perf_counter() - t0
+                return self._stats_asleep
+            self.wake()
         stats = self.integrator.step(self.model, self.state, self._next, dt, self.control)
         cause = self.monitor.check(self._next, stats.external_work_j) if self.monitor else None
         if cause is not None:
             stats = self._recover(dt, cause)
         else:
+            self._consecutive_recoveries = 0
             self.state, self._next = self._next, self.state
         self.health.steps += 1
         self.health.substeps = stats.substeps
         self.health.cg_iterations = stats.cg_iterations
-        self.health.step_time_s = time.perf_counter() - t0
         if self.monitor:
             self.health.energy = self.monitor.last
+        if self.sleep_policy is not None:
+            self._maybe_sleep(dt)
+        self.health.step_time_s = time.perf_counter() - t0
         return stats
 
+    def _still_asleep(self) -> bool:
+        s = self.state
+        return (self._snap_control.same(self.control)
+                and kernels.arrays_equal(s.particle_q, self._snap_q)
+                and kernels.arrays_equal(s.particle_qd, self._snap_qd))
+
+    def _maybe_sleep(self, dt: float) -> None:
+        policy = self.sleep_policy
+        q, qd, m = self.state.particle_q, self.state.particle_qd, self.model
+        vmax, _ = kernels.max_speed_and_accel(qd, self._rest_f, m.particle_inv_mass)  # speeds only
+        if not vmax < policy.speed_m_s:
+            self._rest_steps = 0
+            return
+        # Slow everywhere: check the residual force too (one force evaluation).
+        c = self.control
+        ext_f = c.particle_f
+        ext_all = c.active is None
+        ext_idx = self._no_idx if ext_all else c.active
+        kernels.total_forces(q, qd, self._rest_f, self._all_nodes, m.particle_count,
+                             self._damp_node, m.inner_anchor, m.inner_stiffness,
+                             m.particle_mass, m.gravity, m.has_gravity, self._si, self._sj,
+                             self._rest_len, self._ks, self._si.shape[0],
+                             m.stiffness_damping_s, ext_f, ext_idx, ext_all,
+                             c.attach_nodes, c.attach_target, c.attach_stiffness, self._scratch)
+        _, amax = kernels.max_speed_and_accel(qd, self._rest_f, m.particle_inv_mass)
+        if not amax * dt < policy.speed_m_s:
+            self._rest_steps = 0
+            return
+        self._rest_steps += 1
+        if self._rest_steps >= policy.after_steps:
+            self._asleep = True
+            self.health.sleeping = True
+            self._snap_control.take(self.control)
+            np.copyto(self._snap_q, q)
+            np.copyto(self._snap_qd, qd)
+
+    # --- recovery ----------------------------------------------------------------------
+    def _retry_plan(self, dt: float) -> list[tuple[Integrator, int]]:
+        """(integrator, sub-steps of dt) for each retry, in order."""
+        base = self.integrator
+        plan: list[tuple[Integrator, int]] = []
+        if isinstance(base, SemiImplicitEuler):
+            n_sub = base.substeps_for(self.model, dt, self.control)
+            for factor in (4, 16):
+                key = ('explicit', n_sub * factor)
+                if key not in self._retry_cache:
+                    self._retry_cache[key] = SemiImplicitEuler(substeps=n_sub * factor)
+                plan.append((self._retry_cache[key], 1))
+        for splits, newton in ((1, 2), (4, 3), (16, 3)):
+            key = ('implicit', newton)
+            if key not in self._retry_cache:
+                self._retry_cache[key] = ImplicitEuler(newton_iterations=newton,
+                                                       cg_tolerance=1e-8, cg_max_iterations=500)
+            plan.append((self._retry_cache[key], splits))
+        return plan
+
     def _recover(self, dt: float, cause: str) -> StepStats:
-        """Roll back and retry the step with smaller substeps, then implicitly."""
+        """Roll back and retry the step (more substeps, then implicit, then split)."""
         step_index = self.state.step_count
         attempts = []
-        base = self.integrator
-        n_sub = base.substeps_for(self.model, dt, self.control) if isinstance(base, SemiImplicitEuler) else 1
-        for k in range(self.max_recoveries_per_step):
-            if isinstance(base, SemiImplicitEuler) and k < self.max_recoveries_per_step - 1:
-                retry: Integrator = SemiImplicitEuler(substeps=n_sub * 4 ** (k + 1))
-            else:
-                if self._fallback is None:
-                    self._fallback = ImplicitEuler(newton_iterations=2)
-                retry = self._fallback
-            stats = retry.step(self.model, self.state, self._next, dt, self.control)
-            again = self.monitor.check(self._next, stats.external_work_j)
-            attempts.append(f'{retry.name}x{stats.substeps}: {again or "ok"}')
+        plan = self._retry_plan(dt)[:self.max_recoveries_per_step]
+        for retry, splits in plan:
+            stats, again = self._attempt(retry, dt, splits)
+            attempts.append(f'{retry.name} x{stats.substeps} on {splits} sub-steps: '
+                            f'{again or "ok"}')
             if again is None:
                 self.state, self._next = self._next, self.state
                 self.health.recoveries += 1
+                self.health.recovery_causes[cause] = self.health.recovery_causes.get(cause, 0) + 1
                 self.health.last_recovery = (f'step {step_index}: {cause}, recovered with '
-                                             f'{retry.name} ({stats.substeps} substeps)')
+                                             f'{retry.name} ({stats.substeps} substeps, '
+                                             f'{splits} sub-steps of dt)')
+                self._note_recovery(retry, splits)
                 return stats
         raise SimulationDiverged(step_index, cause, '; '.join(attempts))
+
+    def _attempt(self, retry: Integrator, dt: float, splits: int):
+        """Integrate state -> _next with ``splits`` sub-steps; monitor each sub-step."""
+        h = dt / splits
+        src = self.state
+        stats = None
+        saved = (self.monitor.h_start, self.monitor.scale, self.monitor.external_work)
+        for k in range(splits):
+            stats = retry.step(self.model, src, self._next, h, self.control)
+            again = self.monitor.check(self._next, stats.external_work_j)
+            if again is not None:
+                self.monitor.h_start, self.monitor.scale, self.monitor.external_work = saved
+                return stats, again
+            src = self._next
+        self._next.step_count = self.state.step_count + 1
+        return stats, None
+
+    def _note_recovery(self, retry: Integrator, splits: int) -> None:
+        if retry is self._last_recovered_with:
+            self._consecutive_recoveries += 1
+        else:
+            self._consecutive_recoveries = 1
+            self._last_recovered_with = retry
+        if self.switch_after and self._consecutive_recoveries >= self.switch_after \
+                and splits == 1 and retry is not self.integrator:
+            old = self.integrator.name
+            self.integrator = retry
+            self.health.integrator = retry.name
+            self.health.switched_integrator = (f'step {self.state.step_count}: switched from '
+                                               f'{old} to {retry.name} after '
+                                               f'{self._consecutive_recoveries} recovered steps')
+            self._consecutive_recoveries = 0
