@@ -106,9 +106,13 @@ class DeviceToScene:
         self.translation = check_finite('device_to_scene.translation', translation)
         if self.translation.shape != (3,):
             raise ValueError('device_to_scene.translation must have 3 entries [m]')
-        if len(rotation_xyzw) != 4:
+        rotation_xyzw = check_finite('device_to_scene.rotation_xyzw', rotation_xyzw)
+        if rotation_xyzw.shape != (4,):
             raise ValueError('device_to_scene.rotation_xyzw must have 4 entries (x, y, z, w)')
-        self.rotation = quaternion_to_matrix(rotation_xyzw)
+        try:
+            self.rotation = quaternion_to_matrix(rotation_xyzw)
+        except ValueError as exc:
+            raise ValueError(f'device_to_scene.rotation_xyzw: {exc}') from None
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f'device_to_scene.scale must be > 0, got {scale}')
         if not (math.isfinite(force_scale) and force_scale >= 0):
@@ -200,6 +204,8 @@ def mesh_to_ros(msg, vertices, triangles, point_cls, triangle_cls):
 def unpack_cloud_xyz(msg) -> np.ndarray:
     """Inverse of cloud_to_ros for x, y, z float32 clouds: (N, 3) float64 [m]."""
     raw = bytes(msg.data)
-    arr = np.frombuffer(raw, dtype='<f4').reshape(int(msg.width) * int(msg.height), -1)
+    # Explicit columns (point_step / 4): an empty cloud has no row to infer them from.
+    arr = np.frombuffer(raw, dtype='<f4').reshape(int(msg.width) * int(msg.height),
+                                                  int(msg.point_step) // 4)
     return arr[:, :3].astype(np.float64)
 
