@@ -24,6 +24,10 @@ haptic_bridge:
     diagnostics_rate_hz: 1.0
     # publish the user force on haptic/wrench when the device reports one
     publish_wrench: true
+    # a proxy within this distance of the pose it answers (matched by stamp) means no
+    # contact: no spring is rendered, so the stylus does not drag the delayed proxy
+    # through free space; 0 = always render the spring [m] [0.0, 0.01]
+    free_space_tolerance_m: 0.0001
     # proxy/feedback older than this (by header stamp) are dropped [s] [0.001, 10.0]
     max_message_age_s: 0.5
     # virtual coupling stiffness k [N/m] (clamped to the passivity bound) [0.0, 10000.0]

@@ -17,6 +17,7 @@ config/haptic_bridge.yaml`` or ``python -m haptic_bridge.node``.
 """
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -66,6 +67,10 @@ PARAMETERS = {
     'buttons_rate_hz': (10.0, _d('haptic/buttons rate [Hz]; changes are published at once', lo=0.1, hi=1000.0)),
     'diagnostics_rate_hz': (1.0, _d('/diagnostics rate [Hz]', lo=0.1, hi=10.0)),
     'publish_wrench': (True, _d('publish the user force on haptic/wrench when the device reports one')),
+    'free_space_tolerance_m': (1e-4, _d('a proxy within this distance of the pose it answers (matched by '
+                                        'stamp) means no contact: no spring is rendered, so the stylus '
+                                        'does not drag the delayed proxy through free space; 0 = always '
+                                        'render the spring [m]', lo=0.0, hi=0.01)),
     'max_message_age_s': (0.5, _d('proxy/feedback older than this (by header stamp) are dropped [s]',
                                   lo=0.001, hi=10.0)),
     'stiffness_n_per_m': (200.0, _d('virtual coupling stiffness k [N/m] (clamped to the passivity bound)',
@@ -203,6 +208,11 @@ class HapticBridgeNode(rt.Node):
         self._had_input = False
         self._fault_text = ''
         self._runner_lost = False
+        # Published poses by stamp, to tell contact from free space when the proxy comes back.
+        self._sent = {}
+        self._sent_order = collections.deque()
+        self._free_space_tol = float(self._p('free_space_tolerance_m'))
+        self._free_space_count = 0
 
         self.pose_pub = self.create_publisher(PoseStamped, 'haptic/pose', rt.QOS_SENSOR_DATA)
         self.wrench_pub = self.create_publisher(WrenchStamped, 'haptic/wrench', rt.QOS_SENSOR_DATA)
@@ -235,8 +245,14 @@ class HapticBridgeNode(rt.Node):
                 self._dropped['proxy'] += 1
                 self.get_logger().warning(f'dropping haptic/proxy: {reason}', throttle_duration_sec=1.0)
                 return
-            self.runner.set_proxy(np.array(values))
+            position = np.array(values)
+            stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            sent = self._sent.get(stamp_ns)
+            free = (sent is not None and self._free_space_tol > 0.0
+                    and float(np.linalg.norm(position - sent)) <= self._free_space_tol)
+            self.runner.set_proxy(position, free_space=free)
             self._proxy_count += 1
+            self._free_space_count += free
         except Exception as exc:  # noqa: BLE001 - never raise inside a callback
             self.get_logger().warning(f'haptic/proxy callback failed: {exc!r}', throttle_duration_sec=1.0)
 
@@ -273,6 +289,11 @@ class HapticBridgeNode(rt.Node):
             ori.x, ori.y, ori.z, ori.w = (float(v) for v in q)
             self.pose_pub.publish(msg)
             self._pose_count += 1
+            stamp_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+            self._sent[stamp_ns] = s.position
+            self._sent_order.append(stamp_ns)
+            if len(self._sent_order) > 4096:
+                self._sent.pop(self._sent_order.popleft(), None)
             if self._publish_wrench and s.user_force is not None:
                 w = WrenchStamped()
                 w.header.stamp = stamp
@@ -308,14 +329,14 @@ class HapticBridgeNode(rt.Node):
             out = self.runner.latest()
             if out is None:
                 return
-            if not out.stale:
-                self._had_input = True
-            if self._had_input and out.stale != self._was_stale:
-                if out.stale:
+            if out.stale != self._was_stale:
+                if out.stale and self._had_input:
                     log.warning('proxy/feedback stale (simulator stopped?): force ramping to zero; '
                                 'still running')
-                else:
-                    log.info('proxy/feedback fresh again: force ramping in')
+                elif not out.stale:
+                    log.info('proxy/feedback fresh again: force ramping in' if self._had_input
+                             else 'receiving haptic/proxy: force ramping in')
+            self._had_input = self._had_input or not out.stale
             self._was_stale = out.stale
         except Exception as exc:  # noqa: BLE001
             self.get_logger().warning(f'servo monitor failed: {exc!r}', throttle_duration_sec=1.0)
@@ -372,6 +393,7 @@ class HapticBridgeNode(rt.Node):
             'fault': self._fault_text or 'none',
             'proxy_received': self._proxy_count,
             'proxy_dropped': self._dropped['proxy'],
+            'proxy_free_space': self._free_space_count,
             'feedback_received': self._feedback_count,
             'feedback_dropped': self._dropped['feedback'],
             'servo_mode': self.servo_mode,
@@ -416,6 +438,7 @@ class HapticBridgeNode(rt.Node):
             'buttons_published': self._buttons_count,
             'proxy_received': self._proxy_count,
             'proxy_dropped': self._dropped['proxy'],
+            'proxy_free_space': self._free_space_count,
             'feedback_received': self._feedback_count,
             'feedback_dropped': self._dropped['feedback'],
             'fault': servo.get('fault', '') or self._fault_text,

@@ -34,7 +34,7 @@ from haptic_bridge.coupling import CouplingGains, clamp_coupling
 from haptic_bridge.device import DeviceFault, DeviceSample, HapticDevice
 from haptic_bridge.factory import DeviceSpec, open_device
 from haptic_bridge.safety import ForceSafety, SafetyConfig
-from haptic_bridge.shared import OutputSlot, ServoShared, ServoState
+from haptic_bridge.shared import PROXY_SLOTS, OutputSlot, ServoShared, ServoState
 
 __all__ = [
     'ServoConfig',
@@ -154,8 +154,11 @@ class ServoCore:
         Args:
             sample: The device reading.
             now: Current time [s] (same clock as the input receipt times).
-            proxy: ``(x, y, z [m], receipt time [s])``, shape (4,), or None if
-                none has arrived.
+            proxy: ``(x, y, z [m], receipt time [s][, free space])``, shape
+                (4,) or (5,), or None if none has arrived. A free-space flag
+                > 0.5 means the simulator reports no contact: the spring term
+                is left out (so the stylus does not drag the delayed proxy
+                through free space); staleness still counts.
             feedback: ``(fx, fy, fz [N], receipt time [s])``, shape (4,), or None.
 
         Returns:
@@ -167,7 +170,10 @@ class ServoCore:
             spring = np.zeros(3)
         else:
             last_input = float(proxy[3])
-            spring = self._k * (proxy[:3] - sample.position)
+            if proxy.shape[0] > 4 and proxy[4] > 0.5:
+                spring = np.zeros(3)
+            else:
+                spring = self._k * (proxy[:3] - sample.position)
         cmd = spring - self._b * sample.velocity
         if self._ff > 0.0:
             if feedback is None:
@@ -297,7 +303,7 @@ class ServoLoop:
         self._clock = clock
         self._sleep = sleep
         self.core: Optional[ServoCore] = None
-        self._proxy = np.full(4, np.nan)
+        self._proxy = np.full(PROXY_SLOTS, np.nan)
         self._feedback = np.full(4, np.nan)
         self._has_proxy = False
         self._has_feedback = False
@@ -569,7 +575,7 @@ class ServoRunner(abc.ABC):
 
     def __init__(self) -> None:
         self._lock = threading.Lock()   # serialises this process's writers per block
-        self._proxy_buf = np.zeros(4)
+        self._proxy_buf = np.zeros(PROXY_SLOTS)
         self._feedback_buf = np.zeros(4)
         self._out_buf = np.zeros(OutputSlot.COUNT)
         self.info: dict = {}
@@ -596,16 +602,19 @@ class ServoRunner(abc.ABC):
     def alive(self) -> bool:
         """The loop is still running."""
 
-    def set_proxy(self, position, receipt_time: Optional[float] = None) -> None:
+    def set_proxy(self, position, receipt_time: Optional[float] = None, *, free_space: bool = False) -> None:
         """Hand the latest proxy position [m], shape (3,), to the loop.
 
         Args:
             position: Proxy in haptic_base [m].
             receipt_time: Monotonic time it arrived [s] (default now).
+            free_space: The simulator reports no contact (the proxy is just
+                the delayed tool position): render no spring.
         """
         with self._lock:
             self._proxy_buf[:3] = position
             self._proxy_buf[3] = time.monotonic() if receipt_time is None else receipt_time
+            self._proxy_buf[4] = 1.0 if free_space else 0.0
             self.shared.proxy.write(self._proxy_buf)
 
     def set_feedback(self, force, receipt_time: Optional[float] = None) -> None:

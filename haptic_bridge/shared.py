@@ -31,7 +31,7 @@ import numpy as np
 
 __all__ = ['OutputSlot', 'SeqlockBlock', 'ServoShared', 'ServoState']
 
-PROXY_SLOTS = 4      # x, y, z [m], receipt time [s, monotonic]
+PROXY_SLOTS = 5      # x, y, z [m], receipt time [s, monotonic], free-space flag (1.0: no spring)
 FEEDBACK_SLOTS = 4   # fx, fy, fz [N], receipt time [s, monotonic]
 
 

@@ -49,13 +49,23 @@ class Peer:
         self.proxy_pub = self.node.create_publisher(PoseStamped, 'haptic/proxy', rt.QOS_SENSOR_DATA)
         self.feedback_pub = self.node.create_publisher(WrenchStamped, 'haptic/feedback', rt.QOS_SENSOR_DATA)
 
-    def proxy(self, position, *, frame='haptic_base', age_s=0.0):
+    def proxy(self, position, *, frame='haptic_base', age_s=0.0, stamp=None):
         msg = PoseStamped()
         msg.header.frame_id = frame
-        stamp = self.node.get_clock().now().nanoseconds - int(age_s * 1e9)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp // 1_000_000_000, stamp % 1_000_000_000
+        if stamp is None:
+            ns = self.node.get_clock().now().nanoseconds - int(age_s * 1e9)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+        else:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = stamp.sec, stamp.nanosec
         msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = position
         self.proxy_pub.publish(msg)
+
+    def answer(self, offset):
+        """Reply to the latest pose like the simulator: its stamp, its position + offset."""
+        if self.poses:
+            pose = self.poses[-1]
+            p = pose.pose.position
+            self.proxy((p.x + offset[0], p.y + offset[1], p.z + offset[2]), stamp=pose.header.stamp)
 
 
 def _spin_until(nodes, predicate, timeout_s=WAIT_S, each=None):
@@ -100,12 +110,23 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         assert _spin_until(nodes, lambda: peer.wrenches and peer.buttons)
         assert list(peer.buttons[-1].buttons) == [0, 0]
 
-        # Proxy 2 mm above the stylus -> k * 2 mm = 0.4 N up (default k = 200 N/m, clamp 0.88 N).
+        # Proxy held 2 mm above the stylus by the surface -> k * 2 mm = 0.4 N up
+        # (default k = 200 N/m, clamp 0.88 N).
         def pushing():
             out = node.runner.latest()
             return out is not None and abs(out.force[2] - 0.4) < 1e-6
-        assert _spin_until(nodes, pushing, each=lambda: peer.proxy((0.01, 0.02, 0.032)))
+        assert _spin_until(nodes, pushing, each=lambda: peer.answer((0.0, 0.0, 0.002)))
         assert not node.runner.latest().stale
+
+        # Out of contact the proxy equals the pose it answers: free space, no spring, still fresh.
+        def free():
+            out = node.runner.latest()
+            return not out.stale and np.all(np.abs(out.force) < 1e-9)
+        assert _spin_until(nodes, free, each=lambda: peer.answer((0.0, 0.0, 0.0)))
+        assert node._free_space_count > 0
+
+        # A proxy with an unknown stamp is rendered as a spring (the contract's default).
+        assert _spin_until(nodes, pushing, each=lambda: peer.proxy((0.01, 0.02, 0.032)))
 
         # Bad messages are dropped, counted, and never reach the servo loop.
         before = node.runner.latest().force.copy()

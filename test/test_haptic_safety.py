@@ -299,3 +299,18 @@ def test_core_feedforward_requires_fresh_feedback():
         t += T
     assert np.all(f == 0.0)
     assert core.safety.status().stale
+
+
+def test_core_free_space_flag_drops_the_spring_but_keeps_damping_and_freshness():
+    cfg = ServoConfig(stiffness_n_per_m=200.0, damping_ns_per_m=1.0, ramp_time_s=0.01, slew_rate_n_per_s=1000.0)
+    core = ServoCore(cfg, max_continuous_force_n=0.88, device_damping_ns_per_m=4.0)
+    t = 0.0
+    for _ in range(100):   # proxy 2 mm behind a stylus moving at 0.1 m/s, in free space
+        f = core.step(_sample(velocity=(0.1, 0.0, 0.0)), now=t, proxy=np.array([-0.002, 0.0, 0.0, t, 1.0]))
+        t += T
+    np.testing.assert_allclose(f, [-0.1, 0.0, 0.0], atol=1e-12)   # damping only: -b v
+    assert not core.safety.status().stale
+    for _ in range(100):   # the same offset in contact: spring too
+        f = core.step(_sample(velocity=(0.1, 0.0, 0.0)), now=t, proxy=np.array([-0.002, 0.0, 0.0, t, 0.0]))
+        t += T
+    np.testing.assert_allclose(f, [-0.5, 0.0, 0.0], atol=1e-12)

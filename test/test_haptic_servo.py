@@ -37,7 +37,7 @@ def _loop(config=None, scenario=None, **mock_kwargs):
 def _step(loop, shared, clock, proxy=None):
     clock.t += T
     if proxy is not None:
-        shared.proxy.write(np.array([*proxy, clock.t]))
+        shared.proxy.write(np.array([*proxy, clock.t, 0.0]))
     return loop.tick()
 
 
@@ -145,7 +145,7 @@ def test_run_counts_missed_ticks_and_does_not_burst():
 def test_run_stops_and_reports_on_device_fault():
     cfg = ServoConfig(stiffness_n_per_m=200.0, damping_ns_per_m=0.0, ramp_time_s=0.01)
     loop, dev, shared, clock = _loop(cfg, fault_after_s=0.2)
-    shared.proxy.write(np.array([0.002, 0.0, 0.0, 1e9]))   # fresh for ever (receipt time in the future)
+    shared.proxy.write(np.array([0.002, 0.0, 0.0, 1e9, 0.0]))   # fresh for ever (receipt time in the future)
     with pytest.raises(DeviceFault) as info:
         loop.run()
     assert info.value.error_names == ('HD_DEVICE_FAULT',)
