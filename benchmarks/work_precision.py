@@ -1,0 +1,221 @@
+"""``work_precision``: run time against error for every integrator setting; the Pareto front.
+
+Scenarios: gravity settle and a constant-force press on the irregular sphere
+and the breast-like phantom, with the paper's parameters and the stiff
+tissue-like set, and a moving-tool contact. Reference: backward Euler at a
+tiny dt with tight tolerances; its convergence is shown by the difference to
+the same reference at twice its dt. Errors at common sample times: node
+position RMS error relative to the peak displacement, volume error (points
+of percent), pressed-node displacement error relative to its peak.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from deformable_sim import Material, build_model, shapes
+from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
+
+from .common import BenchmarkOutput, md_table, parse_args, plt
+
+
+def _scenarios(quick: bool) -> list[dict]:
+    level = 2 if quick else 3
+    sphere = shapes.irregular_sphere(level, 0.05)
+    phantom = shapes.breast_phantom(level)
+    out = []
+    bodies = [('sphere', sphere, None, int(np.argmax(sphere.vertices[:, 2])))]
+    if not quick:
+        bodies.append(('phantom', phantom.mesh, phantom.fixed, phantom.apex))
+    materials = ['tissue'] if quick else ['paper', 'tissue']
+    for body, mesh, fixed, top in bodies:
+        for mat in materials:
+            for kind in (['press'] if quick else ['gravity', 'press']):
+                out.append(dict(name=f'{body}/{mat}/{kind}', mesh=mesh, fixed=fixed, node=top,
+                                material=mat, kind=kind))
+    out.append(dict(name='sphere/tissue/moving tool', mesh=sphere, fixed=None,
+                    node=int(np.argmax(sphere.vertices[:, 2])), material='tissue', kind='tool'))
+    return out
+
+
+def _build(sc):
+    mat = {'paper': Material.paper, 'tissue': Material.tissue}[sc['material']]()
+    mat = mat.with_gravity(sc['kind'] == 'gravity')
+    return build_model(sc['mesh'], material=mat, fixed_nodes=sc['fixed'])
+
+
+def _simulate(model, sc, integ, dt: float, duration: float, sample_dt: float):
+    """Positions at the sample times, and the wall time [s] (set-up excluded)."""
+    ctl = model.control()
+    force = 0.5 if sc['material'] == 'tissue' else 0.01
+    if sc['kind'] == 'press':
+        ctl.set_force(sc['node'], (0.0, 0.0, -force))
+    tool = None
+    if sc['kind'] == 'tool':
+        from deformable_sim.contact import ToolContact
+        tool = ToolContact(model, radius_m=0.006)
+    top = model.particle_rest_q[sc['node']]
+    s0, s1 = model.state(), model.state()
+    steps = int(round(duration / dt))
+    every = int(round(sample_dt / dt))
+    samples = []
+    t0 = time.perf_counter()
+    for k in range(steps):
+        if tool is not None:
+            t = k * dt
+            # Press 4 mm in over 50 ms, then slide sideways at 0.1 m/s.
+            dev = top + np.array([0.1 * max(0.0, t - 0.05), 0.0,
+                                  0.006 - 0.004 * min(1.0, t / 0.05)])
+            tool.update(dev, s0.particle_q, ctl)
+        integ.step(model, s0, s1, dt, ctl)
+        s0, s1 = s1, s0
+        if (k + 1) % every == 0:
+            samples.append(s0.particle_q.copy())
+    wall = time.perf_counter() - t0
+    return np.array(samples), wall
+
+
+def _errors(model, sc, q, q_ref) -> dict:
+    disp_ref = q_ref - model.particle_rest_q[None]
+    peak = max(float(np.abs(disp_ref).max()), 1e-30)
+    rms = float(np.sqrt(np.mean(np.sum((q - q_ref) ** 2, axis=2), axis=1)).max()) / peak
+    node = sc['node']
+    node_peak = max(float(np.linalg.norm(disp_ref[:, node], axis=1).max()), 1e-30)
+    node_err = float(np.linalg.norm(q[:, node] - q_ref[:, node], axis=1).max()) / node_peak
+    v = np.array([model.volume(x) for x in q])
+    v_ref = np.array([model.volume(x) for x in q_ref])
+    vol = float(np.abs(v - v_ref).max() / model.rest_volume * 100.0)
+    return {'rms_error_rel_peak': rms, 'node_error_rel_peak': node_err,
+            'volume_error_pct_points': vol, 'peak_displacement_m': peak}
+
+
+def _settings(quick: bool):
+    dts = [1e-3, 1e-2] if quick else [1e-3, 3.3e-3, 1e-2]
+    tols = [1e-6, 1e-2] if quick else [1e-8, 1e-6, 1e-4, 1e-3, 1e-2, 1e-1]
+    newtons = [1] if quick else [1, 2]
+    out = [('semi_implicit_euler', {'substeps': 'auto'}, 1e-3)]
+    for dt in dts:
+        for tol in tols:
+            for nw in newtons:
+                out.append(('implicit_euler', {'cg_tolerance': tol, 'newton_iterations': nw}, dt))
+    return out
+
+
+def pareto(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points not dominated in (time, error), both minimised."""
+    idx = sorted(range(len(points)), key=lambda i: (points[i][0], points[i][1]))
+    front, best = [], float('inf')
+    for i in idx:
+        if points[i][1] < best:
+            front.append(i)
+            best = points[i][1]
+    return front
+
+
+def run(out: str, quick: bool) -> BenchmarkOutput:
+    bo = BenchmarkOutput('work_precision', out, quick=quick)
+    duration = 0.05 if quick else 0.2
+    sample_dt = 0.01
+    ref_dt = 2.5e-4 if quick else 1e-4
+    results = []
+    rows = []
+    pyplot = plt()
+    scen = _scenarios(quick)
+    fig, axes = pyplot.subplots(1, len(scen), figsize=(4 * len(scen), 3.6), squeeze=False)
+    for ax, sc in zip(axes[0], scen):
+        model = _build(sc)
+        ref_integ = lambda: ImplicitEuler(newton_iterations=3, cg_tolerance=1e-10,
+                                          cg_max_iterations=1000)
+        q_ref, _ = _simulate(model, sc, ref_integ(), ref_dt, duration, sample_dt)
+        q_ref2, _ = _simulate(model, sc, ref_integ(), 2 * ref_dt, duration, sample_dt)
+        conv = _errors(model, sc, q_ref2, q_ref)
+        runs = []
+        for name, opts, dt in _settings(quick):
+            integ = SemiImplicitEuler(**opts) if name == 'semi_implicit_euler' \
+                else ImplicitEuler(**opts)
+            # Warm-up (JIT, bind) outside the timed run.
+            _simulate(model, sc, integ, dt, 2 * sample_dt, sample_dt)
+            q, wall = _simulate(model, sc, integ, dt, duration, sample_dt)
+            if not np.all(np.isfinite(q)):
+                err = {'rms_error_rel_peak': None, 'node_error_rel_peak': None,
+                       'volume_error_pct_points': None}
+            else:
+                err = _errors(model, sc, q, q_ref)
+            runs.append({'integrator': name, 'options': opts, 'dt_s': dt,
+                         'wall_s_per_sim_s': wall / duration, **err})
+        ok = [i for i, r in enumerate(runs) if r['rms_error_rel_peak'] is not None]
+        front = [ok[i] for i in pareto([(runs[i]['wall_s_per_sim_s'],
+                                         runs[i]['rms_error_rel_peak']) for i in ok])]
+        for i, r in enumerate(runs):
+            r['pareto'] = i in front
+        results.append({'scenario': sc['name'], 'nodes': model.particle_count,
+                        'reference': {'dt_s': ref_dt, 'newton_iterations': 3,
+                                      'cg_tolerance': 1e-10,
+                                      'convergence_vs_2dt': conv},
+                        'runs': runs})
+        for r in runs:
+            rows.append([sc['name'], r['integrator'], r['dt_s'],
+                         r['options'].get('cg_tolerance', ''),
+                         r['options'].get('newton_iterations', ''), r['wall_s_per_sim_s'],
+                         r['rms_error_rel_peak'], r['node_error_rel_peak'],
+                         r['volume_error_pct_points'], '*' if r['pareto'] else ''])
+        xs = [runs[i]['wall_s_per_sim_s'] for i in ok]
+        ys = [max(runs[i]['rms_error_rel_peak'], 1e-16) for i in ok]
+        ax.loglog(xs, ys, 'o', ms=3, alpha=0.6)
+        fx = [runs[i]['wall_s_per_sim_s'] for i in front]
+        fy = [max(runs[i]['rms_error_rel_peak'], 1e-16) for i in front]
+        ax.loglog(fx, fy, 'r-', lw=1)
+        ax.set(title=sc['name'], xlabel='wall s per simulated s', ylabel='RMS err / peak')
+        ax.grid(True, which='both', alpha=0.3)
+    bo.figure(fig, 'work_precision.png')
+    # Recommendation: the cheapest Pareto setting under 1 % error in every scenario.
+    rec = _recommend(results)
+    bo.results.update(scenarios=results, recommendation=rec, duration_s=duration,
+                      sample_dt_s=sample_dt)
+    bo.md('## Reference convergence (reference vs the same at 2x its dt)\n')
+    bo.md(md_table(['scenario', 'nodes', 'ref dt', 'RMS diff / peak', 'node diff / peak'],
+                   [[r['scenario'], r['nodes'], r['reference']['dt_s'],
+                     r['reference']['convergence_vs_2dt']['rms_error_rel_peak'],
+                     r['reference']['convergence_vs_2dt']['node_error_rel_peak']]
+                    for r in results]))
+    bo.md('## Runs (* = on the Pareto front of wall time vs RMS error)\n')
+    bo.md(md_table(['scenario', 'integrator', 'dt', 'CG tol', 'Newton', 'wall s / sim s',
+                    'RMS err / peak', 'node err / peak', 'volume err [pct-pt]', 'front'], rows))
+    bo.md(f'## Recommendation\n\n{rec["text"]}\n')
+    return bo
+
+
+def _recommend(results: list[dict]) -> dict:
+    """Cheapest implicit setting whose worst RMS error over the scenarios is < 1 %."""
+    keyed = {}
+    for sc in results:
+        for r in sc['runs']:
+            if r['integrator'] != 'implicit_euler':
+                continue
+            key = (r['dt_s'], r['options']['cg_tolerance'], r['options']['newton_iterations'])
+            e = r['rms_error_rel_peak']
+            worst, cost = keyed.get(key, (0.0, 0.0))
+            keyed[key] = (max(worst, e if e is not None else float('inf')),
+                          cost + r['wall_s_per_sim_s'])
+    for dt_target in sorted({k[0] for k in keyed}, reverse=True):
+        good = [(cost, key, worst) for key, (worst, cost) in keyed.items()
+                if key[0] == dt_target and worst < 0.01]
+        if good:
+            cost, key, worst = min(good)
+            return {'dt_s': key[0], 'cg_tolerance': key[1], 'newton_iterations': key[2],
+                    'worst_rms_error_rel_peak': worst,
+                    'text': (f'At the largest dt with a setting under 1 % RMS error in every '
+                             f'scenario (dt = {key[0] * 1e3:g} ms): ImplicitEuler('
+                             f'newton_iterations={key[2]}, cg_tolerance={key[1]:g}), worst '
+                             f'RMS error {100 * worst:.3g} % of peak displacement, the cheapest '
+                             f'such setting.')}
+    return {'text': 'no implicit setting stays under 1 % RMS error in every scenario.'}
+
+
+def main(argv=None) -> int:
+    args = parse_args('work_precision', argv, __doc__.splitlines()[0])
+    bo = run(args.out, args.quick)
+    bo.write()
+    print('\n'.join(bo.report))
+    return 0
