@@ -137,8 +137,7 @@ def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0
             stress = threading.Thread(target=_stress, args=(stop_stress, stress_counter), daemon=True)
             stress.start()
         _, _, ring_start = node.runner.recent_ticks(count=0)
-        poses_start = node._pose_count
-        fb_start = node._feedback_count
+        counts_start = node.counters()
         t0 = time.monotonic()
         t_end = t0 + duration_s
         while time.monotonic() < t_end:
@@ -146,8 +145,9 @@ def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0
         elapsed = time.monotonic() - t0
         intervals, work, _ = node.runner.recent_ticks(since=ring_start)
         out = node.runner.latest()
-        poses = node._pose_count - poses_start
-        feedback = node._feedback_count - fb_start
+        counts = node.counters()
+        poses = counts['poses_published'] - counts_start['poses_published']
+        feedback = counts['feedback_received'] - counts_start['feedback_received']
         realtime_note = node.device_info.get('realtime', '')
     finally:
         stop_stress.set()

@@ -7,10 +7,13 @@ the user's force in force-input mode, when the device reports one) and
 valid one to the servo loop; publishes servo-loop health on ``/diagnostics``.
 
 The 1 kHz servo loop runs in its own process by default (``servo_mode:
-process``): in this node's process DDS callbacks and timers hold the GIL for
-milliseconds at a time, which a servo thread here would feel as missed ticks
-(measured in benchmarks/servo_loop.py). The node only reads the loop's
-latest sample and writes its latest inputs through lock-free shared memory.
+process``) under SCHED_FIFO (``realtime_priority: 50``, falling back to normal
+scheduling with a warning): in this node's process DDS callbacks, timers and
+any numpy work hold the GIL for milliseconds at a time, which a servo thread
+here feels as missed ticks even with real-time priority, and without
+real-time priority a loaded machine delays either (benchmarks/servo_loop.py
+measures all four). The node only reads the loop's latest sample and writes
+its latest inputs through lock-free shared memory (haptic_bridge.shared).
 
 Run: ``ros2 run deformable_haptics haptic_bridge --ros-args --params-file
 config/haptic_bridge.yaml`` or ``python -m haptic_bridge.node``.
@@ -340,6 +343,19 @@ class HapticBridgeNode(rt.Node):
             self._was_stale = out.stale
         except Exception as exc:  # noqa: BLE001
             self.get_logger().warning(f'servo monitor failed: {exc!r}', throttle_duration_sec=1.0)
+
+    def counters(self) -> dict:
+        """Message counts so far: published poses/wrenches/buttons, received and dropped inputs."""
+        return {
+            'poses_published': self._pose_count,
+            'wrenches_published': self._wrench_count,
+            'buttons_published': self._buttons_count,
+            'proxy_received': self._proxy_count,
+            'proxy_dropped': self._dropped['proxy'],
+            'proxy_free_space': self._free_space_count,
+            'feedback_received': self._feedback_count,
+            'feedback_dropped': self._dropped['feedback'],
+        }
 
     def diagnostics_status(self):
         """The servo-loop DiagnosticStatus (also used by tests)."""

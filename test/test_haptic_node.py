@@ -123,7 +123,7 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
             out = node.runner.latest()
             return not out.stale and np.all(np.abs(out.force) < 1e-9)
         assert _spin_until(nodes, free, each=lambda: peer.answer((0.0, 0.0, 0.0)))
-        assert node._free_space_count > 0
+        assert node.counters()['proxy_free_space'] > 0
 
         # A proxy with an unknown stamp is rendered as a spring (the contract's default).
         assert _spin_until(nodes, pushing, each=lambda: peer.proxy((0.01, 0.02, 0.032)))
@@ -133,8 +133,8 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         peer.proxy((0.01, 0.02, 0.05), frame='world')
         peer.proxy((math.nan, 0.02, 0.05))
         peer.proxy((0.01, 0.02, 0.05), age_s=5.0)
-        assert _spin_until(nodes, lambda: node._dropped['proxy'] >= 3)
-        assert node._dropped['proxy'] == 3
+        assert _spin_until(nodes, lambda: node.counters()['proxy_dropped'] >= 3)
+        assert node.counters()['proxy_dropped'] == 3
         np.testing.assert_allclose(node.runner.latest().force, before, atol=1e-6)
 
         # The simulator stops: the force ramps to zero, the node keeps running and says so.

@@ -176,6 +176,7 @@ def test_exceeded_max_force_reported_and_zeroed(hd, device):
     with pytest.raises(DeviceFault) as info:
         device.write_force(np.array([5.0, 0.0, 0.0]))   # nominal max is 3.3 N
     assert 'HD_EXCEEDED_MAX_FORCE' in info.value.error_names
+    assert hd.hdDoubleMaxForceSet() == pytest.approx(5.0)
     assert np.all(_force(hd) == 0.0)
     assert device.fault is not None
 
@@ -261,6 +262,7 @@ def test_servo_thread_on_hd_double_couples_and_ramps_out_when_stale(hd, hd_path)
     finally:
         summary = runner.stop()
     assert np.all(_force(hd) == 0.0) and not hd.hdDoubleSchedulerRunning()
+    assert hd.hdDoubleMaxForceSet() <= 0.3 + 1e-9     # never more than the rendered spring
     assert summary['ticks'] > 50 and summary['peak_force_n'] == pytest.approx(0.3)
     assert summary['fault'] == ''
 

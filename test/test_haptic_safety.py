@@ -314,3 +314,21 @@ def test_core_free_space_flag_drops_the_spring_but_keeps_damping_and_freshness()
         f = core.step(_sample(velocity=(0.1, 0.0, 0.0)), now=t, proxy=np.array([-0.002, 0.0, 0.0, t, 0.0]))
         t += T
     np.testing.assert_allclose(f, [-0.5, 0.0, 0.0], atol=1e-12)
+
+
+def test_core_stale_feedback_ramps_to_zero_within_timeout_plus_ramp():
+    cfg = ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.0, feedforward_gain=1.0, ramp_time_s=0.1,
+                      input_timeout_s=0.05)
+    core = ServoCore(cfg, max_continuous_force_n=0.88, device_damping_ns_per_m=4.0)
+    t, t_fb = 0.0, 0.0
+    out = []
+    for i in range(700):
+        if t < 0.3:
+            t_fb = t            # feedback stops at 0.3 s; the proxy keeps coming
+        out.append((t, core.step(_sample(), now=t, proxy=np.array([0.0, 0.0, 0.002, t]),
+                                 feedback=np.array([0.0, 0.0, 0.3, t_fb]))))
+        t += T
+    full = [f for tt, f in out if 0.25 < tt < 0.3]
+    np.testing.assert_allclose(full[-1], [0.0, 0.0, 0.5], atol=1e-9)
+    late = [f for tt, f in out if tt >= t_fb + 0.05 + 0.1 + 1e-9]
+    assert late and all(np.all(f == 0.0) for f in late)
