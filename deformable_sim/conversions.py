@@ -85,7 +85,7 @@ def quaternion_to_matrix(q_xyzw) -> np.ndarray:
     x, y, z, w = (float(v) for v in q_xyzw)
     n = math.sqrt(x * x + y * y + z * z + w * w)
     if not math.isfinite(n) or n < 1e-9:
-        raise ValueError(f'quaternion {list(q_xyzw)} has no direction (norm {n})')
+        raise ValueError(f'quaternion {[x, y, z, w]} has no direction (norm {n})')
     x, y, z, w = x / n, y / n, z / n, w / n
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

@@ -109,14 +109,14 @@ class InputGate:
     def check(self, header, now_ns: int) -> str | None:
         """Reason to drop a message with this header at ``now_ns``, or None to accept."""
         if header.frame_id != self.frame_id:
-            return f'wrong frame_id {header.frame_id!r} (expected {self.frame_id!r})'
+            return f'wrong frame_id ({header.frame_id!r}, expected {self.frame_id!r})'
         stamp = conv.stamp_to_ns(header.stamp)
         if stamp == 0:
             return 'unstamped (header.stamp is zero)'
         if now_ns - stamp > self.max_age_ns:
             return f'stale by {(now_ns - stamp) / 1e6:.0f} ms'
         if stamp - now_ns > self.max_age_ns:
-            return f'stamped {(stamp - now_ns) / 1e6:.0f} ms in the future'
+            return f'stamped in the future (by {(stamp - now_ns) / 1e6:.0f} ms)'
         if self._last_ns is not None:
             self._tokens = min(self.rate_hz,
                                self._tokens + (now_ns - self._last_ns) * 1e-9 * self.rate_hz)
@@ -130,6 +130,8 @@ class InputGate:
         self._tokens -= 1.0
 
     def drop(self, reason: str) -> None:
+        # One counter per reason: values (ages, frame names) stay out of the key, so a
+        # flood of distinct bad values cannot grow the summary and diagnostics.
         key = reason.split(' (')[0].split(' by ')[0]
         self.dropped[key] = self.dropped.get(key, 0) + 1
 
@@ -277,7 +279,7 @@ class SimulatorNode(rt.Node):
             if reason is None and not (np.all(np.isfinite(force)) and np.all(np.isfinite(torque))):
                 reason = 'NaN or inf in the wrench'
             if reason is None and np.linalg.norm(force) > self._params['input.max_force_n']:
-                reason = f'force {np.linalg.norm(force):.1f} N above input.max_force_n'
+                reason = f'force above input.max_force_n ({np.linalg.norm(force):.1f} N)'
             if reason is not None:
                 self._reject(self.wrench_gate, reason)
                 return
