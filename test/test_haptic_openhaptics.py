@@ -254,9 +254,7 @@ def test_servo_thread_on_hd_double_couples_and_ramps_out_when_stale(hd, hd_path)
         np.testing.assert_allclose(out.force, [0.0, 0.0, 0.3], atol=1e-9)
         assert not out.stale and out.tick_count > 0
         # Stop feeding: after timeout + ramp the force is zero and the loop keeps running.
-        t_last = time.monotonic()
         assert _wait(lambda: np.all(_force(hd) == 0.0))
-        assert time.monotonic() - t_last > 0.0
         out = runner.latest()
         assert out.stale and out.gain == 0.0 and runner.alive
     finally:
