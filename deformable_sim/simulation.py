@@ -349,6 +349,11 @@ class Simulation:
                 self.health.slept_steps += 1
                 self.health.step_time_s = time.perf_counter() - t0
                 return self._stats_asleep
+            if self.monitor is not None and not (
+                    kernels.arrays_equal(self.state.particle_q, self._snap_q)
+                    and kernels.arrays_equal(self.state.particle_qd, self._snap_qd)):
+                # The state was replaced from outside: its energy is a new reference.
+                self.monitor.reset()
             self.wake()
         stats = self.integrator.step(self.model, self.state, self._next, dt, self.control)
         cause = self.monitor.check(self._next, stats.external_work_j) if self.monitor else None

@@ -1,0 +1,178 @@
+"""``scaling``: step time against node count (642..163842) per integrator, with peers.
+
+Ours: the explicit substep (semi-implicit Euler, FAST kernels) and the implicit
+step (dt 1 ms, tissue, CG tolerance 1e-3 and 1e-6). Peers, installed only for
+benchmarks (``pip install .[peers]``), on the same icosphere meshes in the same
+run: NVIDIA Newton's SolverSemiImplicit on warp's CPU device (surface springs
+and gravity; Newton has no zero-rest-length anchor spring, its spring kernel
+divides by the length), and MuJoCo's flex (a 2-D flexcomp of the same mesh).
+A peer that does not install or run is reported with the reason instead.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+import traceback
+
+import numpy as np
+
+from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
+
+from .common import BenchmarkOutput, md_table, parse_args, plt, time_call
+from .scenes import icosphere_model, press_node
+
+
+def ours(model, repeats: int) -> dict:
+    h = 0.9 * model.stable_dt_explicit()
+    sub = 10
+    integ = SemiImplicitEuler(substeps=sub)
+    s = model.state()
+    integ.step(model, s, s, h * sub)
+    t = time_call(lambda: integ.step(model, s, s, h * sub), repeats=repeats)
+    out = {'explicit_ms_per_substep': 1e3 * t['median_s'] / sub,
+           'explicit_ms_per_substep_min': 1e3 * t['min_s'] / sub}
+    for tol in (1e-3, 1e-6):
+        ctl = model.control()
+        ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
+        imp = ImplicitEuler(cg_tolerance=tol)
+        states = [model.state(), model.state()]
+        imp.step(model, states[0], states[1], 1e-3, ctl)
+
+        def one():
+            imp.step(model, states[0], states[1], 1e-3, ctl)
+            states.reverse()
+        ti = time_call(one, repeats=max(2, repeats // 2), warmup=1)
+        out[f'implicit_ms_per_step_tol{tol:g}'] = 1e3 * ti['median_s']
+        out[f'implicit_cg_iterations_tol{tol:g}'] = imp.stats.cg_iterations
+    return out
+
+
+def newton_peer(model, repeats: int) -> dict:
+    """Newton SolverSemiImplicit on warp's CPU device: ms per substep at our substep size."""
+    import warp as wp
+    import newton
+    wp.config.quiet = True
+    wp.init()
+    builder = newton.ModelBuilder()
+    q = model.particle_rest_q
+    for i in range(model.particle_count):
+        builder.add_particle(tuple(q[i]), (0.0, 0.0, 0.0), float(model.particle_mass[i]),
+                             radius=1e-4)
+    beta = model.stiffness_damping_s
+    for (i, j), k in zip(model.spring_indices, model.spring_stiffness):
+        builder.add_spring(int(i), int(j), float(k), float(beta * k), 0.0)
+    nm = builder.finalize(device='cpu')
+    solver = newton.solvers.SolverSemiImplicit(nm)
+    s0, s1 = nm.state(), nm.state()
+    ctl = nm.control()
+    h = 0.9 * model.stable_dt_explicit()
+    sub = 10
+
+    def run():
+        nonlocal s0, s1
+        for _ in range(sub):
+            s0.clear_forces()
+            solver.step(s0, s1, ctl, None, h)
+            s0, s1 = s1, s0
+        wp.synchronize()
+    t = time_call(run, repeats=repeats, warmup=2)
+    return {'ms_per_substep': 1e3 * t['median_s'] / sub,
+            'ms_per_substep_min': 1e3 * t['min_s'] / sub,
+            'versions': {'warp': wp.__version__, 'newton': getattr(newton, '__version__', '?')}}
+
+
+def mujoco_peer(model, repeats: int) -> dict:
+    """MuJoCo flex (2-D flexcomp of the same triangles): ms per mj_step at our substep size."""
+    import mujoco
+    h = 0.9 * model.stable_dt_explicit()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, 'body.obj')
+        with open(path, 'w') as fh:
+            for v in model.particle_rest_q:
+                fh.write(f'v {v[0]:.9g} {v[1]:.9g} {v[2] + 0.2:.9g}\n')
+            for f in model.tri_indices:
+                fh.write(f'f {f[0] + 1} {f[1] + 1} {f[2] + 1}\n')
+        xml = f"""<mujoco><option timestep="{h:.9g}" integrator="Euler"/>
+<worldbody><flexcomp name="body" type="mesh" file="{path}" dim="2"
+ mass="{model.material.mass_kg}" radius="0.0005">
+<edge equality="false" stiffness="{float(np.mean(model.spring_stiffness)):.6g}" damping="0.01"/>
+<contact selfcollide="none" internal="false"/></flexcomp></worldbody></mujoco>"""
+        m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    sub = 10
+
+    def run():
+        for _ in range(sub):
+            mujoco.mj_step(m, d)
+    t = time_call(run, repeats=repeats, warmup=1)
+    return {'ms_per_substep': 1e3 * t['median_s'] / sub,
+            'ms_per_substep_min': 1e3 * t['min_s'] / sub, 'versions': {'mujoco':
+                                                                         mujoco.__version__}}
+
+
+def _try(fn, *args) -> dict:
+    try:
+        return {'ok': True, **fn(*args)}
+    except Exception as exc:      # a peer failing must not stop the benchmark
+        return {'ok': False, 'error': f'{type(exc).__name__}: {exc}'.splitlines()[0][:300],
+                'trace_tail': traceback.format_exc().splitlines()[-3:]}
+
+
+def run(out: str, quick: bool) -> BenchmarkOutput:
+    bo = BenchmarkOutput('scaling', out, quick=quick)
+    sizes = [642, 2562] if quick else [642, 2562, 10242, 40962, 163842]
+    repeats = 3 if quick else 7
+    res, rows = {}, []
+    for n in sizes:
+        model = icosphere_model(n, material='tissue', gravity=True)
+        r = {'ours': ours(model, repeats)}
+        peer_nodes_cap = 2562 if quick else 40962      # peers' Python-side build is slow
+        if n <= peer_nodes_cap:
+            r['newton'] = _try(newton_peer, model, repeats)
+            r['mujoco'] = _try(mujoco_peer, model, repeats)
+        else:
+            r['newton'] = r['mujoco'] = {'ok': False, 'error': 'skipped above '
+                                         f'{peer_nodes_cap} nodes (build time)'}
+        res[str(n)] = r
+        o = r['ours']['explicit_ms_per_substep']
+        def ratio(peer):
+            return r[peer]['ms_per_substep'] / o if r[peer].get('ok') else None
+        rows.append([n, o, r['ours']['implicit_ms_per_step_tol0.001'],
+                     r['ours']['implicit_ms_per_step_tol1e-06'],
+                     r['newton'].get('ms_per_substep') if r['newton'].get('ok') else
+                     r['newton']['error'][:60], ratio('newton'),
+                     r['mujoco'].get('ms_per_substep') if r['mujoco'].get('ok') else
+                     r['mujoco']['error'][:60], ratio('mujoco')])
+    bo.results.update(sizes=sizes, results=res)
+    bo.md('## Step time vs nodes (tissue); peer ratio = peer ms / our explicit ms per substep\n')
+    bo.md(md_table(['nodes', 'ours explicit ms/substep', 'ours implicit ms/step (tol 1e-3)',
+                    'ours implicit ms/step (tol 1e-6)', 'Newton CPU ms/substep',
+                    'Newton / ours', 'MuJoCo flex ms/step', 'MuJoCo / ours'], rows))
+    bo.md('Newton runs surface springs and gravity only (no anchor springs); MuJoCo flex '
+          'models the membrane its own way (edge stiffness = our mean spring stiffness): '
+          'the ratios compare cost per step on the same mesh, not identical physics.\n')
+    pyplot = plt()
+    fig, ax = pyplot.subplots(figsize=(6, 4))
+    ax.loglog(sizes, [res[str(n)]['ours']['explicit_ms_per_substep'] for n in sizes], 'o-',
+              label='ours explicit / substep')
+    ax.loglog(sizes, [res[str(n)]['ours']['implicit_ms_per_step_tol0.001'] for n in sizes],
+              's-', label='ours implicit / step (tol 1e-3)')
+    for peer, mark in (('newton', '^--'), ('mujoco', 'v--')):
+        pts = [(n, res[str(n)][peer]['ms_per_substep']) for n in sizes
+               if res[str(n)][peer].get('ok')]
+        if pts:
+            ax.loglog(*zip(*pts), mark, label=f'{peer} / substep')
+    ax.set(xlabel='nodes', ylabel='ms')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.legend(fontsize=7)
+    bo.figure(fig, 'scaling.png')
+    return bo
+
+
+def main(argv=None) -> int:
+    args = parse_args('scaling', argv, __doc__.splitlines()[0])
+    bo = run(args.out, args.quick)
+    bo.write()
+    print('\n'.join(bo.report))
+    return 0
