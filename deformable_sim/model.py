@@ -55,10 +55,17 @@ class CentreMode(enum.Enum):
     """What to do when some centre-triangle tetrahedra have negative volume.
 
     That happens when the surface is not star-shaped around the centre (the
-    paper assumes a convex object). REJECT raises; ABSOLUTE uses |V_t| in
-    eq. 1-3, which keeps masses and stiffness positive and still sums to M.
+    paper assumes a convex object).
+
+    AUTO (default): the one object centre where the surface is star-shaped
+    around it, LOCAL otherwise. LOCAL: every triangle uses its own
+    mid-thickness centre (see :mod:`deformable_sim.local_centres`), which
+    reduces to the object centre on a sphere. ABSOLUTE: |V_t| with the one
+    centre. REJECT: raise.
     """
 
+    AUTO = 'auto'
+    LOCAL = 'local'
     REJECT = 'reject'
     ABSOLUTE = 'absolute'
 
@@ -151,7 +158,7 @@ def surface_spring_stiffness(vertices: np.ndarray, faces: np.ndarray, edges: np.
 
 def estimate_properties(vertices: np.ndarray, faces: np.ndarray, *, centre: np.ndarray,
                         scheme: Scheme | str, total_mass_kg: float, inner_modulus_pa: float,
-                        centre_mode: CentreMode = CentreMode.ABSOLUTE
+                        centre_mode: CentreMode | str = CentreMode.AUTO
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Nodal masses and inner-spring stiffness (METHOD.md eq. 1-3).
 
@@ -168,16 +175,20 @@ def estimate_properties(vertices: np.ndarray, faces: np.ndarray, *, centre: np.n
         (mass [kg] shape (N,), inner_stiffness [N/m] shape (N,)); masses sum to M.
     """
     scheme = Scheme.parse(scheme)
+    centre_mode = CentreMode(centre_mode)
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     c = np.asarray(centre, dtype=np.float64)
     n = v.shape[0]
     vt = tetra_volumes(v, f, c)
-    if np.any(vt <= 0):
-        if CentreMode(centre_mode) is CentreMode.REJECT:
+    star = bool(np.all(vt > 0))
+    if centre_mode is CentreMode.LOCAL or (centre_mode is CentreMode.AUTO and not star):
+        return _estimate_local(v, f, scheme, total_mass_kg, inner_modulus_pa)
+    if not star:
+        if centre_mode is CentreMode.REJECT:
             raise MeshError(f'{int(np.sum(vt <= 0))} of {f.shape[0]} centre-triangle tetrahedra '
                             'have non-positive volume: the surface is not star-shaped around the '
-                            'centre; move the centre or use centre_mode="absolute".')
+                            'centre; move the centre or use centre_mode="local".')
         vt = np.abs(vt)
     vtot = vt.sum()
     dist = np.linalg.norm(v - c, axis=1)
@@ -202,6 +213,39 @@ def estimate_properties(vertices: np.ndarray, faces: np.ndarray, *, centre: np.n
     else:
         inner = k_irregular
     return mass, inner
+
+
+def _estimate_local(v, f, scheme, total_mass_kg, inner_modulus_pa):
+    """Eq. 1-3 with a mid-thickness centre per triangle (non-star-shaped surfaces)."""
+    from .local_centres import local_centres
+    n = v.shape[0]
+    centres, _ = local_centres(v, f)
+    vt = tetra_volumes_local(v, f, centres)
+    vtot = vt.sum()
+    lf = np.linalg.norm(v[f] - centres[:, None, :], axis=2)          # L_i^t, (F, 3)
+    if scheme is Scheme.A:
+        mass = np.full(n, total_mass_kg / n)
+    elif scheme is Scheme.C_BARYCENTRIC:
+        mass = np.bincount(f.reshape(-1), weights=np.repeat(vt / 3.0, 3), minlength=n)
+        mass *= total_mass_kg / vtot
+    else:
+        lt = lf.sum(axis=1, keepdims=True)
+        coeff = (lt - lf) / (2.0 * lt)
+        mass = np.bincount(f.reshape(-1), weights=(coeff * vt[:, None]).reshape(-1),
+                           minlength=n) * (total_mass_kg / vtot)
+    k_irregular = inner_modulus_pa * np.bincount(
+        f.reshape(-1), weights=(vt[:, None] / lf ** 2).reshape(-1), minlength=n)
+    if scheme in (Scheme.A, Scheme.B):
+        return mass, np.full(n, k_irregular.mean())
+    return mass, k_irregular
+
+
+def tetra_volumes_local(vertices: np.ndarray, faces: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Signed volume [m^3] of each triangle's tetrahedron with its own centre (F, 3), shape (F,)."""
+    a = vertices[faces[:, 0]] - centres
+    b = vertices[faces[:, 1]] - centres
+    c = vertices[faces[:, 2]] - centres
+    return np.einsum('ij,ij->i', a, np.cross(b, c)) / 6.0
 
 
 @dataclass
@@ -418,7 +462,7 @@ class Control:
 def build_model(mesh: SurfaceMesh, *, scheme: Scheme | str = Scheme.C,
                 material: Material | None = None, centre: Sequence[float] | None = None,
                 fixed_nodes: Sequence[int] | np.ndarray | None = None,
-                centre_mode: CentreMode | str = CentreMode.ABSOLUTE) -> Model:
+                centre_mode: CentreMode | str = CentreMode.AUTO) -> Model:
     """Build a Model from a validated mesh.
 
     Args:
@@ -453,9 +497,11 @@ def build_model(mesh: SurfaceMesh, *, scheme: Scheme | str = Scheme.C,
     check_centre(v, f, c, name=mesh.name)
     vt = tetra_volumes(v, f, c)
     negative = int(np.sum(vt <= 0))
-    if negative and centre_mode is CentreMode.ABSOLUTE:
+    if negative and centre_mode in (CentreMode.ABSOLUTE, CentreMode.AUTO):
+        how = ('eq. 1-3 use |V_t|' if centre_mode is CentreMode.ABSOLUTE else
+               'eq. 1-3 use a mid-thickness centre per triangle')
         warnings.warn(f'{mesh.name}: {negative} of {f.shape[0]} centre-triangle tetrahedra are '
-                      'inverted (surface not star-shaped around the centre); eq. 1-3 use |V_t|.',
+                      f'inverted (surface not star-shaped around the centre); {how}.',
                       stacklevel=2)
     mass, inner = estimate_properties(v, f, centre=c, scheme=scheme,
                                       total_mass_kg=material.mass_kg,

@@ -258,3 +258,33 @@ def test_properties_on_random_star_shapes(seed, amp, scheme):
     assert np.all(mass > 0) and np.all(np.isfinite(k)) and np.all(k > 0)
     assert mesh.volume() == pytest.approx(trimesh.Trimesh(mesh.vertices, mesh.faces).volume,
                                           rel=1e-10)
+
+
+def test_local_centres_reduce_to_the_sphere_centre():
+    from deformable_sim.local_centres import local_centres
+    mesh = shapes.irregular_sphere(3, 0.05)
+    centres, thickness = local_centres(mesh.vertices, mesh.faces)
+    # Centroids are not circumcentres: on coarse irregular triangles the ray misses the
+    # centre by a few percent of R.
+    assert np.abs(centres).max() < 0.1 * 0.05
+    tri = mesh.vertices[mesh.faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    assert np.sum(area * thickness / 6) == pytest.approx(mesh.volume(), rel=0.02)
+    mass, k = estimate_properties(mesh.vertices, mesh.faces, centre=np.zeros(3), scheme='C',
+                                  total_mass_kg=1.0, inner_modulus_pa=1.0, centre_mode='local')
+    ratio = mass / k
+    assert mass.sum() == pytest.approx(1.0) and np.ptp(ratio) / ratio.mean() < 0.05
+
+
+def test_cow_local_centres_lie_inside_and_give_positive_properties():
+    from deformable_sim.local_centres import local_centres
+    from deformable_sim.mesh import winding_number
+    cow = load_mesh(COW)
+    centres, thickness = local_centres(cow.vertices, cow.faces)
+    assert np.all(thickness > 0)
+    sample = centres[::50]
+    inside = [winding_number(cow.vertices, cow.faces, c) > 0.5 for c in sample]
+    assert np.mean(inside) > 0.95
+    with pytest.warns(UserWarning, match='mid-thickness centre'):
+        model = build_model(cow, scheme=Scheme.C)
+    assert np.all(model.particle_mass > 0) and np.all(model.inner_stiffness > 0)
