@@ -52,6 +52,8 @@ simulator:
       scale: 1.0
       # device newtons per scene newton [0.0, 1000.0]
       force_scale: 1.0
+    # anchors follow the body (it may move and turn as a whole); needs implicit_euler and no fixed base
+    floating: false
     # contact (pose drives a tool) or force (wrench at nearest node)
     interaction: contact
     tool:

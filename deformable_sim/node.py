@@ -73,6 +73,8 @@ PARAMETERS = {
     'device_to_scene.rotation_xyzw': ([0.0, 0.0, 0.0, 1.0], 'device-to-scene rotation', {}),
     'device_to_scene.scale': (1.0, 'scene metres per device metre', _fr(1e-4, 1e4)),
     'device_to_scene.force_scale': (1.0, 'device newtons per scene newton', _fr(0.0, 1e3)),
+    'floating': (False, 'anchors follow the body (it may move and turn as a whole); needs '
+                 'implicit_euler and no fixed base', {}),
     'interaction': ('contact', 'contact (pose drives a tool) or force (wrench at nearest node)',
                     {'additional_constraints': 'contact or force'}),
     'tool.radius_m': (0.005, 'tool sphere radius [m]', _fr(1e-5, 1.0)),
@@ -153,6 +155,12 @@ class SimulatorNode(rt.Node):
             options = {'newton_iterations': int(p['newton_iterations']),
                        'cg_tolerance': float(p['cg_tolerance'])}
         self.sim = Simulation(self.model, make_integrator(p['integrator'], **options))
+        self.anchors = None
+        if p['floating']:
+            if p['integrator'] != 'implicit_euler':
+                raise ValueError('parameter "floating" needs integrator implicit_euler')
+            from .anchors import FloatingAnchors
+            self.anchors = FloatingAnchors(self.model)
         self.dt = 1.0 / float(p['rate_hz'])
         self.transform = conv.DeviceToScene(p['device_to_scene.translation'],
                                             p['device_to_scene.rotation_xyzw'],
@@ -323,6 +331,8 @@ class SimulatorNode(rt.Node):
                 reply = (self.sim.state.particle_q[node].copy(), -force_scene, self._wrench[2])
             elif not control.empty:
                 control.clear()
+        if self.anchors is not None:
+            self.anchors.update(self.sim.state.particle_q, self.sim.state.particle_qd, self.dt)
         try:
             self.sim.step(self.dt)
         except SimulationDiverged as exc:
@@ -331,6 +341,8 @@ class SimulatorNode(rt.Node):
                                     throttle_duration_sec=1.0)
             self.sim.reset()
             self.tool.reset()
+            if self.anchors is not None:
+                self.anchors.reset()
             reply = None
         if reply is not None:
             self._publish_reply(*reply)
@@ -379,6 +391,9 @@ class SimulatorNode(rt.Node):
         self.model = new_model
         self.sim = Simulation(new_model, integrator)
         self.sim.state.assign(new_state)
+        if self.anchors is not None:
+            from .anchors import FloatingAnchors
+            self.anchors = FloatingAnchors(new_model)
         self.tool = ToolContact(new_model, radius_m=self.tool.radius,
                                 contact_stiffness_n_per_m=self.tool.k_contact,
                                 coupling_stiffness_n_per_m=self.tool.k_coupling)
