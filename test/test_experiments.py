@@ -22,7 +22,7 @@ def test_gravity_experiment_writes_results(tmp_path):
     doc = json.loads((tmp_path / 'results.json').read_text())
     assert set(doc['results']) == {'irregular_sphere', 'irregular_ellipsoid', 'breast_phantom'}
     for per_set in doc['results'].values():
-        assert set(per_set) == {'paper', 'tissue'}
+        assert set(per_set) == {'paper', 'paper_1m', 'tissue'}
         for per_scheme in per_set.values():
             assert set(per_scheme) == {'A', 'B', 'C', 'C_barycentric'}
             for entry in per_scheme.values():
@@ -55,3 +55,13 @@ def test_module_entry_point_prints_usage():
     out = subprocess.run([sys.executable, '-m', 'deformable_sim.experiments', '--help'],
                          capture_output=True, text=True, cwd=ROOT, check=True)
     assert 'gravity' in out.stdout and 'refinement' in out.stdout
+
+
+def test_force_experiment_presses_dense_and_coarse_nodes(tmp_path):
+    assert main(['force', '--out', str(tmp_path), '--subdivisions', '2',
+                 '--duration', '0.2']) == 0
+    doc = json.loads((tmp_path / 'results.json').read_text())
+    for shape in doc['results'].values():
+        rows = shape['tissue']['C']
+        assert rows['sparse_node']['node'] != rows['node']
+        assert len(rows['sparse_node']['mean_volume_variation_pct']) == len(rows['forces_N'])

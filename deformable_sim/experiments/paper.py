@@ -28,18 +28,24 @@ SIZE_M = 0.1          # sphere radius / ellipsoid major semi-axis / phantom base
 
 
 def material_sets():
-    """The two parameter sets: name -> (Material, force sweep [N])."""
+    """The parameter sets: name -> (Material, force sweep [N], body size [m]).
+
+    The paper gives its moduli without the size of its mesh. Its 50 g with
+    E_inner 10 N/m^2 sag by g M / (4 pi R E_inner): 39 % of the radius on a
+    10 cm body, 0.4 % on a 1 m one, so the paper set runs at both sizes.
+    """
     return {
-        'paper': (Material.paper(), [0.002, 0.005, 0.01, 0.02, 0.04]),
-        'tissue': (Material.tissue(), [0.1, 0.2, 0.5, 1.0, 2.0]),
+        'paper': (Material.paper(), [0.002, 0.005, 0.01, 0.02, 0.04], SIZE_M),
+        'paper_1m': (Material.paper(), [0.002, 0.005, 0.01, 0.02, 0.04], 1.0),
+        'tissue': (Material.tissue(), [0.1, 0.2, 0.5, 1.0, 2.0], SIZE_M),
     }
 
 
-def scene_shapes(subdivisions: int):
+def scene_shapes(subdivisions: int, size_m: float = SIZE_M):
     """name -> (mesh, fixed mask or None, known centre or None, pressed node)."""
-    sphere = shapes.irregular_sphere(subdivisions, SIZE_M)
-    ellipsoid = shapes.irregular_ellipsoid(subdivisions, (SIZE_M, 0.75 * SIZE_M, 0.6 * SIZE_M))
-    phantom = shapes.breast_phantom(subdivisions, SIZE_M, 0.8 * SIZE_M)
+    sphere = shapes.irregular_sphere(subdivisions, size_m)
+    ellipsoid = shapes.irregular_ellipsoid(subdivisions, (size_m, 0.75 * size_m, 0.6 * size_m))
+    phantom = shapes.breast_phantom(subdivisions, size_m, 0.8 * size_m)
     # Press where the mesh is densest (the paper's "detail where contact is").
     top = int(np.argmax(sphere.vertices[:, 2]))
     tip = int(np.argmax(ellipsoid.vertices[:, 0]))
@@ -83,9 +89,10 @@ def gravity(args) -> dict:
     """Figures 7-8: gravity on, volume variation over time."""
     results = {}
     series = {}
-    for shape_name, (mesh, fixed, centre, _node) in scene_shapes(args.subdivisions).items():
-        for set_name, (material, _forces) in material_sets().items():
-            material = material.with_gravity(True)
+    for set_name, (material, _forces, size) in material_sets().items():
+        material = material.with_gravity(True)
+        for shape_name, (mesh, fixed, centre, _node) in scene_shapes(args.subdivisions,
+                                                                      size).items():
             for scheme in SCHEMES:
                 model = build_model(mesh, scheme=scheme, material=material, centre=centre,
                                     fixed_nodes=fixed)
@@ -108,31 +115,59 @@ def gravity(args) -> dict:
     return {'experiment': 'gravity', 'results': results}, series
 
 
+FORCE_SCHEMES = [Scheme.A, Scheme.B, Scheme.C]    # C_barycentric equals C to 4 digits here
+
+
+def _sparse_node(mesh, fixed) -> int:
+    """The free node with the largest one-ring area (where the mesh is coarsest)."""
+    v, f = mesh.vertices, mesh.faces
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    ring = np.bincount(f.reshape(-1), weights=np.repeat(area, 3), minlength=v.shape[0])
+    if fixed is not None:
+        ring[fixed] = -1.0
+        # Off the rim: a node next to the clamped base barely moves.
+        for tri in f[np.any(fixed[f], axis=1)]:
+            ring[tri] = -1.0
+    return int(np.argmax(ring))
+
+
+def _press_rows(model, node, direction, forces, args) -> dict:
+    rows = {'node': node, 'forces_N': [], 'mean_volume_variation_pct': [],
+            'equilibrium_volume_variation_pct': [], 'node_displacement_m': [],
+            'volume_variation_pct_per_mm': []}
+    for magnitude in forces:
+        sim, var, _ = _run(model, dt=args.dt, duration=args.duration,
+                           force_node=node, force=magnitude * direction)
+        rows['forces_N'].append(magnitude)
+        rows['mean_volume_variation_pct'].append(float(np.mean(np.abs(var[1:]))))
+        rows['equilibrium_volume_variation_pct'].append(float(var[-1]))
+        disp = float(np.linalg.norm(sim.state.particle_q[node] - model.particle_rest_q[node]))
+        rows['node_displacement_m'].append(disp)
+        # Volume change per unit indentation: separates "the node went further"
+        # (softer there) from "the body lost more volume for the same dent".
+        rows['volume_variation_pct_per_mm'].append(
+            float(abs(var[-1]) / (1e3 * disp)) if disp > 0 else 0.0)
+    return rows
+
+
 def force(args) -> dict:
-    """Figure 9: a constant inward force on one node, mean volume variation per force."""
+    """Figure 9: a constant inward force on one node, mean volume variation per force.
+
+    Pressed where the mesh is densest (the primary rows) and where it is
+    coarsest (``sparse_node``): the schemes rank differently at the two.
+    """
     results = {}
-    for shape_name, (mesh, fixed, centre, node) in scene_shapes(args.subdivisions).items():
-        direction = _inward_normal(mesh, node)
-        for set_name, (material, forces) in material_sets().items():
-            material = material.with_gravity(False)
-            for scheme in SCHEMES:
+    for set_name, (material, forces, size) in material_sets().items():
+        material = material.with_gravity(False)
+        for shape_name, (mesh, fixed, centre, node) in scene_shapes(args.subdivisions,
+                                                                     size).items():
+            sparse = _sparse_node(mesh, fixed)
+            for scheme in FORCE_SCHEMES:
                 model = build_model(mesh, scheme=scheme, material=material, centre=centre,
                                     fixed_nodes=fixed)
-                rows = {'forces_N': [], 'mean_volume_variation_pct': [],
-                        'equilibrium_volume_variation_pct': [], 'node_displacement_m': []}
-                for magnitude in forces:
-                    sim, var, _ = _run(model, dt=args.dt, duration=args.duration,
-                                       force_node=node, force=magnitude * direction)
-                    rows['forces_N'].append(magnitude)
-                    rows['mean_volume_variation_pct'].append(float(np.mean(np.abs(var[1:]))))
-                    rows['equilibrium_volume_variation_pct'].append(float(var[-1]))
-                    disp = float(np.linalg.norm(
-                        sim.state.particle_q[node] - model.particle_rest_q[node]))
-                    rows['node_displacement_m'].append(disp)
-                    # Volume change per unit indentation: separates "the node went further"
-                    # (softer there) from "the body lost more volume for the same dent".
-                    rows.setdefault('volume_variation_pct_per_mm', []).append(
-                        float(abs(var[-1]) / (1e3 * disp)) if disp > 0 else 0.0)
+                rows = _press_rows(model, node, _inward_normal(mesh, node), forces, args)
+                rows['sparse_node'] = _press_rows(model, sparse, _inward_normal(mesh, sparse),
+                                                  forces, args)
                 results.setdefault(shape_name, {}).setdefault(set_name, {})[scheme.value] = rows
     return {'experiment': 'force', 'results': results}, None
 
@@ -142,7 +177,7 @@ def _plot_gravity(series, out, dt):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     paths = []
-    for set_name in ('paper', 'tissue'):
+    for set_name in material_sets():
         fig, axes = plt.subplots(1, len(series), figsize=(5 * len(series), 3.6), squeeze=False)
         for ax, (shape_name, per_set) in zip(axes[0], series.items()):
             for scheme, var in per_set[set_name].items():
@@ -165,11 +200,14 @@ def _plot_force(results, out):
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     paths = []
-    for set_name in ('paper', 'tissue'):
+    for set_name in material_sets():
         fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 3.6), squeeze=False)
         for ax, (shape_name, per_set) in zip(axes[0], results.items()):
             for scheme, rows in per_set[set_name].items():
-                ax.plot(rows['forces_N'], rows['mean_volume_variation_pct'], 'o-', label=scheme)
+                line, = ax.plot(rows['forces_N'], rows['mean_volume_variation_pct'], 'o-',
+                                label=f'{scheme} dense node')
+                ax.plot(rows['forces_N'], rows['sparse_node']['mean_volume_variation_pct'], 's--',
+                        color=line.get_color(), label=f'{scheme} coarse node')
             ax.set_title(f'{shape_name} ({set_name})')
             ax.set_xlabel('force [N]')
             ax.set_ylabel('mean |volume variation| [%]')
@@ -205,33 +243,29 @@ def _report_gravity(doc) -> str:
 
 def _report_force(doc) -> str:
     lines = ['# Constant nodal force experiment (paper Figure 9)', '',
-             'Mean |volume variation| over the run [%] per force (paper: C least of A, B, C).',
-             '']
+             'Mean |volume variation| over the run [%] per force (paper: C least of A, B, C), '
+             'pressing the densest node and the coarsest node.', '']
     for shape_name, per_set in doc['results'].items():
         for set_name, per_scheme in per_set.items():
             forces = per_scheme['C']['forces_N']
             lines += [f'## {shape_name}, {set_name} set', '',
-                      '| scheme | ' + ' | '.join(f'{f:g} N' for f in forces) + ' | least at |',
-                      '|---|' + '---|' * len(forces) + '---|']
-            for scheme in SCHEMES:
-                rows = per_scheme[scheme.value]
-                least = sum(
-                    1 for k in range(len(forces))
-                    if rows['mean_volume_variation_pct'][k] <= min(
-                        per_scheme[s.value]['mean_volume_variation_pct'][k]
-                        for s in (Scheme.A, Scheme.B, Scheme.C)) + 1e-15)
-                cells = [f'{x:.4f}' for x in rows['mean_volume_variation_pct']]
-                lines.append(f'| {scheme.value} | ' + ' | '.join(cells)
-                             + f' | {least}/{len(forces)} |')
-            lines += ['', 'Pressed-node displacement at equilibrium [mm] and |volume variation| '
-                      'per mm of indentation [%/mm]:', '',
-                      '| scheme | ' + ' | '.join(f'{f:g} N' for f in forces) + ' |',
-                      '|---|' + '---|' * len(forces)]
-            for scheme in SCHEMES:
-                rows = per_scheme[scheme.value]
-                cells = [f'{1e3 * d:.2f} / {r:.3f}' for d, r in
-                         zip(rows['node_displacement_m'], rows['volume_variation_pct_per_mm'])]
-                lines.append(f'| {scheme.value} | ' + ' | '.join(cells) + ' |')
+                      '| node | scheme | ' + ' | '.join(f'{f:g} N' for f in forces)
+                      + ' | least at | displacement at max force [mm] |',
+                      '|---|---|' + '---|' * len(forces) + '---|---|']
+            for where in ('dense', 'sparse'):
+                def rows_of(scheme):
+                    r = per_scheme[scheme.value]
+                    return r if where == 'dense' else r['sparse_node']
+                for scheme in FORCE_SCHEMES:
+                    rows = rows_of(scheme)
+                    least = sum(1 for k in range(len(forces))
+                                if rows['mean_volume_variation_pct'][k] <= min(
+                                    rows_of(s)['mean_volume_variation_pct'][k]
+                                    for s in FORCE_SCHEMES) + 1e-15)
+                    cells = [f'{x:.4f}' for x in rows['mean_volume_variation_pct']]
+                    lines.append(f'| {where} | {scheme.value} | ' + ' | '.join(cells)
+                                 + f" | {least}/{len(forces)} | "
+                                 f"{1e3 * rows['node_displacement_m'][-1]:.2f} |")
             lines.append('')
     return '\n'.join(lines) + '\n'
 
@@ -242,7 +276,7 @@ def main(name: str, argv=None) -> int:
     parser.add_argument('--subdivisions', type=int, default=3,
                         help='icosphere level of the shapes (3: 642 nodes)')
     parser.add_argument('--dt', type=float, default=0.01, help='time step [s] (paper: 0.01)')
-    parser.add_argument('--duration', type=float, default=4.0 if name == 'gravity' else 2.5,
+    parser.add_argument('--duration', type=float, default=4.0 if name == 'gravity' else 2.0,
                         help='simulated time [s]')
     args = parser.parse_args(argv)
     if args.dt <= 0 or args.duration <= 0:
