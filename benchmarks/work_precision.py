@@ -2,9 +2,12 @@
 
 Scenarios: gravity settle and a constant-force press on the irregular sphere
 and the breast-like phantom, with the paper's parameters and the stiff
-tissue-like set, and a moving-tool contact. Reference: backward Euler at a
-tiny dt with tight tolerances; its convergence is shown by the difference to
-the same reference at twice its dt. Errors at common sample times: node
+tissue-like set, and a moving-tool contact. Reference: semi-implicit Euler
+at a tenth of its stable step (backward Euler is first order and damps, so at
+any affordable dt it is a worse reference); its convergence is shown by the
+difference to the same reference at a fifth of the stable step. Inputs (press,
+tool pose) change at the 1 ms outer step in the reference and every run at
+dt <= 1 ms. Errors at common sample times: node
 position RMS error relative to the peak displacement, volume error (points
 of percent), pressed-node displacement error relative to its peak.
 """
@@ -117,7 +120,7 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     bo = BenchmarkOutput('work_precision', out, quick=quick)
     duration = 0.05 if quick else 0.2
     sample_dt = 0.01
-    ref_dt = 2.5e-4 if quick else 1e-4
+    ref_dt = 1e-3
     results = []
     rows = []
     pyplot = plt()
@@ -125,10 +128,10 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     fig, axes = pyplot.subplots(1, len(scen), figsize=(4 * len(scen), 3.6), squeeze=False)
     for ax, sc in zip(axes[0], scen):
         model = _build(sc)
-        ref_integ = lambda: ImplicitEuler(newton_iterations=3, cg_tolerance=1e-10,
-                                          cg_max_iterations=1000)
-        q_ref, _ = _simulate(model, sc, ref_integ(), ref_dt, duration, sample_dt)
-        q_ref2, _ = _simulate(model, sc, ref_integ(), 2 * ref_dt, duration, sample_dt)
+        q_ref, _ = _simulate(model, sc, SemiImplicitEuler(safety=0.1), ref_dt, duration,
+                             sample_dt)
+        q_ref2, _ = _simulate(model, sc, SemiImplicitEuler(safety=0.2), ref_dt, duration,
+                              sample_dt)
         conv = _errors(model, sc, q_ref2, q_ref)
         runs = []
         for name, opts, dt in _settings(quick):
@@ -150,9 +153,9 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
         for i, r in enumerate(runs):
             r['pareto'] = i in front
         results.append({'scenario': sc['name'], 'nodes': model.particle_count,
-                        'reference': {'dt_s': ref_dt, 'newton_iterations': 3,
-                                      'cg_tolerance': 1e-10,
-                                      'convergence_vs_2dt': conv},
+                        'reference': {'integrator': 'semi_implicit_euler',
+                                      'substep_s': 0.1 * model.stable_dt_explicit(),
+                                      'dt_s': ref_dt, 'convergence_vs_2dt': conv},
                         'runs': runs})
         for r in runs:
             rows.append([sc['name'], r['integrator'], r['dt_s'],
@@ -173,9 +176,9 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     rec = _recommend(results)
     bo.results.update(scenarios=results, recommendation=rec, duration_s=duration,
                       sample_dt_s=sample_dt)
-    bo.md('## Reference convergence (reference vs the same at 2x its dt)\n')
-    bo.md(md_table(['scenario', 'nodes', 'ref dt', 'RMS diff / peak', 'node diff / peak'],
-                   [[r['scenario'], r['nodes'], r['reference']['dt_s'],
+    bo.md('## Reference convergence (substep 0.1 vs 0.2 of the stable step)\n')
+    bo.md(md_table(['scenario', 'nodes', 'ref substep', 'RMS diff / peak', 'node diff / peak'],
+                   [[r['scenario'], r['nodes'], r['reference']['substep_s'],
                      r['reference']['convergence_vs_2dt']['rms_error_rel_peak'],
                      r['reference']['convergence_vs_2dt']['node_error_rel_peak']]
                     for r in results]))
