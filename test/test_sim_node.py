@@ -23,7 +23,7 @@ from deformable_sim.node import PARAMETERS, InputGate, SimulatorNode
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(ROOT, 'config', 'simulator.yaml')
 # Our own domain: no other test module or a running demo can hear these nodes.
-DOMAIN = str(100 + (os.getpid() * 7 + 3) % 133)
+DOMAIN = str(100 + (os.getpid() + 3) % 133)
 NOW = 1_700_000_000_000_000_000        # an arbitrary "now" for the pure gate tests [ns]
 MS = 1_000_000
 

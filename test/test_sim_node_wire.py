@@ -29,7 +29,9 @@ from ros_runtime.msgs import Mesh, PoseStamped, WrenchStamped
 from deformable_sim import conversions as conv
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DOMAIN = str(100 + (os.getpid() * 7 + 29) % 133)
+# This module's own domain in 100..232 (232 is the highest Cyclone allows): no other test
+# module, parallel run or running demo (domain 0) hears these nodes.
+DOMAIN = str(100 + (os.getpid() + 29) % 133)
 WAIT_S = 60.0   # upper bound for start-up and discovery on a loaded 2-core machine
 
 

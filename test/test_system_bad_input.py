@@ -24,7 +24,9 @@ from ros_runtime.msgs import DiagnosticArray, Mesh, PoseStamped, WrenchStamped
 from deformable_sim import conversions as conv
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-DOMAIN = str(100 + (os.getpid() * 7 + 97) % 133)
+# This module's own domain in 100..232 (232 is the highest Cyclone allows): no other test
+# module, parallel run or running demo (domain 0) hears these nodes.
+DOMAIN = str(100 + (os.getpid() + 97) % 133)
 WAIT_S = 60.0             # upper bound of each wait for an event on a loaded 2-core machine
 MAX_RATE_HZ = 200.0
 PER_KIND = 30             # bad messages of each kind

@@ -41,7 +41,9 @@ from deformable_sim import conversions as conv
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(ROOT, 'config')
-DOMAIN = str(100 + (os.getpid() * 7 + 61) % 133)
+# This module's own domain in 100..232 (232 is the highest Cyclone allows): no other test
+# module, parallel run or running demo (domain 0) hears these nodes.
+DOMAIN = str(100 + (os.getpid() + 61) % 133)
 WAIT_S = 60.0    # upper bound of each wait for an event on a loaded 2-core machine
 
 # The press, from above onto the default body (irregular sphere, radius 5 cm, at the origin).
