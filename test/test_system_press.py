@@ -398,7 +398,10 @@ def test_the_bridge_reports_the_loss(press):
     stale = [d for d in after if 'stale' in d[3]]
     assert stale and stale[0][2] >= 1                     # WARN or worse
     assert stale[-1][4]['stale'] == 'True'
-    assert 'stale (simulator stopped?)' in press['bridge_log'].split('\n', 2)[-1]
+    # ... and in its log, after the kill: '[WARN] [sec.nsec] [haptic_bridge]: ... stale ...'.
+    warned = [float(line.split('] [', 2)[1]) for line in press['bridge_log'].splitlines()
+              if line.startswith('[WARN]') and 'proxy/feedback stale' in line]
+    assert any(t > press['kill_wall'] for t in warned), press['bridge_log']
     summary = press['bridge_summary']
     assert summary is not None, 'no exit summary after SIGINT'
     assert summary['node'] == 'haptic_bridge' and summary['fault'] == ''
