@@ -190,30 +190,46 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
 
 
 def _recommend(results: list[dict]) -> dict:
-    """Cheapest implicit setting whose worst RMS error over the scenarios is < 1 %."""
+    """Cheapest setting (any integrator) whose worst RMS error over the scenarios is < 1 %,
+    and the cheapest implicit one, with their worst errors."""
     keyed = {}
     for sc in results:
         for r in sc['runs']:
-            if r['integrator'] != 'implicit_euler':
-                continue
-            key = (r['dt_s'], r['options']['cg_tolerance'], r['options']['newton_iterations'])
+            key = (r['integrator'], r['dt_s'], r['options'].get('cg_tolerance'),
+                   r['options'].get('newton_iterations'))
             e = r['rms_error_rel_peak']
             worst, cost = keyed.get(key, (0.0, 0.0))
             keyed[key] = (max(worst, e if e is not None else float('inf')),
                           cost + r['wall_s_per_sim_s'])
-    for dt_target in sorted({k[0] for k in keyed}, reverse=True):
-        good = [(cost, key, worst) for key, (worst, cost) in keyed.items()
-                if key[0] == dt_target and worst < 0.01]
-        if good:
-            cost, key, worst = min(good)
-            return {'dt_s': key[0], 'cg_tolerance': key[1], 'newton_iterations': key[2],
-                    'worst_rms_error_rel_peak': worst,
-                    'text': (f'At the largest dt with a setting under 1 % RMS error in every '
-                             f'scenario (dt = {key[0] * 1e3:g} ms): ImplicitEuler('
-                             f'newton_iterations={key[2]}, cg_tolerance={key[1]:g}), worst '
-                             f'RMS error {100 * worst:.3g} % of peak displacement, the cheapest '
-                             f'such setting.')}
-    return {'text': 'no implicit setting stays under 1 % RMS error in every scenario.'}
+
+    def describe(key, worst, cost):
+        name, dt, tol, newton = key
+        opts = "substeps='auto'" if name == 'semi_implicit_euler' \
+            else f'newton_iterations={newton}, cg_tolerance={tol:g}'
+        return {'integrator': name, 'dt_s': dt, 'cg_tolerance': tol,
+                'newton_iterations': newton, 'worst_rms_error_rel_peak': worst,
+                'total_wall_s_per_sim_s': cost,
+                'text': f'{name}({opts}) at dt = {dt * 1e3:g} ms: worst RMS error '
+                        f'{100 * worst:.3g} % of peak displacement over the scenarios, '
+                        f'summed cost {cost:.3g} wall s per simulated s.'}
+    good = sorted((cost, key, worst) for key, (worst, cost) in keyed.items() if worst < 0.01)
+    implicit = sorted((worst, cost, key) for key, (worst, cost) in keyed.items()
+                      if key[0] == 'implicit_euler')
+    out = {'best_under_1pct': describe(good[0][1], good[0][2], good[0][0]) if good else None,
+           'most_accurate_implicit': describe(implicit[0][2], implicit[0][0], implicit[0][1])
+           if implicit else None}
+    parts = []
+    if out['best_under_1pct']:
+        parts.append('Cheapest setting under 1 % in every scenario: '
+                     + out['best_under_1pct']['text'])
+    else:
+        parts.append('No setting stays under 1 % RMS error in every scenario.')
+    if out['most_accurate_implicit']:
+        parts.append('Most accurate implicit setting: ' + out['most_accurate_implicit']['text']
+                     + ' Backward Euler is first order and damps the transient, so its error '
+                     'is set by dt, not by the CG tolerance.')
+    out['text'] = ' '.join(parts)
+    return out
 
 
 def main(argv=None) -> int:
