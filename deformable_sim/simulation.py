@@ -75,6 +75,10 @@ class StabilityMonitor:
         self.energy_band = float(energy_band)
         size = float(np.linalg.norm(np.ptp(model.particle_rest_q, axis=0)))
         self.displacement_limit = displacement_limit * size
+        # Energies below this are round-off: the energy of every inner spring stretched
+        # by a micrometre per metre of body size.
+        self.energy_floor = 0.5 * float(np.sum(model.inner_stiffness)
+                                        + np.sum(model.spring_stiffness)) * (1e-6 * size) ** 2
         self._e = np.zeros(4)
         self.last = {'kinetic': 0.0, 'surface': 0.0, 'inner': 0.0, 'gravity': 0.0, 'total': 0.0}
         self.reset()
@@ -119,8 +123,8 @@ class StabilityMonitor:
         h = last['total'] - work
         scale_now = max(last['kinetic'] + last['surface'] + last['inner'],
                         abs(last['gravity']), abs(work))
-        limit = self.energy_band * max(self.scale, 1e-30)
-        if h - h_start > limit and scale_now > 2.0 * self.scale and self.scale > 0:
+        scale = max(self.scale, self.energy_floor)
+        if h - h_start > self.energy_band * scale and scale_now > 2.0 * scale:
             return 'energy growth'
         disp = kernels.max_abs_displacement(state.particle_q, self.model.inner_anchor)
         if not disp <= self.displacement_limit:
