@@ -18,7 +18,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -121,9 +120,10 @@ class Graph:
         for gid, info in self.participants.items():
             for n in info.node_entities_info_seq:
                 if (n.node_namespace, n.node_name) == (namespace, name):
+                    resolve = self.endpoints.get
                     return {'participant': gid,
-                            'readers': [self.endpoints.get(bytes(g.data)) for g in n.reader_gid_seq],
-                            'writers': [self.endpoints.get(bytes(g.data)) for g in n.writer_gid_seq]}
+                            'readers': [resolve(bytes(g.data)) for g in n.reader_gid_seq],
+                            'writers': [resolve(bytes(g.data)) for g in n.writer_gid_seq]}
         return None
 
     def complete(self, name, last_reader_topic):
@@ -137,13 +137,12 @@ class Graph:
 
 
 class Observer:
-    """Third participant: records what crosses the wire, with receive times."""
+    """Third participant: records what crosses the wire, with receive times (spun by _pump)."""
 
     def __init__(self):
         self.node = rt.Node('system_test_observer')
-        self.lock = threading.Lock()
         self.poses = []          # (stamp ns, receive wall s, x, y, z)
-        self.feedback = []       # (stamp ns, receive wall s, receive monotonic s, fx, fy, fz, frame)
+        self.feedback = []       # (stamp ns, receive wall s, monotonic s, fx, fy, fz, frame)
         self.proxies = []        # (stamp ns, x, y, z, frame)
         self.diagnostics = []    # (receive wall s, status name, level, message, {key: value})
         self.topology = []
@@ -222,7 +221,8 @@ def press(tmp_path_factory):
                         '--params-file', os.path.join(CONFIG, 'haptic_bridge.yaml'),
                         '-p', 'scenario:=press', '-p', f'scenario_point:=[0.0, 0.0, {START_Z}]',
                         '-p', 'scenario_direction:=[0.0, 0.0, -1.0]',
-                        '-p', f'scenario_depth_m:={DEPTH}', '-p', f'scenario_speed_m_per_s:={SPEED}',
+                        '-p', f'scenario_depth_m:={DEPTH}',
+                        '-p', f'scenario_speed_m_per_s:={SPEED}',
                         '-p', f'scenario_start_delay_s:={START_DELAY}',
                         '-p', f'scenario_hold_time_s:={HOLD}', '-p', 'publish_wrench:=false',
                         '-p', f'force_record_path:={force_csv}',
