@@ -106,6 +106,10 @@ class Integrator:
         self._node_count = int(free.shape[0])
         self._fixed_idx = np.flatnonzero(model.particle_fixed).astype(np.int64)
         self._scratch = np.zeros((5, kernels.SPRING_BLOCK))
+        self._gvol = np.zeros((n, 3))
+        if model.volume_stiffness > 0 and self.kernel is KernelVariant.REFERENCE:
+            raise ValueError('the volume-preservation term (bulk_modulus_pa > 0) needs the '
+                             'fast kernels (kernel=KernelVariant.FAST)')
 
     def _bind(self, model: Model) -> None:
         if self._model is not model:
@@ -232,6 +236,7 @@ class SemiImplicitEuler(Integrator):
                 model.inner_stiffness, model.particle_mass, model.gravity, self._use_gravity,
                 self._si, self._sj, self._rest, self._ks, self._spring_count,
                 model.stiffness_damping_s, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k,
+                model.tri_indices, model.volume_stiffness, model.rest_volume, self._gvol,
                 dt / n_sub, n_sub, self._scratch)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
@@ -311,6 +316,18 @@ class ImplicitEuler(Integrator):
         # Rows of fixed nodes stay zero in every work vector (the kernels rely on it).
         self._vecs = [np.zeros((n, 3)) for _ in range(8)]
 
+    #: Newton iterations at least taken when the model has a volume term: its
+    #: Gauss-Newton linearisation (the indefinite second derivative of V is left
+    #: out) overshoots by up to 15x on a large dent with one iteration (measured: a
+    #: 100 N point press on the tissue ball, 1563 % transient volume change with 1
+    #: iteration, 18 % with 6). Converged iterations stop early.
+    VOLUME_TERM_NEWTON = 6
+
+    def _newton_for(self, model: Model) -> int:
+        if model.volume_stiffness > 0:
+            return max(self.newton_iterations, self.VOLUME_TERM_NEWTON)
+        return self.newton_iterations
+
     def step(self, model, state_in, state_out, dt, control=None) -> StepStats:
         dt = _check_dt(dt)
         self._bind(model)
@@ -337,8 +354,9 @@ class ImplicitEuler(Integrator):
                 self._node_count, model.particle_mass, self._damp_node, model.inner_anchor,
                 model.inner_stiffness, model.mass_damping_per_s, model.stiffness_damping_s,
                 model.gravity, self._use_gravity, self._si, self._sj, self._rest, self._ks,
-                self._spring_count, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k, dt,
-                self.newton_iterations, self.cg_tolerance, self.cg_max_iterations, self._sb,
+                self._spring_count, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k,
+                model.tri_indices, model.volume_stiffness, model.rest_volume, self._gvol, dt,
+                self._newton_for(model), self.cg_tolerance, self.cg_max_iterations, self._sb,
                 self._diag, self._dinv, v0, qk, rhs, dv, r, z, p, ap, self._scratch,
                 self._stats)
         state_out.time = state_in.time + dt

@@ -563,10 +563,55 @@ def input_power(q, qd, ext_f, ext_active, ext_all, att_nodes, att_target, att_k)
 
 
 @nb.njit(**_FAST)
+def volume_forces_add(q, f, tri, kappa, rest_volume, gvol):
+    """f += pressure force -kappa (V - V0) dV/dx_i on every node; returns V [m^3].
+
+    gvol <- dV/dx (N, 3) [m^2] (also read by the implicit solve's rank-one term).
+    The volume energy is kappa (V - V0)^2 / 2 with kappa = bulk modulus / V0.
+    """
+    for i in range(gvol.shape[0]):
+        gvol[i, 0] = 0.0
+        gvol[i, 1] = 0.0
+        gvol[i, 2] = 0.0
+    vol6 = 0.0
+    for t in range(tri.shape[0]):
+        a = tri[t, 0]
+        b = tri[t, 1]
+        c = tri[t, 2]
+        ax, ay, az = q[a, 0], q[a, 1], q[a, 2]
+        bx, by, bz = q[b, 0], q[b, 1], q[b, 2]
+        cx, cy, cz = q[c, 0], q[c, 1], q[c, 2]
+        # d(a . (b x c))/da = b x c, and cyclically.
+        bcx = by * cz - bz * cy
+        bcy = bz * cx - bx * cz
+        bcz = bx * cy - by * cx
+        vol6 += ax * bcx + ay * bcy + az * bcz
+        gvol[a, 0] += bcx
+        gvol[a, 1] += bcy
+        gvol[a, 2] += bcz
+        gvol[b, 0] += cy * az - cz * ay
+        gvol[b, 1] += cz * ax - cx * az
+        gvol[b, 2] += cx * ay - cy * ax
+        gvol[c, 0] += ay * bz - az * by
+        gvol[c, 1] += az * bx - ax * bz
+        gvol[c, 2] += ax * by - ay * bx
+    volume = vol6 / 6.0
+    pressure = -kappa * (volume - rest_volume)
+    for i in range(gvol.shape[0]):
+        gvol[i, 0] *= 1.0 / 6.0
+        gvol[i, 1] *= 1.0 / 6.0
+        gvol[i, 2] *= 1.0 / 6.0
+        f[i, 0] += pressure * gvol[i, 0]
+        f[i, 1] += pressure * gvol[i, 1]
+        f[i, 2] += pressure * gvol[i, 2]
+    return volume
+
+
+@nb.njit(**_FAST)
 def symplectic_euler_fast(q, qd, f, nodes, node_count, inv_mass, damp_node, anchor, k_in,
                           mass, gravity, use_gravity, si, sj, rest_len, k_s, spring_count, beta,
-                          ext_f, ext_active, ext_all, att_nodes, att_target, att_k, h, substeps,
-                          scratch):
+                          ext_f, ext_active, ext_all, att_nodes, att_target, att_k,
+                          tri, kappa, rest_volume, gvol, h, substeps, scratch):
     """``substeps`` semi-implicit Euler steps of size h [s] in place on the listed nodes.
 
     Nodes not listed (and nodes with inv_mass 0) do not move. Returns the work [J] done
@@ -578,6 +623,8 @@ def symplectic_euler_fast(q, qd, f, nodes, node_count, inv_mass, damp_node, anch
         total_forces(q, qd, f, nodes, node_count, damp_node, anchor, k_in, mass, gravity,
                      use_gravity, si, sj, rest_len, k_s, spring_count, beta,
                      ext_f, ext_active, ext_all, att_nodes, att_target, att_k, scratch)
+        if kappa > 0.0:
+            volume_forces_add(q, f, tri, kappa, rest_volume, gvol)
         for t in range(node_count):
             i = nodes[t]
             w = h * inv_mass[i]
@@ -691,8 +738,11 @@ def diagonal_blocks(nodes, node_count, mass, k_in, alpha, beta, h, att_nodes, at
 
 
 @nb.njit(**_FAST)
-def sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, x, y):
-    """y <- A x on the listed rows. Rows of x that are not listed must be zero."""
+def sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, gvol, kh2, x, y):
+    """y <- A x on the listed rows. Rows of x that are not listed must be zero.
+
+    kh2 > 0 adds the rank-one volume term h^2 kappa g g^T (g = gvol = dV/dx).
+    """
     for t in range(node_count):
         i = nodes[t]
         x0 = x[i, 0]
@@ -718,6 +768,17 @@ def sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, x, y):
         y[j, 0] -= tt * x[i, 0] + pi * n0
         y[j, 1] -= tt * x[i, 1] + pi * n1
         y[j, 2] -= tt * x[i, 2] + pi * n2
+    if kh2 > 0.0:
+        gx = 0.0
+        for t in range(node_count):
+            i = nodes[t]
+            gx += gvol[i, 0] * x[i, 0] + gvol[i, 1] * x[i, 1] + gvol[i, 2] * x[i, 2]
+        gx *= kh2
+        for t in range(node_count):
+            i = nodes[t]
+            y[i, 0] += gx * gvol[i, 0]
+            y[i, 1] += gx * gvol[i, 1]
+            y[i, 2] += gx * gvol[i, 2]
 
 
 @nb.njit(**_FAST)
@@ -742,8 +803,8 @@ def _list_precondition(nodes, node_count, dinv, r, z):
 
 
 @nb.njit(**_FAST)
-def sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, b, x, r, z, p, ap,
-            tol, max_iter):
+def sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, gvol, kh2, b, x, r, z,
+            p, ap, tol, max_iter):
     """Block-Jacobi PCG on the listed rows; x holds the initial guess (warm start).
 
     Returns (iterations, relative residual |b - A x| / |b|).
@@ -756,7 +817,7 @@ def sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, b, x, r, z,
             x[i, 1] = 0.0
             x[i, 2] = 0.0
         return 0, 0.0 if bnorm == 0.0 else bnorm
-    sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, x, ap)
+    sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, gvol, kh2, x, ap)
     for t in range(node_count):
         i = nodes[t]
         for c in range(3):
@@ -781,7 +842,7 @@ def sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, b, x, r, z,
     it = 0
     while it < max_iter:
         it += 1
-        sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, p, ap)
+        sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, gvol, kh2, p, ap)
         pap = _list_dot(nodes, node_count, p, ap)
         if not (pap > 0.0 and math.isfinite(pap)):
             break
@@ -811,7 +872,8 @@ def sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, b, x, r, z,
 @nb.njit(**_FAST)
 def backward_euler_fast(q, qd, f, nodes, node_count, mass, damp_node, anchor, k_in, alpha,
                         beta, gravity, use_gravity, si, sj, rest_len, k_s, spring_count,
-                        ext_f, ext_active, ext_all, att_nodes, att_target, att_k, h,
+                        ext_f, ext_active, ext_all, att_nodes, att_target, att_k,
+                        tri, kappa, rest_volume, gvol, h,
                         newton_iterations, cg_tol, cg_max_iter, sb, diag, dinv,
                         v0, qk, rhs, dv, r, z, p, ap, scratch, stats):
     """One backward-Euler step of size h [s] in place on the listed nodes.
@@ -838,6 +900,8 @@ def backward_euler_fast(q, qd, f, nodes, node_count, mass, damp_node, anchor, k_
         total_forces(qk, qd, f, nodes, node_count, damp_node, anchor, k_in, mass, gravity,
                      use_gravity, si, sj, rest_len, k_s, spring_count, beta,
                      ext_f, ext_active, ext_all, att_nodes, att_target, att_k, scratch)
+        if kappa > 0.0:
+            volume_forces_add(qk, f, tri, kappa, rest_volume, gvol)
         for t in range(node_count):
             i = nodes[t]
             m = mass[i]
@@ -851,13 +915,24 @@ def backward_euler_fast(q, qd, f, nodes, node_count, mass, damp_node, anchor, k_
                 i = nodes[t]
                 for c in range(3):
                     dv[i, c] = 0.0
-        cg_it, res = sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, rhs, dv,
-                             r, z, p, ap, cg_tol, cg_max_iter)
+        cg_it, res = sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, gvol,
+                             h * h * kappa, rhs, dv, r, z, p, ap, cg_tol, cg_max_iter)
         total_cg += cg_it
+        dv_max = 0.0
+        v_max = 0.0
         for t in range(node_count):
             i = nodes[t]
             for c in range(3):
                 qd[i, c] += dv[i, c]
+                a = abs(dv[i, c])
+                if a > dv_max:
+                    dv_max = a
+                a = abs(qd[i, c])
+                if a > v_max:
+                    v_max = a
+        # Later Newton iterations stop once the velocity correction is negligible.
+        if it > 0 and dv_max <= 1e-4 * v_max:
+            break
     for t in range(node_count):
         i = nodes[t]
         for c in range(3):

@@ -95,6 +95,11 @@ class Material:
             (spring damping along each spring, beta k_e, and beta K_i on the
             inner springs).
         gravity_m_s2: gravity vector [m/s^2], shape (3,).
+        bulk_modulus_pa: bulk modulus K_b [Pa] of a volume-preservation term
+            beyond the paper: energy K_b (V - V0)^2 / (2 V0), i.e. a uniform
+            pressure -K_b (V - V0) / V0 on the surface. 0 (the paper's model)
+            turns it off; tissue is nearly incompressible (K_b of several
+            E_inner).
     """
 
     mass_kg: float = 0.05
@@ -103,6 +108,7 @@ class Material:
     mass_damping_per_s: float = 4.0
     stiffness_damping_s: float = 0.002
     gravity_m_s2: tuple = (0.0, 0.0, -9.81)
+    bulk_modulus_pa: float = 0.0
 
     def __post_init__(self):
         _check_real('mass_kg', self.mass_kg, positive=True)
@@ -110,6 +116,7 @@ class Material:
         _check_real('inner_modulus_pa', self.inner_modulus_pa, nonnegative=True)
         _check_real('mass_damping_per_s', self.mass_damping_per_s, nonnegative=True)
         _check_real('stiffness_damping_s', self.stiffness_damping_s, nonnegative=True)
+        _check_real('bulk_modulus_pa', self.bulk_modulus_pa, nonnegative=True)
         g = np.asarray(self.gravity_m_s2, dtype=np.float64)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ValueError(f'gravity_m_s2 must be 3 finite numbers, got {self.gravity_m_s2!r}')
@@ -240,6 +247,16 @@ def _estimate_local(v, f, scheme, total_mass_kg, inner_modulus_pa):
     return mass, k_irregular
 
 
+def _volume_gradient(q: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """dV/dx_i of the eq. 4 volume [m^2], shape (N, 3)."""
+    a, b, c = q[tri[:, 0]], q[tri[:, 1]], q[tri[:, 2]]
+    g = np.zeros_like(q)
+    np.add.at(g, tri[:, 0], np.cross(b, c))
+    np.add.at(g, tri[:, 1], np.cross(c, a))
+    np.add.at(g, tri[:, 2], np.cross(a, b))
+    return g / 6.0
+
+
 def tetra_volumes_local(vertices: np.ndarray, faces: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """Signed volume [m^3] of each triangle's tetrahedron with its own centre (F, 3), shape (F,)."""
     a = vertices[faces[:, 0]] - centres
@@ -293,6 +310,11 @@ class Model:
     material: Material
     mesh: SurfaceMesh
     negative_tetra_count: int = 0
+    volume_stiffness: float = 0.0
+
+    @property
+    def has_volume_term(self) -> bool:
+        return self.volume_stiffness > 0.0
 
     @property
     def spring_count(self) -> int:
@@ -318,11 +340,19 @@ class Model:
         return bound
 
     def max_angular_frequency(self) -> float:
-        """Upper bound on the highest natural angular frequency [rad/s] of the free nodes."""
+        """Upper bound on the highest natural angular frequency [rad/s] of the free nodes.
+
+        The volume term adds its rank-one mode kappa g^T M^-1 g (at rest).
+        """
         free = ~self.particle_fixed
         if not free.any():
             return 0.0
-        return float(np.sqrt(np.max(self.node_stiffness_bound()[free] / self.particle_mass[free])))
+        w2 = float(np.max(self.node_stiffness_bound()[free] / self.particle_mass[free]))
+        if self.volume_stiffness > 0:
+            g = _volume_gradient(self.particle_rest_q, self.tri_indices)
+            w2 += self.volume_stiffness * float(np.sum(np.sum(g[free] ** 2, axis=1)
+                                                       / self.particle_mass[free]))
+        return float(np.sqrt(w2))
 
     def stable_dt_explicit(self) -> float:
         """Largest stable step [s] of semi-implicit Euler (2/omega_max, damping included)."""
@@ -349,8 +379,9 @@ class Model:
         pe_in = 0.5 * float(np.sum(self.inner_stiffness[:, None] * (q - self.inner_anchor) ** 2))
         pe_g = -float(np.sum(self.particle_mass[:, None] * (q - self.particle_rest_q)
                              * self.gravity[None, :]))
+        pe_v = 0.5 * self.volume_stiffness * (self.volume(q) - self.rest_volume) ** 2
         return {'kinetic': ke, 'surface': pe_s, 'inner': pe_in, 'gravity': pe_g,
-                'total': ke + pe_s + pe_in + pe_g}
+                'volume': pe_v, 'total': ke + pe_s + pe_in + pe_g + pe_v}
 
 
 @dataclass
@@ -525,6 +556,7 @@ def build_model(mesh: SurfaceMesh, *, scheme: Scheme | str = Scheme.C,
                 raise ValueError(f'fixed_nodes indices must be in [0, {n - 1}]')
             fixed[fn] = True
     inv_mass = np.where(fixed, 0.0, 1.0 / mass)
+    rest_volume = mesh_volume(v, f)
     return Model(
         particle_count=n,
         particle_rest_q=np.ascontiguousarray(v, dtype=np.float64),
@@ -541,7 +573,8 @@ def build_model(mesh: SurfaceMesh, *, scheme: Scheme | str = Scheme.C,
         gravity=np.asarray(material.gravity_m_s2, dtype=np.float64),
         tri_indices=np.ascontiguousarray(f, dtype=np.int64),
         centre=c,
-        rest_volume=mesh_volume(v, f),
+        rest_volume=rest_volume,
+        volume_stiffness=material.bulk_modulus_pa / rest_volume,
         scheme=scheme,
         material=material,
         mesh=mesh,

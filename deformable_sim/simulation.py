@@ -34,6 +34,7 @@ import numpy as np
 from . import kernels
 from .integrators import ImplicitEuler, Integrator, SemiImplicitEuler, StepStats, sorted_springs
 from .model import Control, Model, State
+from .volume import volume_kernel
 
 __all__ = ['SimulationDiverged', 'StabilityMonitor', 'Simulation', 'Health', 'SleepPolicy']
 
@@ -99,6 +100,9 @@ class StabilityMonitor:
                               m.spring_indices, m.spring_rest_length, m.spring_stiffness,
                               m.gravity, self._e)
         ke, pe_s, pe_in, pe_g = self._e
+        if m.volume_stiffness > 0.0:
+            dv = volume_kernel(state.particle_q, m.tri_indices) - m.rest_volume
+            pe_in += 0.5 * m.volume_stiffness * dv * dv     # the volume term counts as inner
         last = self.last          # updated in place: the hot path allocates nothing
         last['kinetic'] = ke
         last['surface'] = pe_s
@@ -303,6 +307,7 @@ class Simulation:
         self._snap_q = np.zeros_like(model.particle_rest_q)
         self._snap_qd = np.zeros_like(model.particle_rest_q)
         self._rest_f = np.zeros_like(model.particle_rest_q)
+        self._rest_g = np.zeros_like(self._rest_f)
         (self._si, self._sj, self._rest_len, self._ks, _) = sorted_springs(model)
         self._all_nodes = np.arange(model.particle_count, dtype=self._si.dtype)
         self._damp_node = model.mass_damping_per_s * model.particle_mass \
@@ -400,6 +405,9 @@ class Simulation:
                              self._rest_len, self._ks, self._si.shape[0],
                              m.stiffness_damping_s, ext_f, ext_idx, ext_all,
                              c.attach_nodes, c.attach_target, c.attach_stiffness, self._scratch)
+        if m.volume_stiffness > 0.0:
+            kernels.volume_forces_add(q, self._rest_f, m.tri_indices, m.volume_stiffness,
+                                      m.rest_volume, self._rest_g)
         _, amax = kernels.max_speed_and_accel(qd, self._rest_f, m.particle_inv_mass)
         if not amax * dt < policy.speed_m_s:
             self._rest_steps = 0
