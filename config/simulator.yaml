@@ -27,14 +27,16 @@ simulator:
       stiffness_damping_s: 0.001
       # apply gravity (-9.81 m/s^2 along scene z)
       gravity: false
+      # volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is nearly incompressible [0.0, 1000000000.0]
+      bulk_modulus_pa: 0.0
     # implicit_euler or semi_implicit_euler
     integrator: implicit_euler
     # Newton iterations per implicit step [1, 20]
     newton_iterations: 1
-    # relative CG residual of the implicit solve [1e-12, 0.1]
-    cg_tolerance: 1.0e-05
+    # relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
+    cg_tolerance: 0.001
     # simulation steps per second (dt = 1 / rate_hz) [1.0, 5000.0]
-    rate_hz: 100.0
+    rate_hz: 300.0
     # mesh-state publishing rate when subscribed [Hz] [0.1, 1000.0]
     mesh_rate_hz: 20.0
     # diagnostics rate [Hz] [0.01, 100.0]

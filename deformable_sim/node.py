@@ -61,10 +61,14 @@ PARAMETERS = {
     'material.mass_damping_per_s': (6.0, 'Rayleigh alpha [1/s]', _fr(0.0, 1e4)),
     'material.stiffness_damping_s': (0.001, 'Rayleigh beta [s]', _fr(0.0, 1.0)),
     'material.gravity': (False, 'apply gravity (-9.81 m/s^2 along scene z)', {}),
+    'material.bulk_modulus_pa': (0.0, 'volume preservation: bulk modulus [Pa], 0 = off (the '
+                                 "paper's model); tissue is nearly incompressible",
+                                 _fr(0.0, 1e9)),
     'integrator': ('implicit_euler', 'implicit_euler or semi_implicit_euler', {}),
     'newton_iterations': (1, 'Newton iterations per implicit step', _ir(1, 20)),
-    'cg_tolerance': (1e-5, 'relative CG residual of the implicit solve', _fr(1e-12, 0.1)),
-    'rate_hz': (100.0, 'simulation steps per second (dt = 1 / rate_hz)', _fr(1.0, 5000.0)),
+    'cg_tolerance': (1e-3, 'relative CG residual of the implicit solve (tighter buys no '
+                     'accuracy: benchmarks work_precision)', _fr(1e-12, 0.1)),
+    'rate_hz': (300.0, 'simulation steps per second (dt = 1 / rate_hz)', _fr(1.0, 5000.0)),
     'mesh_rate_hz': (20.0, 'mesh-state publishing rate when subscribed [Hz]', _fr(0.1, 1000.0)),
     'diagnostics_rate_hz': (1.0, 'diagnostics rate [Hz]', _fr(0.01, 100.0)),
     'scene_frame': ('world', 'frame of the mesh topics', {}),
@@ -131,11 +135,13 @@ class InputGate:
         self.accepted += 1
         self._tokens -= 1.0
 
-    def drop(self, reason: str) -> None:
+    def drop(self, reason: str) -> str:
+        """Count a drop; returns the reason's counter key."""
         # One counter per reason: values (ages, frame names) stay out of the key, so a
         # flood of distinct bad values cannot grow the summary and diagnostics.
         key = reason.split(' (')[0].split(' by ')[0]
         self.dropped[key] = self.dropped.get(key, 0) + 1
+        return key
 
 
 class SimulatorNode(rt.Node):
@@ -175,6 +181,7 @@ class SimulatorNode(rt.Node):
                     max_rate_hz=p['input.max_rate_hz'])
         self.pose_gate = InputGate('haptic/pose', **gate)
         self.wrench_gate = InputGate('haptic/wrench', **gate)
+        self._warned: dict = {}
         self._pose = None            # (receive ns, position device (3,), stamp msg)
         self._wrench = None          # (receive ns, force device (3,), stamp msg)
         self._proxy_scene = None
@@ -230,7 +237,8 @@ class SimulatorNode(rt.Node):
                             inner_modulus_pa=p['material.inner_modulus_pa'],
                             mass_damping_per_s=p['material.mass_damping_per_s'],
                             stiffness_damping_s=p['material.stiffness_damping_s'],
-                            gravity_m_s2=(0.0, 0.0, -9.81 if p['material.gravity'] else 0.0))
+                            gravity_m_s2=(0.0, 0.0, -9.81 if p['material.gravity'] else 0.0),
+                            bulk_modulus_pa=p['material.bulk_modulus_pa'])
         fixed, centre = None, None
         if p['mesh']:
             try:
@@ -257,9 +265,15 @@ class SimulatorNode(rt.Node):
         return self.get_clock().now().nanoseconds
 
     def _reject(self, gate: InputGate, reason: str) -> None:
-        gate.drop(reason)
-        self.get_logger().warning(f'{gate.topic}: dropped message: {reason}',
-                                  throttle_duration_sec=2.0)
+        key = gate.drop(reason)
+        # Throttled per topic and reason (the logger's own throttle is per call site,
+        # which would show only the first kind of bad input).
+        now = time.monotonic()
+        slot = (gate.topic, key)
+        if now - self._warned.get(slot, -1e9) >= 2.0:
+            self._warned[slot] = now
+            self.get_logger().warning(f'{gate.topic}: dropped message: {reason} '
+                                      f'({gate.dropped[key]} so far)')
 
     def _on_pose(self, msg) -> None:
         try:
