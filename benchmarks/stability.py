@@ -60,7 +60,8 @@ def _tool(model):
 def run_case(case: dict, steps: int) -> dict:
     """Run one stress case; returns its classification and figures."""
     mat = Material.tissue(surface_modulus_pa=case.get('surface_pa', 500.0),
-                          inner_modulus_pa=case.get('inner_pa', 3000.0)).with_gravity(
+                          inner_modulus_pa=case.get('inner_pa', 3000.0),
+                          bulk_modulus_pa=case.get('bulk_pa', 0.0)).with_gravity(
                               case.get('gravity', True))
     mesh = case['mesh']
     model = build_model(mesh, material=mat, centre=(0.0, 0.0, 0.0))
@@ -138,6 +139,10 @@ def cases(quick: bool) -> list[dict]:
                             force_n=f, surface_pa=1e6 / 6.0, inner_pa=1e6))
         out.append(dict(base, axis='force', value='100 N on 3 kPa tissue', integrator=integ,
                         force_n=100.0))
+        # The same load with the volume-preservation term (bulk modulus 100 kPa): the
+        # paper's model has no volume term and the ball collapses physically above.
+        out.append(dict(base, axis='force', value='100 N on 3 kPa tissue, bulk 100 kPa',
+                        integrator=integ, force_n=100.0, bulk_pa=1e5))
         out.append(dict(base, axis='slivers', value='2% edges collapsed to 10%',
                         integrator=integ, mesh=_sliver_sphere(base_level)))
         for tool in ('jam', 'fast', 'noisy'):
