@@ -140,7 +140,10 @@ class Material:
 
 
 def tetra_volumes(vertices: np.ndarray, faces: np.ndarray, centre: np.ndarray) -> np.ndarray:
-    """Signed volume [m^3] of each centre-triangle tetrahedron, shape (F,)."""
+    """Signed volume [m^3] of each centre-triangle tetrahedron, shape (F,).
+
+    centre: one centre (3,) or one per triangle (F, 3).
+    """
     a = vertices[faces[:, 0]] - centre
     b = vertices[faces[:, 1]] - centre
     c = vertices[faces[:, 2]] - centre
@@ -197,54 +200,44 @@ def estimate_properties(vertices: np.ndarray, faces: np.ndarray, *, centre: np.n
                             'have non-positive volume: the surface is not star-shaped around the '
                             'centre; move the centre or use centre_mode="local".')
         vt = np.abs(vt)
-    vtot = vt.sum()
     dist = np.linalg.norm(v - c, axis=1)
     if np.any(dist <= 0):
         raise MeshError('a node coincides with the centre; move the centre.')
+    return _distribute(f, vt, dist[f], scheme, n, total_mass_kg, inner_modulus_pa)
+
+
+def _distribute(f, vt, lf, scheme, n, total_mass_kg, inner_modulus_pa):
+    """Eq. 1-3 from tetrahedron volumes vt (F,) and node-centre distances lf (F, 3).
+
+    lf[t, k] is L_i for node i = f[t, k] measured from triangle t's centre (one object
+    centre for the paper's method, a centre per triangle for CentreMode.LOCAL).
+    """
+    vtot = vt.sum()
     if scheme is Scheme.A:
         mass = np.full(n, total_mass_kg / n)
     elif scheme is Scheme.C_BARYCENTRIC:
         mass = np.bincount(f.reshape(-1), weights=np.repeat(vt / 3.0, 3), minlength=n)
         mass *= total_mass_kg / vtot
     else:
-        lf = dist[f]                                   # (F, 3)
         lt = lf.sum(axis=1, keepdims=True)             # L_t
         coeff = (lt - lf) / (2.0 * lt)                 # C_i^t, rows sum to 1
         mass = np.bincount(f.reshape(-1), weights=(coeff * vt[:, None]).reshape(-1), minlength=n)
         mass *= total_mass_kg / vtot
     k_irregular = inner_modulus_pa * np.bincount(
-        f.reshape(-1), weights=np.repeat(vt, 3), minlength=n) / dist ** 2
+        f.reshape(-1), weights=(vt[:, None] / lf ** 2).reshape(-1), minlength=n)
     if scheme in (Scheme.A, Scheme.B):
         # Same total inner stiffness as eq. 3, spread evenly.
-        inner = np.full(n, k_irregular.mean())
-    else:
-        inner = k_irregular
-    return mass, inner
+        return mass, np.full(n, k_irregular.mean())
+    return mass, k_irregular
 
 
 def _estimate_local(v, f, scheme, total_mass_kg, inner_modulus_pa):
     """Eq. 1-3 with a mid-thickness centre per triangle (non-star-shaped surfaces)."""
     from .local_centres import local_centres
-    n = v.shape[0]
     centres, _ = local_centres(v, f)
-    vt = tetra_volumes_local(v, f, centres)
-    vtot = vt.sum()
+    vt = tetra_volumes(v, f, centres)
     lf = np.linalg.norm(v[f] - centres[:, None, :], axis=2)          # L_i^t, (F, 3)
-    if scheme is Scheme.A:
-        mass = np.full(n, total_mass_kg / n)
-    elif scheme is Scheme.C_BARYCENTRIC:
-        mass = np.bincount(f.reshape(-1), weights=np.repeat(vt / 3.0, 3), minlength=n)
-        mass *= total_mass_kg / vtot
-    else:
-        lt = lf.sum(axis=1, keepdims=True)
-        coeff = (lt - lf) / (2.0 * lt)
-        mass = np.bincount(f.reshape(-1), weights=(coeff * vt[:, None]).reshape(-1),
-                           minlength=n) * (total_mass_kg / vtot)
-    k_irregular = inner_modulus_pa * np.bincount(
-        f.reshape(-1), weights=(vt[:, None] / lf ** 2).reshape(-1), minlength=n)
-    if scheme in (Scheme.A, Scheme.B):
-        return mass, np.full(n, k_irregular.mean())
-    return mass, k_irregular
+    return _distribute(f, vt, lf, scheme, v.shape[0], total_mass_kg, inner_modulus_pa)
 
 
 def _volume_gradient(q: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -255,14 +248,6 @@ def _volume_gradient(q: np.ndarray, tri: np.ndarray) -> np.ndarray:
     np.add.at(g, tri[:, 1], np.cross(c, a))
     np.add.at(g, tri[:, 2], np.cross(a, b))
     return g / 6.0
-
-
-def tetra_volumes_local(vertices: np.ndarray, faces: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """Signed volume [m^3] of each triangle's tetrahedron with its own centre (F, 3), shape (F,)."""
-    a = vertices[faces[:, 0]] - centres
-    b = vertices[faces[:, 1]] - centres
-    c = vertices[faces[:, 2]] - centres
-    return np.einsum('ij,ij->i', a, np.cross(b, c)) / 6.0
 
 
 @dataclass
