@@ -37,7 +37,8 @@ setup(
         ],
         'plots': ['matplotlib>=3.7'],
         # Peer simulators, only for the scaling benchmark.
-        'peers': ['warp-lang>=1.5', 'newton>=1.0', 'mujoco>=3.3'],
+        # mujoco 4.1 needs a mujoco-core the registry does not have yet.
+        'peers': ['warp-lang>=1.5', 'newton>=1.0', 'mujoco>=3.3,<4.1'],
     },
     zip_safe=True,
     maintainer='deformable_haptics developers',
