@@ -83,7 +83,11 @@ def newton_peer(model, repeats: int) -> dict:
 
 
 def mujoco_peer(model, repeats: int) -> dict:
-    """MuJoCo flex (2-D flexcomp of the same triangles): ms per mj_step at our substep size."""
+    """MuJoCo flex (2-D flexcomp of the same triangles): ms per mj_step at our substep size.
+
+    MuJoCo >= 4 takes a 2-D flex's stiffness as a membrane (<elasticity>): Young's modulus
+    E_surface / thickness on a 1 mm sheet, so the membrane stiffness matches ours.
+    """
     import mujoco
     h = 0.9 * model.stable_dt_explicit()
     with tempfile.TemporaryDirectory() as tmp:
@@ -96,8 +100,9 @@ def mujoco_peer(model, repeats: int) -> dict:
         xml = f"""<mujoco><option timestep="{h:.9g}" integrator="Euler"/>
 <worldbody><flexcomp name="body" type="mesh" file="{path}" dim="2"
  mass="{model.material.mass_kg}" radius="0.0005">
-<edge equality="false" stiffness="{float(np.mean(model.spring_stiffness)):.6g}" damping="0.01"/>
-<contact selfcollide="none" internal="false"/></flexcomp></worldbody></mujoco>"""
+<elasticity young="{model.material.surface_modulus_pa / 1e-3:.6g}" poisson="0.3"
+ thickness="0.001" damping="0.001"/>
+<contact selfcollide="none"/></flexcomp></worldbody></mujoco>"""
         m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
     sub = 10
@@ -150,7 +155,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                     'ours implicit ms/step (tol 1e-6)', 'Newton CPU ms/substep',
                     'Newton / ours', 'MuJoCo flex ms/step', 'MuJoCo / ours'], rows))
     bo.md('Newton runs surface springs and gravity only (no anchor springs); MuJoCo flex '
-          'models the membrane its own way (edge stiffness = our mean spring stiffness): '
+          'models the membrane its own way (a 2-D elasticity membrane, Young modulus '
+          'E_surface / 1 mm on a 1 mm sheet): '
           'the ratios compare cost per step on the same mesh, not identical physics.\n')
     pyplot = plt()
     fig, ax = pyplot.subplots(figsize=(6, 4))

@@ -361,9 +361,6 @@ class SimulatorNode(rt.Node):
         if reply is not None:
             self._publish_reply(*reply)
         self.stats['steps'] += 1
-        dv = abs(self.sim.volume_variation_pct())
-        self.stats['max_abs_volume_variation_pct'] = max(
-            self.stats['max_abs_volume_variation_pct'], dv)
         elapsed = time.perf_counter() - t0
         times = self.stats['step_time_s']
         if len(times) < 100000:
@@ -436,6 +433,10 @@ class SimulatorNode(rt.Node):
         self.pub_topology.publish(msg)
 
     def _publish_mesh_state(self) -> None:
+        # The volume is monitored at this rate, not every step: O(F) work the step skips.
+        dv = abs(self.sim.volume_variation_pct())
+        self.stats['max_abs_volume_variation_pct'] = max(
+            self.stats['max_abs_volume_variation_pct'], dv)
         q = self.sim.state.particle_q
         if not np.all(np.isfinite(q)):
             return
@@ -464,6 +465,7 @@ class SimulatorNode(rt.Node):
             'wrench_dropped': dict(self.wrench_gate.dropped),
             'feedback_published': self.stats['feedback_published'],
             'peak_feedback_n': self.stats['peak_feedback_n'],
+            # Sampled at mesh_rate_hz.
             'max_abs_volume_variation_pct': self.stats['max_abs_volume_variation_pct'],
             'recoveries': self.sim.health.recoveries,
             'diverged_resets': self.stats['diverged'],
