@@ -23,6 +23,7 @@ import math
 import multiprocessing
 import numbers
 import os
+import signal
 import threading
 import time
 import traceback
@@ -704,6 +705,16 @@ class ServoThread(ServoRunner):
 def _servo_process_main(conn, shm_name: str, ring_size: int, spec: DeviceSpec, config: ServoConfig,
                         parent_pid: int) -> None:
     """Entry point of the servo process: no DDS, no ROS, just the loop."""
+    # Ctrl-C in a terminal and `ros2 launch` signal the whole process group: the loop
+    # must still end through its own stop path (zero force, device closed, summary sent),
+    # never by the default handlers, which end the process without running `finally`.
+    signalled = [False]
+
+    def on_signal(_signum, _frame) -> None:
+        signalled[0] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
     shared = ServoShared(name=shm_name, ring_size=ring_size)
     loop = None
     try:
@@ -725,12 +736,12 @@ def _servo_process_main(conn, shm_name: str, ring_size: int, spec: DeviceSpec, c
         gc.freeze()
         check = [0]
 
-        def parent_gone() -> bool:
+        def should_stop() -> bool:
             check[0] += 1
-            return check[0] % 100 == 0 and os.getppid() != parent_pid
+            return signalled[0] or (check[0] % 100 == 0 and os.getppid() != parent_pid)
 
         try:
-            loop.run(should_stop=parent_gone)
+            loop.run(should_stop=should_stop)
         except DeviceFault as exc:
             conn.send({'type': 'fault', 'message': str(exc), 'names': list(exc.error_names)})
         except Exception as exc:  # noqa: BLE001
