@@ -8,7 +8,9 @@ from deformable_sim import MeshError, build_model, load_mesh, validate_surface
 from deformable_sim import shapes
 from deformable_sim.mesh import winding_number
 
-COW = os.path.join(os.path.dirname(__file__), '..', '..', 'shared', 'data', 'meshes', 'cow.obj')
+DATA = os.path.join(os.path.dirname(__file__), 'data', 'meshes')
+COW = os.path.join(DATA, 'cow.obj')
+LIVER = os.path.join(DATA, 'liver-smooth.obj')
 
 
 @pytest.fixture
@@ -183,3 +185,13 @@ def test_cow_loads_watertight_with_scale():
     cow = load_mesh(COW, scale=0.1)
     full = load_mesh(COW)
     assert cow.volume() == pytest.approx(full.volume() * 1e-3, rel=1e-9)
+
+
+def test_liver_loads_watertight_in_metres():
+    liver = load_mesh(LIVER, scale=0.01)  # the file is in cm
+    assert (liver.vertex_count, liver.face_count) == (2194, 4384)
+    strict = validate_surface(liver.vertices, liver.faces, repair=False)  # nothing to repair
+    assert strict.vertex_count == liver.vertex_count
+    extent = np.ptp(liver.vertices, axis=0)
+    assert np.all((extent > 0.01) & (extent < 0.2))  # centimetres to a couple of decimetres
+    assert liver.volume() > 0.0

@@ -13,7 +13,7 @@ from deformable_sim.model import tetra_volumes
 from deformable_sim.simulation import Simulation, SimulationDiverged
 
 COW = os.environ.get('DEFORMABLE_HAPTICS_COW', os.path.join(
-    os.path.dirname(__file__), '..', '..', 'shared', 'data', 'meshes', 'cow.obj'))
+    os.path.dirname(__file__), 'data', 'meshes', 'cow.obj'))
 
 
 @pytest.fixture(scope='module')

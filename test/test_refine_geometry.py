@@ -1,4 +1,6 @@
 """Local refinement geometry: conformity, winding, volume, provenance, arguments."""
+import os
+
 import numpy as np
 import pytest
 import trimesh
@@ -6,6 +8,7 @@ import trimesh
 from deformable_sim.mesh import SurfaceMesh, load_mesh, validate_surface
 from deformable_sim.refine import (RefinementMethod, faces_touching_ball, refine_region)
 
+COW = os.path.join(os.path.dirname(__file__), 'data', 'meshes', 'cow.obj')
 RADIUS = 0.05
 METHODS = ['midpoint', 'butterfly', 'loop']
 
@@ -277,7 +280,7 @@ def test_selection_on_deformed_configuration():
 
 
 def test_non_convex_mesh_refines_validly():
-    cow = load_mesh('/work/shared/data/meshes/cow.obj')
+    cow = load_mesh(COW)
     chi = cow.vertex_count - cow.edges().shape[0] + cow.face_count
     pinched = pinch_vertices(cow.faces)  # the input has one; refinement must add none
     size = np.ptp(cow.vertices, axis=0).max()

@@ -1,6 +1,6 @@
 """Wire conformance of ros_runtime's Cyclone DDS message classes.
 
-Ground truth: the Jazzy .msg files in /work/shared/data/ros2_jazzy_interfaces,
+Ground truth: the Jazzy .msg files in test/data/ros2_jazzy_interfaces,
 parsed with the rosidl_adapter parser vendored in mcap-ros2-support, and that
 package's independent ROS 2 CDR serializer / deserializer.
 """
@@ -18,7 +18,7 @@ from mcap_ros2._vendor.rosidl_adapter.parser import parse_message_string
 from ros_runtime import _idl_msgs as msgs
 from ros_runtime._typeinfo import Container, field_specs, ros_type_name
 
-INTERFACES = pathlib.Path('/work/shared/data/ros2_jazzy_interfaces')
+INTERFACES = pathlib.Path(__file__).parent / 'data' / 'ros2_jazzy_interfaces'
 SEPARATOR = '=' * 80
 
 
