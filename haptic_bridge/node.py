@@ -407,6 +407,7 @@ class HapticBridgeNode(rt.Node):
             'damping_ns_per_m': self.device_info.get('damping_ns_per_m'),
             'coupling_clamp': self.device_info.get('coupling_clamp_reason') or 'none',
             'fault': self._fault_text or 'none',
+            'poses_published': self._pose_count,
             'proxy_received': self._proxy_count,
             'proxy_dropped': self._dropped['proxy'],
             'proxy_free_space': self._free_space_count,

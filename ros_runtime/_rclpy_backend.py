@@ -1,7 +1,12 @@
 """The rclpy backend: the seam's names mapped onto plain rclpy.
 
-This is the only module of the project that imports rclpy.
+This module and ``_rclpy_executor`` are the only ones of the project that
+import rclpy.
 """
+import signal
+import threading
+import weakref
+
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
@@ -9,6 +14,7 @@ from rclpy.exceptions import (InvalidParameterTypeException,  # noqa: F401 - re-
                               InvalidParameterValueException)
 from rclpy.node import Node  # noqa: F401 - re-exported
 from rclpy.parameter import Parameter  # noqa: F401 - re-exported
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 from rclpy.time import Time  # noqa: F401 - re-exported
@@ -16,6 +22,8 @@ from rclpy.utilities import remove_ros_args  # noqa: F401 - re-exported
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor as _ParameterDescriptorMsg
 from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - re-exported
+
+from ros_runtime._rclpy_executor import LeanExecutor
 
 __all__ = ['init', 'shutdown', 'try_shutdown', 'ok', 'Node', 'spin', 'spin_once',
            'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
@@ -31,40 +39,111 @@ QOS_LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+_stop_requested = threading.Event()
+_executors: 'weakref.WeakSet' = weakref.WeakSet()
+_spin_executors: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
+_previous_handlers: dict = {}
+
+
+def _on_signal(signum, frame) -> None:
+    """SIGINT/SIGTERM: ask every spin to return; the context stays valid until try_shutdown.
+
+    rclpy's own handlers shut the context down inside the signal, so a timer or
+    reply callback that was running publishes on an invalid context and raises
+    RCLError, and the node's final log lines and summary cannot reach /rosout.
+    Stopping the loop first and shutting down afterwards makes SIGTERM and
+    Ctrl-C normal exits.
+    """
+    _stop_requested.set()
+    for executor in list(_executors):
+        try:
+            executor.wake()
+        except Exception:  # noqa: BLE001 - an executor being destroyed
+            pass
+
+
+def _install_signal_handlers() -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        previous = signal.signal(signum, _on_signal)
+        _previous_handlers.setdefault(signum, previous)
+
+
+def _restore_signal_handlers() -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for signum, previous in list(_previous_handlers.items()):
+        signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+    _previous_handlers.clear()
+
+
 def init(args=None, **kwargs) -> None:
-    """rclpy.init(args=args)."""
+    """rclpy.init(args=args) with the seam's SIGINT/SIGTERM handling.
+
+    Unless the caller passes ``signal_handler_options``, rclpy's handlers are
+    not installed; ours make spin() return on SIGINT/SIGTERM and leave the
+    context valid until try_shutdown(), as on the Cyclone backend.
+    """
+    ours = 'signal_handler_options' not in kwargs
+    if ours:
+        kwargs['signal_handler_options'] = SignalHandlerOptions.NO
+    _stop_requested.clear()
     rclpy.init(args=args, **kwargs)
+    if ours:
+        _install_signal_handlers()
 
 
 def shutdown() -> None:
     """rclpy.shutdown()."""
+    _restore_signal_handlers()
     rclpy.shutdown()
 
 
 def try_shutdown() -> None:
     """rclpy.try_shutdown()."""
+    _restore_signal_handlers()
     rclpy.try_shutdown()
 
 
 def ok() -> bool:
-    """rclpy.ok()."""
-    return rclpy.ok()
+    """rclpy.ok(), and False once SIGINT/SIGTERM asked the nodes to stop."""
+    return rclpy.ok() and not _stop_requested.is_set()
+
+
+def _executor_for(node) -> LeanExecutor:
+    executor = _spin_executors.get(node)
+    if executor is None:
+        executor = LeanExecutor(context=node.context)
+        executor.add_node(node)
+        _spin_executors[node] = executor
+        _executors.add(executor)
+    return executor
 
 
 def spin(node) -> None:
-    """rclpy.spin(node); Ctrl-C and external shutdown (SIGTERM) return normally."""
+    """Run the node's callbacks until SIGINT/SIGTERM or shutdown; both return normally."""
+    executor = _executor_for(node)
     try:
-        rclpy.spin(node)
+        while ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
 
 
 def spin_once(node, timeout_sec=None) -> None:
-    """rclpy.spin_once(node, timeout_sec=...); Ctrl-C and shutdown return normally."""
+    """Run what is ready within ``timeout_sec``; Ctrl-C and shutdown return normally."""
+    if not ok():
+        return
     try:
-        rclpy.spin_once(node, timeout_sec=timeout_sec)
+        _executor_for(node).spin_once(timeout_sec=timeout_sec)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+
+
+def request_stop() -> None:
+    """Make spin() return as SIGTERM would (for embedding and tests)."""
+    _on_signal(signal.SIGTERM, None)
 
 
 def ParameterDescriptor(*, description: str = '', read_only: bool = False,  # noqa: N802
