@@ -5,7 +5,15 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: venv test demo experiments bench clean
+.PHONY: venv test test-ros demo experiments bench clean
+
+# A ROS 2 Jazzy to test against: ROS_SETUP, else /opt/ros/jazzy (env.sh of the source
+# build in ../shared/ros2-jazzy, or setup.bash of a binary install).
+ROS_SETUP ?= $(firstword $(wildcard /opt/ros/jazzy/env.sh /opt/ros/jazzy/setup.bash))
+# The rclpy-backend suite: the seam under rclpy and mixed with Cyclone, both nodes in
+# process, the two-process system tests, and the package through colcon and the ros2 CLI.
+ROS_TESTS := test/test_ros_runtime_rclpy.py test/test_sim_node.py test/test_haptic_node.py \
+	test/test_haptic_signals.py test/test_system_press.py test/test_ros_cli.py
 
 venv: $(STAMP)
 
@@ -17,6 +25,14 @@ $(STAMP): setup.py setup.cfg package.xml
 
 test: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider test
+
+test-ros: $(STAMP)
+	@if [ -z "$(ROS_SETUP)" ] || [ ! -f "$(ROS_SETUP)" ]; then \
+	  echo "make test-ros: no ROS 2 Jazzy found. Set ROS_SETUP=/path/to/setup.bash, or build" \
+	       "one: bash ../shared/ros2-jazzy/build.sh (about 20 min, once per machine)" >&2; \
+	  exit 2; fi
+	bash -c 'source "$(ROS_SETUP)" && DEFORMABLE_HAPTICS_REQUIRE_ROS=1 \
+	  $(PY) -m pytest -q -p no:cacheprovider $(ROS_TESTS)'
 
 demo: $(STAMP)
 	$(PY) -m deformable_sim.demo --out $(OUT)/demo

@@ -8,7 +8,9 @@ import time
 
 import pytest
 
-rclpy = pytest.importorskip('rclpy', reason='rclpy not importable (no sourced ROS 2 Jazzy)')
+from ros_required import require_ros
+
+require_ros(__name__)
 
 import ros_runtime as rt  # noqa: E402
 
