@@ -150,6 +150,21 @@ class ForceSafety:
         self._peak = 0.0
         self._zero = np.zeros(3)
 
+    def reconfigure(self, config: SafetyConfig) -> None:
+        """Move the stages to new settings at run time, keeping the ramp gain and last output.
+
+        A lower clamp holds from the next tick on (the final clamp of every
+        output uses the current ``max_force_n``); a higher one or a faster
+        slew rate is still approached through the ramp and the slew limit.
+        The fault latch and the counters are kept.
+
+        Args:
+            config: The validated new settings.
+        """
+        if not isinstance(config, SafetyConfig):
+            raise TypeError(f'config must be a SafetyConfig, got {type(config).__name__}')
+        self.config = config
+
     @property
     def faulted(self) -> bool:
         """True once :meth:`trip` was called."""

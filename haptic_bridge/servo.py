@@ -35,7 +35,7 @@ from haptic_bridge.coupling import CouplingGains, clamp_coupling
 from haptic_bridge.device import DeviceFault, DeviceSample, HapticDevice
 from haptic_bridge.factory import DeviceSpec, open_device
 from haptic_bridge.safety import ForceSafety, SafetyConfig
-from haptic_bridge.shared import PROXY_SLOTS, OutputSlot, ServoShared, ServoState
+from haptic_bridge.shared import PROXY_SLOTS, OutputSlot, ServoShared, ServoState, SettingSlot
 
 __all__ = [
     'ServoConfig',
@@ -104,6 +104,40 @@ class ServoConfig:
         SafetyConfig(max_force_n=1.0, input_timeout_s=self.input_timeout_s, ramp_time_s=self.ramp_time_s,
                      slew_rate_n_per_s=self.slew_rate_n_per_s)
 
+    def live_settings(self) -> np.ndarray:
+        """The settings a running loop takes over, as the settings block's slots.
+
+        Returns:
+            Shape (SettingSlot.COUNT,), float64 (max_force_n None is 0).
+        """
+        v = np.zeros(SettingSlot.COUNT)
+        v[SettingSlot.STIFFNESS] = self.stiffness_n_per_m
+        v[SettingSlot.DAMPING] = self.damping_ns_per_m
+        v[SettingSlot.FEEDFORWARD_GAIN] = self.feedforward_gain
+        v[SettingSlot.PASSIVITY_MARGIN] = self.passivity_margin
+        v[SettingSlot.MAX_FORCE] = self.max_force_n or 0.0
+        v[SettingSlot.INPUT_TIMEOUT] = self.input_timeout_s
+        v[SettingSlot.RAMP_TIME] = self.ramp_time_s
+        v[SettingSlot.SLEW_RATE] = self.slew_rate_n_per_s
+        return v
+
+    def with_live_settings(self, values: np.ndarray) -> 'ServoConfig':
+        """A copy with the live settings from a settings block, validated.
+
+        Args:
+            values: Shape (SettingSlot.COUNT,), as :meth:`live_settings` writes.
+
+        Raises:
+            ValueError, TypeError: A value outside its range.
+        """
+        S = SettingSlot
+        return dataclasses.replace(
+            self, stiffness_n_per_m=float(values[S.STIFFNESS]), damping_ns_per_m=float(values[S.DAMPING]),
+            feedforward_gain=float(values[S.FEEDFORWARD_GAIN]),
+            passivity_margin=float(values[S.PASSIVITY_MARGIN]), max_force_n=float(values[S.MAX_FORCE]),
+            input_timeout_s=float(values[S.INPUT_TIMEOUT]), ramp_time_s=float(values[S.RAMP_TIME]),
+            slew_rate_n_per_s=float(values[S.SLEW_RATE]))
+
 
 class ServoCore:
     """One servo tick, pure: no clocks, threads or I/O.
@@ -119,21 +153,68 @@ class ServoCore:
     def __init__(self, config: ServoConfig, *, max_continuous_force_n: float,
                  device_damping_ns_per_m: float, period_s: float = 1e-3,
                  max_stiffness_n_per_m: Optional[float] = None):
-        self.config = config
         self.period_s = float(period_s)
-        self.gains: CouplingGains = clamp_coupling(
+        self._device = dict(max_continuous_force_n=float(max_continuous_force_n),
+                            device_damping_ns_per_m=device_damping_ns_per_m, period_s=self.period_s,
+                            max_stiffness_n_per_m=max_stiffness_n_per_m)
+        self.config = config
+        self.gains, safety_config = self.resolve(config, **self._device)
+        self.safety = ForceSafety(safety_config)
+        self._k = self.gains.stiffness_n_per_m
+        self._b = self.gains.damping_ns_per_m
+        self._ff = config.feedforward_gain
+
+    @staticmethod
+    def resolve(config: ServoConfig, *, max_continuous_force_n: float, device_damping_ns_per_m: float,
+                period_s: float, max_stiffness_n_per_m: Optional[float]) -> tuple[CouplingGains, SafetyConfig]:
+        """The gains and safety settings a core renders for ``config`` on a device (pure).
+
+        Args:
+            config: Servo settings.
+            max_continuous_force_n: Device nominal continuous force [N].
+            device_damping_ns_per_m: Device damping [N s/m].
+            period_s: Servo period [s].
+            max_stiffness_n_per_m: Device nominal max stiffness [N/m] or None.
+
+        Returns:
+            The coupling gains clamped to the passivity bound (with the reason)
+            and the safety settings with the force clamp.
+
+        Raises:
+            ValueError, TypeError: A value the coupling or safety layer refuses.
+        """
+        gains = clamp_coupling(
             stiffness_n_per_m=config.stiffness_n_per_m, damping_ns_per_m=config.damping_ns_per_m,
-            device_damping_ns_per_m=device_damping_ns_per_m, period_s=self.period_s,
+            device_damping_ns_per_m=device_damping_ns_per_m, period_s=period_s,
             margin=config.passivity_margin, max_stiffness_n_per_m=max_stiffness_n_per_m)
         clamp = float(max_continuous_force_n)
         if config.max_force_n is not None:
             clamp = min(clamp, config.max_force_n)
-        self.safety = ForceSafety(SafetyConfig(
-            max_force_n=clamp, input_timeout_s=config.input_timeout_s, ramp_time_s=config.ramp_time_s,
-            slew_rate_n_per_s=config.slew_rate_n_per_s, period_s=self.period_s))
-        self._k = self.gains.stiffness_n_per_m
-        self._b = self.gains.damping_ns_per_m
+        safety = SafetyConfig(max_force_n=clamp, input_timeout_s=config.input_timeout_s,
+                              ramp_time_s=config.ramp_time_s, slew_rate_n_per_s=config.slew_rate_n_per_s,
+                              period_s=period_s)
+        return gains, safety
+
+    def reconfigure(self, config: ServoConfig) -> CouplingGains:
+        """Take over new settings at run time (gains, feed-forward, clamp, timeout, ramp, slew).
+
+        The safety layer keeps its ramp gain and last output, so a change is
+        felt through the slew limit, never as a step.
+
+        Returns:
+            The gains now rendered.
+
+        Raises:
+            ValueError, TypeError: A value refused; the core keeps its settings.
+        """
+        gains, safety_config = self.resolve(config, **self._device)
+        self.safety.reconfigure(safety_config)
+        self.config = config
+        self.gains = gains
+        self._k = gains.stiffness_n_per_m
+        self._b = gains.damping_ns_per_m
         self._ff = config.feedforward_gain
+        return gains
 
     @classmethod
     def for_device(cls, config: ServoConfig, device: HapticDevice) -> 'ServoCore':
@@ -207,6 +288,10 @@ class ServoOutput:
         clamp_count: Ticks with the clamp acting.
         stale_count: Ticks with stale inputs.
         nonfinite_count: Ticks zeroed for a NaN/inf command.
+        stiffness_n_per_m: Coupling stiffness rendered [N/m] (after the passivity clamp).
+        damping_ns_per_m: Coupling damping rendered [N s/m].
+        force_clamp_n: Force clamp in use [N].
+        settings_version: Version of the live settings the loop runs with (0: start-up).
     """
 
     sample: DeviceSample
@@ -225,6 +310,10 @@ class ServoOutput:
     clamp_count: int
     stale_count: int
     nonfinite_count: int
+    stiffness_n_per_m: float
+    damping_ns_per_m: float
+    force_clamp_n: float
+    settings_version: int
 
     @classmethod
     def from_slots(cls, v: np.ndarray) -> 'ServoOutput':
@@ -242,7 +331,9 @@ class ServoOutput:
                    stale=bool(v[S.STALE]), clamp_active=bool(v[S.CLAMP]), slew_active=bool(v[S.SLEW]),
                    gain=float(v[S.GAIN]), faulted=bool(v[S.FAULTED]), peak_force_n=float(v[S.PEAK_FORCE]),
                    clamp_count=int(v[S.CLAMP_COUNT]), stale_count=int(v[S.STALE_COUNT]),
-                   nonfinite_count=int(v[S.NONFINITE_COUNT]))
+                   nonfinite_count=int(v[S.NONFINITE_COUNT]), stiffness_n_per_m=float(v[S.STIFFNESS]),
+                   damping_ns_per_m=float(v[S.DAMPING]), force_clamp_n=float(v[S.FORCE_CLAMP]),
+                   settings_version=int(v[S.SETTINGS_VERSION]))
 
 
 def interval_stats(intervals_s, *, period_s: float = 1e-3) -> dict:
@@ -306,6 +397,8 @@ class ServoLoop:
         self.core: Optional[ServoCore] = None
         self._proxy = np.full(PROXY_SLOTS, np.nan)
         self._feedback = np.full(4, np.nan)
+        self._settings = np.zeros(SettingSlot.COUNT)
+        self._settings_version = 0
         self._has_proxy = False
         self._has_feedback = False
         self._out = np.zeros(OutputSlot.COUNT)
@@ -386,8 +479,12 @@ class ServoLoop:
 
         This is the body of a scheduler-driven tick.
         """
+        if self.shared.settings.version != self._settings_version:
+            self._apply_settings()
         core = self.core
         if self.shared.proxy.read(self._proxy):
+            if not self._has_proxy:
+                self.device.on_first_reply()
             self._has_proxy = True
         if self.shared.feedback.read(self._feedback):
             self._has_feedback = True
@@ -400,6 +497,21 @@ class ServoLoop:
         self._record_tick(now)
         self._publish(sample, force, now)
         return force
+
+    def _apply_settings(self) -> None:
+        # Read the version first: a write landing in between is applied again next tick.
+        version = self.shared.settings.version
+        if not self.shared.settings.read(self._settings):
+            return   # a write in progress: take it next tick
+        self._settings_version = version
+        try:
+            config = self.config.with_live_settings(self._settings)
+            self.core.reconfigure(config)
+        except (TypeError, ValueError):
+            # The bridge validated these values the same way (ServoRunner.check_config), so
+            # this is a bug; the loop keeps its last valid settings rather than stop.
+            return
+        self.config = config
 
     def tick(self) -> np.ndarray:
         """One polled tick at the clock's current time: read, compute, write.
@@ -489,6 +601,10 @@ class ServoLoop:
         o[S.CLAMP_COUNT] = st._clamp_count
         o[S.STALE_COUNT] = st._stale_count
         o[S.NONFINITE_COUNT] = st._nonfinite_count
+        o[S.STIFFNESS] = self.core._k
+        o[S.DAMPING] = self.core._b
+        o[S.FORCE_CLAMP] = st.config.max_force_n
+        o[S.SETTINGS_VERSION] = self._settings_version
         self.shared.output.write(o)
 
     # --- real-time loop ---
@@ -624,6 +740,40 @@ class ServoRunner(abc.ABC):
             self._feedback_buf[:3] = force
             self._feedback_buf[3] = time.monotonic() if receipt_time is None else receipt_time
             self.shared.feedback.write(self._feedback_buf)
+
+    def check_config(self, config: ServoConfig) -> tuple[CouplingGains, SafetyConfig]:
+        """Validate new live settings against the open device without applying them.
+
+        Args:
+            config: The settings (its non-live fields, e.g. realtime_priority, are ignored).
+
+        Returns:
+            The gains the loop would render (``reason`` says which bound clamped
+            them) and its safety settings (``max_force_n`` is the clamp), as
+            :meth:`ServoCore.resolve`.
+
+        Raises:
+            ValueError, TypeError: A value the servo core refuses.
+        """
+        if not isinstance(config, ServoConfig):
+            raise TypeError(f'config must be a ServoConfig, got {type(config).__name__}')
+        i = self.info
+        return ServoCore.resolve(
+            config, max_continuous_force_n=i['nominal_max_continuous_force_n'],
+            device_damping_ns_per_m=i['device_damping_ns_per_m'], period_s=i['servo_period_s'],
+            max_stiffness_n_per_m=i['nominal_max_stiffness_n_per_m'])
+
+    def update_config(self, config: ServoConfig) -> int:
+        """Hand new live settings to the running loop (it takes them at its next tick).
+
+        Call :meth:`check_config` first: the loop keeps its old settings if these are refused.
+
+        Returns:
+            The settings version; ``latest().settings_version`` reaches it once applied.
+        """
+        with self._lock:
+            self.shared.settings.write(config.live_settings())
+            return self.shared.settings.version
 
     def latest(self) -> Optional[ServoOutput]:
         """The latest tick's sample and status, or None before the first tick."""

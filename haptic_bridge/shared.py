@@ -2,9 +2,10 @@
 
 One flat buffer holds:
 
-* three seqlock blocks of float64 slots: ``proxy`` and ``feedback`` (bridge
-  writes, servo reads) and ``output`` (servo writes the latest device sample,
-  force and status; bridge reads);
+* four seqlock blocks of float64 slots: ``proxy`` and ``feedback`` (bridge
+  writes, servo reads), ``output`` (servo writes the latest device sample,
+  force and status; bridge reads) and ``settings`` (bridge writes the live
+  servo settings after a parameter change; servo reads when its version moves);
 * a few control words (stop request, state);
 * two rings of per-tick figures (interval between ticks, tick work time)
   with a monotonically increasing write count.
@@ -29,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-__all__ = ['OutputSlot', 'SeqlockBlock', 'ServoShared', 'ServoState']
+__all__ = ['OutputSlot', 'SeqlockBlock', 'ServoShared', 'ServoState', 'SettingSlot']
 
 PROXY_SLOTS = 5      # x, y, z [m], receipt time [s, monotonic], free-space flag (1.0: no spring)
 FEEDBACK_SLOTS = 4   # fx, fy, fz [N], receipt time [s, monotonic]
@@ -59,7 +60,25 @@ class OutputSlot(enum.IntEnum):
     STALE_COUNT = 34
     NONFINITE_COUNT = 35
     MAX_INTERVAL = 36   # largest tick interval [s]
-    COUNT = 37
+    STIFFNESS = 37      # rendered coupling stiffness k [N/m] (after the passivity clamp)
+    DAMPING = 38        # rendered coupling damping b [N s/m]
+    FORCE_CLAMP = 39    # force clamp in use [N]
+    SETTINGS_VERSION = 40   # version of the settings block applied (0: the start-up config)
+    COUNT = 41
+
+
+class SettingSlot(enum.IntEnum):
+    """Slot indices in the settings block: the servo settings that may change at run time."""
+
+    STIFFNESS = 0          # requested k [N/m]
+    DAMPING = 1            # requested b [N s/m]
+    FEEDFORWARD_GAIN = 2
+    PASSIVITY_MARGIN = 3
+    MAX_FORCE = 4          # extra force clamp [N], 0 = the device's nominal continuous force
+    INPUT_TIMEOUT = 5      # [s]
+    RAMP_TIME = 6          # [s]
+    SLEW_RATE = 7          # [N/s]
+    COUNT = 8
 
 
 class ServoState(enum.IntEnum):
@@ -140,7 +159,8 @@ class ServoShared:
             raise ValueError('ring_size must be >= 16')
         self.ring_size = int(ring_size)
         size = (SeqlockBlock.nbytes(PROXY_SLOTS) + SeqlockBlock.nbytes(FEEDBACK_SLOTS)
-                + SeqlockBlock.nbytes(OutputSlot.COUNT) + 8 * self._CONTROL_WORDS + 2 * 8 * self.ring_size)
+                + SeqlockBlock.nbytes(OutputSlot.COUNT) + SeqlockBlock.nbytes(SettingSlot.COUNT)
+                + 8 * self._CONTROL_WORDS + 2 * 8 * self.ring_size)
         self._shm: Optional[shared_memory.SharedMemory] = None
         self._owner = False
         if name is not None:
@@ -164,6 +184,8 @@ class ServoShared:
         off += SeqlockBlock.nbytes(FEEDBACK_SLOTS)
         self.output = SeqlockBlock(buf, off, OutputSlot.COUNT)
         off += SeqlockBlock.nbytes(OutputSlot.COUNT)
+        self.settings = SeqlockBlock(buf, off, SettingSlot.COUNT)
+        off += SeqlockBlock.nbytes(SettingSlot.COUNT)
         self._control = np.ndarray((self._CONTROL_WORDS,), dtype=np.int64, buffer=buf, offset=off)
         off += 8 * self._CONTROL_WORDS
         self.interval_ring = np.ndarray((self.ring_size,), dtype=np.float64, buffer=buf, offset=off)
@@ -231,7 +253,7 @@ class ServoShared:
     def close(self) -> None:
         """Detach (and unlink if this object created the shared memory)."""
         # Drop the numpy views before closing or SharedMemory refuses (exported buffers).
-        for attr in ('proxy', 'feedback', 'output'):
+        for attr in ('proxy', 'feedback', 'output', 'settings'):
             setattr(self, attr, None)
         self._control = None
         self.interval_ring = None
