@@ -1,78 +1,79 @@
 # Defaults of the haptic_bridge node (haptic_bridge/node.py declares each one with
 # its type, description and range). Floats are written with a decimal point.
+# (live): `ros2 param set` takes effect at once; (read-only): restart the node to change it.
 haptic_bridge:
   ros__parameters:
-    # device back end
+    # (read-only) device back end
     device: mock
-    # OpenHaptics: path or soname of libHD
+    # (read-only) OpenHaptics: path or soname of libHD
     library_path: libHD.so
-    # OpenHaptics: device name ("" = HD_DEFAULT_DEVICE, e.g. "Default PHANToM")
+    # (read-only) OpenHaptics: device name ("" = HD_DEFAULT_DEVICE, e.g. "Default PHANToM")
     device_name: ''
-    # where the 1 kHz servo loop runs
+    # (read-only) where the 1 kHz servo loop runs
     servo_mode: process
-    # SCHED_FIFO priority of the servo loop, 0 = normal scheduling; if refused (no
+    # (read-only) SCHED_FIFO priority of the servo loop, 0 = normal scheduling; if refused (no
     # CAP_SYS_NICE / rtprio limit) the loop runs at normal priority with a warning.
     # benchmarks/servo_loop.py: without it the loop misses its p99 goal on a loaded machine.
     realtime_priority: 50
-    # frame of the published pose/wrench and of accepted proxy/feedback
+    # (read-only) frame of the published pose/wrench and of accepted proxy/feedback
     frame_id: haptic_base
-    # haptic/pose (and haptic/wrench) publish rate [Hz] [1.0, 1000.0]
+    # (live) haptic/pose (and haptic/wrench) publish rate [Hz] [1.0, 1000.0]
     pose_rate_hz: 1000.0
-    # haptic/buttons rate [Hz]; changes are published at once [0.1, 1000.0]
+    # (live) haptic/buttons rate [Hz]; changes are published at once [0.1, 1000.0]
     buttons_rate_hz: 10.0
-    # /diagnostics rate [Hz] [0.1, 10.0]
+    # (live) /diagnostics rate [Hz] [0.1, 10.0]
     diagnostics_rate_hz: 1.0
-    # publish the user force on haptic/wrench when the device reports one
+    # (live) publish the user force on haptic/wrench when the device reports one
     publish_wrench: true
-    # a proxy within this distance of the pose it answers (matched by stamp) means no
+    # (live) a proxy within this distance of the pose it answers (matched by stamp) means no
     # contact: no spring is rendered, so the stylus does not drag the delayed proxy
     # through free space; 0 = always render the spring [m] [0.0, 0.01]
     free_space_tolerance_m: 0.0001
-    # proxy/feedback older than this (by header stamp) are dropped [s] [0.001, 10.0]
+    # (live) proxy/feedback older than this (by header stamp) are dropped [s] [0.001, 10.0]
     max_message_age_s: 0.5
-    # virtual coupling stiffness k [N/m] (clamped to the passivity bound) [0.0, 10000.0]
+    # (live) virtual coupling stiffness k [N/m] (clamped to the passivity bound) [0.0, 10000.0]
     stiffness_n_per_m: 200.0
-    # virtual coupling damping b [N s/m] (clamped to the passivity bound) [-100.0, 100.0]
+    # (live) virtual coupling damping b [N s/m] (clamped to the passivity bound) [-100.0, 100.0]
     damping_ns_per_m: 0.5
-    # fraction of haptic/feedback added to the coupling force [0.0, 1.0]
+    # (live) fraction of haptic/feedback added to the coupling force [0.0, 1.0]
     feedforward_gain: 0.0
-    # fraction of the device damping the coupling may use [0.05, 0.99]
+    # (live) fraction of the device damping the coupling may use [0.05, 0.99]
     passivity_margin: 0.9
-    # extra force clamp [N]; 0 = the device nominal continuous force (a larger value never raises the clamp) [0.0, 100.0]
+    # (live) extra force clamp [N]; 0 = the device nominal continuous force (a larger value never raises the clamp) [0.0, 100.0]
     max_force_n: 0.0
-    # proxy/feedback age after which the force ramps to zero [s] [0.001, 1.0]
+    # (live) proxy/feedback age after which the force ramps to zero [s] [0.001, 1.0]
     input_timeout_s: 0.05
-    # force ramp-in / ramp-out time [s] [0.001, 10.0]
+    # (live) force ramp-in / ramp-out time [s] [0.001, 10.0]
     ramp_time_s: 0.2
-    # largest force change per second [N/s] [0.01, 1000.0]
+    # (live) largest force change per second [N/s] [0.01, 1000.0]
     slew_rate_n_per_s: 200.0
-    # mock motion
+    # (read-only) mock motion
     scenario: hold
-    # mock: hold point / press start / poke and circle centre [m]
+    # (read-only) mock: hold point / press start / poke and circle centre [m]
     scenario_point: [0.0, 0.0, 0.0]
-    # mock: press and poke direction, circle normal
+    # (read-only) mock: press and poke direction, circle normal
     scenario_direction: [0.0, 0.0, -1.0]
-    # mock press travel [m] [0.0, 0.5]
+    # (read-only) mock press travel [m] [0.0, 0.5]
     scenario_depth_m: 0.01
-    # mock press speed [m/s] [0.0001, 5.0]
+    # (read-only) mock press speed [m/s] [0.0001, 5.0]
     scenario_speed_m_per_s: 0.02
-    # mock press hold time [s] [0.0, 3600.0]
+    # (read-only) mock press hold time [s] [0.0, 3600.0]
     scenario_hold_time_s: 1.0
-    # mock press delay before moving [s] [0.0, 3600.0]
+    # (read-only) mock press delay before moving [s] [0.0, 3600.0]
     scenario_start_delay_s: 0.5
-    # mock poke amplitude [m] [0.0, 0.5]
+    # (read-only) mock poke amplitude [m] [0.0, 0.5]
     scenario_amplitude_m: 0.005
-    # mock poke / circle frequency [Hz] [0.0, 100.0]
+    # (read-only) mock poke / circle frequency [Hz] [0.0, 100.0]
     scenario_frequency_hz: 1.0
-    # mock circle radius [m] [0.0, 0.5]
+    # (read-only) mock circle radius [m] [0.0, 0.5]
     scenario_radius_m: 0.02
-    # mock press user force along the direction [N] [0.0, 100.0]
+    # (read-only) mock press user force along the direction [N] [0.0, 100.0]
     scenario_user_force_n: 1.0
-    # mock replay CSV (t,x,y,z[,fx,fy,fz])
+    # (read-only) mock replay CSV (t,x,y,z[,fx,fy,fz])
     scenario_replay_path: ''
-    # mock: inject HD_DEVICE_FAULT after this time [s], < 0 = never [-1.0, 1000000.0]
+    # (read-only) mock: inject HD_DEVICE_FAULT after this time [s], < 0 = never [-1.0, 1000000.0]
     mock_fault_after_s: -1.0
-    # mock: write every force the servo loop wrote to this CSV at exit
+    # (read-only) mock: write every force the servo loop wrote to this CSV at exit
     force_record_path: ''
-    # write the exit summary (ticks, rates, peak force) as JSON here
+    # (live) write the exit summary (ticks, rates, peak force) as JSON here
     summary_path: ''

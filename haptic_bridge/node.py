@@ -21,6 +21,7 @@ config/haptic_bridge.yaml`` or ``python -m haptic_bridge.node``.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import math
 import os
@@ -45,8 +46,10 @@ NODE_NAME = 'haptic_bridge'
 BUTTON_COUNT = 2   # Phantom / Touch class devices have two stylus buttons
 
 
-def _d(description: str, *, lo=None, hi=None, ilo=None, ihi=None, constraints: str = ''):
-    kwargs = {'description': description}
+def _d(description: str, *, live: bool = False, lo=None, hi=None, ilo=None, ihi=None,
+       constraints: str = ''):
+    """Descriptor; a parameter is read-only unless ``live`` (its change is applied at run time)."""
+    kwargs = {'description': description, 'read_only': not live}
     if lo is not None:
         kwargs['floating_point_range'] = (lo, hi)
     if ilo is not None:
@@ -57,6 +60,9 @@ def _d(description: str, *, lo=None, hi=None, ilo=None, ihi=None, constraints: s
 
 
 # name: (default, descriptor). Floats are written as floats so the type is DOUBLE.
+# Live parameters take effect when set at run time (HapticBridgeNode._on_set_parameters);
+# the others choose the device, the servo process or the mock scenario, which are built
+# once, so they are read-only: restart the node to change them.
 PARAMETERS = {
     'device': ('mock', _d('device back end', constraints='mock | openhaptics')),
     'library_path': ('libHD.so', _d('OpenHaptics: path or soname of libHD')),
@@ -66,28 +72,31 @@ PARAMETERS = {
                                  'if refused (no CAP_SYS_NICE / rtprio limit) the loop runs at normal '
                                  'priority with a warning', ilo=0, ihi=99)),
     'frame_id': ('haptic_base', _d('frame of the published pose/wrench and of accepted proxy/feedback')),
-    'pose_rate_hz': (1000.0, _d('haptic/pose (and haptic/wrench) publish rate [Hz]', lo=1.0, hi=1000.0)),
-    'buttons_rate_hz': (10.0, _d('haptic/buttons rate [Hz]; changes are published at once', lo=0.1, hi=1000.0)),
-    'diagnostics_rate_hz': (1.0, _d('/diagnostics rate [Hz]', lo=0.1, hi=10.0)),
-    'publish_wrench': (True, _d('publish the user force on haptic/wrench when the device reports one')),
+    'pose_rate_hz': (1000.0, _d('haptic/pose (and haptic/wrench) publish rate [Hz]', live=True, lo=1.0, hi=1000.0)),
+    'buttons_rate_hz': (10.0, _d('haptic/buttons rate [Hz]; changes are published at once', live=True,
+                                 lo=0.1, hi=1000.0)),
+    'diagnostics_rate_hz': (1.0, _d('/diagnostics rate [Hz]', live=True, lo=0.1, hi=10.0)),
+    'publish_wrench': (True, _d('publish the user force on haptic/wrench when the device reports one', live=True)),
     'free_space_tolerance_m': (1e-4, _d('a proxy within this distance of the pose it answers (matched by '
                                         'stamp) means no contact: no spring is rendered, so the stylus '
                                         'does not drag the delayed proxy through free space; 0 = always '
-                                        'render the spring [m]', lo=0.0, hi=0.01)),
+                                        'render the spring [m]', live=True, lo=0.0, hi=0.01)),
     'max_message_age_s': (0.5, _d('proxy/feedback older than this (by header stamp) are dropped [s]',
-                                  lo=0.001, hi=10.0)),
+                                  live=True, lo=0.001, hi=10.0)),
     'stiffness_n_per_m': (200.0, _d('virtual coupling stiffness k [N/m] (clamped to the passivity bound)',
-                                    lo=0.0, hi=10000.0)),
+                                    live=True, lo=0.0, hi=10000.0)),
     'damping_ns_per_m': (0.5, _d('virtual coupling damping b [N s/m] (clamped to the passivity bound)',
-                                 lo=-100.0, hi=100.0)),
-    'feedforward_gain': (0.0, _d('fraction of haptic/feedback added to the coupling force', lo=0.0, hi=1.0)),
-    'passivity_margin': (0.9, _d('fraction of the device damping the coupling may use', lo=0.05, hi=0.99)),
+                                 live=True, lo=-100.0, hi=100.0)),
+    'feedforward_gain': (0.0, _d('fraction of haptic/feedback added to the coupling force', live=True,
+                                 lo=0.0, hi=1.0)),
+    'passivity_margin': (0.9, _d('fraction of the device damping the coupling may use', live=True,
+                                 lo=0.05, hi=0.99)),
     'max_force_n': (0.0, _d('extra force clamp [N]; 0 = the device nominal continuous force '
-                            '(a larger value never raises the clamp)', lo=0.0, hi=100.0)),
+                            '(a larger value never raises the clamp)', live=True, lo=0.0, hi=100.0)),
     'input_timeout_s': (0.05, _d('proxy/feedback age after which the force ramps to zero [s]',
-                                 lo=0.001, hi=1.0)),
-    'ramp_time_s': (0.2, _d('force ramp-in / ramp-out time [s]', lo=0.001, hi=10.0)),
-    'slew_rate_n_per_s': (200.0, _d('largest force change per second [N/s]', lo=0.01, hi=1000.0)),
+                                 live=True, lo=0.001, hi=1.0)),
+    'ramp_time_s': (0.2, _d('force ramp-in / ramp-out time [s]', live=True, lo=0.001, hi=10.0)),
+    'slew_rate_n_per_s': (200.0, _d('largest force change per second [N/s]', live=True, lo=0.01, hi=1000.0)),
     'scenario': ('hold', _d('mock motion', constraints='hold | press | poke | circle | replay')),
     'scenario_point': ([0.0, 0.0, 0.0], _d('mock: hold point / press start / poke and circle centre [m]')),
     'scenario_direction': ([0.0, 0.0, -1.0], _d('mock: press and poke direction, circle normal')),
@@ -103,8 +112,12 @@ PARAMETERS = {
     'mock_fault_after_s': (-1.0, _d('mock: inject HD_DEVICE_FAULT after this time [s], < 0 = never',
                                     lo=-1.0, hi=1e6)),
     'force_record_path': ('', _d('mock: write every force the servo loop wrote to this CSV at exit')),
-    'summary_path': ('', _d('write the exit summary (ticks, rates, peak force) as JSON here')),
+    'summary_path': ('', _d('write the exit summary (ticks, rates, peak force) as JSON here', live=True)),
 }
+
+# Live parameters the servo loop takes over (each is the ServoConfig field of that name).
+SERVO_LIVE_PARAMETERS = ('stiffness_n_per_m', 'damping_ns_per_m', 'feedforward_gain', 'passivity_margin',
+                         'max_force_n', 'input_timeout_s', 'ramp_time_s', 'slew_rate_n_per_s')
 
 
 class HapticBridgeNode(rt.Node):
@@ -132,6 +145,7 @@ class HapticBridgeNode(rt.Node):
             self._abort()
             raise
         self._setup_ros()
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _abort(self) -> None:
         self._stop_servo(write_summary=False)
@@ -175,6 +189,7 @@ class HapticBridgeNode(rt.Node):
         if not self.frame_id:
             raise ValueError("parameter 'frame_id' must not be empty")
         self.max_message_age_ns = int(self._p('max_message_age_s') * 1e9)
+        self.coupling_clamp_reason = ''
 
     def _start_servo(self) -> None:
         if self.servo_mode == 'process':
@@ -189,6 +204,7 @@ class HapticBridgeNode(rt.Node):
                  f'damping {i["device_damping_ns_per_m"]:.3g} N s/m; force clamp {i["force_clamp_n"]:.3g} N; '
                  f'k = {i["stiffness_n_per_m"]:.4g} N/m, b = {i["damping_ns_per_m"]:.4g} N s/m')
         if i['coupling_clamped']:
+            self.coupling_clamp_reason = i['coupling_clamp_reason']
             log.warning(f'coupling gains clamped: {i["coupling_clamp_reason"]}')
         if self.servo_config.realtime_priority and i.get('realtime'):
             log.warning(f'real-time priority not applied: {i["realtime"]}')
@@ -223,9 +239,62 @@ class HapticBridgeNode(rt.Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', rt.QOS_DEFAULT)
         self.create_subscription(PoseStamped, 'haptic/proxy', self._on_proxy, rt.QOS_SENSOR_DATA)
         self.create_subscription(WrenchStamped, 'haptic/feedback', self._on_feedback, rt.QOS_SENSOR_DATA)
-        self.create_timer(1.0 / self._p('pose_rate_hz'), self._publish_state)
+        self.pose_timer = self.create_timer(1.0 / self._p('pose_rate_hz'), self._publish_state)
         self.create_timer(0.05, self._monitor)
-        self.create_timer(1.0 / self._p('diagnostics_rate_hz'), self._publish_diagnostics)
+        self.diagnostics_timer = self.create_timer(1.0 / self._p('diagnostics_rate_hz'),
+                                                   self._publish_diagnostics)
+
+    # --- parameters set at run time ---
+    def _on_set_parameters(self, parameters) -> 'rt.SetParametersResult':
+        """Validate a batch of live parameters as a whole, then apply all of it or nothing.
+
+        The runtime has already refused read-only names and values outside the
+        declared ranges; this checks what the servo core checks (the coupling's
+        passivity bound clamps, as at start-up, and the result's reason says so).
+        Runs in the executor thread, like the timers that read what it changes.
+        """
+        changes = {p.name: p.value for p in parameters if p.name in PARAMETERS}
+        servo_changes = {n: v for n, v in changes.items() if n in SERVO_LIVE_PARAMETERS}
+        reason = ''
+        if servo_changes:
+            if self.runner is None:
+                return rt.SetParametersResult(successful=False, reason='the servo loop is not running')
+            try:
+                config = dataclasses.replace(self.servo_config, **servo_changes)
+                gains, safety = self.runner.check_config(config)
+            except (TypeError, ValueError) as exc:
+                return rt.SetParametersResult(successful=False, reason=f'{", ".join(servo_changes)}: {exc}')
+            self.servo_config = config
+            self.runner.update_config(config)
+            self.coupling_clamp_reason = gains.reason
+            self.device_info.update(
+                stiffness_n_per_m=gains.stiffness_n_per_m, damping_ns_per_m=gains.damping_ns_per_m,
+                requested_stiffness_n_per_m=gains.requested_stiffness_n_per_m,
+                requested_damping_ns_per_m=gains.requested_damping_ns_per_m,
+                coupling_clamped=gains.clamped, coupling_clamp_reason=gains.reason,
+                force_clamp_n=safety.max_force_n)
+            if gains.clamped:
+                reason = f'coupling gains clamped: {gains.reason}'
+                self.get_logger().warning(reason)
+        for name, value in changes.items():
+            if name == 'pose_rate_hz':
+                self.destroy_timer(self.pose_timer)
+                self.pose_timer = self.create_timer(1.0 / value, self._publish_state)
+            elif name == 'diagnostics_rate_hz':
+                self.destroy_timer(self.diagnostics_timer)
+                self.diagnostics_timer = self.create_timer(1.0 / value, self._publish_diagnostics)
+            elif name == 'buttons_rate_hz':
+                self._buttons_period = 1.0 / value
+            elif name == 'publish_wrench':
+                self._publish_wrench = bool(value)
+            elif name == 'free_space_tolerance_m':
+                self._free_space_tol = float(value)
+            elif name == 'max_message_age_s':
+                self.max_message_age_ns = int(value * 1e9)
+            # summary_path is read when the node stops; the servo settings are applied above.
+        if changes:
+            self.get_logger().info('parameters set: ' + ', '.join(f'{n}={v!r}' for n, v in changes.items()))
+        return rt.SetParametersResult(successful=True, reason=reason)
 
     # --- inputs ---
     def _reject(self, topic: str, header, values) -> str:
@@ -402,10 +471,15 @@ class HapticBridgeNode(rt.Node):
             'ramp_gain': f'{out.gain:.3f}' if out else '0',
             'force_n': ' '.join(f'{v:.4f}' for v in out.force) if out else '',
             'peak_force_n': f'{out.peak_force_n:.4f}' if out else '0',
-            'force_clamp_n': self.device_info.get('force_clamp_n'),
-            'stiffness_n_per_m': self.device_info.get('stiffness_n_per_m'),
-            'damping_ns_per_m': self.device_info.get('damping_ns_per_m'),
-            'coupling_clamp': self.device_info.get('coupling_clamp_reason') or 'none',
+            # What the loop renders now (a parameter set reaches it at its next tick).
+            'force_clamp_n': out.force_clamp_n if out else self.device_info.get('force_clamp_n'),
+            'stiffness_n_per_m': out.stiffness_n_per_m if out else self.device_info.get('stiffness_n_per_m'),
+            'damping_ns_per_m': out.damping_ns_per_m if out else self.device_info.get('damping_ns_per_m'),
+            'coupling_clamp': self.coupling_clamp_reason or 'none',
+            'feedforward_gain': self.servo_config.feedforward_gain,
+            'input_timeout_s': self.servo_config.input_timeout_s,
+            'ramp_time_s': self.servo_config.ramp_time_s,
+            'slew_rate_n_per_s': self.servo_config.slew_rate_n_per_s,
             'fault': self._fault_text or 'none',
             'poses_published': self._pose_count,
             'proxy_received': self._proxy_count,
