@@ -1,83 +1,84 @@
 # Defaults of the simulator node (deformable_sim/node.py declares each one with its
 # type, description and range). Floats are written with a decimal point.
+# (live): `ros2 param set` takes effect at once; (read-only): restart the node to change it.
 simulator:
   ros__parameters:
-    # mesh file (OBJ/STL/PLY/OFF); empty: the generated shape below
+    # (read-only) mesh file (OBJ/STL/PLY/OFF); empty: the generated shape below
     mesh: ''
-    # file units to metres [1e-06, 1000.0]
+    # (read-only) file units to metres [1e-06, 1000.0]
     mesh_scale: 1.0
-    # generated shape when mesh is empty: irregular_sphere, irregular_ellipsoid, breast_phantom, icosphere
+    # (read-only) generated shape when mesh is empty: irregular_sphere, irregular_ellipsoid, breast_phantom, icosphere
     shape: irregular_sphere
-    # icosphere level of the generated shape (3: 642 nodes) [1, 7]
+    # (read-only) icosphere level of the generated shape (3: 642 nodes) [1, 7]
     subdivisions: 3
-    # generated shape radius / base radius [m] [0.001, 10.0]
+    # (read-only) generated shape radius / base radius [m] [0.001, 10.0]
     size_m: 0.05
-    # property estimation scheme: A, B, C or C_barycentric
+    # (read-only) property estimation scheme: A, B, C or C_barycentric
     scheme: C
     material:
-      # total mass M [kg] [1e-06, 1000.0]
+      # (live) total mass M [kg] [1e-06, 1000.0]
       mass_kg: 0.2
-      # surface modulus E_surface [N/m^2] [0.0, 1000000000.0]
+      # (live) surface modulus E_surface [N/m^2] [0.0, 1000000000.0]
       surface_modulus_pa: 500.0
-      # inner elasticity E_inner [N/m^2] [0.0, 1000000000.0]
+      # (live) inner elasticity E_inner [N/m^2] [0.0, 1000000000.0]
       inner_modulus_pa: 3000.0
-      # Rayleigh alpha [1/s] [0.0, 10000.0]
+      # (live) Rayleigh alpha [1/s] [0.0, 10000.0]
       mass_damping_per_s: 6.0
-      # Rayleigh beta [s] [0.0, 1.0]
+      # (live) Rayleigh beta [s] [0.0, 1.0]
       stiffness_damping_s: 0.001
-      # apply gravity (-9.81 m/s^2 along scene z)
+      # (live) apply gravity (-9.81 m/s^2 along scene z)
       gravity: false
-      # volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is nearly incompressible [0.0, 1000000000.0]
+      # (live) volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is nearly incompressible [0.0, 1000000000.0]
       bulk_modulus_pa: 0.0
-    # implicit_euler or semi_implicit_euler
+    # (read-only) implicit_euler or semi_implicit_euler
     integrator: implicit_euler
-    # Newton iterations per implicit step [1, 20]
+    # (live) Newton iterations per implicit step [1, 20]
     newton_iterations: 1
-    # relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
+    # (live) relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
     cg_tolerance: 0.001
-    # simulation steps per second (dt = 1 / rate_hz) [1.0, 5000.0]
+    # (live) simulation steps per second (dt = 1 / rate_hz) [1.0, 5000.0]
     rate_hz: 300.0
-    # mesh-state publishing rate when subscribed [Hz] [0.1, 1000.0]
+    # (live) mesh-state publishing rate when subscribed [Hz] [0.1, 1000.0]
     mesh_rate_hz: 20.0
-    # diagnostics rate [Hz] [0.01, 100.0]
+    # (live) diagnostics rate [Hz] [0.01, 100.0]
     diagnostics_rate_hz: 1.0
-    # frame of the mesh topics
+    # (live) frame of the mesh topics
     scene_frame: world
-    # frame of haptic/pose, haptic/wrench and the replies
+    # (read-only) frame of haptic/pose, haptic/wrench and the replies
     device_frame: haptic_base
     device_to_scene:
-      # device origin in the scene [m]
+      # (live) device origin in the scene [m]
       translation: [0.0, 0.0, 0.0]
-      # device-to-scene rotation
+      # (live) device-to-scene rotation
       rotation_xyzw: [0.0, 0.0, 0.0, 1.0]
-      # scene metres per device metre [0.0001, 10000.0]
+      # (live) scene metres per device metre [0.0001, 10000.0]
       scale: 1.0
-      # device newtons per scene newton [0.0, 1000.0]
+      # (live) device newtons per scene newton [0.0, 1000.0]
       force_scale: 1.0
-    # anchors follow the body (it may move and turn as a whole); needs implicit_euler and no fixed base
+    # (read-only) anchors follow the body (it may move and turn as a whole); needs implicit_euler and no fixed base
     floating: false
-    # contact (pose drives a tool) or force (wrench at nearest node)
+    # (read-only) contact (pose drives a tool) or force (wrench at nearest node)
     interaction: contact
     tool:
-      # tool sphere radius [m] [1e-05, 1.0]
+      # (live) tool sphere radius [m] [1e-05, 1.0]
       radius_m: 0.005
-      # contact penalty per triangle [N/m] [0.001, 10000000.0]
+      # (live) contact penalty per triangle [N/m] [0.001, 10000000.0]
       contact_stiffness_n_per_m: 2000.0
-      # device-proxy coupling [N/m] [0.001, 1000000.0]
+      # (live) device-proxy coupling [N/m] [0.001, 1000000.0]
       coupling_stiffness_n_per_m: 300.0
     input:
-      # inputs older than this are dropped as stale [s] [0.001, 60.0]
+      # (live) inputs older than this are dropped as stale [s] [0.001, 60.0]
       max_age_s: 0.5
-      # no fresh pose for this long: tool released [s] [0.001, 60.0]
+      # (live) no fresh pose for this long: tool released [s] [0.001, 60.0]
       timeout_s: 0.1
-      # device poses farther from the device origin are dropped [0.001, 100.0]
+      # (live) device poses farther from the device origin are dropped [0.001, 100.0]
       workspace_radius_m: 2.0
-      # wrenches above this magnitude are dropped [N] [0.001, 10000.0]
+      # (live) wrenches above this magnitude are dropped [N] [0.001, 10000.0]
       max_force_n: 50.0
-      # messages beyond this rate per topic are dropped [1.0, 1000000.0]
+      # (live) messages beyond this rate per topic are dropped [1.0, 1000000.0]
       max_rate_hz: 5000.0
     refine:
-      # radius of a run-time refinement around the tool [m] [1e-05, 10.0]
+      # (live) radius of a run-time refinement around the tool [m] [1e-05, 10.0]
       radius_m: 0.01
-    # write a JSON summary here on exit (empty: none)
+    # (live) write a JSON summary here on exit (empty: none)
     summary_path: ''

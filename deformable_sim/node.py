@@ -14,6 +14,7 @@ config/simulator.yaml`` (or the same executable from the venv without ROS).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -29,7 +30,7 @@ from ros_runtime.msgs import (DiagnosticArray, DiagnosticStatus, Float64, KeyVal
 from . import conversions as conv
 from . import shapes
 from .contact import ToolContact
-from .integrators import make_integrator
+from .integrators import ImplicitEuler, make_integrator
 from .mesh import MeshError, load_mesh
 from .model import Material, Scheme, build_model
 from .simulation import Simulation, SimulationDiverged
@@ -97,6 +98,20 @@ PARAMETERS = {
     'summary_path': ('', 'write a JSON summary here on exit (empty: none)', {}),
 }
 
+# Parameters a set at run time applies (SimulatorNode._on_set_parameters); every other one
+# builds the body, the integrator or the topic contract with the bridge once, so it is
+# declared read-only: restart the node to change it. Material changes re-estimate the
+# model's properties on the current mesh and keep the body's state.
+LIVE_PARAMETERS = frozenset((
+    'material.mass_kg', 'material.surface_modulus_pa', 'material.inner_modulus_pa',
+    'material.mass_damping_per_s', 'material.stiffness_damping_s', 'material.gravity',
+    'material.bulk_modulus_pa', 'newton_iterations', 'cg_tolerance', 'rate_hz', 'mesh_rate_hz',
+    'diagnostics_rate_hz', 'scene_frame', 'device_to_scene.translation',
+    'device_to_scene.rotation_xyzw', 'device_to_scene.scale', 'device_to_scene.force_scale',
+    'tool.radius_m', 'tool.contact_stiffness_n_per_m', 'tool.coupling_stiffness_n_per_m',
+    'input.max_age_s', 'input.timeout_s', 'input.workspace_radius_m', 'input.max_force_n',
+    'input.max_rate_hz', 'refine.radius_m', 'summary_path'))
+
 
 class InputGate:
     """Validation and rate accounting of one input topic (pure, testable)."""
@@ -131,6 +146,12 @@ class InputGate:
             return 'flood (above input.max_rate_hz)'
         return None
 
+    def configure(self, *, max_age_s: float, max_rate_hz: float) -> None:
+        """New limits at run time: age [s] and sustained rate [Hz] (a full bucket stays full)."""
+        self.max_age_ns = int(max_age_s * 1e9)
+        self.rate_hz = float(max_rate_hz)
+        self._tokens = min(self._tokens, self.rate_hz)
+
     def accept(self, now_ns: int) -> None:
         self.accepted += 1
         self._tokens -= 1.0
@@ -150,8 +171,8 @@ class SimulatorNode(rt.Node):
     def __init__(self, **kwargs):
         super().__init__('simulator', **kwargs)
         for name, (default, description, extra) in PARAMETERS.items():
-            self.declare_parameter(name, default,
-                                   rt.ParameterDescriptor(description=description, **extra))
+            self.declare_parameter(name, default, rt.ParameterDescriptor(
+                description=description, read_only=name not in LIVE_PARAMETERS, **extra))
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self._params = p
         self._check_choices(p)
@@ -172,9 +193,7 @@ class SimulatorNode(rt.Node):
                                             p['device_to_scene.rotation_xyzw'],
                                             float(p['device_to_scene.scale']),
                                             float(p['device_to_scene.force_scale']))
-        self.tool = ToolContact(self.model, radius_m=p['tool.radius_m'],
-                                contact_stiffness_n_per_m=p['tool.contact_stiffness_n_per_m'],
-                                coupling_stiffness_n_per_m=p['tool.coupling_stiffness_n_per_m'])
+        self.tool = self._make_tool(self.model, p)
         self.device_frame = p['device_frame']
         self.scene_frame = p['scene_frame']
         gate = dict(frame_id=self.device_frame, max_age_s=p['input.max_age_s'],
@@ -202,9 +221,11 @@ class SimulatorNode(rt.Node):
                                      rt.QOS_SENSOR_DATA)
         self.create_subscription(Float64, '~/refine', self._on_refine, rt.QOS_DEFAULT)
         self._publish_topology()
-        self.create_timer(self.dt, self._step)
-        self.create_timer(1.0 / p['mesh_rate_hz'], self._publish_mesh_state)
-        self.create_timer(1.0 / p['diagnostics_rate_hz'], self._publish_diagnostics)
+        self.step_timer = self.create_timer(self.dt, self._step)
+        self.mesh_timer = self.create_timer(1.0 / p['mesh_rate_hz'], self._publish_mesh_state)
+        self.diagnostics_timer = self.create_timer(1.0 / p['diagnostics_rate_hz'],
+                                                   self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'{self.model.mesh.name}: {self.model.particle_count} nodes, scheme '
             f'{self.model.scheme.value}, {p["integrator"]} at {p["rate_hz"]:g} Hz, '
@@ -231,14 +252,24 @@ class SimulatorNode(rt.Node):
                 raise ValueError(f'parameter "{name}" must be {n} finite numbers, got {v!r}')
 
     @staticmethod
-    def _build_model(p):
-        material = Material(mass_kg=p['material.mass_kg'],
-                            surface_modulus_pa=p['material.surface_modulus_pa'],
-                            inner_modulus_pa=p['material.inner_modulus_pa'],
-                            mass_damping_per_s=p['material.mass_damping_per_s'],
-                            stiffness_damping_s=p['material.stiffness_damping_s'],
-                            gravity_m_s2=(0.0, 0.0, -9.81 if p['material.gravity'] else 0.0),
-                            bulk_modulus_pa=p['material.bulk_modulus_pa'])
+    def _make_tool(model, p) -> ToolContact:
+        return ToolContact(model, radius_m=p['tool.radius_m'],
+                           contact_stiffness_n_per_m=p['tool.contact_stiffness_n_per_m'],
+                           coupling_stiffness_n_per_m=p['tool.coupling_stiffness_n_per_m'])
+
+    @staticmethod
+    def _material(p) -> Material:
+        return Material(mass_kg=p['material.mass_kg'],
+                        surface_modulus_pa=p['material.surface_modulus_pa'],
+                        inner_modulus_pa=p['material.inner_modulus_pa'],
+                        mass_damping_per_s=p['material.mass_damping_per_s'],
+                        stiffness_damping_s=p['material.stiffness_damping_s'],
+                        gravity_m_s2=(0.0, 0.0, -9.81 if p['material.gravity'] else 0.0),
+                        bulk_modulus_pa=p['material.bulk_modulus_pa'])
+
+    @classmethod
+    def _build_model(cls, p):
+        material = cls._material(p)
         fixed, centre = None, None
         if p['mesh']:
             try:
@@ -259,6 +290,127 @@ class SimulatorNode(rt.Node):
         model = build_model(mesh, scheme=p['scheme'], material=material, centre=centre,
                             fixed_nodes=fixed)
         return model, fixed
+
+    # --- parameters set at run time -------------------------------------------------------
+    def _on_set_parameters(self, parameters) -> 'rt.SetParametersResult':
+        """Validate a batch of live parameters as a whole, then apply all of it or nothing.
+
+        The runtime has already refused read-only names and values outside the
+        declared ranges; the core objects (Material, ToolContact, DeviceToScene,
+        ImplicitEuler) check the rest while the new ones are built, before
+        anything changes. Runs in the executor thread, between timer callbacks.
+        """
+        changes = {q.name: q.value for q in parameters if q.name in PARAMETERS}
+        if not changes:
+            return rt.SetParametersResult(successful=True)
+        p = dict(self._params)
+        p.update(changes)
+        try:
+            apply = self._plan_changes(p, set(changes))
+        except (TypeError, ValueError) as exc:
+            return rt.SetParametersResult(successful=False, reason=str(exc))
+        self._params = p
+        for step in apply:
+            step()
+        self.get_logger().info('parameters set: ' +
+                               ', '.join(f'{n}={v!r}' for n, v in changes.items()))
+        return rt.SetParametersResult(successful=True)
+
+    def _plan_changes(self, p: dict, names: set) -> list:
+        """Build and check what ``names`` change under the new values ``p``.
+
+        Returns:
+            Callables that apply the change and cannot fail, in order.
+
+        Raises:
+            ValueError, TypeError: a value the core refuses (the message names it).
+        """
+        def checked(prefix, build):
+            try:
+                return build()
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f'parameter "{prefix}": {exc}') from None
+
+        apply = []
+        if any(n.startswith('material.') for n in names):
+            material = checked('material', lambda: self._material(p))
+            m = self.model
+            new_model = build_model(m.mesh, scheme=m.scheme, material=material, centre=m.centre,
+                                    fixed_nodes=m.particle_fixed)
+            new_model.inner_anchor = m.inner_anchor.copy()
+            apply.append(lambda: self._replace_model(new_model))
+        if names & {'newton_iterations', 'cg_tolerance'}:
+            checked('newton_iterations / cg_tolerance', lambda: ImplicitEuler(
+                newton_iterations=p['newton_iterations'], cg_tolerance=p['cg_tolerance']))
+            apply.append(self._apply_integrator_options)
+        if any(n.startswith('tool.') or n.startswith('material.') for n in names):
+            # Values checked here on the current model; built on the final one below.
+            checked('tool', lambda: self._make_tool(self.model, p))
+            apply.append(self._apply_tool)
+        if any(n.startswith('device_to_scene.') for n in names):
+            transform = checked('device_to_scene', lambda: conv.DeviceToScene(
+                p['device_to_scene.translation'], p['device_to_scene.rotation_xyzw'],
+                float(p['device_to_scene.scale']), float(p['device_to_scene.force_scale'])))
+            apply.append(lambda: self._apply_transform(transform))
+        if names & {'input.max_age_s', 'input.max_rate_hz'}:
+            apply.append(self._apply_gates)
+        if 'rate_hz' in names:
+            apply.append(self._apply_rate)
+        if 'mesh_rate_hz' in names:
+            apply.append(self._apply_mesh_rate)
+        if 'diagnostics_rate_hz' in names:
+            apply.append(self._apply_diagnostics_rate)
+        if 'scene_frame' in names:
+            apply.append(lambda: setattr(self, 'scene_frame', p['scene_frame']))
+        # input.timeout_s, input.workspace_radius_m, input.max_force_n, refine.radius_m and
+        # summary_path are read from self._params where they are used.
+        return apply
+
+    def _replace_model(self, new_model) -> None:
+        state = self.sim.state.copy()
+        self.model = new_model
+        self.sim = Simulation(new_model, self.sim.integrator)
+        self.sim.state.assign(state)
+        if self.anchors is not None:
+            from .anchors import FloatingAnchors
+            self.anchors = FloatingAnchors(new_model)
+
+    def _apply_integrator_options(self) -> None:
+        # The running integrator, also when recovery switched to the implicit one.
+        if isinstance(self.sim.integrator, ImplicitEuler):
+            self.sim.integrator.newton_iterations = int(self._params['newton_iterations'])
+            self.sim.integrator.cg_tolerance = float(self._params['cg_tolerance'])
+
+    def _apply_tool(self) -> None:
+        proxy = self.tool.proxy
+        self.tool = self._make_tool(self.model, self._params)
+        self.tool.proxy = proxy
+
+    def _apply_transform(self, transform) -> None:
+        self.transform = transform
+        # The tool's scene position jumps: start the proxy again from the new one.
+        self.sim.control.clear_attachments()
+        self.tool.reset()
+
+    def _apply_gates(self) -> None:
+        for gate in (self.pose_gate, self.wrench_gate):
+            gate.configure(max_age_s=self._params['input.max_age_s'],
+                           max_rate_hz=self._params['input.max_rate_hz'])
+
+    def _apply_rate(self) -> None:
+        self.dt = 1.0 / float(self._params['rate_hz'])
+        self.destroy_timer(self.step_timer)
+        self.step_timer = self.create_timer(self.dt, self._step)
+
+    def _apply_mesh_rate(self) -> None:
+        self.destroy_timer(self.mesh_timer)
+        self.mesh_timer = self.create_timer(1.0 / self._params['mesh_rate_hz'],
+                                            self._publish_mesh_state)
+
+    def _apply_diagnostics_rate(self) -> None:
+        self.destroy_timer(self.diagnostics_timer)
+        self.diagnostics_timer = self.create_timer(1.0 / self._params['diagnostics_rate_hz'],
+                                                   self._publish_diagnostics)
 
     # --- input callbacks: validate, store the latest, never raise ----------------------
     def _now_ns(self) -> int:
@@ -473,7 +625,8 @@ class SimulatorNode(rt.Node):
             'elapsed_s': elapsed,
         }
 
-    def _publish_diagnostics(self) -> None:
+    def diagnostics_status(self):
+        """The simulation DiagnosticStatus: health, and the values the step now uses."""
         s = self.summary()
         h = self.sim.health
         status = DiagnosticStatus()
@@ -500,16 +653,31 @@ class SimulatorNode(rt.Node):
             'pose_dropped': json.dumps(s['pose_dropped']),
             'wrench_dropped': json.dumps(s['wrench_dropped']),
             'nodes': str(s['nodes']),
+            # Taken from the objects the step uses, so a parameter set shows once applied.
+            'rate_hz': f'{1.0 / self.dt:g}',
+            'material': json.dumps(dataclasses.asdict(self.model.material)),
+            'tool': json.dumps({'radius_m': self.tool.radius,
+                                'contact_stiffness_n_per_m': self.tool.k_contact,
+                                'coupling_stiffness_n_per_m': self.tool.k_coupling}),
         }
+        if isinstance(self.sim.integrator, ImplicitEuler):
+            values['newton_iterations'] = str(self.sim.integrator.newton_iterations)
+            values['cg_tolerance'] = f'{self.sim.integrator.cg_tolerance:g}'
+        values['device_to_scene'] = json.dumps({
+            'translation': self.transform.translation.tolist(), 'scale': self.transform.scale,
+            'force_scale': self.transform.force_scale})
         kvs = []
         for k, v in values.items():
             kv = KeyValue()
             kv.key, kv.value = k, v
             kvs.append(kv)
         status.values = kvs
+        return status
+
+    def _publish_diagnostics(self) -> None:
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [status]
+        arr.status = [self.diagnostics_status()]
         self.pub_diag.publish(arr)
 
 
