@@ -50,17 +50,19 @@ haptic_bridge:
     # (read-only) mock motion
     scenario: hold
     # (read-only) mock: hold point / press start / poke and circle centre [m]
-    scenario_point: [0.0, 0.0, 0.0]
+    scenario_point: [0.0, 0.0, 0.06]
     # (read-only) mock: press and poke direction, circle normal
     scenario_direction: [0.0, 0.0, -1.0]
     # (read-only) mock press travel [m] [0.0, 0.5]
-    scenario_depth_m: 0.01
+    scenario_depth_m: 0.025
     # (read-only) mock press speed [m/s] [0.0001, 5.0]
     scenario_speed_m_per_s: 0.02
     # (read-only) mock press hold time [s] [0.0, 3600.0]
     scenario_hold_time_s: 1.0
     # (read-only) mock press delay before moving [s] [0.0, 3600.0]
     scenario_start_delay_s: 0.5
+    # (read-only) mock: hold the start pose until the first haptic/proxy reply, then start the motion
+    scenario_start_on_reply: false
     # (read-only) mock poke amplitude [m] [0.0, 0.5]
     scenario_amplitude_m: 0.005
     # (read-only) mock poke / circle frequency [Hz] [0.0, 100.0]

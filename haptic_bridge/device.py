@@ -200,6 +200,9 @@ class HapticDevice(abc.ABC):
         """The latched fault, if the device faulted (None otherwise)."""
         return None
 
+    def on_first_reply(self) -> None:
+        """The first simulator reply reached the servo loop (a hook for scripted devices)."""
+
     def schedule_servo(self, tick: ServoTick) -> None:
         """Install ``tick`` to be called by the device's scheduler each servo period.
 

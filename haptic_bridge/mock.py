@@ -170,6 +170,10 @@ class ScenarioConfig:
         user_force_n: Press: user force magnitude along ``direction`` during
             approach and hold [N] (0 while retracting and afterwards).
         replay_path: Replay CSV (see :func:`load_replay_csv`).
+        start_on_reply: Hold the scenario's start pose until the first
+            simulator reply (haptic/proxy) reaches the servo loop, then start
+            the motion (:meth:`MockDevice.on_first_reply`), so a press cannot
+            run out while the simulator is still starting.
     """
 
     kind: Scenario = Scenario.HOLD
@@ -184,6 +188,7 @@ class ScenarioConfig:
     radius_m: float = 0.02
     user_force_n: float = 1.0
     replay_path: str = ''
+    start_on_reply: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'kind', Scenario.parse(self.kind))
@@ -193,6 +198,9 @@ class ScenarioConfig:
                      'radius_m', 'user_force_n'):
             object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
         object.__setattr__(self, 'speed_m_per_s', _nonneg('speed_m_per_s', self.speed_m_per_s, positive=True))
+        if not isinstance(self.start_on_reply, (bool, np.bool_)):
+            raise TypeError(f'start_on_reply must be a bool, got {self.start_on_reply!r}')
+        object.__setattr__(self, 'start_on_reply', bool(self.start_on_reply))
         if self.kind is Scenario.REPLAY and not self.replay_path:
             raise ValueError('replay_path must be set for scenario "replay"')
 
@@ -311,6 +319,7 @@ class MockDevice(HapticDevice):
         self._record_limit = int(record_limit)
         self._trajectory = _Trajectory(self.scenario)
         self._t0: Optional[float] = None
+        self._motion_t0: Optional[float] = None   # scenario time the motion starts at
         self._fault: Optional[DeviceFault] = None
         self._chunks: list[np.ndarray] = []
         self._chunk = np.empty((4096, 4))
@@ -358,6 +367,7 @@ class MockDevice(HapticDevice):
     def start(self) -> None:
         """Start the scenario clock (scenario time 0 is now)."""
         self._t0 = float(self._clock())
+        self._motion_t0 = None if self.scenario.start_on_reply else 0.0
         self._fault = None
         self._last_force = np.zeros(3)
 
@@ -377,6 +387,16 @@ class MockDevice(HapticDevice):
     def _scenario_time(self) -> float:
         return float(self._clock()) - self._t0
 
+    @property
+    def waiting_for_reply(self) -> bool:
+        """True while a ``start_on_reply`` scenario holds its start pose."""
+        return self._t0 is not None and self._motion_t0 is None
+
+    def on_first_reply(self) -> None:
+        """Start a ``start_on_reply`` scenario's motion now (later calls do nothing)."""
+        if self.waiting_for_reply:
+            self._motion_t0 = self._scenario_time()
+
     def _check_fault(self, t: float) -> None:
         if self._fault is not None:
             raise self._fault
@@ -392,7 +412,8 @@ class MockDevice(HapticDevice):
             raise RuntimeError('MockDevice is not started; call start() first')
         t = self._scenario_time()
         self._check_fault(t)
-        p, v, f = self._trajectory(t)
+        motion_t = 0.0 if self._motion_t0 is None else t - self._motion_t0
+        p, v, f = self._trajectory(motion_t)
         return DeviceSample(position=p, velocity=v, rotation=self._rotation.copy(), buttons=0,
                             timestamp=t, user_force=f)
 

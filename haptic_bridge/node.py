@@ -98,12 +98,16 @@ PARAMETERS = {
     'ramp_time_s': (0.2, _d('force ramp-in / ramp-out time [s]', live=True, lo=0.001, hi=10.0)),
     'slew_rate_n_per_s': (200.0, _d('largest force change per second [N/s]', live=True, lo=0.01, hi=1000.0)),
     'scenario': ('hold', _d('mock motion', constraints='hold | press | poke | circle | replay')),
-    'scenario_point': ([0.0, 0.0, 0.0], _d('mock: hold point / press start / poke and circle centre [m]')),
+    # Above the default body (simulator: 5 cm sphere at the device origin, 5 mm tool), so the
+    # default press starts in free space and ends 1.5 cm past first touch.
+    'scenario_point': ([0.0, 0.0, 0.06], _d('mock: hold point / press start / poke and circle centre [m]')),
     'scenario_direction': ([0.0, 0.0, -1.0], _d('mock: press and poke direction, circle normal')),
-    'scenario_depth_m': (0.01, _d('mock press travel [m]', lo=0.0, hi=0.5)),
+    'scenario_depth_m': (0.025, _d('mock press travel [m]', lo=0.0, hi=0.5)),
     'scenario_speed_m_per_s': (0.02, _d('mock press speed [m/s]', lo=1e-4, hi=5.0)),
     'scenario_hold_time_s': (1.0, _d('mock press hold time [s]', lo=0.0, hi=3600.0)),
     'scenario_start_delay_s': (0.5, _d('mock press delay before moving [s]', lo=0.0, hi=3600.0)),
+    'scenario_start_on_reply': (False, _d('mock: hold the start pose until the first haptic/proxy '
+                                          'reply, then start the motion')),
     'scenario_amplitude_m': (0.005, _d('mock poke amplitude [m]', lo=0.0, hi=0.5)),
     'scenario_frequency_hz': (1.0, _d('mock poke / circle frequency [Hz]', lo=0.0, hi=100.0)),
     'scenario_radius_m': (0.02, _d('mock circle radius [m]', lo=0.0, hi=0.5)),
@@ -170,7 +174,8 @@ class HapticBridgeNode(rt.Node):
             hold_time_s=self._p('scenario_hold_time_s'), start_delay_s=self._p('scenario_start_delay_s'),
             amplitude_m=self._p('scenario_amplitude_m'), frequency_hz=self._p('scenario_frequency_hz'),
             radius_m=self._p('scenario_radius_m'), user_force_n=self._p('scenario_user_force_n'),
-            replay_path=self._p('scenario_replay_path')))
+            replay_path=self._p('scenario_replay_path'),
+            start_on_reply=self._p('scenario_start_on_reply')))
         fault_after = self._p('mock_fault_after_s')
         self.spec = DeviceSpec(kind=kind, scenario=scenario,
                                mock_fault_after_s=None if fault_after < 0 else fault_after,
