@@ -9,6 +9,7 @@ The physics core never imports ROS. Typical use::
     integrator = ImplicitEuler()
     integrator.step(model, state0, state1, 0.01)
 """
+from . import _numba_cache  # noqa: F401  (before any kernel module imports numba)
 from .mesh import MeshError, SurfaceMesh, load_mesh, validate_surface
 from .model import CentreMode, Control, Material, Model, Scheme, State, build_model, \
     estimate_properties

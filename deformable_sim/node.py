@@ -34,6 +34,8 @@ from .integrators import ImplicitEuler, make_integrator
 from .mesh import MeshError, load_mesh
 from .model import Material, Scheme, build_model
 from .simulation import Simulation, SimulationDiverged
+from . import _numba_cache
+from .warmup import compile_kernels
 
 SHAPES = ('irregular_sphere', 'irregular_ellipsoid', 'breast_phantom', 'icosphere')
 MODES = ('contact', 'force')
@@ -688,6 +690,10 @@ def main(args=None) -> int:
     code = 0
     try:
         node = SimulatorNode()
+        # Every kernel compiles before the first pose, not inside the first contact step.
+        node.get_logger().info(f'compiling kernels (numba cache {_numba_cache.CACHE_DIR})')
+        report = compile_kernels()
+        node.get_logger().info(f'ready: kernels compiled in {report.seconds:.1f} s')
         rt.spin(node)
     except (ValueError, TypeError, MeshError, rt.InvalidParameterValueException,
             rt.InvalidParameterTypeException) as exc:
