@@ -1,16 +1,24 @@
 """``make demo``: the simulator and the mock haptic bridge as two processes over ROS 2 DDS.
 
 Starts ``deformable_sim.node`` and ``haptic_bridge.node`` as separate OS
-processes (the same executables ``ros2 run`` starts), runs the mock press
-scenario on the default model for about ``--duration`` seconds, listens on
-the wire as a third DDS participant (pose and feedback rates, pose-to-feedback
-latency from the stamps), stops both with SIGINT, reads their exit summaries
-and prints what happened. Exits 0 when feedback flowed and the press produced
-a force, 1 otherwise.
+processes (the same executables ``ros2 run`` starts) and waits for each phase
+by what it waits for, not by the clock, printing a line per phase with the
+elapsed seconds: the simulator compiling its kernels and ready, the bridge
+ready, discovery (poses on the wire), the first reply. The mock press starts
+its motion at the first simulator reply (``scenario_start_on_reply``), so a
+slow start (a cold numba cache, a busy machine) cannot eat the press. The
+demo listens on the wire as a third DDS participant (pose and feedback
+rates, pose-to-feedback latency from the stamps), lets the press run for
+``--duration`` seconds after the first reply, stops both nodes with SIGINT,
+reads their exit summaries and prints what happened. Exits 0 when feedback
+flowed and the press produced a force, 1 otherwise; a node that exits or is
+not ready within ``--ready-timeout`` seconds fails the demo with its name and
+log path.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import signal
@@ -19,6 +27,7 @@ import sys
 import tempfile
 import threading
 import time
+from typing import Callable
 
 import numpy as np
 
@@ -75,6 +84,112 @@ class WireObserver:
         self.rt.try_shutdown()
 
 
+SIM_COMPILING = 'compiling kernels'     # the simulator's log lines (deformable_sim/node.py)
+SIM_READY = ': ready'
+BRIDGE_READY = 'open ('                 # "device 'mock Touch' open (mock, servo in a process)"
+
+
+class NodeNotReady(RuntimeError):
+    """A node exited, or did not reach a phase before the deadline."""
+
+
+class LogWatch:
+    """Reads a node's log as it grows and remembers whether a marker appeared.
+
+    Args:
+        path: the log file the node writes (may not exist yet).
+    """
+
+    def __init__(self, path: str):
+        self.path = path
+        self._offset = 0
+        self._text = ''
+
+    def poll(self) -> str:
+        """Everything logged so far."""
+        try:
+            with open(self.path, errors='replace') as fh:
+                fh.seek(self._offset)
+                chunk = fh.read()
+        except OSError:
+            return self._text
+        self._offset += len(chunk.encode(errors='replace'))
+        self._text += chunk
+        return self._text
+
+    def seen(self, marker: str) -> bool:
+        """Whether ``marker`` is in the log."""
+        return marker in self.poll()
+
+    def tail(self, lines: int = 15) -> str:
+        """The last lines of the log."""
+        return '\n'.join(self.poll().splitlines()[-lines:])
+
+
+@dataclasses.dataclass
+class Watched:
+    """A node process the demo waits on: its name, process and log."""
+
+    name: str
+    proc: subprocess.Popen
+    log: LogWatch
+
+
+@dataclasses.dataclass
+class Phase:
+    """One thing the demo waits for.
+
+    Attributes:
+        label: what it is, for the progress line (e.g. 'simulator: ready').
+        owner: the node whose phase it is (named if it never comes).
+        done: true once the phase is reached.
+    """
+
+    label: str
+    owner: Watched
+    done: Callable[[], bool]
+
+
+def wait_for_phases(phases: list, watched: list, *, deadline: float,
+                    report: Callable[[str], None] = print,
+                    clock: Callable[[], float] = time.monotonic,
+                    sleep: Callable[[float], None] = time.sleep, poll_s: float = 0.1) -> None:
+    """Wait until every phase is done, reporting each as it happens (in any order).
+
+    Args:
+        phases: the :class:`Phase` list, in the order they normally come.
+        watched: every node process; any of them exiting fails the wait.
+        deadline: ``clock()`` value [s] by which all phases must be done.
+        report: called with the label of each phase when it is first seen done.
+        clock: monotonic time source [s].
+        sleep: waits this many seconds.
+        poll_s: polling period [s].
+
+    Raises:
+        NodeNotReady: a node exited first (naming it, its exit code and its log),
+            or the deadline passed (naming the first pending phase's node and its log).
+    """
+    pending = list(phases)
+    while True:
+        for phase in list(pending):
+            if phase.done():
+                pending.remove(phase)
+                report(phase.label)
+        if not pending:
+            return
+        for w in watched:
+            code = w.proc.poll()
+            if code is not None:
+                raise NodeNotReady(
+                    f'{w.name} exited with code {code} before {pending[0].label}; '
+                    f'its log is {w.log.path}:\n{w.log.tail()}')
+        if clock() >= deadline:
+            first = pending[0]
+            raise NodeNotReady(
+                f'{first.owner.name} not there in time (--ready-timeout): still waiting for '
+                f'{first.label}; its log is {first.owner.log.path}:\n{first.owner.log.tail()}')
+        sleep(poll_s)
+
 def _rate(times) -> float:
     if len(times) < 2:
         return 0.0
@@ -109,7 +224,13 @@ def _read_json(path: str) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog='python -m deformable_sim.demo', description=__doc__)
-    parser.add_argument('--duration', type=float, default=10.0, help='press run time [s]')
+    parser.add_argument('--duration', type=float, default=12.0,
+                        help='run time after the first reply [s] (the press takes about 11 s)')
+    parser.add_argument('--ready-timeout', type=float,
+                        default=float(os.environ.get('DEMO_READY_TIMEOUT_S', 300.0)),
+                        help='longest wait from the start until both nodes are ready and '
+                             'replies flow [s] (env DEMO_READY_TIMEOUT_S; a cold numba cache '
+                             'on a busy machine needs minutes)')
     parser.add_argument('--out', default=os.path.join(ROOT, 'out', 'demo'),
                         help='directory for logs and summaries')
     args = parser.parse_args(argv)
@@ -120,31 +241,59 @@ def main(argv=None) -> int:
         if os.path.exists(path):
             os.remove(path)
     config = os.path.join(ROOT, 'config')
+    t0 = time.monotonic()
+    sim_log = os.path.join(args.out, 'simulator.log')
+    bridge_log = os.path.join(args.out, 'bridge.log')
     sim = _spawn('deformable_sim.node',
                  ['--params-file', os.path.join(config, 'simulator.yaml'),
-                  '-p', f'summary_path:={sim_summary}'],
-                 os.path.join(args.out, 'simulator.log'))
+                  '-p', f'summary_path:={sim_summary}'], sim_log)
     # The default model is a 5 cm sphere at the origin; the mock stylus starts 2 cm above
-    # its top and presses 3 cm down at 1 cm/s, holds, and retracts.
+    # its top and presses 3.5 cm down at 1 cm/s, holds, and retracts. It holds still until
+    # the simulator's first reply reaches the servo loop, however long the start takes.
     bridge = _spawn('haptic_bridge.node',
                     ['--params-file', os.path.join(config, 'haptic_bridge.yaml'),
                      '-p', 'scenario:=press', '-p', 'scenario_point:=[0.0, 0.0, 0.075]',
                      '-p', 'scenario_direction:=[0.0, 0.0, -1.0]',
                      '-p', 'scenario_depth_m:=0.035', '-p', 'scenario_speed_m_per_s:=0.01',
                      '-p', 'scenario_start_delay_s:=1.0', '-p', 'scenario_hold_time_s:=3.0',
+                     '-p', 'scenario_start_on_reply:=true',
                      '-p', 'publish_wrench:=false',
-                     '-p', f'summary_path:={bridge_summary}'],
-                    os.path.join(args.out, 'bridge.log'))
+                     '-p', f'summary_path:={bridge_summary}'], bridge_log)
     observer = WireObserver()
     observer.start()
-    print(f'demo: simulator pid {sim.pid}, haptic_bridge pid {bridge.pid}; pressing for '
-          f'{args.duration:.0f} s (ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")})',
-          flush=True)
-    t_end = time.monotonic() + args.duration
-    while time.monotonic() < t_end:
-        if sim.poll() is not None or bridge.poll() is not None:
-            break
-        time.sleep(0.2)
+    print(f'demo: simulator pid {sim.pid}, haptic_bridge pid {bridge.pid} '
+          f'(ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}); waiting up to '
+          f'{args.ready_timeout:.0f} s until replies flow', flush=True)
+    w_sim = Watched('simulator', sim, LogWatch(sim_log))
+    w_bridge = Watched('haptic_bridge', bridge, LogWatch(bridge_log))
+    watched = [w_sim, w_bridge]
+
+    def count(name):
+        def done():
+            with observer.lock:
+                return len(getattr(observer, name)) > 0
+        return done
+
+    phases = [Phase('simulator: compiling kernels', w_sim, lambda: w_sim.log.seen(SIM_COMPILING)),
+              Phase('simulator: ready', w_sim, lambda: w_sim.log.seen(SIM_READY)),
+              Phase('haptic_bridge: ready', w_bridge, lambda: w_bridge.log.seen(BRIDGE_READY)),
+              Phase('discovery: haptic/pose on the wire', w_bridge, count('pose_times')),
+              Phase('first reply: haptic/feedback on the wire, the press starts', w_sim,
+                    count('feedback_times'))]
+    failure = None
+    try:
+        wait_for_phases(phases, watched, deadline=t0 + args.ready_timeout,
+                        report=lambda label: print(f'demo: [{time.monotonic() - t0:6.1f} s] '
+                                                   f'{label}', flush=True))
+        t_end = time.monotonic() + args.duration
+        while time.monotonic() < t_end:
+            if sim.poll() is not None or bridge.poll() is not None:
+                break
+            time.sleep(0.2)
+        print(f'demo: [{time.monotonic() - t0:6.1f} s] press done; stopping both nodes',
+              flush=True)
+    except NodeNotReady as exc:
+        failure = str(exc)
     sim_rc = _stop(sim)
     bridge_rc = _stop(bridge)
     observer.stop()
@@ -192,6 +341,9 @@ def main(argv=None) -> int:
           f"missed {g(b, 'missed_ticks', '{}')}, gaps > 5 ms {g(b, 'gaps_over_5ms', '{}')}")
     print(f"exit codes      simulator {sim_rc}, haptic_bridge {bridge_rc}; logs and summaries in "
           f'{args.out}')
+    if failure is not None:
+        print(f'demo FAILED: {failure}', file=sys.stderr)
+        return 1
     ok = forces.shape[0] > 0 and peak > 0.0 and s and b
     if not ok:
         print('demo FAILED: no feedback force flowed; see the logs above', file=sys.stderr)

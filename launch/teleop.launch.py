@@ -3,6 +3,11 @@
 Arguments: ``device`` (mock | openhaptics), ``scenario`` (mock motion: hold,
 press, poke, circle, replay), ``simulator_params`` and ``bridge_params``
 (parameter files; default the installed config/*.yaml).
+
+With the default configs, ``scenario:=press`` starts 1 cm above the default
+body (a 5 cm sphere at the device origin, device_to_scene the identity) and
+presses 2.5 cm down, so the tool touches it from outside
+(test/test_launch_defaults.py checks the geometry).
 """
 import os
 
