@@ -424,8 +424,9 @@ class Control:
         """Replace the attachment springs: nodes (A,), targets [m] (A, 3), stiffness [N/m] (A,)."""
         nodes = np.ascontiguousarray(np.atleast_1d(nodes), dtype=np.int64)
         targets = np.ascontiguousarray(np.asarray(targets, dtype=np.float64).reshape(-1, 3))
-        k = np.ascontiguousarray(np.broadcast_to(np.asarray(stiffness, dtype=np.float64),
-                                                 nodes.shape))
+        # A writable copy, not the read-only broadcast view: numba compiles every kernel
+        # once per array type, and read-only is a type of its own.
+        k = np.array(np.broadcast_to(np.asarray(stiffness, dtype=np.float64), nodes.shape))
         if targets.shape[0] != nodes.shape[0]:
             raise ValueError(f'targets must have shape ({nodes.shape[0]}, 3), got {targets.shape}')
         if not (np.all(np.isfinite(targets)) and np.all(np.isfinite(k)) and np.all(k >= 0)):
