@@ -35,7 +35,8 @@ Usage::
             rt.try_shutdown()
 
 Public names: ``init(args=None)``, ``Node(name, *, namespace=None)``,
-``spin(node)``, ``spin_once(node, timeout_sec=None)``, ``try_shutdown()``,
+``spin(node)``, ``spin_once(node, timeout_sec=None)``,
+``spin_until_future_complete(node, future, timeout_sec=None)``, ``try_shutdown()``,
 ``shutdown()``, ``ok()``, ``QOS_DEFAULT`` (keep-last 10, reliable, volatile),
 ``QOS_SENSOR_DATA`` (keep-last 5, best effort, volatile), ``QOS_LATCHED``
 (keep-last 1, reliable, transient-local), ``ParameterDescriptor(description=,
@@ -58,17 +59,18 @@ if _BACKEND == 'rclpy':
         Duration, InvalidParameterTypeException, InvalidParameterValueException, Node,
         Parameter, ParameterDescriptor, QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA,
         SetParametersResult, Time, init, ok, remove_ros_args, shutdown, spin, spin_once,
-        try_shutdown)
+        spin_until_future_complete, try_shutdown)
 else:
     from ros_runtime._cyclone_backend import (  # noqa: F401
-        Node, init, ok, remove_ros_args, shutdown, spin, spin_once, try_shutdown)
+        Node, init, ok, remove_ros_args, shutdown, spin, spin_once, spin_until_future_complete,
+        try_shutdown)
     from ros_runtime.clock import Duration, Time  # noqa: F401
     from ros_runtime.parameters import (  # noqa: F401
         InvalidParameterTypeException, InvalidParameterValueException, Parameter,
         ParameterDescriptor, SetParametersResult)
     from ros_runtime.qos import QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA  # noqa: F401
 
-__all__ = ['init', 'Node', 'spin', 'spin_once', 'try_shutdown', 'shutdown', 'ok',
+__all__ = ['init', 'Node', 'spin', 'spin_once', 'spin_until_future_complete', 'try_shutdown', 'shutdown', 'ok',
            'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
            'SetParametersResult', 'Time', 'Duration', 'remove_ros_args',
            'InvalidParameterValueException', 'InvalidParameterTypeException', 'backend']

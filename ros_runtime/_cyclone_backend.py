@@ -30,20 +30,27 @@ from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
 from ros_runtime import dds_config, rosargs
+from ros_runtime import _idl_rcl_interfaces as rcl
+from ros_runtime._cyclone_services import Client, Future, Service
 from ros_runtime._idl_msgs import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo
 from ros_runtime._logging import RcutilsLogger, set_logger_levels
+from ros_runtime._parameter_services import (ParameterService, descriptor_to_msg,
+                                             list_parameter_names, parameter_event)
+from ros_runtime._rosout import RosoutSink
 from ros_runtime.clock import Clock
 from ros_runtime.parameters import (InvalidParameterValueException, Parameter,
                                     ParameterAlreadyDeclaredException, ParameterDescriptor,
                                     ParameterImmutableException, ParameterNotDeclaredException,
                                     ParameterType, ParameterUninitializedException,
                                     SetParametersResult, check_value, infer_type)
-from ros_runtime.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                             as_profile)
+from ros_runtime.qos import (QOS_PARAMETER_EVENTS, QOS_ROSOUT, DurabilityPolicy, HistoryPolicy,
+                             QoSProfile, ReliabilityPolicy, as_profile)
+from ros_runtime._cyclone_services import QOS_SERVICES_DEFAULT
 from ros_runtime.typehash import type_hash
 
 __all__ = ['init', 'shutdown', 'try_shutdown', 'ok', 'Node', 'spin', 'spin_once',
-           'Publisher', 'Subscription', 'Timer', 'get_context']
+           'spin_until_future_complete', 'Publisher', 'Subscription', 'Timer', 'Service',
+           'Client', 'Future', 'get_context']
 
 DISCOVERY_TOPIC = 'ros_discovery_info'
 _RELIABLE_BLOCKING = duration(milliseconds=100)
@@ -56,7 +63,16 @@ def gid_of(entity) -> Gid:
     return Gid(data=list(entity.guid.bytes))
 
 
-def _dds_qos(profile: QoSProfile, *, type_hash_text: Optional[str]) -> Qos:
+def _dds_qos(profile: QoSProfile, *, type_hash_text: Optional[str],
+             extra_user_data: str = '') -> Qos:
+    """DDS QoS of a reader or writer, as rmw_cyclonedds' create_readwrite_qos.
+
+    Args:
+        profile: the ROS QoS profile.
+        type_hash_text: ``RIHS01_...`` for USER_DATA, or None for none.
+        extra_user_data: ``key=value;`` items put before the type hash
+            (``clientid=...;`` / ``serviceid=...;`` for services).
+    """
     policies = []
     if profile.history is HistoryPolicy.KEEP_LAST:
         policies.append(Policy.History.KeepLast(profile.depth))
@@ -68,12 +84,21 @@ def _dds_qos(profile: QoSProfile, *, type_hash_text: Optional[str]) -> Qos:
         policies.append(Policy.Reliability.BestEffort)
     if profile.durability is DurabilityPolicy.TRANSIENT_LOCAL:
         policies.append(Policy.Durability.TransientLocal)
+        if profile.depth > 1 or profile.history is HistoryPolicy.KEEP_ALL:
+            # Cyclone keeps the history for late joiners per DurabilityService
+            # (default keep-last 1); rmw_cyclonedds sets it to the history.
+            policies.append(Policy.DurabilityService(
+                cleanup_delay=0, history=policies[0], max_samples=-1, max_instances=-1,
+                max_samples_per_instance=-1))
     else:
         policies.append(Policy.Durability.Volatile)
     # ROS 2 peers speak plain CDR (XCDR1) only.
     policies.append(Policy.DataRepresentation(use_cdrv0_representation=True))
-    if type_hash_text is not None:
-        policies.append(Policy.Userdata(f'typehash={type_hash_text};'.encode('ascii')))
+    if profile.lifespan_sec is not None:
+        policies.append(Policy.Lifespan(int(profile.lifespan_sec * 1e9)))
+    user_data = extra_user_data + (f'typehash={type_hash_text};' if type_hash_text else '')
+    if user_data:
+        policies.append(Policy.Userdata(user_data.encode('ascii')))
     return Qos(*policies)
 
 
@@ -95,6 +120,14 @@ class _Context:
         self._shutdown = False
         self._guards: List[GuardCondition] = []
         self._signals: Optional['_SignalWaker'] = None
+        self._client_service_count = 0
+
+    def next_client_service_id(self) -> bytes:
+        """A new rmw_cyclonedds client/service id (participant GUID prefix + counter)."""
+        from ros_runtime._cyclone_services import client_service_id
+        with self.lock:
+            self._client_service_count += 1
+            return client_service_id(self.participant.guid.bytes, self._client_service_count)
 
     def install_signal_handlers(self) -> None:
         if self._signals is None and threading.current_thread() is threading.main_thread():
@@ -165,10 +198,10 @@ class _Context:
                 return
             info = ParticipantEntitiesInfo(gid=gid_of(self._participant))
             for node in self.nodes:
+                readers, writers = node._rt_graph_gids()
                 info.node_entities_info_seq.append(NodeEntitiesInfo(
                     node_namespace=node.get_namespace(), node_name=node.get_name(),
-                    reader_gid_seq=[s.gid for s in node.subscriptions],
-                    writer_gid_seq=[p.gid for p in node.publishers]))
+                    reader_gid_seq=readers, writer_gid_seq=writers))
             self._discovery_writer.write(info)
 
     # -- wake-ups and shutdown ---------------------------------------------
@@ -457,6 +490,11 @@ class Node:
         parameter_overrides: list of Parameter that override declared defaults.
         allow_undeclared_parameters: allow set_parameters on undeclared names.
         automatically_declare_parameters_from_overrides: declare every override.
+        start_parameter_services: offer the six ``~/..._parameters`` services
+            (``ros2 param`` uses them), as rclpy does by default.
+        enable_rosout: publish the node logger's lines on ``/rosout``.
+
+    Every node also publishes ``/parameter_events`` on each declare and set.
     """
 
     def __init__(self, node_name: str, *, namespace: Optional[str] = None, context=None,
@@ -464,6 +502,7 @@ class Node:
                  parameter_overrides: Optional[Iterable[Parameter]] = None,
                  allow_undeclared_parameters: bool = False,
                  automatically_declare_parameters_from_overrides: bool = False,
+                 start_parameter_services: bool = True, enable_rosout: bool = True,
                  **_ignored_rclpy_options):
         self._rt_context = get_context()
         args = self._rt_context.ros_args
@@ -487,6 +526,12 @@ class Node:
         self._rt_version = 0
         self._rt_guard: Optional[GuardCondition] = None
         self._rt_destroyed = False
+        self._rt_services: List[Service] = []
+        self._rt_clients: List[Client] = []
+        self._rt_ready: set = set()  # services / clients with data, filled by DDS listeners
+        self._rt_ready_lock = threading.Lock()
+        self._rt_builtin_publishers: List[Publisher] = []
+        self._rt_parameter_events: Optional[Publisher] = None
 
         overrides = args.parameter_overrides(self.get_fully_qualified_name())
         if local_args is not None:
@@ -497,20 +542,31 @@ class Node:
         self._rt_parameters: Dict[str, _ParameterEntry] = {}
         self._rt_allow_undeclared = allow_undeclared_parameters
         self._rt_set_callbacks: List[Callable[[List[Parameter]], SetParametersResult]] = []
-        self.declare_parameter('use_sim_time', False, ParameterDescriptor(
-            description='Use /clock for ROS time (not supported by this backend)'))
-        if self._rt_parameters['use_sim_time'].value:
-            self._rt_logger.warning('use_sim_time is true, but this runtime has no /clock support; '
-                                 'using system time')
-        if automatically_declare_parameters_from_overrides:
-            for pname, value in overrides.items():
-                if pname not in self._rt_parameters:
-                    self.declare_parameter(pname, value)
-
         with self._rt_context.lock:
             self._rt_context.participant  # noqa: B018 - start DDS now, not on first publish
-            self._rt_context.nodes.append(self)
             self._rt_guard = self._rt_context.new_guard()
+        try:
+            self._rt_parameter_events = self._rt_builtin_publisher(
+                rcl.ParameterEvent, '/parameter_events', QOS_PARAMETER_EVENTS)
+            if enable_rosout:
+                self._rt_logger.set_sink(RosoutSink(
+                    self._rt_builtin_publisher(rcl.Log, '/rosout', QOS_ROSOUT)))
+            self.declare_parameter('use_sim_time', False, ParameterDescriptor(
+                description='Use /clock for ROS time (not supported by this backend)'))
+            if self._rt_parameters['use_sim_time'].value:
+                self._rt_logger.warning('use_sim_time is true, but this runtime has no /clock '
+                                        'support; using system time')
+            if automatically_declare_parameters_from_overrides:
+                for pname, value in overrides.items():
+                    if pname not in self._rt_parameters:
+                        self.declare_parameter(pname, value)
+            if start_parameter_services:
+                ParameterService(self)
+        except BaseException:
+            self.destroy_node()  # a bad override: release what DDS already holds
+            raise
+        with self._rt_context.lock:
+            self._rt_context.nodes.append(self)
         self._rt_context.publish_graph()
 
     @property
@@ -576,6 +632,44 @@ class Node:
         if self._rt_guard is not None:
             self._rt_guard.set(True)
 
+    def _rt_builtin_publisher(self, msg_type: type, topic: str, qos: QoSProfile) -> Publisher:
+        """A publisher of the runtime itself (/rosout, /parameter_events): in the graph,
+        not in ``publishers``."""
+        publisher = Publisher(self, msg_type, topic, qos)
+        with self._rt_lock:
+            self._rt_builtin_publishers.append(publisher)
+        return publisher
+
+    def _rt_graph_gids(self) -> Tuple[List[Gid], List[Gid]]:
+        """(reader GIDs, writer GIDs) of every endpoint of the node, for ros_discovery_info."""
+        with self._rt_lock:
+            readers = [s.gid for s in self._rt_subscriptions]
+            writers = [p.gid for p in self._rt_publishers + self._rt_builtin_publishers]
+            for service in self._rt_services:
+                readers.append(service.reader_gid)
+                writers.append(service.writer_gid)
+            for client in self._rt_clients:
+                readers.append(client.reader_gid)
+                writers.append(client.writer_gid)
+        return readers, writers
+
+    def _rt_mark_ready(self, endpoint) -> None:
+        """Called from DDS listener threads: ``endpoint`` has data; wake the executor."""
+        with self._rt_ready_lock:
+            self._rt_ready.add(endpoint)
+        self._rt_wake()
+
+    def _rt_process_ready(self) -> bool:
+        """Serve the services and clients marked ready (spin thread); True if any ran."""
+        with self._rt_ready_lock:
+            ready = list(self._rt_ready)
+            self._rt_ready.clear()
+        ran = False
+        for endpoint in ready:
+            if endpoint._reader is not None:
+                ran |= endpoint._process()
+        return ran
+
     def create_publisher(self, msg_type: type, topic: str, qos_profile, **_ignored) -> Publisher:
         """Publisher of ``msg_type`` on ``topic`` (relative names resolve under the namespace).
 
@@ -615,6 +709,68 @@ class Node:
             self._rt_timers.append(timer)
         self._rt_changed(graph=False)
         return timer
+
+    def create_service(self, srv_type: type, srv_name: str,
+                       callback: Callable[[Any, Any], Any], *,
+                       qos_profile=QOS_SERVICES_DEFAULT, callback_group=None) -> Service:
+        """Service calling ``callback(request, response)`` on the spin thread; it returns
+        the response to send.
+
+        Args:
+            srv_type: a service class with ``Request`` / ``Response`` (e.g.
+                ``ros_runtime._idl_rcl_interfaces.GetParameters``).
+            srv_name: service name, relative names resolve under the namespace.
+            callback: fills and returns ``response``.
+            qos_profile: QoS of both DDS endpoints (default: services default).
+            callback_group: unused, for rclpy compatibility.
+        """
+        if not callable(callback):
+            raise TypeError(f'callback: expected a callable, got {callback!r}')
+        service = Service(self, srv_type, self.resolve_topic_name(srv_name), callback,
+                          as_profile(qos_profile))
+        with self._rt_lock:
+            self._rt_services.append(service)
+        self._rt_changed(graph=True)
+        return service
+
+    def create_client(self, srv_type: type, srv_name: str, *,
+                      qos_profile=QOS_SERVICES_DEFAULT, callback_group=None) -> Client:
+        """Client of ``srv_name`` (``wait_for_service``, ``call_async``, ``call``)."""
+        client = Client(self, srv_type, self.resolve_topic_name(srv_name),
+                        as_profile(qos_profile))
+        with self._rt_lock:
+            self._rt_clients.append(client)
+        self._rt_changed(graph=True)
+        return client
+
+    @property
+    def services(self) -> List[Service]:
+        """The node's services (the parameter services included)."""
+        return list(self._rt_services)
+
+    @property
+    def clients(self) -> List[Client]:
+        """The node's clients."""
+        return list(self._rt_clients)
+
+    def destroy_service(self, service: Service) -> bool:
+        """Delete a service; False if it is not this node's."""
+        return self._rt_destroy_endpoint(self._rt_services, service)
+
+    def destroy_client(self, client: Client) -> bool:
+        """Delete a client; False if it is not this node's."""
+        return self._rt_destroy_endpoint(self._rt_clients, client)
+
+    def _rt_destroy_endpoint(self, endpoints: list, endpoint) -> bool:
+        with self._rt_lock:
+            if endpoint not in endpoints:
+                return False
+            endpoints.remove(endpoint)
+        with self._rt_ready_lock:
+            self._rt_ready.discard(endpoint)
+        endpoint._delete()
+        self._rt_changed(graph=True)
+        return True
 
     def destroy_publisher(self, publisher: Publisher) -> bool:
         """Delete a publisher; False if it is not this node's."""
@@ -660,6 +816,16 @@ class Node:
             self.destroy_subscription(subscription)
         for timer in list(self._rt_timers):
             self.destroy_timer(timer)
+        for service in list(self._rt_services):
+            self.destroy_service(service)
+        for client in list(self._rt_clients):
+            self.destroy_client(client)
+        self._rt_logger.set_sink(None)
+        with self._rt_lock:
+            builtin, self._rt_builtin_publishers = self._rt_builtin_publishers, []
+            self._rt_parameter_events = None
+        for publisher in builtin:
+            publisher._delete()
         executor = getattr(self, '_rt_executor', None)
         if executor is not None:
             self._rt_executor = None
@@ -724,7 +890,9 @@ class Node:
         if value is not None and self._rt_set_callbacks:
             self._rt_run_set_callbacks([Parameter(name, type_, value)], raise_on_failure=True)
         self._rt_parameters[name] = entry
-        return Parameter(name, type_, value)
+        declared = Parameter(name, type_, value)
+        self._rt_publish_parameter_event(new=[declared])
+        return declared
 
     def declare_parameters(self, namespace: str,
                            parameters: Sequence[Tuple]) -> List[Parameter]:
@@ -817,16 +985,28 @@ class Node:
         return [self._rt_set_one(p) for p in parameter_list]
 
     def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
-        """Set all or none."""
+        """Set all or none (a value of type NOT_SET deletes a dynamically typed parameter)."""
         checks = [self._rt_check_set(p) for p in parameter_list]
         for result in checks:
             if not result.successful:
                 return result
         result = self._rt_run_set_callbacks(list(parameter_list), raise_on_failure=False)
         if result.successful:
-            for parameter in parameter_list:
-                self._rt_store(parameter)
+            self._rt_store_all(parameter_list)
         return result
+
+    def _rt_store_all(self, parameter_list: Sequence[Parameter]) -> None:
+        event: Dict[str, List[Parameter]] = {'new': [], 'changed': [], 'deleted': []}
+        for parameter in parameter_list:
+            event[self._rt_store(parameter)].append(parameter)
+        self._rt_publish_parameter_event(**event)
+
+    def _rt_publish_parameter_event(self, **lists: Sequence[Parameter]) -> None:
+        publisher = self._rt_parameter_events
+        if publisher is None:
+            return
+        publisher.publish(parameter_event(
+            self.get_fully_qualified_name(), self._rt_clock.now().to_msg(), **lists))
 
     def _rt_check_set(self, parameter: Parameter) -> SetParametersResult:
         entry = self._rt_parameters.get(parameter.name)
@@ -836,19 +1016,33 @@ class Node:
             return SetParametersResult(successful=True)
         if entry.descriptor.read_only:
             return SetParametersResult(False, str(ParameterImmutableException(parameter.name)))
+        if parameter.type_ is ParameterType.NOT_SET:
+            if entry.descriptor.dynamic_typing:
+                return SetParametersResult(successful=True)
+            return SetParametersResult(
+                False, f'Parameter {parameter.name!r} is statically typed: it cannot be '
+                'undeclared (static parameter cannot be undeclared)')
         try:
             check_value(parameter.name, parameter.value, entry.type_, entry.descriptor)
         except (TypeError, ValueError) as exc:
             return SetParametersResult(False, str(exc))
         return SetParametersResult(successful=True)
 
-    def _rt_store(self, parameter: Parameter) -> None:
+    def _rt_store(self, parameter: Parameter) -> str:
+        """Store a checked parameter; 'new', 'changed' or 'deleted' (for the event)."""
         entry = self._rt_parameters.get(parameter.name)
+        if parameter.type_ is ParameterType.NOT_SET:
+            self._rt_parameters.pop(parameter.name, None)
+            return 'deleted'
         if entry is None:
             self._rt_parameters[parameter.name] = _ParameterEntry(
                 parameter.value, parameter.type_, ParameterDescriptor(dynamic_typing=True))
-        else:
-            entry.value = parameter.value
+            return 'new'
+        was_set = entry.value is not None
+        entry.value = parameter.value
+        if entry.descriptor.dynamic_typing:
+            entry.type_ = parameter.type_
+        return 'changed' if was_set else 'new'
 
     def _rt_set_one(self, parameter: Parameter) -> SetParametersResult:
         result = self._rt_check_set(parameter)
@@ -856,8 +1050,69 @@ class Node:
             return result
         result = self._rt_run_set_callbacks([parameter], raise_on_failure=False)
         if result.successful:
-            self._rt_store(parameter)
+            self._rt_store_all([parameter])
         return result
+
+    def list_parameters(self, prefixes: List[str], depth: int):
+        """Names of the declared parameters (rclpy's Node.list_parameters).
+
+        Args:
+            prefixes: keep names equal to a prefix or under ``prefix.``; [] for all.
+            depth: how many dotted levels below a prefix (0: any).
+
+        Returns:
+            rcl_interfaces/msg/ListParametersResult (``names``, ``prefixes``).
+
+        Raises:
+            TypeError: prefixes not a list of str, or depth not an int.
+            ValueError: negative depth.
+        """
+        if not isinstance(prefixes, list) or not all(isinstance(p, str) for p in prefixes):
+            raise TypeError('prefixes: expected a list of str')
+        if not isinstance(depth, int):
+            raise TypeError('depth: expected an int')
+        return list_parameter_names(list(self._rt_parameters), prefixes, depth)
+
+    def get_parameter_type(self, name: str) -> ParameterType:
+        """Type of a declared parameter (NOT_SET for an undeclared one if allowed).
+
+        Raises:
+            ParameterNotDeclaredException: not declared, and undeclared ones not allowed.
+        """
+        entry = self._rt_parameters.get(name)
+        if entry is not None:
+            return entry.type_ if entry.value is not None else ParameterType.NOT_SET
+        if self._rt_allow_undeclared:
+            return ParameterType.NOT_SET
+        raise ParameterNotDeclaredException(name)
+
+    def get_parameter_types(self, names: Sequence[str]) -> List[ParameterType]:
+        """get_parameter_type for each name."""
+        return [self.get_parameter_type(n) for n in names]
+
+    def describe_parameter(self, name: str) -> ParameterDescriptor:
+        """Descriptor of ``name`` (a default one for an undeclared name if allowed).
+
+        Raises:
+            ParameterNotDeclaredException: not declared, and undeclared ones not allowed.
+        """
+        entry = self._rt_parameters.get(name)
+        if entry is not None:
+            return entry.descriptor
+        if self._rt_allow_undeclared:
+            return ParameterDescriptor()
+        raise ParameterNotDeclaredException(name)
+
+    def describe_parameters(self, names: Sequence[str]) -> List[ParameterDescriptor]:
+        """describe_parameter for each name."""
+        return [self.describe_parameter(n) for n in names]
+
+    def _rt_describe_msg(self, name: str):
+        """rcl_interfaces/msg/ParameterDescriptor of ``name`` (for describe_parameters)."""
+        descriptor = self.describe_parameter(name)
+        entry = self._rt_parameters.get(name)
+        type_ = entry.type_ if entry is not None else ParameterType.NOT_SET
+        return descriptor_to_msg(name, type_, descriptor)
 
 
 # -- spinning ---------------------------------------------------------------
@@ -985,6 +1240,8 @@ class _Executor:
             for msg in sub.take():
                 sub.callback(msg)
                 ran = True
+        if node._rt_ready:
+            ran |= node._rt_process_ready()
         now = time.monotonic_ns()
         for timer in list(node._rt_timers):
             if timer.is_ready(now):
@@ -997,8 +1254,8 @@ class _Executor:
         now = time.monotonic_ns()
         if any(t.is_ready(now) for t in timers):
             return True
-        return any(s.condition.is_triggered() for s in self._attached) or bool(
-            self.node._rt_guard.read())
+        return bool(self.node._rt_ready) or any(
+            s.condition.is_triggered() for s in self._attached) or bool(self.node._rt_guard.read())
 
 
 def _executor(node: Node) -> _Executor:
@@ -1019,6 +1276,17 @@ def spin_once(node: Node, timeout_sec: Optional[float] = None) -> None:
             return
         if remaining == 0:
             return
+
+
+def spin_until_future_complete(node: Node, future: Future,
+                               timeout_sec: Optional[float] = None) -> None:
+    """Spin ``node`` until ``future`` is done or ``timeout_sec`` [s] passed (None: no limit)."""
+    deadline = None if timeout_sec is None else time.monotonic() + timeout_sec
+    while not future.done() and not node.context.is_shutdown and not node._rt_destroyed:
+        remaining = None if deadline is None else deadline - time.monotonic()
+        if remaining is not None and remaining <= 0:
+            return
+        spin_once(node, timeout_sec=remaining if remaining is not None else 0.1)
 
 
 def spin(node: Node) -> None:

@@ -3,15 +3,23 @@
 Lines look like rcutils' default console format and go to stderr::
 
     [WARN] [1712345678.123456789] [simulator]: step took 3.1 ms
+
+A node's logger (and its children) also hands every line it writes to a
+sink, which publishes it on ``/rosout`` as rcl does; suppressed lines
+(below the level, throttled, once, skip_first) are neither written nor
+published.
 """
 import sys
 import threading
 import time
-from typing import Dict, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 from ros_runtime.rosargs import LogLevel
 
-__all__ = ['RcutilsLogger', 'set_logger_levels', 'get_logger']
+__all__ = ['RcutilsLogger', 'set_logger_levels', 'get_logger', 'LogSink']
+
+LogSink = Callable[[str, LogLevel, int, str, str, str, int], None]
+"""``sink(logger_name, level, stamp_ns, message, file, function, line)``."""
 
 _levels: Dict[str, LogLevel] = {}
 _default_level = LogLevel.INFO
@@ -40,10 +48,17 @@ class RcutilsLogger:
         self._last: Dict[Tuple[object, int], float] = {}
         self._seen: Dict[Tuple[object, int], int] = {}
         self._level: Optional[LogLevel] = None
+        self._sink: Optional[LogSink] = None
 
     def get_child(self, name: str) -> 'RcutilsLogger':
-        """Logger ``<this>.<name>``."""
-        return RcutilsLogger(f'{self.name}.{name}' if self.name else name)
+        """Logger ``<this>.<name>`` (published on /rosout like its parent)."""
+        child = RcutilsLogger(f'{self.name}.{name}' if self.name else name)
+        child._sink = self._sink
+        return child
+
+    def set_sink(self, sink: Optional[LogSink]) -> None:
+        """Also hand each written line to ``sink`` (None: stop)."""
+        self._sink = sink
 
     def set_level(self, level) -> None:
         """Set this logger's threshold (a LogLevel or its name)."""
@@ -85,6 +100,14 @@ class RcutilsLogger:
         sys.stderr.write(f'[{name}] [{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}] '
                          f'[{self.name}]: {message}\n')
         sys.stderr.flush()
+        sink = self._sink
+        if sink is not None:
+            frame = sys._getframe(1)
+            while frame is not None and frame.f_code.co_filename == __file__:
+                frame = frame.f_back
+            code = frame.f_code if frame is not None else None
+            sink(self.name, level, stamp, str(message), code.co_filename if code else '',
+                 code.co_name if code else '', frame.f_lineno if frame is not None else 0)
         return True
 
     def debug(self, message, **kwargs) -> bool:

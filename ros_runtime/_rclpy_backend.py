@@ -26,7 +26,7 @@ from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - re-exported
 from ros_runtime._rclpy_executor import LeanExecutor
 
 __all__ = ['init', 'shutdown', 'try_shutdown', 'ok', 'Node', 'spin', 'spin_once',
-           'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
+           'spin_until_future_complete', 'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
            'SetParametersResult', 'Time', 'Duration', 'remove_ros_args',
            'InvalidParameterValueException', 'InvalidParameterTypeException']
 
@@ -165,3 +165,11 @@ def ParameterDescriptor(*, description: str = '', read_only: bool = False,  # no
         descriptor.integer_range = [IntegerRange(
             from_value=int(lo), to_value=int(hi), step=int(step[0]) if step else 0)]
     return descriptor
+
+
+def spin_until_future_complete(node, future, timeout_sec=None) -> None:
+    """rclpy.spin_until_future_complete; Ctrl-C and shutdown return normally."""
+    try:
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout_sec)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass

@@ -4,9 +4,11 @@ Under rclpy, ``ros_runtime.QOS_*`` are rclpy QoSProfile objects instead.
 """
 import enum
 from dataclasses import dataclass
+from typing import Optional
 
 __all__ = ['HistoryPolicy', 'ReliabilityPolicy', 'DurabilityPolicy', 'QoSProfile',
-           'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'as_profile']
+           'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'QOS_PARAMETERS',
+           'QOS_PARAMETER_EVENTS', 'QOS_ROSOUT', 'as_profile']
 
 
 class HistoryPolicy(enum.Enum):
@@ -39,12 +41,14 @@ class QoSProfile:
         history: KEEP_LAST or KEEP_ALL.
         reliability: RELIABLE or BEST_EFFORT.
         durability: VOLATILE or TRANSIENT_LOCAL.
+        lifespan_sec: how long a written sample stays valid [s]; None: forever.
     """
 
     depth: int = 10
     history: HistoryPolicy = HistoryPolicy.KEEP_LAST
     reliability: ReliabilityPolicy = ReliabilityPolicy.RELIABLE
     durability: DurabilityPolicy = DurabilityPolicy.VOLATILE
+    lifespan_sec: Optional[float] = None
 
     def __post_init__(self):
         if not isinstance(self.depth, int) or isinstance(self.depth, bool) or self.depth < 1:
@@ -53,6 +57,9 @@ class QoSProfile:
                            ('durability', DurabilityPolicy)):
             if not isinstance(getattr(self, name), kind):
                 raise TypeError(f'{name}: expected a {kind.__name__}, got {getattr(self, name)!r}')
+        if self.lifespan_sec is not None and not self.lifespan_sec > 0:
+            raise ValueError(f'lifespan_sec: expected a positive duration or None, '
+                             f'got {self.lifespan_sec!r}')
 
 
 QOS_DEFAULT = QoSProfile(depth=10)
@@ -63,6 +70,16 @@ QOS_SENSOR_DATA = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 QOS_LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """Keep-last 1, reliable, transient-local: late joiners get the last sample."""
+
+
+QOS_PARAMETERS = QoSProfile(depth=1000)
+"""Keep-last 1000, reliable, volatile (rmw_qos_profile_parameters: the parameter services)."""
+
+QOS_PARAMETER_EVENTS = QoSProfile(depth=1000)
+"""Keep-last 1000, reliable, volatile (rclpy's qos_profile_parameter_events)."""
+
+QOS_ROSOUT = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL, lifespan_sec=10.0)
+"""Keep-last 1000, reliable, transient-local, lifespan 10 s (rcl_qos_profile_rosout_default)."""
 
 
 def as_profile(qos) -> QoSProfile:

@@ -348,13 +348,22 @@ def test_discovery_info_lists_node_with_endpoint_gids(runtime):
         for sample in reader.take(N=10):
             if bytes(sample.gid.data) == node.context.participant.guid.bytes:
                 info = sample
-        if info is not None and any(n.node_name == 'visible' and n.writer_gid_seq
-                                    and n.reader_gid_seq for n in info.node_entities_info_seq):
+        if info is not None and any(
+                n.node_name == 'visible'
+                and pub._writer.guid.bytes in [bytes(g.data) for g in n.writer_gid_seq]
+                and sub._reader.guid.bytes in [bytes(g.data) for g in n.reader_gid_seq]
+                for n in info.node_entities_info_seq):
             break
         time.sleep(0.02)
     assert info is not None
     entry = [n for n in info.node_entities_info_seq if n.node_name == 'visible'][0]
     assert entry.node_namespace == '/lab'
-    assert [bytes(g.data) for g in entry.writer_gid_seq] == [pub._writer.guid.bytes]
-    assert [bytes(g.data) for g in entry.reader_gid_seq] == [sub._reader.guid.bytes]
+    # The node's own endpoints, and besides them only the runtime's: /rosout,
+    # /parameter_events and the parameter services' request readers / reply writers.
+    readers, writers = node._rt_graph_gids()
+    assert [bytes(g.data) for g in entry.writer_gid_seq] == [bytes(g.data) for g in writers]
+    assert [bytes(g.data) for g in entry.reader_gid_seq] == [bytes(g.data) for g in readers]
+    assert bytes(writers[0].data) == pub._writer.guid.bytes
+    assert bytes(readers[0].data) == sub._reader.guid.bytes
+    assert len(writers) == 1 + 2 + 6 and len(readers) == 1 + 6
     participant.__del__()

@@ -230,24 +230,34 @@ def test_discovery_info_of_other_process_has_its_endpoint_gids(peer_script, monk
         in_writer = DataWriter(participant, Topic(participant, f'rt/{topic}_in', msgs.Float64),
                                qos=Qos(Policy.Reliability.Reliable(max_blocking_time=0)))
         deadline = time.monotonic() + WAIT_S
-        entry = peer_gid = None
+        entry = peer_gid = remote_writer = remote_reader = None
+
+        def listed(node_info):
+            return (remote_writer is not None and remote_reader is not None
+                    and remote_writer.key.bytes in [bytes(g.data) for g in node_info.writer_gid_seq]
+                    and remote_reader.key.bytes in [bytes(g.data) for g in node_info.reader_gid_seq])
         while time.monotonic() < deadline:
+            if out_reader.get_matched_publications() and in_writer.get_matched_subscriptions():
+                remote_writer = out_reader.get_matched_publication_data(
+                    out_reader.get_matched_publications()[0])
+                remote_reader = in_writer.get_matched_subscription_data(
+                    in_writer.get_matched_subscriptions()[0])
             for sample in info_reader.take(N=16):
                 for node_info in sample.node_entities_info_seq:
-                    if node_info.node_name == 'peer_echo' and node_info.writer_gid_seq:
+                    if node_info.node_name == 'peer_echo':
                         entry, peer_gid = node_info, bytes(sample.gid.data)
-            if (entry is not None and out_reader.get_matched_publications()
-                    and in_writer.get_matched_subscriptions()):
+            if entry is not None and listed(entry):
                 break
             time.sleep(0.05)
         assert entry is not None, 'peer node not seen on ros_discovery_info'
         assert entry.node_namespace == '/'
-        remote_writer = out_reader.get_matched_publication_data(
-            out_reader.get_matched_publications()[0])
-        remote_reader = in_writer.get_matched_subscription_data(
-            in_writer.get_matched_subscriptions()[0])
-        assert [bytes(g.data) for g in entry.writer_gid_seq] == [remote_writer.key.bytes]
-        assert [bytes(g.data) for g in entry.reader_gid_seq] == [remote_reader.key.bytes]
+        assert listed(entry)
+        # Besides the echo's two endpoints, the runtime's own: /rosout and
+        # /parameter_events writers, and the six parameter services (a request
+        # reader and a reply writer each), all of the peer's participant.
+        assert len(entry.writer_gid_seq) == 1 + 2 + 6 and len(entry.reader_gid_seq) == 1 + 6
+        assert all(bytes(g.data)[:12] == peer_gid[:12]
+                   for g in list(entry.writer_gid_seq) + list(entry.reader_gid_seq))
         assert peer_gid == remote_writer.participant_key.bytes
         # Each endpoint carries its REP-2011 type hash in USER_DATA.
         expected = f'typehash={type_hash(msgs.Float64)};'.encode()
