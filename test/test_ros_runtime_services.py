@@ -239,13 +239,21 @@ def test_parameter_event_follows_a_set(call, client_node):
                                           qos.QOS_PARAMETER_EVENTS)
     try:
         assert _wait_for(lambda: sub.get_publisher_count() > 0)
-        assert _set(call, _param('dt', ParameterType.DOUBLE, 0.002)) == [(True, '')]
 
         def changed():
             return [p for e in events if e.node == '/simulator' for p in e.changed_parameters
                     if p.name == 'dt']
-        assert _wait_for(lambda: changed(), client_node)
-        assert value_from_msg(changed()[-1].value) == (ParameterType.DOUBLE, 0.002)
+        # The volatile event is lost if the node's writer has not matched our
+        # reader yet (discovery is not symmetric in time): set until one arrives.
+        sent = []
+        for attempt in range(50):
+            sent.append(0.002 + attempt * 1e-4)
+            assert _set(call, _param('dt', ParameterType.DOUBLE, sent[-1])) == [(True, '')]
+            if _wait_for(lambda: changed(), client_node, timeout_s=0.5):
+                break
+        assert changed()
+        assert value_from_msg(changed()[0].value)[0] is ParameterType.DOUBLE
+        assert value_from_msg(changed()[0].value)[1] in sent
         event = [e for e in events if e.node == '/simulator'][-1]
         assert event.stamp.sec > 0 and not event.new_parameters and not event.deleted_parameters
     finally:
