@@ -695,9 +695,8 @@ def main(args=None) -> int:
         report = compile_kernels()
         node.get_logger().info(f'ready: kernels compiled in {report.seconds:.1f} s')
         rt.spin(node)
-    except (ValueError, TypeError, MeshError, rt.InvalidParameterValueException,
-            rt.InvalidParameterTypeException) as exc:
-        sys.stderr.write(f'simulator: {exc}\n')
+    except (MeshError, *rt.PARAMETER_ERRORS) as exc:
+        sys.stderr.write(f'simulator: {rt.describe_parameter_error(exc)}\n')
         code = 1
     except KeyboardInterrupt:
         pass

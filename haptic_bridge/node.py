@@ -141,8 +141,8 @@ class HapticBridgeNode(rt.Node):
             self.get_logger().error(f'haptic device did not open: {exc}')
             self._abort()
             raise
-        except (TypeError, ValueError) as exc:
-            self.get_logger().error(f'bad configuration: {exc}')
+        except rt.PARAMETER_ERRORS as exc:
+            self.get_logger().error(f'bad configuration: {rt.describe_parameter_error(exc)}')
             self._abort()
             raise
         except BaseException:
@@ -572,7 +572,7 @@ def main(args=None) -> int:
         pass
     except DeviceFault:
         status = 1   # logged by the node: why the device did not open
-    except (ValueError, TypeError):
+    except rt.PARAMETER_ERRORS:
         status = 2   # logged by the node: which parameter is wrong
     finally:
         if node is not None:

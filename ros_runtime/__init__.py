@@ -73,7 +73,30 @@ else:
 __all__ = ['init', 'Node', 'spin', 'spin_once', 'spin_until_future_complete', 'try_shutdown', 'shutdown', 'ok',
            'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
            'SetParametersResult', 'Time', 'Duration', 'remove_ros_args',
-           'InvalidParameterValueException', 'InvalidParameterTypeException', 'backend']
+           'InvalidParameterValueException', 'InvalidParameterTypeException', 'backend',
+           'PARAMETER_ERRORS', 'describe_parameter_error']
+
+# What a bad parameter raises on either backend (rclpy's parameter exceptions are
+# not ValueError/TypeError; ours are both).
+PARAMETER_ERRORS = (InvalidParameterValueException, InvalidParameterTypeException, ValueError,
+                    TypeError)
+
+
+def describe_parameter_error(exc: BaseException) -> str:
+    """One line naming the parameter, the same on both backends.
+
+    rclpy's messages end with ``': <name>'``; ours carry ``exc.name``.
+    """
+    text = str(exc)
+    name = getattr(exc, 'name', None)
+    if name is None and isinstance(exc, (InvalidParameterValueException,
+                                         InvalidParameterTypeException)):
+        head, sep, tail = text.rpartition(': ')
+        if sep and tail and ' ' not in tail:
+            name, text = tail, head
+    if name and f'{name!r}' not in text and f'"{name}"' not in text:
+        return f'parameter "{name}": {text}'
+    return text
 
 
 def backend() -> str:

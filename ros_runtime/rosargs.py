@@ -23,7 +23,7 @@ import yaml
 
 __all__ = [
     'Remap', 'RosArgs', 'parse_ros_args', 'parse_parameter_value', 'load_params_file',
-    'params_from_yaml', 'node_selector_matches', 'normalize_namespace', 'validate_node_name',
+    'params_from_yaml', 'params_sections', 'load_params_sections', 'node_selector_matches', 'normalize_namespace', 'validate_node_name',
     'expand_topic_name', 'resolve_topic_name', 'dds_topic_name', 'LogLevel',
 ]
 
@@ -58,6 +58,8 @@ class RosArgs:
         remaps: ``-r`` rules in order.
         log_levels: ``--log-level`` rules: logger name ('' for the default) -> level.
         enclave: ``--enclave`` value, None when not given.
+        param_order: 'file' / 'rule' for each params file and ``-p`` rule, in
+            command-line order (rcl's precedence depends on it).
     """
 
     param_rules: List[Tuple[Optional[str], str, Any]] = field(default_factory=list)
@@ -65,6 +67,7 @@ class RosArgs:
     remaps: List[Remap] = field(default_factory=list)
     log_levels: Dict[str, LogLevel] = field(default_factory=dict)
     enclave: Optional[str] = None
+    param_order: List[str] = field(default_factory=list)
 
     def node_name_override(self, node_name: str) -> Optional[str]:
         """The ``__node`` remap that applies to a node created as ``node_name``."""
@@ -81,18 +84,39 @@ class RosArgs:
         return None
 
     def parameter_overrides(self, fully_qualified_node_name: str) -> Dict[str, Any]:
-        """Parameter values for one node: params files in order, then ``-p`` rules.
+        """Parameter values for one node, with rcl's precedence.
+
+        rcl parses ``--params-file`` sections and ``-p`` rules, in command-line
+        order, into one table keyed by node selector (a ``-p name:=v`` rule is
+        selector ``/**``, ``-p node:name:=v`` is ``node``); within a selector a
+        later assignment wins. rclpy then applies the selectors that match the
+        node in the order each first appeared. So a ``simulator:`` section of a
+        params file beats a later global ``-p`` unless that rule names the node
+        (``-p simulator:name:=value``), as with ``ros2 run`` under rclpy.
 
         Args:
             fully_qualified_node_name: e.g. ``'/lab/simulator'``.
         """
+        table: Dict[str, Dict[str, Any]] = {}
+
+        def add(selector: str, values: Dict[str, Any]) -> None:
+            key = selector if selector.startswith('/') else '/' + selector
+            table.setdefault(key, {}).update(values)
+
+        rules = iter(self.param_rules)
+        files = iter(self.params_files)
+        for kind in self.param_order or (['file'] * len(self.params_files)
+                                         + ['rule'] * len(self.param_rules)):
+            if kind == 'file':
+                for selector, values in load_params_sections(next(files)):
+                    add(selector, values)
+            else:
+                node, name, value = next(rules)
+                add(node if node is not None else '/**', {name: value})
         values: Dict[str, Any] = {}
-        for path in self.params_files:
-            values.update(load_params_file(path, fully_qualified_node_name))
-        node_name = fully_qualified_node_name.rsplit('/', 1)[-1]
-        for node, name, value in self.param_rules:
-            if node is None or node in (node_name, fully_qualified_node_name):
-                values[name] = value
+        for selector, section in table.items():
+            if node_selector_matches(selector, fully_qualified_node_name):
+                values.update(section)
         return values
 
 
@@ -195,6 +219,7 @@ def _apply_flag(ros: RosArgs, flag: str, value: str) -> None:
     if flag in ('-p', '--param'):
         node, name, text = _split_rule(flag, value)
         ros.param_rules.append((node, name, parse_parameter_value(text)))
+        ros.param_order.append('rule')
     elif flag in ('-r', '--remap'):
         node, lhs, rhs = _split_rule(flag, value)
         if not rhs:
@@ -202,6 +227,7 @@ def _apply_flag(ros: RosArgs, flag: str, value: str) -> None:
         ros.remaps.append(Remap(lhs, rhs, node))
     elif flag == '--params-file':
         ros.params_files.append(value)
+        ros.param_order.append('file')
     elif flag == '--log-level':
         logger, level = ('', value) if ':=' not in value else value.split(':=', 1)
         try:
@@ -236,27 +262,28 @@ def _flatten(prefix: str, tree: Dict[str, Any], out: Dict[str, Any]) -> None:
             out[name] = value
 
 
-def params_from_yaml(document: Any, fully_qualified_node_name: str, *,
-                     source: str = 'params file') -> Dict[str, Any]:
-    """Parameters for one node from a ROS-shaped YAML document (already loaded).
+def params_sections(document: Any, *, source: str = 'params file'
+                    ) -> List[Tuple[str, Dict[str, Any]]]:
+    """The ``(node selector, parameters)`` sections of a ROS-shaped YAML document.
 
     Keys may be node selectors with ``ros__parameters`` below, optionally nested
-    under namespace keys; nested parameter dicts become dotted names. Later
-    matching sections override earlier ones.
+    under namespace keys; nested parameter dicts become dotted names. Sections
+    come in document order.
     """
     if document is None:
-        return {}
+        return []
     if not isinstance(document, dict):
         raise ValueError(f'{source}: top level must be a mapping of node names')
-    out: Dict[str, Any] = {}
+    sections: List[Tuple[str, Dict[str, Any]]] = []
 
     def walk(path: str, tree: Dict[str, Any]) -> None:
         for key, value in tree.items():
             if key == 'ros__parameters':
                 if not isinstance(value, dict):
                     raise ValueError(f'{source}: {path or "/"}: ros__parameters must be a mapping')
-                if node_selector_matches(path, fully_qualified_node_name):
-                    _flatten('', value, out)
+                flat: Dict[str, Any] = {}
+                _flatten('', value, flat)
+                sections.append((path, flat))
             elif isinstance(value, dict):
                 key = str(key)
                 walk(key if not path else path.rstrip('/') + '/' + key.lstrip('/'), value)
@@ -264,19 +291,41 @@ def params_from_yaml(document: Any, fully_qualified_node_name: str, *,
                 raise ValueError(
                     f'{source}: {path}/{key}: expected a node key with ros__parameters below')
     walk('', document)
+    return sections
+
+
+def params_from_yaml(document: Any, fully_qualified_node_name: str, *,
+                     source: str = 'params file') -> Dict[str, Any]:
+    """Parameters for one node from a ROS-shaped YAML document (already loaded).
+
+    Later matching sections override earlier ones.
+    """
+    out: Dict[str, Any] = {}
+    for selector, values in params_sections(document, source=source):
+        if node_selector_matches(selector, fully_qualified_node_name):
+            out.update(values)
     return out
 
 
-def load_params_file(path: str, fully_qualified_node_name: str) -> Dict[str, Any]:
-    """Parameters for one node from a ``--params-file`` YAML file."""
+def _read_params_file(path: str) -> Any:
     try:
         with open(path, encoding='utf-8') as stream:
-            document = yaml.safe_load(stream)
+            return yaml.safe_load(stream)
     except OSError as exc:
         raise ValueError(f'--params-file {path!r}: cannot read: {exc.strerror}') from None
     except yaml.YAMLError as exc:
         raise ValueError(f'--params-file {path!r}: not valid YAML: {exc}') from None
-    return params_from_yaml(document, fully_qualified_node_name, source=f'--params-file {path!r}')
+
+
+def load_params_sections(path: str) -> List[Tuple[str, Dict[str, Any]]]:
+    """The ``(selector, parameters)`` sections of a ``--params-file``, in file order."""
+    return params_sections(_read_params_file(path), source=f'--params-file {path!r}')
+
+
+def load_params_file(path: str, fully_qualified_node_name: str) -> Dict[str, Any]:
+    """Parameters for one node from a ``--params-file`` YAML file."""
+    return params_from_yaml(_read_params_file(path), fully_qualified_node_name,
+                            source=f'--params-file {path!r}')
 
 
 _TOKEN_RE = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')

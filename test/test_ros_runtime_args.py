@@ -112,8 +112,33 @@ def test_params_file_then_command_line(tmp_path):
     path.write_text(PARAMS_YAML)
     ros, _ = rosargs.parse_ros_args(['p', '--ros-args', '--params-file', str(path),
                                      '-p', 'dt:=0.005'])
-    assert ros.parameter_overrides('/simulator')['dt'] == 0.005
+    # rcl's precedence (checked against rclpy 7.1): the file's /** section comes first,
+    # the global -p joins it, and the later 'simulator:' section wins.
+    assert ros.parameter_overrides('/simulator')['dt'] == 0.001
+    assert ros.parameter_overrides('/other/node')['dt'] == 0.005
     assert ros.parameter_overrides('/simulator')['device_to_scene.scale'] == 2.0
+    named, _ = rosargs.parse_ros_args(['p', '--ros-args', '--params-file', str(path),
+                                       '-p', 'simulator:dt:=0.005'])
+    assert named.parameter_overrides('/simulator')['dt'] == 0.005
+
+
+def test_params_precedence_follows_first_appearance_of_each_selector(tmp_path):
+    # Each case checked with rclpy 7.1 (Jazzy): Node('simulator') with these arguments.
+    only_node = tmp_path / 'node.yaml'
+    only_node.write_text('simulator:\n  ros__parameters:\n    dt: 0.001\n')
+    both = tmp_path / 'both.yaml'
+    both.write_text('/**:\n  ros__parameters:\n    common: 1\n'
+                    'simulator:\n  ros__parameters:\n    dt: 0.001\n')
+    cases = [
+        (['--params-file', str(both), '-p', 'dt:=0.005'], 0.001),
+        (['-p', 'dt:=0.005', '--params-file', str(only_node)], 0.001),
+        (['--params-file', str(only_node), '-p', 'dt:=0.005'], 0.005),
+        (['--params-file', str(both), '-p', 'simulator:dt:=0.005'], 0.005),
+        (['-p', 'dt:=0.005', '--params-file', str(both)], 0.001),
+    ]
+    for args, dt in cases:
+        ros, _ = rosargs.parse_ros_args(['p', '--ros-args', *args])
+        assert ros.parameter_overrides('/simulator')['dt'] == dt, args
 
 
 @pytest.mark.parametrize('text, match', [

@@ -255,7 +255,7 @@ simulator:
 def test_params_file_wildcard_and_node_sections_apply(make_node, tmp_path):
     path = tmp_path / 'sim.yaml'
     path.write_text(PARAMS_FILE)
-    node = make_node('--params-file', str(path), '-p', 'material.mass_kg:=0.25')
+    node = make_node('--params-file', str(path), '-p', 'simulator:material.mass_kg:=0.25')
     get = lambda name: node.get_parameter(name).value        # noqa: E731
     # From /**:
     assert get('rate_hz') == 50.0 and node.dt == pytest.approx(0.02)
@@ -268,7 +268,8 @@ def test_params_file_wildcard_and_node_sections_apply(make_node, tmp_path):
     # The transform is built from the file: 90 degrees about z, scale 2, 10 cm up.
     np.testing.assert_allclose(node.transform.point_to_scene([0.01, 0.0, 0.0]),
                                [0.0, 0.02, 0.1], atol=1e-12)
-    # -p after the file wins.
+    # A -p naming the node, after the file, wins (a global -p would lose to the file's
+    # 'simulator:' section, as under rclpy).
     assert get('material.mass_kg') == 0.25
     assert float(np.sum(node.model.particle_mass)) == pytest.approx(0.25)
     # Untouched parameters keep their declared defaults.
