@@ -473,7 +473,9 @@ def test_discovery_info_lists_each_node_with_its_endpoint_gids(press, name):
             assert ep.participant_key.bytes == entry['participant']
             cls = EXPECTED[name][kind].get(ep.topic_name)
             if cls is not None:
-                assert ep.qos[Policy.Userdata].data == f'typehash={type_hash(cls)};'.encode()
+                # The hash is the type's (our IdlStruct of it, whichever backend the nodes run).
+                idl = getattr(_idl_msgs, cls.__name__)
+                assert ep.qos[Policy.Userdata].data == f'typehash={type_hash(idl)};'.encode()
                 assert ep.type_name.endswith('::dds_::' + cls.__name__ + '_')
     # Nothing of the participant is missing from the node entry (besides ros_discovery_info).
     listed = {ep.key.bytes for ep in entry['readers'] + entry['writers']}
