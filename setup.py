@@ -24,6 +24,8 @@ setup(
         'trimesh>=4.0',
         'numba>=0.59',
         'pyyaml>=6.0',
+        # Repair.CLOSE: hole filling and non-manifold cuts (deformable_sim/mesh_repair.py).
+        'pymeshfix>=0.18,<0.19',
     ],
     extras_require={
         # Without a sourced ROS 2 install the nodes run on Cyclone DDS.
