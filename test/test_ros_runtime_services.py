@@ -355,3 +355,31 @@ def test_services_and_clients_are_in_the_ros_graph(client_node):
         client_node.destroy_client(client)
         client_node.destroy_service(service)
         reader.__del__()
+
+
+def test_a_raising_callback_sends_no_reply_and_the_service_goes_on(client_node):
+    def answer(request, response):
+        if request.names == ['boom']:
+            raise RuntimeError('boom')
+        response.types = [len(request.names)]
+        return response
+    service = client_node.create_service(rcl.GetParameterTypes, '~/flaky', answer)
+    client = client_node.create_client(rcl.GetParameterTypes, '~/flaky')
+    lines = []
+    rosout_sink = client_node.get_logger()._sink
+    client_node.get_logger().set_sink(
+        lambda name, level, stamp, msg, *where: lines.append((level, msg)))
+    try:
+        assert client.wait_for_service(timeout_sec=WAIT_S)
+        failing = client.call_async(rcl.GetParameterTypes.Request(names=['boom']))
+        good = client.call_async(rcl.GetParameterTypes.Request(names=['a', 'b']))
+        cyc.spin_until_future_complete(client_node, good, timeout_sec=WAIT_S)
+        assert list(good.result().types) == [2]
+        # Requests are served in order: the first one was handled and not answered.
+        assert not failing.done()
+        assert any('RuntimeError: boom' in msg and '/param_client/flaky' in msg
+                   for _, msg in lines)
+    finally:
+        client_node.get_logger().set_sink(rosout_sink)
+        client_node.destroy_client(client)
+        client_node.destroy_service(service)

@@ -217,3 +217,21 @@ def test_list_parameters_follows_rclpy(prefixes, depth, names, prefixes_out):
 def test_list_parameters_refuses_negative_depth():
     with pytest.raises(ValueError, match='depth'):
         ps.list_parameter_names(NAMES, [], -1)
+
+
+def test_logger_sink_gets_written_lines_only():
+    from ros_runtime._logging import RcutilsLogger
+    from ros_runtime.rosargs import LogLevel
+    logger = RcutilsLogger('simulator')
+    seen = []
+    logger.set_sink(lambda *line: seen.append(line))
+    for _ in range(3):
+        logger.warning('slow step', throttle_duration_sec=3600.0)  # only the first is written
+    logger.debug('below the level')
+    logger.get_child('contact').error('lost the proxy')
+    assert [(name, level, msg) for name, level, _, msg, *_ in seen] == [
+        ('simulator', LogLevel.WARN, 'slow step'),
+        ('simulator.contact', LogLevel.ERROR, 'lost the proxy')]
+    name, level, stamp_ns, msg, file, function, line = seen[0]
+    assert file == __file__ and function == 'test_logger_sink_gets_written_lines_only'
+    assert line > 0 and stamp_ns > 0
