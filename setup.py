@@ -23,6 +23,7 @@ setup(
         'scipy>=1.11',
         'trimesh>=4.0',
         'numba>=0.59',
+        'cholespy>=2.0',
         'pyyaml>=6.0',
         # Repair.CLOSE: hole filling and non-manifold cuts (deformable_sim/mesh_repair.py).
         'pymeshfix>=0.18,<0.19',
