@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import enum
 import math
 import numbers
+import warnings
 
 import numba as nb
 import numpy as np
@@ -29,7 +30,34 @@ from . import kernels
 from .model import Control, Model, State
 
 __all__ = ['Integrator', 'SemiImplicitEuler', 'ImplicitEuler', 'StepStats', 'make_integrator',
-           'INTEGRATORS', 'KernelVariant', 'sorted_springs']
+           'INTEGRATORS', 'KernelVariant', 'sorted_springs', 'SubstepCapExceeded',
+           'default_integrator',
+           'SolverCapWarning']
+
+
+class SubstepCapExceeded(RuntimeError):
+    """An explicit step would need more substeps than the integrator's ``max_substeps``.
+
+    Attributes:
+        needed: substeps the stability bound asks for.
+        cap: the integrator's max_substeps.
+        stable_dt: the stable explicit substep [s].
+    """
+
+    def __init__(self, needed: int, cap: int, stable_dt: float, dt: float):
+        self.needed = needed
+        self.cap = cap
+        self.stable_dt = stable_dt
+        super().__init__(
+            f'semi-implicit Euler would need {needed} substeps for dt = {dt:g} s (stable '
+            f'substep {stable_dt:.3g} s), above max_substeps = {cap}: the model has a node '
+            'with a tiny mass or a very stiff spring (Model.node_stiffness_bound / '
+            'particle_mass). Use an implicit integrator (PrefactoredImplicitEuler, '
+            'ImplicitEuler), or raise max_substeps (None: no cap) and accept the cost.')
+
+
+class SolverCapWarning(RuntimeWarning):
+    """A linear solve stopped at its iteration cap before reaching its tolerance."""
 
 
 class KernelVariant(enum.Enum):
@@ -46,12 +74,22 @@ class KernelVariant(enum.Enum):
 
 @dataclass
 class StepStats:
-    """What the last step did (for diagnostics)."""
+    """What the last step did (for diagnostics).
+
+    Attributes:
+        substeps: explicit substeps taken (1 for the implicit integrators).
+        newton_iterations: Newton iterations taken.
+        cg_iterations: linear-solver iterations over all Newton iterations.
+        cg_residual: relative residual of the last linear solve.
+        cg_capped: linear solves that stopped at their iteration cap above tolerance.
+        external_work_j: work of external forces and attachment springs [J].
+    """
 
     substeps: int = 1
     newton_iterations: int = 0
     cg_iterations: int = 0
     cg_residual: float = 0.0
+    cg_capped: int = 0
     external_work_j: float = 0.0
 
 
@@ -180,13 +218,30 @@ class SemiImplicitEuler(Integrator):
             included.
         safety: fraction of the stable step used by 'auto'.
         kernel: compiled kernel variant (benchmark knob).
+        max_substeps: cap on the substeps of one ``step`` (a bound on the work per
+            step); a step that needs more raises :class:`SubstepCapExceeded`
+            before doing anything. None: no cap (references, offline runs). A
+            real mesh with tiny triangles needed 169,026 substeps per 10 ms.
     """
 
     name = 'semi_implicit_euler'
 
+    #: Default cap on substeps per step: a bound, not a budget (10,000 substeps of the
+    #: 2,194-node liver take a fraction of a second); stiff generated bodies at dt = 30 ms
+    #: need up to about 5,000, the liver at 10 ms about 1e5.
+    MAX_SUBSTEPS = 10_000
+
     def __init__(self, *, substeps: int | str = 'auto', safety: float = 0.9,
-                 kernel: KernelVariant | str = KernelVariant.FAST):
+                 kernel: KernelVariant | str = KernelVariant.FAST,
+                 max_substeps: int | None = MAX_SUBSTEPS):
         super().__init__(kernel=kernel)
+        if max_substeps is not None and (isinstance(max_substeps, bool) or not isinstance(
+                max_substeps, numbers.Integral) or max_substeps < 1):
+            raise ValueError(f'max_substeps must be a positive integer or None, got '
+                             f'{max_substeps!r}')
+        if max_substeps is not None and substeps != 'auto' and substeps > max_substeps:
+            raise ValueError(f'substeps={substeps} is above max_substeps={max_substeps}')
+        self.max_substeps = None if max_substeps is None else int(max_substeps)
         if substeps != 'auto' and (isinstance(substeps, bool)
                                    or not isinstance(substeps, numbers.Integral) or substeps < 1):
             raise ValueError(f"substeps must be a positive integer or 'auto', got {substeps!r}")
@@ -218,6 +273,8 @@ class SemiImplicitEuler(Integrator):
         dt = _check_dt(dt)
         self._bind(model)
         n_sub = self.substeps_for(model, dt, control)
+        if self.max_substeps is not None and n_sub > self.max_substeps:
+            raise SubstepCapExceeded(n_sub, self.max_substeps, self._stable_dt, dt)
         ext_f, ext_idx, ext_all = self._external(model, control)
         att_nodes, att_target, att_k = self._attachments(control)
         self._copy_in(state_in, state_out)
@@ -275,7 +332,10 @@ class ImplicitEuler(Integrator):
         newton_iterations: Newton iterations per step (1 = the classic
             linearised backward Euler of Baraff and Witkin).
         cg_tolerance: relative residual at which CG stops.
-        cg_max_iterations: CG iteration cap per Newton iteration.
+        cg_max_iterations: CG iteration cap per Newton iteration. A step whose
+            last solve stops there above ``cg_tolerance`` is reported in
+            ``StepStats.cg_capped`` and ``capped_steps`` and warned about
+            (:class:`SolverCapWarning`, once per bound model).
         kernel: compiled kernel variant (benchmark knob).
     """
 
@@ -299,9 +359,13 @@ class ImplicitEuler(Integrator):
         self.cg_tolerance = float(cg_tolerance)
         self.cg_max_iterations = int(cg_max_iterations)
         self._stats = np.zeros(3)
+        self.capped_steps = 0
+        self._warned_cap = False
 
     def _prepare(self, model: Model) -> None:
         super()._prepare(model)
+        self.capped_steps = 0
+        self._warned_cap = False
         n = model.particle_count
         if self.kernel is KernelVariant.REFERENCE:
             (self._row_ptr, self._cols, self._diag_pos, self._pos_ij,
@@ -365,7 +429,18 @@ class ImplicitEuler(Integrator):
         self.stats.newton_iterations = int(self._stats[0])
         self.stats.cg_iterations = int(self._stats[1])
         self.stats.cg_residual = float(self._stats[2])
+        # The kernel reports the last solve's residual: above tolerance it hit the cap.
+        self.stats.cg_capped = int(self.stats.cg_residual > self.cg_tolerance)
         self.stats.external_work_j = work
+        if self.stats.cg_capped:
+            self.capped_steps += 1
+            if not self._warned_cap:
+                self._warned_cap = True
+                warnings.warn(f'{self.name}: CG stopped at cg_max_iterations='
+                              f'{self.cg_max_iterations} with relative residual '
+                              f'{self.stats.cg_residual:.3g} > cg_tolerance {self.cg_tolerance:g} '
+                              '(counted in StepStats.cg_capped and capped_steps; warned once '
+                              'per model)', SolverCapWarning, stacklevel=2)
         return self.stats
 
 
@@ -376,9 +451,31 @@ INTEGRATORS = {
 
 
 def make_integrator(name: str, **options) -> Integrator:
-    """Integrator by name ('semi_implicit_euler', 'implicit_euler') with keyword options."""
+    """Integrator by name ('semi_implicit_euler', 'implicit_euler',
+    'prefactored_implicit_euler') with keyword options."""
+    if name == 'prefactored_implicit_euler':
+        from .prefactored import PrefactoredImplicitEuler   # imports this module
+        return PrefactoredImplicitEuler(**options)
     try:
         cls = INTEGRATORS[name]
     except KeyError:
-        raise ValueError(f'integrator must be one of {sorted(INTEGRATORS)}, got {name!r}') from None
+        raise ValueError(f'integrator must be one of '
+                         f'{sorted(INTEGRATORS) + ["prefactored_implicit_euler"]}, '
+                         f'got {name!r}') from None
     return cls(**options)
+
+
+def default_integrator() -> Integrator:
+    """The library's default: PrefactoredImplicitEuler (tolerance 1e-4), or ImplicitEuler
+    (tolerance 1e-4) where cholespy is not installed.
+
+    Implicit, so a real mesh with tiny triangles never needs the explicit
+    integrator's 1e5 substeps; the work per step is bounded by the Newton and
+    PCG iteration caps.
+    """
+    try:
+        import cholespy  # noqa: F401
+    except ImportError:
+        return ImplicitEuler(cg_tolerance=1e-4)
+    from .prefactored import PrefactoredImplicitEuler
+    return PrefactoredImplicitEuler(tolerance=1e-4)

@@ -32,7 +32,8 @@ import numba as nb
 import numpy as np
 
 from . import kernels
-from .integrators import ImplicitEuler, Integrator, SemiImplicitEuler, StepStats, sorted_springs
+from .integrators import (ImplicitEuler, Integrator, SemiImplicitEuler, StepStats,
+                          default_integrator, sorted_springs)
 from .model import Control, Model, State
 from .volume import volume_kernel
 
@@ -173,7 +174,9 @@ class Health:
         last_recovery: text of the last recovery ('step k: cause, recovered with ...').
         switched_integrator: text of the last switch of the main integrator ('' if none).
         integrator: name of the integrator now in use.
-        substeps, cg_iterations: of the last integrated step.
+        substeps, cg_iterations, cg_residual: of the last integrated step.
+        capped_solves: integrated steps whose linear solve stopped at its
+            iteration cap above tolerance (see StepStats.cg_capped).
         step_time_s: wall time of the last step call [s].
         sleeping: whether the body sleeps now; slept_steps: steps skipped asleep.
         energy: the monitor's last energies [J].
@@ -187,6 +190,8 @@ class Health:
     integrator: str = ''
     substeps: int = 1
     cg_iterations: int = 0
+    cg_residual: float = 0.0
+    capped_solves: int = 0
     step_time_s: float = 0.0
     sleeping: bool = False
     slept_steps: int = 0
@@ -264,7 +269,9 @@ class Simulation:
 
     Args:
         model: the body.
-        integrator: any Integrator; default SemiImplicitEuler(substeps='auto').
+        integrator: any Integrator; default :func:`default_integrator` (implicit,
+            prefactored: a real mesh with tiny triangles would need 1e5 explicit
+            substeps per step).
         monitor: check every step (on) or not (off; a benchmark knob: without
             the monitor nothing stops a non-finite state).
         max_recoveries_per_step: retries per failed step (see the module
@@ -288,7 +295,7 @@ class Simulation:
         if sleep is not None and not isinstance(sleep, SleepPolicy):
             raise TypeError(f'sleep must be a SleepPolicy or None, got {type(sleep).__name__}')
         self.model = model
-        self.integrator = integrator or SemiImplicitEuler()
+        self.integrator = integrator or default_integrator()
         self.state = model.state()
         self._next = model.state()
         self.control = model.control()
@@ -374,6 +381,9 @@ class Simulation:
         self.health.steps += 1
         self.health.substeps = stats.substeps
         self.health.cg_iterations = stats.cg_iterations
+        self.health.cg_residual = stats.cg_residual
+        if stats.cg_capped:
+            self.health.capped_solves += 1
         if self.monitor:
             self.health.energy = self.monitor.last
         if self.sleep_policy is not None:
@@ -428,9 +438,12 @@ class Simulation:
         if isinstance(base, SemiImplicitEuler):
             n_sub = base.substeps_for(self.model, dt, self.control)
             for factor in (4, 16):
+                if base.max_substeps is not None and n_sub * factor > base.max_substeps:
+                    break           # over the work bound: go straight to backward Euler
                 key = ('explicit', n_sub * factor)
                 if key not in self._retry_cache:
-                    self._retry_cache[key] = SemiImplicitEuler(substeps=n_sub * factor)
+                    self._retry_cache[key] = SemiImplicitEuler(substeps=n_sub * factor,
+                                                               max_substeps=base.max_substeps)
                 plan.append((self._retry_cache[key], 1))
         for splits, newton in ((1, 2), (4, 3), (16, 3)):
             key = ('implicit', newton)
