@@ -1,0 +1,175 @@
+"""``real_meshes``: real organ and scan meshes at haptic rates, per scheme and integrator.
+
+Per mesh (the livers in cm, scaled by 0.01; the armadillo scaled to 15 cm;
+a 40,962-node icosphere) and scheme (A, B, C): nodes, model build time, step
+time (median, p99) per integrator at the mesh's target rate, error against a
+converged reference, and max |volume variation| under gravity and under a
+press. Tissue material, gravity on. The press: 0.5 N down, spread over the 10
+nodes nearest the top node, from rest with gravity.
+
+Reference: backward Euler at the same dt converged to a relative residual of
+1e-10 with 4 Newton iterations (PrefactoredImplicitEuler; its converged
+result is ImplicitEuler's). The explicit reference of ``work_precision``
+(semi-implicit Euler at a tenth of the stable step) would need 1e5-1e6
+substeps per millisecond on these meshes. The error is therefore the solver
+error of each setting at its dt (RMS node error over the samples, relative
+to the peak displacement), not backward Euler's time-discretisation error.
+
+Meshes are read from ``--meshes`` (default ``../shared/data/meshes``
+relative to the repository); missing files are skipped with a message.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+import warnings
+
+import numpy as np
+
+from deformable_sim import Material, Scheme, build_model, load_mesh, shapes
+from deformable_sim.integrators import ImplicitEuler
+from deformable_sim.prefactored import PrefactoredImplicitEuler
+
+from .common import BenchmarkOutput, md_table
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DEFAULT_MESHES = os.path.normpath(os.path.join(REPO, '..', 'shared', 'data', 'meshes'))
+
+#: (name, file or None for the icosphere, scale or target size, rate [Hz], target step [s])
+MESHES = [
+    ('liver', 'liver.obj', ('scale', 0.01), 1000.0, 1e-3),
+    ('liver-smooth', 'liver-smooth.obj', ('scale', 0.01), 1000.0, 1e-3),
+    ('armadillo', 'armadillo-simplified.obj', ('size', 0.15), 300.0, 1 / 300),
+    ('icosphere-40962', None, None, 100.0, 1e-2),
+]
+
+
+def _integrators(model, dt):
+    """(label, integrator) per setting; the prefactored ones are factored here (untimed)."""
+    out = [('ImplicitEuler tol 1e-3 (node)', ImplicitEuler(cg_tolerance=1e-3)),
+           ('ImplicitEuler tol 1e-6 (old library default)', ImplicitEuler()),
+           ('Prefactored tol 1e-4 (library default)',
+            PrefactoredImplicitEuler(model, dt, tolerance=1e-4)),
+           ('Prefactored tol 1e-3', PrefactoredImplicitEuler(model, dt, tolerance=1e-3))]
+    return out
+
+
+def _load(meshes_dir, name, filename, sizing):
+    if filename is None:
+        return shapes.icosphere(6, 0.05)
+    path = os.path.join(meshes_dir, filename)
+    if not os.path.exists(path):
+        return None
+    kind, value = sizing
+    if kind == 'scale':
+        return load_mesh(path, scale=value)
+    probe = load_mesh(path)
+    extent = float(np.ptp(probe.vertices, axis=0).max())
+    return load_mesh(path, scale=value / extent)
+
+
+def _press_control(model, force_n=0.5, nodes=10):
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    near = np.argsort(np.linalg.norm(model.particle_rest_q - model.particle_rest_q[top],
+                                     axis=1))[:nodes]
+    ctl = model.control()
+    ctl.set_force(near, (0.0, 0.0, -force_n / nodes))
+    return ctl
+
+
+def _run(model, integ, dt, steps, ctl, sample_every):
+    """Per-step wall times [s], sampled positions, max |volume variation| [%]."""
+    s0, s1 = model.state(), model.state()
+    times = np.zeros(steps)
+    samples = []
+    vmax = 0.0
+    capped = 0
+    for k in range(steps):
+        t0 = time.perf_counter()
+        stats = integ.step(model, s0, s1, dt, ctl)
+        times[k] = time.perf_counter() - t0
+        capped += stats.cg_capped
+        s0, s1 = s1, s0
+        if (k + 1) % sample_every == 0:
+            samples.append(s0.particle_q.copy())
+            vmax = max(vmax, abs(model.volume(s0.particle_q) / model.rest_volume - 1) * 100)
+    return times, np.array(samples), vmax, capped
+
+
+def _error(model, q, q_ref):
+    peak = max(float(np.abs(q_ref - model.particle_rest_q[None]).max()), 1e-30)
+    return float(np.sqrt(np.mean(np.sum((q - q_ref) ** 2, axis=2), axis=1)).max()) / peak
+
+
+def run(out: str, quick: bool, meshes_dir: str) -> BenchmarkOutput:
+    bo = BenchmarkOutput('real_meshes', out, quick=quick)
+    bo.results['meshes_dir'] = meshes_dir
+    selected = [m for m in MESHES if m[0] == 'liver-smooth'] if quick else MESHES
+    schemes = [Scheme.C] if quick else [Scheme.A, Scheme.B, Scheme.C]
+    rows, results, skipped = [], [], []
+    for name, filename, sizing, rate, dt in selected:
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', UserWarning)      # not star-shaped: local centres
+            mesh = _load(meshes_dir, name, filename, sizing)
+        if mesh is None:
+            skipped.append(f'{name}: {os.path.join(meshes_dir, filename)} not found, skipped')
+            continue
+        steps = 30 if quick else (60 if mesh.vertex_count > 20000 else 150)
+        sample_every = 10
+        for scheme in schemes:
+            t0 = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', UserWarning)
+                model = build_model(mesh, scheme=scheme, material=Material.tissue())
+            build_s = time.perf_counter() - t0
+            press = _press_control(model)
+            ref = PrefactoredImplicitEuler(model, dt, newton_iterations=4, tolerance=1e-10,
+                                           max_iterations=5000)
+            _, q_ref, v_press_ref, _ = _run(model, ref, dt, steps, press, sample_every)
+            entry = {'mesh': name, 'scheme': scheme.value, 'nodes': model.particle_count,
+                     'build_s': build_s, 'dt_s': dt, 'rate_hz': rate, 'steps': steps,
+                     'reference_volume_press_pct': v_press_ref, 'integrators': []}
+            for label, integ in _integrators(model, dt):
+                factor_s = integ.factor.factor_time_s if hasattr(integ, 'factor') else 0.0
+                _run(model, integ, dt, 3, press, 1)                 # JIT, warm start
+                times, q, v_press, capped = _run(model, integ, dt, steps, press, sample_every)
+                _, _, v_grav, _ = _run(model, integ, dt, steps, None, sample_every)
+                t = times[3:]
+                r = {'integrator': label, 'factor_s': factor_s,
+                     'step_median_s': float(np.median(t)), 'step_p99_s': float(np.percentile(t, 99)),
+                     'error_rel_peak': _error(model, q, q_ref), 'volume_gravity_pct': v_grav,
+                     'volume_press_pct': v_press, 'capped_solves': int(capped)}
+                entry['integrators'].append(r)
+                rows.append([name, scheme.value, model.particle_count, build_s, f'{rate:g}',
+                             label, factor_s * 1e3, r['step_median_s'] * 1e3,
+                             r['step_p99_s'] * 1e3, 100 * r['error_rel_peak'], v_grav, v_press,
+                             int(capped)])
+            results.append(entry)
+            print(f'{name} {scheme.value}: done', flush=True)
+    bo.results['runs'] = results
+    bo.results['skipped'] = skipped
+    bo.md(__doc__.split('\n\n', 1)[1])
+    if skipped:
+        bo.md('Skipped: ' + '; '.join(skipped) + '\n')
+    bo.md(md_table(['mesh', 'scheme', 'nodes', 'build [s]', 'rate [Hz]', 'integrator',
+                    'factor [ms]', 'step median [ms]', 'step p99 [ms]', 'error [% of peak]',
+                    'max |dV| gravity [%]', 'max |dV| press [%]', 'capped solves'], rows))
+    return bo
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog='python -m benchmarks real_meshes',
+                                description=__doc__.splitlines()[0])
+    p.add_argument('--out', required=True, help='output directory (created)')
+    p.add_argument('--quick', action='store_true', help='liver-smooth, scheme C, 30 steps')
+    p.add_argument('--meshes', default=DEFAULT_MESHES,
+                   help=f'folder with the real meshes (default {DEFAULT_MESHES})')
+    args = p.parse_args(argv)
+    if not os.path.isdir(args.meshes):
+        print(f'real_meshes: mesh folder {args.meshes} not found; only the generated '
+              'icosphere runs (pass --meshes DIR)')
+    bo = run(args.out, args.quick, args.meshes)
+    bo.write()
+    print('\n'.join(bo.report))
+    return 0
