@@ -660,7 +660,8 @@ class _Pass:
             f = f[~dup]
         if f.shape[0] == 0:
             raise MeshError(_compose(self.name, Repair.NONE, out + [_Defect(
-                _NEVER, 'no faces are left after dropping the defective ones', 'export the mesh again.')],
+                _NEVER, 'no faces are left after dropping the defective ones',
+                'export the mesh again.')],
                 num.what))
 
         # Unused vertices (those welded onto another are not counted again).
@@ -752,7 +753,8 @@ class _Pass:
         flat = closed & (np.abs(part_volume) <= tiny)
         if flat.any():
             out.append(_Defect(_NEVER, f'zero enclosed volume ({int(flat.sum())} closed part(s) '
-                                       'are flat)', 'the surface is flat: it cannot enclose a volume.'))
+                                       'are flat)',
+                               'the surface is flat: it cannot enclose a volume.'))
         inward = closed & (part_volume < -tiny)
         if inward.any() and not nonorientable.any():
             out.append(_Defect(1, f'faces are wound inward (negative enclosed volume, '
