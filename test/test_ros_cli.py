@@ -25,9 +25,8 @@ from ros_required import require_ros
 require_ros(__name__, need_cli=True)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-DOMAIN = str(233 - os.getpid() % 3)            # 231..233: outside the other modules' ids
+DOMAIN = str(10 + os.getpid() % 80)            # 10..89: below the other modules' 100..232
 READY_TIMEOUT_S = 300.0                         # a cold numba cache on a loaded machine
-ROS_VENV_SITE = None
 
 
 def _ros_python_site() -> str:
@@ -68,15 +67,17 @@ def install(tmp_path_factory):
     pkg = ws / 'src' / 'deformable_haptics'
     pkg.mkdir(parents=True)
     _copy_sources(pkg)
-    # colcon runs setup.py with sys.executable: run colcon itself with this venv's Python
-    # (colcon's own packages appended to sys.path, after this venv's).
-    launcher = ('import site, sys; site.addsitedir(sys.argv.pop(1)); '
-                'from colcon_core.command import main; sys.exit(main())')
+    # colcon runs setup.py with its own sys.executable, and that interpreter becomes the
+    # executables' shebang: run colcon with this venv's Python (numpy, numba, ... ) and
+    # colcon's packages on PYTHONPATH, for the build only.
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (env.get('PYTHONPATH', ''),
+                                                    _ros_python_site()) if p)
     proc = subprocess.run(
-        [sys.executable, '-c', launcher, _ros_python_site(), 'build', '--base-paths', 'src',
-         '--packages-select', 'deformable_haptics',
+        [sys.executable, '-c', 'import sys; from colcon_core.command import main; sys.exit(main())',
+         'build', '--base-paths', 'src', '--packages-select', 'deformable_haptics',
          '--event-handlers', 'console_direct-', 'status-'],
-        cwd=ws, capture_output=True, text=True, timeout=600)
+        cwd=ws, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, f'colcon build failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}'
     prefix = ws / 'install'
     assert (prefix / 'setup.bash').exists()
@@ -274,12 +275,12 @@ def test_param_set_live_changes_behaviour_and_read_only_is_refused(nodes):
     assert value and float(value) == 150.0, f'diagnostics still say stiffness {value!r}'
     refused = _sh(nodes.install, 'ros2 param set --no-daemon /haptic_bridge device openhaptics',
                   nodes.backend)
-    assert 'Set parameter failed' in refused.stdout + refused.stderr
-    assert 'read' in (refused.stdout + refused.stderr).lower()
+    assert re.search(r'Set(ting)? parameter failed', refused.stdout + refused.stderr)
+    assert 'read-only' in (refused.stdout + refused.stderr).lower()
     out_of_range = _sh(nodes.install,
                        'ros2 param set --no-daemon /haptic_bridge pose_rate_hz 5000.0',
                        nodes.backend)
-    assert 'Set parameter failed' in out_of_range.stdout + out_of_range.stderr
+    assert re.search(r'Set(ting)? parameter failed', out_of_range.stdout + out_of_range.stderr)
     still = _sh(nodes.install, 'ros2 param get --no-daemon /haptic_bridge pose_rate_hz',
                 nodes.backend)
     assert still.stdout.strip() == 'Double value is: 1000.0'
@@ -317,8 +318,8 @@ def test_launch_press_gives_a_contact_force(install, backend, tmp_path):
         peak = 0.0
         while time.monotonic() < deadline and proc.poll() is None:
             text = _sh(install, 'ros2 topic echo --once --no-daemon /diagnostics '
-                       'diagnostic_msgs/msg/DiagnosticArray --full-length', backend,
-                       timeout=30).stdout
+                       'diagnostic_msgs/msg/DiagnosticArray --field status --full-length',
+                       backend, timeout=30).stdout
             m = re.search(r"key='peak_force_n', value='([^']*)'", text)
             if m and float(m.group(1)) > 0.0:
                 peak = float(m.group(1))
