@@ -102,11 +102,16 @@ def _error(model, q, q_ref):
     return float(np.sqrt(np.mean(np.sum((q - q_ref) ** 2, axis=2), axis=1)).max()) / peak
 
 
-def run(out: str, quick: bool, meshes_dir: str) -> BenchmarkOutput:
+def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None) -> BenchmarkOutput:
     bo = BenchmarkOutput('real_meshes', out, quick=quick)
     bo.results['meshes_dir'] = meshes_dir
     selected = [m for m in MESHES if m[0] == 'liver-smooth'] if quick else MESHES
-    schemes = [Scheme.C] if quick else [Scheme.A, Scheme.B, Scheme.C]
+    if only:
+        selected = [m for m in MESHES if m[0] in only]
+    if schemes:
+        schemes = [Scheme.parse(x) for x in schemes]
+    else:
+        schemes = [Scheme.C] if quick else [Scheme.A, Scheme.B, Scheme.C]
     rows, results, skipped = [], [], []
     for name, filename, sizing, rate, dt in selected:
         with warnings.catch_warnings():
@@ -137,7 +142,8 @@ def run(out: str, quick: bool, meshes_dir: str) -> BenchmarkOutput:
                 _, _, v_grav, _ = _run(model, integ, dt, steps, None, sample_every)
                 t = times[3:]
                 r = {'integrator': label, 'factor_s': factor_s,
-                     'step_median_s': float(np.median(t)), 'step_p99_s': float(np.percentile(t, 99)),
+                     'step_median_s': float(np.median(t)),
+                     'step_p99_s': float(np.percentile(t, 99)),
                      'error_rel_peak': _error(model, q, q_ref), 'volume_gravity_pct': v_grav,
                      'volume_press_pct': v_press, 'capped_solves': int(capped)}
                 entry['integrators'].append(r)
@@ -147,6 +153,8 @@ def run(out: str, quick: bool, meshes_dir: str) -> BenchmarkOutput:
                              int(capped)])
             results.append(entry)
             print(f'{name} {scheme.value}: done', flush=True)
+            bo.results['runs'] = results
+            _json_partial(bo)
     bo.results['runs'] = results
     bo.results['skipped'] = skipped
     bo.md(__doc__.split('\n\n', 1)[1])
@@ -158,6 +166,14 @@ def run(out: str, quick: bool, meshes_dir: str) -> BenchmarkOutput:
     return bo
 
 
+def _json_partial(bo: BenchmarkOutput) -> None:
+    """results.json after every mesh and scheme, so a long run that is stopped keeps its rows."""
+    import json
+    from .common import _json_default
+    with open(os.path.join(bo.out, 'results.partial.json'), 'w') as fh:
+        json.dump(bo.results, fh, indent=1, default=_json_default)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog='python -m benchmarks real_meshes',
                                 description=__doc__.splitlines()[0])
@@ -165,11 +181,15 @@ def main(argv=None) -> int:
     p.add_argument('--quick', action='store_true', help='liver-smooth, scheme C, 30 steps')
     p.add_argument('--meshes', default=DEFAULT_MESHES,
                    help=f'folder with the real meshes (default {DEFAULT_MESHES})')
+    p.add_argument('--mesh', action='append', choices=[m[0] for m in MESHES],
+                   help='run only this mesh (repeatable)')
+    p.add_argument('--scheme', action='append', choices=['A', 'B', 'C'],
+                   help='run only this scheme (repeatable)')
     args = p.parse_args(argv)
     if not os.path.isdir(args.meshes):
         print(f'real_meshes: mesh folder {args.meshes} not found; only the generated '
               'icosphere runs (pass --meshes DIR)')
-    bo = run(args.out, args.quick, args.meshes)
+    bo = run(args.out, args.quick, args.meshes, args.mesh, args.scheme)
     bo.write()
     print('\n'.join(bo.report))
     return 0
