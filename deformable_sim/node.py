@@ -213,6 +213,7 @@ class SimulatorNode(rt.Node):
         self.pub_feedback = self.create_publisher(WrenchStamped, 'haptic/feedback',
                                                   rt.QOS_SENSOR_DATA)
         self.pub_proxy = self.create_publisher(PoseStamped, 'haptic/proxy', rt.QOS_SENSOR_DATA)
+        self._proxy_msg, self._feedback_msg = PoseStamped(), WrenchStamped()
         self.pub_marker = self.create_publisher(Marker, 'mesh/marker', rt.QOS_DEFAULT)
         self.pub_points = self.create_publisher(PointCloud2, 'mesh/points', rt.QOS_SENSOR_DATA)
         self.pub_topology = self.create_publisher(Mesh, 'mesh/topology', rt.QOS_LATCHED)
@@ -433,17 +434,20 @@ class SimulatorNode(rt.Node):
         try:
             now = self._now_ns()
             reason = self.pose_gate.check(msg.header, now)
-            position, quat = conv.pose_from_ros(msg)
-            if reason is None and not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat))):
+            # Plain floats, not numpy: this runs for every pose (1 kHz).
+            p, q = msg.pose.position, msg.pose.orientation
+            x, y, z = float(p.x), float(p.y), float(p.z)
+            if reason is None and not all(map(math.isfinite, (x, y, z, q.x, q.y, q.z, q.w))):
                 reason = 'NaN or inf in the pose'
-            if reason is None and np.linalg.norm(position) > self._params['input.workspace_radius_m']:
-                reason = (f'outside the workspace ({np.linalg.norm(position):.3f} m > '
+            distance = math.sqrt(x * x + y * y + z * z)
+            if reason is None and distance > self._params['input.workspace_radius_m']:
+                reason = (f'outside the workspace ({distance:.3f} m > '
                           f'input.workspace_radius_m)')
             if reason is not None:
                 self._reject(self.pose_gate, reason)
                 return
             self.pose_gate.accept(now)
-            self._pose = (now, position, msg.header.stamp)
+            self._pose = (now, np.array((x, y, z)), msg.header.stamp)
         except Exception as exc:  # a callback must never take the node down
             self._reject(self.pose_gate, f'unreadable message ({exc})')
 
@@ -527,12 +531,12 @@ class SimulatorNode(rt.Node):
             self.get_logger().error('non-finite proxy or force not published',
                                     throttle_duration_sec=1.0)
             return
-        msg = PoseStamped()
+        msg = self._proxy_msg          # refilled, not rebuilt: publish() serializes at once
         msg.header.stamp = stamp
         msg.header.frame_id = self.device_frame
         conv.pose_to_ros(msg, proxy_dev)
         self.pub_proxy.publish(msg)
-        fb = WrenchStamped()
+        fb = self._feedback_msg
         fb.header.stamp = stamp
         fb.header.frame_id = self.device_frame
         conv.wrench_to_ros(fb, force_dev)

@@ -240,6 +240,10 @@ class HapticBridgeNode(rt.Node):
 
         self.pose_pub = self.create_publisher(PoseStamped, 'haptic/pose', rt.QOS_SENSOR_DATA)
         self.wrench_pub = self.create_publisher(WrenchStamped, 'haptic/wrench', rt.QOS_SENSOR_DATA)
+        # One message object per 1 kHz topic, refilled each tick: publish() serializes at once
+        # on both backends, and building rclpy messages (nested __init__ with imports and
+        # type checks) was a measured share of the rclpy path's pose-rate loss.
+        self._pose_msg, self._wrench_msg = PoseStamped(), WrenchStamped()
         self.buttons_pub = self.create_publisher(Joy, 'haptic/buttons', rt.QOS_SENSOR_DATA)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', rt.QOS_DEFAULT)
         self.create_subscription(PoseStamped, 'haptic/proxy', self._on_proxy, rt.QOS_SENSOR_DATA)
@@ -356,7 +360,7 @@ class HapticBridgeNode(rt.Node):
             self._last_tick = out.tick_count
             stamp = self.get_clock().now().to_msg()
             s = out.sample
-            msg = PoseStamped()
+            msg = self._pose_msg
             msg.header.stamp = stamp
             msg.header.frame_id = self.frame_id
             pos = msg.pose.position
@@ -372,7 +376,7 @@ class HapticBridgeNode(rt.Node):
             if len(self._sent_order) > 4096:
                 self._sent.pop(self._sent_order.popleft(), None)
             if self._publish_wrench and s.user_force is not None:
-                w = WrenchStamped()
+                w = self._wrench_msg
                 w.header.stamp = stamp
                 w.header.frame_id = self.frame_id
                 w.wrench.force.x, w.wrench.force.y, w.wrench.force.z = (float(v) for v in s.user_force)

@@ -13,7 +13,10 @@ the cost of the hot path:
 - timers and subscriptions run their callbacks directly (no Task), and a
   ready subscription is drained (up to ``max_takes_per_wait`` messages) in
   one pass, so a burst never overflows a shallow best-effort queue;
-- the wait set is rebuilt only when the node's entities change;
+- the entity lists and wait sets are rebuilt only when rclpy signals that a
+  node's entities changed (the executor guard);
+- QoS event handlers (waitables that only report incompatible QoS or types)
+  are polled every 50 ms instead of on every wake-up;
 - services (the parameter services), clients, guard conditions, waitables
   (QoS event handlers) and tasks go through rclpy's own handler machinery
   unchanged.
@@ -24,6 +27,7 @@ a coroutine callback is handed to rclpy's Task machinery.
 from __future__ import annotations
 
 import inspect
+import time
 from typing import List, Optional
 
 from rclpy.exceptions import InvalidHandle
@@ -43,14 +47,18 @@ class LeanExecutor(Executor):
             bounds the time one flooded topic can hold the thread.
     """
 
+    WAITABLES_PERIOD_NS = 50_000_000
+
     def __init__(self, *, context=None, max_takes_per_wait: int = 64):
         super().__init__(context=context)
         if int(max_takes_per_wait) < 1:
             raise ValueError(f'max_takes_per_wait must be >= 1, got {max_takes_per_wait!r}')
         self.max_takes_per_wait = int(max_takes_per_wait)
         self._entity_key = None
-        self._wait_set = None
         self._entities = None
+        self._wait_sets = {}
+        self._rebuild = True
+        self._next_waitables_ns = 0
 
     # --- entity bookkeeping --------------------------------------------------
     def _gather(self):
@@ -64,25 +72,32 @@ class LeanExecutor(Executor):
             waitables.extend((w, node) for w in node.waitables)
         return subs, timers, services, clients, guards, waitables
 
-    def _ensure_wait_set(self):
-        entities = self._gather()
-        key = tuple(tuple(id(e) for e, _ in group) for group in entities)
-        if key == self._entity_key and self._wait_set is not None:
-            return self._entities
-        subs, timers, services, clients, guards, waitables = entities
-        extra = [w.get_num_entities() for w, _ in waitables]
-        n_subs = len(subs) + sum(e.num_subscriptions for e in extra)
-        n_guards = len(guards) + 2 + sum(e.num_guard_conditions for e in extra)
-        n_timers = len(timers) + sum(e.num_timers for e in extra)
-        n_clients = len(clients) + sum(e.num_clients for e in extra)
-        n_services = len(services) + sum(e.num_services for e in extra)
-        n_events = sum(e.num_events for e in extra)
-        with self._context.handle:
-            self._wait_set = _rclpy.WaitSet(n_subs, n_guards, n_timers, n_clients, n_services,
-                                            n_events, self._context.handle)
-        self._entity_key = key
-        self._entities = entities
-        return entities
+    def _ensure_wait_set(self, *, with_waitables: bool):
+        if self._entities is None or self._rebuild:
+            self._rebuild = False
+            entities = self._gather()
+            key = tuple(tuple(id(e) for e, _ in group) for group in entities)
+            if key != self._entity_key:
+                self._entity_key = key
+                self._entities = entities
+                self._wait_sets = {}
+        subs, timers, services, clients, guards, waitables = self._entities
+        if not with_waitables:
+            waitables = []
+        ws = self._wait_sets.get(with_waitables)
+        if ws is None:
+            extra = [w.get_num_entities() for w, _ in waitables]
+            n_subs = len(subs) + sum(e.num_subscriptions for e in extra)
+            n_guards = len(guards) + 2 + sum(e.num_guard_conditions for e in extra)
+            n_timers = len(timers) + sum(e.num_timers for e in extra)
+            n_clients = len(clients) + sum(e.num_clients for e in extra)
+            n_services = len(services) + sum(e.num_services for e in extra)
+            n_events = sum(e.num_events for e in extra)
+            with self._context.handle:
+                ws = _rclpy.WaitSet(n_subs, n_guards, n_timers, n_clients, n_services,
+                                    n_events, self._context.handle)
+            self._wait_sets[with_waitables] = ws
+        return ws, (subs, timers, services, clients, guards, waitables)
 
     # --- one iteration ---------------------------------------------------------
     def spin_once(self, timeout_sec: Optional[float] = None) -> None:
@@ -90,9 +105,18 @@ class LeanExecutor(Executor):
         if self._is_shutdown:
             return
         self._run_tasks()
-        subs, timers, services, clients, guards, waitables = self._ensure_wait_set()
-        ws = self._wait_set
+        # QoS event handlers (incompatible QoS / type warnings: about two per endpoint)
+        # are polled at WAITABLES_PERIOD_NS, not on every 1 kHz wake-up.
+        now_ns = time.monotonic_ns()
+        with_waitables = now_ns >= self._next_waitables_ns
+        if with_waitables:
+            self._next_waitables_ns = now_ns + self.WAITABLES_PERIOD_NS
+        ws, entities = self._ensure_wait_set(with_waitables=with_waitables)
+        subs, timers, services, clients, guards, waitables = entities
         timeout_ns = -1 if timeout_sec is None or timeout_sec < 0 else int(timeout_sec * 1e9)
+        if not with_waitables:
+            until_poll = max(self._next_waitables_ns - now_ns, 0)
+            timeout_ns = until_poll if timeout_ns < 0 else min(timeout_ns, until_poll)
         added_waitables = []
         try:
             ws.clear_entities()
@@ -113,7 +137,7 @@ class LeanExecutor(Executor):
                 added_waitables.append((wt, node))
         except InvalidHandle:
             # An entity was destroyed between gathering and adding: rebuild next time.
-            self._entity_key = None
+            self._rebuild = True
             return
         ws.wait(timeout_ns)
         if self._is_shutdown:
@@ -126,6 +150,9 @@ class LeanExecutor(Executor):
         services_ready = ws.get_ready_entities('service')
         clients_ready = ws.get_ready_entities('client')
         guards_ready = ws.get_ready_entities('guard_condition')
+        if self._guard.handle.pointer in guards_ready:
+            # rclpy triggers the executor's guard when a node gains or loses an entity.
+            self._rebuild = True
         ready_waitables = [(wt, node) for wt, node in added_waitables if wt.is_ready(ws)]
 
         for tmr, node in timers:
