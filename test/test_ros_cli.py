@@ -248,13 +248,13 @@ def test_param_get_describe_dump(nodes):
 
 
 def _bridge_diag(nodes, key: str) -> str:
-    """One value of the bridge's /diagnostics (echoed once)."""
+    """One value of the bridge's servo-loop status on /diagnostics (the next one published)."""
     out = _sh(nodes.install, 'ros2 topic echo --once --no-daemon /diagnostics '
-              'diagnostic_msgs/msg/DiagnosticArray --field status --full-length',
-              nodes.backend, timeout=30)
-    text = out.stdout
-    for match in re.finditer(r"key='([^']*)', value='([^']*)'", text):
-        if match.group(1) == key and 'servo loop' in text:
+              'diagnostic_msgs/msg/DiagnosticArray --field status --full-length '
+              '--filter "any(\'servo loop\' in s.name for s in m.status)"',
+              nodes.backend, timeout=60)
+    for match in re.finditer(r"key='([^']*)', value='([^']*)'", out.stdout):
+        if match.group(1) == key:
             return match.group(2)
     return ''
 
@@ -272,6 +272,7 @@ def test_param_set_live_changes_behaviour_and_read_only_is_refused(nodes):
         value = _bridge_diag(nodes, 'stiffness_n_per_m')
         if value and float(value) == 150.0:
             break
+        time.sleep(0.5)
     assert value and float(value) == 150.0, f'diagnostics still say stiffness {value!r}'
     refused = _sh(nodes.install, 'ros2 param set --no-daemon /haptic_bridge device openhaptics',
                   nodes.backend)
