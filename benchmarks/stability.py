@@ -1,4 +1,4 @@
-"""``stability``: a stress map. Every run is stable, detected-and-recovered, or failed.
+"""``stability``: a stress map. Every run is stable, detected-and-recovered, refused, or failed.
 
 Sweeps (one factor at a time around a base scene, plus a modulus x dt grid):
 modulus 1 Pa..1 MPa, dt 0.1..33 ms, resolution 642..40962 nodes, node-density
@@ -10,6 +10,9 @@ switching integrator) and is classified:
 * stable: no recovery, every state finite, energy bounded (the monitor's
   check), volume variation within the stated band;
 * recovered: at least one step failed a check and was recovered;
+* refused: the explicit integrator's substep cap (``max_substeps``) would
+  bind, so it refuses the step up front with SubstepCapExceeded instead of
+  running for minutes (use the implicit integrator there);
 * failed: SimulationDiverged, a non-finite published state, or volume outside
   the band.
 """
@@ -20,7 +23,7 @@ import math
 import numpy as np
 
 from deformable_sim import Material, build_model, shapes, validate_surface
-from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
+from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler, SubstepCapExceeded
 from deformable_sim.simulation import Simulation, SimulationDiverged
 
 from .common import BenchmarkOutput, md_table, parse_args, plt
@@ -98,6 +101,8 @@ def run_case(case: dict, steps: int) -> dict:
             out['max_abs_volume_pct'] = max(out['max_abs_volume_pct'], vol)
     except SimulationDiverged as exc:
         out.update(status='failed', cause=f'diverged at step {exc.step}: {exc.cause}')
+    except SubstepCapExceeded as exc:
+        out.update(status='refused', cause=f'substep cap: {exc.needed} > {exc.cap}')
     out['recoveries'] = sim.health.recoveries
     out['recovery_causes'] = dict(sim.health.recovery_causes)
     out['switched_integrator'] = sim.health.switched_integrator
@@ -170,22 +175,23 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
         rows.append([rec['axis'], rec['value'], rec['integrator'], rec['nodes'], rec['dt_s'],
                      rec['status'], rec['recoveries'], rec['max_abs_volume_pct'], rec['cause']])
     counts = {s: sum(1 for r in records if r['status'] == s)
-              for s in ('stable', 'recovered', 'failed')}
+              for s in ('stable', 'recovered', 'refused', 'failed')}
     bo.results.update(runs=records, counts=counts, volume_band_pct=VOLUME_BAND_PCT)
     bo.md(f'Counts: stable {counts["stable"]}, detected-and-recovered {counts["recovered"]}, '
-          f'failed {counts["failed"]} (volume band {VOLUME_BAND_PCT:g} %).\n')
+          f'refused (substep cap) {counts["refused"]}, failed {counts["failed"]} (volume band {VOLUME_BAND_PCT:g} %).\n')
     bo.md(md_table(['axis', 'value', 'integrator', 'nodes', 'dt [s]', 'status', 'recoveries',
                     'max |dV/V| %', 'cause'], rows))
     pyplot = plt()
     fig, ax = pyplot.subplots(figsize=(8, 0.25 * len(records) + 1))
-    colour = {'stable': 'tab:green', 'recovered': 'tab:orange', 'failed': 'tab:red'}
+    colour = {'stable': 'tab:green', 'recovered': 'tab:orange', 'refused': 'tab:grey',
+              'failed': 'tab:red'}
     for k, r in enumerate(records):
         ax.barh(k, 1, color=colour[r['status']])
         ax.text(0.02, k, f'{r["integrator"]}: {r["axis"]} = {r["value"]} ({r["status"]})',
                 va='center', fontsize=6)
     ax.set_yticks([])
     ax.set_xticks([])
-    ax.set_title('stress map (green stable, orange recovered, red failed)')
+    ax.set_title('stress map (green stable, orange recovered, grey refused, red failed)')
     bo.figure(fig, 'stability_map.png')
     return bo
 

@@ -62,7 +62,10 @@ def test_stability_counts_add_up(tmp_path):
     bench_main(['stability', '--out', out, '--quick'])
     res = json.load(open(os.path.join(out, 'results.json')))
     assert sum(res['counts'].values()) == len(res['runs'])
-    assert all(r['status'] in ('stable', 'recovered', 'failed') for r in res['runs'])
+    assert all(r['status'] in ('stable', 'recovered', 'refused', 'failed') for r in res['runs'])
+    # The explicit integrator refuses (up front, with the reason) what its cap would bind.
+    refused = [r for r in res['runs'] if r['status'] == 'refused']
+    assert all(r['integrator'] == 'explicit' and 'substep cap' in r['cause'] for r in refused)
 
 
 def test_servo_entry_is_registered_and_dispatches_or_explains(tmp_path, capsys):
