@@ -251,7 +251,7 @@ def _bridge_diag(nodes, key: str) -> str:
     """One value of the bridge's servo-loop status on /diagnostics (the next one published)."""
     out = _sh(nodes.install, 'ros2 topic echo --once --no-daemon /diagnostics '
               'diagnostic_msgs/msg/DiagnosticArray --field status --full-length '
-              '--filter "any(\'servo loop\' in s.name for s in m.status)"',
+              '--filter "any(\'servo loop\' in s.name for s in m)"',
               nodes.backend, timeout=60)
     for match in re.finditer(r"key='([^']*)', value='([^']*)'", out.stdout):
         if match.group(1) == key:
