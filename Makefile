@@ -13,7 +13,8 @@ ROS_SETUP ?= $(firstword $(wildcard /opt/ros/jazzy/env.sh /opt/ros/jazzy/setup.b
 # The rclpy-backend suite: the seam under rclpy and mixed with Cyclone, both nodes in
 # process, the two-process system tests, and the package through colcon and the ros2 CLI.
 ROS_TESTS := test/test_ros_runtime_rclpy.py test/test_sim_node.py test/test_haptic_node.py \
-	test/test_haptic_signals.py test/test_system_press.py test/test_ros_cli.py
+	test/test_haptic_signals.py test/test_system_press.py test/test_ros_runtime_services_rclpy.py \
+	test/test_ros_cli.py
 
 venv: $(STAMP)
 
