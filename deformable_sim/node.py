@@ -218,7 +218,8 @@ class SimulatorNode(rt.Node):
         self.pub_points = self.create_publisher(PointCloud2, 'mesh/points', rt.QOS_SENSOR_DATA)
         self.pub_topology = self.create_publisher(Mesh, 'mesh/topology', rt.QOS_LATCHED)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', rt.QOS_DEFAULT)
-        self.create_subscription(PoseStamped, 'haptic/pose', self._on_pose, rt.QOS_SENSOR_DATA)
+        self.create_subscription(PoseStamped, 'haptic/pose', self._on_pose,
+                                 rt.QOS_SENSOR_STREAM)
         if p['interaction'] == 'force':     # contact mode needs no wrench: no subscription
             self.create_subscription(WrenchStamped, 'haptic/wrench', self._on_wrench,
                                      rt.QOS_SENSOR_DATA)

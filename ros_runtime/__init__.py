@@ -38,7 +38,9 @@ Public names: ``init(args=None)``, ``Node(name, *, namespace=None)``,
 ``spin(node)``, ``spin_once(node, timeout_sec=None)``,
 ``spin_until_future_complete(node, future, timeout_sec=None)``, ``try_shutdown()``,
 ``shutdown()``, ``ok()``, ``QOS_DEFAULT`` (keep-last 10, reliable, volatile),
-``QOS_SENSOR_DATA`` (keep-last 5, best effort, volatile), ``QOS_LATCHED``
+``QOS_SENSOR_DATA`` (keep-last 5, best effort, volatile), ``QOS_SENSOR_STREAM``
+(keep-last 50, best effort, volatile: a 1 kHz input read by a node that also
+runs millisecond-long work), ``QOS_LATCHED``
 (keep-last 1, reliable, transient-local), ``ParameterDescriptor(description=,
 read_only=, floating_point_range=(lo, hi), integer_range=(lo, hi),
 additional_constraints=)``, ``Parameter``, ``SetParametersResult``, ``Time``,
@@ -58,7 +60,7 @@ if _BACKEND == 'rclpy':
     from ros_runtime._rclpy_backend import (  # noqa: F401
         Duration, InvalidParameterTypeException, InvalidParameterValueException, Node,
         Parameter, ParameterDescriptor, QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA,
-        SetParametersResult, Time, init, ok, remove_ros_args, shutdown, spin, spin_once,
+        QOS_SENSOR_STREAM, SetParametersResult, Time, init, ok, remove_ros_args, shutdown, spin, spin_once,
         spin_until_future_complete, try_shutdown)
 else:
     from ros_runtime._cyclone_backend import (  # noqa: F401
@@ -68,10 +70,11 @@ else:
     from ros_runtime.parameters import (  # noqa: F401
         InvalidParameterTypeException, InvalidParameterValueException, Parameter,
         ParameterDescriptor, SetParametersResult)
-    from ros_runtime.qos import QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA  # noqa: F401
+    from ros_runtime.qos import (  # noqa: F401
+        QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA, QOS_SENSOR_STREAM)
 
 __all__ = ['init', 'Node', 'spin', 'spin_once', 'spin_until_future_complete', 'try_shutdown', 'shutdown', 'ok',
-           'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
+           'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_SENSOR_STREAM', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
            'SetParametersResult', 'Time', 'Duration', 'remove_ros_args',
            'InvalidParameterValueException', 'InvalidParameterTypeException', 'backend',
            'PARAMETER_ERRORS', 'describe_parameter_error']

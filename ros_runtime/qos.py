@@ -66,6 +66,10 @@ QOS_DEFAULT = QoSProfile(depth=10)
 """Keep-last 10, reliable, volatile (rclpy's default for publishers)."""
 
 QOS_SENSOR_DATA = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+# A reader of a 1 kHz sensor stream whose node also runs millisecond-long work (a
+# simulation step): best effort like QOS_SENSOR_DATA (so it matches the same writers),
+# with room for what arrives during one step.
+QOS_SENSOR_STREAM = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT)
 """Keep-last 5, best effort, volatile (rclpy's qos_profile_sensor_data)."""
 
 QOS_LATCHED = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -163,7 +163,7 @@ def abuse(tmp_path_factory):
         actor.spin_for(0.3)
         sent = {kind: set() for kind in BAD}
         # Bad messages a few milliseconds apart, so each one reaches the simulator's callback
-        # (its reader keeps the last 5 of this best-effort topic).
+        # (its reader keeps the last 50 of this best-effort topic).
         for kind, (_, spoil) in BAD.items():
             for i in range(PER_KIND):
                 msg = spoil(actor.pose(), i, actor.now_ns())
@@ -271,6 +271,10 @@ def test_exit_summary_counts_the_drops_per_reason(abuse):
         assert len(keys) == 1, (kind, dropped)
         count = dropped[keys[0]]
         sent = len(abuse['flood']) if kind == 'flood' else PER_KIND
+        if kind == 'stale':
+            # Flood samples that waited in the reader queue (keep-last 50) past
+            # input.max_age_s are stale by the time they are read, and counted so.
+            sent += len(abuse['flood'])
         assert 1 <= count <= sent, (kind, count)
     # The flood was mostly refused; what got through the rate limit was answered normally.
     assert dropped['flood'] > summary['pose_received'] - len(abuse['valid'])
