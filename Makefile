@@ -12,9 +12,10 @@ OUT ?= out
 ROS_SETUP ?= $(firstword $(wildcard /opt/ros/jazzy/env.sh /opt/ros/jazzy/setup.bash))
 # The rclpy-backend suite: the seam under rclpy and mixed with Cyclone, both nodes in
 # process, the two-process system tests, and the package through colcon and the ros2 CLI.
-ROS_TESTS := test/test_ros_runtime_rclpy.py test/test_sim_node.py test/test_haptic_node.py \
-	test/test_haptic_signals.py test/test_system_press.py test/test_ros_runtime_services_rclpy.py \
-	test/test_ros_cli.py
+ROS_TESTS := test/ros_runtime/test_ros_runtime_rclpy.py test/deformable_haptics_ros/test_sim_node.py \
+	test/deformable_haptics_ros/test_haptic_node.py test/deformable_haptics_ros/test_haptic_signals.py \
+	test/system/test_system_press.py test/ros_runtime/test_ros_runtime_services_rclpy.py \
+	test/deformable_haptics_ros/test_ros_cli.py
 
 venv: $(STAMP)
 
@@ -36,7 +37,7 @@ test-ros: $(STAMP)
 	  $(PY) -m pytest -q -p no:cacheprovider $(ROS_TESTS)'
 
 demo: $(STAMP)
-	$(PY) -m deformable_sim.demo --out $(OUT)/demo
+	$(PY) -m deformable_haptics_ros.demo --out $(OUT)/demo
 
 experiments: $(STAMP)
 	$(PY) -m deformable_sim.experiments gravity --out $(OUT)/gravity

@@ -51,8 +51,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'simulator = deformable_sim.node:main',
-            'haptic_bridge = haptic_bridge.node:main',
+            'simulator = deformable_haptics_ros.simulator_node:main',
+            'haptic_bridge = deformable_haptics_ros.bridge_node:main',
         ],
     },
 )

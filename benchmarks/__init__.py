@@ -5,6 +5,6 @@ info), DIR/report.md (tables) and PNG plots. Set-up happens outside the
 timed regions, inputs are seeded, numba kernels are warmed up before timing
 and every figure is the median of repeats (the minimum is kept beside it:
 this machine is shared, and the minimum is the less contended figure).
-Benchmarks measure; the tests in test/test_benchmarks_*.py only check that
+Benchmarks measure; the tests in test/benchmarks/ only check that
 each one runs and writes well-formed results.
 """

@@ -1,8 +1,8 @@
 """Backends benchmark: the two nodes on Cyclone/Cyclone, rclpy/rclpy and both mixes.
 
 For each pairing (simulator backend / bridge backend) the real executables
-run as two processes (``python -m deformable_sim.node`` and ``python -m
-haptic_bridge.node`` with the installed config and a mock press on the
+run as two processes (``python -m deformable_haptics_ros.simulator_node`` and ``python -m
+deformable_haptics_ros.bridge_node`` with the installed config and a mock press on the
 default sphere), each forced onto its backend with
 ``DEFORMABLE_HAPTICS_BACKEND``. This process is a third participant (always
 the Cyclone backend) that listens to ``haptic/feedback`` and ``/diagnostics``.
@@ -175,10 +175,10 @@ def run_pair(sim_backend: str, bridge_backend: str, *, out_dir: str, observer: _
     tag = f'{sim_backend}-{bridge_backend}'
     config = os.path.join(ROOT, 'config')
     observer.clear()
-    sim = _spawn('deformable_sim.node', sim_backend,
+    sim = _spawn('deformable_haptics_ros.simulator_node', sim_backend,
                  ['--params-file', os.path.join(config, 'simulator.yaml')],
                  os.path.join(out_dir, f'{tag}.simulator.log'), domain)
-    bridge = _spawn('haptic_bridge.node', bridge_backend,
+    bridge = _spawn('deformable_haptics_ros.bridge_node', bridge_backend,
                     ['--params-file', os.path.join(config, 'haptic_bridge.yaml')] + PRESS,
                     os.path.join(out_dir, f'{tag}.bridge.log'), domain)
     result = {'simulator_backend': sim_backend, 'bridge_backend': bridge_backend}

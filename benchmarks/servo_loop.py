@@ -1,6 +1,6 @@
 """Servo-loop timing benchmark: tick intervals of the 1 kHz loop under bridge load.
 
-For each configuration the real bridge node (haptic_bridge.node) runs in this
+For each configuration the real bridge node (deformable_haptics_ros.bridge_node) runs in this
 process with the mock device, publishing ``haptic/pose`` at 1 kHz over the
 ros_runtime seam, while a second process (a simulator stand-in) receives
 those poses and answers ``haptic/proxy`` + ``haptic/feedback`` at 100 Hz.
@@ -111,7 +111,7 @@ def _stress(stop: threading.Event, counter: list) -> None:
 def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0.5) -> dict:
     """Run one configuration; returns its figures and the raw intervals [s]."""
     import ros_runtime as rt
-    from haptic_bridge.node import HapticBridgeNode
+    from deformable_haptics_ros.bridge_node import HapticBridgeNode
     from haptic_bridge.servo import interval_stats
 
     mode, numpy_stress, priority = CONFIGS[name]

@@ -1,4 +1,4 @@
-# Defaults of the haptic_bridge node (haptic_bridge/node.py declares each one with
+# Defaults of the haptic_bridge node (deformable_haptics_ros/bridge_node.py declares each one with
 # its type, description and range). Floats are written with a decimal point.
 # (live): `ros2 param set` takes effect at once; (read-only): restart the node to change it.
 haptic_bridge:

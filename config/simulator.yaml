@@ -1,4 +1,4 @@
-# Defaults of the simulator node (deformable_sim/node.py declares each one with its
+# Defaults of the simulator node (deformable_haptics_ros/simulator_node.py declares each one with its
 # type, description and range). Floats are written with a decimal point.
 # (live): `ros2 param set` takes effect at once; (read-only): restart the node to change it.
 simulator:

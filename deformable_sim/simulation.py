@@ -324,6 +324,30 @@ class Simulation:
         self._stats_asleep = StepStats(substeps=0)
 
     # --- public helpers ----------------------------------------------------------------
+    def with_model(self, model: Model, state: State | None = None) -> 'Simulation':
+        """This simulation's settings on another model (after a refinement or a new material).
+
+        The integrator keeps its kind and settings; monitor, recovery and sleep
+        settings carry over. ``state`` (same particle count as ``model``) is copied in;
+        without it the body starts at the model's rest.
+        """
+        sim = Simulation(model, self.integrator, monitor=self.monitor is not None,
+                         max_recoveries_per_step=self.max_recoveries_per_step,
+                         switch_after=self.switch_after, sleep=self.sleep_policy)
+        if state is not None:
+            sim.state.assign(state)
+        return sim
+
+    def set_integrator_options(self, **options) -> None:
+        """Live integrator settings, e.g. ``newton_iterations``, ``cg_tolerance``.
+
+        Applied to the running integrator (also when recovery switched to another
+        one); a setting the running integrator does not have is ignored.
+        """
+        for name, value in options.items():
+            if hasattr(self.integrator, name):
+                setattr(self.integrator, name, value)
+
     def reset(self) -> None:
         """Back to rest, external forces and attachments cleared, awake."""
         self.state = self.model.state()

@@ -7,7 +7,7 @@ press, poke, circle, replay), ``simulator_params`` and ``bridge_params``
 With the default configs, ``scenario:=press`` starts 1 cm above the default
 body (a 5 cm sphere at the device origin, device_to_scene the identity) and
 presses 2.5 cm down, so the tool touches it from outside
-(test/test_launch_defaults.py checks the geometry).
+(test/deformable_haptics_ros/test_launch_defaults.py checks the geometry).
 """
 import os
 

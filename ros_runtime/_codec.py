@@ -12,7 +12,7 @@ It is installed as the class's ``serialize`` / ``deserialize`` (the methods
 cyclonedds' DataWriter.write and DataReader.take call), so the type
 information cyclonedds sends in discovery still comes from the annotations.
 The byte layout is checked against an independent ROS 2 CDR serializer in
-``test/test_ros_runtime_msgs.py``.
+``test/ros_runtime/test_ros_runtime_msgs.py``.
 """
 import array
 import itertools

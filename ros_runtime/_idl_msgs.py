@@ -16,7 +16,7 @@ deserializing, numeric sequences are ``array.array`` (like rclpy), fixed-size
 arrays are lists, strings are ``str``.
 
 The definitions are written out by hand on purpose (the installed package
-must not read ``.msg`` files); ``test/test_ros_runtime_msgs.py`` checks them
+must not read ``.msg`` files); ``test/ros_runtime/test_ros_runtime_msgs.py`` checks them
 against the Jazzy ``.msg`` files and against an independent CDR serializer.
 """
 from dataclasses import dataclass, field

@@ -3,7 +3,7 @@
 The Cyclone DDS backend serves the six parameter services, publishes
 ``/parameter_events`` and ``/rosout`` with these classes. They follow the
 Jazzy ``.msg`` / ``.srv`` definitions field for field (checked by
-``test/test_ros_runtime_msgs.py``), like :mod:`ros_runtime._idl_msgs`.
+``test/ros_runtime/test_ros_runtime_msgs.py``), like :mod:`ros_runtime._idl_msgs`.
 
 A service is a class named like rclpy's (``ListParameters``) with the
 attributes ``Request``, ``Response`` and ``Event``; it is itself an IdlStruct

@@ -1,0 +1,80 @@
+"""The default configs press the default object: the press starts outside it and ends inside.
+
+``ros2 launch deformable_haptics teleop.launch.py scenario:=press`` runs both
+nodes on config/simulator.yaml and config/haptic_bridge.yaml; this checks the
+geometry of that default press without ROS: the mock press path in the device
+frame, taken to the scene by the simulator's device_to_scene transform,
+against the simulator's default body and tool radius.
+"""
+import os
+
+import numpy as np
+import pytest
+import yaml
+
+from deformable_haptics_ros import conversions as conv
+from deformable_sim.contact import closest_point_on_triangle
+from deformable_sim.mesh import winding_number
+from deformable_haptics_ros.simulator_node import PARAMETERS as SIM_PARAMETERS, SimulatorNode
+from haptic_bridge.mock import Scenario, ScenarioConfig
+from repo_paths import CONFIG
+
+CONFIG = os.fspath(CONFIG)
+
+
+def _flatten(d, prefix=''):
+    out = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
+
+
+def _params(file, node):
+    with open(os.path.join(CONFIG, file)) as fh:
+        return _flatten(yaml.safe_load(fh)[node]['ros__parameters'])
+
+
+@pytest.fixture(scope='module')
+def scene():
+    """Default body (rest mesh), tool radius and device-to-scene transform."""
+    p = {name: default for name, (default, _, _) in SIM_PARAMETERS.items()}
+    p.update(_params('simulator.yaml', 'simulator'))
+    model, _ = SimulatorNode._build_model(p)
+    transform = conv.DeviceToScene(p['device_to_scene.translation'],
+                                   p['device_to_scene.rotation_xyzw'],
+                                   float(p['device_to_scene.scale']),
+                                   float(p['device_to_scene.force_scale']))
+    return model.particle_rest_q, model.tri_indices, float(p['tool.radius_m']), transform
+
+
+@pytest.fixture(scope='module')
+def press():
+    """Start and end of the default press, device frame [m]."""
+    b = _params('haptic_bridge.yaml', 'haptic_bridge')
+    config = ScenarioConfig(kind=Scenario.PRESS, point=b['scenario_point'],
+                            direction=b['scenario_direction'], depth_m=b['scenario_depth_m'])
+    return config.point, config.point + config.depth_m * config.direction
+
+
+def _surface_distance(vertices, faces, point):
+    return min(np.linalg.norm(closest_point_on_triangle(point, *vertices[f])[0] - point)
+               for f in faces)
+
+
+def test_default_press_starts_with_the_tool_clear_of_the_object(scene, press):
+    vertices, faces, tool_radius, transform = scene
+    start = transform.point_to_scene(press[0])
+    assert winding_number(vertices, faces, start) == pytest.approx(0.0, abs=1e-6)  # outside
+    assert _surface_distance(vertices, faces, start) > tool_radius  # not even touching
+
+
+def test_default_press_ends_inside_the_object(scene, press):
+    vertices, faces, tool_radius, transform = scene
+    end = transform.point_to_scene(press[1])
+    assert winding_number(vertices, faces, end) == pytest.approx(1.0, abs=1e-6)   # inside
+    # The tool centre ends deeper than its own radius: the god-object proxy stays on the
+    # surface, so the coupling spring is stretched and the feedback force is not zero.
+    assert _surface_distance(vertices, faces, end) > tool_radius

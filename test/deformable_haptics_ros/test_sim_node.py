@@ -1,0 +1,302 @@
+"""The simulator node in this process: input gate, bad parameters, params files.
+
+The wire-level checks (remaps, namespaces) that need the node in its own
+process are in test_sim_node_wire.py.
+"""
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+import ros_runtime as rt
+from ros_runtime.msgs import Header, PoseStamped
+
+from deformable_haptics_ros import conversions as conv
+from deformable_haptics_ros import simulator_node as sim_node
+from deformable_sim.model import Scheme
+from deformable_haptics_ros.simulator_node import PARAMETERS, InputGate, SimulatorNode
+from repo_paths import ROOT
+
+CONFIG = os.path.join(ROOT, 'config', 'simulator.yaml')
+# Our own domain: no other test module or a running demo can hear these nodes.
+DOMAIN = str(100 + (os.getpid() + 3) % 133)
+NOW = 1_700_000_000_000_000_000        # an arbitrary "now" for the pure gate tests [ns]
+MS = 1_000_000
+
+
+@pytest.fixture
+def ros_env(monkeypatch):
+    monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
+    for key in ('CYCLONEDDS_URI', 'ROS_STATIC_PEERS'):
+        monkeypatch.delenv(key, raising=False)
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    yield
+    rt.try_shutdown()
+
+
+@pytest.fixture
+def make_node(ros_env):
+    """SimulatorNode built from these ROS arguments; destroyed afterwards."""
+    made = []
+
+    def make(*ros_args):
+        rt.init(args=['simulator', '--ros-args', *ros_args])
+        made.append(SimulatorNode())
+        return made[-1]
+    yield make
+    for node in made:
+        node.destroy_node()
+
+
+def _header(*, frame='haptic_base', stamp_ns=NOW):
+    h = Header()
+    h.frame_id = frame
+    conv.ns_to_stamp(stamp_ns, h.stamp)
+    return h
+
+
+def _gate(**kwargs):
+    options = dict(frame_id='haptic_base', max_age_s=0.5, max_rate_hz=100.0)
+    options.update(kwargs)
+    return InputGate('haptic/pose', **options)
+
+
+def _offer(gate, header, now_ns):
+    """What the node does with one message: check, then accept or count the drop."""
+    reason = gate.check(header, now_ns)
+    if reason is None:
+        gate.accept(now_ns)
+    else:
+        gate.drop(reason)
+    return reason
+
+
+# --- InputGate ------------------------------------------------------------------------
+
+def test_gate_accepts_a_fresh_message_in_the_device_frame():
+    gate = _gate()
+    for age_ms in (0, 1, 499, -499):      # slight clock skew either way is fine
+        assert gate.check(_header(stamp_ns=NOW - age_ms * MS), NOW) is None
+
+
+@pytest.mark.parametrize('header, words', [
+    (_header(frame='world'), 'frame_id'),
+    (_header(frame=''), 'frame_id'),
+    (_header(stamp_ns=0), 'unstamped'),
+    (_header(stamp_ns=NOW - 501 * MS), 'stale'),
+    (_header(stamp_ns=NOW - 3600 * 1000 * MS), 'stale'),
+    (_header(stamp_ns=NOW + 501 * MS), 'future'),
+])
+def test_gate_drops_wrong_frame_zero_stale_and_future_stamps(header, words):
+    gate = _gate()
+    reason = _offer(gate, header, NOW)
+    assert reason is not None and words in reason
+    assert gate.accepted == 0 and sum(gate.dropped.values()) == 1
+
+
+def test_gate_stale_limit_follows_max_age():
+    gate = _gate(max_age_s=0.01)
+    assert gate.check(_header(stamp_ns=NOW - 9 * MS), NOW) is None
+    assert 'stale' in gate.check(_header(stamp_ns=NOW - 11 * MS), NOW)
+
+
+def test_gate_lets_a_burst_through_and_drops_a_sustained_flood():
+    rate = 100.0
+    gate = _gate(max_rate_hz=rate)
+    # DDS hands over samples in batches: a burst of one second's worth passes.
+    assert all(_offer(gate, _header(), NOW) is None for _ in range(100))
+    # Then a 10x flood for 2 s (1 kHz): only the refill, rate * 2 s, gets through.
+    accepted_before = gate.accepted
+    reasons = [_offer(gate, _header(stamp_ns=NOW + k * MS), NOW + k * MS) for k in range(1, 2001)]
+    through = gate.accepted - accepted_before
+    assert abs(through - rate * 2.0) <= 1
+    assert all('flood' in r for r in reasons if r is not None)
+    assert gate.dropped == {'flood': 2000 - through}
+    # After a quiet second the bucket is full again: the next burst passes.
+    later = NOW + 3000 * MS
+    assert all(_offer(gate, _header(stamp_ns=later), later) is None for _ in range(100))
+    assert _offer(gate, _header(stamp_ns=later), later) is not None
+
+
+def test_gate_counts_bad_messages_without_spending_rate_tokens():
+    gate = _gate(max_rate_hz=10.0)
+    for _ in range(1000):
+        _offer(gate, _header(frame='wrong'), NOW)
+    assert all(_offer(gate, _header(), NOW) is None for _ in range(10))
+
+
+def test_gate_drop_counts_have_one_key_per_reason_whatever_the_values():
+    """Summary and diagnostics count per reason; values (ages, frame names) must not split them."""
+    gate = _gate()
+    headers = ([_header(frame=f'frame_{i}') for i in range(5)]
+               + [_header(stamp_ns=NOW - (600 + 37 * i) * MS) for i in range(5)]
+               + [_header(stamp_ns=NOW + (600 + 37 * i) * MS) for i in range(5)]
+               + [_header(stamp_ns=0) for _ in range(5)])
+    for h in headers:
+        assert _offer(gate, h, NOW) is not None
+    assert len(gate.dropped) == 4, gate.dropped
+    assert sorted(gate.dropped.values()) == [5, 5, 5, 5]
+
+
+# --- parameters: defaults, bad values ---------------------------------------------------
+
+def test_yaml_defaults_match_declared_parameters():
+    with open(CONFIG) as fh:
+        tree = yaml.safe_load(fh)['simulator']['ros__parameters']
+
+    def flatten(d, prefix=''):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                yield from flatten(v, prefix + k + '.')
+            else:
+                yield prefix + k, v
+    params = dict(flatten(tree))
+    assert set(params) == set(PARAMETERS)
+    for name, value in params.items():
+        default = PARAMETERS[name][0]
+        assert type(value) is type(default), name      # floats written as 1.0, not 1
+        assert value == default, name
+
+
+def _write_mesh(path, faces):
+    cube = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)]
+    with open(path, 'w') as fh:
+        fh.writelines(f'v {x} {y} {z}\n' for x, y, z in cube)
+        fh.writelines(f'f {a} {b} {c}\n' for a, b, c in faces)
+    return str(path)
+
+
+CUBE_FACES = [(1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5), (2, 3, 7),
+              (2, 7, 6), (3, 4, 8), (3, 8, 7), (4, 1, 5), (4, 5, 8)]
+
+
+@pytest.mark.parametrize('override, name, words', [
+    ('shape:=cube', 'shape', 'irregular_sphere'),
+    ('scheme:=D', 'scheme', 'C_barycentric'),
+    ('rate_hz:=9000.0', 'rate_hz', 'range'),
+    ('rate_hz:=0.5', 'rate_hz', 'range'),
+    ('rate_hz:=100', 'rate_hz', ''),                        # an integer where a double goes
+    ('integrator:=rk4', 'integrator', 'implicit_euler'),
+    ('interaction:=telepathy', 'interaction', 'contact'),
+    ('device_to_scene.rotation_xyzw:=[0.0, 0.0, 1.0]', 'device_to_scene.rotation_xyzw', '4'),
+    ('device_to_scene.rotation_xyzw:=[0.0, 0.0, 0.0, 0.0]', 'device_to_scene.rotation_xyzw', ''),
+    ('device_to_scene.translation:=[1.0, 2.0]', 'device_to_scene.translation', '3'),
+    ('mesh:=/nonexistent/body.obj', 'mesh', 'no such'),
+    ('mesh:=' + ROOT, 'mesh', ''),                          # a directory, not a mesh file
+])
+def test_bad_parameter_exits_non_zero_naming_it(ros_env, capsys, override, name, words):
+    code = sim_node.main(['simulator', '--ros-args', '-p', override])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert any(f in err for f in (f'"{name}"', f"'{name}'", f'{name}:')), err
+    assert words in err
+
+
+def test_malformed_mesh_files_exit_non_zero_naming_the_mesh(ros_env, capsys, tmp_path):
+    not_watertight = _write_mesh(tmp_path / 'open_box.obj', CUBE_FACES[:-1])
+    garbage = tmp_path / 'garbage.stl'
+    garbage.write_bytes(b'\x00\x01 this is not a mesh' * 10)
+    for path, words in ((not_watertight, 'watertight'), (str(garbage), '')):
+        code = sim_node.main(['simulator', '--ros-args', '-p', f'mesh:={path}'])
+        err = capsys.readouterr().err
+        assert code == 1
+        assert '"mesh"' in err and os.path.basename(path) in err, err
+        assert words in err
+
+
+def test_closed_mesh_file_is_loaded_and_scaled(make_node, tmp_path):
+    path = _write_mesh(tmp_path / 'box.obj', CUBE_FACES)
+    node = make_node('-p', f'mesh:={path}', '-p', 'mesh_scale:=0.04')
+    assert node.model.particle_count == 8
+    extent = np.ptp(node.model.particle_rest_q, axis=0)
+    np.testing.assert_allclose(extent, [0.04, 0.04, 0.04], rtol=1e-12)
+
+
+def test_executable_exits_non_zero_with_the_message_on_stderr(tmp_path):
+    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env.pop('CYCLONEDDS_URI', None)
+    proc = subprocess.run([sys.executable, '-m', 'deformable_haptics_ros.simulator_node', '--ros-args', '-p',
+                           'scheme:=Q'], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 1
+    assert 'simulator:' in proc.stderr and '"scheme"' in proc.stderr
+
+
+# --- parameters: params files and -p ----------------------------------------------------
+
+PARAMS_FILE = '''
+/**:
+  ros__parameters:
+    rate_hz: 50.0
+    tool:
+      radius_m: 0.004
+haptic_bridge:
+  ros__parameters:
+    scheme: A
+    size_m: 0.5
+simulator:
+  ros__parameters:
+    scheme: B
+    subdivisions: 2
+    device_frame: stylus_base
+    device_to_scene:
+      scale: 2.0
+      translation: [0.0, 0.0, 0.1]
+      rotation_xyzw: [0.0, 0.0, 0.7071067811865476, 0.7071067811865476]
+    material:
+      mass_kg: 0.3
+'''
+
+
+def test_params_file_wildcard_and_node_sections_apply(make_node, tmp_path):
+    path = tmp_path / 'sim.yaml'
+    path.write_text(PARAMS_FILE)
+    node = make_node('--params-file', str(path), '-p', 'simulator:material.mass_kg:=0.25')
+    get = lambda name: node.get_parameter(name).value        # noqa: E731
+    # From /**:
+    assert get('rate_hz') == 50.0 and node.dt == pytest.approx(0.02)
+    assert node.tool.radius == 0.004
+    # From simulator: (and not from haptic_bridge:)
+    assert get('scheme') == 'B' and node.model.scheme is Scheme.B
+    assert get('size_m') == PARAMETERS['size_m'][0]
+    assert get('subdivisions') == 2 and node.model.particle_count == 162
+    assert node.pose_gate.frame_id == 'stylus_base'
+    # The transform is built from the file: 90 degrees about z, scale 2, 10 cm up.
+    np.testing.assert_allclose(node.transform.point_to_scene([0.01, 0.0, 0.0]),
+                               [0.0, 0.02, 0.1], atol=1e-12)
+    # A -p naming the node, after the file, wins (a global -p would lose to the file's
+    # 'simulator:' section, as under rclpy).
+    assert get('material.mass_kg') == 0.25
+    assert float(np.sum(node.model.particle_mass)) == pytest.approx(0.25)
+    # Untouched parameters keep their declared defaults.
+    assert get('input.max_age_s') == PARAMETERS['input.max_age_s'][0]
+
+
+def test_config_file_gives_the_declared_defaults(make_node):
+    node = make_node('--params-file', CONFIG)
+    for name, (default, _, _) in PARAMETERS.items():
+        assert node.get_parameter(name).value == default, name
+    assert node.model.particle_count == 642
+
+
+def test_pose_in_the_configured_frame_is_accepted_and_answered(make_node):
+    node = make_node('-p', 'device_frame:=stylus_base', '-p', 'subdivisions:=2')
+    msg = PoseStamped()
+    msg.header.frame_id = 'stylus_base'
+    msg.header.stamp = node.get_clock().now().to_msg()
+    conv.pose_to_ros(msg, (0.0, 0.0, 0.2))
+    node._on_pose(msg)
+    wrong = PoseStamped()
+    wrong.header.frame_id = 'haptic_base'
+    wrong.header.stamp = node.get_clock().now().to_msg()
+    node._on_pose(wrong)
+    assert node.pose_gate.accepted == 1
+    assert sum(node.pose_gate.dropped.values()) == 1
+    node._step()
+    assert node.stats['feedback_published'] == 1
+    assert node.stats['peak_feedback_n'] == 0.0           # 20 cm above a 5 cm body: no contact
+    assert math.isfinite(node.summary()['step_time_ms_median'])

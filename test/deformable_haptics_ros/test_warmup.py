@@ -1,0 +1,111 @@
+"""Kernels compile at start-up, not at first contact; numba's cache lives in a user directory."""
+import os
+import subprocess
+import sys
+
+from deformable_sim import _numba_cache, warmup
+from repo_paths import ROOT
+
+
+# Run in a fresh interpreter so nothing compiled by other tests hides a lazily compiled
+# kernel. Builds simulator nodes for the configurations that take different code paths,
+# compiles the kernels, then drives each node's own step through approach, contact,
+# hold, release, rest (sleep) and a run-time refinement, and prints every kernel that
+# gained a compiled signature after the warm-up.
+_SCRIPT = r'''
+import os, sys
+import numpy as np
+import ros_runtime as rt
+from deformable_haptics_ros import conversions as conv
+from deformable_haptics_ros.simulator_node import SimulatorNode
+from deformable_sim import warmup
+
+CONFIG = os.path.join(sys.argv[1], 'config', 'simulator.yaml')
+VARIANTS = [[], ['-p', 'material.bulk_modulus_pa:=20000.0'],
+            ['-p', 'integrator:=semi_implicit_euler'], ['-p', 'floating:=true'],
+            ['-p', 'shape:=breast_phantom', '-p', 'material.gravity:=true'],
+            ['-p', 'interaction:=force']]
+rt.init(args=['simulator', '--ros-args', '--params-file', CONFIG])
+nodes = [SimulatorNode(cli_args=['--ros-args', *extra]) for extra in VARIANTS]
+warmup.compile_kernels()
+before = {name: len(d.signatures) for name, d in warmup.kernel_dispatchers()}
+
+def drive(node, z, force=None):
+    now = node._now_ns()
+    from ros_runtime.msgs import Header
+    h = Header()
+    conv.ns_to_stamp(now, h.stamp)
+    node._pose = (now, np.array([0.0, 0.0, z]), h.stamp)
+    if force is not None:
+        node._wrench = (now, np.asarray(force, float), h.stamp)
+    node._step()
+
+for node in nodes:
+    top = float(node.sim.state.particle_q[:, 2].max())
+    force = (0.0, 0.0, -0.5) if node._params['interaction'] == 'force' else None
+    for z in np.linspace(top + 0.01, top - 0.015, 40):
+        drive(node, z, force)
+    for _ in range(30):
+        drive(node, top - 0.015, force)
+    node._pose = None
+    node._wrench = None
+    for _ in range(60):          # released: the body comes to rest and sleeps
+        node._step()
+    node._publish_mesh_state()
+    node._publish_diagnostics()
+    drive(node, top - 0.005, force)
+    node.refine_at_tool(0.01)
+    for z in np.linspace(top, top - 0.01, 10):
+        drive(node, z, force)
+after = {name: len(d.signatures) for name, d in warmup.kernel_dispatchers()}
+print('LAZY', sorted(name for name in after if after[name] > before[name]))
+'''
+
+
+def test_no_kernel_compiles_after_the_warm_up_in_any_node_configuration(tmp_path):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(100 + (os.getpid() + 41) % 133),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    out = subprocess.run([sys.executable, '-c', _SCRIPT, ROOT], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    lazy = [line for line in out.stdout.splitlines() if line.startswith('LAZY')]
+    assert lazy == ['LAZY []'], out.stdout[-2000:]
+
+
+def test_warm_up_compiles_the_contact_implicit_and_volume_kernels():
+    report = warmup.compile_kernels()
+    compiled = {name for name, d in warmup.kernel_dispatchers() if d.signatures}
+    for name in ('contact._contacts', 'kernels.backward_euler_fast',
+                 'kernels.symplectic_euler_fast', 'kernels.volume_forces_add',
+                 'kernels.energies', 'volume.volume_kernel', 'local_centres._cast'):
+        assert name in compiled, name
+    assert report.kernels == len(compiled)
+    assert report.signatures_added >= 0
+
+
+def test_cache_dir_defaults_to_the_user_cache(monkeypatch, tmp_path):
+    monkeypatch.delenv('NUMBA_CACHE_DIR', raising=False)
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path))
+    import numba
+    monkeypatch.setattr(numba.config, 'CACHE_DIR', numba.config.CACHE_DIR)
+    path = _numba_cache.configure_cache_dir()
+    assert path == os.path.join(str(tmp_path), 'deformable_haptics', 'numba')
+    assert os.path.isdir(path)
+    assert os.environ['NUMBA_CACHE_DIR'] == path
+    assert numba.config.CACHE_DIR == path   # numba was imported already: set there too
+
+
+def test_cache_dir_a_user_set_wins(monkeypatch, tmp_path):
+    monkeypatch.setenv('NUMBA_CACHE_DIR', str(tmp_path / 'mine'))
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'xdg'))
+    assert _numba_cache.configure_cache_dir() == str(tmp_path / 'mine')
+    assert not (tmp_path / 'xdg').exists()
+
+
+def test_cache_dir_unwritable_leaves_numba_its_default(monkeypatch, tmp_path):
+    blocker = tmp_path / 'file'
+    blocker.write_text('not a directory')
+    monkeypatch.delenv('NUMBA_CACHE_DIR', raising=False)
+    monkeypatch.setenv('XDG_CACHE_HOME', str(blocker))
+    assert _numba_cache.configure_cache_dir() == ''
+    assert 'NUMBA_CACHE_DIR' not in os.environ

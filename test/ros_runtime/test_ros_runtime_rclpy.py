@@ -1,0 +1,95 @@
+"""The seam under rclpy, and rclpy <-> Cyclone backend interop (needs ROS 2 Jazzy)."""
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from ros_required import require_ros
+
+require_ros(__name__)
+
+import ros_runtime as rt  # noqa: E402
+from repo_paths import REPO
+
+pytestmark = pytest.mark.skipif(
+    rt.backend() != 'rclpy', reason='DEFORMABLE_HAPTICS_BACKEND forces the Cyclone backend')
+
+
+
+def test_names_are_plain_rclpy():
+    from rclpy.node import Node
+    from geometry_msgs.msg import WrenchStamped
+    from ros_runtime import msgs
+    assert rt.Node is Node
+    assert msgs.WrenchStamped is WrenchStamped
+    assert rt.QOS_SENSOR_DATA.depth == 5
+    assert rt.QOS_LATCHED.depth == 1
+
+
+def test_parameter_descriptor_maps_to_rcl_interfaces():
+    d = rt.ParameterDescriptor(description='dt [s]', floating_point_range=(1e-5, 0.1))
+    assert d.floating_point_range[0].from_value == 1e-5
+    assert d.floating_point_range[0].to_value == 0.1
+    i = rt.ParameterDescriptor(integer_range=(0, 10))
+    assert (i.integer_range[0].from_value, i.integer_range[0].to_value) == (0, 10)
+
+
+def test_bad_parameter_raises_naming_it():
+    rt.init(args=['t', '--ros-args', '-p', 'dt:=5.0'])
+    try:
+        node = rt.Node('param_check')
+        with pytest.raises(rt.InvalidParameterValueException, match='dt'):
+            node.declare_parameter('dt', 0.001, rt.ParameterDescriptor(
+                floating_point_range=(1e-5, 0.1)))
+        node.destroy_node()
+    finally:
+        rt.try_shutdown()
+
+
+def test_rclpy_publisher_reaches_cyclone_backend_subscriber(tmp_path):
+    script = tmp_path / 'listen.py'
+    script.write_text(textwrap.dedent('''
+        import sys
+        import ros_runtime as rt
+        from ros_runtime.msgs import WrenchStamped
+        rt.init(sys.argv)
+        node = rt.Node('cyclone_listener')
+        got = []
+        def heard(msg):
+            got.append(msg.wrench.force.x)
+            if len(got) == 5:
+                print('GOT', got[-1], flush=True)
+                node.context.request_shutdown()
+        node.create_subscription(WrenchStamped, 'interop', heard, rt.QOS_SENSOR_DATA)
+        print('READY', flush=True)
+        rt.spin(node)
+        rt.try_shutdown()
+    '''))
+    env = dict(os.environ, DEFORMABLE_HAPTICS_BACKEND='cyclonedds', PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == 'READY'
+    from ros_runtime.msgs import WrenchStamped
+    rt.init(args=['t'])
+    try:
+        node = rt.Node('rclpy_talker')
+        pub = node.create_publisher(WrenchStamped, 'interop', rt.QOS_SENSOR_DATA)
+        deadline = time.monotonic() + 20.0
+        i = 0
+        while proc.poll() is None and time.monotonic() < deadline:
+            msg = WrenchStamped()
+            msg.wrench.force.x = float(i)
+            pub.publish(msg)
+            i += 1
+            time.sleep(0.01)
+        node.destroy_node()
+    finally:
+        rt.try_shutdown()
+        if proc.poll() is None:
+            proc.kill()
+    out, err = proc.communicate()
+    assert 'GOT' in out, err
