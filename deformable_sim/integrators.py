@@ -450,9 +450,9 @@ INTEGRATORS = {
 }
 
 
-def make_integrator(name: str, **options) -> Integrator:
+def make_integrator(name: str, model: Model | None = None, **options) -> Integrator:
     """Integrator by name ('semi_implicit_euler', 'implicit_euler',
-    'prefactored_implicit_euler') with keyword options."""
+    'prefactored_implicit_euler') with keyword options, for ``model``."""
     if name == 'prefactored_implicit_euler':
         from .prefactored import PrefactoredImplicitEuler   # imports this module
         return PrefactoredImplicitEuler(**options)
