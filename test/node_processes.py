@@ -1,0 +1,72 @@
+"""Node processes and DDS domains for the tests that run nodes as real processes.
+
+One copy of what the process tests need: a domain id of their own (so two test
+runs on one host, or two modules in one run, never see each other), the child
+environment (the repository on PYTHONPATH, no inherited DDS configuration), and
+start/stop of ``python -m <module> --ros-args ...`` with its output in a log file.
+conftest.py turns these into fixtures (``domain_id``, ``node_env``, ``spawn_node``).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import zlib
+
+from repo_paths import ROOT
+
+DOMAIN_BASE = 100
+"""Process tests use domains 100..232; test_ros_cli keeps 10..89 for itself."""
+DOMAIN_SPAN = 133
+
+INHERITED_DDS_KEYS = ('CYCLONEDDS_URI', 'ROS_LOCALHOST_ONLY', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                      'ROS_STATIC_PEERS')
+"""Environment a child must not inherit from the developer's shell."""
+
+
+def domain_for(key: str, *, base: int = DOMAIN_BASE, span: int = DOMAIN_SPAN) -> int:
+    """A ROS_DOMAIN_ID for ``key`` (a test module's name) in this pytest process.
+
+    Differs between modules of one run (by the key) and between concurrent runs on
+    one host (by the process id), within ``[base, base + span)``.
+    """
+    return base + (zlib.crc32(key.encode()) + 7 * os.getpid()) % span
+
+
+def child_env(domain_id: int, **extra: str) -> dict:
+    """Environment of a node process: this one's, minus inherited DDS settings, plus the
+    domain, the repository on PYTHONPATH and ``extra``."""
+    env = {k: v for k, v in os.environ.items() if k not in INHERITED_DDS_KEYS}
+    env.update(ROS_DOMAIN_ID=str(domain_id), PYTHONPATH=ROOT)
+    env.update(extra)
+    return env
+
+
+def spawn_module(module: str, log_path, *ros_args: str, env: dict) -> subprocess.Popen:
+    """Start ``python -m module --ros-args *ros_args`` in the repository, output to log_path.
+
+    The child gets its own session, so a signal sent to the test runner's group does
+    not reach it; stop it with :func:`stop`.
+    """
+    log = open(log_path, 'w')
+    try:
+        argv = [sys.executable, '-m', module]
+        if ros_args:
+            argv += ['--ros-args', *ros_args]
+        return subprocess.Popen(argv, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+    finally:
+        log.close()      # the child holds its own descriptor
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout_s: float = 30.0) -> int:
+    """Send ``sig`` if the process still runs, wait; kill it after ``timeout_s``. Exit code."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout_s)
+    return proc.returncode
