@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: venv test test-ros demo experiments bench clean
+.PHONY: venv test test-ros lint demo experiments bench clean
 
 # A ROS 2 Jazzy to test against: ROS_SETUP, else /opt/ros/jazzy (env.sh of the source
 # build in ../shared/ros2-jazzy, or setup.bash of a binary install).
@@ -27,6 +27,9 @@ $(STAMP): setup.py setup.cfg package.xml
 
 test: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider test
+
+lint: $(STAMP)
+	$(PY) -m ruff check .
 
 test-ros: $(STAMP)
 	@if [ -z "$(ROS_SETUP)" ] || [ ! -f "$(ROS_SETUP)" ]; then \

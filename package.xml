@@ -19,7 +19,6 @@
   <exec_depend>shape_msgs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>std_srvs</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
@@ -28,9 +27,8 @@
   <exec_depend>python3-trimesh-pip</exec_depend>
   <exec_depend>python3-numba</exec_depend>
 
-  <test_depend>ament_copyright</test_depend>
-  <test_depend>ament_flake8</test_depend>
-  <test_depend>ament_pep257</test_depend>
+  <!-- Lint (what ament_flake8 / ament_pep257 check) runs through ruff (ruff.toml,
+       test/test_lint.py), which needs no ROS install. -->
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
 

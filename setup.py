@@ -37,6 +37,7 @@ setup(
             'hypothesis>=6.100',
             'mcap-ros2-support>=0.5',
             'matplotlib>=3.7',
+            'ruff>=0.6',
         ],
         'plots': ['matplotlib>=3.7'],
         # Peer simulators, only for the scaling benchmark.
