@@ -112,7 +112,7 @@ def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0
     """Run one configuration; returns its figures and the raw intervals [s]."""
     import ros_runtime as rt
     from deformable_haptics_ros.bridge_node import HapticBridgeNode
-    from haptic_bridge.servo import interval_stats
+    from haptic_bridge.servo_loop import interval_stats
 
     mode, numpy_stress, priority = CONFIGS[name]
     ctx = multiprocessing.get_context('spawn')

@@ -38,7 +38,9 @@ from haptic_bridge.device import DeviceFault
 from haptic_bridge.factory import DeviceKind, DeviceSpec
 from haptic_bridge.frames import quaternion_from_rotation
 from haptic_bridge.mock import Scenario, ScenarioConfig
-from haptic_bridge.servo import ServoConfig, ServoProcess, ServoThread, interval_stats
+from haptic_bridge.servo_core import ServoConfig
+from haptic_bridge.servo_loop import interval_stats
+from haptic_bridge.servo_runners import ServoProcess, ServoThread
 
 __all__ = ['HapticBridgeNode', 'main']
 

@@ -10,26 +10,11 @@ the device reports one.
 from __future__ import annotations
 
 import dataclasses
-import math
-import numbers
 from typing import Optional
 
-import numpy as np
+from deformable_haptics_common.validation import check_real
 
-__all__ = ['CouplingGains', 'clamp_coupling', 'coupling_force']
-
-
-def _real(name: str, value, *, minimum: Optional[float] = None, allow_negative: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f'{name} must be a real number, got {type(value).__name__}')
-    v = float(value)
-    if not math.isfinite(v):
-        raise ValueError(f'{name} must be finite, got {value}')
-    if not allow_negative and v < 0.0:
-        raise ValueError(f'{name} must be >= 0, got {value}')
-    if minimum is not None and v <= minimum:
-        raise ValueError(f'{name} must be > {minimum}, got {value}')
-    return v
+__all__ = ['CouplingGains', 'clamp_coupling']
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,17 +62,15 @@ def clamp_coupling(*, stiffness_n_per_m: float, damping_ns_per_m: float,
     Returns:
         The rendered gains and why they were clamped.
     """
-    k = _real('stiffness_n_per_m', stiffness_n_per_m, allow_negative=False)
-    b = _real('damping_ns_per_m', damping_ns_per_m)
-    b_dev = _real('device_damping_ns_per_m', device_damping_ns_per_m, allow_negative=False)
-    period = _real('period_s', period_s, minimum=0.0)
-    m = _real('margin', margin, minimum=0.0)
-    if m >= 1.0:
-        raise ValueError(f'margin must be in (0, 1), got {margin}')
+    k = check_real('stiffness_n_per_m', stiffness_n_per_m, lo=0.0)
+    b = check_real('damping_ns_per_m', damping_ns_per_m)
+    b_dev = check_real('device_damping_ns_per_m', device_damping_ns_per_m, lo=0.0)
+    period = check_real('period_s', period_s, lo=0.0, lo_open=True)
+    m = check_real('margin', margin, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
     reasons = []
     k_out, b_out = k, b
     if max_stiffness_n_per_m is not None:
-        k_max = _real('max_stiffness_n_per_m', max_stiffness_n_per_m, minimum=0.0)
+        k_max = check_real('max_stiffness_n_per_m', max_stiffness_n_per_m, lo=0.0, lo_open=True)
         if k_out > k_max:
             k_out = k_max
             reasons.append(f'k capped at the device nominal max stiffness {k_max:g} N/m')
@@ -111,19 +94,3 @@ def clamp_coupling(*, stiffness_n_per_m: float, damping_ns_per_m: float,
         passivity_budget_ns_per_m=budget,
     )
 
-
-def coupling_force(gains: CouplingGains, proxy_position: np.ndarray, device_position: np.ndarray,
-                   device_velocity: np.ndarray) -> np.ndarray:
-    """Spring-damper force ``k (x_proxy - x_device) - b v``.
-
-    Args:
-        gains: Clamped gains.
-        proxy_position: Proxy position [m], shape (3,).
-        device_position: Stylus position [m], shape (3,).
-        device_velocity: Stylus velocity [m/s], shape (3,).
-
-    Returns:
-        Force on the stylus [N], shape (3,).
-    """
-    return (gains.stiffness_n_per_m * (np.asarray(proxy_position) - np.asarray(device_position))
-            - gains.damping_ns_per_m * np.asarray(device_velocity))

@@ -18,6 +18,7 @@ __all__ = [
     'DeviceFault',
     'DeviceSample',
     'HapticDevice',
+    'NominalData',
     'ServoTick',
     'WorkspaceBox',
 ]
@@ -99,6 +100,27 @@ class WorkspaceBox:
 
 
 @dataclasses.dataclass(frozen=True)
+class NominalData:
+    """What a device says about itself: model and vendor limits, SI, ``haptic_base``.
+
+    Attributes:
+        model_name: Device model, e.g. ``'Touch'``.
+        max_force_n: Peak force the device can exert [N].
+        max_continuous_force_n: Force it can hold indefinitely [N], > 0; the safety clamp.
+        damping_ns_per_m: Device damping used for the passivity bound [N s/m], >= 0.
+        max_stiffness_n_per_m: Highest stiffness the vendor says it renders [N/m], or None.
+        workspace: Reachable workspace [m].
+    """
+
+    model_name: str
+    max_force_n: float
+    max_continuous_force_n: float
+    damping_ns_per_m: float
+    max_stiffness_n_per_m: Optional[float]
+    workspace: WorkspaceBox
+
+
+@dataclasses.dataclass(frozen=True)
 class DeviceSample:
     """One reading of the stylus, in the ``haptic_base`` frame.
 
@@ -135,41 +157,52 @@ class HapticDevice(abc.ABC):
     (``scheduler_driven`` True, e.g. OpenHaptics, whose servo thread is the
     only place forces may be set). :meth:`stop` leaves the device at zero force.
 
-    The nominal limits are valid after :meth:`start`.
+    The nominal limits (:class:`NominalData`) are valid after :meth:`start`.
     """
 
     #: True when the device's own scheduler drives the servo tick.
     scheduler_driven: bool = False
 
+    #: Set by the device: in its constructor (mock) or by :meth:`start` (OpenHaptics).
+    _nominal: Optional[NominalData] = None
+
     @property
-    @abc.abstractmethod
+    def nominal(self) -> NominalData:
+        """The nominal data (raises RuntimeError before the device has read it)."""
+        if self._nominal is None:
+            raise RuntimeError(f'{type(self).__name__}: the nominal data is read at start(); '
+                               'start the device first')
+        return self._nominal
+
+    @property
     def model_name(self) -> str:
         """Device model, e.g. ``'Touch'``."""
+        return self.nominal.model_name
 
     @property
-    @abc.abstractmethod
     def nominal_max_force_n(self) -> float:
         """Peak force the device can exert [N]."""
+        return self.nominal.max_force_n
 
     @property
-    @abc.abstractmethod
     def nominal_max_continuous_force_n(self) -> float:
         """Force the device can hold indefinitely [N]; the safety clamp."""
+        return self.nominal.max_continuous_force_n
 
     @property
-    @abc.abstractmethod
     def device_damping_ns_per_m(self) -> float:
         """Device damping used for the passivity bound [N s/m]."""
+        return self.nominal.damping_ns_per_m
 
     @property
     def nominal_max_stiffness_n_per_m(self) -> Optional[float]:
         """Highest stiffness the vendor says the device renders [N/m], or None."""
-        return None
+        return self.nominal.max_stiffness_n_per_m
 
     @property
-    @abc.abstractmethod
     def workspace(self) -> WorkspaceBox:
         """Reachable workspace in ``haptic_base`` [m]."""
+        return self.nominal.workspace
 
     @property
     def servo_period_s(self) -> float:

@@ -14,6 +14,7 @@ orientation (identity in the device frame) is identity in ``haptic_base``.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     'DEVICE_TO_ROS',
@@ -21,7 +22,6 @@ __all__ = [
     'quaternion_from_rotation',
     'ros_to_device',
     'rotation_device_to_ros',
-    'rotation_ros_to_device',
 ]
 
 #: v_ros = DEVICE_TO_ROS @ v_dev.
@@ -87,47 +87,21 @@ def rotation_device_to_ros(rotation) -> np.ndarray:
     return DEVICE_TO_ROS @ r @ DEVICE_TO_ROS.T
 
 
-def rotation_ros_to_device(rotation) -> np.ndarray:
-    """Inverse of :func:`rotation_device_to_ros`.
-
-    Args:
-        rotation: Rotation matrix in ``haptic_base``, shape (3, 3).
-
-    Returns:
-        ``M.T R M``, shape (3, 3).
-    """
-    r = _rotation(rotation, 'rotation')
-    return DEVICE_TO_ROS.T @ r @ DEVICE_TO_ROS
-
-
 def quaternion_from_rotation(rotation) -> np.ndarray:
     """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (ROS message order).
 
-    Uses the largest of the four candidate divisors (Shepperd), so it is
-    accurate for every rotation; ``w >= 0``.
-
     Args:
-        rotation: Rotation matrix, shape (3, 3).
+        rotation: Rotation matrix, shape (3, 3), orthonormal (a device reading).
 
     Returns:
-        Quaternion ``(x, y, z, w)``, shape (4,).
+        Quaternion ``(x, y, z, w)``, shape (4,), unit, ``w >= 0``.
+
+    Raises:
+        ValueError: Not a (3, 3) matrix, or NaN/inf in it.
     """
     m = _rotation(rotation, 'rotation')
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0.0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
-    else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-    n = np.linalg.norm(q)
-    if not np.isfinite(n) or n == 0.0:
-        raise ValueError('rotation is not a rotation matrix (NaN or zero quaternion)')
-    q /= n
-    return -q if q[3] < 0.0 else q
+    if not np.all(np.isfinite(m)):
+        raise ValueError('rotation is not a rotation matrix (NaN or inf)')
+    # assume_valid: a device reading is orthonormal; skipping scipy's re-orthogonalisation
+    # keeps this cheap enough for the 1 kHz pose.
+    return Rotation.from_matrix(m, assume_valid=True).as_quat(canonical=True)

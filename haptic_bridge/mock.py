@@ -10,14 +10,15 @@ import csv
 import dataclasses
 import enum
 import math
-import numbers
 import os
 import time
 from typing import Callable, Optional, Sequence
 
 import numpy as np
 
-from haptic_bridge.device import DeviceError, DeviceFault, DeviceSample, HapticDevice, WorkspaceBox
+from deformable_haptics_common.validation import check_int, check_real, check_vector
+from haptic_bridge.device import (DeviceError, DeviceFault, DeviceSample, HapticDevice,
+                                  NominalData, WorkspaceBox)
 
 __all__ = ['MockDevice', 'ReplayTrajectory', 'Scenario', 'ScenarioConfig', 'load_replay_csv']
 
@@ -46,28 +47,12 @@ class Scenario(enum.Enum):
             raise ValueError(f'scenario must be one of {choices}, got {value!r}') from None
 
 
-def _vec3(name: str, value, *, unit: bool = False) -> np.ndarray:
-    a = np.asarray(value, dtype=float).reshape(-1)
-    if a.shape != (3,):
-        raise ValueError(f'{name} must have 3 components, got shape {np.shape(value)}')
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f'{name} must be finite, got {a}')
+def _frozen_vector(name: str, value, *, unit: bool = False) -> np.ndarray:
+    a = check_vector(name, value, (3,), nonzero=unit)
     if unit:
-        n = float(np.linalg.norm(a))
-        if n < 1e-12:
-            raise ValueError(f'{name} must be a non-zero vector, got {a}')
-        a = a / n
+        a = a / np.linalg.norm(a)
     a.setflags(write=False)
     return a
-
-
-def _nonneg(name: str, value, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f'{name} must be a real number, got {type(value).__name__}')
-    v = float(value)
-    if not math.isfinite(v) or v < 0.0 or (positive and v == 0.0):
-        raise ValueError(f'{name} must be finite and {"> 0" if positive else ">= 0"}, got {value}')
-    return v
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,12 +177,13 @@ class ScenarioConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'kind', Scenario.parse(self.kind))
-        object.__setattr__(self, 'point', _vec3('point', self.point))
-        object.__setattr__(self, 'direction', _vec3('direction', self.direction, unit=True))
+        object.__setattr__(self, 'point', _frozen_vector('point', self.point))
+        object.__setattr__(self, 'direction', _frozen_vector('direction', self.direction, unit=True))
         for name in ('depth_m', 'hold_time_s', 'start_delay_s', 'amplitude_m', 'frequency_hz',
                      'radius_m', 'user_force_n'):
-            object.__setattr__(self, name, _nonneg(name, getattr(self, name)))
-        object.__setattr__(self, 'speed_m_per_s', _nonneg('speed_m_per_s', self.speed_m_per_s, positive=True))
+            object.__setattr__(self, name, check_real(name, getattr(self, name), lo=0.0))
+        object.__setattr__(self, 'speed_m_per_s',
+                           check_real('speed_m_per_s', self.speed_m_per_s, lo=0.0, lo_open=True))
         if not isinstance(self.start_on_reply, (bool, np.bool_)):
             raise TypeError(f'start_on_reply must be a bool, got {self.start_on_reply!r}')
         object.__setattr__(self, 'start_on_reply', bool(self.start_on_reply))
@@ -303,20 +289,21 @@ class MockDevice(HapticDevice):
         if not callable(clock):
             raise TypeError('clock must be a callable returning seconds')
         self._clock = clock
-        self._model = str(model_name)
-        self._max_force = _nonneg('max_force_n', max_force_n, positive=True)
-        self._max_cont = _nonneg('max_continuous_force_n', max_continuous_force_n, positive=True)
-        if self._max_cont > self._max_force:
+        positive = dict(lo=0.0, lo_open=True)
+        max_force = check_real('max_force_n', max_force_n, **positive)
+        max_cont = check_real('max_continuous_force_n', max_continuous_force_n, **positive)
+        if max_cont > max_force:
             raise ValueError('max_continuous_force_n must not exceed max_force_n')
-        self._damping = _nonneg('damping_ns_per_m', damping_ns_per_m)
-        self._stiffness = (None if max_stiffness_n_per_m is None
-                           else _nonneg('max_stiffness_n_per_m', max_stiffness_n_per_m, positive=True))
-        self._workspace = workspace or WorkspaceBox(np.array([-0.08, -0.035, -0.06]),
-                                                    np.array([0.08, 0.035, 0.06]))
-        self._fault_after = None if fault_after_s is None else _nonneg('fault_after_s', fault_after_s)
-        if int(record_limit) < 0:
-            raise ValueError('record_limit must be >= 0')
-        self._record_limit = int(record_limit)
+        self._nominal = NominalData(
+            model_name=str(model_name), max_force_n=max_force, max_continuous_force_n=max_cont,
+            damping_ns_per_m=check_real('damping_ns_per_m', damping_ns_per_m, lo=0.0),
+            max_stiffness_n_per_m=(None if max_stiffness_n_per_m is None else check_real(
+                'max_stiffness_n_per_m', max_stiffness_n_per_m, **positive)),
+            workspace=workspace or WorkspaceBox(np.array([-0.08, -0.035, -0.06]),
+                                                np.array([0.08, 0.035, 0.06])))
+        self._fault_after = (None if fault_after_s is None
+                             else check_real('fault_after_s', fault_after_s, lo=0.0))
+        self._record_limit = check_int('record_limit', record_limit, lo=0)
         self._trajectory = _Trajectory(self.scenario)
         self._t0: Optional[float] = None
         self._motion_t0: Optional[float] = None   # scenario time the motion starts at
@@ -328,31 +315,6 @@ class MockDevice(HapticDevice):
         self.dropped_record_count = 0
         self._last_force = np.zeros(3)
         self._rotation = np.eye(3)
-
-    # --- nominal data ---
-    @property
-    def model_name(self) -> str:
-        return self._model
-
-    @property
-    def nominal_max_force_n(self) -> float:
-        return self._max_force
-
-    @property
-    def nominal_max_continuous_force_n(self) -> float:
-        return self._max_cont
-
-    @property
-    def device_damping_ns_per_m(self) -> float:
-        return self._damping
-
-    @property
-    def nominal_max_stiffness_n_per_m(self) -> Optional[float]:
-        return self._stiffness
-
-    @property
-    def workspace(self) -> WorkspaceBox:
-        return self._workspace
 
     @property
     def fault(self) -> Optional[DeviceFault]:

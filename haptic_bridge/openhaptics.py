@@ -29,7 +29,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from haptic_bridge.device import DeviceError, DeviceFault, DeviceSample, HapticDevice, ServoTick, WorkspaceBox
+from deformable_haptics_common.validation import check_int
+from haptic_bridge.device import (DeviceError, DeviceFault, DeviceSample, HapticDevice,
+                                  NominalData, ServoTick, WorkspaceBox)
 from haptic_bridge.frames import device_to_ros, ros_to_device, rotation_device_to_ros
 
 __all__ = ['HD', 'HD_ERROR_NAMES', 'HDErrorInfo', 'HDLibrary', 'OpenHapticsDevice', 'hd_error_name']
@@ -252,11 +254,10 @@ class OpenHapticsDevice(HapticDevice):
             raise ValueError('library_path must be a non-empty path or soname of libHD')
         if device_name is not None and not isinstance(device_name, str):
             raise TypeError('device_name must be a string or None')
-        if not HD.MIN_SCHEDULER_PRIORITY <= int(servo_priority) <= HD.MAX_SCHEDULER_PRIORITY:
-            raise ValueError('servo_priority must be in [0, 65535]')
+        self.servo_priority = check_int('servo_priority', servo_priority,
+                                        lo=HD.MIN_SCHEDULER_PRIORITY, hi=HD.MAX_SCHEDULER_PRIORITY)
         self.library_path = library_path
         self.device_name = device_name or None
-        self.servo_priority = int(servo_priority)
         self._clock = clock
         self.lib: Optional[HDLibrary] = None
         self._handle: Optional[int] = None
@@ -280,46 +281,12 @@ class OpenHapticsDevice(HapticDevice):
         self._xf_np = np.frombuffer(self._xf, dtype=np.float64)
         self._force_np = np.frombuffer(self._force, dtype=np.float64)
         self._zero_force = (ctypes.c_double * 3)(0.0, 0.0, 0.0)
-        self._model = ''
-        self._max_force = math.nan
-        self._max_cont = math.nan
-        self._damping = math.nan
-        self._stiffness: Optional[float] = None
-        self._workspace: Optional[WorkspaceBox] = None
         self.calibration_updated = False
 
-    # --- nominal data (valid after start) ---
-    @property
-    def model_name(self) -> str:
-        return self._model
-
-    @property
-    def nominal_max_force_n(self) -> float:
-        return self._max_force
-
-    @property
-    def nominal_max_continuous_force_n(self) -> float:
-        return self._max_cont
-
-    @property
-    def device_damping_ns_per_m(self) -> float:
-        """HD_NOMINAL_MAX_DAMPING converted from N s/mm to N s/m.
-
-        The HD API does not expose the mechanism's own viscous damping; the
-        nominal max damping is the vendor's figure for what the device
-        dissipates stably, and is what the passivity bound uses.
-        """
-        return self._damping
-
-    @property
-    def nominal_max_stiffness_n_per_m(self) -> Optional[float]:
-        return self._stiffness
-
-    @property
-    def workspace(self) -> WorkspaceBox:
-        if self._workspace is None:
-            raise RuntimeError('workspace is read at start(); start the device first')
-        return self._workspace
+    # The nominal data (HapticDevice.nominal) is read by start(). HD_NOMINAL_MAX_DAMPING
+    # is what the passivity bound uses as the device damping: the HD API does not expose
+    # the mechanism's own viscous damping, and the nominal max damping is the vendor's
+    # figure for what the device dissipates stably (converted N s/mm -> N s/m).
 
     @property
     def fault(self) -> Optional[DeviceFault]:
@@ -368,19 +335,22 @@ class OpenHapticsDevice(HapticDevice):
         self._check('hdMakeCurrentDevice', cleanup=True)
 
         model = lib.hdGetString(HD.DEVICE_MODEL_TYPE)
-        self._model = model.decode(errors='replace') if model else 'unknown OpenHaptics device'
-        self._max_force = float(self._get_double(HD.NOMINAL_MAX_FORCE)[0])
-        self._max_cont = float(self._get_double(HD.NOMINAL_MAX_CONTINUOUS_FORCE)[0])
-        self._damping = float(self._get_double(HD.NOMINAL_MAX_DAMPING)[0]) * 1e3      # N s/mm -> N s/m
-        stiffness = float(self._get_double(HD.NOMINAL_MAX_STIFFNESS)[0]) * 1e3         # N/mm -> N/m
-        self._stiffness = stiffness if stiffness > 0.0 else None
-        ws = self._get_double(HD.MAX_WORKSPACE_DIMENSIONS, 6) * 1e-3                    # mm -> m
+        max_force = float(self._get_double(HD.NOMINAL_MAX_FORCE)[0])
+        max_cont = float(self._get_double(HD.NOMINAL_MAX_CONTINUOUS_FORCE)[0])
+        damping = float(self._get_double(HD.NOMINAL_MAX_DAMPING)[0]) * 1e3     # N s/mm -> N s/m
+        stiffness = float(self._get_double(HD.NOMINAL_MAX_STIFFNESS)[0]) * 1e3  # N/mm -> N/m
+        ws = self._get_double(HD.MAX_WORKSPACE_DIMENSIONS, 6) * 1e-3             # mm -> m
         self._check('reading the nominal device data', cleanup=True)
-        if not (math.isfinite(self._max_cont) and self._max_cont > 0.0 and math.isfinite(self._max_force)):
+        if not (math.isfinite(max_cont) and max_cont > 0.0 and math.isfinite(max_force)):
             self._shutdown()
-            raise DeviceFault(f'device reports an unusable HD_NOMINAL_MAX_CONTINUOUS_FORCE ({self._max_cont} N)')
+            raise DeviceFault('device reports an unusable HD_NOMINAL_MAX_CONTINUOUS_FORCE '
+                              f'({max_cont} N)')
         corners = device_to_ros(np.array([ws[:3], ws[3:]]))
-        self._workspace = WorkspaceBox(corners.min(axis=0), corners.max(axis=0))
+        self._nominal = NominalData(
+            model_name=model.decode(errors='replace') if model else 'unknown OpenHaptics device',
+            max_force_n=max_force, max_continuous_force_n=max_cont, damping_ns_per_m=damping,
+            max_stiffness_n_per_m=stiffness if stiffness > 0.0 else None,
+            workspace=WorkspaceBox(corners.min(axis=0), corners.max(axis=0)))
 
         status = lib.hdCheckCalibration()
         if status == HD.CALIBRATION_NEEDS_UPDATE:

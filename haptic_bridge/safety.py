@@ -28,10 +28,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from typing import Optional
 
 import numpy as np
+
+from deformable_haptics_common.validation import check_real
 
 __all__ = ['ForceSafety', 'SafetyConfig', 'SafetyStatus']
 
@@ -40,15 +41,6 @@ INPUT_TIMEOUT_RANGE_S = (0.001, 1.0)
 RAMP_TIME_RANGE_S = (0.001, 10.0)
 SLEW_RATE_RANGE_N_PER_S = (0.01, 1000.0)
 PERIOD_RANGE_S = (1e-5, 0.1)
-
-
-def _check_in_range(name: str, value, lo: float, hi: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f'{name} must be a real number, got {type(value).__name__}')
-    v = float(value)
-    if not (math.isfinite(v) and lo <= v <= hi):
-        raise ValueError(f'{name} must be in [{lo}, {hi}], got {value}')
-    return v
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,19 +66,12 @@ class SafetyConfig:
     period_s: float = 1e-3
 
     def __post_init__(self) -> None:
-        if isinstance(self.max_force_n, bool) or not isinstance(self.max_force_n, numbers.Real):
-            raise TypeError('max_force_n must be a real number')
-        if not (math.isfinite(float(self.max_force_n)) and float(self.max_force_n) > 0.0):
-            raise ValueError(f'max_force_n must be finite and > 0, got {self.max_force_n}')
-        object.__setattr__(self, 'max_force_n', float(self.max_force_n))
-        object.__setattr__(self, 'input_timeout_s',
-                           _check_in_range('input_timeout_s', self.input_timeout_s, *INPUT_TIMEOUT_RANGE_S))
-        object.__setattr__(self, 'ramp_time_s',
-                           _check_in_range('ramp_time_s', self.ramp_time_s, *RAMP_TIME_RANGE_S))
-        object.__setattr__(self, 'slew_rate_n_per_s',
-                           _check_in_range('slew_rate_n_per_s', self.slew_rate_n_per_s,
-                                           *SLEW_RATE_RANGE_N_PER_S))
-        object.__setattr__(self, 'period_s', _check_in_range('period_s', self.period_s, *PERIOD_RANGE_S))
+        ranges = {'input_timeout_s': INPUT_TIMEOUT_RANGE_S, 'ramp_time_s': RAMP_TIME_RANGE_S,
+                  'slew_rate_n_per_s': SLEW_RATE_RANGE_N_PER_S, 'period_s': PERIOD_RANGE_S}
+        object.__setattr__(self, 'max_force_n',
+                           check_real('max_force_n', self.max_force_n, lo=0.0, lo_open=True))
+        for name, (lo, hi) in ranges.items():
+            object.__setattr__(self, name, check_real(name, getattr(self, name), lo=lo, hi=hi))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,10 +150,41 @@ class ForceSafety:
             raise TypeError(f'config must be a SafetyConfig, got {type(config).__name__}')
         self.config = config
 
+    # --- read-only state (what the servo loop publishes every tick, without an object) ---
     @property
     def faulted(self) -> bool:
         """True once :meth:`trip` was called."""
         return self._faulted
+
+    @property
+    def gain(self) -> float:
+        """Ramp gain after the last tick, in [0, 1]."""
+        return self._gain
+
+    @property
+    def stale(self) -> bool:
+        """The last tick saw no fresh input."""
+        return self._stale
+
+    @property
+    def clamp_active(self) -> bool:
+        """The last tick's command exceeded ``max_force_n``."""
+        return self._clamp_active
+
+    @property
+    def slew_active(self) -> bool:
+        """The last tick's change was slew-limited."""
+        return self._slew_active
+
+    @property
+    def peak_force_n(self) -> float:
+        """Largest output magnitude so far [N]."""
+        return self._peak
+
+    @property
+    def counts(self) -> tuple[int, int, int]:
+        """``(clamp_count, stale_count, nonfinite_count)``: ticks clamped, stale, zeroed for NaN."""
+        return self._clamp_count, self._stale_count, self._nonfinite_count
 
     def trip(self, reason: str) -> None:
         """Latch zero output (device fault). There is no reset: make a new object."""

@@ -17,7 +17,8 @@ from deformable_haptics_ros import conversions as conv
 from deformable_haptics_ros.simulator_node import LIVE_PARAMETERS, PARAMETERS as SIM_PARAMETERS, SimulatorNode
 from haptic_bridge.mock import MockDevice, ScenarioConfig
 from deformable_haptics_ros.bridge_node import PARAMETERS as BRIDGE_PARAMETERS, HapticBridgeNode
-from haptic_bridge.servo import ServoConfig, ServoLoop, ServoOutput
+from haptic_bridge.servo_core import ServoConfig
+from haptic_bridge.servo_loop import ServoLoop, ServoOutput
 from haptic_bridge.shared import ServoShared
 
 DOMAIN = str(100 + (os.getpid() + 61) % 133)

@@ -7,8 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from haptic_bridge.device import DeviceFault, WorkspaceBox
-from haptic_bridge.frames import (DEVICE_TO_ROS, device_to_ros, ros_to_device, rotation_device_to_ros,
-                                  rotation_ros_to_device)
+from haptic_bridge.frames import DEVICE_TO_ROS, device_to_ros, ros_to_device, rotation_device_to_ros
 from haptic_bridge.mock import MockDevice, Scenario, ScenarioConfig, load_replay_csv
 
 
@@ -128,8 +127,8 @@ def test_replay_missing_file_and_missing_path(tmp_path):
 
 @pytest.mark.parametrize('kwargs,match', [
     ({'kind': 'wiggle'}, 'scenario must be one of'),
-    ({'direction': (0.0, 0.0, 0.0)}, 'direction must be a non-zero'),
-    ({'point': (0.0, 0.0)}, 'point must have 3'),
+    ({'direction': (0.0, 0.0, 0.0)}, 'direction must not be all zeros'),
+    ({'point': (0.0, 0.0)}, 'point must have shape'),
     ({'speed_m_per_s': 0.0}, 'speed_m_per_s'),
     ({'depth_m': -0.01}, 'depth_m'),
     ({'point': (0.0, math.nan, 0.0)}, 'point must be finite'),
@@ -207,7 +206,9 @@ def test_frame_round_trips(v, q):
                   [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                   [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
     r_ros = rotation_device_to_ros(r)
-    np.testing.assert_allclose(rotation_ros_to_device(r_ros), r, atol=1e-12)
+    # Conjugation by the frame map: undone by the inverse conjugation.
+    np.testing.assert_allclose(DEVICE_TO_ROS.T @ r_ros @ DEVICE_TO_ROS, r, atol=1e-12)
+    np.testing.assert_allclose(r_ros @ r_ros.T, np.eye(3), atol=1e-12)
     # Conjugation keeps the rotation consistent with the vector map.
     np.testing.assert_allclose(r_ros @ device_to_ros(v), device_to_ros(r @ v), atol=1e-9)
     assert np.linalg.det(r_ros) == pytest.approx(1.0)

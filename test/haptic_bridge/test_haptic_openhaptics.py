@@ -12,7 +12,8 @@ from haptic_bridge.device import DeviceFault
 from haptic_bridge.factory import DeviceKind, DeviceSpec
 from haptic_bridge.frames import DEVICE_TO_ROS
 from haptic_bridge.openhaptics import HD, HD_ERROR_NAMES, OpenHapticsDevice, hd_error_name
-from haptic_bridge.servo import ServoConfig, ServoProcess, ServoThread
+from haptic_bridge.servo_core import ServoConfig
+from haptic_bridge.servo_runners import ServoProcess, ServoThread
 from repo_paths import HD_DOUBLE
 
 _spec = importlib.util.spec_from_file_location(

@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from haptic_bridge.coupling import clamp_coupling, coupling_force
+from haptic_bridge.coupling import clamp_coupling
 from haptic_bridge.device import DeviceSample
 from haptic_bridge.safety import ForceSafety, SafetyConfig
-from haptic_bridge.servo import ServoConfig, ServoCore
+from haptic_bridge.servo_core import ServoConfig, ServoCore
 
 T = 1e-3
 
@@ -226,11 +226,17 @@ def test_clamp_coupling_rejects_bad_input(kwargs, match):
         clamp_coupling(**base)
 
 
-def test_coupling_force_is_spring_minus_damper():
-    g = clamp_coupling(stiffness_n_per_m=100.0, damping_ns_per_m=0.5, device_damping_ns_per_m=4.0,
-                       period_s=1e-3)
-    f = coupling_force(g, np.array([0.0, 0.0, 0.01]), np.zeros(3), np.array([0.1, 0.0, 0.0]))
+def test_core_renders_the_coupling_as_spring_minus_damper():
+    # The clamped gains drive the core's coupling: F = k (x_proxy - x_device) - b v.
+    cfg = ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.5, ramp_time_s=0.001,
+                      slew_rate_n_per_s=1000.0)
+    core = ServoCore(cfg, max_continuous_force_n=3.0, device_damping_ns_per_m=4.0)
+    sample = DeviceSample(position=np.zeros(3), velocity=np.array([0.1, 0.0, 0.0]),
+                          rotation=np.eye(3), buttons=0, timestamp=0.0)
+    for i in range(10):
+        f = core.step(sample, now=i * 1e-3, proxy=np.array([0.0, 0.0, 0.01, i * 1e-3]))
     np.testing.assert_allclose(f, [-0.05, 0.0, 1.0])
+    assert (core.stiffness_n_per_m, core.damping_ns_per_m) == (100.0, 0.5)
 
 
 # --- servo core: the same guarantees with coupling and feed-forward ---------

@@ -8,7 +8,9 @@ import pytest
 from haptic_bridge.device import DeviceFault
 from haptic_bridge.factory import DeviceSpec
 from haptic_bridge.mock import MockDevice, ScenarioConfig
-from haptic_bridge.servo import ServoConfig, ServoLoop, ServoProcess, ServoThread, interval_stats
+from haptic_bridge.servo_core import ServoConfig
+from haptic_bridge.servo_loop import ServoLoop, ServoOutput, interval_stats
+from haptic_bridge.servo_runners import ServoProcess, ServoThread
 from haptic_bridge.shared import SeqlockBlock, ServoShared, ServoState
 
 T = 1e-3
@@ -58,7 +60,6 @@ def test_loop_renders_coupling_clamped_to_device_continuous_force():
 
 
 def ServoLoopOutput(shared):
-    from haptic_bridge.servo import ServoOutput
     buf = np.zeros(shared.output.n)
     assert shared.output.read(buf)
     return ServoOutput.from_slots(buf)
