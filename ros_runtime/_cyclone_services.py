@@ -43,8 +43,8 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
-from cyclonedds.core import DDSException, Listener, Policy, ReadCondition, SampleState, \
-    ViewState, InstanceState, WaitSet
+from cyclonedds.core import (DDSException, InstanceState, Listener, Policy, ReadCondition,
+                             SampleState, ViewState, WaitSet)
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.annotations import final
 import cyclonedds.idl.types as idl_types
@@ -52,6 +52,7 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 
 from ros_runtime._codec import deserialize, serialize
+from ros_runtime._cyclone_context import TAKE_BATCH, dds_qos, gid_of
 from ros_runtime.qos import QoSProfile
 from ros_runtime.typehash import type_hash
 
@@ -66,7 +67,6 @@ QOS_SERVICES_DEFAULT = QoSProfile(depth=10)
 """rmw_qos_profile_services_default: keep-last 10, reliable, volatile."""
 
 _CDR_LE = b'\x00\x01'
-_TAKE_BATCH = 64
 _REPLY_MATCH_WAIT_S = 2.0  # how long a reply waits for the client's reply reader
 _PENDING_MAX = 256
 
@@ -272,7 +272,6 @@ class _Endpoint:
 
     def __init__(self, node, srv_type: type, service_name: str, qos: QoSProfile,
                  reader_body: type, writer_body: type, reader_topic: str, writer_topic: str):
-        from ros_runtime._cyclone_backend import _dds_qos, gid_of  # the backend imports us
         if not (hasattr(srv_type, 'Request') and hasattr(srv_type, 'Response')):
             raise TypeError(f'srv_type: {srv_type!r} is not a service type '
                             '(with .Request and .Response)')
@@ -281,7 +280,8 @@ class _Endpoint:
         self.srv_name = service_name
         self.qos_profile = qos
         context = node.context
-        self.csid = context.next_client_service_id()
+        self.csid = client_service_id(context.participant.guid.bytes,
+                                      context.next_client_service_number())
         key = 'serviceid' if self.is_service else 'clientid'
         self.csid_text = client_service_id_text(self.csid)
         extra = f'{key}={self.csid_text};'
@@ -290,11 +290,11 @@ class _Endpoint:
         self._listener = _ReadyListener(self)
         self._reader = DataReader(
             context.dds_subscriber, context.topic(reader_topic, self._reader_type),
-            qos=_dds_qos(qos, type_hash_text=type_hash(reader_body), extra_user_data=extra),
+            qos=dds_qos(qos, type_hash_text=type_hash(reader_body), extra_user_data=extra),
             listener=self._listener)
         self._writer = DataWriter(
             context.dds_publisher, context.topic(writer_topic, self._writer_type),
-            qos=_dds_qos(qos, type_hash_text=type_hash(writer_body), extra_user_data=extra),
+            qos=dds_qos(qos, type_hash_text=type_hash(writer_body), extra_user_data=extra),
             listener=self._listener)
         self._condition = ReadCondition(
             self._reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
@@ -312,7 +312,7 @@ class _Endpoint:
         if reader is None:
             return []
         try:
-            samples = reader.take(N=_TAKE_BATCH, condition=self._condition)
+            samples = reader.take(N=TAKE_BATCH, condition=self._condition)
         except DDSException:
             return []
         return [s for s in samples if getattr(s, 'sample_info', None) is not None

@@ -4,8 +4,8 @@ Mixed into the backend's Node: declare / get / set / undeclare, on-set
 callbacks, read-only and range checks (reasons in SetParametersResult),
 list / describe / types for the parameter services, and a ParameterEvent
 on /parameter_events for each declare, set and delete. The node provides
-``_rt_parameter_events`` (a publisher or None), ``_rt_clock``,
-``_rt_overrides`` and ``get_fully_qualified_name``.
+``_rt_parameter_events`` (a publisher or None), ``_rt_clock`` and
+``get_fully_qualified_name``, and calls ``_rt_init_parameters`` first.
 """
 from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
@@ -28,9 +28,19 @@ class _ParameterEntry:
 
 
 class ParameterStore:
-    """Parameters of a node (a mixin of the Cyclone backend's Node)."""
+    """Parameters of a node (a mixin of the Cyclone backend's Node).
+
+    The node calls :meth:`_rt_init_parameters` before declaring any.
+    """
 
     _rt_allow_undeclared = False
+
+    def _rt_init_parameters(self, overrides: Dict[str, Any], allow_undeclared: bool) -> None:
+        """Start empty; ``overrides`` (name -> value) win over declared defaults."""
+        self._rt_overrides = overrides
+        self._rt_parameters: Dict[str, _ParameterEntry] = {}
+        self._rt_allow_undeclared = allow_undeclared
+        self._rt_set_callbacks: List[Callable[[List[Parameter]], SetParametersResult]] = []
 
     def declare_parameter(self, name: str, value: Any = None,
                           descriptor: Optional[ParameterDescriptor] = None,

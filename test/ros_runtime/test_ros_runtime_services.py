@@ -17,6 +17,7 @@ import pytest
 from ros_runtime import _cyclone_backend as cyc
 from ros_runtime import _idl_rcl_interfaces as rcl
 from ros_runtime import qos
+from ros_runtime._cyclone_context import dds_qos
 from ros_runtime._cyclone_services import Future
 from ros_runtime._parameter_services import SERVICE_SUFFIXES, value_from_msg, value_to_msg
 from ros_runtime.parameters import ParameterType
@@ -299,7 +300,7 @@ def test_malformed_request_is_dropped_and_the_service_keeps_answering(call, clie
     wire = _wire_type(rcl.GetParameters.Request)
     topic = client_node.context.topic(request_topic_name('/simulator/get_parameters'), wire)
     writer = DataWriter(client_node.context.participant, topic,
-                        qos=cyc._dds_qos(qos.QOS_PARAMETERS, type_hash_text=None))
+                        qos=dds_qos(qos.QOS_PARAMETERS, type_hash_text=None))
 
     garbage = srv_wire_sample(wire, 0, 1, rcl.GetParameters.Request())
     # Cyclone itself refuses bytes that do not fit the type (a sequence longer

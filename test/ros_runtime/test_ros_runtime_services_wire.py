@@ -12,7 +12,7 @@ import pytest
 
 from cyclonedds.core import Policy
 
-from ros_runtime import _cyclone_backend as cyc
+from ros_runtime._cyclone_context import dds_qos
 from ros_runtime import _cyclone_services as srv
 from ros_runtime import _idl_rcl_interfaces as rcl
 from ros_runtime import _parameter_services as ps
@@ -144,11 +144,11 @@ def test_topic_names_as_rmw_make_fqtopic():
 
 
 def test_service_qos_user_data_puts_the_id_before_the_type_hash():
-    dds_qos = cyc._dds_qos(qos.QOS_PARAMETERS, type_hash_text='RIHS01_x',
-                           extra_user_data='serviceid= 1.2;')
-    assert dds_qos[Policy.Userdata].data == b'serviceid= 1.2;typehash=RIHS01_x;'
-    assert dds_qos[Policy.History] == Policy.History.KeepLast(1000)
-    assert dds_qos[Policy.Reliability].__class__ is Policy.Reliability.Reliable
+    writer_qos = dds_qos(qos.QOS_PARAMETERS, type_hash_text='RIHS01_x',
+                         extra_user_data='serviceid= 1.2;')
+    assert writer_qos[Policy.Userdata].data == b'serviceid= 1.2;typehash=RIHS01_x;'
+    assert writer_qos[Policy.History] == Policy.History.KeepLast(1000)
+    assert writer_qos[Policy.Reliability].__class__ is Policy.Reliability.Reliable
 
 
 def test_rosout_and_parameter_event_qos_as_rcl():
@@ -156,10 +156,10 @@ def test_rosout_and_parameter_event_qos_as_rcl():
         1000, qos.DurabilityPolicy.TRANSIENT_LOCAL, 10.0)
     assert qos.QOS_PARAMETER_EVENTS == qos.QoSProfile(depth=1000)
     assert srv.QOS_SERVICES_DEFAULT == qos.QoSProfile(depth=10)
-    dds_qos = cyc._dds_qos(qos.QOS_ROSOUT, type_hash_text=None)
-    assert dds_qos[Policy.Lifespan] == Policy.Lifespan(10_000_000_000)
+    writer_qos = dds_qos(qos.QOS_ROSOUT, type_hash_text=None)
+    assert writer_qos[Policy.Lifespan] == Policy.Lifespan(10_000_000_000)
     # Late joiners get up to 1000 lines, not Cyclone's default of one.
-    assert dds_qos[Policy.DurabilityService].history == Policy.History.KeepLast(1000)
+    assert writer_qos[Policy.DurabilityService].history == Policy.History.KeepLast(1000)
     with pytest.raises(ValueError, match='lifespan_sec'):
         qos.QoSProfile(lifespan_sec=0.0)
 
