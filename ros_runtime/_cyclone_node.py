@@ -10,7 +10,7 @@ fires the node's guard condition, so the executor spinning it
 participant's ``ros_discovery_info``.
 """
 import threading
-from typing import Any, Callable, Dict, Iterable, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Iterable, List, Optional, Sequence, Tuple
 
 from cyclonedds.core import GuardCondition
 
@@ -25,7 +25,7 @@ from ros_runtime._parameter_services import ParameterService
 from ros_runtime._parameter_store import ParameterStore
 from ros_runtime._rosout import RosoutSink
 from ros_runtime.clock import Clock
-from ros_runtime.parameters import Parameter, ParameterDescriptor, SetParametersResult
+from ros_runtime.parameters import Parameter, ParameterDescriptor
 from ros_runtime.qos import QOS_PARAMETER_EVENTS, QOS_ROSOUT, QoSProfile, as_profile
 
 __all__ = ['Node']

@@ -414,7 +414,7 @@ class Service(_Endpoint):
         now = time.monotonic()
         for deadline, request_writer, reply in pending:
             if now > deadline:
-                self._warn('a reply was dropped: the client\'s reply reader never matched')
+                self._warn("a reply was dropped: the client's reply reader never matched")
                 continue
             self._send(reply, request_writer, deadline)
 

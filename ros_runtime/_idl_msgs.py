@@ -27,25 +27,19 @@ from cyclonedds.idl.annotations import final
 import cyclonedds.idl.types as t
 
 from ros_runtime._codec import install_codec
+from ros_runtime._typeinfo import dds_type_name as _typename
 
 __all__ = [
     'Time', 'Duration',
-    'Header', 'ColorRGBA', 'Float64', 'String', 'Bool', 'Empty',
-    'Point', 'Vector3', 'Quaternion', 'Pose', 'PoseStamped', 'Wrench',
-    'WrenchStamped', 'Twist', 'TwistStamped', 'Transform', 'TransformStamped',
+    'Header', 'ColorRGBA', 'Float64',
+    'Point', 'Vector3', 'Quaternion', 'Pose', 'PoseStamped', 'Wrench', 'WrenchStamped',
     'CompressedImage', 'PointField', 'PointCloud2', 'Joy',
     'MeshTriangle', 'Mesh',
-    'UVCoordinate', 'MeshFile', 'Marker', 'MarkerArray',
+    'UVCoordinate', 'MeshFile', 'Marker',
     'KeyValue', 'DiagnosticStatus', 'DiagnosticArray',
     'Gid', 'NodeEntitiesInfo', 'ParticipantEntitiesInfo',
-    'Trigger_Request', 'Trigger_Response',
     'ALL_MESSAGE_TYPES',
 ]
-
-
-def _typename(ros_type: str) -> str:
-    pkg, kind, name = ros_type.split('/')
-    return f'{pkg}::{kind}::dds_::{name}_'
 
 
 # --- builtin_interfaces ------------------------------------------------------
@@ -98,28 +92,10 @@ class Float64(IdlStruct, typename=_typename('std_msgs/msg/Float64')):
     data: t.float64 = 0.0
 
 
-@final
-@dataclass
-class String(IdlStruct, typename=_typename('std_msgs/msg/String')):
-    """std_msgs/msg/String."""
-
-    data: str = ''
 
 
-@final
-@dataclass
-class Bool(IdlStruct, typename=_typename('std_msgs/msg/Bool')):
-    """std_msgs/msg/Bool."""
-
-    data: bool = False
 
 
-@final
-@dataclass
-class Empty(IdlStruct, typename=_typename('std_msgs/msg/Empty')):
-    """std_msgs/msg/Empty (IDL needs one member; rosidl adds this one)."""
-
-    structure_needs_at_least_one_member: t.uint8 = 0
 
 
 # --- geometry_msgs -----------------------------------------------------------
@@ -191,41 +167,12 @@ class WrenchStamped(IdlStruct, typename=_typename('geometry_msgs/msg/WrenchStamp
     wrench: Wrench = field(default_factory=Wrench)
 
 
-@final
-@dataclass
-class Twist(IdlStruct, typename=_typename('geometry_msgs/msg/Twist')):
-    """geometry_msgs/msg/Twist: linear [m/s] and angular [rad/s] velocity."""
-
-    linear: Vector3 = field(default_factory=Vector3)
-    angular: Vector3 = field(default_factory=Vector3)
 
 
-@final
-@dataclass
-class TwistStamped(IdlStruct, typename=_typename('geometry_msgs/msg/TwistStamped')):
-    """geometry_msgs/msg/TwistStamped."""
-
-    header: Header = field(default_factory=Header)
-    twist: Twist = field(default_factory=Twist)
 
 
-@final
-@dataclass
-class Transform(IdlStruct, typename=_typename('geometry_msgs/msg/Transform')):
-    """geometry_msgs/msg/Transform."""
-
-    translation: Vector3 = field(default_factory=Vector3)
-    rotation: Quaternion = field(default_factory=Quaternion)
 
 
-@final
-@dataclass
-class TransformStamped(IdlStruct, typename=_typename('geometry_msgs/msg/TransformStamped')):
-    """geometry_msgs/msg/TransformStamped."""
-
-    header: Header = field(default_factory=Header)
-    child_frame_id: str = ''
-    transform: Transform = field(default_factory=Transform)
 
 
 # --- sensor_msgs -------------------------------------------------------------
@@ -369,12 +316,6 @@ class Marker(IdlStruct, typename=_typename('visualization_msgs/msg/Marker')):
     mesh_use_embedded_materials: bool = False
 
 
-@final
-@dataclass
-class MarkerArray(IdlStruct, typename=_typename('visualization_msgs/msg/MarkerArray')):
-    """visualization_msgs/msg/MarkerArray."""
-
-    markers: t.sequence[Marker] = field(default_factory=list)
 
 
 # --- diagnostic_msgs ---------------------------------------------------------
@@ -445,36 +386,18 @@ class ParticipantEntitiesInfo(IdlStruct,
     node_entities_info_seq: t.sequence[NodeEntitiesInfo] = field(default_factory=list)
 
 
-# --- std_srvs ----------------------------------------------------------------
 
-@final
-@dataclass
-class Trigger_Request(IdlStruct, typename=_typename('std_srvs/srv/Trigger_Request')):
-    """std_srvs/srv/Trigger request (empty; rosidl adds one member)."""
-
-    structure_needs_at_least_one_member: t.uint8 = 0
-
-
-@final
-@dataclass
-class Trigger_Response(IdlStruct, typename=_typename('std_srvs/srv/Trigger_Response')):
-    """std_srvs/srv/Trigger response."""
-
-    success: bool = False
-    message: str = ''
 
 
 ALL_MESSAGE_TYPES: List[type] = [
     Time, Duration,
-    Header, ColorRGBA, Float64, String, Bool, Empty,
+    Header, ColorRGBA, Float64,
     Point, Vector3, Quaternion, Pose, PoseStamped, Wrench, WrenchStamped,
-    Twist, TwistStamped, Transform, TransformStamped,
     CompressedImage, PointField, PointCloud2, Joy,
     MeshTriangle, Mesh,
-    UVCoordinate, MeshFile, Marker, MarkerArray,
+    UVCoordinate, MeshFile, Marker,
     KeyValue, DiagnosticStatus, DiagnosticArray,
     Gid, NodeEntitiesInfo, ParticipantEntitiesInfo,
-    Trigger_Request, Trigger_Response,
 ]
 """Every message class defined here, dependencies before dependents."""
 

@@ -22,6 +22,7 @@ import cyclonedds.idl.types as t
 
 from ros_runtime._codec import install_codec
 from ros_runtime._idl_msgs import Time
+from ros_runtime._typeinfo import dds_type_name as _typename
 
 __all__ = [
     'ServiceEventInfo',
@@ -32,11 +33,6 @@ __all__ = [
     'DescribeParameters', 'GetParameterTypes',
     'ALL_MESSAGE_TYPES', 'ALL_SERVICE_TYPES',
 ]
-
-
-def _typename(ros_type: str) -> str:
-    pkg, kind, name = ros_type.split('/')
-    return f'{pkg}::{kind}::dds_::{name}_'
 
 
 # --- service_msgs ------------------------------------------------------------

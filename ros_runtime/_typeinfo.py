@@ -49,6 +49,12 @@ class FieldSpec:
     string_bound: Optional[int]
 
 
+def dds_type_name(ros_type: str) -> str:
+    """DDS type name of a ROS interface: ``'pkg/msg/Name'`` -> ``'pkg::msg::dds_::Name_'``."""
+    pkg, kind, name = ros_type.split('/')
+    return f'{pkg}::{kind}::dds_::{name}_'
+
+
 def ros_type_name(cls: type) -> str:
     """ROS interface name of a message class, e.g. ``'geometry_msgs/msg/Point'``."""
     typename = cls.__idl_typename__

@@ -13,42 +13,38 @@ Construct and fill them the same way in both cases::
 Portable value types: lists (or ``bytes`` for ``uint8[]``) for sequences,
 ``bytes`` of length 1 for ``byte`` fields such as
 ``DiagnosticStatus.level`` (use the class constants ``DiagnosticStatus.WARN``).
+
+The set is what the nodes, the demo and the benchmarks use, with the types
+those messages nest (``Marker`` holds a ``CompressedImage`` and a
+``MeshFile``), and the ``rmw_dds_common`` types of ``ros_discovery_info``.
 """
 from ros_runtime import backend as _backend
 
 __all__ = [
-    'Time', 'Duration', 'Header', 'ColorRGBA', 'Float64', 'String', 'Bool', 'Empty',
+    'Time', 'Duration', 'Header', 'ColorRGBA', 'Float64',
     'Point', 'Vector3', 'Quaternion', 'Pose', 'PoseStamped', 'Wrench', 'WrenchStamped',
-    'Twist', 'TwistStamped', 'Transform', 'TransformStamped',
     'CompressedImage', 'PointField', 'PointCloud2', 'Joy', 'MeshTriangle', 'Mesh',
-    'UVCoordinate', 'MeshFile', 'Marker', 'MarkerArray',
+    'UVCoordinate', 'MeshFile', 'Marker',
     'KeyValue', 'DiagnosticStatus', 'DiagnosticArray',
     'Gid', 'NodeEntitiesInfo', 'ParticipantEntitiesInfo',
-    'Trigger_Request', 'Trigger_Response',
 ]
 
 if _backend() == 'rclpy':
     from builtin_interfaces.msg import Duration, Time  # noqa: F401
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: F401
     from geometry_msgs.msg import (Point, Pose, PoseStamped, Quaternion,  # noqa: F401
-                                   Transform, TransformStamped, Twist, TwistStamped,
                                    Vector3, Wrench, WrenchStamped)
     from sensor_msgs.msg import CompressedImage, Joy, PointCloud2, PointField  # noqa: F401
     from shape_msgs.msg import Mesh, MeshTriangle  # noqa: F401
-    from std_msgs.msg import Bool, ColorRGBA, Empty, Float64, Header, String  # noqa: F401
-    from std_srvs.srv import Trigger as _Trigger
-    from visualization_msgs.msg import (Marker, MarkerArray, MeshFile,  # noqa: F401
-                                        UVCoordinate)
-    Trigger_Request = _Trigger.Request
-    Trigger_Response = _Trigger.Response
+    from std_msgs.msg import ColorRGBA, Float64, Header  # noqa: F401
+    from visualization_msgs.msg import Marker, MeshFile, UVCoordinate  # noqa: F401
     try:
         from rmw_dds_common.msg import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo  # noqa
     except ImportError:  # only needed by the Cyclone backend
         from ros_runtime._idl_msgs import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo  # noqa
 else:
     from ros_runtime._idl_msgs import (  # noqa: F401
-        Bool, ColorRGBA, CompressedImage, DiagnosticArray, DiagnosticStatus, Duration, Empty,
-        Float64, Gid, Header, Joy, KeyValue, Marker, MarkerArray, Mesh, MeshFile, MeshTriangle,
-        NodeEntitiesInfo, ParticipantEntitiesInfo, Point, PointCloud2, PointField, Pose,
-        PoseStamped, Quaternion, String, Time, Transform, TransformStamped, Trigger_Request,
-        Trigger_Response, Twist, TwistStamped, UVCoordinate, Vector3, Wrench, WrenchStamped)
+        ColorRGBA, CompressedImage, DiagnosticArray, DiagnosticStatus, Duration, Float64, Gid,
+        Header, Joy, KeyValue, Marker, Mesh, MeshFile, MeshTriangle, NodeEntitiesInfo,
+        ParticipantEntitiesInfo, Point, PointCloud2, PointField, Pose, PoseStamped, Quaternion,
+        Time, UVCoordinate, Vector3, Wrench, WrenchStamped)

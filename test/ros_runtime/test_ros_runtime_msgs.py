@@ -6,7 +6,6 @@ package's independent ROS 2 CDR serializer / deserializer.
 """
 import array
 import math
-import pathlib
 import random
 import re
 
@@ -61,21 +60,18 @@ def _expected_type(field_type):
 
 
 @pytest.mark.parametrize('cls', DEFINED, ids=lambda c: c.__name__)
-def test_fields_match_jazzy_definition(cls):
+def test_layout_matches_jazzy_definition(cls):
+    """Fields (names, order, types, bounds), constants and defaults as in the .msg file."""
     spec = _parse(ros_type_name(cls))
     fields = list(spec.fields)
     if not fields:  # rosidl gives empty messages one uint8 member
-        expected = [('structure_needs_at_least_one_member', ('uint8', None, Container.SINGLE, None, None))]
+        expected = [('structure_needs_at_least_one_member',
+                     ('uint8', None, Container.SINGLE, None, None))]
     else:
         expected = [(f.name, _expected_type(f.type)) for f in fields]
     ours = [(s.name, (s.base, ros_type_name(s.nested) if s.nested else None, s.container,
                       s.length, s.string_bound)) for s in field_specs(cls)]
     assert ours == expected
-
-
-@pytest.mark.parametrize('cls', DEFINED, ids=lambda c: c.__name__)
-def test_constants_and_defaults_match_jazzy_definition(cls):
-    spec = _parse(ros_type_name(cls))
     for constant in spec.constants:
         ours = getattr(cls, constant.name)
         if constant.type == 'byte':
@@ -103,14 +99,14 @@ def test_service_and_event_types_follow_rosidl(srv):
     assert service == [('request_message', srv.Request, Container.SINGLE),
                        ('response_message', srv.Response, Container.SINGLE),
                        ('event_message', srv.Event, Container.SINGLE)]
-    assert srv.__idl_typename__ == name.replace('/', '::').replace('::srv::', '::srv::dds_::') + '_'
+    assert srv.__idl_typename__ == (
+        name.replace('/', '::').replace('::srv::', '::srv::dds_::') + '_')
 
 
 def test_dds_type_names_follow_ros_convention():
     assert msgs.WrenchStamped.__idl_typename__ == 'geometry_msgs::msg::dds_::WrenchStamped_'
     assert msgs.ParticipantEntitiesInfo.__idl_typename__ == (
         'rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_')
-    assert msgs.Trigger_Response.__idl_typename__ == 'std_srvs::srv::dds_::Trigger_Response_'
     assert rcl.GetParameters.Request.__idl_typename__ == (
         'rcl_interfaces::srv::dds_::GetParameters_Request_')
     assert rcl.Log.__idl_typename__ == 'rcl_interfaces::msg::dds_::Log_'
@@ -145,7 +141,8 @@ def _populate(cls, rng, depth=0):
                 return _populate(s.nested, rng, depth + 1)
             if s.base == 'string':
                 bound = s.string_bound or 12
-                return ''.join(rng.choice('abcxyz_/äü') for _ in range(rng.randint(0, min(bound, 12))))
+                length = rng.randint(0, min(bound, 12))
+                return ''.join(rng.choice('abcxyz_/äü') for _ in range(length))
             if s.base == 'bool':
                 return rng.random() < 0.5
             if s.base == 'byte':
@@ -211,43 +208,33 @@ def _assert_plain_equal(ours, theirs, path='msg'):
         assert ours == theirs, path
 
 
-@pytest.mark.parametrize('seed', [0, 1, 2])
+def _has_byte_field(cls):
+    return any(s.base == 'byte' or (s.nested and _has_byte_field(s.nested))
+               for s in field_specs(cls))
+
+
 @pytest.mark.parametrize('cls', DEFINED, ids=lambda c: c.__name__)
-def test_bytes_equal_independent_serializer(cls, seed):
-    rng = random.Random(seed * 1000 + DEFINED.index(cls))
-    msg = _populate(cls, rng)
+def test_wire_bytes_match_independent_codecs(cls):
+    """Our CDR against mcap's independent serializer and decoder, and Cyclone's own."""
     name = ros_type_name(cls)
-    encoder = serialize_dynamic(name, _concatenated_definition(cls))[name]
-    ours = msg.serialize()
-    theirs = encoder(_plain(msg))
-    assert ours[:4] == b'\x00\x01\x00\x00'  # XCDR1 little endian
-    assert ours == theirs
+    definition = _concatenated_definition(cls)
+    encoder = serialize_dynamic(name, definition)[name]
+    for seed in (0, 1, 2):
+        msg = _populate(cls, random.Random(seed * 1000 + DEFINED.index(cls)))
+        ours = msg.serialize()
+        assert ours[:4] == b'\x00\x01\x00\x00', seed  # XCDR1 little endian
+        assert ours == encoder(_plain(msg)), seed
     # And the default-constructed message.
     assert cls().serialize() == encoder(_plain(cls()))
-
-
-@pytest.mark.parametrize('cls', DEFINED, ids=lambda c: c.__name__)
-def test_roundtrip_and_independent_decoder(cls):
-    rng = random.Random(7)
-    msg = _populate(cls, rng)
+    # Round trip through our decoder and mcap's.
+    msg = _populate(cls, random.Random(7))
     data = msg.serialize()
-    back = cls.deserialize(data)
-    _assert_plain_equal(_plain(msg), _plain(back))
-    name = ros_type_name(cls)
-    decoded = generate_dynamic(name, _concatenated_definition(cls))[name](data)
-    _assert_plain_equal(_plain(msg), decoded)
-
-
-def _has_byte_field(cls):
-    return any(s.base == 'byte' or (s.nested and _has_byte_field(s.nested)) for s in field_specs(cls))
-
-
-@pytest.mark.parametrize('cls', [c for c in DEFINED if not _has_byte_field(c)],
-                         ids=lambda c: c.__name__)
-def test_bytes_equal_cyclonedds_own_serializer(cls):
-    """Our fast codec writes what cyclonedds-python's generic machinery writes."""
-    msg = _populate(cls, random.Random(3))
-    assert msg.serialize() == cls.__idl__.serialize(msg)
+    _assert_plain_equal(_plain(msg), _plain(cls.deserialize(data)))
+    _assert_plain_equal(_plain(msg), generate_dynamic(name, definition)[name](data))
+    if not _has_byte_field(cls):
+        # Our fast codec writes what cyclonedds-python's generic machinery writes.
+        msg = _populate(cls, random.Random(3))
+        assert msg.serialize() == cls.__idl__.serialize(msg)
 
 
 def test_numeric_sequences_accept_numpy_bytes_and_array():
@@ -260,7 +247,8 @@ def test_numeric_sequences_accept_numpy_bytes_and_array():
     assert cloud.serialize() == from_bytes
     cloud.data = list(points.tobytes())
     assert cloud.serialize() == from_bytes
-    joy = msgs.Joy(axes=np.array([0.5, -1.0], dtype=np.float64), buttons=array.array('i', [1, 0]))
+    joy = msgs.Joy(axes=np.array([0.5, -1.0], dtype=np.float64),
+                   buttons=array.array('i', [1, 0]))
     assert msgs.Joy.deserialize(joy.serialize()).axes == array.array('f', [0.5, -1.0])
     mesh = msgs.Mesh(triangles=[msgs.MeshTriangle(vertex_indices=np.array([0, 1, 2]))])
     assert msgs.Mesh.deserialize(mesh.serialize()).triangles[0].vertex_indices == [0, 1, 2]

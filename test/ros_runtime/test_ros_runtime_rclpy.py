@@ -1,6 +1,5 @@
 """The seam under rclpy, and rclpy <-> Cyclone backend interop (needs ROS 2 Jazzy)."""
 import os
-import pathlib
 import subprocess
 import sys
 import textwrap
@@ -52,7 +51,7 @@ def test_bad_parameter_raises_naming_it():
 
 def test_rclpy_publisher_reaches_cyclone_backend_subscriber(tmp_path):
     script = tmp_path / 'listen.py'
-    script.write_text(textwrap.dedent('''
+    script.write_text(textwrap.dedent("""
         import sys
         import ros_runtime as rt
         from ros_runtime.msgs import WrenchStamped
@@ -68,7 +67,7 @@ def test_rclpy_publisher_reaches_cyclone_backend_subscriber(tmp_path):
         print('READY', flush=True)
         rt.spin(node)
         rt.try_shutdown()
-    '''))
+    """))
     env = dict(os.environ, DEFORMABLE_HAPTICS_BACKEND='cyclonedds', PYTHONPATH=str(REPO))
     proc = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)

@@ -5,7 +5,6 @@ this process is the client, with our Cyclone backend's Client and
 Subscription, exactly as a ``ros2 param`` peer would see the node.
 """
 import os
-import pathlib
 import signal
 import subprocess
 import sys
@@ -27,7 +26,7 @@ DOMAIN = 100 + (os.getpid() + 61) % 133
 WAIT_S = 20.0  # upper bound for start-up and discovery on a loaded 2-core machine
 ENV = {'ROS_DOMAIN_ID': str(DOMAIN), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
 
-SERVER = textwrap.dedent('''
+SERVER = textwrap.dedent("""
     import sys
     import ros_runtime as rt
     from ros_runtime.msgs import Float64
@@ -61,7 +60,7 @@ SERVER = textwrap.dedent('''
         print('dt', node.get_parameter('dt').value, flush=True)
         node.destroy_node()
         rt.try_shutdown()
-''')
+""")
 
 
 @pytest.fixture(scope='module')

@@ -5,7 +5,6 @@ and the ``ros2`` CLI in this environment use its parameter services, read its
 /rosout and /parameter_events, and a Cyclone client calls an rclpy service.
 """
 import os
-import pathlib
 import signal
 import subprocess
 import sys
@@ -28,7 +27,7 @@ pytestmark = pytest.mark.skipif(
 DOMAIN = str(100 + (os.getpid() + 83) % 133)
 WAIT_S = 30.0  # upper bound for start-up and discovery (the ros2 CLI is slow to start)
 
-NODE = textwrap.dedent('''
+NODE = textwrap.dedent("""
     import sys
     import ros_runtime as rt
     assert rt.backend() == 'cyclonedds'
@@ -47,7 +46,7 @@ NODE = textwrap.dedent('''
     rt.spin(node)
     node.destroy_node()
     rt.try_shutdown()
-''')
+""")
 
 
 def _env(**extra):
@@ -190,12 +189,12 @@ def test_ros2_cli_lists_gets_and_sets(cyclone_node):
 
 def test_cyclone_client_calls_an_rclpy_service(rclpy_node, tmp_path):
     import rclpy
-    from std_srvs.srv import Trigger
+    from rcl_interfaces.srv import GetParameterTypes
 
     def answer(request, response):
-        response.success, response.message = True, 'from rclpy'
+        response.types = [len(name) for name in request.names]  # shows the request arrived
         return response
-    service = rclpy_node.create_service(Trigger, '/probe/trigger', answer)
+    service = rclpy_node.create_service(GetParameterTypes, '/probe/name_lengths', answer)
     stop = threading.Event()
 
     def spin():
@@ -204,21 +203,20 @@ def test_cyclone_client_calls_an_rclpy_service(rclpy_node, tmp_path):
     spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     script = tmp_path / 'client.py'
-    script.write_text(textwrap.dedent('''
+    script.write_text(textwrap.dedent("""
         import ros_runtime as rt
-        from ros_runtime.msgs import Trigger_Request, Trigger_Response
+        from ros_runtime._idl_rcl_interfaces import GetParameterTypes
 
-        class Trigger:
-            Request, Response = Trigger_Request, Trigger_Response
         rt.init([])
         node = rt.Node('cyc_client')
-        client = node.create_client(Trigger, '/probe/trigger')
+        client = node.create_client(GetParameterTypes, '/probe/name_lengths')
         assert client.wait_for_service(timeout_sec=30.0)
-        reply = client.call(Trigger_Request(), timeout_sec=30.0)
-        print('REPLY', reply.success, reply.message, flush=True)
+        reply = client.call(GetParameterTypes.Request(names=['a', 'from rclpy']),
+                            timeout_sec=30.0)
+        print('REPLY', list(reply.types), flush=True)
         node.destroy_node()
         rt.try_shutdown()
-    '''))
+    """))
     try:
         done = subprocess.run([sys.executable, str(script)],
                               env=_env(DEFORMABLE_HAPTICS_BACKEND='cyclonedds'),
@@ -227,4 +225,4 @@ def test_cyclone_client_calls_an_rclpy_service(rclpy_node, tmp_path):
         stop.set()
         spinner.join()
         rclpy_node.destroy_service(service)
-    assert 'REPLY True from rclpy' in done.stdout, done.stderr
+    assert 'REPLY [1, 10]' in done.stdout, done.stderr

@@ -4,7 +4,6 @@ A peer script runs in a subprocess (our Cyclone backend); the test process
 is the other peer, using our runtime or raw cyclonedds-python.
 """
 import os
-import pathlib
 import signal
 import subprocess
 import sys
@@ -28,7 +27,7 @@ from repo_paths import REPO
 DOMAIN = 100 + (os.getpid() + 37) % 100
 WAIT_S = 15.0  # upper bound for discovery and start-up on a loaded 2-core machine
 
-PEER = textwrap.dedent('''
+PEER = textwrap.dedent("""
     import sys
     import ros_runtime as rt
     from ros_runtime.msgs import Float64, Mesh, MeshTriangle, Point, WrenchStamped
@@ -88,7 +87,7 @@ PEER = textwrap.dedent('''
         node.destroy_node()
         rt.try_shutdown()
     print('CLEAN EXIT', flush=True)
-''')
+""")
 
 
 @pytest.fixture(scope='module')
