@@ -60,8 +60,8 @@ if _BACKEND == 'rclpy':
     from ros_runtime._rclpy_backend import (  # noqa: F401
         Duration, InvalidParameterTypeException, InvalidParameterValueException, Node,
         Parameter, ParameterDescriptor, QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA,
-        QOS_SENSOR_STREAM, SetParametersResult, Time, init, ok, remove_ros_args, shutdown, spin, spin_once,
-        spin_until_future_complete, try_shutdown)
+        QOS_SENSOR_STREAM, SetParametersResult, Time, init, ok, remove_ros_args, shutdown, spin,
+        spin_once, spin_until_future_complete, try_shutdown)
 else:
     from ros_runtime._cyclone_backend import (  # noqa: F401
         Node, init, ok, remove_ros_args, shutdown, spin, spin_once, spin_until_future_complete,
@@ -73,9 +73,10 @@ else:
     from ros_runtime.qos import (  # noqa: F401
         QOS_DEFAULT, QOS_LATCHED, QOS_SENSOR_DATA, QOS_SENSOR_STREAM)
 
-__all__ = ['init', 'Node', 'spin', 'spin_once', 'spin_until_future_complete', 'try_shutdown', 'shutdown', 'ok',
-           'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_SENSOR_STREAM', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
-           'SetParametersResult', 'Time', 'Duration', 'remove_ros_args',
+__all__ = ['init', 'Node', 'spin', 'spin_once', 'spin_until_future_complete', 'try_shutdown',
+           'shutdown', 'ok', 'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_SENSOR_STREAM', 'QOS_LATCHED',
+           'ParameterDescriptor', 'Parameter', 'SetParametersResult', 'Time', 'Duration',
+           'remove_ros_args',
            'InvalidParameterValueException', 'InvalidParameterTypeException', 'backend',
            'PARAMETER_ERRORS', 'describe_parameter_error']
 

@@ -15,6 +15,7 @@ The byte layout is checked against an independent ROS 2 CDR serializer in
 ``test/ros_runtime/test_ros_runtime_msgs.py``.
 """
 import array
+import functools
 import itertools
 import operator
 import struct
@@ -77,7 +78,8 @@ class _Run:
             for _, base, count in self.items:
                 code, size, _ = _PRIM[base]
                 pad = _pad(pos, size)
-                fmt.append('x' * pad + (f'{count}{code}' if code == 'c' or count == 1 else code * count))
+                codes = f'{count}{code}' if code == 'c' or count == 1 else code * count
+                fmt.append('x' * pad + codes)
                 pos += pad + size * count
             cached = struct.Struct(''.join(fmt))
             self._structs[offset & 7] = cached
@@ -182,7 +184,8 @@ def _string_writer(path: str, bound: Optional[int]) -> Callable[[bytearray, str]
 def _prim_seq_bytes(path: str, base: str, value) -> Tuple[int, bytes]:
     """(element count, little-endian payload) of a primitive sequence value."""
     code, size, typecode = _PRIM[base]
-    if isinstance(value, (bytes, bytearray, memoryview)) and size == 1 and base not in ('bool', 'byte'):
+    if (isinstance(value, (bytes, bytearray, memoryview)) and size == 1
+            and base not in ('bool', 'byte')):
         data = bytes(value)
         return len(data), data
     if isinstance(value, array.array) and value.typecode == typecode:
@@ -258,7 +261,8 @@ def _complex_op(path: str, spec: FieldSpec) -> Callable[[bytearray, Any], None]:
             try:
                 buf += struct.pack('<' + element.format[1:] * n, *flat)
             except struct.error as exc:
-                raise TypeError(f'{path}: cannot encode {nested.__name__} elements: {exc}') from None
+                raise TypeError(
+                    f'{path}: cannot encode {nested.__name__} elements: {exc}') from None
             return
         for value in values:
             for op in layout.ops:
@@ -266,14 +270,10 @@ def _complex_op(path: str, spec: FieldSpec) -> Callable[[bytearray, Any], None]:
     return op_structs
 
 
-_LAYOUTS: Dict[type, _Layout] = {}
-
-
+@functools.lru_cache(maxsize=None)
 def _layout(cls: type) -> _Layout:
-    layout = _LAYOUTS.get(cls)
-    if layout is None:
-        layout = _LAYOUTS[cls] = _Layout(cls)
-    return layout
+    """The compiled serializer of ``cls`` (one per class)."""
+    return _Layout(cls)
 
 
 # --- deserialization ---------------------------------------------------------
@@ -287,7 +287,8 @@ class _Reader:
         items: List[Tuple[str, str, int]] = []
         for spec in field_specs(cls):
             if spec.base in _PRIM and spec.container is not Container.SEQUENCE:
-                items.append((spec.name, spec.base, spec.length if spec.container is Container.ARRAY else 1))
+                count = spec.length if spec.container is Container.ARRAY else 1
+                items.append((spec.name, spec.base, count))
                 continue
             if items:
                 self._emit_run(items)
@@ -419,14 +420,10 @@ def _complex_step(spec: FieldSpec) -> Callable[[memoryview, int, dict], int]:
     return step_structs
 
 
-_READERS: Dict[type, _Reader] = {}
-
-
+@functools.lru_cache(maxsize=None)
 def _reader(cls: type) -> _Reader:
-    reader = _READERS.get(cls)
-    if reader is None:
-        reader = _READERS[cls] = _Reader(cls)
-    return reader
+    """The compiled deserializer of ``cls`` (one per class)."""
+    return _Reader(cls)
 
 
 # --- public -----------------------------------------------------------------
@@ -444,8 +441,8 @@ def deserialize(cls: type, data: bytes, has_header: bool = True):
     view = memoryview(data)
     if has_header:
         if len(view) < 4 or bytes(view[:2]) != b'\x00\x01':
-            raise ValueError(
-                f'data: expected a plain CDR little-endian header 00 01, got {bytes(view[:4]).hex()}')
+            raise ValueError('data: expected a plain CDR little-endian header 00 01, '
+                             f'got {bytes(view[:4]).hex()}')
         view = view[4:]
     obj, _ = _reader(cls).read(view, 0)
     return obj

@@ -164,7 +164,8 @@ class Node(ParameterStore):
         """Fully qualified topic name after expansion and remapping."""
         if only_expand:
             return rosargs.expand_topic_name(topic, self._rt_name, self._rt_namespace)
-        return rosargs.resolve_topic_name(topic, self._rt_name, self._rt_namespace, self._rt_remaps)
+        return rosargs.resolve_topic_name(topic, self._rt_name, self._rt_namespace,
+                                          self._rt_remaps)
 
     # -- entities ----------------------------------------------------------
     def _rt_check_type(self, msg_type: type) -> None:
@@ -183,8 +184,10 @@ class Node(ParameterStore):
             self._rt_guard.set(True)
 
     def _rt_builtin_publisher(self, msg_type: type, topic: str, qos: QoSProfile) -> Publisher:
-        """A publisher of the runtime itself (/rosout, /parameter_events): in the graph,
-        not in ``publishers``."""
+        """A publisher of the runtime itself (/rosout, /parameter_events).
+
+        It is in the graph (ros_discovery_info) but not in ``publishers``.
+        """
         publisher = Publisher(self, msg_type, topic, qos)
         with self._rt_lock:
             self._rt_builtin_publishers.append(publisher)

@@ -304,7 +304,8 @@ class GetParameterTypes_Response(
 
 @final
 @dataclass
-class ListParameters_Event(IdlStruct, typename=_typename('rcl_interfaces/srv/ListParameters_Event')):
+class ListParameters_Event(IdlStruct,
+                           typename=_typename('rcl_interfaces/srv/ListParameters_Event')):
     """rcl_interfaces/srv/ListParameters_Event (service introspection)."""
 
     info: ServiceEventInfo = field(default_factory=ServiceEventInfo)

@@ -23,9 +23,9 @@ node by its fully qualified name.
 from typing import Any, List, Sequence, Tuple
 
 from ros_runtime import _idl_rcl_interfaces as rcl
-from ros_runtime.parameters import (Parameter, ParameterDescriptor, ParameterNotDeclaredException,
-                                    ParameterType, ParameterUninitializedException,
-                                    SetParametersResult)
+from ros_runtime.parameters import (VALUE_FIELDS, Parameter, ParameterDescriptor,
+                                    ParameterNotDeclaredException, ParameterType,
+                                    ParameterUninitializedException, SetParametersResult)
 from ros_runtime.qos import QOS_PARAMETERS
 
 __all__ = ['SERVICE_SUFFIXES', 'value_to_msg', 'value_from_msg', 'parameter_to_msg',
@@ -38,23 +38,13 @@ SERVICE_SUFFIXES = ('describe_parameters', 'get_parameters', 'get_parameter_type
 
 _SEPARATOR = '.'
 
-_VALUE_FIELD = {
-    ParameterType.BOOL: 'bool_value', ParameterType.INTEGER: 'integer_value',
-    ParameterType.DOUBLE: 'double_value', ParameterType.STRING: 'string_value',
-    ParameterType.BYTE_ARRAY: 'byte_array_value', ParameterType.BOOL_ARRAY: 'bool_array_value',
-    ParameterType.INTEGER_ARRAY: 'integer_array_value',
-    ParameterType.DOUBLE_ARRAY: 'double_array_value',
-    ParameterType.STRING_ARRAY: 'string_array_value',
-}
-
-
 def value_to_msg(type_: ParameterType, value: Any) -> rcl.ParameterValue:
     """rcl_interfaces/msg/ParameterValue of a typed value (None: NOT_SET)."""
     msg = rcl.ParameterValue()
     if value is None or type_ is ParameterType.NOT_SET:
         return msg
     msg.type = int(type_)
-    name = _VALUE_FIELD[type_]
+    name = VALUE_FIELDS[type_]
     if type_ is ParameterType.BYTE_ARRAY:
         value = [bytes((b,)) if isinstance(b, int) else bytes(b) for b in value]
     elif name.endswith('array_value'):
@@ -75,10 +65,10 @@ def value_from_msg(msg: rcl.ParameterValue) -> Tuple[ParameterType, Any]:
         raise ValueError(f'ParameterValue.type {msg.type} is not a ParameterType') from None
     if type_ is ParameterType.NOT_SET:
         return type_, None
-    value = getattr(msg, _VALUE_FIELD[type_])
+    value = getattr(msg, VALUE_FIELDS[type_])
     if type_ is ParameterType.BYTE_ARRAY:
         value = [bytes(v) for v in value]
-    elif _VALUE_FIELD[type_].endswith('array_value'):
+    elif VALUE_FIELDS[type_].endswith('array_value'):
         value = list(value)
     return type_, value
 

@@ -177,7 +177,8 @@ class ParameterStore:
         """
         return [self._rt_set_one(p) for p in parameter_list]
 
-    def set_parameters_atomically(self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
+    def set_parameters_atomically(
+            self, parameter_list: Sequence[Parameter]) -> SetParametersResult:
         """Set all or none (a value of type NOT_SET deletes a dynamically typed parameter)."""
         checks = [self._rt_check_set(p) for p in parameter_list]
         for result in checks:

@@ -26,7 +26,8 @@ from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - re-exported
 from ros_runtime._rclpy_executor import LeanExecutor
 
 __all__ = ['init', 'shutdown', 'try_shutdown', 'ok', 'Node', 'spin', 'spin_once',
-           'spin_until_future_complete', 'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
+           'spin_until_future_complete', 'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_SENSOR_STREAM',
+           'QOS_LATCHED', 'ParameterDescriptor', 'Parameter',
            'SetParametersResult', 'Time', 'Duration', 'remove_ros_args',
            'InvalidParameterValueException', 'InvalidParameterTypeException']
 

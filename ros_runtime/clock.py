@@ -13,13 +13,8 @@ _NS = 1_000_000_000
 
 
 @functools.total_ordering
-class Duration:
-    """A signed time span.
-
-    Args:
-        seconds: whole or fractional seconds [s].
-        nanoseconds: added nanoseconds [ns].
-    """
+class _Nanoseconds:
+    """What Time and Duration share: a whole number of nanoseconds, ordered within its kind."""
 
     __slots__ = ('_ns',)
 
@@ -28,30 +23,44 @@ class Duration:
 
     @property
     def nanoseconds(self) -> int:
-        """Length [ns]."""
+        """The value [ns] (since the epoch for a Time)."""
         return self._ns
 
     def to_msg(self):
-        """builtin_interfaces/msg/Duration."""
-        from ros_runtime._idl_msgs import Duration as DurationMsg
+        """builtin_interfaces/msg/Time or Duration, as the class's name says."""
+        from ros_runtime import _idl_msgs
         sec, nanosec = divmod(self._ns, _NS)
-        return DurationMsg(sec=sec, nanosec=nanosec)
+        return getattr(_idl_msgs, type(self).__name__)(sec=sec, nanosec=nanosec)
+
+    def __eq__(self, other):
+        return isinstance(other, type(self)) and other._ns == self._ns
+
+    def __lt__(self, other):
+        if not isinstance(other, type(self)):
+            return NotImplemented
+        return self._ns < other._ns
+
+    def __hash__(self):
+        return hash((type(self).__name__, self._ns))
+
+    def __repr__(self):
+        return f'{type(self).__name__}(nanoseconds={self._ns})'
+
+
+class Duration(_Nanoseconds):
+    """A signed time span.
+
+    Args:
+        seconds: whole or fractional seconds [s].
+        nanoseconds: added nanoseconds [ns].
+    """
+
+    __slots__ = ()
 
     @classmethod
     def from_msg(cls, msg) -> 'Duration':
         """From a builtin_interfaces/msg/Duration."""
         return cls(seconds=msg.sec, nanoseconds=msg.nanosec)
-
-    def __eq__(self, other):
-        return isinstance(other, Duration) and other._ns == self._ns
-
-    def __lt__(self, other):
-        if not isinstance(other, Duration):
-            return NotImplemented
-        return self._ns < other._ns
-
-    def __hash__(self):
-        return hash(('Duration', self._ns))
 
     def __add__(self, other):
         if isinstance(other, Duration):
@@ -63,56 +72,34 @@ class Duration:
             return Duration(nanoseconds=self._ns - other._ns)
         return NotImplemented
 
-    def __repr__(self):
-        return f'Duration(nanoseconds={self._ns})'
 
-
-@functools.total_ordering
-class Time:
+class Time(_Nanoseconds):
     """A point in time (ROS time = system time here).
 
     Args:
         seconds: seconds since the epoch [s].
         nanoseconds: added nanoseconds [ns].
+        clock_type: unused, for rclpy compatibility.
+
+    Raises:
+        ValueError: a time before the epoch.
     """
 
-    __slots__ = ('_ns',)
+    __slots__ = ()
 
     def __init__(self, *, seconds: float = 0, nanoseconds: int = 0, clock_type=None):
-        self._ns = int(seconds * _NS) + int(nanoseconds)
+        super().__init__(seconds=seconds, nanoseconds=nanoseconds)
         if self._ns < 0:
             raise ValueError(f'Time: must not be negative, got {self._ns} ns')
-
-    @property
-    def nanoseconds(self) -> int:
-        """Nanoseconds since the epoch [ns]."""
-        return self._ns
 
     def seconds_nanoseconds(self) -> Tuple[int, int]:
         """(whole seconds, remaining nanoseconds)."""
         return divmod(self._ns, _NS)
 
-    def to_msg(self):
-        """builtin_interfaces/msg/Time."""
-        from ros_runtime._idl_msgs import Time as TimeMsg
-        sec, nanosec = divmod(self._ns, _NS)
-        return TimeMsg(sec=sec, nanosec=nanosec)
-
     @classmethod
     def from_msg(cls, msg, clock_type=None) -> 'Time':
         """From a builtin_interfaces/msg/Time."""
         return cls(seconds=msg.sec, nanoseconds=msg.nanosec)
-
-    def __eq__(self, other):
-        return isinstance(other, Time) and other._ns == self._ns
-
-    def __lt__(self, other):
-        if not isinstance(other, Time):
-            return NotImplemented
-        return self._ns < other._ns
-
-    def __hash__(self):
-        return hash(('Time', self._ns))
 
     def __add__(self, other):
         if isinstance(other, Duration):
@@ -127,9 +114,6 @@ class Time:
         if isinstance(other, Duration):
             return Time(nanoseconds=self._ns - other.nanoseconds)
         return NotImplemented
-
-    def __repr__(self):
-        return f'Time(nanoseconds={self._ns})'
 
 
 class Clock:

@@ -17,7 +17,7 @@ __all__ = [
     'ParameterException', 'InvalidParameterValueException', 'InvalidParameterTypeException',
     'ParameterNotDeclaredException', 'ParameterAlreadyDeclaredException',
     'ParameterUninitializedException', 'ParameterImmutableException',
-    'infer_type', 'check_value',
+    'VALUE_FIELDS', 'infer_type', 'check_value',
 ]
 
 
@@ -34,6 +34,17 @@ class ParameterType(enum.IntEnum):
     INTEGER_ARRAY = 7
     DOUBLE_ARRAY = 8
     STRING_ARRAY = 9
+
+
+VALUE_FIELDS = {
+    ParameterType.BOOL: 'bool_value', ParameterType.INTEGER: 'integer_value',
+    ParameterType.DOUBLE: 'double_value', ParameterType.STRING: 'string_value',
+    ParameterType.BYTE_ARRAY: 'byte_array_value', ParameterType.BOOL_ARRAY: 'bool_array_value',
+    ParameterType.INTEGER_ARRAY: 'integer_array_value',
+    ParameterType.DOUBLE_ARRAY: 'double_array_value',
+    ParameterType.STRING_ARRAY: 'string_array_value',
+}
+"""The field of rcl_interfaces/msg/ParameterValue that holds a value of each type."""
 
 
 class ParameterException(Exception):
@@ -199,7 +210,8 @@ def check_value(name: str, value: Any, expected: ParameterType,
         if not math.isfinite(value):
             raise InvalidParameterValueException(name, value, f'must be finite, in [{lo}, {hi}]')
         # rclpy tolerates values within isclose() of a bound.
-        if (value < lo and not math.isclose(value, lo)) or (value > hi and not math.isclose(value, hi)):
+        if ((value < lo and not math.isclose(value, lo))
+                or (value > hi and not math.isclose(value, hi))):
             raise InvalidParameterValueException(name, value, f'not within range [{lo}, {hi}]')
         if step and not math.isclose(value, hi):
             steps = (value - lo) / step
@@ -266,22 +278,13 @@ class Parameter:
 class ParameterValue:
     """rcl_interfaces/msg/ParameterValue look-alike: ``type`` and one ``*_value`` set."""
 
-    _FIELDS = {
-        ParameterType.BOOL: 'bool_value', ParameterType.INTEGER: 'integer_value',
-        ParameterType.DOUBLE: 'double_value', ParameterType.STRING: 'string_value',
-        ParameterType.BYTE_ARRAY: 'byte_array_value', ParameterType.BOOL_ARRAY: 'bool_array_value',
-        ParameterType.INTEGER_ARRAY: 'integer_array_value',
-        ParameterType.DOUBLE_ARRAY: 'double_array_value',
-        ParameterType.STRING_ARRAY: 'string_array_value',
-    }
-
     def __init__(self, type_: ParameterType, value: Any):
         self.type = int(type_)
         self.bool_value, self.integer_value, self.double_value, self.string_value = (
             False, 0, 0.0, '')
         self.byte_array_value, self.bool_array_value, self.integer_array_value = [], [], []
         self.double_array_value, self.string_array_value = [], []
-        name = self._FIELDS.get(type_)
+        name = VALUE_FIELDS.get(type_)
         if name is not None and value is not None:
             setattr(self, name, list(value) if name.endswith('array_value') else value)
 

@@ -23,7 +23,8 @@ import yaml
 
 __all__ = [
     'Remap', 'RosArgs', 'parse_ros_args', 'parse_parameter_value', 'load_params_file',
-    'params_from_yaml', 'params_sections', 'load_params_sections', 'node_selector_matches', 'normalize_namespace', 'validate_node_name',
+    'params_from_yaml', 'params_sections', 'load_params_sections', 'node_selector_matches',
+    'normalize_namespace', 'validate_node_name',
     'expand_topic_name', 'resolve_topic_name', 'dds_topic_name', 'LogLevel',
 ]
 

@@ -12,7 +12,7 @@ from ros_required import require_ros
 require_ros(__name__)
 
 import ros_runtime as rt  # noqa: E402
-from repo_paths import REPO
+from repo_paths import REPO  # noqa: E402
 
 pytestmark = pytest.mark.skipif(
     rt.backend() != 'rclpy', reason='DEFORMABLE_HAPTICS_BACKEND forces the Cyclone backend')

@@ -5,11 +5,7 @@ this process is the client, with our Cyclone backend's Client and
 Subscription, exactly as a ``ros2 param`` peer would see the node.
 """
 import os
-import signal
-import subprocess
-import sys
 import textwrap
-import time
 
 import pytest
 
@@ -20,7 +16,8 @@ from ros_runtime._cyclone_context import dds_qos
 from ros_runtime._cyclone_services import Future
 from ros_runtime._parameter_services import SERVICE_SUFFIXES, value_from_msg, value_to_msg
 from ros_runtime.parameters import ParameterType
-from repo_paths import REPO
+from node_processes import child_env
+from runtime_peers import spin_until, start_peer, stop_peer
 
 DOMAIN = 100 + (os.getpid() + 61) % 133
 WAIT_S = 20.0  # upper bound for start-up and discovery on a loaded 2-core machine
@@ -67,23 +64,10 @@ SERVER = textwrap.dedent("""
 def server(tmp_path_factory):
     path = tmp_path_factory.mktemp('server') / 'param_server.py'
     path.write_text(SERVER)
-    env = dict(os.environ, PYTHONPATH=str(REPO), DEFORMABLE_HAPTICS_BACKEND='cyclonedds', **ENV)
-    env.pop('CYCLONEDDS_URI', None)
-    env.pop('ROS_STATIC_PEERS', None)
-    proc = subprocess.Popen([sys.executable, str(path)], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    if line.strip() != 'READY':
-        proc.kill()
-        out, err = proc.communicate()
-        pytest.fail(f'parameter server did not start: {line}{out}{err}')
+    env = child_env(DOMAIN, DEFORMABLE_HAPTICS_BACKEND='cyclonedds', **ENV)
+    proc = start_peer(path, env=env, what='parameter server')
     yield proc
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.communicate(timeout=WAIT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
+    stop_peer(proc, timeout_s=WAIT_S, fail_if_stuck=False)
 
 
 @pytest.fixture(scope='module')
@@ -116,7 +100,8 @@ def _param(name, type_, value):
 
 
 def _get(call, *names):
-    response = call(rcl.GetParameters, 'get_parameters', rcl.GetParameters.Request(names=list(names)))
+    response = call(rcl.GetParameters, 'get_parameters',
+                    rcl.GetParameters.Request(names=list(names)))
     return [value_from_msg(v) for v in response.values]
 
 
@@ -127,13 +112,7 @@ def _set(call, *parameters):
 
 
 def _wait_for(predicate, node=None, timeout_s=WAIT_S):
-    deadline = time.monotonic() + timeout_s
-    while not predicate() and time.monotonic() < deadline:
-        if node is not None:
-            cyc.spin_once(node, timeout_sec=0.05)
-        else:
-            time.sleep(0.05)
-    return predicate()
+    return spin_until(cyc.spin_once, node, predicate, timeout_s)
 
 
 def test_all_six_services_are_served(client_node):

@@ -5,7 +5,6 @@ and the ``ros2`` CLI in this environment use its parameter services, read its
 /rosout and /parameter_events, and a Cyclone client calls an rclpy service.
 """
 import os
-import signal
 import subprocess
 import sys
 import textwrap
@@ -19,7 +18,8 @@ from ros_required import require_ros
 require_ros(__name__, need_cli=True)
 
 import ros_runtime as rt  # noqa: E402
-from repo_paths import REPO
+from repo_paths import REPO  # noqa: E402
+from runtime_peers import start_peer, stop_peer  # noqa: E402
 
 pytestmark = pytest.mark.skipif(
     rt.backend() != 'rclpy', reason='DEFORMABLE_HAPTICS_BACKEND forces the Cyclone backend')
@@ -61,19 +61,10 @@ def _env(**extra):
 def cyclone_node(tmp_path_factory):
     script = tmp_path_factory.mktemp('cyc') / 'cyc_params.py'
     script.write_text(NODE)
-    proc = subprocess.Popen([sys.executable, str(script)],
-                            env=_env(DEFORMABLE_HAPTICS_BACKEND='cyclonedds'),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    if proc.stdout.readline().strip() != 'READY':
-        proc.kill()
-        pytest.fail(f'Cyclone node did not start: {proc.communicate()}')
+    proc = start_peer(script, env=_env(DEFORMABLE_HAPTICS_BACKEND='cyclonedds'),
+                      what='Cyclone node')
     yield proc
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.communicate(timeout=WAIT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
+    stop_peer(proc, timeout_s=WAIT_S, fail_if_stuck=False)
 
 
 @pytest.fixture(scope='module')

@@ -22,7 +22,8 @@ from ros_runtime import _cyclone_backend as cyc
 from ros_runtime import _idl_msgs as msgs
 from ros_runtime import qos
 from ros_runtime.typehash import type_hash
-from repo_paths import REPO
+from node_processes import child_env
+from runtime_peers import spin_until, start_peer, stop_peer
 
 DOMAIN = 100 + (os.getpid() + 37) % 100
 WAIT_S = 15.0  # upper bound for discovery and start-up on a loaded 2-core machine
@@ -98,39 +99,17 @@ def peer_script(tmp_path_factory):
 
 
 def _env(extra=None):
-    env = dict(os.environ)
-    for key in ('CYCLONEDDS_URI', 'ROS_LOCALHOST_ONLY', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                'ROS_STATIC_PEERS'):
-        env.pop(key, None)  # the test process itself uses the defaults
-    env.update(ROS_DOMAIN_ID=str(DOMAIN), PYTHONPATH=str(REPO),
-               DEFORMABLE_HAPTICS_BACKEND='cyclonedds')
-    env.update(extra or {})
-    return env
+    # Without inherited DDS settings: the test process itself uses the defaults.
+    return child_env(DOMAIN, DEFORMABLE_HAPTICS_BACKEND='cyclonedds', **(extra or {}))
 
 
 def _start(peer_script, mode, topic, *ros_args, extra_env=None):
-    argv = [sys.executable, str(peer_script), mode, topic]
-    if ros_args:
-        argv += ['--ros-args', *ros_args]
-    proc = subprocess.Popen(argv, env=_env(extra_env), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    line = proc.stdout.readline()
-    if line.strip() != 'READY':
-        proc.kill()
-        out, err = proc.communicate()
-        pytest.fail(f'peer {mode} did not start: {line}{out}{err}')
-    return proc
+    args = [mode, topic] + (['--ros-args', *ros_args] if ros_args else [])
+    return start_peer(peer_script, *args, env=_env(extra_env), what=f'peer {mode}')
 
 
 def _stop(proc, sig=signal.SIGTERM):
-    proc.send_signal(sig)
-    try:
-        out, err = proc.communicate(timeout=WAIT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, err = proc.communicate()
-        pytest.fail(f'peer did not exit on {sig!r}: {err}')
-    return proc.returncode, out, err
+    return stop_peer(proc, sig, timeout_s=WAIT_S)
 
 
 @pytest.fixture
@@ -141,14 +120,15 @@ def runtime():
 
 
 def _spin_until(node, predicate, timeout_s=WAIT_S):
-    deadline = time.monotonic() + timeout_s
-    while not predicate() and time.monotonic() < deadline:
-        cyc.spin_once(node, timeout_sec=0.05)
-    return predicate()
+    return spin_until(cyc.spin_once, node, predicate, timeout_s)
 
 
 def _topic():
     return 'wire_' + uuid.uuid4().hex[:8]
+
+
+def _gid_bytes(gids):
+    return [bytes(g.data) for g in gids]
 
 
 def test_best_effort_talker_reaches_sensor_data_subscriber(peer_script, runtime):
@@ -233,8 +213,8 @@ def test_discovery_info_of_other_process_has_its_endpoint_gids(peer_script, monk
 
         def listed(node_info):
             return (remote_writer is not None and remote_reader is not None
-                    and remote_writer.key.bytes in [bytes(g.data) for g in node_info.writer_gid_seq]
-                    and remote_reader.key.bytes in [bytes(g.data) for g in node_info.reader_gid_seq])
+                    and remote_writer.key.bytes in _gid_bytes(node_info.writer_gid_seq)
+                    and remote_reader.key.bytes in _gid_bytes(node_info.reader_gid_seq))
         while time.monotonic() < deadline:
             if out_reader.get_matched_publications() and in_writer.get_matched_subscriptions():
                 remote_writer = out_reader.get_matched_publication_data(
