@@ -46,9 +46,9 @@ PAIRS = [('cyclonedds', 'cyclonedds'), ('rclpy', 'rclpy'), ('cyclonedds', 'rclpy
 GOAL_RATE_FRACTION = 0.98
 GOAL_ACCEPTANCE = 0.95
 # The default model is a 5 cm sphere at the origin: press from 2.5 cm above its top.
-PRESS = ['-p', 'scenario:=press', '-p', 'scenario_point:=[0.0, 0.0, 0.075]',
-         '-p', 'scenario_direction:=[0.0, 0.0, -1.0]', '-p', 'scenario_depth_m:=0.035',
-         '-p', 'scenario_speed_m_per_s:=0.005', '-p', 'scenario_hold_time_s:=30.0']
+PRESS = ['-p', 'mock.scenario:=press', '-p', 'mock.point:=[0.0, 0.0, 0.075]',
+         '-p', 'mock.direction:=[0.0, 0.0, -1.0]', '-p', 'mock.depth_m:=0.035',
+         '-p', 'mock.speed_m_per_s:=0.005', '-p', 'mock.hold_time_s:=30.0']
 
 
 class _Observer:

@@ -4,7 +4,7 @@ For each configuration the real bridge node (deformable_haptics_ros.bridge_node)
 process with the mock device, publishing ``haptic/pose`` at 1 kHz over the
 ros_runtime seam, while a second process (a simulator stand-in) receives
 those poses and answers ``haptic/proxy`` + ``haptic/feedback`` at 100 Hz.
-The servo loop runs either in its own process (``servo_mode: process``, the
+The servo loop runs either in its own process (``servo.mode: process``, the
 default) or in a thread of the bridge process (``thread``), optionally with
 an extra thread doing numpy and pure-Python work in the bridge process (the
 GIL stress: what a Python servo thread has to compete with).
@@ -120,10 +120,10 @@ def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0
     sim = ctx.Process(target=_sim_standin, args=(domain, 100.0, stop_sim, ready, results), daemon=True)
     sim.start()
     ready.wait(30.0)
-    rt.init(args=['servo_bench', '--ros-args', '-p', f'servo_mode:={mode}',
-                  '-p', f'realtime_priority:={priority}', '-p', 'scenario:=circle',
-                  '-p', 'scenario_radius_m:=0.01', '-p', 'pose_rate_hz:=1000.0',
-                  '-p', 'feedforward_gain:=0.5'])
+    rt.init(args=['servo_bench', '--ros-args', '-p', f'servo.mode:={mode}',
+                  '-p', f'servo.realtime_priority:={priority}', '-p', 'mock.scenario:=circle',
+                  '-p', 'mock.radius_m:=0.01', '-p', 'pose_rate_hz:=1000.0',
+                  '-p', 'coupling.feedforward_gain:=0.5'])
     node = None
     stop_stress = threading.Event()
     stress_counter = [0]

@@ -5,7 +5,7 @@ processes (the same executables ``ros2 run`` starts) and waits for each phase
 by what it waits for, not by the clock, printing a line per phase with the
 elapsed seconds: the simulator compiling its kernels and ready, the bridge
 ready, discovery (poses on the wire), the first reply. The mock press starts
-its motion at the first simulator reply (``scenario_start_on_reply``), so a
+its motion at the first simulator reply (``mock.start_on_reply``), so a
 slow start (a cold numba cache, a busy machine) cannot eat the press. The
 demo listens on the wire as a third DDS participant (pose and feedback
 rates, pose-to-feedback latency from the stamps), lets the press run for
@@ -252,11 +252,11 @@ def main(argv=None) -> int:
     # the simulator's first reply reaches the servo loop, however long the start takes.
     bridge = _spawn('deformable_haptics_ros.bridge_node',
                     ['--params-file', os.path.join(config, 'haptic_bridge.yaml'),
-                     '-p', 'scenario:=press', '-p', 'scenario_point:=[0.0, 0.0, 0.075]',
-                     '-p', 'scenario_direction:=[0.0, 0.0, -1.0]',
-                     '-p', 'scenario_depth_m:=0.035', '-p', 'scenario_speed_m_per_s:=0.01',
-                     '-p', 'scenario_start_delay_s:=1.0', '-p', 'scenario_hold_time_s:=3.0',
-                     '-p', 'scenario_start_on_reply:=true',
+                     '-p', 'mock.scenario:=press', '-p', 'mock.point:=[0.0, 0.0, 0.075]',
+                     '-p', 'mock.direction:=[0.0, 0.0, -1.0]',
+                     '-p', 'mock.depth_m:=0.035', '-p', 'mock.speed_m_per_s:=0.01',
+                     '-p', 'mock.start_delay_s:=1.0', '-p', 'mock.hold_time_s:=3.0',
+                     '-p', 'mock.start_on_reply:=true',
                      '-p', 'publish_wrench:=false',
                      '-p', f'summary_path:={bridge_summary}'], bridge_log)
     observer = WireObserver()

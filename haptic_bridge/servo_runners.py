@@ -143,6 +143,25 @@ class ServoRunner(abc.ABC):
             self.shared.settings.write(config.live_settings())
             return self.shared.settings.version
 
+    def reconfigure(self, config: ServoConfig) -> CouplingGains:
+        """Check new live settings against the device, hand them to the loop, update :attr:`info`.
+
+        Returns:
+            The gains the loop renders from its next tick (``reason`` says what clamped them).
+
+        Raises:
+            ValueError, TypeError: A value the servo core refuses; nothing is sent.
+        """
+        gains, safety = self.check_config(config)
+        self.update_config(config)
+        self.info.update(
+            stiffness_n_per_m=gains.stiffness_n_per_m, damping_ns_per_m=gains.damping_ns_per_m,
+            requested_stiffness_n_per_m=gains.requested_stiffness_n_per_m,
+            requested_damping_ns_per_m=gains.requested_damping_ns_per_m,
+            coupling_clamped=gains.clamped, coupling_clamp_reason=gains.reason,
+            force_clamp_n=safety.max_force_n)
+        return gains
+
     def latest(self) -> Optional[ServoOutput]:
         """The latest tick's sample and status, or None before the first tick."""
         if not self.shared.output.read(self._out_buf):

@@ -1,8 +1,8 @@
 """Simulator + haptic bridge: ``ros2 launch deformable_haptics teleop.launch.py``.
 
-Arguments: ``device`` (mock | openhaptics), ``scenario`` (mock motion: hold,
-press, poke, circle, replay), ``simulator_params`` and ``bridge_params``
-(parameter files; default the installed config/*.yaml).
+Arguments: ``device`` (mock | openhaptics), ``scenario`` (the bridge's
+``mock.scenario``: hold, press, poke, circle, replay), ``simulator_params`` and
+``bridge_params`` (parameter files; default the installed config/*.yaml).
 
 With the default configs, ``scenario:=press`` starts 1 cm above the default
 body (a 5 cm sphere at the device origin, device_to_scene the identity) and
@@ -33,6 +33,6 @@ def generate_launch_description():
              parameters=[sim_params], output='screen'),
         Node(package='deformable_haptics', executable='haptic_bridge', name='haptic_bridge',
              parameters=[bridge_params, {'device': LaunchConfiguration('device'),
-                                         'scenario': LaunchConfiguration('scenario')}],
+                                         'mock.scenario': LaunchConfiguration('scenario')}],
              output='screen'),
     ])

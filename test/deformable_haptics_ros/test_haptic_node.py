@@ -10,11 +10,13 @@ import pytest
 import yaml
 
 import ros_runtime as rt
-from ros_runtime.msgs import DiagnosticArray, DiagnosticStatus, Joy, PoseStamped, WrenchStamped
+from ros_runtime.msgs import (DiagnosticArray, DiagnosticStatus, Float64, Joy, PoseStamped,
+                              WrenchStamped)
 
 from deformable_haptics_ros import bridge_node as bridge
 from deformable_haptics_ros.bridge_node import PARAMETERS, HapticBridgeNode
-from repo_paths import ROOT, HD_DOUBLE, CONFIG
+from haptic_bridge import ServoMode
+from repo_paths import ROOT, HD_DOUBLE
 
 CONFIG = os.path.join(ROOT, 'config', 'haptic_bridge.yaml')
 DOMAIN = str(150 + os.getpid() % 50)
@@ -42,6 +44,9 @@ class Peer:
     def __init__(self):
         self.node = rt.Node('peer')
         self.poses, self.wrenches, self.buttons, self.diags = [], [], [], []
+        self.couplings = []
+        self.node.create_subscription(Float64, 'haptic/coupling', self.couplings.append,
+                                      rt.QOS_LATCHED)
         self.node.create_subscription(PoseStamped, 'haptic/pose', self.poses.append, rt.QOS_SENSOR_DATA)
         self.node.create_subscription(WrenchStamped, 'haptic/wrench', self.wrenches.append, rt.QOS_SENSOR_DATA)
         self.node.create_subscription(Joy, 'haptic/buttons', self.buttons.append, rt.QOS_SENSOR_DATA)
@@ -80,25 +85,35 @@ def _spin_until(nodes, predicate, timeout_s=WAIT_S, each=None):
     return predicate()
 
 
+def _flatten(d, prefix=''):
+    out = {}
+    for key, value in d.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
+
+
 def test_yaml_defaults_match_declared_parameters():
     with open(CONFIG) as fh:
-        params = yaml.safe_load(fh)['haptic_bridge']['ros__parameters']
+        params = _flatten(yaml.safe_load(fh)['haptic_bridge']['ros__parameters'])
     assert set(params) == set(PARAMETERS)
     for name, value in params.items():
-        default = PARAMETERS[name][0]
+        default = PARAMETERS[name].default
         assert type(value) is type(default), name     # floats written as 1.0, not 1
         assert value == default, name
-        assert PARAMETERS[name][1].description, name
+        assert PARAMETERS[name].description, name
 
 
 def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
     summary_path = tmp_path / 'summary.json'
-    ros('--params-file', CONFIG, '-p', 'scenario_point:=[0.01, 0.02, 0.03]',
+    ros('--params-file', CONFIG, '-p', 'mock.point:=[0.01, 0.02, 0.03]',
         '-p', f'summary_path:={summary_path}', '-p', 'diagnostics_rate_hz:=10.0')
     node = HapticBridgeNode()
     destroyed = False
     try:
-        assert node.servo_mode == 'process'
+        assert node.servo_mode is ServoMode.PROCESS
         peer = Peer()
         nodes = [node, peer.node]
         assert _spin_until(nodes, lambda: len(peer.poses) > 20)
@@ -168,7 +183,8 @@ def test_bridge_node_on_hd_double_reports_device_fault(ros, tmp_path, monkeypatc
     lib = _build.build_hd_double(tmp_path)
     monkeypatch.setenv('HD_DOUBLE_POSITION_MM', '10,20,30')
     monkeypatch.setenv('HD_DOUBLE_FAULT_AFTER_TICKS', '1500')
-    ros('-p', 'device:=openhaptics', '-p', f'library_path:={lib}', '-p', 'diagnostics_rate_hz:=10.0')
+    ros('-p', 'device:=openhaptics', '-p', f'openhaptics.library_path:={lib}',
+        '-p', 'diagnostics_rate_hz:=10.0')
     node = HapticBridgeNode()
     try:
         peer = Peer()
@@ -192,14 +208,45 @@ def test_bridge_node_on_hd_double_reports_device_fault(ros, tmp_path, monkeypatc
 def test_main_exits_nonzero_when_the_device_will_not_open(monkeypatch, tmp_path):
     monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
     status = bridge.main(['haptic_bridge', '--ros-args', '-p', 'device:=openhaptics',
-                          '-p', f'library_path:={tmp_path / "libHD.so"}'])
+                          '-p', f'openhaptics.library_path:={tmp_path / "libHD.so"}'])
     assert status == 1
     assert not rt.ok()
 
 
-@pytest.mark.parametrize('arg', ['scenario:=wiggle', 'stiffness_n_per_m:=-5.0', 'stiffness_n_per_m:=5',
-                                 'servo_mode:=fiber', 'scenario:=replay'])
+@pytest.mark.parametrize('arg', ['mock.scenario:=wiggle', 'coupling.stiffness_n_per_m:=-5.0',
+                                 'coupling.stiffness_n_per_m:=5', 'servo.mode:=fiber',
+                                 'mock.scenario:=replay'])
 def test_main_exits_nonzero_on_bad_parameters(monkeypatch, arg):
     monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
     assert bridge.main(['haptic_bridge', '--ros-args', '-p', arg]) == 2
     assert not rt.ok()
+
+
+def test_bridge_announces_the_stiffness_it_renders_on_haptic_coupling(ros):
+    # 1000 N/m asked, the mock's nominal max is 400 N/m: the clamped value is announced.
+    ros('-p', 'servo.mode:=thread', '-p', 'coupling.stiffness_n_per_m:=1000.0')
+    node = HapticBridgeNode()
+    try:
+        peer = Peer()
+        nodes = [node, peer.node]
+        assert _spin_until(nodes, lambda: peer.couplings)
+        assert peer.couplings[-1].data == 400.0 == node.device_info['stiffness_n_per_m']
+        [result] = node.set_parameters([rt.Parameter('coupling.stiffness_n_per_m', value=150.0)])
+        assert result.successful, result.reason
+        assert _spin_until(nodes, lambda: peer.couplings[-1].data == 150.0)
+        assert _spin_until(nodes, lambda: node.runner.latest().stiffness_n_per_m == 150.0)
+    finally:
+        node.destroy_node()
+
+
+def test_an_old_parameter_name_is_still_accepted_with_a_warning(ros, capfd):
+    ros('-p', 'stiffness_n_per_m:=150.0', '-p', 'servo_mode:=thread')
+    node = HapticBridgeNode()
+    try:
+        assert node.get_parameter('coupling.stiffness_n_per_m').value == 150.0
+        assert node.servo_mode is ServoMode.THREAD
+        assert node.device_info['stiffness_n_per_m'] == 150.0
+    finally:
+        node.destroy_node()
+    err = capfd.readouterr().err
+    assert "'stiffness_n_per_m' is deprecated: use 'coupling.stiffness_n_per_m'" in err, err

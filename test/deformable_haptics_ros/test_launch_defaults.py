@@ -10,12 +10,12 @@ import os
 
 import numpy as np
 import pytest
+import trimesh
 import yaml
 
-from deformable_haptics_ros import conversions as conv
-from deformable_sim.contact import closest_point_on_triangle
+from deformable_haptics_ros.node_parameters import check_value
+from deformable_haptics_ros.simulator_parameters import PARAMETERS as SIM_PARAMETERS, scene_from
 from deformable_sim.mesh import winding_number
-from deformable_haptics_ros.simulator_node import PARAMETERS as SIM_PARAMETERS, SimulatorNode
 from haptic_bridge.mock import Scenario, ScenarioConfig
 from repo_paths import CONFIG
 
@@ -40,28 +40,28 @@ def _params(file, node):
 @pytest.fixture(scope='module')
 def scene():
     """Default body (rest mesh), tool radius and device-to-scene transform."""
-    p = {name: default for name, (default, _, _) in SIM_PARAMETERS.items()}
+    p = {name: spec.default for name, spec in SIM_PARAMETERS.items()}
     p.update(_params('simulator.yaml', 'simulator'))
-    model, _ = SimulatorNode._build_model(p)
-    transform = conv.DeviceToScene(p['device_to_scene.translation'],
-                                   p['device_to_scene.rotation_xyzw'],
-                                   float(p['device_to_scene.scale']),
-                                   float(p['device_to_scene.force_scale']))
-    return model.particle_rest_q, model.tri_indices, float(p['tool.radius_m']), transform
+    p = {name: check_value(name, SIM_PARAMETERS[name], value) if name in SIM_PARAMETERS
+         else value for name, value in p.items()}
+    scene = scene_from(p)
+    model = scene.model
+    return model.particle_rest_q, model.tri_indices, float(p['tool.radius_m']), scene.transform
 
 
 @pytest.fixture(scope='module')
 def press():
     """Start and end of the default press, device frame [m]."""
     b = _params('haptic_bridge.yaml', 'haptic_bridge')
-    config = ScenarioConfig(kind=Scenario.PRESS, point=b['scenario_point'],
-                            direction=b['scenario_direction'], depth_m=b['scenario_depth_m'])
+    config = ScenarioConfig(kind=Scenario.PRESS, point=b['mock.point'],
+                            direction=b['mock.direction'], depth_m=b['mock.depth_m'])
     return config.point, config.point + config.depth_m * config.direction
 
 
 def _surface_distance(vertices, faces, point):
-    return min(np.linalg.norm(closest_point_on_triangle(point, *vertices[f])[0] - point)
-               for f in faces)
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    _, distance, _ = trimesh.proximity.closest_point_naive(mesh, np.asarray([point]))
+    return float(distance[0])
 
 
 def test_default_press_starts_with_the_tool_clear_of_the_object(scene, press):

@@ -77,4 +77,4 @@ def test_bridge_yaml_marks_live_and_read_only_as_declared():
     assert set(markers) == set(BRIDGE_PARAMETERS)
     for name, found in markers.items():
         assert len(found) == 1, (name, found)
-        assert MARKERS[found[0]] == BRIDGE_PARAMETERS[name][1].read_only, name
+        assert MARKERS[found[0]] == (not BRIDGE_PARAMETERS[name].live), name

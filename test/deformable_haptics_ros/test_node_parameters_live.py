@@ -17,6 +17,7 @@ from deformable_haptics_ros import conversions as conv
 from deformable_haptics_ros.simulator_node import LIVE_PARAMETERS, PARAMETERS as SIM_PARAMETERS, SimulatorNode
 from haptic_bridge.mock import MockDevice, ScenarioConfig
 from deformable_haptics_ros.bridge_node import PARAMETERS as BRIDGE_PARAMETERS, HapticBridgeNode
+from haptic_bridge import ServoMode
 from haptic_bridge.servo_core import ServoConfig
 from haptic_bridge.servo_loop import ServoLoop, ServoOutput
 from haptic_bridge.shared import ServoShared
@@ -292,9 +293,9 @@ def _pushing(newtons):
 
 def test_bridge_live_stiffness_reaches_the_servo_process(ros):
     node = _bridge(ros())
-    assert node.servo_mode == 'process'
+    assert node.servo_mode is ServoMode.PROCESS
     assert _until(node, _pushing(0.4))                          # 200 N/m x 2 mm
-    assert _set(node, 'stiffness_n_per_m', 100.0).successful
+    assert _set(node, 'coupling.stiffness_n_per_m', 100.0).successful
     assert _until(node, _pushing(0.2))                          # 100 N/m x 2 mm
     out = node.runner.latest()
     assert out.stiffness_n_per_m == 100.0 and out.settings_version == 1
@@ -304,14 +305,14 @@ def test_bridge_live_stiffness_reaches_the_servo_process(ros):
 
 def test_bridge_gains_beyond_the_device_bounds_are_clamped_with_the_reason(ros):
     """As at start-up: the gains are clamped, the reason is logged and shown in /diagnostics."""
-    node = _bridge(ros('-p', 'servo_mode:=thread'))
-    assert _set(node, 'stiffness_n_per_m', 1000.0).successful   # the mock's nominal max: 400 N/m
+    node = _bridge(ros('-p', 'servo.mode:=thread'))
+    assert _set(node, 'coupling.stiffness_n_per_m', 1000.0).successful   # the mock's nominal max: 400 N/m
     assert _until(node, _pushing(0.8))                          # 400 N/m x 2 mm
     assert node.runner.latest().stiffness_n_per_m == 400.0
     diag = _values(node.diagnostics_status())
     assert 'nominal max stiffness 400' in diag['coupling_clamp'], diag['coupling_clamp']
     assert float(diag['stiffness_n_per_m']) == 400.0
-    assert _set(node, 'damping_ns_per_m', 5.0).successful       # k T/2 + |b| > 0.9 x 4 N s/m
+    assert _set(node, 'coupling.damping_ns_per_m', 5.0).successful       # k T/2 + |b| > 0.9 x 4 N s/m
     assert _until(node, lambda out: out.settings_version == 2)
     out = node.runner.latest()
     assert 0.0 < out.damping_ns_per_m < 5.0
@@ -319,14 +320,14 @@ def test_bridge_gains_beyond_the_device_bounds_are_clamped_with_the_reason(ros):
     diag = _values(node.diagnostics_status())
     assert 'exceeds' in diag['coupling_clamp'] and float(diag['damping_ns_per_m']) == out.damping_ns_per_m
     # Back inside the bounds: nothing clamped any more.
-    assert _set(node, 'damping_ns_per_m', 0.5).successful
-    assert _set(node, 'stiffness_n_per_m', 300.0).successful
+    assert _set(node, 'coupling.damping_ns_per_m', 0.5).successful
+    assert _set(node, 'coupling.stiffness_n_per_m', 300.0).successful
     assert _until(node, _pushing(0.6))
     assert _values(node.diagnostics_status())['coupling_clamp'] == 'none'
 
 
 def test_bridge_node_side_settings_apply(ros):
-    node = _bridge(ros('-p', 'servo_mode:=thread'))
+    node = _bridge(ros('-p', 'servo.mode:=thread'))
     pose_timer, diag_timer = node.pose_timer, node.diagnostics_timer
     assert _set(node, 'pose_rate_hz', 250.0).successful
     assert node.pose_timer is not pose_timer and pose_timer.is_canceled()
@@ -336,27 +337,27 @@ def test_bridge_node_side_settings_apply(ros):
     assert _until(node, lambda out: node.counters()['proxy_received'] > 0)
     _proxy(node, age_s=0.3)
     assert node.counters()['proxy_dropped'] == 0                # limit 0.5 s
-    assert _set(node, 'max_message_age_s', 0.1).successful
+    assert _set(node, 'input.max_age_s', 0.1).successful
     _proxy(node, age_s=0.3)
     assert node.counters()['proxy_dropped'] == 1
 
 
 def test_bridge_invalid_value_or_bad_batch_changes_nothing(ros):
-    node = _bridge(ros('-p', 'servo_mode:=thread'))
+    node = _bridge(ros('-p', 'servo.mode:=thread'))
     assert _until(node, _pushing(0.4))
     pose_timer = node.pose_timer
-    assert not _set(node, 'stiffness_n_per_m', -5.0).successful              # declared range
-    result = node.set_parameters_atomically([_param('stiffness_n_per_m', 100.0),
-                                             _param('slew_rate_n_per_s', 5000.0)])
+    assert not _set(node, 'coupling.stiffness_n_per_m', -5.0).successful     # declared range
+    result = node.set_parameters_atomically([_param('coupling.stiffness_n_per_m', 100.0),
+                                             _param('safety.slew_rate_n_per_s', 5000.0)])
     assert not result.successful and 'slew_rate_n_per_s' in result.reason
-    result = node.set_parameters_atomically([_param('stiffness_n_per_m', 100.0),
+    result = node.set_parameters_atomically([_param('coupling.stiffness_n_per_m', 100.0),
                                              _param('device', 'openhaptics')])
     assert not result.successful and 'read-only' in result.reason
     # Behind the declared ranges the node checks what the servo core checks (k <= 1e5 N/m).
     result = node._on_set_parameters([_param('pose_rate_hz', 250.0),
-                                      _param('stiffness_n_per_m', 2e5)])
+                                      _param('coupling.stiffness_n_per_m', 2e5)])
     assert not result.successful and 'stiffness_n_per_m' in result.reason
-    assert node.get_parameter('stiffness_n_per_m').value == 200.0
+    assert node.get_parameter('coupling.stiffness_n_per_m').value == 200.0
     assert node.servo_config.stiffness_n_per_m == 200.0 and node.pose_timer is pose_timer
     assert node.runner.shared.settings.version == 0                         # nothing sent
     assert _until(node, _pushing(0.4))
@@ -364,22 +365,24 @@ def test_bridge_invalid_value_or_bad_batch_changes_nothing(ros):
 
 
 @pytest.mark.parametrize('name, value', [
-    ('device', 'openhaptics'), ('library_path', 'other.so'), ('servo_mode', 'thread'),
-    ('realtime_priority', 10), ('frame_id', 'stylus_base'), ('scenario', 'press'),
-    ('scenario_depth_m', 0.02), ('force_record_path', '/tmp/forces.csv'),
+    ('device', 'openhaptics'), ('openhaptics.library_path', 'other.so'), ('servo.mode', 'thread'),
+    ('servo.realtime_priority', 10), ('device_frame', 'stylus_base'),
+    ('mock.scenario', 'press'), ('mock.depth_m', 0.02),
+    ('servo.force_record_path', '/tmp/forces.csv'),
+    ('stiffness_n_per_m', 100.0),      # an old name: accepted at start-up only
 ])
 def test_bridge_read_only_parameter_is_refused_with_the_reason(ros, name, value):
-    node = _bridge(ros('-p', 'servo_mode:=thread'))
+    node = _bridge(ros('-p', 'servo.mode:=thread'))
     before = node.get_parameter(name).value
     result = _set(node, name, value)
     assert not result.successful and 'read-only' in result.reason, result.reason
     assert node.get_parameter(name).value == before
-    assert node.servo_mode == 'thread' and node.frame_id == 'haptic_base'
+    assert node.servo_mode is ServoMode.THREAD and node.device_frame == 'haptic_base'
     assert node.spec.kind.value == 'mock' and node.spec.scenario.kind.value == 'hold'
     assert node.runner.alive
 
 
 def test_bridge_descriptors_are_live_or_read_only_as_declared(ros):
-    node = _bridge(ros('-p', 'servo_mode:=thread'))
-    for name, (_, descriptor) in BRIDGE_PARAMETERS.items():
-        assert node.get_parameter_descriptor(name).read_only == descriptor.read_only, name
+    node = _bridge(ros('-p', 'servo.mode:=thread'))
+    for name, spec in BRIDGE_PARAMETERS.items():
+        assert node.get_parameter_descriptor(name).read_only == (not spec.live), name

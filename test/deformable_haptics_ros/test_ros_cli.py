@@ -117,7 +117,7 @@ class Running:
         args = {
             'simulator': f'--params-file {share}/simulator.yaml '
                          f'-p summary_path:={self.summaries["simulator"]}',
-            'haptic_bridge': f'--params-file {share}/haptic_bridge.yaml -p scenario:=press '
+            'haptic_bridge': f'--params-file {share}/haptic_bridge.yaml -p mock.scenario:=press '
                              f'-p summary_path:={self.summaries["haptic_bridge"]}',
         }
         self.procs = {}
@@ -260,10 +260,12 @@ def _bridge_diag(nodes, key: str) -> str:
 
 
 def test_param_set_live_changes_behaviour_and_read_only_is_refused(nodes):
-    set_ = _sh(nodes.install, 'ros2 param set --no-daemon /haptic_bridge stiffness_n_per_m 150.0',
+    set_ = _sh(nodes.install,
+               'ros2 param set --no-daemon /haptic_bridge coupling.stiffness_n_per_m 150.0',
                nodes.backend)
     assert 'Set parameter successful' in set_.stdout, set_.stdout + set_.stderr
-    got = _sh(nodes.install, 'ros2 param get --no-daemon /haptic_bridge stiffness_n_per_m',
+    got = _sh(nodes.install,
+              'ros2 param get --no-daemon /haptic_bridge coupling.stiffness_n_per_m',
               nodes.backend)
     assert got.stdout.strip() == 'Double value is: 150.0'
     deadline = time.monotonic() + 20.0

@@ -63,7 +63,7 @@ def _load_params(name):
 SIM = _load_params('simulator')
 BRIDGE = _load_params('haptic_bridge')
 TOOL_RADIUS = SIM['tool']['radius_m']
-TIMEOUT_PLUS_RAMP = BRIDGE['input_timeout_s'] + BRIDGE['ramp_time_s']
+TIMEOUT_PLUS_RAMP = BRIDGE['input']['timeout_s'] + BRIDGE['safety']['ramp_time_s']
 
 
 def _env():
@@ -219,13 +219,13 @@ def press(tmp_path_factory):
         assert _pump(observer, graph, lambda: observer.topology, [(sim, sim_log)])
         bridge = _spawn('deformable_haptics_ros.bridge_node', bridge_log,
                         '--params-file', os.path.join(CONFIG, 'haptic_bridge.yaml'),
-                        '-p', 'scenario:=press', '-p', f'scenario_point:=[0.0, 0.0, {START_Z}]',
-                        '-p', 'scenario_direction:=[0.0, 0.0, -1.0]',
-                        '-p', f'scenario_depth_m:={DEPTH}',
-                        '-p', f'scenario_speed_m_per_s:={SPEED}',
-                        '-p', f'scenario_start_delay_s:={START_DELAY}',
-                        '-p', f'scenario_hold_time_s:={HOLD}', '-p', 'publish_wrench:=false',
-                        '-p', f'force_record_path:={force_csv}',
+                        '-p', 'mock.scenario:=press', '-p', f'mock.point:=[0.0, 0.0, {START_Z}]',
+                        '-p', 'mock.direction:=[0.0, 0.0, -1.0]',
+                        '-p', f'mock.depth_m:={DEPTH}',
+                        '-p', f'mock.speed_m_per_s:={SPEED}',
+                        '-p', f'mock.start_delay_s:={START_DELAY}',
+                        '-p', f'mock.hold_time_s:={HOLD}', '-p', 'publish_wrench:=false',
+                        '-p', f'servo.force_record_path:={force_csv}',
                         '-p', f'summary_path:={bridge_summary}')
         procs = [(sim, sim_log), (bridge, bridge_log)]
         # Both nodes fully in the graph (their last-created readers listed and resolved).

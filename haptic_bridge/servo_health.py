@@ -1,0 +1,178 @@
+"""What a running servo loop says about itself: one level, the problems, the figures.
+
+:func:`servo_health` reads a :class:`~haptic_bridge.servo_loop.ServoOutput` and the
+recent tick intervals and work times from the ring, and returns a
+:class:`ServoHealth` a node can put on ``/diagnostics`` as it is (the values are
+strings already). Pure: no clocks, no ROS.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+from typing import Optional
+
+import numpy as np
+
+from haptic_bridge.servo_core import ServoConfig
+from haptic_bridge.servo_loop import ServoOutput, interval_stats
+
+__all__ = ['HealthLevel', 'ServoHealth', 'ServoWatch', 'describe_device', 'run_summary',
+           'servo_health']
+
+
+class HealthLevel(enum.IntEnum):
+    """Severity, in diagnostic_msgs' order (OK 0, WARN 1, ERROR 2)."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class ServoHealth:
+    """A servo loop's state in words and figures.
+
+    Attributes:
+        level: The worst problem's severity.
+        message: The problems joined with '; ', or 'ok'.
+        values: Figure name -> text (tick intervals [ms], work [us], force [N], gains).
+    """
+
+    level: HealthLevel
+    message: str
+    values: dict
+
+
+def servo_health(out: Optional[ServoOutput], intervals_s: np.ndarray, work_s: np.ndarray, *,
+                 config: ServoConfig, device_info: dict, fault_text: str = '',
+                 had_input: bool = False) -> ServoHealth:
+    """Judge the latest output and a window of ticks.
+
+    Args:
+        out: The latest output, or None before the first tick.
+        intervals_s: Tick intervals of the window [s], shape (n,).
+        work_s: Tick work times of the window [s], shape (n,).
+        config: The servo settings in use (the figures the output does not carry).
+        device_info: What the runner's start returned (updated by live settings).
+        fault_text: Why the loop stopped, '' while it runs.
+        had_input: A fresh proxy has been seen (stale then means the simulator went away).
+    """
+    stats = interval_stats(intervals_s)
+    problems, level = [], HealthLevel.OK
+    if fault_text or (out is not None and out.faulted):
+        level = HealthLevel.ERROR
+        problems.append(f'fault: {fault_text or "device fault"}')
+    elif out is None:
+        level = HealthLevel.WARN
+        problems.append('no servo tick yet')
+    else:
+        if out.stale:
+            level = HealthLevel.WARN
+            problems.append('proxy/feedback stale: force ramped to zero' if had_input
+                            else 'waiting for haptic/proxy')
+        if stats['gaps_over_5ms']:
+            level = HealthLevel.WARN
+            problems.append(f'{stats["gaps_over_5ms"]} tick gaps > 5 ms')
+        if out.clamp_active:
+            problems.append('force clamp active')
+    work = work_s[np.isfinite(work_s)]
+    info = device_info
+    values = {
+        'tick_count': out.tick_count if out else 0,
+        'tick_interval_median_ms': f'{stats["median_ms"]:.4f}',
+        'tick_interval_p99_ms': f'{stats["p99_ms"]:.4f}',
+        'tick_interval_max_ms': f'{stats["max_ms"]:.4f}',
+        'tick_work_median_us': f'{np.median(work) * 1e6:.1f}' if work.size else 'nan',
+        'window_ticks': stats['count'],
+        'window_gaps_over_5ms': stats['gaps_over_5ms'],
+        'missed_ticks_total': out.missed_ticks if out else 0,
+        'gaps_over_5ms_total': out.gaps_over_5ms if out else 0,
+        'stale': out.stale if out else True,
+        'clamp_active': out.clamp_active if out else False,
+        'ramp_gain': f'{out.gain:.3f}' if out else '0',
+        'force_n': ' '.join(f'{v:.4f}' for v in out.force) if out else '',
+        'peak_force_n': f'{out.peak_force_n:.4f}' if out else '0',
+        # What the loop renders now (a live setting reaches it at its next tick).
+        'force_clamp_n': out.force_clamp_n if out else info.get('force_clamp_n'),
+        'stiffness_n_per_m': out.stiffness_n_per_m if out else info.get('stiffness_n_per_m'),
+        'damping_ns_per_m': out.damping_ns_per_m if out else info.get('damping_ns_per_m'),
+        'coupling_clamp': info.get('coupling_clamp_reason') or 'none',
+        'feedforward_gain': config.feedforward_gain,
+        'input_timeout_s': config.input_timeout_s,
+        'ramp_time_s': config.ramp_time_s,
+        'slew_rate_n_per_s': config.slew_rate_n_per_s,
+        'fault': fault_text or 'none',
+    }
+    return ServoHealth(level=level, message='; '.join(problems) or 'ok',
+                       values={k: str(v) for k, v in values.items()})
+
+
+class ServoWatch:
+    """Follows a runner between ticks of a supervisor: faults, loss, stale and fresh inputs.
+
+    :meth:`poll` returns what changed as ``(level, text)`` lines to log; the watch keeps
+    the fault text and whether input was ever fresh, for :func:`servo_health`.
+    """
+
+    def __init__(self) -> None:
+        self.fault_text = ''
+        self.had_input = False
+        self._was_stale: Optional[bool] = None
+        self._lost = False
+
+    def poll(self, runner) -> list[tuple[HealthLevel, str]]:
+        """Read the runner's events and latest output; the lines to log, oldest first."""
+        lines = []
+        for event in runner.poll_events():
+            if event['type'] in ('fault', 'error'):
+                self.fault_text = event['message']
+                lines.append((HealthLevel.ERROR,
+                              f'servo loop stopped, force output off: {event["message"]}'))
+        if not runner.alive and not self._lost:
+            self._lost = True
+            self.fault_text = self.fault_text or 'servo loop exited'
+            lines.append((HealthLevel.ERROR, f'servo loop is not running ({self.fault_text}); '
+                                             'no force, no pose'))
+        out = runner.latest()
+        if out is None:
+            return lines
+        if out.stale != self._was_stale:
+            if out.stale and self.had_input:
+                lines.append((HealthLevel.WARN, 'proxy/feedback stale (simulator stopped?): '
+                                                'force ramping to zero; still running'))
+            elif not out.stale:
+                lines.append((HealthLevel.OK, 'proxy/feedback fresh again: force ramping in'
+                              if self.had_input else 'receiving haptic/proxy: force ramping in'))
+        self.had_input = self.had_input or not out.stale
+        self._was_stale = out.stale
+        return lines
+
+
+def describe_device(info: dict) -> str:
+    """One line on an open device: nominal forces, damping, clamp and rendered gains."""
+    return (f'continuous {info["nominal_max_continuous_force_n"]:.3g} N, peak '
+            f'{info["nominal_max_force_n"]:.3g} N, damping {info["device_damping_ns_per_m"]:.3g} '
+            f'N s/m; force clamp {info["force_clamp_n"]:.3g} N; k = '
+            f'{info["stiffness_n_per_m"]:.4g} N/m, b = {info["damping_ns_per_m"]:.4g} N s/m')
+
+
+def run_summary(servo: dict, counters: dict, *, wall_s: float, fault_text: str = '',
+                **identity) -> dict:
+    """The exit summary of a bridge run (JSON-friendly).
+
+    Args:
+        servo: :meth:`ServoLoop.summary` as the runner's ``stop`` returned it.
+        counters: Message counts of the node (``poses_published`` among them).
+        wall_s: Run time [s].
+        fault_text: Why the loop stopped, if the servo summary does not say.
+        identity: Who ran (node, device, model, servo_mode, device_info), put first.
+    """
+    return {
+        **identity,
+        'ticks': servo.get('ticks', 0), 'servo_rate_hz': servo.get('mean_rate_hz', 0.0),
+        'missed_ticks': servo.get('missed_ticks', 0),
+        'gaps_over_5ms': servo.get('gaps_over_5ms', 0),
+        'peak_force_n': servo.get('peak_force_n', 0.0), 'wall_time_s': wall_s,
+        'pose_rate_hz': counters.get('poses_published', 0) / wall_s if wall_s > 0 else 0.0,
+        **counters, 'fault': servo.get('fault', '') or fault_text, 'servo': servo,
+    }
