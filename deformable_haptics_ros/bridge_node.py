@@ -14,11 +14,9 @@ config/haptic_bridge.yaml`` or ``python -m deformable_haptics_ros.bridge_node``.
 """
 from __future__ import annotations
 
-import collections
 import dataclasses
 import functools
 import json
-import os
 import sys
 import time
 from typing import Optional
@@ -36,14 +34,15 @@ from deformable_haptics_ros.input_gate import InputGate
 from deformable_haptics_ros.node_parameters import (EXIT_DEVICE_FAULT, declare_parameters,
                                                     report_bad_parameters)
 from haptic_bridge import DeviceFault, make_runner
+from haptic_bridge.coupling import FreeSpaceDetector
 from haptic_bridge.frames import quaternion_from_rotation
-from haptic_bridge.servo_health import ServoWatch, describe_device, run_summary, servo_health
+from haptic_bridge.servo_health import (ServoWatch, run_summary, save_summary, servo_health,
+                                        start_report)
 
 __all__ = ['HapticBridgeNode', 'main']
 
 NODE_NAME = 'haptic_bridge'
 BUTTON_COUNT = 2        # Phantom / Touch class devices have two stylus buttons
-SENT_POSES = 4096       # poses remembered by stamp, to tell free space when a proxy answers
 
 
 def _never_raises(what: str):
@@ -64,13 +63,15 @@ class HapticBridgeNode(rt.Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(NODE_NAME, **node_kwargs)
-        self.runner = None
-        self.summary: Optional[dict] = None
-        self.device_info: dict = {}
+        self.runner, self.summary, self.device_info = None, None, {}
         try:
-            self.params = declare_parameters(self, PARAMETERS)
-            self._configure(self.params)
-            self._start_servo()
+            p = self.params = declare_parameters(self, PARAMETERS)
+            self.spec, self.servo_config = device_spec(p), servo_config(p)
+            self.servo_mode, self.device_frame = p['servo.mode'], p['device_frame']
+            if not self.device_frame:
+                raise ValueError("parameter 'device_frame' must not be empty")
+            self.runner = make_runner(self.servo_mode, self.spec, self.servo_config)
+            self.device_info = self.runner.start()
         except DeviceFault as exc:
             self.get_logger().error(f'haptic device did not open: {exc}')
             self._abort()
@@ -78,6 +79,9 @@ class HapticBridgeNode(rt.Node):
         except BaseException:
             self._abort()
             raise
+        self._log(start_report(self.device_info, kind=self.spec.kind.value,
+                               mode=self.servo_mode.value,
+                               realtime_requested=bool(self.servo_config.realtime_priority)))
         self._setup_ros()
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -85,28 +89,10 @@ class HapticBridgeNode(rt.Node):
         self._stop_servo(write_summary=False)
         super().destroy_node()
 
-    # --- configuration and start ---
-    def _configure(self, p: dict) -> None:
-        self.spec, self.servo_config = device_spec(p), servo_config(p)
-        self.servo_mode = p['servo.mode']
-        self.device_frame = str(p['device_frame'])
-        if not self.device_frame:
-            raise ValueError("parameter 'device_frame' must not be empty")
-        gate = dict(frame_id=self.device_frame, max_age_s=p['input.max_age_s'],
-                    max_rate_hz=p['input.max_rate_hz'])
-        self.proxy_gate = InputGate(contract.TOPIC_PROXY, **gate)
-        self.feedback_gate = InputGate(contract.TOPIC_FEEDBACK, **gate)
-
-    def _start_servo(self) -> None:
-        self.runner = make_runner(self.servo_mode, self.spec, self.servo_config)
-        i = self.device_info = self.runner.start()
+    def _log(self, lines) -> None:
         log = self.get_logger()
-        log.info(f'device {i["model"]!r} open ({self.spec.kind.value}, servo in a '
-                 f'{self.servo_mode.value}): {describe_device(i)}')
-        if i['coupling_clamped']:
-            log.warning(f'coupling gains clamped: {i["coupling_clamp_reason"]}')
-        if self.servo_config.realtime_priority and i.get('realtime'):
-            log.warning(f'real-time priority not applied: {i["realtime"]}')
+        for level, text in lines:
+            (log.info, log.warning, log.error)[level](text)
 
     def _setup_ros(self) -> None:
         self._t_start = time.monotonic()
@@ -115,7 +101,12 @@ class HapticBridgeNode(rt.Node):
         self._last_buttons, self._last_buttons_pub = None, 0.0
         self._diag_ring_count = 0
         self.watch = ServoWatch()
-        self._sent: collections.OrderedDict = collections.OrderedDict()   # stamp ns -> position
+        self.free_space = FreeSpaceDetector(
+            tolerance_m=self.params['coupling.free_space_tolerance_m'])   # poses by stamp
+        gate = dict(frame_id=self.device_frame, max_age_s=self.params['input.max_age_s'],
+                    max_rate_hz=self.params['input.max_rate_hz'])
+        self.proxy_gate = InputGate(contract.TOPIC_PROXY, **gate)
+        self.feedback_gate = InputGate(contract.TOPIC_FEEDBACK, **gate)
         qos = rt.QOS_SENSOR_DATA
         self.pose_pub = self.create_publisher(PoseStamped, contract.TOPIC_POSE, qos)
         self.wrench_pub = self.create_publisher(WrenchStamped, contract.TOPIC_WRENCH, qos)
@@ -141,11 +132,7 @@ class HapticBridgeNode(rt.Node):
 
     # --- parameters set at run time ---
     def _on_set_parameters(self, parameters) -> 'rt.SetParametersResult':
-        """Check a batch of live parameters as a whole, then apply all of it or nothing.
-
-        The runtime has already refused read-only names and values out of range; the
-        servo core checks the rest (the passivity bound clamps, and the reason says so).
-        """
+        """Apply a batch of live parameters whole or not at all (the servo core checks them)."""
         changes = {p.name: p.value for p in parameters if p.name in PARAMETERS}
         servo = {SERVO_FIELDS[n]: v for n, v in changes.items() if n in SERVO_FIELDS}
         reason = ''
@@ -162,7 +149,8 @@ class HapticBridgeNode(rt.Node):
                 self.get_logger().warning(reason)
             if gains.stiffness_n_per_m != self.announced_stiffness_n_per_m:
                 self._announce_coupling()
-        self.params.update(changes)   # buttons, wrench, free space, summary: read where used
+        self.params.update(changes)   # buttons, wrench, summary: read where used
+        self.free_space.tolerance_m = self.params['coupling.free_space_tolerance_m']
         for name, timer, callback in (('pose_rate_hz', 'pose_timer', self._publish_state), (
                 'diagnostics_rate_hz', 'diagnostics_timer', self._publish_diagnostics)):
             if name in changes:
@@ -179,9 +167,8 @@ class HapticBridgeNode(rt.Node):
     # --- inputs: gate, hand the latest to the servo loop, never raise ---
     def _accepted(self, gate: InputGate, msg, values: np.ndarray) -> bool:
         now = self.get_clock().now().nanoseconds
-        reason = gate.check(msg.header, now)
-        if reason is None and not np.all(np.isfinite(values)):
-            reason = 'NaN or inf'
+        reason = gate.check(msg.header, now) or (None if np.all(np.isfinite(values))
+                                                 else 'NaN or inf')
         if reason is None:
             gate.accept(now)
             return True
@@ -195,11 +182,7 @@ class HapticBridgeNode(rt.Node):
         position = conv.point_from_ros(msg.pose.position)
         if not self._accepted(self.proxy_gate, msg, position):
             return
-        # A proxy equal to the pose it answers (by stamp) is the simulator's "no contact".
-        sent = self._sent.get(conv.stamp_to_ns(msg.header.stamp))
-        tolerance = self.params['coupling.free_space_tolerance_m']
-        free = (sent is not None and tolerance > 0.0
-                and float(np.linalg.norm(position - sent)) <= tolerance)
+        free = self.free_space.free(conv.stamp_to_ns(msg.header.stamp), position)
         self.runner.set_proxy(position, free_space=free)
         self._counts['free_space'] += free
 
@@ -226,9 +209,7 @@ class HapticBridgeNode(rt.Node):
         conv.pose_to_ros(self._pose_msg, s.position, quaternion_from_rotation(s.rotation))
         self.pose_pub.publish(self._pose_msg)
         counts['poses'] += 1
-        self._sent[now] = s.position
-        if len(self._sent) > SENT_POSES:
-            self._sent.popitem(last=False)
+        self.free_space.sent(now, s.position)
         if self.params['publish_wrench'] and s.user_force is not None:
             self._header(self._wrench_msg.header, now)
             self.wrench_pub.publish(conv.wrench_to_ros(self._wrench_msg, s.user_force))
@@ -245,9 +226,7 @@ class HapticBridgeNode(rt.Node):
 
     @_never_raises('servo monitor')
     def _monitor(self) -> None:
-        log = self.get_logger()
-        for level, text in self.watch.poll(self.runner):
-            (log.info, log.warning, log.error)[level](text)
+        self._log(self.watch.poll(self.runner))
 
     def counters(self) -> dict:
         """Message counts so far: published poses/wrenches/buttons, received and dropped inputs."""
@@ -286,8 +265,7 @@ class HapticBridgeNode(rt.Node):
         if runner is None:
             return self.summary
         servo = runner.stop()
-        if hasattr(runner, 'close'):
-            runner.close()
+        runner.close()
         if not write_summary:
             return None
         self.summary = run_summary(
@@ -296,14 +274,10 @@ class HapticBridgeNode(rt.Node):
             model=self.device_info.get('model'), servo_mode=self.servo_mode.value,
             device_info=self.device_info)
         self.get_logger().info('summary: ' + json.dumps(self.summary, default=str))
-        path = self.params['summary_path']
-        if path:
-            try:
-                os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-                with open(path, 'w') as fh:
-                    json.dump(self.summary, fh, indent=2, default=str)
-            except OSError as exc:
-                self.get_logger().error(f'cannot write summary_path {path!r}: {exc}')
+        error = self.params['summary_path'] and save_summary(self.params['summary_path'],
+                                                             self.summary)
+        if error:
+            self.get_logger().error(f'summary_path: {error}')
         return self.summary
 
     def destroy_node(self):

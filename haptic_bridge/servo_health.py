@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import json
+import os
 from typing import Optional
 
 import numpy as np
@@ -16,8 +18,8 @@ import numpy as np
 from haptic_bridge.servo_core import ServoConfig
 from haptic_bridge.servo_loop import ServoOutput, interval_stats
 
-__all__ = ['HealthLevel', 'ServoHealth', 'ServoWatch', 'describe_device', 'run_summary',
-           'servo_health']
+__all__ = ['HealthLevel', 'ServoHealth', 'ServoWatch', 'start_report', 'run_summary',
+           'save_summary', 'servo_health']
 
 
 class HealthLevel(enum.IntEnum):
@@ -148,12 +150,28 @@ class ServoWatch:
         return lines
 
 
-def describe_device(info: dict) -> str:
-    """One line on an open device: nominal forces, damping, clamp and rendered gains."""
-    return (f'continuous {info["nominal_max_continuous_force_n"]:.3g} N, peak '
-            f'{info["nominal_max_force_n"]:.3g} N, damping {info["device_damping_ns_per_m"]:.3g} '
-            f'N s/m; force clamp {info["force_clamp_n"]:.3g} N; k = '
-            f'{info["stiffness_n_per_m"]:.4g} N/m, b = {info["damping_ns_per_m"]:.4g} N s/m')
+def start_report(info: dict, *, kind: str, mode: str,
+                 realtime_requested: bool) -> list[tuple[HealthLevel, str]]:
+    """Lines to log once a runner has started: the device, its limits, what was clamped.
+
+    Args:
+        info: What the runner's ``start`` returned.
+        kind: Device back end ('mock', 'openhaptics').
+        mode: Where the loop runs ('process', 'thread').
+        realtime_requested: A SCHED_FIFO priority was asked for.
+    """
+    lines = [(HealthLevel.OK, (
+        f'device {info["model"]!r} open ({kind}, servo in a {mode}): continuous '
+        f'{info["nominal_max_continuous_force_n"]:.3g} N, peak {info["nominal_max_force_n"]:.3g}'
+        f' N, damping {info["device_damping_ns_per_m"]:.3g} N s/m; force clamp '
+        f'{info["force_clamp_n"]:.3g} N; k = {info["stiffness_n_per_m"]:.4g} N/m, b = '
+        f'{info["damping_ns_per_m"]:.4g} N s/m'))]
+    if info['coupling_clamped']:
+        lines.append((HealthLevel.WARN,
+                      f'coupling gains clamped: {info["coupling_clamp_reason"]}'))
+    if realtime_requested and info.get('realtime'):
+        lines.append((HealthLevel.WARN, f'real-time priority not applied: {info["realtime"]}'))
+    return lines
 
 
 def run_summary(servo: dict, counters: dict, *, wall_s: float, fault_text: str = '',
@@ -176,3 +194,14 @@ def run_summary(servo: dict, counters: dict, *, wall_s: float, fault_text: str =
         'pose_rate_hz': counters.get('poses_published', 0) / wall_s if wall_s > 0 else 0.0,
         **counters, 'fault': servo.get('fault', '') or fault_text, 'servo': servo,
     }
+
+
+def save_summary(path: str, summary: dict) -> str:
+    """Write ``summary`` as JSON to ``path`` (directories made); '' or why it could not."""
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        with open(path, 'w') as fh:
+            json.dump(summary, fh, indent=2, default=str)
+    except OSError as exc:
+        return f'cannot write {path!r}: {exc}'
+    return ''

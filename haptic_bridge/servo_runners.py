@@ -177,6 +177,9 @@ class ServoRunner(abc.ABC):
         """The summary after :meth:`stop` (None before)."""
         return self._summary
 
+    def close(self) -> None:  # noqa: B027 - a thread holds nothing to release
+        """Release what the runner holds after :meth:`stop` (a process: its shared memory)."""
+
 
 class ServoThread(ServoRunner):
     """The servo loop in a thread of this process (tests, and the GIL comparison).
