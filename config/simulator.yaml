@@ -1,6 +1,8 @@
-# Defaults of the simulator node (deformable_haptics_ros/simulator_node.py declares each one with its
-# type, description and range). Floats are written with a decimal point.
+# Defaults of the simulator node (deformable_haptics_ros/simulator_parameters.py declares
+# each one with its type, description and range). Floats are written with a decimal point.
 # (live): `ros2 param set` takes effect at once; (read-only): restart the node to change it.
+# The coupling stiffness is the bridge's (coupling.stiffness_n_per_m in haptic_bridge.yaml),
+# announced on haptic/coupling; tool.coupling_stiffness_n_per_m is ignored (one release).
 simulator:
   ros__parameters:
     # (read-only) mesh file (OBJ/STL/PLY/OFF); empty: the generated shape below
@@ -13,7 +15,7 @@ simulator:
     subdivisions: 3
     # (read-only) generated shape radius / base radius [m] [0.001, 10.0]
     size_m: 0.05
-    # (read-only) property estimation scheme: A, B, C or C_barycentric
+    # (read-only) property estimation scheme: A, B, C, C_barycentric
     scheme: C
     material:
       # (live) total mass M [kg] [1e-06, 1000.0]
@@ -30,7 +32,7 @@ simulator:
       gravity: false
       # (live) volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is nearly incompressible [0.0, 1000000000.0]
       bulk_modulus_pa: 0.0
-    # (read-only) implicit_euler or semi_implicit_euler
+    # (read-only) integrator: implicit_euler, semi_implicit_euler
     integrator: implicit_euler
     # (live) Newton iterations per implicit step [1, 20]
     newton_iterations: 1
@@ -57,15 +59,13 @@ simulator:
       force_scale: 1.0
     # (read-only) anchors follow the body (it may move and turn as a whole); needs implicit_euler and no fixed base
     floating: false
-    # (read-only) contact (pose drives a tool) or force (wrench at nearest node)
+    # (read-only) contact (pose drives a tool) or force (wrench at nearest node): contact, force
     interaction: contact
     tool:
       # (live) tool sphere radius [m] [1e-05, 1.0]
       radius_m: 0.005
       # (live) contact penalty per triangle [N/m] [0.001, 10000000.0]
       contact_stiffness_n_per_m: 2000.0
-      # (live) device-proxy coupling [N/m] [0.001, 1000000.0]
-      coupling_stiffness_n_per_m: 300.0
     input:
       # (live) inputs older than this are dropped as stale [s] [0.001, 60.0]
       max_age_s: 0.5

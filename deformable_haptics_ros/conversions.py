@@ -4,18 +4,19 @@ Every function takes or fills message objects created by the caller (rclpy's
 classes or ros_runtime's IdlStructs: same field names), so this module is
 testable without ROS. ``x_from_ros`` return numpy arrays; ``x_to_ros`` fill a
 message in place and return it. Nothing non-finite is ever written: the
-``*_to_ros`` functions raise ValueError instead.
+``*_to_ros`` functions raise ValueError instead. Frames and their transforms are
+the core's (:mod:`deformable_sim.transform`); nothing here rotates anything.
 """
 from __future__ import annotations
 
-import math
+import json
 
 import numpy as np
 
 __all__ = [
-    'DeviceToScene', 'stamp_to_ns', 'ns_to_stamp', 'point_from_ros', 'pose_from_ros',
-    'wrench_from_ros', 'fill_point', 'pose_to_ros', 'wrench_to_ros', 'cloud_to_ros',
-    'marker_to_ros', 'mesh_to_ros', 'quaternion_to_matrix', 'check_finite', 'unpack_cloud_xyz',
+    'stamp_to_ns', 'ns_to_stamp', 'point_from_ros', 'pose_from_ros', 'wrench_from_ros',
+    'fill_point', 'pose_to_ros', 'wrench_to_ros', 'cloud_to_ros', 'marker_to_ros',
+    'mesh_to_ros', 'diagnostic_values_to_ros', 'check_finite',
 ]
 
 
@@ -80,59 +81,6 @@ def wrench_to_ros(msg, force, torque=(0.0, 0.0, 0.0)):
     return msg
 
 
-def quaternion_to_matrix(q_xyzw) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) -> rotation matrix (3, 3); ValueError if not unit-able."""
-    x, y, z, w = (float(v) for v in q_xyzw)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if not math.isfinite(n) or n < 1e-9:
-        raise ValueError(f'quaternion {[x, y, z, w]} has no direction (norm {n})')
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-class DeviceToScene:
-    """Similarity transform from the device frame to the scene: x_s = s R x_d + t.
-
-    Forces go the other way, rotated back and multiplied by ``force_scale``
-    (1 by default: the user feels the scene's reaction force in newtons).
-    """
-
-    def __init__(self, translation=(0.0, 0.0, 0.0), rotation_xyzw=(0.0, 0.0, 0.0, 1.0),
-                 scale: float = 1.0, force_scale: float = 1.0):
-        self.translation = check_finite('device_to_scene.translation', translation)
-        if self.translation.shape != (3,):
-            raise ValueError('device_to_scene.translation must have 3 entries [m]')
-        rotation_xyzw = check_finite('device_to_scene.rotation_xyzw', rotation_xyzw)
-        if rotation_xyzw.shape != (4,):
-            raise ValueError('device_to_scene.rotation_xyzw must have 4 entries (x, y, z, w)')
-        try:
-            self.rotation = quaternion_to_matrix(rotation_xyzw)
-        except ValueError as exc:
-            raise ValueError(f'device_to_scene.rotation_xyzw: {exc}') from None
-        if not (math.isfinite(scale) and scale > 0):
-            raise ValueError(f'device_to_scene.scale must be > 0, got {scale}')
-        if not (math.isfinite(force_scale) and force_scale >= 0):
-            raise ValueError(f'device_to_scene.force_scale must be >= 0, got {force_scale}')
-        self.scale = float(scale)
-        self.force_scale = float(force_scale)
-
-    def point_to_scene(self, p_device) -> np.ndarray:
-        return self.scale * (self.rotation @ np.asarray(p_device, float)) + self.translation
-
-    def point_to_device(self, p_scene) -> np.ndarray:
-        return self.rotation.T @ (np.asarray(p_scene, float) - self.translation) / self.scale
-
-    def force_to_scene(self, f_device) -> np.ndarray:
-        return self.rotation @ np.asarray(f_device, float) / max(self.force_scale, 1e-300)
-
-    def force_to_device(self, f_scene) -> np.ndarray:
-        return self.force_scale * (self.rotation.T @ np.asarray(f_scene, float))
-
-
 def cloud_to_ros(msg, positions, point_field_cls):
     """Fill a sensor_msgs/PointCloud2 with x, y, z float32 of positions (N, 3) [m]."""
     positions = np.asarray(positions)
@@ -160,7 +108,10 @@ def cloud_to_ros(msg, positions, point_field_cls):
 
 def marker_to_ros(msg, positions, triangles, point_cls, *, ns='deformable', marker_id=0,
                   rgba=(0.9, 0.55, 0.5, 1.0)):
-    """Fill a visualization_msgs/Marker TRIANGLE_LIST of the surface (positions (N, 3), tris (F, 3))."""
+    """Fill a visualization_msgs/Marker TRIANGLE_LIST of the surface.
+
+    Positions (N, 3) [m], triangles (F, 3) vertex indices: three points per face.
+    """
     positions = np.asarray(positions)
     if not np.all(np.isfinite(positions)):
         raise ValueError('positions are not finite')
@@ -201,11 +152,23 @@ def mesh_to_ros(msg, vertices, triangles, point_cls, triangle_cls):
     return msg
 
 
-def unpack_cloud_xyz(msg) -> np.ndarray:
-    """Inverse of cloud_to_ros for x, y, z float32 clouds: (N, 3) float64 [m]."""
-    raw = bytes(msg.data)
-    # Explicit columns (point_step / 4): an empty cloud has no row to infer them from.
-    arr = np.frombuffer(raw, dtype='<f4').reshape(int(msg.width) * int(msg.height),
-                                                  int(msg.point_step) // 4)
-    return arr[:, :3].astype(np.float64)
 
+def diagnostic_values_to_ros(status, values: dict, key_value_cls):
+    """Fill a diagnostic_msgs/DiagnosticStatus's values from ``{key: value}``.
+
+    Strings go as they are, floats as ``%.6g``, dicts and lists as JSON, anything
+    else through ``str``.
+    """
+    kvs = []
+    for key, value in values.items():
+        kv = key_value_cls()
+        kv.key = str(key)
+        if isinstance(value, (dict, list)):
+            kv.value = json.dumps(value)
+        elif isinstance(value, float):
+            kv.value = f'{value:.6g}'
+        else:
+            kv.value = str(value)
+        kvs.append(kv)
+    status.values = kvs
+    return status

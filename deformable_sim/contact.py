@@ -29,9 +29,11 @@ import math
 import numba as nb
 import numpy as np
 
+from deformable_haptics_common.validation import check_real, check_vector
+
 from .model import Control, Model
 
-__all__ = ['ToolContact', 'ContactResult', 'closest_point_on_triangle']
+__all__ = ['ToolContact', 'ContactResult']
 
 
 @nb.njit(cache=True, nogil=True)
@@ -79,15 +81,6 @@ def _closest_point(p, a, b, c, out):
     v = vb * denom
     w = vc * denom
     out[0], out[1], out[2] = 1.0 - v - w, v, w
-
-
-def closest_point_on_triangle(p, a, b, c) -> tuple[np.ndarray, np.ndarray]:
-    """Closest point [m] on triangle abc to p, and its barycentric weights (3,)."""
-    out = np.zeros(3)
-    _closest_point(np.asarray(p, float), np.asarray(a, float), np.asarray(b, float),
-                   np.asarray(c, float), out)
-    pt = out[0] * np.asarray(a) + out[1] * np.asarray(b) + out[2] * np.asarray(c)
-    return pt, out
 
 
 @nb.njit(cache=True, nogil=True)
@@ -174,22 +167,22 @@ class ToolContact:
         model: the body (its triangles).
         radius_m: tool sphere radius [m].
         contact_stiffness_n_per_m: penalty k_p per touched triangle [N/m].
-        coupling_stiffness_n_per_m: device-proxy coupling k_c [N/m]; the haptic
-            bridge renders the same kind of coupling at 1 kHz.
+        coupling_stiffness_n_per_m: device-proxy coupling k_c [N/m]: the stiffness
+            the haptic bridge renders at 1 kHz (it owns the coupling and announces
+            it; see :meth:`set_coupling_stiffness`).
         max_iterations: proxy solver iterations per update.
         max_contacts: cap on touched triangles per update.
     """
 
     def __init__(self, model: Model, *, radius_m: float = 0.005,
                  contact_stiffness_n_per_m: float = 2000.0,
-                 coupling_stiffness_n_per_m: float = 300.0, max_iterations: int = 30,
+                 coupling_stiffness_n_per_m: float = 200.0, max_iterations: int = 30,
                  max_contacts: int = 256):
-        for name, value in (('radius_m', radius_m),
-                            ('contact_stiffness_n_per_m', contact_stiffness_n_per_m),
-                            ('coupling_stiffness_n_per_m', coupling_stiffness_n_per_m)):
-            if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value)
-                    and value > 0):
-                raise ValueError(f'{name} must be a finite positive number, got {value!r}')
+        radius_m = check_real('radius_m', radius_m, lo=0.0, lo_open=True)
+        contact_stiffness_n_per_m = check_real('contact_stiffness_n_per_m',
+                                               contact_stiffness_n_per_m, lo=0.0, lo_open=True)
+        coupling_stiffness_n_per_m = check_real('coupling_stiffness_n_per_m',
+                                                coupling_stiffness_n_per_m, lo=0.0, lo_open=True)
         self.model = model
         self.radius = float(radius_m)
         self.k_contact = float(contact_stiffness_n_per_m)
@@ -206,6 +199,11 @@ class ToolContact:
     def reset(self) -> None:
         """Forget the proxy history (next update starts at the device point)."""
         self.proxy = None
+
+    def set_coupling_stiffness(self, stiffness_n_per_m: float) -> None:
+        """Use k_c = ``stiffness_n_per_m`` [N/m] (> 0) from the next update on."""
+        self.k_coupling = check_real('coupling_stiffness_n_per_m', stiffness_n_per_m, lo=0.0,
+                                     lo_open=True)
 
     def _query(self, q, p):
         reach = self._reach_base + self.radius + 1e-9
@@ -257,9 +255,7 @@ class ToolContact:
         Returns:
             The contact result (proxy, reaction force, ...).
         """
-        d = np.asarray(device_point, dtype=np.float64)
-        if d.shape != (3,) or not np.all(np.isfinite(d)):
-            raise ValueError(f'device_point must be 3 finite numbers [m], got {device_point!r}')
+        d = check_vector('device_point', device_point, (3,))
         p, count = self._solve_proxy(q, d)
         self.proxy = p
         nearest = int(np.argmin(np.sum((q - d) ** 2, axis=1)))

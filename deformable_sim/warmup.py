@@ -4,7 +4,8 @@ numba compiles a kernel on its first call (or loads it from the on-disk
 cache, see :mod:`deformable_sim._numba_cache`). Left to the first call, the
 compile lands inside a haptic step: the first contact stalled the simulator
 for seconds. :func:`compile_kernels` instead drives the same code paths the
-simulator node uses on a tiny body, at start-up: both integrators (and the
+simulator node uses, through the same :class:`~deformable_sim.scene.Scene`, on a
+tiny body at start-up: both integrators (and the
 recovery retries, which use the same kernels), the stability monitor,
 sleeping, the volume-preservation term, gravity, tool contact (approach,
 contact, release), force input, floating anchors, per-triangle centres and
@@ -24,12 +25,9 @@ from typing import Iterator
 import numpy as np
 
 from . import shapes
-from .anchors import FloatingAnchors
-from .contact import ToolContact
-from .integrators import ImplicitEuler, SemiImplicitEuler
 from .local_centres import local_centres
 from .model import Material, build_model
-from .refine import refine_model
+from .scene import Interaction, Scene
 from .simulation import Simulation, _ControlSnapshot
 
 __all__ = ['WarmupReport', 'compile_kernels', 'kernel_dispatchers']
@@ -77,19 +75,33 @@ def _signature_count() -> int:
     return sum(len(d.signatures) for _, d in kernel_dispatchers())
 
 
-def _press(sim: Simulation, tool: ToolContact, dt: float, top: float, steps: int) -> float:
-    """Move the tool from above the apex to inside and back out; peak reaction force [N]."""
+_OPTIONS = {'implicit_euler': {'newton_iterations': 1, 'cg_tolerance': 1e-3},
+            'semi_implicit_euler': {}}
+"""The node's integrators with the options its defaults give them."""
+
+
+def _press(scene: Scene, dt: float, top: float, steps: int) -> float:
+    """Move the tool from above the apex to inside and back out, then release it.
+
+    Returns:
+        The peak reaction force [N].
+    """
     peak = 0.0
     path = np.concatenate([np.linspace(top + 0.01, top - 0.01, steps),
                            np.linspace(top - 0.01, top + 0.01, steps // 2)])
     for z in path:
-        res = tool.update(np.array([0.0, 0.0, z]), sim.state.particle_q, sim.control)
-        peak = max(peak, float(np.linalg.norm(res.force_n)))
-        sim.step(dt)
-    sim.control.clear_attachments()  # released, as the node does on a pose timeout
-    tool.reset()
-    sim.step(dt)
+        reply = scene.step(np.array([0.0, 0.0, z]), None, dt)
+        if reply.answered:
+            peak = max(peak, float(np.linalg.norm(reply.force_device)))
+    scene.step(None, None, dt)      # released, as on a pose timeout
     return peak
+
+
+def _push(scene: Scene, dt: float, top: float) -> None:
+    """Force input: the user's force on the node nearest the device point, then none."""
+    for _ in range(3):
+        scene.step(np.array([0.0, 0.0, top]), np.array([0.0, 0.0, -0.2]), dt)
+    scene.step(None, None, dt)
 
 
 def _compare_controls(sim: Simulation, node: int) -> None:
@@ -126,34 +138,25 @@ def compile_kernels() -> WarmupReport:
         model = build_model(mesh, scheme='C', material=material, centre=np.zeros(3),
                             fixed_nodes=fixed)
         top = float(model.particle_rest_q[:, 2].max())
-        for integrator in (ImplicitEuler(newton_iterations=1, cg_tolerance=1e-3),
-                           SemiImplicitEuler()):
-            sim = Simulation(model, integrator)
-            tool = ToolContact(model, radius_m=0.005)
-            _press(sim, tool, dt, top, 12)
-            node = int(np.argmax(sim.state.particle_q[:, 2]))   # force input mode
-            for _ in range(3):
-                sim.control.set_force(node, (0.0, 0.0, -0.2))
-                sim.step(dt)
-            sim.control.clear()
-            sim.volume_variation_pct()
-            sim.reset()
+        for kind, options in _OPTIONS.items():
+            scene = Scene(model, integrator=kind, integrator_options=options)
+            _press(scene, dt, top, 12)
+            _push(Scene(model, integrator=kind, integrator_options=options,
+                        interaction=Interaction.FORCE), dt, top)
+            scene.sim.volume_variation_pct()
+            scene.reset()
             for _ in range(25):   # at rest with unchanged input: falls asleep, stays asleep
-                sim.step(dt)
-            _compare_controls(sim, node)
+                scene.step(None, None, dt)
+            _compare_controls(scene.sim, int(np.argmax(scene.sim.state.particle_q[:, 2])))
         if fixed is None:   # floating anchors need a free body
-            anchors = FloatingAnchors(model)
-            sim = Simulation(model, ImplicitEuler(newton_iterations=1, cg_tolerance=1e-3))
-            anchors.update(sim.state.particle_q, sim.state.particle_qd, dt)
-            sim.step(dt)
+            Scene(model, integrator='implicit_euler', integrator_options=_OPTIONS[
+                'implicit_euler'], floating=True).step(None, None, dt)
     # Run-time refinement (the node's ~/refine): rebuild, carry the state, step on.
-    sim = Simulation(model, ImplicitEuler(newton_iterations=1, cg_tolerance=1e-3))
-    sim.step(dt)
-    new_model, new_state, _ = refine_model(model, sim.state, centre=(0.0, 0.0, top),
-                                           radius=0.02)
-    sim = Simulation(new_model, ImplicitEuler(newton_iterations=1, cg_tolerance=1e-3))
-    sim.state.assign(new_state)
-    _press(sim, ToolContact(new_model, radius_m=0.005), dt, top, 6)
+    scene = Scene(model, integrator='implicit_euler', integrator_options=_OPTIONS[
+        'implicit_euler'])
+    scene.step(None, None, dt)
+    scene.refine(0.02, centre=(0.0, 0.0, top))
+    _press(scene, dt, top, 6)
     kernels = sum(1 for _, d in kernel_dispatchers() if d.signatures)
     return WarmupReport(seconds=time.perf_counter() - t0, kernels=kernels,
                         signatures_added=_signature_count() - before)

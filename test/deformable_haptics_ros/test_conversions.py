@@ -1,23 +1,33 @@
-"""deformable_haptics_ros.conversions: every x_to_ros / x_from_ros pair round-trips, on our messages.
+"""deformable_haptics_ros.conversions: every x_to_ros / x_from_ros pair round-trips.
+
+On our messages.
 
 The messages are ros_runtime.msgs classes (rclpy's under ROS, our IdlStructs
 otherwise); where the class can serialize itself the round trip also goes
 through the CDR bytes, so what a peer receives decodes to the same arrays.
 """
+import json
 import math
 
 import numpy as np
 import pytest
 
-from ros_runtime.msgs import (Marker, Mesh, MeshTriangle, Point, PointCloud2, PointField, Pose,
-                              PoseStamped, Time, Vector3, Wrench, WrenchStamped)
+from ros_runtime.msgs import (DiagnosticStatus, KeyValue, Marker, Mesh, MeshTriangle, Point,
+                              PointCloud2, PointField, Pose, PoseStamped, Time, Vector3, Wrench,
+                              WrenchStamped)
 
 from deformable_haptics_ros import conversions as conv
 from deformable_sim import shapes
 
 RNG = np.random.default_rng(20240611)
-# 120 degrees about (1, 1, 1)/sqrt(3): maps x -> y -> z -> x, easy to check by hand.
-ROT_120_XYZW = (0.5, 0.5, 0.5, 0.5)
+
+
+def _cloud_xyz(msg) -> np.ndarray:
+    """The x, y, z float32 columns of a PointCloud2, decoded with numpy: (N, 3) float64 [m]."""
+    rows = int(msg.width) * int(msg.height)
+    # Explicit columns (point_step / 4): an empty cloud has no row to infer them from.
+    raw = np.frombuffer(bytes(msg.data), dtype='<f4').reshape(rows, int(msg.point_step) // 4)
+    return raw[:, :3].astype(np.float64)
 
 
 def _wire(msg):
@@ -94,11 +104,6 @@ def test_wrench_round_trip_stamped_and_plain():
                                   [[0, 1, 2]], Point), 'positions'),
     (lambda v: conv.mesh_to_ros(Mesh(), [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, v]],
                                 [[0, 1, 2]], Point, MeshTriangle), 'vertices'),
-    (lambda v: conv.DeviceToScene(translation=(0.0, v, 0.0)), 'device_to_scene.translation'),
-    (lambda v: conv.DeviceToScene(rotation_xyzw=(0.0, 0.0, v, 1.0)),
-     'device_to_scene.rotation_xyzw'),
-    (lambda v: conv.DeviceToScene(scale=v), 'device_to_scene.scale'),
-    (lambda v: conv.DeviceToScene(force_scale=v), 'device_to_scene.force_scale'),
 ])
 def test_non_finite_input_raises_value_error_naming_the_field(call, field, bad):
     with pytest.raises(ValueError, match=field.replace('.', r'\.')):
@@ -110,69 +115,6 @@ def test_nothing_is_written_when_the_input_is_not_finite():
     with pytest.raises(ValueError):
         conv.pose_to_ros(msg, (4.0, math.nan, 6.0))
     np.testing.assert_array_equal(conv.pose_from_ros(msg)[0], [1.0, 2.0, 3.0])
-
-
-# --- device to scene ---------------------------------------------------------------------
-
-def test_rotation_of_the_transform_is_the_quaternion_not_its_transpose():
-    r = conv.quaternion_to_matrix(ROT_120_XYZW)
-    np.testing.assert_allclose(r @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-15)
-    np.testing.assert_allclose(r @ [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], atol=1e-15)
-    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-15)
-    # Not normalised on input: the direction is what counts.
-    np.testing.assert_allclose(conv.quaternion_to_matrix([2.0 * c for c in ROT_120_XYZW]), r)
-    with pytest.raises(ValueError, match='quaternion'):
-        conv.quaternion_to_matrix((0.0, 0.0, 0.0, 0.0))
-
-
-def test_device_to_scene_point_with_rotation_scale_and_translation():
-    t = conv.DeviceToScene(translation=(0.1, -0.2, 0.3), rotation_xyzw=ROT_120_XYZW, scale=2.5)
-    # x_s = s R x_d + t, by hand: R (1, 0, 0) = (0, 1, 0).
-    np.testing.assert_allclose(t.point_to_scene([0.01, 0.0, 0.0]), [0.1, -0.2 + 0.025, 0.3],
-                               atol=1e-15)
-    for _ in range(20):
-        p = RNG.uniform(-0.2, 0.2, size=3)
-        scene = t.point_to_scene(p)
-        np.testing.assert_allclose(t.point_to_device(scene), p, atol=1e-15)
-        np.testing.assert_allclose(t.point_to_scene(t.point_to_device(scene)), scene, atol=1e-15)
-        # Distances scale by s.
-        p2 = RNG.uniform(-0.2, 0.2, size=3)
-        assert np.linalg.norm(t.point_to_scene(p2) - scene) == pytest.approx(
-            2.5 * np.linalg.norm(p2 - p), rel=1e-12)
-
-
-def test_device_to_scene_force_with_rotation_and_force_scale():
-    t = conv.DeviceToScene(translation=(5.0, 5.0, 5.0), rotation_xyzw=ROT_120_XYZW, scale=3.0,
-                           force_scale=0.5)
-    # Forces ignore translation and length scale: rotated back, times force_scale.
-    np.testing.assert_allclose(t.force_to_device([0.0, 2.0, 0.0]), [0.5 * 2.0, 0.0, 0.0],
-                               atol=1e-15)
-    np.testing.assert_allclose(t.force_to_scene([1.0, 0.0, 0.0]), [0.0, 2.0, 0.0], atol=1e-15)
-    for _ in range(20):
-        f = RNG.normal(size=3)
-        np.testing.assert_allclose(t.force_to_device(t.force_to_scene(f)), f, atol=1e-14)
-        np.testing.assert_allclose(t.force_to_scene(t.force_to_device(f)), f, atol=1e-14)
-        # Rotation keeps the magnitude; only force_scale changes it.
-        assert np.linalg.norm(t.force_to_device(f)) == pytest.approx(0.5 * np.linalg.norm(f))
-
-
-def test_identity_transform_is_the_default():
-    t = conv.DeviceToScene()
-    p = RNG.normal(size=3)
-    np.testing.assert_array_equal(t.point_to_scene(p), p)
-    np.testing.assert_array_equal(t.force_to_device(p), p)
-
-
-@pytest.mark.parametrize('kwargs, field', [
-    ({'translation': (0.0, 0.0)}, 'device_to_scene.translation'),
-    ({'rotation_xyzw': (0.0, 0.0, 1.0)}, 'device_to_scene.rotation_xyzw'),
-    ({'scale': 0.0}, 'device_to_scene.scale'),
-    ({'scale': -1.0}, 'device_to_scene.scale'),
-    ({'force_scale': -0.1}, 'device_to_scene.force_scale'),
-])
-def test_device_to_scene_rejects_bad_shapes_and_ranges(kwargs, field):
-    with pytest.raises(ValueError, match=field.replace('.', r'\.')):
-        conv.DeviceToScene(**kwargs)
 
 
 # --- mesh state ----------------------------------------------------------------------------
@@ -194,7 +136,7 @@ def test_point_cloud_bytes_decode_back(sphere):
     assert [(f.name, f.offset, f.datatype, f.count) for f in msg.fields] == [
         ('x', 0, PointField.FLOAT32 if hasattr(PointField, 'FLOAT32') else 7, 1),
         ('y', 4, 7, 1), ('z', 8, 7, 1)]
-    back = conv.unpack_cloud_xyz(msg)
+    back = _cloud_xyz(msg)
     assert back.shape == (n, 3) and back.dtype == np.float64
     # float32 on the wire: exact to float32 rounding.
     np.testing.assert_array_equal(back, positions.astype(np.float32).astype(np.float64))
@@ -203,7 +145,7 @@ def test_point_cloud_bytes_decode_back(sphere):
 
 def test_empty_point_cloud_round_trips():
     msg = _wire(conv.cloud_to_ros(PointCloud2(), np.zeros((0, 3)), PointField))
-    assert msg.width == 0 and conv.unpack_cloud_xyz(msg).shape == (0, 3)
+    assert msg.width == 0 and _cloud_xyz(msg).shape == (0, 3)
 
 
 def test_marker_is_a_triangle_list_with_three_points_per_face(sphere):
@@ -225,3 +167,14 @@ def test_mesh_has_one_triangle_per_face_and_every_vertex(sphere):
     assert len(msg.vertices) == vertices.shape[0]
     np.testing.assert_array_equal([list(t.vertex_indices) for t in msg.triangles], faces)
     np.testing.assert_array_equal([[v.x, v.y, v.z] for v in msg.vertices], vertices)
+
+
+def test_diagnostic_values_are_strings_json_for_containers():
+    values = {'name': 'liver', 'count': 3, 'ratio': 0.000123456789, 'dropped': {'stale': 2},
+              'translation': [0.0, 0.1, 0.0]}
+    status = _wire(conv.diagnostic_values_to_ros(DiagnosticStatus(), values, KeyValue))
+    got = {kv.key: kv.value for kv in status.values}
+    assert list(got) == list(values)
+    assert got['name'] == 'liver' and got['count'] == '3' and got['ratio'] == '0.000123457'
+    assert json.loads(got['dropped']) == {'stale': 2}
+    assert json.loads(got['translation']) == [0.0, 0.1, 0.0]

@@ -25,9 +25,9 @@ def test_simulator_yaml_matches_declared_defaults():
         doc = yaml.safe_load(fh)
     values = _flatten(doc['simulator']['ros__parameters'])
     assert set(values) == set(PARAMETERS)
-    for name, (default, _description, _extra) in PARAMETERS.items():
-        assert values[name] == default, name
-        assert type(values[name]) is type(default), name   # floats stay floats (1.0, not 1)
+    for name, spec in PARAMETERS.items():
+        assert values[name] == spec.default, name
+        assert type(values[name]) is type(spec.default), name   # floats stay floats (1.0, not 1)
 
 
 # --- "(live)" / "(read-only)" in the YAML comments --------------------------------------

@@ -81,11 +81,11 @@ def _press(node, steps=4, device=(0.0, 0.0, 0.047)):
         node._on_pose(msg)
         node._step()
     f = sent[-1].wrench.force
-    return np.array([f.x, f.y, f.z]), node.sim.state.particle_q.copy()
+    return np.array([f.x, f.y, f.z]), node.scene.sim.state.particle_q.copy()
 
 
 @pytest.mark.parametrize('name, value', [
-    ('tool.coupling_stiffness_n_per_m', 900.0),
+    ('tool.radius_m', 0.007),          # the coupling is the bridge's: test_sim_node.py
     ('tool.contact_stiffness_n_per_m', 8000.0),
     ('material.inner_modulus_pa', 12000.0),
     ('material.mass_damping_per_s', 40.0),
@@ -112,9 +112,9 @@ def test_sim_material_set_keeps_the_body_where_it_is(ros):
     node = _sim(ros(*SMALL))
     _, q_pressed = _press(node)
     assert _set(node, 'material.surface_modulus_pa', 900.0).successful
-    np.testing.assert_array_equal(node.sim.state.particle_q, q_pressed)
-    assert node.model.material.surface_modulus_pa == 900.0
-    assert node.tool.model is node.model and node.sim.model is node.model
+    np.testing.assert_array_equal(node.scene.sim.state.particle_q, q_pressed)
+    assert node.scene.model.material.surface_modulus_pa == 900.0
+    assert node.scene.tool.model is node.scene.model and node.scene.sim.model is node.scene.model
 
 
 def test_sim_rate_sets_change_the_timer_periods(ros):
@@ -154,11 +154,11 @@ def test_sim_invalid_value_is_refused_and_nothing_changes(ros, name, value, word
     made = ros(*SMALL)
     node = _sim(made)
     before = node.get_parameter(name).value
-    transform, tool, dt = node.transform, node.tool, node.dt
+    transform, tool, dt = node.scene.transform, node.scene.tool, node.dt
     result = _set(node, name, value)
     assert not result.successful and words in result.reason, result.reason
     assert node.get_parameter(name).value == before
-    assert node.transform is transform and node.tool is tool and node.dt == dt
+    assert node.scene.transform is transform and node.scene.tool is tool and node.dt == dt
     f, _ = _press(node)
     f_default, _ = _press(_sim(made))
     np.testing.assert_allclose(f, f_default, rtol=1e-9, atol=1e-12)
@@ -175,7 +175,7 @@ def test_sim_read_only_parameter_is_refused_with_the_reason(ros, name, value):
     result = _set(node, name, value)
     assert not result.successful and 'read-only' in result.reason, result.reason
     assert node.get_parameter(name).value == before
-    assert node.pose_gate.frame_id == 'haptic_base' and node.model.particle_count == 162
+    assert node.pose_gate.frame_id == 'haptic_base' and node.scene.model.particle_count == 162
 
 
 def test_sim_descriptors_mark_exactly_the_live_parameters_writable(ros):
@@ -190,17 +190,18 @@ def test_sim_batch_with_one_bad_value_applies_nothing(ros):
     node = _sim(made)
     dt, timer = node.dt, node.step_timer
     batches = [
-        [_param('tool.coupling_stiffness_n_per_m', 900.0), _param('rate_hz', 150.0),
+        [_param('tool.contact_stiffness_n_per_m', 8000.0), _param('rate_hz', 150.0),
          _param('device_to_scene.rotation_xyzw', [0.0, 0.0, 0.0, 0.0])],     # refused by the node
-        [_param('tool.coupling_stiffness_n_per_m', 900.0), _param('mesh', 'other.obj')],  # read-only
+        [_param('tool.contact_stiffness_n_per_m', 8000.0), _param('mesh', 'other.obj')],  # read-only
         [_param('material.inner_modulus_pa', 9000.0), _param('cg_tolerance', 0.5)],   # range
     ]
     for batch in batches:
         result = node.set_parameters_atomically(batch)
         assert not result.successful and result.reason
-    assert node.get_parameter('tool.coupling_stiffness_n_per_m').value == 300.0
+    assert node.get_parameter('tool.contact_stiffness_n_per_m').value == 2000.0
     assert node.get_parameter('material.inner_modulus_pa').value == 3000.0
-    assert node.tool.k_coupling == 300.0 and node.model.material.inner_modulus_pa == 3000.0
+    assert node.scene.tool.k_contact == 2000.0
+    assert node.scene.model.material.inner_modulus_pa == 3000.0
     assert node.dt == dt and node.step_timer is timer
     f, q = _press(node)
     f_default, q_default = _press(_sim(made))
@@ -209,7 +210,7 @@ def test_sim_batch_with_one_bad_value_applies_nothing(ros):
     # The same batch without the bad value applies as a whole.
     result = node.set_parameters_atomically(batches[0][:2])
     assert result.successful, result.reason
-    assert node.tool.k_coupling == 900.0 and node.dt == pytest.approx(1.0 / 150.0)
+    assert node.scene.tool.k_contact == 8000.0 and node.dt == pytest.approx(1.0 / 150.0)
 
 
 # --- servo loop: the settings block -----------------------------------------------------

@@ -19,19 +19,31 @@ def node(monkeypatch):
 
 
 def test_refine_at_tool_keeps_shape_and_steps_on(node):
-    node.sim.control.set_force(int(np.argmax(node.sim.state.particle_q[:, 2])), (0, 0, -0.3))
+    scene = node.scene
+    scene.sim.control.set_force(int(np.argmax(scene.sim.state.particle_q[:, 2])), (0, 0, -0.3))
     for _ in range(20):
         node._step()
-    before = node.sim.state.particle_q.copy()
-    n_old = node.model.particle_count
+    before = scene.sim.state.particle_q.copy()
+    n_old = scene.model.particle_count
     added = node.refine_at_tool(0.012)
-    assert added > 0 and node.model.particle_count == n_old + added
-    assert node.tool.model is node.model
-    assert node.sim.control.particle_f.shape == (node.model.particle_count, 3)
+    assert added > 0 and scene.model.particle_count == n_old + added
+    assert scene.tool.model is scene.model
+    assert scene.sim.control.particle_f.shape == (scene.model.particle_count, 3)
     # Old nodes keep their deformed positions exactly: no visible jump.
-    assert np.array_equal(node.sim.state.particle_q[:n_old], before)
-    assert node.stats['refinements'] == 1
+    assert np.array_equal(scene.sim.state.particle_q[:n_old], before)
+    assert node.summary()['refinements'] == 1
     for _ in range(10):
         node._step()
-    assert np.all(np.isfinite(node.sim.state.particle_q))
-    assert node.summary()['nodes'] == node.model.particle_count
+    assert np.all(np.isfinite(scene.sim.state.particle_q))
+    assert node.summary()['nodes'] == scene.model.particle_count
+
+
+def test_refine_topic_refines_and_republishes_the_topology(node):
+    from ros_runtime.msgs import Float64
+    sent = []
+    node.pub_topology.publish = sent.append
+    msg = Float64()
+    msg.data = 0.0                          # 0: the refine.radius_m parameter
+    node._on_refine(msg)
+    assert node.summary()['refinements'] == 1
+    assert len(sent) == 1 and len(sent[0].vertices) == node.scene.model.particle_count

@@ -13,12 +13,15 @@ import pytest
 import yaml
 
 import ros_runtime as rt
-from ros_runtime.msgs import Header, PoseStamped
+from ros_runtime.msgs import Float64, Header, PoseStamped
 
+from deformable_haptics_ros import contract
 from deformable_haptics_ros import conversions as conv
 from deformable_haptics_ros import simulator_node as sim_node
+from deformable_haptics_ros.input_gate import InputGate
+from deformable_haptics_ros.node_parameters import EXIT_BAD_PARAMETERS
+from deformable_haptics_ros.simulator_node import PARAMETERS, SimulatorNode
 from deformable_sim.model import Scheme
-from deformable_haptics_ros.simulator_node import PARAMETERS, InputGate, SimulatorNode
 from repo_paths import ROOT
 
 CONFIG = os.path.join(ROOT, 'config', 'simulator.yaml')
@@ -142,6 +145,46 @@ def test_gate_drop_counts_have_one_key_per_reason_whatever_the_values():
     assert sorted(gate.dropped.values()) == [5, 5, 5, 5]
 
 
+def test_gate_reject_warns_once_per_reason_and_interval():
+    gate = _gate()
+    stale = 'stale by 600 ms'
+    first = gate.reject(stale, 10.0)
+    assert first is not None and 'haptic/pose' in first and 'stale' in first
+    assert gate.reject('stale by 700 ms', 10.5) is None           # same reason: throttled
+    assert gate.reject('unstamped (header.stamp is zero)', 10.6) is not None   # another one
+    again = gate.reject(stale, 12.1)                             # the interval has passed
+    assert again is not None and '(3 so far)' in again
+    assert gate.dropped == {'stale': 3, 'unstamped': 1}
+
+
+def test_gate_cuts_an_offending_frame_id_in_the_reason():
+    gate = _gate()
+    reason = gate.check(_header(frame='x' * 100_000), NOW)
+    assert 'frame_id' in reason and len(reason) < 200
+    warning = gate.reject(reason, 0.0)
+    assert len(warning) < 300
+
+
+def _pose(frame='haptic_base', stamp_ns=NOW, position=(0.0, 0.0, 0.1), w=1.0):
+    msg = PoseStamped()
+    msg.header = _header(frame=frame, stamp_ns=stamp_ns)
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = position
+    msg.pose.orientation.w = w
+    return msg
+
+
+@pytest.mark.parametrize('msg, words', [
+    (_pose(position=(0.0, math.nan, 0.0)), 'NaN'),
+    (_pose(w=math.inf), 'NaN'),
+    (_pose(position=(3.0, 0.0, 0.0)), 'workspace'),
+    (_pose(frame='world'), 'frame_id'),
+])
+def test_gate_checks_the_pose_payload(msg, words):
+    reason = _gate().check_pose(msg, NOW, workspace_radius_m=2.0)
+    assert reason is not None and words in reason
+    assert _gate().check_pose(_pose(), NOW, workspace_radius_m=2.0) is None
+
+
 # --- parameters: defaults, bad values ---------------------------------------------------
 
 def test_yaml_defaults_match_declared_parameters():
@@ -157,7 +200,7 @@ def test_yaml_defaults_match_declared_parameters():
     params = dict(flatten(tree))
     assert set(params) == set(PARAMETERS)
     for name, value in params.items():
-        default = PARAMETERS[name][0]
+        default = PARAMETERS[name].default
         assert type(value) is type(default), name      # floats written as 1.0, not 1
         assert value == default, name
 
@@ -191,7 +234,7 @@ CUBE_FACES = [(1, 3, 2), (1, 4, 3), (5, 6, 7), (5, 7, 8), (1, 2, 6), (1, 6, 5), 
 def test_bad_parameter_exits_non_zero_naming_it(ros_env, capsys, override, name, words):
     code = sim_node.main(['simulator', '--ros-args', '-p', override])
     err = capsys.readouterr().err
-    assert code == 1
+    assert code == EXIT_BAD_PARAMETERS
     assert any(f in err for f in (f'"{name}"', f"'{name}'", f'{name}:')), err
     assert words in err
 
@@ -203,7 +246,7 @@ def test_malformed_mesh_files_exit_non_zero_naming_the_mesh(ros_env, capsys, tmp
     for path, words in ((not_watertight, 'watertight'), (str(garbage), '')):
         code = sim_node.main(['simulator', '--ros-args', '-p', f'mesh:={path}'])
         err = capsys.readouterr().err
-        assert code == 1
+        assert code == EXIT_BAD_PARAMETERS
         assert '"mesh"' in err and os.path.basename(path) in err, err
         assert words in err
 
@@ -211,24 +254,25 @@ def test_malformed_mesh_files_exit_non_zero_naming_the_mesh(ros_env, capsys, tmp
 def test_closed_mesh_file_is_loaded_and_scaled(make_node, tmp_path):
     path = _write_mesh(tmp_path / 'box.obj', CUBE_FACES)
     node = make_node('-p', f'mesh:={path}', '-p', 'mesh_scale:=0.04')
-    assert node.model.particle_count == 8
-    extent = np.ptp(node.model.particle_rest_q, axis=0)
+    assert node.scene.model.particle_count == 8
+    extent = np.ptp(node.scene.model.particle_rest_q, axis=0)
     np.testing.assert_allclose(extent, [0.04, 0.04, 0.04], rtol=1e-12)
 
 
 def test_executable_exits_non_zero_with_the_message_on_stderr(tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     env.pop('CYCLONEDDS_URI', None)
-    proc = subprocess.run([sys.executable, '-m', 'deformable_haptics_ros.simulator_node', '--ros-args', '-p',
-                           'scheme:=Q'], cwd=ROOT, env=env, capture_output=True, text=True,
-                          timeout=60)
-    assert proc.returncode == 1
-    assert 'simulator:' in proc.stderr and '"scheme"' in proc.stderr
+    proc = subprocess.run([sys.executable, '-m', 'deformable_haptics_ros.simulator_node',
+                           '--ros-args', '-p', 'scheme:=Q'], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == EXIT_BAD_PARAMETERS
+    assert 'simulator:' in proc.stderr
+    assert any(f in proc.stderr for f in ('"scheme"', "'scheme'")), proc.stderr
 
 
 # --- parameters: params files and -p ----------------------------------------------------
 
-PARAMS_FILE = '''
+PARAMS_FILE = """
 /**:
   ros__parameters:
     rate_hz: 50.0
@@ -249,7 +293,7 @@ simulator:
       rotation_xyzw: [0.0, 0.0, 0.7071067811865476, 0.7071067811865476]
     material:
       mass_kg: 0.3
-'''
+"""
 
 
 def test_params_file_wildcard_and_node_sections_apply(make_node, tmp_path):
@@ -259,28 +303,28 @@ def test_params_file_wildcard_and_node_sections_apply(make_node, tmp_path):
     get = lambda name: node.get_parameter(name).value        # noqa: E731
     # From /**:
     assert get('rate_hz') == 50.0 and node.dt == pytest.approx(0.02)
-    assert node.tool.radius == 0.004
+    assert node.scene.tool.radius == 0.004
     # From simulator: (and not from haptic_bridge:)
-    assert get('scheme') == 'B' and node.model.scheme is Scheme.B
-    assert get('size_m') == PARAMETERS['size_m'][0]
-    assert get('subdivisions') == 2 and node.model.particle_count == 162
+    assert get('scheme') == 'B' and node.scene.model.scheme is Scheme.B
+    assert get('size_m') == PARAMETERS['size_m'].default
+    assert get('subdivisions') == 2 and node.scene.model.particle_count == 162
     assert node.pose_gate.frame_id == 'stylus_base'
     # The transform is built from the file: 90 degrees about z, scale 2, 10 cm up.
-    np.testing.assert_allclose(node.transform.point_to_scene([0.01, 0.0, 0.0]),
+    np.testing.assert_allclose(node.scene.transform.point_to_scene([0.01, 0.0, 0.0]),
                                [0.0, 0.02, 0.1], atol=1e-12)
     # A -p naming the node, after the file, wins (a global -p would lose to the file's
     # 'simulator:' section, as under rclpy).
     assert get('material.mass_kg') == 0.25
-    assert float(np.sum(node.model.particle_mass)) == pytest.approx(0.25)
+    assert float(np.sum(node.scene.model.particle_mass)) == pytest.approx(0.25)
     # Untouched parameters keep their declared defaults.
-    assert get('input.max_age_s') == PARAMETERS['input.max_age_s'][0]
+    assert get('input.max_age_s') == PARAMETERS['input.max_age_s'].default
 
 
 def test_config_file_gives_the_declared_defaults(make_node):
     node = make_node('--params-file', CONFIG)
-    for name, (default, _, _) in PARAMETERS.items():
-        assert node.get_parameter(name).value == default, name
-    assert node.model.particle_count == 642
+    for name, spec in PARAMETERS.items():
+        assert node.get_parameter(name).value == spec.default, name
+    assert node.scene.model.particle_count == 642
 
 
 def test_pose_in_the_configured_frame_is_accepted_and_answered(make_node):
@@ -297,6 +341,61 @@ def test_pose_in_the_configured_frame_is_accepted_and_answered(make_node):
     assert node.pose_gate.accepted == 1
     assert sum(node.pose_gate.dropped.values()) == 1
     node._step()
-    assert node.stats['feedback_published'] == 1
-    assert node.stats['peak_feedback_n'] == 0.0           # 20 cm above a 5 cm body: no contact
-    assert math.isfinite(node.summary()['step_time_ms_median'])
+    summary = node.summary()
+    assert summary['feedback_published'] == 1
+    assert summary['peak_feedback_n'] == 0.0           # 20 cm above a 5 cm body: no contact
+    assert summary['contact_replies'] == 0
+    assert math.isfinite(summary['step_time_ms_median'])
+
+
+# --- the coupling: announced by the bridge on haptic/coupling ---------------------------
+
+def _press_once(node, z=0.047):
+    sent = []
+    node.pub_feedback.publish = sent.append
+    msg = PoseStamped()
+    msg.header.frame_id = 'haptic_base'
+    msg.header.stamp = node.get_clock().now().to_msg()
+    conv.pose_to_ros(msg, (0.0, 0.0, z))
+    node._on_pose(msg)
+    node._step()
+    f = sent[-1].wrench.force
+    return np.array([f.x, f.y, f.z])
+
+
+def _coupling(k):
+    msg = Float64()
+    msg.data = k
+    return msg
+
+
+def test_coupling_is_the_contract_default_until_the_bridge_announces_one(make_node):
+    node = make_node('-p', 'subdivisions:=2')
+    values = {kv.key: kv.value for kv in node.diagnostics_status().values}
+    assert float(values['coupling_stiffness_n_per_m']) == \
+        contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M
+    assert values['coupling_source'].startswith('default')
+    f_default = _press_once(node)
+    assert f_default[2] > 0.0
+    node._on_coupling(_coupling(4 * contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M))
+    values = {kv.key: kv.value for kv in node.diagnostics_status().values}
+    assert float(values['coupling_stiffness_n_per_m']) == \
+        4 * contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M
+    assert values['coupling_source'] == contract.TOPIC_COUPLING
+    assert node.summary()['coupling_stiffness_n_per_m'] == node.scene.tool.k_coupling
+    assert _press_once(node)[2] > f_default[2]                 # the stiffer spring pushes harder
+
+
+def test_bad_coupling_values_are_dropped_and_counted(make_node):
+    node = make_node('-p', 'subdivisions:=2')
+    node._on_coupling(_coupling(350.0))
+    for bad in (math.nan, math.inf, 0.0, -200.0):
+        node._on_coupling(_coupling(bad))
+    assert node.scene.coupling_stiffness_n_per_m == 350.0
+    assert node.summary()['coupling_dropped'] == 4
+
+
+def test_old_coupling_parameter_is_declared_and_ignored(make_node):
+    node = make_node('-p', 'tool.coupling_stiffness_n_per_m:=900.0', '-p', 'subdivisions:=2')
+    assert node.get_parameter('tool.coupling_stiffness_n_per_m').value == 900.0
+    assert node.scene.coupling_stiffness_n_per_m == contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M

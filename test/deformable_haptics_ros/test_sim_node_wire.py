@@ -46,7 +46,8 @@ def _env():
 
 def _spawn(log_path, *ros_args):
     log = open(log_path, 'w')
-    return subprocess.Popen([sys.executable, '-m', 'deformable_haptics_ros.simulator_node', '--ros-args',
+    return subprocess.Popen([sys.executable, '-m', 'deformable_haptics_ros.simulator_node',
+                             '--ros-args',
                              '-p', 'rate_hz:=20.0', '-p', 'subdivisions:=2', *ros_args],
                             cwd=ROOT, env=_env(), stdout=log, stderr=subprocess.STDOUT)
 

@@ -12,7 +12,7 @@ from repo_paths import ROOT
 # compiles the kernels, then drives each node's own step through approach, contact,
 # hold, release, rest (sleep) and a run-time refinement, and prints every kernel that
 # gained a compiled signature after the warm-up.
-_SCRIPT = r'''
+_SCRIPT = r"""
 import os, sys
 import numpy as np
 import ros_runtime as rt
@@ -41,8 +41,8 @@ def drive(node, z, force=None):
     node._step()
 
 for node in nodes:
-    top = float(node.sim.state.particle_q[:, 2].max())
-    force = (0.0, 0.0, -0.5) if node._params['interaction'] == 'force' else None
+    top = float(node.scene.sim.state.particle_q[:, 2].max())
+    force = (0.0, 0.0, -0.5) if node.scene.interaction.value == 'force' else None
     for z in np.linspace(top + 0.01, top - 0.015, 40):
         drive(node, z, force)
     for _ in range(30):
@@ -51,7 +51,7 @@ for node in nodes:
     node._wrench = None
     for _ in range(60):          # released: the body comes to rest and sleeps
         node._step()
-    node._publish_mesh_state()
+    node._publish_mesh()
     node._publish_diagnostics()
     drive(node, top - 0.005, force)
     node.refine_at_tool(0.01)
@@ -59,7 +59,7 @@ for node in nodes:
         drive(node, z, force)
 after = {name: len(d.signatures) for name, d in warmup.kernel_dispatchers()}
 print('LAZY', sorted(name for name in after if after[name] > before[name]))
-'''
+"""
 
 
 def test_no_kernel_compiles_after_the_warm_up_in_any_node_configuration(tmp_path):

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from deformable_sim import ImplicitEuler, Material, build_model, shapes
-from deformable_sim.contact import ToolContact, closest_point_on_triangle
+from deformable_sim import Material, build_model, make_integrator, shapes
+from deformable_sim import contact
+from deformable_sim.contact import ToolContact
 from deformable_sim.simulation import Simulation
 
 
@@ -14,7 +15,7 @@ def model():
 
 
 def _press(model, direction, depths, steps=60):
-    sim = Simulation(model, ImplicitEuler())
+    sim = Simulation(model, make_integrator('implicit_euler', model))
     tool = ToolContact(model, radius_m=0.005)
     out = []
     for depth in depths:
@@ -54,7 +55,7 @@ def test_proxy_stays_outside_when_device_is_deep(model):
 
 def test_release_clears_contact(model):
     n = np.array([0.0, 0.0, 1.0])
-    sim = Simulation(model, ImplicitEuler())
+    sim = Simulation(model, make_integrator('implicit_euler', model))
     tool = ToolContact(model, radius_m=0.005)
     for _ in range(30):
         tool.update(n * 0.048, sim.state.particle_q, sim.control)
@@ -66,13 +67,20 @@ def test_release_clears_contact(model):
     assert np.allclose(res.proxy, n * 0.08)
 
 
+def _closest_point(p, a, b, c):
+    """The contact query's kernel: the closest point on abc to p and its barycentric weights."""
+    w = np.zeros(3)
+    contact._closest_point(np.asarray(p, float), a, b, c, w)
+    return w[0] * a + w[1] * b + w[2] * c, w
+
+
 def test_closest_point_on_triangle_regions():
     a, b, c = np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
-    pt, w = closest_point_on_triangle([0.2, 0.2, 1.0], a, b, c)
+    pt, w = _closest_point([0.2, 0.2, 1.0], a, b, c)          # above the face
     assert np.allclose(pt, [0.2, 0.2, 0]) and np.isclose(w.sum(), 1)
-    pt, w = closest_point_on_triangle([-1, -1, 0], a, b, c)
+    pt, w = _closest_point([-1, -1, 0], a, b, c)              # vertex region
     assert np.allclose(pt, a) and np.allclose(w, [1, 0, 0])
-    pt, _ = closest_point_on_triangle([1, 1, 0], a, b, c)
+    pt, _ = _closest_point([1, 1, 0], a, b, c)                # edge region
     assert np.allclose(pt, [0.5, 0.5, 0])
 
 
@@ -88,3 +96,20 @@ def test_bad_parameters_raise(model):
         ToolContact(model, radius_m=0)
     with pytest.raises(ValueError, match='coupling_stiffness'):
         ToolContact(model, coupling_stiffness_n_per_m=float('nan'))
+    tool = ToolContact(model)
+    for bad in (0.0, -1.0, float('inf')):
+        with pytest.raises(ValueError, match='coupling_stiffness'):
+            tool.set_coupling_stiffness(bad)
+
+
+def test_coupling_stiffness_sets_the_reaction_force(model):
+    """The reaction on the tool is k_c (proxy - device), with the k_c last set."""
+    sim = Simulation(model, make_integrator('implicit_euler', model))
+    tool = ToolContact(model, coupling_stiffness_n_per_m=200.0)
+    device = np.array([0.0, 0.0, 0.048])              # 7 mm into the top
+    res = tool.update(device, sim.state.particle_q, sim.control)
+    assert res.in_contact
+    np.testing.assert_allclose(res.force_n, 200.0 * (res.proxy - device))
+    tool.set_coupling_stiffness(800.0)
+    res = tool.update(device, sim.state.particle_q, sim.control)
+    np.testing.assert_allclose(res.force_n, 800.0 * (res.proxy - device))

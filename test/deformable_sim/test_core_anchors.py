@@ -4,8 +4,7 @@ import os
 import numpy as np
 import pytest
 
-from deformable_sim import (ImplicitEuler, Material, SemiImplicitEuler, build_model, load_mesh,
-                           shapes)
+from deformable_sim import Material, build_model, load_mesh, make_integrator, shapes
 from deformable_sim.anchors import FloatingAnchors
 from repo_paths import MESHES
 
@@ -19,7 +18,7 @@ def test_free_fall_with_inner_springs_is_rigid(sphere):
     material = Material.tissue(mass_damping_per_s=0.0, stiffness_damping_s=0.0)
     model = build_model(sphere, material=material, centre=(0, 0, 0))
     anchors = FloatingAnchors(model)
-    integ = ImplicitEuler(cg_tolerance=1e-12)
+    integ = make_integrator('implicit_euler', model, cg_tolerance=1e-12)
     state, nxt = model.state(), model.state()
     h, steps = 1e-3, 200
     for _ in range(steps):
@@ -32,13 +31,14 @@ def test_free_fall_with_inner_springs_is_rigid(sphere):
     assert np.ptp(drop) < 1e-6 * 0.05
 
 
-@pytest.mark.parametrize('integrator, lead', [(ImplicitEuler(cg_tolerance=1e-10), 1.0),
-                                               (SemiImplicitEuler(substeps=1), 0.0)],
-                         ids=['implicit', 'semi_implicit'])
-def test_spin_and_drift_are_not_resisted(sphere, integrator, lead):
+@pytest.mark.parametrize('kind, options, lead', [
+    ('implicit_euler', {'cg_tolerance': 1e-10}, 1.0),
+    ('semi_implicit_euler', {'substeps': 1}, 0.0)], ids=['implicit', 'semi_implicit'])
+def test_spin_and_drift_are_not_resisted(sphere, kind, options, lead):
     material = Material.tissue(mass_damping_per_s=0.0, stiffness_damping_s=0.0,
                                gravity_m_s2=(0, 0, 0))
     model = build_model(sphere, material=material, centre=(0, 0, 0))
+    integrator = make_integrator(kind, model, **options)
     anchors = FloatingAnchors(model)
     state, nxt = model.state(), model.state()
     omega = np.array([0.0, 0.0, 2.0])                           # rad/s about z
@@ -118,7 +118,7 @@ def test_free_body_keeps_linear_and_angular_momentum(free_liver):
     """Released from a squash with spin and drift: momentum stays at round-off."""
     model = free_liver
     anchors = FloatingAnchors(model)
-    integrator = SemiImplicitEuler(substeps=1)
+    integrator = make_integrator('semi_implicit_euler', model, substeps=1)
     h = 0.5 * model.stable_dt_explicit()
     state, nxt = model.state(), model.state()
     com0 = model.particle_mass @ model.particle_rest_q / model.particle_mass.sum()

@@ -1,0 +1,197 @@
+"""The simulator node's parameters as data, and the core objects they build.
+
+:data:`PARAMETERS` is the schema (``{name: Param}``, see
+:mod:`deformable_haptics_ros.node_parameters`); ``config/simulator.yaml`` lists the
+same names with the same defaults. The ``*_from`` functions turn the checked
+``{name: value}`` dict into the core's objects: the body, the material, the
+transform and the :class:`~deformable_sim.scene.Scene`. A live parameter
+(``live=True``) is applied by the node's set callback; every other one builds
+the body, the integrator or the topic contract with the bridge once, so it is
+read-only: restart the node to change it.
+"""
+from __future__ import annotations
+
+import enum
+
+from deformable_haptics_ros import contract
+from deformable_haptics_ros.node_parameters import Param
+from deformable_sim.mesh import MeshError
+from deformable_sim.model import Material, Scheme
+from deformable_sim.scene import BodySpec, Interaction, Scene, Shape, build_body
+from deformable_sim.transform import DeviceToScene
+
+__all__ = ['NodeIntegrator', 'PARAMETERS', 'LIVE_PARAMETERS', 'IGNORED_PARAMETERS',
+           'declare_ignored', 'scene_changes', 'material_from', 'transform_from',
+           'integrator_options_from', 'scene_from']
+
+
+class NodeIntegrator(enum.Enum):
+    """The integrators the node offers (values: names :func:`make_integrator` takes)."""
+
+    IMPLICIT_EULER = 'implicit_euler'
+    SEMI_IMPLICIT_EULER = 'semi_implicit_euler'
+
+
+PARAMETERS = {
+    'mesh': Param('', 'mesh file (OBJ/STL/PLY/OFF); empty: the generated shape below'),
+    'mesh_scale': Param(1.0, 'file units to metres', lo=1e-6, hi=1e3),
+    'shape': Param('irregular_sphere', 'generated shape when mesh is empty', choices=Shape),
+    'subdivisions': Param(3, 'icosphere level of the generated shape (3: 642 nodes)',
+                          lo=1, hi=7),
+    'size_m': Param(0.05, 'generated shape radius / base radius [m]', lo=1e-3, hi=10.0),
+    'scheme': Param('C', 'property estimation scheme', choices=Scheme),
+    'material.mass_kg': Param(0.2, 'total mass M [kg]', live=True, lo=1e-6, hi=1e3),
+    'material.surface_modulus_pa': Param(500.0, 'surface modulus E_surface [N/m^2]', live=True,
+                                         lo=0.0, hi=1e9),
+    'material.inner_modulus_pa': Param(3000.0, 'inner elasticity E_inner [N/m^2]', live=True,
+                                       lo=0.0, hi=1e9),
+    'material.mass_damping_per_s': Param(6.0, 'Rayleigh alpha [1/s]', live=True, lo=0.0,
+                                         hi=1e4),
+    'material.stiffness_damping_s': Param(0.001, 'Rayleigh beta [s]', live=True, lo=0.0,
+                                          hi=1.0),
+    'material.gravity': Param(False, 'apply gravity (-9.81 m/s^2 along scene z)', live=True),
+    'material.bulk_modulus_pa': Param(
+        0.0, "volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is "
+        'nearly incompressible', live=True, lo=0.0, hi=1e9),
+    'integrator': Param('implicit_euler', 'integrator', choices=NodeIntegrator),
+    'newton_iterations': Param(1, 'Newton iterations per implicit step', live=True, lo=1,
+                               hi=20),
+    'cg_tolerance': Param(1e-3, 'relative CG residual of the implicit solve (tighter buys no '
+                          'accuracy: benchmarks work_precision)', live=True, lo=1e-12, hi=0.1),
+    'rate_hz': Param(300.0, 'simulation steps per second (dt = 1 / rate_hz)', live=True,
+                     lo=1.0, hi=5000.0),
+    'mesh_rate_hz': Param(20.0, 'mesh-state publishing rate when subscribed [Hz]', live=True,
+                          lo=0.1, hi=1000.0),
+    'diagnostics_rate_hz': Param(1.0, 'diagnostics rate [Hz]', live=True, lo=0.01, hi=100.0),
+    'scene_frame': Param(contract.SCENE_FRAME, 'frame of the mesh topics', live=True),
+    'device_frame': Param(contract.DEVICE_FRAME,
+                          'frame of haptic/pose, haptic/wrench and the replies'),
+    'device_to_scene.translation': Param([0.0, 0.0, 0.0], 'device origin in the scene [m]',
+                                         live=True, length=3),
+    'device_to_scene.rotation_xyzw': Param([0.0, 0.0, 0.0, 1.0], 'device-to-scene rotation',
+                                           live=True, length=4),
+    'device_to_scene.scale': Param(1.0, 'scene metres per device metre', live=True, lo=1e-4,
+                                   hi=1e4),
+    'device_to_scene.force_scale': Param(1.0, 'device newtons per scene newton', live=True,
+                                         lo=0.0, hi=1e3),
+    'floating': Param(False, 'anchors follow the body (it may move and turn as a whole); '
+                      'needs implicit_euler and no fixed base'),
+    'interaction': Param('contact', 'how the device acts (contact: the pose drives a tool; '
+                         'force: the wrench pushes the nearest node)', choices=Interaction),
+    'tool.radius_m': Param(0.005, 'tool sphere radius [m]', live=True, lo=1e-5, hi=1.0),
+    'tool.contact_stiffness_n_per_m': Param(2000.0, 'contact penalty per triangle [N/m]',
+                                            live=True, lo=1e-3, hi=1e7),
+    'input.max_age_s': Param(0.5, 'inputs older than this are dropped as stale [s]',
+                             live=True, lo=1e-3, hi=60.0),
+    'input.timeout_s': Param(0.1, 'no fresh pose for this long: tool released [s]', live=True,
+                             lo=1e-3, hi=60.0),
+    'input.workspace_radius_m': Param(2.0, 'device poses farther from the device origin are '
+                                      'dropped', live=True, lo=1e-3, hi=100.0),
+    'input.max_force_n': Param(50.0, 'wrenches above this magnitude are dropped [N]',
+                               live=True, lo=1e-3, hi=1e4),
+    'input.max_rate_hz': Param(5000.0, 'messages beyond this rate per topic are dropped',
+                               live=True, lo=1.0, hi=1e6),
+    'refine.radius_m': Param(0.01, 'radius of a run-time refinement around the tool [m]',
+                             live=True, lo=1e-5, hi=10.0),
+    'summary_path': Param('', 'write a JSON summary here on exit (empty: none)', live=True),
+}
+
+LIVE_PARAMETERS = frozenset(name for name, spec in PARAMETERS.items() if spec.live)
+"""The parameters a set at run time applies; all others are read-only."""
+
+IGNORED_PARAMETERS = {
+    'tool.coupling_stiffness_n_per_m': Param(
+        0.0, "deprecated and ignored: the coupling is the bridge's coupling.stiffness_n_per_m, "
+        'announced on haptic/coupling; goes in the next release'),
+}
+"""Declared for one release so old parameter files still load; a value set is warned about."""
+
+
+def declare_ignored(node) -> None:
+    """Declare :data:`IGNORED_PARAMETERS` on ``node``; warn about each one given a value."""
+    for name, spec in IGNORED_PARAMETERS.items():
+        node.declare_parameter(name, spec.default, spec.descriptor())
+        if node.get_parameter(name).value != spec.default:
+            node.get_logger().warning(
+                f"parameter {name!r} is ignored: the coupling is the bridge's "
+                f'coupling.stiffness_n_per_m, announced on {contract.TOPIC_COUPLING}')
+
+
+def scene_changes(p: dict, names: set) -> dict:
+    """Keyword arguments of :meth:`Scene.configure` for a set of the parameters ``names``.
+
+    Raises:
+        ValueError: a material or transform the core refuses (naming the parameter group).
+    """
+    def touched(prefix):
+        return any(n.startswith(prefix) for n in names)
+
+    def checked(prefix, build):
+        try:
+            return build()
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f'parameter "{prefix}": {exc}') from None
+
+    changes = {}
+    if touched('material.'):
+        changes['material'] = checked('material', lambda: material_from(p))
+    if touched('device_to_scene.'):
+        changes['transform'] = checked('device_to_scene', lambda: transform_from(p))
+    if touched('tool.'):
+        changes.update(tool_radius_m=p['tool.radius_m'],
+                       contact_stiffness_n_per_m=p['tool.contact_stiffness_n_per_m'])
+    if names & {'newton_iterations', 'cg_tolerance'}:
+        changes['integrator_options'] = {'newton_iterations': p['newton_iterations'],
+                                         'cg_tolerance': p['cg_tolerance']}
+    return changes
+
+
+def material_from(p: dict) -> Material:
+    """The Material of the ``material.*`` parameters."""
+    return Material(mass_kg=p['material.mass_kg'],
+                    surface_modulus_pa=p['material.surface_modulus_pa'],
+                    inner_modulus_pa=p['material.inner_modulus_pa'],
+                    mass_damping_per_s=p['material.mass_damping_per_s'],
+                    stiffness_damping_s=p['material.stiffness_damping_s'],
+                    gravity_m_s2=(0.0, 0.0, -9.81 if p['material.gravity'] else 0.0),
+                    bulk_modulus_pa=p['material.bulk_modulus_pa'])
+
+
+def transform_from(p: dict) -> DeviceToScene:
+    """The DeviceToScene of the ``device_to_scene.*`` parameters."""
+    return DeviceToScene(p['device_to_scene.translation'], p['device_to_scene.rotation_xyzw'],
+                         p['device_to_scene.scale'], p['device_to_scene.force_scale'])
+
+
+def integrator_options_from(p: dict) -> dict:
+    """The integrator's options (the implicit one's Newton iterations and CG tolerance)."""
+    if NodeIntegrator(p['integrator']) is NodeIntegrator.IMPLICIT_EULER:
+        return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance']}
+    return {}
+
+
+def scene_from(p: dict) -> Scene:
+    """The Scene the parameters describe, with the default coupling until one is announced.
+
+    Raises:
+        MeshError, ValueError: a mesh or value the core refuses; the message names the
+            parameter (``"mesh"``, ``"floating"``, ``device_to_scene.*`` ...).
+    """
+    spec = BodySpec(mesh_path=p['mesh'], mesh_scale=p['mesh_scale'], shape=p['shape'],
+                    subdivisions=p['subdivisions'], size_m=p['size_m'], scheme=p['scheme'])
+    try:
+        model = build_body(spec, material_from(p))
+    except MeshError as exc:
+        raise MeshError(f'parameter "mesh": {exc}') from None
+    kind = NodeIntegrator(p['integrator']).value
+    transform = transform_from(p)
+    try:
+        return Scene(model, integrator=kind, integrator_options=integrator_options_from(p),
+                     interaction=p['interaction'], floating=p['floating'], transform=transform,
+                     tool_radius_m=p['tool.radius_m'],
+                     contact_stiffness_n_per_m=p['tool.contact_stiffness_n_per_m'],
+                     coupling_stiffness_n_per_m=contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M)
+    except ValueError as exc:
+        if p['floating']:          # what the core refuses beyond the declared ranges
+            raise ValueError(f'parameter "floating": {exc}') from None
+        raise

@@ -1,0 +1,435 @@
+"""The scene the simulator node steps: one body, one tool, one device, no ROS.
+
+A :class:`Scene` owns the model, the :class:`~deformable_sim.simulation.Simulation`
+stepping it, the tool contact (a god-object proxy, :mod:`deformable_sim.contact`),
+the optional floating anchors and the device-to-scene transform. Each haptic step
+is one call::
+
+    reply = scene.step(tool_position_device, user_force_device, dt)
+
+with the latest inputs in the device frame (``None`` where there is no fresh
+one). In :attr:`Interaction.CONTACT` the tool position drives the proxy and the
+reply is the proxy and the coupling force k (proxy - tool), both in the device
+frame; in :attr:`Interaction.FORCE` the user's force pushes the node nearest the
+tool and the reply is that node and the reaction. :meth:`Scene.refine` rebuilds
+simulation, tool and anchors on a refined mesh keeping the state; :meth:`Scene.reset`
+puts the body back at rest; :meth:`Scene.configure` and
+:meth:`Scene.set_coupling_stiffness` are the live settings.
+
+:func:`build_body` is the builder of the body from a :class:`BodySpec` (a mesh
+file or one of the generated :class:`Shape` s).
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+from dataclasses import dataclass, field
+import enum
+import time
+from typing import Optional
+
+import numpy as np
+
+from deformable_haptics_common.validation import check_choice, check_int, check_real
+
+from . import shapes
+from .anchors import FloatingAnchors
+from .contact import ToolContact
+from .integrators import StepStats, make_integrator
+from .mesh import load_mesh
+from .model import Material, Model, Scheme, build_model
+from .refine import refine_model
+from .simulation import Simulation, SimulationDiverged
+from .transform import DeviceToScene
+
+__all__ = ['Interaction', 'Shape', 'BodySpec', 'build_body', 'StepReply', 'SceneCounters',
+           'Refinement', 'Scene']
+
+
+class Interaction(enum.Enum):
+    """What the device does to the body."""
+
+    CONTACT = 'contact'
+    """The device pose drives a sphere tool; the reply is the proxy and the coupling force."""
+    FORCE = 'force'
+    """The user's force pushes the node nearest the device point."""
+
+
+class Shape(enum.Enum):
+    """The generated bodies (used when no mesh file is given)."""
+
+    IRREGULAR_SPHERE = 'irregular_sphere'
+    IRREGULAR_ELLIPSOID = 'irregular_ellipsoid'
+    BREAST_PHANTOM = 'breast_phantom'
+    ICOSPHERE = 'icosphere'
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """Which body to build: a mesh file, or a generated shape.
+
+    Attributes:
+        mesh_path: OBJ/STL/PLY/OFF file; empty: the generated ``shape``.
+        mesh_scale: file units to metres.
+        shape: generated shape when ``mesh_path`` is empty.
+        subdivisions: icosphere level of the generated shape (3: 642 nodes).
+        size_m: generated shape radius (phantom: base radius) [m].
+        scheme: property-estimation scheme.
+    """
+
+    mesh_path: str = ''
+    mesh_scale: float = 1.0
+    shape: Shape = Shape.IRREGULAR_SPHERE
+    subdivisions: int = 3
+    size_m: float = 0.05
+    scheme: Scheme = Scheme.C
+
+
+def build_body(spec: BodySpec, material: Material) -> Model:
+    """The Model of ``spec`` with ``material``.
+
+    Generated shapes are built about the origin (centre (0, 0, 0)); the breast
+    phantom has its base nodes fixed. A mesh file is loaded and validated by
+    :func:`deformable_sim.mesh.load_mesh` (raises MeshError saying what is wrong).
+    """
+    shape = check_choice('shape', spec.shape, Shape)
+    size = check_real('size_m', spec.size_m, lo=0.0, lo_open=True)
+    level = check_int('subdivisions', spec.subdivisions, lo=0)
+    fixed, centre = None, np.zeros(3)
+    if spec.mesh_path:
+        mesh, centre = load_mesh(spec.mesh_path, scale=spec.mesh_scale), None
+    elif shape is Shape.BREAST_PHANTOM:
+        phantom = shapes.breast_phantom(level, size, 0.8 * size)
+        mesh, fixed, centre = phantom.mesh, phantom.fixed, None
+    elif shape is Shape.IRREGULAR_ELLIPSOID:
+        mesh = shapes.irregular_ellipsoid(level, (size, 0.75 * size, 0.6 * size))
+    elif shape is Shape.ICOSPHERE:
+        mesh = shapes.icosphere(level, size)
+    else:
+        mesh = shapes.irregular_sphere(level, size)
+    return build_model(mesh, scheme=spec.scheme, material=material, centre=centre,
+                       fixed_nodes=fixed)
+
+
+@dataclass
+class StepReply:
+    """What one :meth:`Scene.step` answers.
+
+    Attributes:
+        proxy_device: the proxy (contact) or the pushed node (force) in the device
+            frame [m], (3,); None when there was nothing to answer.
+        force_device: the force on the tool in the device frame [N], (3,): k (proxy -
+            tool) in contact mode, the reaction to the user's force in force mode;
+            None with ``proxy_device``.
+        in_contact: the tool touches the body (contact), or a force is applied (force).
+        stats: what the integrator step did (None when the body diverged).
+        problem: why an input got no answer: the body diverged and was reset, or the
+            reply was not finite; empty otherwise.
+        diverged: the body diverged in this step and was reset to rest.
+    """
+
+    proxy_device: Optional[np.ndarray] = None
+    force_device: Optional[np.ndarray] = None
+    in_contact: bool = False
+    stats: Optional[StepStats] = None
+    problem: str = ''
+    diverged: bool = False
+
+    @property
+    def answered(self) -> bool:
+        """Whether there is a proxy and force to send back."""
+        return self.proxy_device is not None
+
+
+@dataclass
+class SceneCounters:
+    """What a Scene has done since it was built (its step times: the latest ``window``).
+
+    Attributes:
+        steps: calls of :meth:`Scene.step`.
+        replies: steps that answered an input; ``contact_replies``: of them in contact.
+        peak_force_n: largest |force| of a reply, device frame [N].
+        diverged_resets: steps whose body diverged and was reset.
+        refinements: refinements that added nodes.
+        max_abs_volume_variation_pct: largest |volume variation| sampled by
+            :meth:`Scene.sample_volume` [%].
+        step_time_s: wall time of the latest steps [s].
+    """
+
+    steps: int = 0
+    replies: int = 0
+    contact_replies: int = 0
+    peak_force_n: float = 0.0
+    diverged_resets: int = 0
+    refinements: int = 0
+    max_abs_volume_variation_pct: float = 0.0
+    step_time_s: collections.deque = field(
+        default_factory=lambda: collections.deque(maxlen=10_000))
+
+    def step_time_ms(self) -> dict:
+        """Median, 99th percentile and maximum of the kept step times [ms]."""
+        times = np.asarray(self.step_time_s or [0.0]) * 1e3
+        return {'step_time_ms_median': float(np.median(times)),
+                'step_time_ms_p99': float(np.percentile(times, 99)),
+                'step_time_ms_max': float(times.max())}
+
+
+@dataclass
+class Refinement:
+    """What :meth:`Scene.refine` did: around ``centre`` [m] (3,), radius [m], nodes added."""
+
+    centre: np.ndarray
+    radius_m: float
+    added: int
+    particle_count: int = field(default=0)
+
+
+class Scene:
+    """One deformable body, its simulation, the tool and the device transform.
+
+    Args:
+        model: the body (see :func:`build_body`).
+        integrator: integrator kind for :func:`~deformable_sim.integrators.make_integrator`.
+        integrator_options: its keyword options (e.g. ``newton_iterations``, ``cg_tolerance``).
+        interaction: CONTACT or FORCE (or their string values).
+        floating: anchors follow the body's rigid fit (needs an implicit integrator
+            and a body without fixed nodes).
+        transform: device-to-scene transform; default identity.
+        tool_radius_m: tool sphere radius [m].
+        contact_stiffness_n_per_m: contact penalty per triangle [N/m].
+        coupling_stiffness_n_per_m: device-proxy coupling [N/m], the one the haptic
+            bridge renders (it announces it; see :meth:`set_coupling_stiffness`).
+
+    Raises:
+        ValueError: an argument the core refuses (the message names it).
+    """
+
+    def __init__(self, model: Model, *, integrator: str = 'implicit_euler',
+                 integrator_options: Optional[dict] = None,
+                 interaction: Interaction | str = Interaction.CONTACT, floating: bool = False,
+                 transform: Optional[DeviceToScene] = None, tool_radius_m: float = 0.005,
+                 contact_stiffness_n_per_m: float = 2000.0,
+                 coupling_stiffness_n_per_m: float = 200.0):
+        self.interaction = check_choice('interaction', interaction, Interaction)
+        self.integrator_options = dict(integrator_options or {})
+        self.sim = Simulation(model, make_integrator(integrator, model,
+                                                     **self.integrator_options))
+        if floating and integrator == 'semi_implicit_euler':
+            raise ValueError('floating anchors need integrator implicit_euler (the explicit '
+                             'integrator would need them refitted at every substep)')
+        self.anchors = FloatingAnchors(model) if floating else None
+        self.transform = transform if transform is not None else DeviceToScene()
+        self.tool = ToolContact(model, radius_m=tool_radius_m,
+                                contact_stiffness_n_per_m=contact_stiffness_n_per_m,
+                                coupling_stiffness_n_per_m=coupling_stiffness_n_per_m)
+        self.last_proxy: Optional[np.ndarray] = None
+        """The last proxy in the scene [m] (3,), kept after a release: where to refine."""
+        self.counters = SceneCounters()
+
+    @property
+    def model(self) -> Model:
+        """The body being simulated (replaced by :meth:`refine` and material changes)."""
+        return self.sim.model
+
+    # --- the step ----------------------------------------------------------------------
+    def step(self, tool_position_device, user_force_device, dt: float) -> StepReply:
+        """Apply the latest inputs, advance the body by ``dt`` and answer.
+
+        Args:
+            tool_position_device: the tool centre in the device frame [m], (3,), or None
+                when there is no fresh pose (the tool is released).
+            user_force_device: the user's force in the device frame [N], (3,), or None
+                (force mode only; needs a tool position to say where it pushes).
+            dt: the step [s].
+        """
+        t0 = time.perf_counter()
+        reply = self._answer(tool_position_device, user_force_device, dt)
+        c = self.counters
+        c.steps += 1
+        c.step_time_s.append(time.perf_counter() - t0)
+        if reply.answered:
+            c.replies += 1
+            c.contact_replies += reply.in_contact
+            c.peak_force_n = max(c.peak_force_n, float(np.linalg.norm(reply.force_device)))
+        c.diverged_resets += reply.diverged
+        return reply
+
+    def _answer(self, tool_position_device, user_force_device, dt: float) -> StepReply:
+        reply = self._apply_inputs(tool_position_device, user_force_device)
+        if self.anchors is not None:
+            self.anchors.update(self.sim.state.particle_q, self.sim.state.particle_qd, dt)
+        try:
+            stats = self.sim.step(dt)
+        except SimulationDiverged as exc:
+            self.reset()
+            return StepReply(problem=f'{exc}; the body was reset to rest', diverged=True)
+        if reply is None:
+            return StepReply(stats=stats)
+        proxy_scene, force_scene, in_contact = reply
+        proxy = self.transform.point_to_device(proxy_scene)
+        force = self.transform.force_to_device(force_scene)
+        if not (np.all(np.isfinite(proxy)) and np.all(np.isfinite(force))):
+            return StepReply(stats=stats, problem='non-finite proxy or force')
+        return StepReply(proxy, force, in_contact, stats)
+
+    def _apply_inputs(self, position_device, force_device):
+        """Set the control for this step; the (proxy, force, in_contact) in the scene or None."""
+        control = self.sim.control
+        if self.interaction is Interaction.CONTACT:
+            if position_device is not None:
+                device = self.transform.point_to_scene(position_device)
+                res = self.tool.update(device, self.sim.state.particle_q, control)
+                self.last_proxy = res.proxy
+                return res.proxy, res.force_n, res.in_contact
+            if control.attach_nodes.size or self.tool.proxy is not None:
+                control.clear_attachments()      # tool released: no contact query, no force
+                self.tool.reset()
+            return None
+        if position_device is not None and force_device is not None:
+            q = self.sim.state.particle_q
+            device = self.transform.point_to_scene(position_device)
+            node = int(np.argmin(np.sum((q - device) ** 2, axis=1)))
+            force = self.transform.force_to_scene(force_device)
+            control.set_force(node, force)
+            return q[node].copy(), -force, True
+        if not control.empty:
+            control.clear()
+        return None
+
+    # --- refine and reset ----------------------------------------------------------------
+    def refine(self, radius_m: float, centre=None) -> Refinement:
+        """Refine the surface within ``radius_m`` [m] of ``centre`` [m] (3,) and step on.
+
+        ``centre`` defaults to the last proxy, or the highest node when the tool has
+        not touched yet. Old nodes keep their state bit for bit; the tool keeps its
+        proxy and settings, the anchors are rebuilt on the refined body.
+        """
+        radius_m = check_real('radius_m', radius_m, lo=0.0, lo_open=True)
+        q = self.sim.state.particle_q
+        if centre is None:
+            centre = self.last_proxy if self.last_proxy is not None else \
+                q[int(np.argmax(q[:, 2]))]
+        centre = np.array(centre, dtype=np.float64)
+        new_model, new_state, result = refine_model(self.model, self.sim.state, centre=centre,
+                                                    radius=radius_m)
+        if result.is_noop:
+            return Refinement(centre, radius_m, 0, self.model.particle_count)
+        self._replace_model(new_model, new_state)
+        self.counters.refinements += 1
+        return Refinement(centre, radius_m, int(result.new_vertex_count),
+                          new_model.particle_count)
+
+    def reset(self) -> None:
+        """Body back at rest, inputs cleared, tool released, anchors at rest."""
+        self.sim.reset()
+        self.tool.reset()
+        self.last_proxy = None
+        if self.anchors is not None:
+            self.anchors.reset()
+
+    def _replace_model(self, model: Model, state) -> None:
+        self.sim = self.sim.with_model(model, state)
+        if self.anchors is not None:
+            self.anchors = FloatingAnchors(model)
+        proxy = self.tool.proxy
+        self.tool = self._new_tool(model, self.tool.radius, self.tool.k_contact)
+        self.tool.proxy = proxy
+
+    def _new_tool(self, model, radius_m, contact_stiffness_n_per_m) -> ToolContact:
+        return ToolContact(model, radius_m=radius_m,
+                           contact_stiffness_n_per_m=contact_stiffness_n_per_m,
+                           coupling_stiffness_n_per_m=self.tool.k_coupling)
+
+    # --- live settings -------------------------------------------------------------------
+    def configure(self, *, material: Optional[Material] = None,
+                  tool_radius_m: Optional[float] = None,
+                  contact_stiffness_n_per_m: Optional[float] = None,
+                  transform: Optional[DeviceToScene] = None,
+                  integrator_options: Optional[dict] = None) -> None:
+        """Change live settings all together, or raise before changing anything.
+
+        Args:
+            material: re-estimate the body's properties on the current rest mesh; the
+                body keeps its state (positions, velocities, anchors).
+            tool_radius_m, contact_stiffness_n_per_m: the tool; it keeps its proxy.
+            transform: a new device-to-scene transform; the tool is released (its scene
+                position jumps) and starts again from the next pose.
+            integrator_options: ``newton_iterations`` (int >= 1) and ``cg_tolerance``
+                (in (0, 1)) of an implicit integrator; ignored by one without them.
+
+        Raises:
+            ValueError, TypeError: a value the core refuses (the message names it).
+        """
+        new_model = None
+        if material is not None:
+            m = self.model
+            new_model = build_model(m.mesh, scheme=m.scheme, material=material,
+                                    centre=m.centre, fixed_nodes=m.particle_fixed)
+            new_model.inner_anchor = m.inner_anchor.copy()
+        radius = self.tool.radius if tool_radius_m is None else tool_radius_m
+        k_contact = (self.tool.k_contact if contact_stiffness_n_per_m is None
+                     else contact_stiffness_n_per_m)
+        tool = self._new_tool(self.model if new_model is None else new_model, radius,
+                              k_contact)
+        options = self._checked_options(integrator_options or {})
+        # Everything is checked: apply.
+        if new_model is not None:
+            self._replace_model(new_model, self.sim.state.copy())
+        tool.proxy = self.tool.proxy
+        self.tool = tool
+        if options:
+            self.integrator_options.update(options)
+            self.sim.set_integrator_options(**options)
+        if transform is not None:
+            self.transform = transform
+            self.sim.control.clear_attachments()
+            self.tool.reset()
+
+    @staticmethod
+    def _checked_options(options: dict) -> dict:
+        checked = {}
+        for name, value in options.items():
+            if name == 'newton_iterations':
+                checked[name] = check_int(name, value, lo=1)
+            elif name == 'cg_tolerance':
+                checked[name] = check_real(name, value, lo=0.0, hi=1.0, lo_open=True,
+                                           hi_open=True)
+            else:
+                raise ValueError(f'unknown live integrator option {name!r}')
+        return checked
+
+    def set_coupling_stiffness(self, stiffness_n_per_m: float) -> None:
+        """The coupling the haptic bridge renders [N/m] (> 0), from the next step on."""
+        self.tool.set_coupling_stiffness(stiffness_n_per_m)
+
+    @property
+    def coupling_stiffness_n_per_m(self) -> float:
+        """The coupling stiffness the proxy solve and the reply force use [N/m]."""
+        return self.tool.k_coupling
+
+    def sample_volume(self) -> float:
+        """The volume variation now [%], recorded in ``counters`` (O(F): not every step)."""
+        dv = self.sim.volume_variation_pct()
+        c = self.counters
+        c.max_abs_volume_variation_pct = max(c.max_abs_volume_variation_pct, abs(dv))
+        return dv
+
+    def describe(self) -> dict:
+        """The values the step now uses and the body's health (numbers, strings, dicts)."""
+        h = self.sim.health
+        out = {'nodes': self.model.particle_count,
+               'volume_variation_pct': self.sim.volume_variation_pct(),
+               'energy_total_j': h.energy.get('total', 0.0),
+               'kinetic_energy_j': h.energy.get('kinetic', 0.0), 'integrator': h.integrator,
+               'substeps': h.substeps, 'cg_iterations': h.cg_iterations,
+               'recoveries': h.recoveries, 'last_recovery': h.last_recovery,
+               'material': dataclasses.asdict(self.model.material),
+               'tool': {'radius_m': self.tool.radius,
+                        'contact_stiffness_n_per_m': self.tool.k_contact},
+               'coupling_stiffness_n_per_m': self.tool.k_coupling,
+               'device_to_scene': self.transform.as_dict()}
+        # The running integrator's (recovery may have switched to another one).
+        for name in ('newton_iterations', 'cg_tolerance'):
+            if hasattr(self.sim.integrator, name):
+                out[name] = getattr(self.sim.integrator, name)
+        return out
