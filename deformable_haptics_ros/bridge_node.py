@@ -36,8 +36,8 @@ from deformable_haptics_ros.node_parameters import (EXIT_DEVICE_FAULT, declare_p
 from haptic_bridge import DeviceFault, make_runner
 from haptic_bridge.coupling import FreeSpaceDetector
 from haptic_bridge.frames import quaternion_from_rotation
-from haptic_bridge.servo_health import (ServoWatch, run_summary, save_summary, servo_health,
-                                        start_report)
+from haptic_bridge.servo_health import (HealthLevel, ServoWatch, run_summary, save_summary,
+                                        servo_health, start_report)
 
 __all__ = ['HapticBridgeNode', 'main']
 
@@ -90,9 +90,15 @@ class HapticBridgeNode(rt.Node):
         super().destroy_node()
 
     def _log(self, lines) -> None:
+        # One call site per severity: rclpy's logger refuses a site whose severity changes.
         log = self.get_logger()
         for level, text in lines:
-            (log.info, log.warning, log.error)[level](text)
+            if level is HealthLevel.ERROR:
+                log.error(text)
+            elif level is HealthLevel.WARN:
+                log.warning(text)
+            else:
+                log.info(text)
 
     def _setup_ros(self) -> None:
         self._t_start = time.monotonic()
