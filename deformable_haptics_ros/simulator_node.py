@@ -78,11 +78,7 @@ class SimulatorNode(rt.Node):
         self._publish_topology()
         self._retime(TIMERS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        model = self.scene.model
-        self.get_logger().info(
-            f'{model.mesh.name}: {model.particle_count} nodes, scheme {model.scheme.value}, '
-            f'{p["integrator"].value} at {p["rate_hz"]:g} Hz, interaction '
-            f'{self.scene.interaction.value}')
+        self.get_logger().info(f'{self.scene}, at {p["rate_hz"]:g} Hz')
 
     def _retime(self, names) -> None:
         for name in names:
@@ -94,10 +90,8 @@ class SimulatorNode(rt.Node):
 
     # --- parameters set at run time -------------------------------------------------------
     def _on_set_parameters(self, parameters) -> 'rt.SetParametersResult':
-        """Apply a batch of live parameters as a whole or not at all.
-
-        The runtime has refused read-only names and values out of range; Scene.configure
-        checks the rest before it changes anything.
+        """Apply a batch of live parameters as a whole or not at all (Scene.configure checks
+        before it changes anything; the runtime refused read-only names and ranges).
         """
         changes = {q.name: q.value for q in parameters if q.name in PARAMETERS}
         p = dict(self._params)
@@ -195,12 +189,9 @@ class SimulatorNode(rt.Node):
     def refine_at_tool(self, radius_m: float) -> int:
         """Refine the surface around the proxy (or the apex if no tool) now; nodes added."""
         done = self.scene.refine(radius_m)
-        if not done.added:
-            self.get_logger().warning('refinement: no triangle within the radius')
-            return 0
-        self._publish_topology()
-        self.get_logger().info(f'refined around {np.round(done.centre, 4).tolist()} m, '
-                               f'r={radius_m} m: +{done.added} nodes, now {done.particle_count}')
+        (self.get_logger().info if done.added else self.get_logger().warning)(str(done))
+        if done.added:
+            self._publish_topology()
         return done.added
 
     # --- mesh state and diagnostics ----------------------------------------------------

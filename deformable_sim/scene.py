@@ -183,6 +183,12 @@ class Refinement:
     added: int
     particle_count: int = field(default=0)
 
+    def __str__(self) -> str:
+        if not self.added:
+            return f'refinement within {self.radius_m} m: no triangle there, nothing added'
+        return (f'refined around {np.round(self.centre, 4).tolist()} m, r={self.radius_m} m: '
+                f'+{self.added} nodes, now {self.particle_count}')
+
 
 class Scene:
     """One deformable body, its simulation, the tool and the device transform.
@@ -225,6 +231,11 @@ class Scene:
         self.last_proxy: Optional[np.ndarray] = None
         """The last proxy in the scene [m] (3,), kept after a release: where to refine."""
         self.counters = SceneCounters()
+
+    def __str__(self) -> str:
+        m = self.model
+        return (f'{m.mesh.name}: {m.particle_count} nodes, scheme {m.scheme.value}, '
+                f'{self.sim.integrator.name}, interaction {self.interaction.value}')
 
     @property
     def model(self) -> Model:
