@@ -18,6 +18,7 @@ Run: ``python -m benchmarks servo --out DIR [--quick]`` (or
 ``python -m benchmarks.servo_loop``). Writes DIR/results.json,
 DIR/report.md and DIR/servo_intervals.png.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -70,7 +71,7 @@ def _sim_standin(domain: str, rate_hz: float, stop, ready, results) -> None:
         if pose is None:
             return
         proxy = PoseStamped()
-        proxy.header.stamp = pose.header.stamp   # the stamp of the pose it answers
+        proxy.header.stamp = pose.header.stamp  # the stamp of the pose it answers
         proxy.header.frame_id = pose.header.frame_id
         proxy.pose.position.x = pose.pose.position.x
         proxy.pose.position.y = pose.pose.position.y
@@ -102,7 +103,7 @@ def _stress(stop: threading.Event, counter: list) -> None:
         n = np.linalg.norm(a, axis=1)
         a = a + 1e-6 * n[:, None]
         s = 0.0
-        for v in a[:200, 0]:          # pure Python: holds the GIL between bytecodes
+        for v in a[:200, 0]:  # pure Python: holds the GIL between bytecodes
             s += float(v) * 1.0001
         _ = np.argsort(a[:, 1])
         counter[0] += 1
@@ -117,13 +118,29 @@ def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0
     mode, numpy_stress, priority = CONFIGS[name]
     ctx = multiprocessing.get_context('spawn')
     stop_sim, ready, results = ctx.Event(), ctx.Event(), ctx.Queue()
-    sim = ctx.Process(target=_sim_standin, args=(domain, 100.0, stop_sim, ready, results), daemon=True)
+    sim = ctx.Process(
+        target=_sim_standin, args=(domain, 100.0, stop_sim, ready, results), daemon=True
+    )
     sim.start()
     ready.wait(30.0)
-    rt.init(args=['servo_bench', '--ros-args', '-p', f'servo.mode:={mode}',
-                  '-p', f'servo.realtime_priority:={priority}', '-p', 'mock.scenario:=circle',
-                  '-p', 'mock.radius_m:=0.01', '-p', 'pose_rate_hz:=1000.0',
-                  '-p', 'coupling.feedforward_gain:=0.5'])
+    rt.init(
+        args=[
+            'servo_bench',
+            '--ros-args',
+            '-p',
+            f'servo.mode:={mode}',
+            '-p',
+            f'servo.realtime_priority:={priority}',
+            '-p',
+            'mock.scenario:=circle',
+            '-p',
+            'mock.radius_m:=0.01',
+            '-p',
+            'pose_rate_hz:=1000.0',
+            '-p',
+            'coupling.feedforward_gain:=0.5',
+        ]
+    )
     node = None
     stop_stress = threading.Event()
     stress_counter = [0]
@@ -134,7 +151,9 @@ def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0
         while time.monotonic() < t_end:
             rt.spin_once(node, timeout_sec=0.01)
         if numpy_stress:
-            stress = threading.Thread(target=_stress, args=(stop_stress, stress_counter), daemon=True)
+            stress = threading.Thread(
+                target=_stress, args=(stop_stress, stress_counter), daemon=True
+            )
             stress.start()
         _, _, ring_start = node.runner.recent_ticks(count=0)
         counts_start = node.counters()
@@ -193,14 +212,20 @@ def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0
 
 def _plot(results: dict, path: str) -> None:
     import matplotlib
+
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     names = list(results)
     fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.2 * len(names)), sharex=True)
     axes = np.atleast_1d(axes)
-    top = max(10.0, max(float(np.nanmax(r['_intervals_s'])) * 1e3 if r['_intervals_s'].size else 0.0
-                        for r in results.values()))
+    top = max(
+        10.0,
+        max(
+            float(np.nanmax(r['_intervals_s'])) * 1e3 if r['_intervals_s'].size else 0.0
+            for r in results.values()
+        ),
+    )
     bins = np.linspace(0.0, min(top, 50.0), 200)
     for ax, name in zip(axes, names):
         iv = results[name]['_intervals_s']
@@ -210,8 +235,11 @@ def _plot(results: dict, path: str) -> None:
         ax.axvline(GOAL_P99_MS, color='tab:orange', lw=1, label=f'p99 goal {GOAL_P99_MS} ms')
         ax.axvline(GOAL_MAX_GAP_MS, color='tab:red', lw=1, label=f'gap limit {GOAL_MAX_GAP_MS} ms')
         r = results[name]
-        ax.set_title(f'{name}: median {r["interval_median_ms"]:.3f} ms, p99 {r["interval_p99_ms"]:.3f} ms, '
-                     f'max {r["interval_max_ms"]:.2f} ms', fontsize=9)
+        ax.set_title(
+            f'{name}: median {r["interval_median_ms"]:.3f} ms, p99 {r["interval_p99_ms"]:.3f} ms, '
+            f'max {r["interval_max_ms"]:.2f} ms',
+            fontsize=9,
+        )
         ax.set_ylabel('ticks')
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel('servo tick interval [ms] (clipped at the right edge)')
@@ -221,23 +249,33 @@ def _plot(results: dict, path: str) -> None:
 
 
 def _report(results: dict, meta: dict) -> str:
-    lines = ['# Servo loop timing', '',
-             f'Machine: {meta["cpu_count"]} CPUs, {meta["platform"]}, Python {meta["python"]}; '
-             f'{meta["duration_s"]:g} s per configuration; runtime backend `{meta["backend"]}`.', '',
-             'Load in every configuration: the bridge node publishes haptic/pose at 1 kHz from the '
-             'servo output and receives haptic/proxy + haptic/feedback at 100 Hz from a second '
-             'process over DDS. `+numpy`: an extra thread in the bridge process does numpy and pure '
-             'Python work. `+fifo`: the servo process (or thread) under SCHED_FIFO 50.', '',
-             f'Goal: p99 <= {GOAL_P99_MS} ms and no interval > {GOAL_MAX_GAP_MS} ms.', '',
-             '| config | median ms | p99 ms | max ms | missed ticks | gaps > 5 ms | tick work median us | '
-             'pose Hz | feedback Hz | goal |',
-             '|---|---|---|---|---|---|---|---|---|---|']
+    lines = [
+        '# Servo loop timing',
+        '',
+        f'Machine: {meta["cpu_count"]} CPUs, {meta["platform"]}, Python {meta["python"]}; '
+        f'{meta["duration_s"]:g} s per configuration; runtime backend `{meta["backend"]}`.',
+        '',
+        'Load in every configuration: the bridge node publishes haptic/pose at 1 kHz from the '
+        'servo output and receives haptic/proxy + haptic/feedback at 100 Hz from a second '
+        'process over DDS. `+numpy`: an extra thread in the bridge process does numpy and pure '
+        'Python work. `+fifo`: the servo process (or thread) under SCHED_FIFO 50.',
+        '',
+        f'Goal: p99 <= {GOAL_P99_MS} ms and no interval > {GOAL_MAX_GAP_MS} ms.',
+        '',
+        '| config | median ms | p99 ms | max ms | missed ticks | gaps > 5 ms | '
+        'tick work median us | pose Hz | feedback Hz | goal |',
+        '|---|---|---|---|---|---|---|---|---|---|',
+    ]
     for name, r in results.items():
-        lines.append(f'| {name} | {r["interval_median_ms"]:.3f} | {r["interval_p99_ms"]:.3f} | '
-                     f'{r["interval_max_ms"]:.2f} | {r["missed_ticks"]} | {r["gaps_over_5ms"]} | '
-                     f'{r["work_median_us"]:.0f} | {r["pose_rate_hz"]:.0f} | {r["feedback_rate_hz"]:.0f} | '
-                     f'{"met" if r["meets_goal"] else "missed"} |')
-    notes = [n for n in (r.get('realtime_note') for r in results.values()) if n and n != 'not requested']
+        lines.append(
+            f'| {name} | {r["interval_median_ms"]:.3f} | {r["interval_p99_ms"]:.3f} | '
+            f'{r["interval_max_ms"]:.2f} | {r["missed_ticks"]} | {r["gaps_over_5ms"]} | '
+            f'{r["work_median_us"]:.0f} | {r["pose_rate_hz"]:.0f} | {r["feedback_rate_hz"]:.0f} | '
+            f'{"met" if r["meets_goal"] else "missed"} |'
+        )
+    notes = [
+        n for n in (r.get('realtime_note') for r in results.values()) if n and n != 'not requested'
+    ]
     if notes:
         lines += ['', 'Real-time priority: ' + '; '.join(sorted(set(notes)))]
     lines += ['', '![tick intervals](servo_intervals.png)', '']
@@ -246,14 +284,24 @@ def _report(results: dict, meta: dict) -> str:
 
 def main(argv=None) -> int:
     """``--out DIR [--quick] [--configs a,b] [--duration S]``; returns 0."""
-    parser = argparse.ArgumentParser(prog='python -m benchmarks servo', description=__doc__.split('\n')[0])
+    parser = argparse.ArgumentParser(
+        prog='python -m benchmarks servo', description=__doc__.split('\n')[0]
+    )
     parser.add_argument('--out', required=True, help='output directory')
-    parser.add_argument('--quick', action='store_true', help='1 s per configuration instead of 10 s')
+    parser.add_argument(
+        '--quick', action='store_true', help='1 s per configuration instead of 10 s'
+    )
     parser.add_argument('--duration', type=float, default=None, help='seconds per configuration')
-    parser.add_argument('--configs', default=','.join(CONFIGS),
-                        help=f'comma-separated subset of {",".join(CONFIGS)}')
-    parser.add_argument('--domain', default=os.environ.get('SERVO_BENCH_DOMAIN', '77'),
-                        help='ROS_DOMAIN_ID for the run (default 77)')
+    parser.add_argument(
+        '--configs',
+        default=','.join(CONFIGS),
+        help=f'comma-separated subset of {",".join(CONFIGS)}',
+    )
+    parser.add_argument(
+        '--domain',
+        default=os.environ.get('SERVO_BENCH_DOMAIN', '77'),
+        help='ROS_DOMAIN_ID for the run (default 77)',
+    )
     args = parser.parse_args(argv)
     names = [n.strip() for n in args.configs.split(',') if n.strip()]
     unknown = [n for n in names if n not in CONFIGS]
@@ -265,17 +313,29 @@ def main(argv=None) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
     import ros_runtime as rt
+
     results = {}
     for name in names:
         print(f'[servo] {name}: {duration:g} s ...', file=sys.stderr, flush=True)
         results[name] = run_config(name, duration_s=duration, domain=str(args.domain))
         r = results[name]
-        print(f'[servo] {name}: median {r["interval_median_ms"]:.3f} ms, p99 {r["interval_p99_ms"]:.3f} ms, '
-              f'max {r["interval_max_ms"]:.2f} ms, missed {r["missed_ticks"]}, gaps>5ms {r["gaps_over_5ms"]}',
-              file=sys.stderr, flush=True)
-    meta = {'cpu_count': os.cpu_count(), 'platform': platform.platform(), 'python': platform.python_version(),
-            'duration_s': duration, 'backend': rt.backend(), 'quick': bool(args.quick),
-            'goal_p99_ms': GOAL_P99_MS, 'goal_max_gap_ms': GOAL_MAX_GAP_MS}
+        print(
+            f'[servo] {name}: median {r["interval_median_ms"]:.3f} ms, '
+            f'p99 {r["interval_p99_ms"]:.3f} ms, max {r["interval_max_ms"]:.2f} ms, '
+            f'missed {r["missed_ticks"]}, gaps>5ms {r["gaps_over_5ms"]}',
+            file=sys.stderr,
+            flush=True,
+        )
+    meta = {
+        'cpu_count': os.cpu_count(),
+        'platform': platform.platform(),
+        'python': platform.python_version(),
+        'duration_s': duration,
+        'backend': rt.backend(),
+        'quick': bool(args.quick),
+        'goal_p99_ms': GOAL_P99_MS,
+        'goal_max_gap_ms': GOAL_MAX_GAP_MS,
+    }
     _plot(results, os.path.join(args.out, 'servo_intervals.png'))
     clean = {n: {k: v for k, v in r.items() if not k.startswith('_')} for n, r in results.items()}
     with open(os.path.join(args.out, 'results.json'), 'w') as fh:

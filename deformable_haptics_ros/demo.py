@@ -1,7 +1,7 @@
 """``make demo``: the simulator and the mock haptic bridge as two processes over ROS 2 DDS.
 
-Starts ``deformable_haptics_ros.simulator_node`` and ``deformable_haptics_ros.bridge_node`` as separate OS
-processes (the same executables ``ros2 run`` starts) and waits for each phase
+Starts ``deformable_haptics_ros.simulator_node`` and ``deformable_haptics_ros.bridge_node``
+as separate OS processes (the same executables ``ros2 run`` starts) and waits for each phase
 by what it waits for, not by the clock, printing a line per phase with the
 elapsed seconds: the simulator compiling its kernels and ready, the bridge
 ready, discovery (poses on the wire), the first reply. The mock press starts
@@ -15,6 +15,7 @@ flowed and the press produced a force, 1 otherwise; a node that exits or is
 not ready within ``--ready-timeout`` seconds fails the demo with its name and
 log path.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,7 +25,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from typing import Callable
@@ -40,6 +40,7 @@ class WireObserver:
     def __init__(self):
         import ros_runtime as rt
         from ros_runtime.msgs import PoseStamped, WrenchStamped
+
         self.rt = rt
         rt.init(args=['demo_observer'])
         self.node = rt.Node('demo_observer')
@@ -48,10 +49,12 @@ class WireObserver:
         self.feedback_times = []
         self.latency_s = []
         self.forces = []
-        self.node.create_subscription(PoseStamped, 'haptic/pose', self._on_pose,
-                                      rt.QOS_SENSOR_DATA)
-        self.node.create_subscription(WrenchStamped, 'haptic/feedback', self._on_feedback,
-                                      rt.QOS_SENSOR_DATA)
+        self.node.create_subscription(
+            PoseStamped, 'haptic/pose', self._on_pose, rt.QOS_SENSOR_DATA
+        )
+        self.node.create_subscription(
+            WrenchStamped, 'haptic/feedback', self._on_feedback, rt.QOS_SENSOR_DATA
+        )
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._stop = False
 
@@ -84,9 +87,9 @@ class WireObserver:
         self.rt.try_shutdown()
 
 
-SIM_COMPILING = 'compiling kernels'     # the simulator's log lines (deformable_sim/node.py)
+SIM_COMPILING = 'compiling kernels'  # the simulator's log lines (deformable_sim/node.py)
 SIM_READY = ': ready'
-BRIDGE_READY = 'open ('                 # "device 'mock Touch' open (mock, servo in a process)"
+BRIDGE_READY = 'open ('  # "device 'mock Touch' open (mock, servo in a process)"
 
 
 class NodeNotReady(RuntimeError):
@@ -150,10 +153,16 @@ class Phase:
     done: Callable[[], bool]
 
 
-def wait_for_phases(phases: list, watched: list, *, deadline: float,
-                    report: Callable[[str], None] = print,
-                    clock: Callable[[], float] = time.monotonic,
-                    sleep: Callable[[float], None] = time.sleep, poll_s: float = 0.1) -> None:
+def wait_for_phases(
+    phases: list,
+    watched: list,
+    *,
+    deadline: float,
+    report: Callable[[str], None] = print,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+    poll_s: float = 0.1,
+) -> None:
     """Wait until every phase is done, reporting each as it happens (in any order).
 
     Args:
@@ -182,13 +191,16 @@ def wait_for_phases(phases: list, watched: list, *, deadline: float,
             if code is not None:
                 raise NodeNotReady(
                     f'{w.name} exited with code {code} before {pending[0].label}; '
-                    f'its log is {w.log.path}:\n{w.log.tail()}')
+                    f'its log is {w.log.path}:\n{w.log.tail()}'
+                )
         if clock() >= deadline:
             first = pending[0]
             raise NodeNotReady(
                 f'{first.owner.name} not there in time (--ready-timeout): still waiting for '
-                f'{first.label}; its log is {first.owner.log.path}:\n{first.owner.log.tail()}')
+                f'{first.label}; its log is {first.owner.log.path}:\n{first.owner.log.tail()}'
+            )
         sleep(poll_s)
+
 
 def _rate(times) -> float:
     if len(times) < 2:
@@ -199,8 +211,9 @@ def _rate(times) -> float:
 def _spawn(module: str, params: list[str], log_path: str) -> subprocess.Popen:
     cmd = [sys.executable, '-m', module, '--ros-args'] + params
     log = open(log_path, 'w')
-    return subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+    return subprocess.Popen(
+        cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+    )
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
@@ -223,16 +236,26 @@ def _read_json(path: str) -> dict:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog='python -m deformable_haptics_ros.demo', description=__doc__)
-    parser.add_argument('--duration', type=float, default=12.0,
-                        help='run time after the first reply [s] (the press takes about 11 s)')
-    parser.add_argument('--ready-timeout', type=float,
-                        default=float(os.environ.get('DEMO_READY_TIMEOUT_S', 300.0)),
-                        help='longest wait from the start until both nodes are ready and '
-                             'replies flow [s] (env DEMO_READY_TIMEOUT_S; a cold numba cache '
-                             'on a busy machine needs minutes)')
-    parser.add_argument('--out', default=os.path.join(ROOT, 'out', 'demo'),
-                        help='directory for logs and summaries')
+    parser = argparse.ArgumentParser(
+        prog='python -m deformable_haptics_ros.demo', description=__doc__
+    )
+    parser.add_argument(
+        '--duration',
+        type=float,
+        default=12.0,
+        help='run time after the first reply [s] (the press takes about 11 s)',
+    )
+    parser.add_argument(
+        '--ready-timeout',
+        type=float,
+        default=float(os.environ.get('DEMO_READY_TIMEOUT_S', 300.0)),
+        help='longest wait from the start until both nodes are ready and '
+        'replies flow [s] (env DEMO_READY_TIMEOUT_S; a cold numba cache '
+        'on a busy machine needs minutes)',
+    )
+    parser.add_argument(
+        '--out', default=os.path.join(ROOT, 'out', 'demo'), help='directory for logs and summaries'
+    )
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     sim_summary = os.path.join(args.out, 'simulator_summary.json')
@@ -244,26 +267,55 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     sim_log = os.path.join(args.out, 'simulator.log')
     bridge_log = os.path.join(args.out, 'bridge.log')
-    sim = _spawn('deformable_haptics_ros.simulator_node',
-                 ['--params-file', os.path.join(config, 'simulator.yaml'),
-                  '-p', f'summary_path:={sim_summary}'], sim_log)
+    sim = _spawn(
+        'deformable_haptics_ros.simulator_node',
+        [
+            '--params-file',
+            os.path.join(config, 'simulator.yaml'),
+            '-p',
+            f'summary_path:={sim_summary}',
+        ],
+        sim_log,
+    )
     # The default model is a 5 cm sphere at the origin; the mock stylus starts 2 cm above
     # its top and presses 3.5 cm down at 1 cm/s, holds, and retracts. It holds still until
     # the simulator's first reply reaches the servo loop, however long the start takes.
-    bridge = _spawn('deformable_haptics_ros.bridge_node',
-                    ['--params-file', os.path.join(config, 'haptic_bridge.yaml'),
-                     '-p', 'mock.scenario:=press', '-p', 'mock.point:=[0.0, 0.0, 0.075]',
-                     '-p', 'mock.direction:=[0.0, 0.0, -1.0]',
-                     '-p', 'mock.depth_m:=0.035', '-p', 'mock.speed_m_per_s:=0.01',
-                     '-p', 'mock.start_delay_s:=1.0', '-p', 'mock.hold_time_s:=3.0',
-                     '-p', 'mock.start_on_reply:=true',
-                     '-p', 'publish_wrench:=false',
-                     '-p', f'summary_path:={bridge_summary}'], bridge_log)
+    bridge = _spawn(
+        'deformable_haptics_ros.bridge_node',
+        [
+            '--params-file',
+            os.path.join(config, 'haptic_bridge.yaml'),
+            '-p',
+            'mock.scenario:=press',
+            '-p',
+            'mock.point:=[0.0, 0.0, 0.075]',
+            '-p',
+            'mock.direction:=[0.0, 0.0, -1.0]',
+            '-p',
+            'mock.depth_m:=0.035',
+            '-p',
+            'mock.speed_m_per_s:=0.01',
+            '-p',
+            'mock.start_delay_s:=1.0',
+            '-p',
+            'mock.hold_time_s:=3.0',
+            '-p',
+            'mock.start_on_reply:=true',
+            '-p',
+            'publish_wrench:=false',
+            '-p',
+            f'summary_path:={bridge_summary}',
+        ],
+        bridge_log,
+    )
     observer = WireObserver()
     observer.start()
-    print(f'demo: simulator pid {sim.pid}, haptic_bridge pid {bridge.pid} '
-          f'(ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}); waiting up to '
-          f'{args.ready_timeout:.0f} s until replies flow', flush=True)
+    print(
+        f'demo: simulator pid {sim.pid}, haptic_bridge pid {bridge.pid} '
+        f'(ROS_DOMAIN_ID={os.environ.get("ROS_DOMAIN_ID", "0")}); waiting up to '
+        f'{args.ready_timeout:.0f} s until replies flow',
+        flush=True,
+    )
     w_sim = Watched('simulator', sim, LogWatch(sim_log))
     w_bridge = Watched('haptic_bridge', bridge, LogWatch(bridge_log))
     watched = [w_sim, w_bridge]
@@ -272,26 +324,38 @@ def main(argv=None) -> int:
         def done():
             with observer.lock:
                 return len(getattr(observer, name)) > 0
+
         return done
 
-    phases = [Phase('simulator: compiling kernels', w_sim, lambda: w_sim.log.seen(SIM_COMPILING)),
-              Phase('simulator: ready', w_sim, lambda: w_sim.log.seen(SIM_READY)),
-              Phase('haptic_bridge: ready', w_bridge, lambda: w_bridge.log.seen(BRIDGE_READY)),
-              Phase('discovery: haptic/pose on the wire', w_bridge, count('pose_times')),
-              Phase('first reply: haptic/feedback on the wire, the press starts', w_sim,
-                    count('feedback_times'))]
+    phases = [
+        Phase('simulator: compiling kernels', w_sim, lambda: w_sim.log.seen(SIM_COMPILING)),
+        Phase('simulator: ready', w_sim, lambda: w_sim.log.seen(SIM_READY)),
+        Phase('haptic_bridge: ready', w_bridge, lambda: w_bridge.log.seen(BRIDGE_READY)),
+        Phase('discovery: haptic/pose on the wire', w_bridge, count('pose_times')),
+        Phase(
+            'first reply: haptic/feedback on the wire, the press starts',
+            w_sim,
+            count('feedback_times'),
+        ),
+    ]
     failure = None
     try:
-        wait_for_phases(phases, watched, deadline=t0 + args.ready_timeout,
-                        report=lambda label: print(f'demo: [{time.monotonic() - t0:6.1f} s] '
-                                                   f'{label}', flush=True))
+        wait_for_phases(
+            phases,
+            watched,
+            deadline=t0 + args.ready_timeout,
+            report=lambda label: print(
+                f'demo: [{time.monotonic() - t0:6.1f} s] {label}', flush=True
+            ),
+        )
         t_end = time.monotonic() + args.duration
         while time.monotonic() < t_end:
             if sim.poll() is not None or bridge.poll() is not None:
                 break
             time.sleep(0.2)
-        print(f'demo: [{time.monotonic() - t0:6.1f} s] press done; stopping both nodes',
-              flush=True)
+        print(
+            f'demo: [{time.monotonic() - t0:6.1f} s] press done; stopping both nodes', flush=True
+        )
     except NodeNotReady as exc:
         failure = str(exc)
     sim_rc = _stop(sim)
@@ -306,13 +370,19 @@ def main(argv=None) -> int:
         fb_rate = _rate(observer.feedback_times)
     peak = float(np.linalg.norm(forces, axis=1).max()) if forces.size else 0.0
     report = {
-        'simulator_exit_code': sim_rc, 'bridge_exit_code': bridge_rc,
-        'wire': {'pose_messages': len(observer.pose_times), 'pose_rate_hz': pose_rate,
-                 'feedback_messages': int(forces.shape[0]), 'feedback_rate_hz': fb_rate,
-                 'pose_to_feedback_latency_ms_median': float(np.median(lat)) if lat.size else None,
-                 'pose_to_feedback_latency_ms_p99': float(np.percentile(lat, 99)) if lat.size else None,
-                 'peak_feedback_n': peak},
-        'simulator': s, 'bridge': b,
+        'simulator_exit_code': sim_rc,
+        'bridge_exit_code': bridge_rc,
+        'wire': {
+            'pose_messages': len(observer.pose_times),
+            'pose_rate_hz': pose_rate,
+            'feedback_messages': int(forces.shape[0]),
+            'feedback_rate_hz': fb_rate,
+            'pose_to_feedback_latency_ms_median': float(np.median(lat)) if lat.size else None,
+            'pose_to_feedback_latency_ms_p99': float(np.percentile(lat, 99)) if lat.size else None,
+            'peak_feedback_n': peak,
+        },
+        'simulator': s,
+        'bridge': b,
     }
     with open(os.path.join(args.out, 'demo_report.json'), 'w') as fh:
         json.dump(report, fh, indent=1, default=str)
@@ -322,25 +392,39 @@ def main(argv=None) -> int:
         return fmt.format(v) if isinstance(v, (int, float)) else 'n/a'
 
     print('\n== deformable_haptics demo: simulator + mock haptic bridge over DDS ==')
-    print(f"bridge -> sim   haptic/pose      {report['wire']['pose_messages']} msgs on the wire, "
-          f"{pose_rate:.0f} Hz; simulator accepted {g(s, 'pose_received', '{}')}, dropped "
-          f"{s.get('pose_dropped', {})}")
-    print(f"sim -> bridge   haptic/feedback  {forces.shape[0]} msgs, {fb_rate:.0f} Hz; bridge "
-          f"received {g(b, 'feedback_received', '{}')} feedback, "
-          f"{g(b, 'proxy_received', '{}')} proxy")
+    print(
+        f'bridge -> sim   haptic/pose      {report["wire"]["pose_messages"]} msgs on the wire, '
+        f'{pose_rate:.0f} Hz; simulator accepted {g(s, "pose_received", "{}")}, dropped '
+        f'{s.get("pose_dropped", {})}'
+    )
+    print(
+        f'sim -> bridge   haptic/feedback  {forces.shape[0]} msgs, {fb_rate:.0f} Hz; bridge '
+        f'received {g(b, "feedback_received", "{}")} feedback, '
+        f'{g(b, "proxy_received", "{}")} proxy'
+    )
     if lat.size:
-        print(f'latency         pose published -> feedback received: median {np.median(lat):.2f} '
-              f'ms, p99 {np.percentile(lat, 99):.2f} ms')
-    print(f"simulator       {g(s, 'nodes', '{}')} nodes, {g(s, 'steps', '{}')} steps at "
-          f"{g(s, 'step_rate_hz', '{:.0f}')} Hz, step time median {g(s, 'step_time_ms_median')} "
-          f"ms, p99 {g(s, 'step_time_ms_p99')} ms")
-    print(f"volume          max |variation| {g(s, 'max_abs_volume_variation_pct', '{:.4f}')} %")
-    print(f"force           peak feedback {peak:.3f} N (simulator), peak rendered "
-          f"{g(b, 'peak_force_n', '{:.3f}')} N (servo loop, clamped to the device)")
-    print(f"servo loop      {g(b, 'ticks', '{}')} ticks at {g(b, 'servo_rate_hz', '{:.0f}')} Hz, "
-          f"missed {g(b, 'missed_ticks', '{}')}, gaps > 5 ms {g(b, 'gaps_over_5ms', '{}')}")
-    print(f"exit codes      simulator {sim_rc}, haptic_bridge {bridge_rc}; logs and summaries in "
-          f'{args.out}')
+        print(
+            f'latency         pose published -> feedback received: median {np.median(lat):.2f} '
+            f'ms, p99 {np.percentile(lat, 99):.2f} ms'
+        )
+    print(
+        f'simulator       {g(s, "nodes", "{}")} nodes, {g(s, "steps", "{}")} steps at '
+        f'{g(s, "step_rate_hz", "{:.0f}")} Hz, step time median {g(s, "step_time_ms_median")} '
+        f'ms, p99 {g(s, "step_time_ms_p99")} ms'
+    )
+    print(f'volume          max |variation| {g(s, "max_abs_volume_variation_pct", "{:.4f}")} %')
+    print(
+        f'force           peak feedback {peak:.3f} N (simulator), peak rendered '
+        f'{g(b, "peak_force_n", "{:.3f}")} N (servo loop, clamped to the device)'
+    )
+    print(
+        f'servo loop      {g(b, "ticks", "{}")} ticks at {g(b, "servo_rate_hz", "{:.0f}")} Hz, '
+        f'missed {g(b, "missed_ticks", "{}")}, gaps > 5 ms {g(b, "gaps_over_5ms", "{}")}'
+    )
+    print(
+        f'exit codes      simulator {sim_rc}, haptic_bridge {bridge_rc}; logs and summaries in '
+        f'{args.out}'
+    )
     if failure is not None:
         print(f'demo FAILED: {failure}', file=sys.stderr)
         return 1

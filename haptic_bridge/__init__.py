@@ -16,6 +16,7 @@ safe to feel. Modules, from the device up:
 Nothing in this package imports ROS; the bridge node that puts it on the wire is
 :mod:`deformable_haptics_ros.bridge_node`.
 """
+
 from haptic_bridge.coupling import CouplingGains, clamp_coupling
 from haptic_bridge.device import (
     DeviceError,

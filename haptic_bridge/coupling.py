@@ -9,6 +9,7 @@ the device reports one. :class:`FreeSpaceDetector` says when there is no contact
 render (the spring term is then left out); the force itself is computed each tick by
 :meth:`haptic_bridge.servo_core.ServoCore.step`.
 """
+
 from __future__ import annotations
 
 import collections
@@ -46,9 +47,15 @@ class CouplingGains:
     passivity_budget_ns_per_m: float
 
 
-def clamp_coupling(*, stiffness_n_per_m: float, damping_ns_per_m: float,
-                   device_damping_ns_per_m: float, period_s: float, margin: float = 0.9,
-                   max_stiffness_n_per_m: Optional[float] = None) -> CouplingGains:
+def clamp_coupling(
+    *,
+    stiffness_n_per_m: float,
+    damping_ns_per_m: float,
+    device_damping_ns_per_m: float,
+    period_s: float,
+    margin: float = 0.9,
+    max_stiffness_n_per_m: Optional[float] = None,
+) -> CouplingGains:
     """Clamp coupling gains so that ``k T / 2 + |b| <= margin * b_dev``.
 
     When the bound is exceeded both gains are scaled by the same factor (the
@@ -87,7 +94,8 @@ def clamp_coupling(*, stiffness_n_per_m: float, damping_ns_per_m: float,
         b_out *= scale
         reasons.append(
             f'k T/2 + |b| = {need:g} N s/m exceeds {m:g} x device damping {b_dev:g} N s/m; '
-            f'k and b scaled by {scale:.4g}')
+            f'k and b scaled by {scale:.4g}'
+        )
     clamped = (k_out != k) or (b_out != b)
     return CouplingGains(
         stiffness_n_per_m=k_out,
@@ -98,7 +106,6 @@ def clamp_coupling(*, stiffness_n_per_m: float, damping_ns_per_m: float,
         reason='; '.join(reasons),
         passivity_budget_ns_per_m=budget,
     )
-
 
 
 class FreeSpaceDetector:
@@ -129,5 +136,8 @@ class FreeSpaceDetector:
     def free(self, key: int, proxy: np.ndarray) -> bool:
         """Whether the proxy [m], shape (3,), answering ``key`` means no contact."""
         sent = self._sent.get(key)
-        return (sent is not None and self.tolerance_m > 0.0
-                and float(np.linalg.norm(proxy - sent)) <= self.tolerance_m)
+        return (
+            sent is not None
+            and self.tolerance_m > 0.0
+            and float(np.linalg.norm(proxy - sent)) <= self.tolerance_m
+        )

@@ -5,6 +5,7 @@ All quantities crossing this interface are SI and in the ROS frame
 velocities [m/s], forces [N]. Device-native units and frames stay inside the
 binding (see :mod:`haptic_bridge.frames`).
 """
+
 from __future__ import annotations
 
 import abc
@@ -170,8 +171,10 @@ class HapticDevice(abc.ABC):
     def nominal(self) -> NominalData:
         """The nominal data (raises RuntimeError before the device has read it)."""
         if self._nominal is None:
-            raise RuntimeError(f'{type(self).__name__}: the nominal data is read at start(); '
-                               'start the device first')
+            raise RuntimeError(
+                f'{type(self).__name__}: the nominal data is read at start(); '
+                'start the device first'
+            )
         return self._nominal
 
     @property

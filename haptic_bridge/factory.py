@@ -1,4 +1,5 @@
 """Which device to open, as a picklable spec (so a servo process can open it)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -26,8 +27,9 @@ class DeviceKind(enum.Enum):
         try:
             return cls(str(value).strip().lower())
         except ValueError:
-            raise ValueError(f'device must be one of {", ".join(k.value for k in cls)}, '
-                             f'got {value!r}') from None
+            raise ValueError(
+                f'device must be one of {", ".join(k.value for k in cls)}, got {value!r}'
+            ) from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,4 +69,5 @@ def open_device(spec: DeviceSpec, *, clock: Callable[[], float] = time.monotonic
     if spec.kind is DeviceKind.MOCK:
         return MockDevice(spec.scenario, clock=clock, fault_after_s=spec.mock_fault_after_s)
     from haptic_bridge.openhaptics import OpenHapticsDevice
+
     return OpenHapticsDevice(library_path=spec.library_path, device_name=spec.device_name or None)

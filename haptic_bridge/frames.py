@@ -11,6 +11,7 @@ Orientations map by conjugation, ``R_ros = M R_dev M.T``: both the base axes
 and the stylus body axes are renamed the same way, so the stylus home
 orientation (identity in the device frame) is identity in ``haptic_base``.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,11 +26,13 @@ __all__ = [
 ]
 
 #: v_ros = DEVICE_TO_ROS @ v_dev.
-DEVICE_TO_ROS = np.array([
-    [1.0, 0.0, 0.0],
-    [0.0, 0.0, -1.0],
-    [0.0, 1.0, 0.0],
-])
+DEVICE_TO_ROS = np.array(
+    [
+        [1.0, 0.0, 0.0],
+        [0.0, 0.0, -1.0],
+        [0.0, 1.0, 0.0],
+    ]
+)
 DEVICE_TO_ROS.setflags(write=False)
 
 

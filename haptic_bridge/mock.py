@@ -4,6 +4,7 @@ The stylus follows a scripted trajectory (a :class:`Scenario`) in
 ``haptic_base`` and records every force the servo loop writes, so tests can
 step time by hand and the demo can report what the user would have felt.
 """
+
 from __future__ import annotations
 
 import csv
@@ -17,22 +18,34 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from deformable_haptics_common.validation import check_int, check_real, check_vector
-from haptic_bridge.device import (DeviceError, DeviceFault, DeviceSample, HapticDevice,
-                                  NominalData, WorkspaceBox)
+from haptic_bridge.device import (
+    DeviceError,
+    DeviceFault,
+    DeviceSample,
+    HapticDevice,
+    NominalData,
+    WorkspaceBox,
+)
 
 __all__ = ['MockDevice', 'ReplayTrajectory', 'Scenario', 'ScenarioConfig', 'load_replay_csv']
 
 #: Fault record the mock raises when ``fault_after_s`` passes.
-MOCK_DEVICE_FAULT = DeviceError(code=0x0300, name='HD_DEVICE_FAULT', message='injected mock device fault')
+MOCK_DEVICE_FAULT = DeviceError(
+    code=0x0300, name='HD_DEVICE_FAULT', message='injected mock device fault'
+)
 
 
 class Scenario(enum.Enum):
     """Scripted stylus motions."""
 
-    HOLD = 'hold'      #: still at ``point``
-    PRESS = 'press'    #: from ``point`` along ``direction`` to ``depth_m`` at ``speed_m_per_s``, hold, retract
-    POKE = 'poke'      #: ``point + amplitude sin(2 pi f t) direction``
-    CIRCLE = 'circle'  #: circle of ``radius_m`` around ``point`` in the plane normal to ``direction``
+    #: still at ``point``
+    HOLD = 'hold'
+    #: from ``point`` along ``direction`` to ``depth_m`` at ``speed_m_per_s``, hold, retract
+    PRESS = 'press'
+    #: ``point + amplitude sin(2 pi f t) direction``
+    POKE = 'poke'
+    #: circle of ``radius_m`` around ``point`` in the plane normal to ``direction``
+    CIRCLE = 'circle'
     REPLAY = 'replay'  #: CSV ``t,x,y,z[,fx,fy,fz]``, linearly interpolated
 
     @classmethod
@@ -110,30 +123,39 @@ def load_replay_csv(path: str) -> ReplayTrajectory:
                 if header not in (_REPLAY_COLUMNS, _REPLAY_COLUMNS + _REPLAY_FORCE_COLUMNS):
                     raise ValueError(
                         f'{path}:{line_no}: header must be "t,x,y,z" or "t,x,y,z,fx,fy,fz", '
-                        f'got {",".join(cells)!r}')
+                        f'got {",".join(cells)!r}'
+                    )
                 continue
             if len(cells) != len(header):
                 raise ValueError(
                     f'{path}:{line_no}: expected {len(header)} columns ({",".join(header)}), '
-                    f'got {len(cells)}')
+                    f'got {len(cells)}'
+                )
             try:
                 values = [float(c) for c in cells]
             except ValueError:
-                raise ValueError(f'{path}:{line_no}: non-numeric value in {",".join(cells)!r}') from None
+                raise ValueError(
+                    f'{path}:{line_no}: non-numeric value in {",".join(cells)!r}'
+                ) from None
             if not all(math.isfinite(v) for v in values):
                 raise ValueError(f'{path}:{line_no}: NaN or inf in {",".join(cells)!r}')
             if rows and values[0] <= rows[-1][1][0]:
                 raise ValueError(
                     f'{path}:{line_no}: t = {values[0]} is not after the previous row '
-                    f'(t = {rows[-1][1][0]}); times must strictly increase')
+                    f'(t = {rows[-1][1][0]}); times must strictly increase'
+                )
             rows.append((line_no, values))
     if header is None:
-        raise ValueError(f'{path}: empty file; expected a header "t,x,y,z[,fx,fy,fz]" and data rows')
+        raise ValueError(
+            f'{path}: empty file; expected a header "t,x,y,z[,fx,fy,fz]" and data rows'
+        )
     if len(rows) < 2:
         raise ValueError(f'{path}: needs at least 2 data rows, found {len(rows)}')
     data = np.array([v for _, v in rows], dtype=float)
     force = data[:, 4:7].copy() if data.shape[1] == 7 else None
-    return ReplayTrajectory(time_s=data[:, 0].copy(), position_m=data[:, 1:4].copy(), user_force_n=force)
+    return ReplayTrajectory(
+        time_s=data[:, 0].copy(), position_m=data[:, 1:4].copy(), user_force_n=force
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,12 +200,24 @@ class ScenarioConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, 'kind', Scenario.parse(self.kind))
         object.__setattr__(self, 'point', _frozen_vector('point', self.point))
-        object.__setattr__(self, 'direction', _frozen_vector('direction', self.direction, unit=True))
-        for name in ('depth_m', 'hold_time_s', 'start_delay_s', 'amplitude_m', 'frequency_hz',
-                     'radius_m', 'user_force_n'):
+        object.__setattr__(
+            self, 'direction', _frozen_vector('direction', self.direction, unit=True)
+        )
+        for name in (
+            'depth_m',
+            'hold_time_s',
+            'start_delay_s',
+            'amplitude_m',
+            'frequency_hz',
+            'radius_m',
+            'user_force_n',
+        ):
             object.__setattr__(self, name, check_real(name, getattr(self, name), lo=0.0))
-        object.__setattr__(self, 'speed_m_per_s',
-                           check_real('speed_m_per_s', self.speed_m_per_s, lo=0.0, lo_open=True))
+        object.__setattr__(
+            self,
+            'speed_m_per_s',
+            check_real('speed_m_per_s', self.speed_m_per_s, lo=0.0, lo_open=True),
+        )
         if not isinstance(self.start_on_reply, (bool, np.bool_)):
             raise TypeError(f'start_on_reply must be a bool, got {self.start_on_reply!r}')
         object.__setattr__(self, 'start_on_reply', bool(self.start_on_reply))
@@ -196,7 +230,9 @@ class _Trajectory:
 
     def __init__(self, config: ScenarioConfig):
         self.config = config
-        self.replay = load_replay_csv(config.replay_path) if config.kind is Scenario.REPLAY else None
+        self.replay = (
+            load_replay_csv(config.replay_path) if config.kind is Scenario.REPLAY else None
+        )
         if config.kind is Scenario.CIRCLE:
             n = config.direction
             helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -220,23 +256,35 @@ class _Trajectory:
             if t < t1:
                 return c.point.copy(), self._zero.copy(), self._zero.copy()
             if t < t2:
-                return (c.point + c.speed_m_per_s * (t - t1) * c.direction,
-                        c.speed_m_per_s * c.direction, push.copy())
+                return (
+                    c.point + c.speed_m_per_s * (t - t1) * c.direction,
+                    c.speed_m_per_s * c.direction,
+                    push.copy(),
+                )
             if t < t3:
                 return c.point + c.depth_m * c.direction, self._zero.copy(), push.copy()
             if t < t4:
-                return (c.point + (c.depth_m - c.speed_m_per_s * (t - t3)) * c.direction,
-                        -c.speed_m_per_s * c.direction, self._zero.copy())
+                return (
+                    c.point + (c.depth_m - c.speed_m_per_s * (t - t3)) * c.direction,
+                    -c.speed_m_per_s * c.direction,
+                    self._zero.copy(),
+                )
             return c.point.copy(), self._zero.copy(), self._zero.copy()
         if kind is Scenario.POKE:
             w = 2.0 * math.pi * c.frequency_hz
-            return (c.point + c.amplitude_m * math.sin(w * t) * c.direction,
-                    c.amplitude_m * w * math.cos(w * t) * c.direction, self._zero.copy())
+            return (
+                c.point + c.amplitude_m * math.sin(w * t) * c.direction,
+                c.amplitude_m * w * math.cos(w * t) * c.direction,
+                self._zero.copy(),
+            )
         if kind is Scenario.CIRCLE:
             w = 2.0 * math.pi * c.frequency_hz
             ct, st = math.cos(w * t), math.sin(w * t)
-            return (c.point + c.radius_m * (ct * self._u + st * self._w),
-                    c.radius_m * w * (-st * self._u + ct * self._w), self._zero.copy())
+            return (
+                c.point + c.radius_m * (ct * self._u + st * self._w),
+                c.radius_m * w * (-st * self._u + ct * self._w),
+                self._zero.copy(),
+            )
         # REPLAY
         r = self.replay
         tt = r.time_s[0] + t
@@ -276,12 +324,20 @@ class MockDevice(HapticDevice):
             in ``dropped_record_count``).
     """
 
-    def __init__(self, scenario=Scenario.HOLD, *, clock: Callable[[], float] = time.monotonic,
-                 model_name: str = 'mock Touch', max_force_n: float = 3.3,
-                 max_continuous_force_n: float = 0.88, damping_ns_per_m: float = 4.0,
-                 max_stiffness_n_per_m: Optional[float] = 400.0,
-                 workspace: Optional[WorkspaceBox] = None, fault_after_s: Optional[float] = None,
-                 record_limit: int = 600_000):
+    def __init__(
+        self,
+        scenario=Scenario.HOLD,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        model_name: str = 'mock Touch',
+        max_force_n: float = 3.3,
+        max_continuous_force_n: float = 0.88,
+        damping_ns_per_m: float = 4.0,
+        max_stiffness_n_per_m: Optional[float] = 400.0,
+        workspace: Optional[WorkspaceBox] = None,
+        fault_after_s: Optional[float] = None,
+        record_limit: int = 600_000,
+    ):
         if isinstance(scenario, ScenarioConfig):
             self.scenario = scenario
         else:
@@ -295,18 +351,25 @@ class MockDevice(HapticDevice):
         if max_cont > max_force:
             raise ValueError('max_continuous_force_n must not exceed max_force_n')
         self._nominal = NominalData(
-            model_name=str(model_name), max_force_n=max_force, max_continuous_force_n=max_cont,
+            model_name=str(model_name),
+            max_force_n=max_force,
+            max_continuous_force_n=max_cont,
             damping_ns_per_m=check_real('damping_ns_per_m', damping_ns_per_m, lo=0.0),
-            max_stiffness_n_per_m=(None if max_stiffness_n_per_m is None else check_real(
-                'max_stiffness_n_per_m', max_stiffness_n_per_m, **positive)),
-            workspace=workspace or WorkspaceBox(np.array([-0.08, -0.035, -0.06]),
-                                                np.array([0.08, 0.035, 0.06])))
-        self._fault_after = (None if fault_after_s is None
-                             else check_real('fault_after_s', fault_after_s, lo=0.0))
+            max_stiffness_n_per_m=(
+                None
+                if max_stiffness_n_per_m is None
+                else check_real('max_stiffness_n_per_m', max_stiffness_n_per_m, **positive)
+            ),
+            workspace=workspace
+            or WorkspaceBox(np.array([-0.08, -0.035, -0.06]), np.array([0.08, 0.035, 0.06])),
+        )
+        self._fault_after = (
+            None if fault_after_s is None else check_real('fault_after_s', fault_after_s, lo=0.0)
+        )
         self._record_limit = check_int('record_limit', record_limit, lo=0)
         self._trajectory = _Trajectory(self.scenario)
         self._t0: Optional[float] = None
-        self._motion_t0: Optional[float] = None   # scenario time the motion starts at
+        self._motion_t0: Optional[float] = None  # scenario time the motion starts at
         self._fault: Optional[DeviceFault] = None
         self._chunks: list[np.ndarray] = []
         self._chunk = np.empty((4096, 4))
@@ -376,8 +439,14 @@ class MockDevice(HapticDevice):
         self._check_fault(t)
         motion_t = 0.0 if self._motion_t0 is None else t - self._motion_t0
         p, v, f = self._trajectory(motion_t)
-        return DeviceSample(position=p, velocity=v, rotation=self._rotation.copy(), buttons=0,
-                            timestamp=t, user_force=f)
+        return DeviceSample(
+            position=p,
+            velocity=v,
+            rotation=self._rotation.copy(),
+            buttons=0,
+            timestamp=t,
+            user_force=f,
+        )
 
     def write_force(self, force) -> None:
         """Record the force [N], shape (3,), with the current scenario time."""
@@ -413,7 +482,7 @@ class MockDevice(HapticDevice):
 
     def recorded_forces(self) -> np.ndarray:
         """Every force written so far, rows ``(t [s], fx, fy, fz [N])``, shape (n, 4), a copy."""
-        parts = self._chunks + [self._chunk[:self._chunk_fill]]
+        parts = self._chunks + [self._chunk[: self._chunk_fill]]
         return np.concatenate(parts, axis=0) if parts else np.empty((0, 4))
 
     def save_recorded_forces(self, path: str) -> None:

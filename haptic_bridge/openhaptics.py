@@ -19,6 +19,7 @@ error seen in that callback stops force output: the force is set to zero in
 a frame of its own, the callback returns ``HD_CALLBACK_DONE`` and the fault is
 latched in :attr:`OpenHapticsDevice.fault`.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -30,11 +31,25 @@ from typing import Callable, Optional
 import numpy as np
 
 from deformable_haptics_common.validation import check_int
-from haptic_bridge.device import (DeviceError, DeviceFault, DeviceSample, HapticDevice,
-                                  NominalData, ServoTick, WorkspaceBox)
+from haptic_bridge.device import (
+    DeviceError,
+    DeviceFault,
+    DeviceSample,
+    HapticDevice,
+    NominalData,
+    ServoTick,
+    WorkspaceBox,
+)
 from haptic_bridge.frames import device_to_ros, ros_to_device, rotation_device_to_ros
 
-__all__ = ['HD', 'HD_ERROR_NAMES', 'HDErrorInfo', 'HDLibrary', 'OpenHapticsDevice', 'hd_error_name']
+__all__ = [
+    'HD',
+    'HD_ERROR_NAMES',
+    'HDErrorInfo',
+    'HDLibrary',
+    'OpenHapticsDevice',
+    'hd_error_name',
+]
 
 
 class HD:
@@ -132,10 +147,27 @@ class HD:
 
 
 _ERROR_CONSTANTS = (
-    'SUCCESS', 'INVALID_ENUM', 'INVALID_VALUE', 'INVALID_OPERATION', 'INVALID_INPUT_TYPE', 'BAD_HANDLE',
-    'WARM_MOTORS', 'EXCEEDED_MAX_FORCE', 'EXCEEDED_MAX_FORCE_IMPULSE', 'EXCEEDED_MAX_VELOCITY',
-    'FORCE_ERROR', 'DEVICE_FAULT', 'DEVICE_ALREADY_INITIATED', 'COMM_ERROR', 'COMM_CONFIG_ERROR',
-    'TIMER_ERROR', 'ILLEGAL_BEGIN', 'ILLEGAL_END', 'FRAME_ERROR', 'INVALID_PRIORITY', 'SCHEDULER_FULL',
+    'SUCCESS',
+    'INVALID_ENUM',
+    'INVALID_VALUE',
+    'INVALID_OPERATION',
+    'INVALID_INPUT_TYPE',
+    'BAD_HANDLE',
+    'WARM_MOTORS',
+    'EXCEEDED_MAX_FORCE',
+    'EXCEEDED_MAX_FORCE_IMPULSE',
+    'EXCEEDED_MAX_VELOCITY',
+    'FORCE_ERROR',
+    'DEVICE_FAULT',
+    'DEVICE_ALREADY_INITIATED',
+    'COMM_ERROR',
+    'COMM_CONFIG_ERROR',
+    'TIMER_ERROR',
+    'ILLEGAL_BEGIN',
+    'ILLEGAL_END',
+    'FRAME_ERROR',
+    'INVALID_PRIORITY',
+    'SCHEDULER_FULL',
     'INVALID_LICENSE',
 )
 
@@ -151,7 +183,11 @@ def hd_error_name(code: int) -> str:
 class HDErrorInfo(ctypes.Structure):
     """``struct { HDerror errorCode; int internalErrorCode; HHD hHD; }`` (12 bytes)."""
 
-    _fields_ = [('errorCode', ctypes.c_uint), ('internalErrorCode', ctypes.c_int), ('hHD', ctypes.c_uint)]
+    _fields_ = [
+        ('errorCode', ctypes.c_uint),
+        ('internalErrorCode', ctypes.c_int),
+        ('hHD', ctypes.c_uint),
+    ]
 
 
 #: ``HDCallbackCode (*)(void *)``; plain C convention on x86-64 (stdcall is ignored there).
@@ -183,7 +219,10 @@ _PROTOTYPES = {
     'hdUpdateCalibration': (None, [ctypes.c_uint]),
     'hdStartScheduler': (None, []),
     'hdStopScheduler': (None, []),
-    'hdScheduleAsynchronous': (ctypes.c_ulong, [HDSchedulerCallback, ctypes.c_void_p, ctypes.c_uint]),
+    'hdScheduleAsynchronous': (
+        ctypes.c_ulong,
+        [HDSchedulerCallback, ctypes.c_void_p, ctypes.c_uint],
+    ),
     'hdScheduleSynchronous': (None, [HDSchedulerCallback, ctypes.c_void_p, ctypes.c_uint]),
     'hdUnschedule': (None, [ctypes.c_ulong]),
     'hdWaitForCompletion': (ctypes.c_ubyte, [ctypes.c_ulong, ctypes.c_uint]),
@@ -205,8 +244,10 @@ class HDLibrary:
         try:
             self.cdll = ctypes.CDLL(path)
         except OSError as exc:
-            raise DeviceFault(f'cannot load the OpenHaptics library {path!r} ({exc}); install OpenHaptics '
-                              'or set the library path parameter') from None
+            raise DeviceFault(
+                f'cannot load the OpenHaptics library {path!r} ({exc}); install OpenHaptics '
+                'or set the library path parameter'
+            ) from None
         for name, (restype, argtypes) in _PROTOTYPES.items():
             try:
                 fn = getattr(self.cdll, name)
@@ -220,7 +261,7 @@ class HDLibrary:
     def drain_errors(self) -> list[DeviceError]:
         """Pop every pending HD error (newest first) as DeviceError records."""
         errors = []
-        for _ in range(256):   # the stack is finite; never loop forever on a broken library
+        for _ in range(256):  # the stack is finite; never loop forever on a broken library
             info = self.hdGetError()
             if info.errorCode == HD.SUCCESS:
                 break
@@ -229,8 +270,14 @@ class HDLibrary:
                 text = text.decode(errors='replace') if text else ''
             except Exception:  # noqa: BLE001 - the text is only informative
                 text = ''
-            errors.append(DeviceError(code=int(info.errorCode), name=hd_error_name(info.errorCode),
-                                      internal_code=int(info.internalErrorCode), message=text))
+            errors.append(
+                DeviceError(
+                    code=int(info.errorCode),
+                    name=hd_error_name(info.errorCode),
+                    internal_code=int(info.internalErrorCode),
+                    message=text,
+                )
+            )
         return errors
 
 
@@ -248,14 +295,24 @@ class OpenHapticsDevice(HapticDevice):
 
     scheduler_driven = True
 
-    def __init__(self, *, library_path: str = 'libHD.so', device_name: Optional[str] = None,
-                 servo_priority: int = HD.MAX_SCHEDULER_PRIORITY, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        *,
+        library_path: str = 'libHD.so',
+        device_name: Optional[str] = None,
+        servo_priority: int = HD.MAX_SCHEDULER_PRIORITY,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         if not isinstance(library_path, str) or not library_path:
             raise ValueError('library_path must be a non-empty path or soname of libHD')
         if device_name is not None and not isinstance(device_name, str):
             raise TypeError('device_name must be a string or None')
-        self.servo_priority = check_int('servo_priority', servo_priority,
-                                        lo=HD.MIN_SCHEDULER_PRIORITY, hi=HD.MAX_SCHEDULER_PRIORITY)
+        self.servo_priority = check_int(
+            'servo_priority',
+            servo_priority,
+            lo=HD.MIN_SCHEDULER_PRIORITY,
+            hi=HD.MAX_SCHEDULER_PRIORITY,
+        )
         self.library_path = library_path
         self.device_name = device_name or None
         self._clock = clock
@@ -263,7 +320,7 @@ class OpenHapticsDevice(HapticDevice):
         self._handle: Optional[int] = None
         self._scheduler_started = False
         self._fault: Optional[DeviceFault] = None
-        self._servo_cb = None          # keep the CFUNCTYPE alive while C may call it
+        self._servo_cb = None  # keep the CFUNCTYPE alive while C may call it
         self._servo_handle: Optional[int] = None
         self._servo_tick: Optional[ServoTick] = None
         self._servo_stop = threading.Event()
@@ -313,7 +370,7 @@ class OpenHapticsDevice(HapticDevice):
 
     # --- life cycle ---
     def start(self) -> None:
-        """Initialise the device, read its nominal data, calibrate, enable forces, start the scheduler.
+        """Open the device, read its nominal data, calibrate, enable forces, start the scheduler.
 
         Raises:
             DeviceFault: With the HD error names, if any step fails (the
@@ -323,13 +380,15 @@ class OpenHapticsDevice(HapticDevice):
             return
         self.lib = HDLibrary(self.library_path)
         lib = self.lib
-        lib.drain_errors()   # leftovers from an earlier user of the library
+        lib.drain_errors()  # leftovers from an earlier user of the library
         self._fault = None
         name = self.device_name.encode() if self.device_name else None
         handle = lib.hdInitDevice(name)
         errors = lib.drain_errors()
         if handle == HD.INVALID_HANDLE or errors:
-            raise DeviceFault(f'hdInitDevice({self.device_name or "HD_DEFAULT_DEVICE"}) failed', errors)
+            raise DeviceFault(
+                f'hdInitDevice({self.device_name or "HD_DEFAULT_DEVICE"}) failed', errors
+            )
         self._handle = int(handle)
         lib.hdMakeCurrentDevice(self._handle)
         self._check('hdMakeCurrentDevice', cleanup=True)
@@ -337,27 +396,35 @@ class OpenHapticsDevice(HapticDevice):
         model = lib.hdGetString(HD.DEVICE_MODEL_TYPE)
         max_force = float(self._get_double(HD.NOMINAL_MAX_FORCE)[0])
         max_cont = float(self._get_double(HD.NOMINAL_MAX_CONTINUOUS_FORCE)[0])
-        damping = float(self._get_double(HD.NOMINAL_MAX_DAMPING)[0]) * 1e3     # N s/mm -> N s/m
+        damping = float(self._get_double(HD.NOMINAL_MAX_DAMPING)[0]) * 1e3  # N s/mm -> N s/m
         stiffness = float(self._get_double(HD.NOMINAL_MAX_STIFFNESS)[0]) * 1e3  # N/mm -> N/m
-        ws = self._get_double(HD.MAX_WORKSPACE_DIMENSIONS, 6) * 1e-3             # mm -> m
+        ws = self._get_double(HD.MAX_WORKSPACE_DIMENSIONS, 6) * 1e-3  # mm -> m
         self._check('reading the nominal device data', cleanup=True)
         if not (math.isfinite(max_cont) and max_cont > 0.0 and math.isfinite(max_force)):
             self._shutdown()
-            raise DeviceFault('device reports an unusable HD_NOMINAL_MAX_CONTINUOUS_FORCE '
-                              f'({max_cont} N)')
+            raise DeviceFault(
+                f'device reports an unusable HD_NOMINAL_MAX_CONTINUOUS_FORCE ({max_cont} N)'
+            )
         corners = device_to_ros(np.array([ws[:3], ws[3:]]))
         self._nominal = NominalData(
             model_name=model.decode(errors='replace') if model else 'unknown OpenHaptics device',
-            max_force_n=max_force, max_continuous_force_n=max_cont, damping_ns_per_m=damping,
+            max_force_n=max_force,
+            max_continuous_force_n=max_cont,
+            damping_ns_per_m=damping,
             max_stiffness_n_per_m=stiffness if stiffness > 0.0 else None,
-            workspace=WorkspaceBox(corners.min(axis=0), corners.max(axis=0)))
+            workspace=WorkspaceBox(corners.min(axis=0), corners.max(axis=0)),
+        )
 
         status = lib.hdCheckCalibration()
         if status == HD.CALIBRATION_NEEDS_UPDATE:
             styles = ctypes.c_int(0)
             lib.hdGetIntegerv(HD.CALIBRATION_STYLE, ctypes.byref(styles))
             style = HD.CALIBRATION_AUTO
-            for candidate in (HD.CALIBRATION_AUTO, HD.CALIBRATION_INKWELL, HD.CALIBRATION_ENCODER_RESET):
+            for candidate in (
+                HD.CALIBRATION_AUTO,
+                HD.CALIBRATION_INKWELL,
+                HD.CALIBRATION_ENCODER_RESET,
+            ):
                 if styles.value & candidate:
                     style = candidate
                     break
@@ -367,21 +434,25 @@ class OpenHapticsDevice(HapticDevice):
             status = lib.hdCheckCalibration()
         if status == HD.CALIBRATION_NEEDS_MANUAL_INPUT:
             self._shutdown()
-            raise DeviceFault('calibration needs manual input: put the stylus in the inkwell '
-                              '(or run the vendor calibration tool) and start again')
+            raise DeviceFault(
+                'calibration needs manual input: put the stylus in the inkwell '
+                '(or run the vendor calibration tool) and start again'
+            )
         if status != HD.CALIBRATION_OK:
             self._shutdown()
-            raise DeviceFault(f'calibration status 0x{status:04X} after update; expected HD_CALIBRATION_OK')
+            raise DeviceFault(
+                f'calibration status 0x{status:04X} after update; expected HD_CALIBRATION_OK'
+            )
 
         lib.hdEnable(HD.FORCE_OUTPUT)
-        lib.hdEnable(HD.MAX_FORCE_CLAMPING)   # the device's own guard, behind ours
+        lib.hdEnable(HD.MAX_FORCE_CLAMPING)  # the device's own guard, behind ours
         self._check('hdEnable(HD_FORCE_OUTPUT)', cleanup=True)
         lib.hdStartScheduler()
         self._scheduler_started = True
         self._check('hdStartScheduler', cleanup=True)
 
     def stop(self) -> None:
-        """Zero the force, unschedule, stop the scheduler, disable the device. Safe to call twice."""
+        """Zero the force, unschedule, stop the scheduler, disable the device (idempotent)."""
         if self._handle is None:
             return
         self._shutdown()
@@ -443,7 +514,8 @@ class OpenHapticsDevice(HapticDevice):
             rotation=rotation_device_to_ros(r_dev),
             buttons=int(self._buttons.value),
             timestamp=float(lib.hdGetSchedulerTimeStamp()),
-            user_force=None)
+            user_force=None,
+        )
 
     def _fail(self, what: str, errors) -> DeviceFault:
         """Latch a fault and zero the force (we are in the scheduler thread or a sync call)."""
@@ -570,7 +642,7 @@ class OpenHapticsDevice(HapticDevice):
                 break
             time.sleep(0.002)
         self.lib.hdUnschedule(handle)
-        self.lib.drain_errors()   # hdUnschedule of a finished callback may complain; harmless
+        self.lib.drain_errors()  # hdUnschedule of a finished callback may complain; harmless
         self._servo_handle = None
         self._servo_tick = None
         # The callback object may be freed only now that C no longer calls it.

@@ -24,6 +24,7 @@ magnitude at most ``gain * max_force_n``, so ``|F| <= max_force_n`` always and
 most one servo period per tick, so a late tick never allows a bigger step;
 the stale fade uses the real elapsed time, so a late tick never delays zero.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -66,10 +67,15 @@ class SafetyConfig:
     period_s: float = 1e-3
 
     def __post_init__(self) -> None:
-        ranges = {'input_timeout_s': INPUT_TIMEOUT_RANGE_S, 'ramp_time_s': RAMP_TIME_RANGE_S,
-                  'slew_rate_n_per_s': SLEW_RATE_RANGE_N_PER_S, 'period_s': PERIOD_RANGE_S}
-        object.__setattr__(self, 'max_force_n',
-                           check_real('max_force_n', self.max_force_n, lo=0.0, lo_open=True))
+        ranges = {
+            'input_timeout_s': INPUT_TIMEOUT_RANGE_S,
+            'ramp_time_s': RAMP_TIME_RANGE_S,
+            'slew_rate_n_per_s': SLEW_RATE_RANGE_N_PER_S,
+            'period_s': PERIOD_RANGE_S,
+        }
+        object.__setattr__(
+            self, 'max_force_n', check_real('max_force_n', self.max_force_n, lo=0.0, lo_open=True)
+        )
         for name, (lo, hi) in ranges.items():
             object.__setattr__(self, name, check_real(name, getattr(self, name), lo=lo, hi=hi))
 
@@ -121,7 +127,7 @@ class ForceSafety:
             raise TypeError(f'config must be a SafetyConfig, got {type(config).__name__}')
         self.config = config
         self._gain = 0.0
-        self._prev = np.zeros(3)   # last output [N]
+        self._prev = np.zeros(3)  # last output [N]
         self._last_now: Optional[float] = None
         self._faulted = False
         self._fault_reason = ''
@@ -183,7 +189,7 @@ class ForceSafety:
 
     @property
     def counts(self) -> tuple[int, int, int]:
-        """``(clamp_count, stale_count, nonfinite_count)``: ticks clamped, stale, zeroed for NaN."""
+        """``(clamp_count, stale_count, nonfinite_count)``: ticks clamped, stale, NaN-zeroed."""
         return self._clamp_count, self._stale_count, self._nonfinite_count
 
     def trip(self, reason: str) -> None:
@@ -222,8 +228,11 @@ class ForceSafety:
             self._stale = True
             return self._zero.copy()
 
-        stale = (last_input_time is None or not math.isfinite(last_input_time)
-                 or (now - last_input_time) > cfg.input_timeout_s)
+        stale = (
+            last_input_time is None
+            or not math.isfinite(last_input_time)
+            or (now - last_input_time) > cfg.input_timeout_s
+        )
         self._stale = stale
         if stale:
             self._stale_count += 1

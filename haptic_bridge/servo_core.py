@@ -8,6 +8,7 @@ the simulator's feedback force, through :class:`~haptic_bridge.safety.ForceSafet
 :class:`ServoConfig` is what a bridge sets; its live part travels to a running
 loop as the settings block of :mod:`haptic_bridge.shared`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -55,17 +56,27 @@ class ServoConfig:
     force_record_path: str = ''
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (('stiffness_n_per_m', 0.0, 1e5), ('damping_ns_per_m', -1e3, 1e3),
-                             ('feedforward_gain', 0.0, 1.0)):
+        for name, lo, hi in (
+            ('stiffness_n_per_m', 0.0, 1e5),
+            ('damping_ns_per_m', -1e3, 1e3),
+            ('feedforward_gain', 0.0, 1.0),
+        ):
             object.__setattr__(self, name, check_real(name, getattr(self, name), lo=lo, hi=hi))
         if self.max_force_n is not None:
             v = check_real('max_force_n', self.max_force_n, lo=0.0, hi=1e3)
             object.__setattr__(self, 'max_force_n', v if v > 0.0 else None)
-        object.__setattr__(self, 'realtime_priority',
-                           check_int('realtime_priority', self.realtime_priority, lo=0, hi=99))
+        object.__setattr__(
+            self,
+            'realtime_priority',
+            check_int('realtime_priority', self.realtime_priority, lo=0, hi=99),
+        )
         # Validate the safety ranges now, with a placeholder clamp.
-        SafetyConfig(max_force_n=1.0, input_timeout_s=self.input_timeout_s,
-                     ramp_time_s=self.ramp_time_s, slew_rate_n_per_s=self.slew_rate_n_per_s)
+        SafetyConfig(
+            max_force_n=1.0,
+            input_timeout_s=self.input_timeout_s,
+            ramp_time_s=self.ramp_time_s,
+            slew_rate_n_per_s=self.slew_rate_n_per_s,
+        )
 
     def live_settings(self) -> np.ndarray:
         """The settings a running loop takes over, as the settings block's slots.
@@ -95,11 +106,16 @@ class ServoConfig:
         """
         S = SettingSlot
         return dataclasses.replace(
-            self, stiffness_n_per_m=float(values[S.STIFFNESS]), damping_ns_per_m=float(values[S.DAMPING]),
+            self,
+            stiffness_n_per_m=float(values[S.STIFFNESS]),
+            damping_ns_per_m=float(values[S.DAMPING]),
             feedforward_gain=float(values[S.FEEDFORWARD_GAIN]),
-            passivity_margin=float(values[S.PASSIVITY_MARGIN]), max_force_n=float(values[S.MAX_FORCE]),
-            input_timeout_s=float(values[S.INPUT_TIMEOUT]), ramp_time_s=float(values[S.RAMP_TIME]),
-            slew_rate_n_per_s=float(values[S.SLEW_RATE]))
+            passivity_margin=float(values[S.PASSIVITY_MARGIN]),
+            max_force_n=float(values[S.MAX_FORCE]),
+            input_timeout_s=float(values[S.INPUT_TIMEOUT]),
+            ramp_time_s=float(values[S.RAMP_TIME]),
+            slew_rate_n_per_s=float(values[S.SLEW_RATE]),
+        )
 
 
 class ServoCore:
@@ -113,13 +129,22 @@ class ServoCore:
         max_stiffness_n_per_m: Device nominal max stiffness [N/m] or None.
     """
 
-    def __init__(self, config: ServoConfig, *, max_continuous_force_n: float,
-                 device_damping_ns_per_m: float, period_s: float = 1e-3,
-                 max_stiffness_n_per_m: Optional[float] = None):
+    def __init__(
+        self,
+        config: ServoConfig,
+        *,
+        max_continuous_force_n: float,
+        device_damping_ns_per_m: float,
+        period_s: float = 1e-3,
+        max_stiffness_n_per_m: Optional[float] = None,
+    ):
         self.period_s = float(period_s)
-        self._device = dict(max_continuous_force_n=float(max_continuous_force_n),
-                            device_damping_ns_per_m=device_damping_ns_per_m, period_s=self.period_s,
-                            max_stiffness_n_per_m=max_stiffness_n_per_m)
+        self._device = dict(
+            max_continuous_force_n=float(max_continuous_force_n),
+            device_damping_ns_per_m=device_damping_ns_per_m,
+            period_s=self.period_s,
+            max_stiffness_n_per_m=max_stiffness_n_per_m,
+        )
         self.config = config
         self.gains, safety_config = self.resolve(config, **self._device)
         self.safety = ForceSafety(safety_config)
@@ -128,8 +153,14 @@ class ServoCore:
         self._ff = config.feedforward_gain
 
     @staticmethod
-    def resolve(config: ServoConfig, *, max_continuous_force_n: float, device_damping_ns_per_m: float,
-                period_s: float, max_stiffness_n_per_m: Optional[float]) -> tuple[CouplingGains, SafetyConfig]:
+    def resolve(
+        config: ServoConfig,
+        *,
+        max_continuous_force_n: float,
+        device_damping_ns_per_m: float,
+        period_s: float,
+        max_stiffness_n_per_m: Optional[float],
+    ) -> tuple[CouplingGains, SafetyConfig]:
         """The gains and safety settings a core renders for ``config`` on a device (pure).
 
         Args:
@@ -147,15 +178,23 @@ class ServoCore:
             ValueError, TypeError: A value the coupling or safety layer refuses.
         """
         gains = clamp_coupling(
-            stiffness_n_per_m=config.stiffness_n_per_m, damping_ns_per_m=config.damping_ns_per_m,
-            device_damping_ns_per_m=device_damping_ns_per_m, period_s=period_s,
-            margin=config.passivity_margin, max_stiffness_n_per_m=max_stiffness_n_per_m)
+            stiffness_n_per_m=config.stiffness_n_per_m,
+            damping_ns_per_m=config.damping_ns_per_m,
+            device_damping_ns_per_m=device_damping_ns_per_m,
+            period_s=period_s,
+            margin=config.passivity_margin,
+            max_stiffness_n_per_m=max_stiffness_n_per_m,
+        )
         clamp = float(max_continuous_force_n)
         if config.max_force_n is not None:
             clamp = min(clamp, config.max_force_n)
-        safety = SafetyConfig(max_force_n=clamp, input_timeout_s=config.input_timeout_s,
-                              ramp_time_s=config.ramp_time_s, slew_rate_n_per_s=config.slew_rate_n_per_s,
-                              period_s=period_s)
+        safety = SafetyConfig(
+            max_force_n=clamp,
+            input_timeout_s=config.input_timeout_s,
+            ramp_time_s=config.ramp_time_s,
+            slew_rate_n_per_s=config.slew_rate_n_per_s,
+            period_s=period_s,
+        )
         return gains, safety
 
     def reconfigure(self, config: ServoConfig) -> CouplingGains:
@@ -182,10 +221,13 @@ class ServoCore:
     @classmethod
     def for_device(cls, config: ServoConfig, device: HapticDevice) -> 'ServoCore':
         """Build a core from a started device's nominal data."""
-        return cls(config, max_continuous_force_n=device.nominal_max_continuous_force_n,
-                   device_damping_ns_per_m=device.device_damping_ns_per_m,
-                   period_s=device.servo_period_s,
-                   max_stiffness_n_per_m=device.nominal_max_stiffness_n_per_m)
+        return cls(
+            config,
+            max_continuous_force_n=device.nominal_max_continuous_force_n,
+            device_damping_ns_per_m=device.device_damping_ns_per_m,
+            period_s=device.servo_period_s,
+            max_stiffness_n_per_m=device.nominal_max_stiffness_n_per_m,
+        )
 
     @property
     def force_clamp_n(self) -> float:
@@ -202,8 +244,14 @@ class ServoCore:
         """Coupling damping rendered [N s/m] (after the passivity clamp)."""
         return self._b
 
-    def step(self, sample: DeviceSample, *, now: float, proxy: Optional[np.ndarray] = None,
-             feedback: Optional[np.ndarray] = None) -> np.ndarray:
+    def step(
+        self,
+        sample: DeviceSample,
+        *,
+        now: float,
+        proxy: Optional[np.ndarray] = None,
+        feedback: Optional[np.ndarray] = None,
+    ) -> np.ndarray:
         """Compute the safe force for one tick.
 
         Args:

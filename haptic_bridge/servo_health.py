@@ -5,6 +5,7 @@ recent tick intervals and work times from the ring, and returns a
 :class:`ServoHealth` a node can put on ``/diagnostics`` as it is (the values are
 strings already). Pure: no clocks, no ROS.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -18,8 +19,15 @@ import numpy as np
 from haptic_bridge.servo_core import ServoConfig
 from haptic_bridge.servo_loop import ServoOutput, interval_stats
 
-__all__ = ['HealthLevel', 'ServoHealth', 'ServoWatch', 'start_report', 'run_summary',
-           'save_summary', 'servo_health']
+__all__ = [
+    'HealthLevel',
+    'ServoHealth',
+    'ServoWatch',
+    'start_report',
+    'run_summary',
+    'save_summary',
+    'servo_health',
+]
 
 
 class HealthLevel(enum.IntEnum):
@@ -45,9 +53,16 @@ class ServoHealth:
     values: dict
 
 
-def servo_health(out: Optional[ServoOutput], intervals_s: np.ndarray, work_s: np.ndarray, *,
-                 config: ServoConfig, device_info: dict, fault_text: str = '',
-                 had_input: bool = False) -> ServoHealth:
+def servo_health(
+    out: Optional[ServoOutput],
+    intervals_s: np.ndarray,
+    work_s: np.ndarray,
+    *,
+    config: ServoConfig,
+    device_info: dict,
+    fault_text: str = '',
+    had_input: bool = False,
+) -> ServoHealth:
     """Judge the latest output and a window of ticks.
 
     Args:
@@ -70,8 +85,11 @@ def servo_health(out: Optional[ServoOutput], intervals_s: np.ndarray, work_s: np
     else:
         if out.stale:
             level = HealthLevel.WARN
-            problems.append('proxy/feedback stale: force ramped to zero' if had_input
-                            else 'waiting for haptic/proxy')
+            problems.append(
+                'proxy/feedback stale: force ramped to zero'
+                if had_input
+                else 'waiting for haptic/proxy'
+            )
         if stats['gaps_over_5ms']:
             level = HealthLevel.WARN
             problems.append(f'{stats["gaps_over_5ms"]} tick gaps > 5 ms')
@@ -105,8 +123,11 @@ def servo_health(out: Optional[ServoOutput], intervals_s: np.ndarray, work_s: np
         'slew_rate_n_per_s': config.slew_rate_n_per_s,
         'fault': fault_text or 'none',
     }
-    return ServoHealth(level=level, message='; '.join(problems) or 'ok',
-                       values={k: str(v) for k, v in values.items()})
+    return ServoHealth(
+        level=level,
+        message='; '.join(problems) or 'ok',
+        values={k: str(v) for k, v in values.items()},
+    )
 
 
 class ServoWatch:
@@ -128,30 +149,50 @@ class ServoWatch:
         for event in runner.poll_events():
             if event['type'] in ('fault', 'error'):
                 self.fault_text = event['message']
-                lines.append((HealthLevel.ERROR,
-                              f'servo loop stopped, force output off: {event["message"]}'))
+                lines.append(
+                    (
+                        HealthLevel.ERROR,
+                        f'servo loop stopped, force output off: {event["message"]}',
+                    )
+                )
         if not runner.alive and not self._lost:
             self._lost = True
             self.fault_text = self.fault_text or 'servo loop exited'
-            lines.append((HealthLevel.ERROR, f'servo loop is not running ({self.fault_text}); '
-                                             'no force, no pose'))
+            lines.append(
+                (
+                    HealthLevel.ERROR,
+                    f'servo loop is not running ({self.fault_text}); no force, no pose',
+                )
+            )
         out = runner.latest()
         if out is None:
             return lines
         if out.stale != self._was_stale:
             if out.stale and self.had_input:
-                lines.append((HealthLevel.WARN, 'proxy/feedback stale (simulator stopped?): '
-                                                'force ramping to zero; still running'))
+                lines.append(
+                    (
+                        HealthLevel.WARN,
+                        'proxy/feedback stale (simulator stopped?): '
+                        'force ramping to zero; still running',
+                    )
+                )
             elif not out.stale:
-                lines.append((HealthLevel.OK, 'proxy/feedback fresh again: force ramping in'
-                              if self.had_input else 'receiving haptic/proxy: force ramping in'))
+                lines.append(
+                    (
+                        HealthLevel.OK,
+                        'proxy/feedback fresh again: force ramping in'
+                        if self.had_input
+                        else 'receiving haptic/proxy: force ramping in',
+                    )
+                )
         self.had_input = self.had_input or not out.stale
         self._was_stale = out.stale
         return lines
 
 
-def start_report(info: dict, *, kind: str, mode: str,
-                 realtime_requested: bool) -> list[tuple[HealthLevel, str]]:
+def start_report(
+    info: dict, *, kind: str, mode: str, realtime_requested: bool
+) -> list[tuple[HealthLevel, str]]:
     """Lines to log once a runner has started: the device, its limits, what was clamped.
 
     Args:
@@ -160,22 +201,25 @@ def start_report(info: dict, *, kind: str, mode: str,
         mode: Where the loop runs ('process', 'thread').
         realtime_requested: A SCHED_FIFO priority was asked for.
     """
-    lines = [(HealthLevel.OK, (
-        f'device {info["model"]!r} open ({kind}, servo in a {mode}): continuous '
-        f'{info["nominal_max_continuous_force_n"]:.3g} N, peak {info["nominal_max_force_n"]:.3g}'
-        f' N, damping {info["device_damping_ns_per_m"]:.3g} N s/m; force clamp '
-        f'{info["force_clamp_n"]:.3g} N; k = {info["stiffness_n_per_m"]:.4g} N/m, b = '
-        f'{info["damping_ns_per_m"]:.4g} N s/m'))]
+    text = (f'device {info["model"]!r} open ({kind}, servo in a {mode}): continuous '
+            f'{info["nominal_max_continuous_force_n"]:.3g} N, peak '
+            f'{info["nominal_max_force_n"]:.3g} N, damping '
+            f'{info["device_damping_ns_per_m"]:.3g} N s/m; force clamp '
+            f'{info["force_clamp_n"]:.3g} N; k = {info["stiffness_n_per_m"]:.4g} N/m, b = '
+            f'{info["damping_ns_per_m"]:.4g} N s/m')
+    lines = [(HealthLevel.OK, text)]
     if info['coupling_clamped']:
-        lines.append((HealthLevel.WARN,
-                      f'coupling gains clamped: {info["coupling_clamp_reason"]}'))
+        lines.append(
+            (HealthLevel.WARN, f'coupling gains clamped: {info["coupling_clamp_reason"]}')
+        )
     if realtime_requested and info.get('realtime'):
         lines.append((HealthLevel.WARN, f'real-time priority not applied: {info["realtime"]}'))
     return lines
 
 
-def run_summary(servo: dict, counters: dict, *, wall_s: float, fault_text: str = '',
-                **identity) -> dict:
+def run_summary(
+    servo: dict, counters: dict, *, wall_s: float, fault_text: str = '', **identity
+) -> dict:
     """The exit summary of a bridge run (JSON-friendly).
 
     Args:
@@ -187,12 +231,16 @@ def run_summary(servo: dict, counters: dict, *, wall_s: float, fault_text: str =
     """
     return {
         **identity,
-        'ticks': servo.get('ticks', 0), 'servo_rate_hz': servo.get('mean_rate_hz', 0.0),
+        'ticks': servo.get('ticks', 0),
+        'servo_rate_hz': servo.get('mean_rate_hz', 0.0),
         'missed_ticks': servo.get('missed_ticks', 0),
         'gaps_over_5ms': servo.get('gaps_over_5ms', 0),
-        'peak_force_n': servo.get('peak_force_n', 0.0), 'wall_time_s': wall_s,
+        'peak_force_n': servo.get('peak_force_n', 0.0),
+        'wall_time_s': wall_s,
         'pose_rate_hz': counters.get('poses_published', 0) / wall_s if wall_s > 0 else 0.0,
-        **counters, 'fault': servo.get('fault', '') or fault_text, 'servo': servo,
+        **counters,
+        'fault': servo.get('fault', '') or fault_text,
+        'servo': servo,
     }
 
 

@@ -9,6 +9,7 @@ deadline timer for polled devices (the mock), the device scheduler's callback fo
 scheduler-driven devices (OpenHaptics). Where the loop runs (this process or its
 own) is :mod:`haptic_bridge.servo_runners`' business.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -21,11 +22,22 @@ import numpy as np
 
 from haptic_bridge.device import DeviceFault, DeviceSample, HapticDevice
 from haptic_bridge.servo_core import ServoConfig, ServoCore
-from haptic_bridge.shared import (FEEDBACK_SLOTS, PROXY_SLOTS, OutputSlot, ServoShared, ServoState,
-                                  SettingSlot)
+from haptic_bridge.shared import (
+    FEEDBACK_SLOTS,
+    PROXY_SLOTS,
+    OutputSlot,
+    ServoShared,
+    ServoState,
+    SettingSlot,
+)
 
-__all__ = ['GAP_THRESHOLD_S', 'ServoLoop', 'ServoOutput', 'interval_stats',
-           'set_realtime_priority']
+__all__ = [
+    'GAP_THRESHOLD_S',
+    'ServoLoop',
+    'ServoOutput',
+    'interval_stats',
+    'set_realtime_priority',
+]
 
 GAP_THRESHOLD_S = 5e-3
 """A tick interval longer than this counts as a gap [s]."""
@@ -83,21 +95,37 @@ class ServoOutput:
     def from_slots(cls, v: np.ndarray) -> 'ServoOutput':
         """Decode an output block snapshot, shape (OutputSlot.COUNT,)."""
         S = OutputSlot
-        uf = v[S.USER_FORCE:S.USER_FORCE + 3]
+        uf = v[S.USER_FORCE : S.USER_FORCE + 3]
         sample = DeviceSample(
-            position=v[S.POS:S.POS + 3].copy(), velocity=v[S.VEL:S.VEL + 3].copy(),
-            rotation=v[S.ROT:S.ROT + 9].reshape(3, 3).copy(), buttons=int(v[S.BUTTONS]),
+            position=v[S.POS : S.POS + 3].copy(),
+            velocity=v[S.VEL : S.VEL + 3].copy(),
+            rotation=v[S.ROT : S.ROT + 9].reshape(3, 3).copy(),
+            buttons=int(v[S.BUTTONS]),
             timestamp=float(v[S.DEVICE_TIME]),
-            user_force=None if np.isnan(uf[0]) else uf.copy())
-        return cls(sample=sample, force=v[S.FORCE:S.FORCE + 3].copy(), tick_time=float(v[S.TICK_TIME]),
-                   tick_count=int(v[S.TICK_COUNT]), missed_ticks=int(v[S.MISSED]),
-                   gaps_over_5ms=int(v[S.GAPS_5MS]), max_interval_s=float(v[S.MAX_INTERVAL]),
-                   stale=bool(v[S.STALE]), clamp_active=bool(v[S.CLAMP]), slew_active=bool(v[S.SLEW]),
-                   gain=float(v[S.GAIN]), faulted=bool(v[S.FAULTED]), peak_force_n=float(v[S.PEAK_FORCE]),
-                   clamp_count=int(v[S.CLAMP_COUNT]), stale_count=int(v[S.STALE_COUNT]),
-                   nonfinite_count=int(v[S.NONFINITE_COUNT]), stiffness_n_per_m=float(v[S.STIFFNESS]),
-                   damping_ns_per_m=float(v[S.DAMPING]), force_clamp_n=float(v[S.FORCE_CLAMP]),
-                   settings_version=int(v[S.SETTINGS_VERSION]))
+            user_force=None if np.isnan(uf[0]) else uf.copy(),
+        )
+        return cls(
+            sample=sample,
+            force=v[S.FORCE : S.FORCE + 3].copy(),
+            tick_time=float(v[S.TICK_TIME]),
+            tick_count=int(v[S.TICK_COUNT]),
+            missed_ticks=int(v[S.MISSED]),
+            gaps_over_5ms=int(v[S.GAPS_5MS]),
+            max_interval_s=float(v[S.MAX_INTERVAL]),
+            stale=bool(v[S.STALE]),
+            clamp_active=bool(v[S.CLAMP]),
+            slew_active=bool(v[S.SLEW]),
+            gain=float(v[S.GAIN]),
+            faulted=bool(v[S.FAULTED]),
+            peak_force_n=float(v[S.PEAK_FORCE]),
+            clamp_count=int(v[S.CLAMP_COUNT]),
+            stale_count=int(v[S.STALE_COUNT]),
+            nonfinite_count=int(v[S.NONFINITE_COUNT]),
+            stiffness_n_per_m=float(v[S.STIFFNESS]),
+            damping_ns_per_m=float(v[S.DAMPING]),
+            force_clamp_n=float(v[S.FORCE_CLAMP]),
+            settings_version=int(v[S.SETTINGS_VERSION]),
+        )
 
 
 def interval_stats(intervals_s, *, period_s: float = 1e-3) -> dict:
@@ -115,8 +143,14 @@ def interval_stats(intervals_s, *, period_s: float = 1e-3) -> dict:
     iv = np.asarray(intervals_s, dtype=float)
     iv = iv[np.isfinite(iv)]
     if iv.size == 0:
-        return {'count': 0, 'median_ms': math.nan, 'p99_ms': math.nan, 'max_ms': math.nan,
-                'missed_ticks': 0, 'gaps_over_5ms': 0}
+        return {
+            'count': 0,
+            'median_ms': math.nan,
+            'p99_ms': math.nan,
+            'max_ms': math.nan,
+            'missed_ticks': 0,
+            'gaps_over_5ms': 0,
+        }
     missed = np.maximum(0, np.rint(iv / period_s) - 1).sum()
     return {
         'count': int(iv.size),
@@ -151,8 +185,15 @@ class ServoLoop:
         sleep: Sleep function [s] for the polled timer.
     """
 
-    def __init__(self, device: HapticDevice, config: ServoConfig, shared: ServoShared, *,
-                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep):
+    def __init__(
+        self,
+        device: HapticDevice,
+        config: ServoConfig,
+        shared: ServoShared,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         self.device = device
         self.config = config
         self.shared = shared
@@ -166,7 +207,7 @@ class ServoLoop:
         self._has_proxy = False
         self._has_feedback = False
         self._out = np.zeros(OutputSlot.COUNT)
-        self._out[OutputSlot.USER_FORCE:OutputSlot.USER_FORCE + 3] = np.nan
+        self._out[OutputSlot.USER_FORCE : OutputSlot.USER_FORCE + 3] = np.nan
         self._last_tick: Optional[float] = None
         self._first_tick: Optional[float] = None
         self._ticks = 0
@@ -266,7 +307,7 @@ class ServoLoop:
         # Read the version first: a write landing in between is applied again next tick.
         version = self.shared.settings.version
         if not self.shared.settings.read(self._settings):
-            return   # a write in progress: take it next tick
+            return  # a write in progress: take it next tick
         self._settings_version = version
         try:
             config = self.config.with_live_settings(self._settings)
@@ -313,7 +354,7 @@ class ServoLoop:
                 self.device.write_force(np.zeros(3))
             except DeviceFault:
                 pass
-        self._out[OutputSlot.FORCE:OutputSlot.FORCE + 3] = 0.0
+        self._out[OutputSlot.FORCE : OutputSlot.FORCE + 3] = 0.0
         self._out[OutputSlot.FAULTED] = 1.0
         self._out[OutputSlot.GAIN] = 0.0
         self.shared.output.write(self._out)
@@ -341,14 +382,14 @@ class ServoLoop:
     def _publish(self, sample: DeviceSample, force: np.ndarray, now: float) -> None:
         S = OutputSlot
         o = self._out
-        o[S.POS:S.POS + 3] = sample.position
-        o[S.VEL:S.VEL + 3] = sample.velocity
-        o[S.ROT:S.ROT + 9] = np.ravel(sample.rotation)
+        o[S.POS : S.POS + 3] = sample.position
+        o[S.VEL : S.VEL + 3] = sample.velocity
+        o[S.ROT : S.ROT + 9] = np.ravel(sample.rotation)
         o[S.BUTTONS] = sample.buttons
         o[S.DEVICE_TIME] = sample.timestamp
         if sample.user_force is not None:
-            o[S.USER_FORCE:S.USER_FORCE + 3] = sample.user_force
-        o[S.FORCE:S.FORCE + 3] = force
+            o[S.USER_FORCE : S.USER_FORCE + 3] = sample.user_force
+        o[S.FORCE : S.FORCE + 3] = force
         o[S.TICK_TIME] = now
         o[S.TICK_COUNT] = self._ticks
         o[S.MISSED] = self._missed
@@ -381,6 +422,7 @@ class ServoLoop:
         Raises:
             DeviceFault: The device faulted (output already stopped).
         """
+
         def stop() -> bool:
             return self.shared.stop_requested or (should_stop is not None and should_stop())
 

@@ -8,6 +8,7 @@
 The bridge side hands inputs and live settings to the loop and reads its latest
 output through the lock-free exchange (:mod:`haptic_bridge.shared`) either way.
 """
+
 from __future__ import annotations
 
 import abc
@@ -38,8 +39,8 @@ __all__ = ['ServoMode', 'ServoProcess', 'ServoRunner', 'ServoThread', 'make_runn
 class ServoMode(enum.Enum):
     """Where the servo loop runs."""
 
-    PROCESS = 'process'   #: its own OS process (the default)
-    THREAD = 'thread'     #: a thread of the caller's process
+    PROCESS = 'process'  #: its own OS process (the default)
+    THREAD = 'thread'  #: a thread of the caller's process
 
 
 def make_runner(mode, spec: DeviceSpec, config: ServoConfig) -> 'ServoRunner':
@@ -59,7 +60,7 @@ class ServoRunner(abc.ABC):
     shared: ServoShared
 
     def __init__(self) -> None:
-        self._lock = threading.Lock()   # serialises this process's writers per block
+        self._lock = threading.Lock()  # serialises this process's writers per block
         self._proxy_buf = np.zeros(PROXY_SLOTS)
         self._feedback_buf = np.zeros(FEEDBACK_SLOTS)
         self._out_buf = np.zeros(OutputSlot.COUNT)
@@ -87,7 +88,9 @@ class ServoRunner(abc.ABC):
     def alive(self) -> bool:
         """The loop is still running."""
 
-    def set_proxy(self, position, receipt_time: Optional[float] = None, *, free_space: bool = False) -> None:
+    def set_proxy(
+        self, position, receipt_time: Optional[float] = None, *, free_space: bool = False
+    ) -> None:
         """Hand the latest proxy position [m], shape (3,), to the loop.
 
         Args:
@@ -127,9 +130,12 @@ class ServoRunner(abc.ABC):
             raise TypeError(f'config must be a ServoConfig, got {type(config).__name__}')
         i = self.info
         return ServoCore.resolve(
-            config, max_continuous_force_n=i['nominal_max_continuous_force_n'],
-            device_damping_ns_per_m=i['device_damping_ns_per_m'], period_s=i['servo_period_s'],
-            max_stiffness_n_per_m=i['nominal_max_stiffness_n_per_m'])
+            config,
+            max_continuous_force_n=i['nominal_max_continuous_force_n'],
+            device_damping_ns_per_m=i['device_damping_ns_per_m'],
+            period_s=i['servo_period_s'],
+            max_stiffness_n_per_m=i['nominal_max_stiffness_n_per_m'],
+        )
 
     def update_config(self, config: ServoConfig) -> int:
         """Hand new live settings to the running loop (it takes them at its next tick).
@@ -155,11 +161,14 @@ class ServoRunner(abc.ABC):
         gains, safety = self.check_config(config)
         self.update_config(config)
         self.info.update(
-            stiffness_n_per_m=gains.stiffness_n_per_m, damping_ns_per_m=gains.damping_ns_per_m,
+            stiffness_n_per_m=gains.stiffness_n_per_m,
+            damping_ns_per_m=gains.damping_ns_per_m,
             requested_stiffness_n_per_m=gains.requested_stiffness_n_per_m,
             requested_damping_ns_per_m=gains.requested_damping_ns_per_m,
-            coupling_clamped=gains.clamped, coupling_clamp_reason=gains.reason,
-            force_clamp_n=safety.max_force_n)
+            coupling_clamped=gains.clamped,
+            coupling_clamp_reason=gains.reason,
+            force_clamp_n=safety.max_force_n,
+        )
         return gains
 
     def latest(self) -> Optional[ServoOutput]:
@@ -216,10 +225,14 @@ class ServoThread(ServoRunner):
             self.loop.run()
         except DeviceFault as exc:
             with self._events_lock:
-                self._events.append({'type': 'fault', 'message': str(exc), 'names': list(exc.error_names)})
+                self._events.append(
+                    {'type': 'fault', 'message': str(exc), 'names': list(exc.error_names)}
+                )
         except Exception as exc:  # noqa: BLE001 - a bug must still stop the output
             with self._events_lock:
-                self._events.append({'type': 'error', 'message': f'{exc!r}\n{traceback.format_exc()}'})
+                self._events.append(
+                    {'type': 'error', 'message': f'{exc!r}\n{traceback.format_exc()}'}
+                )
             self.loop.core.safety.trip(repr(exc))
 
     def poll_events(self) -> list:
@@ -242,8 +255,9 @@ class ServoThread(ServoRunner):
         return self._summary
 
 
-def _servo_process_main(conn, shm_name: str, ring_size: int, spec: DeviceSpec, config: ServoConfig,
-                        parent_pid: int) -> None:
+def _servo_process_main(
+    conn, shm_name: str, ring_size: int, spec: DeviceSpec, config: ServoConfig, parent_pid: int
+) -> None:
     """Entry point of the servo process: no DDS, no ROS, just the loop."""
     # Ctrl-C in a terminal and `ros2 launch` signal the whole process group: the loop
     # must still end through its own stop path (zero force, device closed, summary sent),
@@ -265,7 +279,9 @@ def _servo_process_main(conn, shm_name: str, ring_size: int, spec: DeviceSpec, c
         except Exception as exc:  # noqa: BLE001 - report any reason the device will not open
             shared.state = ServoState.FAILED
             names = list(exc.error_names) if isinstance(exc, DeviceFault) else []
-            conn.send({'type': 'failed', 'message': f'{type(exc).__name__}: {exc}', 'names': names})
+            conn.send(
+                {'type': 'failed', 'message': f'{type(exc).__name__}: {exc}', 'names': names}
+            )
             return
         loop.realtime_note = set_realtime_priority(config.realtime_priority)
         info['realtime'] = loop.realtime_note
@@ -311,7 +327,9 @@ class ServoProcess(ServoRunner):
     def __init__(self, spec: DeviceSpec, config: ServoConfig, *, ring_size: int = 65536):
         super().__init__()
         if not isinstance(spec, DeviceSpec):
-            raise TypeError('spec must be a DeviceSpec (the device is opened in the servo process)')
+            raise TypeError(
+                'spec must be a DeviceSpec (the device is opened in the servo process)'
+            )
         self.spec = spec
         self.config = config
         self.ring_size = ring_size
@@ -324,8 +342,18 @@ class ServoProcess(ServoRunner):
 
     def start(self, *, timeout_s: float = 15.0) -> dict:
         self._process = self._ctx.Process(
-            target=_servo_process_main, name='haptic_servo', daemon=True,
-            args=(self._child_conn, self.shared.name, self.ring_size, self.spec, self.config, os.getpid()))
+            target=_servo_process_main,
+            name='haptic_servo',
+            daemon=True,
+            args=(
+                self._child_conn,
+                self.shared.name,
+                self.ring_size,
+                self.spec,
+                self.config,
+                os.getpid(),
+            ),
+        )
         self._process.start()
         self._child_conn.close()
         deadline = time.monotonic() + timeout_s
@@ -344,7 +372,9 @@ class ServoProcess(ServoRunner):
                 if not self._process.is_alive():
                     code = self._process.exitcode
                     self._close_shared()
-                    raise DeviceFault(f'servo process exited (code {code}) while opening the device')
+                    raise DeviceFault(
+                        f'servo process exited (code {code}) while opening the device'
+                    )
                 continue
             if msg['type'] == 'ready':
                 self.info = msg['info']
@@ -400,7 +430,10 @@ class ServoProcess(ServoRunner):
         self._kill()
         self._process = None
         if self._summary is None:
-            self._summary = {'ticks': int(self.shared.ring_count), 'fault': 'servo process gave no summary'}
+            self._summary = {
+                'ticks': int(self.shared.ring_count),
+                'fault': 'servo process gave no summary',
+            }
         return self._summary
 
     def close(self) -> None:
@@ -412,5 +445,5 @@ class ServoProcess(ServoRunner):
     def __del__(self):  # best effort: never leave a shared-memory block behind
         try:
             self.close()
-        except Exception:
+        except Exception:  # noqa: BLE001 - a finaliser must not raise
             pass

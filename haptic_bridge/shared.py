@@ -22,6 +22,7 @@ of a block is possible in principle (values mixed from two consecutive
 writes), which the consumers tolerate because consecutive values are close
 and all are checked for finiteness.
 """
+
 from __future__ import annotations
 
 import enum
@@ -32,52 +33,52 @@ import numpy as np
 
 __all__ = ['OutputSlot', 'SeqlockBlock', 'ServoShared', 'ServoState', 'SettingSlot']
 
-PROXY_SLOTS = 5      # x, y, z [m], receipt time [s, monotonic], free-space flag (1.0: no spring)
-FEEDBACK_SLOTS = 4   # fx, fy, fz [N], receipt time [s, monotonic]
+PROXY_SLOTS = 5  # x, y, z [m], receipt time [s, monotonic], free-space flag (1.0: no spring)
+FEEDBACK_SLOTS = 4  # fx, fy, fz [N], receipt time [s, monotonic]
 
 
 class OutputSlot(enum.IntEnum):
     """Slot indices in the output block (all float64)."""
 
-    POS = 0             # 0..2 position [m]
-    VEL = 3             # 3..5 velocity [m/s]
-    ROT = 6             # 6..14 rotation, row-major
+    POS = 0  # 0..2 position [m]
+    VEL = 3  # 3..5 velocity [m/s]
+    ROT = 6  # 6..14 rotation, row-major
     BUTTONS = 15
-    DEVICE_TIME = 16    # device timestamp [s]
-    USER_FORCE = 17     # 17..19 user force [N] (NaN when the device cannot tell)
-    FORCE = 20          # 20..22 force written [N]
-    TICK_TIME = 23      # monotonic time of the tick [s]
+    DEVICE_TIME = 16  # device timestamp [s]
+    USER_FORCE = 17  # 17..19 user force [N] (NaN when the device cannot tell)
+    FORCE = 20  # 20..22 force written [N]
+    TICK_TIME = 23  # monotonic time of the tick [s]
     TICK_COUNT = 24
-    MISSED = 25         # ticks missed (intervals beyond one period)
-    GAPS_5MS = 26       # intervals > 5 ms
-    STALE = 27          # 1.0 when inputs were stale this tick
-    CLAMP = 28          # 1.0 when the force clamp acted this tick
-    SLEW = 29           # 1.0 when the slew limit acted this tick
-    GAIN = 30           # ramp gain
-    FAULTED = 31        # 1.0 after a device fault
-    PEAK_FORCE = 32     # largest |force| written [N]
+    MISSED = 25  # ticks missed (intervals beyond one period)
+    GAPS_5MS = 26  # intervals > 5 ms
+    STALE = 27  # 1.0 when inputs were stale this tick
+    CLAMP = 28  # 1.0 when the force clamp acted this tick
+    SLEW = 29  # 1.0 when the slew limit acted this tick
+    GAIN = 30  # ramp gain
+    FAULTED = 31  # 1.0 after a device fault
+    PEAK_FORCE = 32  # largest |force| written [N]
     CLAMP_COUNT = 33
     STALE_COUNT = 34
     NONFINITE_COUNT = 35
-    MAX_INTERVAL = 36   # largest tick interval [s]
-    STIFFNESS = 37      # rendered coupling stiffness k [N/m] (after the passivity clamp)
-    DAMPING = 38        # rendered coupling damping b [N s/m]
-    FORCE_CLAMP = 39    # force clamp in use [N]
-    SETTINGS_VERSION = 40   # version of the settings block applied (0: the start-up config)
+    MAX_INTERVAL = 36  # largest tick interval [s]
+    STIFFNESS = 37  # rendered coupling stiffness k [N/m] (after the passivity clamp)
+    DAMPING = 38  # rendered coupling damping b [N s/m]
+    FORCE_CLAMP = 39  # force clamp in use [N]
+    SETTINGS_VERSION = 40  # version of the settings block applied (0: the start-up config)
     COUNT = 41
 
 
 class SettingSlot(enum.IntEnum):
     """Slot indices in the settings block: the servo settings that may change at run time."""
 
-    STIFFNESS = 0          # requested k [N/m]
-    DAMPING = 1            # requested b [N s/m]
+    STIFFNESS = 0  # requested k [N/m]
+    DAMPING = 1  # requested b [N s/m]
     FEEDFORWARD_GAIN = 2
     PASSIVITY_MARGIN = 3
-    MAX_FORCE = 4          # extra force clamp [N], 0 = the device's nominal continuous force
-    INPUT_TIMEOUT = 5      # [s]
-    RAMP_TIME = 6          # [s]
-    SLEW_RATE = 7          # [N/s]
+    MAX_FORCE = 4  # extra force clamp [N], 0 = the device's nominal continuous force
+    INPUT_TIMEOUT = 5  # [s]
+    RAMP_TIME = 6  # [s]
+    SLEW_RATE = 7  # [N/s]
     COUNT = 8
 
 
@@ -113,7 +114,7 @@ class SeqlockBlock:
     def write(self, values) -> None:
         """Publish ``values``, shape (n,). Only one thread/process may write a block."""
         s = int(self._seq[0])
-        self._seq[0] = s + 1          # odd: write in progress
+        self._seq[0] = s + 1  # odd: write in progress
         self._data[:] = values
         self._seq[0] = s + 2
 
@@ -152,15 +153,22 @@ class ServoShared:
         shared: Create the block in shared memory (for a servo process).
     """
 
-    _CONTROL_WORDS = 4   # stop request, state, ring count, spare
+    _CONTROL_WORDS = 4  # stop request, state, ring count, spare
 
-    def __init__(self, *, ring_size: int = 65536, name: Optional[str] = None, shared: bool = False):
+    def __init__(
+        self, *, ring_size: int = 65536, name: Optional[str] = None, shared: bool = False
+    ):
         if ring_size < 16:
             raise ValueError('ring_size must be >= 16')
         self.ring_size = int(ring_size)
-        size = (SeqlockBlock.nbytes(PROXY_SLOTS) + SeqlockBlock.nbytes(FEEDBACK_SLOTS)
-                + SeqlockBlock.nbytes(OutputSlot.COUNT) + SeqlockBlock.nbytes(SettingSlot.COUNT)
-                + 8 * self._CONTROL_WORDS + 2 * 8 * self.ring_size)
+        size = (
+            SeqlockBlock.nbytes(PROXY_SLOTS)
+            + SeqlockBlock.nbytes(FEEDBACK_SLOTS)
+            + SeqlockBlock.nbytes(OutputSlot.COUNT)
+            + SeqlockBlock.nbytes(SettingSlot.COUNT)
+            + 8 * self._CONTROL_WORDS
+            + 2 * 8 * self.ring_size
+        )
         self._shm: Optional[shared_memory.SharedMemory] = None
         self._owner = False
         if name is not None:
@@ -188,7 +196,9 @@ class ServoShared:
         off += SeqlockBlock.nbytes(SettingSlot.COUNT)
         self._control = np.ndarray((self._CONTROL_WORDS,), dtype=np.int64, buffer=buf, offset=off)
         off += 8 * self._CONTROL_WORDS
-        self.interval_ring = np.ndarray((self.ring_size,), dtype=np.float64, buffer=buf, offset=off)
+        self.interval_ring = np.ndarray(
+            (self.ring_size,), dtype=np.float64, buffer=buf, offset=off
+        )
         off += 8 * self.ring_size
         self.work_ring = np.ndarray((self.ring_size,), dtype=np.float64, buffer=buf, offset=off)
 
@@ -247,7 +257,7 @@ class ServoShared:
             avail = min(avail, max(0, total - since))
         if count is not None:
             avail = min(avail, int(count))
-        idx = (np.arange(total - avail, total) % self.ring_size)
+        idx = np.arange(total - avail, total) % self.ring_size
         return self.interval_ring[idx].copy(), self.work_ring[idx].copy(), total
 
     def close(self) -> None:

@@ -1,4 +1,5 @@
-"""The servo benchmark harness runs and writes its three outputs (a smoke run, no timing checks)."""
+"""The servo benchmark harness runs and writes its three outputs (smoke run, no timing checks)."""
+
 import json
 import os
 
@@ -8,11 +9,30 @@ from benchmarks import servo_loop
 def test_servo_benchmark_writes_results_report_and_histogram(tmp_path, monkeypatch):
     monkeypatch.setenv('ROS_DOMAIN_ID', str(200 + os.getpid() % 30))
     out = tmp_path / 'servo'
-    assert servo_loop.main(['--out', str(out), '--duration', '0.3', '--configs', 'process',
-                            '--domain', str(200 + os.getpid() % 30)]) == 0
+    assert (
+        servo_loop.main(
+            [
+                '--out',
+                str(out),
+                '--duration',
+                '0.3',
+                '--configs',
+                'process',
+                '--domain',
+                str(200 + os.getpid() % 30),
+            ]
+        )
+        == 0
+    )
     results = json.loads((out / 'results.json').read_text())
     r = results['configs']['process']
     assert r['ticks'] > 0 and r['interval_median_ms'] > 0.0 and r['pose_rate_hz'] > 0.0
-    assert set(r) >= {'interval_p99_ms', 'interval_max_ms', 'missed_ticks', 'gaps_over_5ms', 'meets_goal'}
+    assert set(r) >= {
+        'interval_p99_ms',
+        'interval_max_ms',
+        'missed_ticks',
+        'gaps_over_5ms',
+        'meets_goal',
+    }
     assert '| process |' in (out / 'report.md').read_text()
     assert (out / 'servo_intervals.png').stat().st_size > 1000

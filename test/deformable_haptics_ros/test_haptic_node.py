@@ -1,4 +1,5 @@
 """The bridge node end to end over the ros_runtime seam (Cyclone DDS without rclpy)."""
+
 import importlib.util
 import json
 import math
@@ -10,8 +11,14 @@ import pytest
 import yaml
 
 import ros_runtime as rt
-from ros_runtime.msgs import (DiagnosticArray, DiagnosticStatus, Float64, Joy, PoseStamped,
-                              WrenchStamped)
+from ros_runtime.msgs import (
+    DiagnosticArray,
+    DiagnosticStatus,
+    Float64,
+    Joy,
+    PoseStamped,
+    WrenchStamped,
+)
 
 from deformable_haptics_ros import bridge_node as bridge
 from deformable_haptics_ros.bridge_node import PARAMETERS, HapticBridgeNode
@@ -20,9 +27,11 @@ from repo_paths import ROOT, HD_DOUBLE
 
 CONFIG = os.path.join(ROOT, 'config', 'haptic_bridge.yaml')
 DOMAIN = str(150 + os.getpid() % 50)
-WAIT_S = 15.0   # generous bound for process start and discovery on a loaded 2-core machine
+WAIT_S = 15.0  # generous bound for process start and discovery on a loaded 2-core machine
 
-_spec = importlib.util.spec_from_file_location('hd_double_build', os.fspath(HD_DOUBLE / 'build.py'))
+_spec = importlib.util.spec_from_file_location(
+    'hd_double_build', os.fspath(HD_DOUBLE / 'build.py')
+)
 _build = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_build)
 
@@ -34,6 +43,7 @@ def ros(monkeypatch):
 
     def start(*ros_args):
         rt.init(args=['test', '--ros-args', *ros_args])
+
     yield start
     rt.try_shutdown()
 
@@ -45,21 +55,37 @@ class Peer:
         self.node = rt.Node('peer')
         self.poses, self.wrenches, self.buttons, self.diags = [], [], [], []
         self.couplings = []
-        self.node.create_subscription(Float64, 'haptic/coupling', self.couplings.append,
-                                      rt.QOS_LATCHED)
-        self.node.create_subscription(PoseStamped, 'haptic/pose', self.poses.append, rt.QOS_SENSOR_DATA)
-        self.node.create_subscription(WrenchStamped, 'haptic/wrench', self.wrenches.append, rt.QOS_SENSOR_DATA)
-        self.node.create_subscription(Joy, 'haptic/buttons', self.buttons.append, rt.QOS_SENSOR_DATA)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self.diags.append, rt.QOS_DEFAULT)
-        self.proxy_pub = self.node.create_publisher(PoseStamped, 'haptic/proxy', rt.QOS_SENSOR_DATA)
-        self.feedback_pub = self.node.create_publisher(WrenchStamped, 'haptic/feedback', rt.QOS_SENSOR_DATA)
+        self.node.create_subscription(
+            Float64, 'haptic/coupling', self.couplings.append, rt.QOS_LATCHED
+        )
+        self.node.create_subscription(
+            PoseStamped, 'haptic/pose', self.poses.append, rt.QOS_SENSOR_DATA
+        )
+        self.node.create_subscription(
+            WrenchStamped, 'haptic/wrench', self.wrenches.append, rt.QOS_SENSOR_DATA
+        )
+        self.node.create_subscription(
+            Joy, 'haptic/buttons', self.buttons.append, rt.QOS_SENSOR_DATA
+        )
+        self.node.create_subscription(
+            DiagnosticArray, '/diagnostics', self.diags.append, rt.QOS_DEFAULT
+        )
+        self.proxy_pub = self.node.create_publisher(
+            PoseStamped, 'haptic/proxy', rt.QOS_SENSOR_DATA
+        )
+        self.feedback_pub = self.node.create_publisher(
+            WrenchStamped, 'haptic/feedback', rt.QOS_SENSOR_DATA
+        )
 
     def proxy(self, position, *, frame='haptic_base', age_s=0.0, stamp=None):
         msg = PoseStamped()
         msg.header.frame_id = frame
         if stamp is None:
             ns = self.node.get_clock().now().nanoseconds - int(age_s * 1e9)
-            msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+            msg.header.stamp.sec, msg.header.stamp.nanosec = (
+                ns // 1_000_000_000,
+                ns % 1_000_000_000,
+            )
         else:
             msg.header.stamp.sec, msg.header.stamp.nanosec = stamp.sec, stamp.nanosec
         msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = position
@@ -70,7 +96,9 @@ class Peer:
         if self.poses:
             pose = self.poses[-1]
             p = pose.pose.position
-            self.proxy((p.x + offset[0], p.y + offset[1], p.z + offset[2]), stamp=pose.header.stamp)
+            self.proxy(
+                (p.x + offset[0], p.y + offset[1], p.z + offset[2]), stamp=pose.header.stamp
+            )
 
 
 def _spin_until(nodes, predicate, timeout_s=WAIT_S, each=None):
@@ -101,15 +129,23 @@ def test_yaml_defaults_match_declared_parameters():
     assert set(params) == set(PARAMETERS)
     for name, value in params.items():
         default = PARAMETERS[name].default
-        assert type(value) is type(default), name     # floats written as 1.0, not 1
+        assert type(value) is type(default), name  # floats written as 1.0, not 1
         assert value == default, name
         assert PARAMETERS[name].description, name
 
 
 def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
     summary_path = tmp_path / 'summary.json'
-    ros('--params-file', CONFIG, '-p', 'mock.point:=[0.01, 0.02, 0.03]',
-        '-p', f'summary_path:={summary_path}', '-p', 'diagnostics_rate_hz:=10.0')
+    ros(
+        '--params-file',
+        CONFIG,
+        '-p',
+        'mock.point:=[0.01, 0.02, 0.03]',
+        '-p',
+        f'summary_path:={summary_path}',
+        '-p',
+        'diagnostics_rate_hz:=10.0',
+    )
     node = HapticBridgeNode()
     destroyed = False
     try:
@@ -119,8 +155,9 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         assert _spin_until(nodes, lambda: len(peer.poses) > 20)
         pose = peer.poses[-1]
         assert pose.header.frame_id == 'haptic_base'
-        np.testing.assert_allclose([pose.pose.position.x, pose.pose.position.y, pose.pose.position.z],
-                                   [0.01, 0.02, 0.03])
+        np.testing.assert_allclose(
+            [pose.pose.position.x, pose.pose.position.y, pose.pose.position.z], [0.01, 0.02, 0.03]
+        )
         assert pose.pose.orientation.w == pytest.approx(1.0)
         assert _spin_until(nodes, lambda: peer.wrenches and peer.buttons)
         assert list(peer.buttons[-1].buttons) == [0, 0]
@@ -130,6 +167,7 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         def pushing():
             out = node.runner.latest()
             return out is not None and abs(out.force[2] - 0.4) < 1e-6
+
         assert _spin_until(nodes, pushing, each=lambda: peer.answer((0.0, 0.0, 0.002)))
         assert not node.runner.latest().stale
 
@@ -137,6 +175,7 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         def free():
             out = node.runner.latest()
             return not out.stale and np.all(np.abs(out.force) < 1e-9)
+
         assert _spin_until(nodes, free, each=lambda: peer.answer((0.0, 0.0, 0.0)))
         assert node.counters()['proxy_free_space'] > 0
 
@@ -153,12 +192,18 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         np.testing.assert_allclose(node.runner.latest().force, before, atol=1e-6)
 
         # The simulator stops: the force ramps to zero, the node keeps running and says so.
-        assert _spin_until(nodes, lambda: node.runner.latest().stale and np.all(node.runner.latest().force == 0.0))
+        assert _spin_until(
+            nodes, lambda: node.runner.latest().stale and np.all(node.runner.latest().force == 0.0)
+        )
         peer.diags.clear()
 
         def warned():
-            return any(s.level == DiagnosticStatus.WARN and 'stale' in s.message
-                       for d in peer.diags for s in d.status)
+            return any(
+                s.level == DiagnosticStatus.WARN and 'stale' in s.message
+                for d in peer.diags
+                for s in d.status
+            )
+
         assert _spin_until(nodes, warned)
         status = peer.diags[-1].status[0]
         values = {kv.key: kv.value for kv in status.values}
@@ -172,7 +217,9 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         if not destroyed:
             node.destroy_node()
     summary = json.loads(summary_path.read_text())
-    assert summary['ticks'] > 0 and summary['poses_published'] > 0 and summary['proxy_received'] > 0
+    assert (
+        summary['ticks'] > 0 and summary['poses_published'] > 0 and summary['proxy_received'] > 0
+    )
     assert summary['proxy_dropped'] == 3 and summary['wrenches_published'] > 0
     assert summary['peak_force_n'] == pytest.approx(0.4, abs=1e-6)
     assert summary['fault'] == '' and summary['servo_mode'] == 'process'
@@ -183,20 +230,32 @@ def test_bridge_node_on_hd_double_reports_device_fault(ros, tmp_path, monkeypatc
     lib = _build.build_hd_double(tmp_path)
     monkeypatch.setenv('HD_DOUBLE_POSITION_MM', '10,20,30')
     monkeypatch.setenv('HD_DOUBLE_FAULT_AFTER_TICKS', '1500')
-    ros('-p', 'device:=openhaptics', '-p', f'openhaptics.library_path:={lib}',
-        '-p', 'diagnostics_rate_hz:=10.0')
+    ros(
+        '-p',
+        'device:=openhaptics',
+        '-p',
+        f'openhaptics.library_path:={lib}',
+        '-p',
+        'diagnostics_rate_hz:=10.0',
+    )
     node = HapticBridgeNode()
     try:
         peer = Peer()
         nodes = [node, peer.node]
         assert _spin_until(nodes, lambda: len(peer.poses) > 5)
         p = peer.poses[-1].pose.position
-        np.testing.assert_allclose([p.x, p.y, p.z], [0.010, -0.030, 0.020])   # device mm -> haptic_base m
-        assert not peer.wrenches          # a real device reports no user force
+        np.testing.assert_allclose(
+            [p.x, p.y, p.z], [0.010, -0.030, 0.020]
+        )  # device mm -> haptic_base m
+        assert not peer.wrenches  # a real device reports no user force
 
         def errored():
-            return any(s.level == DiagnosticStatus.ERROR and 'HD_DEVICE_FAULT' in s.message
-                       for d in peer.diags for s in d.status)
+            return any(
+                s.level == DiagnosticStatus.ERROR and 'HD_DEVICE_FAULT' in s.message
+                for d in peer.diags
+                for s in d.status
+            )
+
         assert _spin_until(nodes, errored, each=lambda: peer.proxy((0.010, -0.030, 0.025)))
         out = node.runner.latest()
         assert out.faulted and np.all(out.force == 0.0)
@@ -207,15 +266,30 @@ def test_bridge_node_on_hd_double_reports_device_fault(ros, tmp_path, monkeypatc
 
 def test_main_exits_nonzero_when_the_device_will_not_open(monkeypatch, tmp_path):
     monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
-    status = bridge.main(['haptic_bridge', '--ros-args', '-p', 'device:=openhaptics',
-                          '-p', f'openhaptics.library_path:={tmp_path / "libHD.so"}'])
+    status = bridge.main(
+        [
+            'haptic_bridge',
+            '--ros-args',
+            '-p',
+            'device:=openhaptics',
+            '-p',
+            f'openhaptics.library_path:={tmp_path / "libHD.so"}',
+        ]
+    )
     assert status == 1
     assert not rt.ok()
 
 
-@pytest.mark.parametrize('arg', ['mock.scenario:=wiggle', 'coupling.stiffness_n_per_m:=-5.0',
-                                 'coupling.stiffness_n_per_m:=5', 'servo.mode:=fiber',
-                                 'mock.scenario:=replay'])
+@pytest.mark.parametrize(
+    'arg',
+    [
+        'mock.scenario:=wiggle',
+        'coupling.stiffness_n_per_m:=-5.0',
+        'coupling.stiffness_n_per_m:=5',
+        'servo.mode:=fiber',
+        'mock.scenario:=replay',
+    ],
+)
 def test_main_exits_nonzero_on_bad_parameters(monkeypatch, arg):
     monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
     assert bridge.main(['haptic_bridge', '--ros-args', '-p', arg]) == 2

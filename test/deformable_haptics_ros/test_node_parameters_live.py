@@ -307,13 +307,15 @@ def test_bridge_live_stiffness_reaches_the_servo_process(ros):
 def test_bridge_gains_beyond_the_device_bounds_are_clamped_with_the_reason(ros):
     """As at start-up: the gains are clamped, the reason is logged and shown in /diagnostics."""
     node = _bridge(ros('-p', 'servo.mode:=thread'))
-    assert _set(node, 'coupling.stiffness_n_per_m', 1000.0).successful   # the mock's nominal max: 400 N/m
+    # The mock's nominal max stiffness is 400 N/m.
+    assert _set(node, 'coupling.stiffness_n_per_m', 1000.0).successful
     assert _until(node, _pushing(0.8))                          # 400 N/m x 2 mm
     assert node.runner.latest().stiffness_n_per_m == 400.0
     diag = _values(node.diagnostics_status())
     assert 'nominal max stiffness 400' in diag['coupling_clamp'], diag['coupling_clamp']
     assert float(diag['stiffness_n_per_m']) == 400.0
-    assert _set(node, 'coupling.damping_ns_per_m', 5.0).successful       # k T/2 + |b| > 0.9 x 4 N s/m
+    # k T/2 + |b| > 0.9 x 4 N s/m
+    assert _set(node, 'coupling.damping_ns_per_m', 5.0).successful
     assert _until(node, lambda out: out.settings_version == 2)
     out = node.runner.latest()
     assert 0.0 < out.damping_ns_per_m < 5.0

@@ -1,4 +1,5 @@
-"""The OpenHaptics ctypes binding against the C test double (test/haptic_bridge/hd_double/hd_double.c)."""
+"""The OpenHaptics ctypes binding against the C test double (hd_double/hd_double.c)."""
+
 import ctypes
 import importlib.util
 import math
@@ -17,7 +18,8 @@ from haptic_bridge.servo_runners import ServoProcess, ServoThread
 from repo_paths import HD_DOUBLE
 
 _spec = importlib.util.spec_from_file_location(
-    'hd_double_build', os.fspath(HD_DOUBLE / 'build.py'))
+    'hd_double_build', os.fspath(HD_DOUBLE / 'build.py')
+)
 _build = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_build)
 
@@ -68,12 +70,16 @@ def _wait(cond, timeout=5.0):
 
 def _rot_y(deg):
     a = math.radians(deg)
-    return np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
+    return np.array(
+        [[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]]
+    )
 
 
 def _rot_x(deg):
     a = math.radians(deg)
-    return np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)], [0.0, math.sin(a), math.cos(a)]])
+    return np.array(
+        [[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)], [0.0, math.sin(a), math.cos(a)]]
+    )
 
 
 def test_error_name_table_matches_headers():
@@ -91,12 +97,16 @@ def test_start_reads_nominal_data_and_enables_forces(hd, device):
     assert device.model_name == 'Touch (hd_double)'
     assert device.nominal_max_force_n == pytest.approx(3.3)
     assert device.nominal_max_continuous_force_n == pytest.approx(0.88)
-    assert device.device_damping_ns_per_m == pytest.approx(4.0)          # 0.004 N s/mm
+    assert device.device_damping_ns_per_m == pytest.approx(4.0)  # 0.004 N s/mm
     assert device.nominal_max_stiffness_n_per_m == pytest.approx(400.0)  # 0.4 N/mm
     # Device box x [-80, 80], y [-60, 60], z [-35, 35] mm -> ROS (x, -z, y) in m.
     np.testing.assert_allclose(device.workspace.minimum, [-0.08, -0.035, -0.06])
     np.testing.assert_allclose(device.workspace.maximum, [0.08, 0.035, 0.06])
-    assert hd.hdDoubleInitialized() and hd.hdDoubleForceOutputEnabled() and hd.hdDoubleSchedulerRunning()
+    assert (
+        hd.hdDoubleInitialized()
+        and hd.hdDoubleForceOutputEnabled()
+        and hd.hdDoubleSchedulerRunning()
+    )
 
 
 def test_reads_position_and_velocity_in_metres_in_ros_frame(hd, device):
@@ -121,13 +131,15 @@ def test_known_rotation_comes_out_right_not_transposed(hd, device):
     assert not np.allclose(s.rotation, expected.T, atol=1e-3)
     # The stylus axis (device -z, pointing away from the user) seen in ROS.
     tool_axis_dev = r_dev @ np.array([0.0, 0.0, -1.0])
-    np.testing.assert_allclose(s.rotation @ (DEVICE_TO_ROS @ [0.0, 0.0, -1.0]), DEVICE_TO_ROS @ tool_axis_dev)
+    np.testing.assert_allclose(
+        s.rotation @ (DEVICE_TO_ROS @ [0.0, 0.0, -1.0]), DEVICE_TO_ROS @ tool_axis_dev
+    )
 
 
 def test_sets_force_in_device_frame(hd, device):
     device.start()
     device.write_force(np.array([0.1, 0.2, 0.3]))
-    np.testing.assert_allclose(_force(hd), [0.1, 0.3, -0.2])   # ROS (x, y, z) -> device (x, z, -y)
+    np.testing.assert_allclose(_force(hd), [0.1, 0.3, -0.2])  # ROS (x, y, z) -> device (x, z, -y)
 
 
 def test_servo_callback_runs_tick_sets_force_and_zeroes_on_unschedule(hd, device):
@@ -139,7 +151,7 @@ def test_servo_callback_runs_tick_sets_force_and_zeroes_on_unschedule(hd, device
         return np.array([0.0, 0.0, 0.5])
 
     device.schedule_servo(tick)
-    assert device._servo_handle > 0xFFFFFFFF   # c_ulong restype: not truncated
+    assert device._servo_handle > 0xFFFFFFFF  # c_ulong restype: not truncated
     assert _wait(lambda: len(samples) > 20)
     np.testing.assert_allclose(_force(hd), [0.0, 0.5, 0.0])
     device.unschedule_servo()
@@ -176,7 +188,7 @@ def test_device_fault_mid_run_stops_force(hd, device):
 def test_exceeded_max_force_reported_and_zeroed(hd, device):
     device.start()
     with pytest.raises(DeviceFault) as info:
-        device.write_force(np.array([5.0, 0.0, 0.0]))   # nominal max is 3.3 N
+        device.write_force(np.array([5.0, 0.0, 0.0]))  # nominal max is 3.3 N
     assert 'HD_EXCEEDED_MAX_FORCE' in info.value.error_names
     assert hd.hdDoubleMaxForceSet() == pytest.approx(5.0)
     assert np.all(_force(hd) == 0.0)
@@ -208,7 +220,9 @@ def test_calibration_needs_update_is_updated(hd, device):
     hd.hdDoubleSetCalibration(HD.CALIBRATION_NEEDS_UPDATE)
     device.start()
     assert hd.hdDoubleCalibrationUpdates() == 1
-    assert hd.hdDoubleLastCalibrationStyle() == HD.CALIBRATION_INKWELL   # the style the double supports
+    assert (
+        hd.hdDoubleLastCalibrationStyle() == HD.CALIBRATION_INKWELL
+    )  # the style the double supports
     assert device.calibration_updated
 
 
@@ -229,7 +243,7 @@ def test_clean_stop_leaves_zero_force_and_closed_device(hd, device):
     assert not hd.hdDoubleForceOutputEnabled()
     assert not hd.hdDoubleInitialized()
     assert hd.hdDoubleActiveCallbacks() == 0
-    device.stop()   # twice is fine
+    device.stop()  # twice is fine
 
 
 def test_missing_library_is_a_clear_fault(tmp_path):
@@ -239,18 +253,26 @@ def test_missing_library_is_a_clear_fault(tmp_path):
 
 # --- the servo loop on the HD double, end to end (no DDS) -------------------
 
+
 def test_servo_thread_on_hd_double_couples_and_ramps_out_when_stale(hd, hd_path):
     hd.hdDoubleSetPose(D3(0.0, 0.0, 0.0), D9(*np.eye(3).ravel()))
-    cfg = ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.0, ramp_time_s=0.05,
-                      input_timeout_s=0.05, slew_rate_n_per_s=100.0)
+    cfg = ServoConfig(
+        stiffness_n_per_m=100.0,
+        damping_ns_per_m=0.0,
+        ramp_time_s=0.05,
+        input_timeout_s=0.05,
+        slew_rate_n_per_s=100.0,
+    )
     runner = ServoThread(OpenHapticsDevice(library_path=hd_path), cfg)
     info = runner.start()
     try:
         assert info['scheduler_driven'] and info['force_clamp_n'] == pytest.approx(0.88)
+
         # Proxy 3 mm above the stylus (ROS z) -> 0.3 N up = device +y.
         def fed_force():
             runner.set_proxy(np.array([0.0, 0.0, 0.003]))
             return _force(hd)
+
         assert _wait(lambda: np.allclose(fed_force(), [0.0, 0.3, 0.0], atol=1e-9))
         out = runner.latest()
         np.testing.assert_allclose(out.force, [0.0, 0.0, 0.3], atol=1e-9)
@@ -262,7 +284,7 @@ def test_servo_thread_on_hd_double_couples_and_ramps_out_when_stale(hd, hd_path)
     finally:
         summary = runner.stop()
     assert np.all(_force(hd) == 0.0) and not hd.hdDoubleSchedulerRunning()
-    assert hd.hdDoubleMaxForceSet() <= 0.3 + 1e-9     # never more than the rendered spring
+    assert hd.hdDoubleMaxForceSet() <= 0.3 + 1e-9  # never more than the rendered spring
     assert summary['ticks'] > 50 and summary['peak_force_n'] == pytest.approx(0.3)
     assert summary['fault'] == ''
 
@@ -282,6 +304,7 @@ def test_servo_process_on_hd_double_reports_device_fault(hd_path, monkeypatch):
             runner.set_proxy(np.array([0.0, 0.0, 0.002]))
             events.extend(runner.poll_events())
             return any(e['type'] == 'fault' for e in events)
+
         assert _wait(faulted, timeout=10.0)
         fault = [e for e in events if e['type'] == 'fault'][0]
         assert 'HD_DEVICE_FAULT' in fault['names']

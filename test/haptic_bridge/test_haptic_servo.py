@@ -1,4 +1,5 @@
-"""The servo loop with the mock device: injected clock tick by tick, then real thread/process runners."""
+"""The servo loop with the mock device: injected clock tick by tick, then the real runners."""
+
 import math
 import time
 
@@ -47,11 +48,11 @@ def test_loop_renders_coupling_clamped_to_device_continuous_force():
     cfg = ServoConfig(stiffness_n_per_m=300.0, damping_ns_per_m=0.0, ramp_time_s=0.05)
     loop, dev, shared, clock = _loop(cfg)
     for _ in range(200):
-        f = _step(loop, shared, clock, proxy=(0.0, 0.0, 0.002))   # 0.6 N up
+        f = _step(loop, shared, clock, proxy=(0.0, 0.0, 0.002))  # 0.6 N up
     np.testing.assert_allclose(f, [0.0, 0.0, 0.6])
     np.testing.assert_allclose(dev.last_force, [0.0, 0.0, 0.6])
     for _ in range(100):
-        f = _step(loop, shared, clock, proxy=(0.0, 0.0, 0.01))    # 3 N asked, clamp 0.88 N
+        f = _step(loop, shared, clock, proxy=(0.0, 0.0, 0.01))  # 3 N asked, clamp 0.88 N
     assert np.linalg.norm(f) == pytest.approx(0.88)
     rec = dev.recorded_forces()
     assert rec.shape[0] == 300 and np.all(np.linalg.norm(rec[:, 1:], axis=1) <= 0.88 + 1e-12)
@@ -66,7 +67,9 @@ def ServoLoopOutput(shared):
 
 
 def test_loop_stale_proxy_ramps_force_to_zero_within_timeout_plus_ramp():
-    cfg = ServoConfig(stiffness_n_per_m=200.0, damping_ns_per_m=0.0, ramp_time_s=0.1, input_timeout_s=0.05)
+    cfg = ServoConfig(
+        stiffness_n_per_m=200.0, damping_ns_per_m=0.0, ramp_time_s=0.1, input_timeout_s=0.05
+    )
     loop, dev, shared, clock = _loop(cfg)
     for _ in range(300):
         _step(loop, shared, clock, proxy=(0.002, 0.0, 0.0))
@@ -80,7 +83,9 @@ def test_loop_stale_proxy_ramps_force_to_zero_within_timeout_plus_ramp():
     assert np.all(forces[times >= t_last + 0.05 + 0.1 + 1e-9] == 0.0)
     assert ServoLoopOutput(shared).stale
     # The loop keeps ticking while stale, and ramps in again on resume.
-    resumed = [np.linalg.norm(_step(loop, shared, clock, proxy=(0.002, 0.0, 0.0))) for _ in range(150)]
+    resumed = [
+        np.linalg.norm(_step(loop, shared, clock, proxy=(0.002, 0.0, 0.0))) for _ in range(150)
+    ]
     assert resumed[0] < 0.4 * 2 * T / 0.1 + 1e-12 and resumed[-1] == pytest.approx(0.4)
 
 
@@ -96,16 +101,22 @@ def test_loop_nan_proxy_gives_zero_force_that_tick():
 
 
 def test_loop_start_ramps_in():
-    cfg = ServoConfig(stiffness_n_per_m=300.0, damping_ns_per_m=0.0, ramp_time_s=0.2, slew_rate_n_per_s=1000.0)
+    cfg = ServoConfig(
+        stiffness_n_per_m=300.0, damping_ns_per_m=0.0, ramp_time_s=0.2, slew_rate_n_per_s=1000.0
+    )
     loop, dev, shared, clock = _loop(cfg)
-    norms = [np.linalg.norm(_step(loop, shared, clock, proxy=(0.0, 0.0, 0.002))) for _ in range(300)]
+    norms = [
+        np.linalg.norm(_step(loop, shared, clock, proxy=(0.0, 0.0, 0.002))) for _ in range(300)
+    ]
     bound = np.minimum(1.0, (np.arange(300) + 1) * T / 0.2) * 0.6
     assert np.all(np.array(norms) <= bound + 1e-12) and norms[-1] == pytest.approx(0.6)
 
 
 def test_loop_damping_opposes_motion():
     cfg = ServoConfig(stiffness_n_per_m=0.0, damping_ns_per_m=2.0, ramp_time_s=0.01)
-    scen = ScenarioConfig(kind='poke', direction=(1.0, 0.0, 0.0), amplitude_m=0.01, frequency_hz=1.0)
+    scen = ScenarioConfig(
+        kind='poke', direction=(1.0, 0.0, 0.0), amplitude_m=0.01, frequency_hz=1.0
+    )
     loop, dev, shared, clock = _loop(cfg, scen)
     for _ in range(50):
         f = _step(loop, shared, clock, proxy=(0.0, 0.0, 0.0))
@@ -119,7 +130,7 @@ def test_run_counts_missed_ticks_and_does_not_burst():
     orig_sleep = clock.sleep
 
     def sleep(dt):
-        orig_sleep(dt + (0.0035 if len(ticks) == 100 else 0.0))   # one 3.5 ms oversleep
+        orig_sleep(dt + (0.0035 if len(ticks) == 100 else 0.0))  # one 3.5 ms oversleep
 
     loop._sleep = sleep
     orig_tick = loop.tick
@@ -146,7 +157,9 @@ def test_run_counts_missed_ticks_and_does_not_burst():
 def test_run_stops_and_reports_on_device_fault():
     cfg = ServoConfig(stiffness_n_per_m=200.0, damping_ns_per_m=0.0, ramp_time_s=0.01)
     loop, dev, shared, clock = _loop(cfg, fault_after_s=0.2)
-    shared.proxy.write(np.array([0.002, 0.0, 0.0, 1e9, 0.0]))   # fresh for ever (receipt time in the future)
+    shared.proxy.write(
+        np.array([0.002, 0.0, 0.0, 1e9, 0.0])
+    )  # fresh for ever (receipt time in the future)
     with pytest.raises(DeviceFault) as info:
         loop.run()
     assert info.value.error_names == ('HD_DEVICE_FAULT',)
@@ -163,7 +176,11 @@ def test_run_stops_and_reports_on_device_fault():
 def test_interval_stats():
     iv = np.array([1e-3] * 98 + [3e-3, 6e-3])
     s = interval_stats(iv)
-    assert s['count'] == 100 and s['median_ms'] == pytest.approx(1.0) and s['max_ms'] == pytest.approx(6.0)
+    assert (
+        s['count'] == 100
+        and s['median_ms'] == pytest.approx(1.0)
+        and s['max_ms'] == pytest.approx(6.0)
+    )
     assert s['missed_ticks'] == 2 + 5 and s['gaps_over_5ms'] == 1
     assert interval_stats([])['count'] == 0
 
@@ -172,10 +189,10 @@ def test_seqlock_roundtrip_and_write_in_progress():
     buf = bytearray(SeqlockBlock.nbytes(4) + 8)
     block = SeqlockBlock(buf, 8, 4)
     out = np.zeros(4)
-    assert not block.read(out)                 # nothing written yet
+    assert not block.read(out)  # nothing written yet
     block.write(np.array([1.0, 2.0, 3.0, 4.0]))
     assert block.read(out) and list(out) == [1.0, 2.0, 3.0, 4.0] and block.version == 1
-    block._seq[0] += 1                          # a writer stuck mid-write
+    block._seq[0] += 1  # a writer stuck mid-write
     out[:] = 0.0
     assert not block.read(out) and np.all(out == 0.0)
 
@@ -192,6 +209,7 @@ def test_servo_config_validation():
 
 # --- real time: the runners (no timing assertions) ---------------------------
 
+
 def _wait(cond, timeout=10.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -202,9 +220,18 @@ def _wait(cond, timeout=10.0):
 
 
 def test_servo_thread_with_mock_press():
-    scen = ScenarioConfig(kind='press', point=(0.0, 0.0, 0.01), direction=(0.0, 0.0, -1.0), start_delay_s=0.0,
-                          depth_m=0.005, speed_m_per_s=0.05, hold_time_s=10.0)
-    runner = ServoThread(MockDevice(scen), ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.0))
+    scen = ScenarioConfig(
+        kind='press',
+        point=(0.0, 0.0, 0.01),
+        direction=(0.0, 0.0, -1.0),
+        start_delay_s=0.0,
+        depth_m=0.005,
+        speed_m_per_s=0.05,
+        hold_time_s=10.0,
+    )
+    runner = ServoThread(
+        MockDevice(scen), ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.0)
+    )
     runner.start()
     try:
         # The simulator's proxy stays on a surface at z = 0.008 while the stylus goes to 0.005.
@@ -212,6 +239,7 @@ def test_servo_thread_with_mock_press():
             runner.set_proxy(np.array([0.0, 0.0, 0.008]))
             out = runner.latest()
             return out is not None and out.force[2] == pytest.approx(0.3, abs=1e-6)
+
         assert _wait(pushed_up)
         out = runner.latest()
         np.testing.assert_allclose(out.sample.position, [0.0, 0.0, 0.005], atol=1e-9)
@@ -225,8 +253,10 @@ def test_servo_thread_with_mock_press():
 def test_servo_process_with_mock_writes_force_record(tmp_path):
     record = tmp_path / 'forces.csv'
     spec = DeviceSpec(scenario=ScenarioConfig(kind='hold', point=(0.0, 0.0, 0.0)))
-    runner = ServoProcess(spec, ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.0,
-                                            force_record_path=str(record)))
+    runner = ServoProcess(
+        spec,
+        ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.0, force_record_path=str(record)),
+    )
     try:
         info = runner.start()
         assert info['model'] == 'mock Touch' and not info['scheduler_driven']
@@ -235,6 +265,7 @@ def test_servo_process_with_mock_writes_force_record(tmp_path):
             runner.set_proxy(np.array([0.001, 0.0, 0.0]))
             out = runner.latest()
             return out is not None and out.force[0] == pytest.approx(0.1, abs=1e-6)
+
         assert _wait(pulled)
         assert runner.alive and runner.poll_events() == []
     finally:
@@ -242,11 +273,17 @@ def test_servo_process_with_mock_writes_force_record(tmp_path):
         runner.close()
     assert summary['ticks'] > 0 and summary['fault'] == ''
     data = np.loadtxt(record, delimiter=',', skiprows=1)
-    assert data.shape[1] == 4 and data[:, 1].max() == pytest.approx(0.1, abs=1e-6) and data[-1, 1] == 0.0
+    assert (
+        data.shape[1] == 4
+        and data[:, 1].max() == pytest.approx(0.1, abs=1e-6)
+        and data[-1, 1] == 0.0
+    )
 
 
 def test_servo_process_reports_why_the_device_did_not_open(tmp_path):
-    spec = DeviceSpec(scenario=ScenarioConfig(kind='replay', replay_path=str(tmp_path / 'missing.csv')))
+    spec = DeviceSpec(
+        scenario=ScenarioConfig(kind='replay', replay_path=str(tmp_path / 'missing.csv'))
+    )
     runner = ServoProcess(spec, ServoConfig())
     with pytest.raises(DeviceFault, match='does not exist'):
         runner.start()
