@@ -15,7 +15,8 @@ BENCHMARKS = {
     'scaling': ('benchmarks.scaling', 'step time vs node count, with peers (Newton, MuJoCo)'),
     'servo': ('benchmarks.servo_loop', '1 kHz haptic servo loop (haptics developer)'),
     'real_meshes': ('benchmarks.real_meshes',
-                    'real organ meshes: build, step time, error, volume per scheme and integrator'),
+                    'real organ meshes: build, step time, error, volume per scheme and '
+                    'integrator'),
     'backends': ('benchmarks.backends',
                  'pose rate, acceptance, latency: Cyclone/rclpy pairings side by side'),
 }

@@ -47,8 +47,8 @@ MESHES = [
 
 def _integrators(model, dt):
     """(label, integrator) per setting; the prefactored ones are factored here (untimed)."""
-    out = [('ImplicitEuler tol 1e-3 (node)', ImplicitEuler(cg_tolerance=1e-3)),
-           ('ImplicitEuler tol 1e-6 (old library default)', ImplicitEuler()),
+    out = [('ImplicitEuler tol 1e-3 (node)', ImplicitEuler(model, cg_tolerance=1e-3)),
+           ('ImplicitEuler tol 1e-6 (old library default)', ImplicitEuler(model)),
            ('Prefactored tol 1e-4 (library default)',
             PrefactoredImplicitEuler(model, dt, tolerance=1e-4)),
            ('Prefactored tol 1e-3', PrefactoredImplicitEuler(model, dt, tolerance=1e-3))]
@@ -87,7 +87,7 @@ def _run(model, integ, dt, steps, ctl, sample_every):
     capped = 0
     for k in range(steps):
         t0 = time.perf_counter()
-        stats = integ.step(model, s0, s1, dt, ctl)
+        stats = integ.step(s0, s1, dt, ctl)
         times[k] = time.perf_counter() - t0
         capped += stats.cg_capped
         s0, s1 = s1, s0

@@ -12,10 +12,8 @@ from __future__ import annotations
 
 import os
 import tempfile
-import time
 import traceback
 
-import numpy as np
 
 from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
 
@@ -26,21 +24,21 @@ from .scenes import icosphere_model, press_node
 def ours(model, repeats: int) -> dict:
     h = 0.9 * model.stable_dt_explicit()
     sub = 10
-    integ = SemiImplicitEuler(substeps=sub)
+    integ = SemiImplicitEuler(model, substeps=sub)
     s = model.state()
-    integ.step(model, s, s, h * sub)
-    t = time_call(lambda: integ.step(model, s, s, h * sub), repeats=repeats)
+    integ.step(s, s, h * sub)
+    t = time_call(lambda: integ.step(s, s, h * sub), repeats=repeats)
     out = {'explicit_ms_per_substep': 1e3 * t['median_s'] / sub,
            'explicit_ms_per_substep_min': 1e3 * t['min_s'] / sub}
     for tol in (1e-3, 1e-6):
         ctl = model.control()
         ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
-        imp = ImplicitEuler(cg_tolerance=tol)
+        imp = ImplicitEuler(model, cg_tolerance=tol)
         states = [model.state(), model.state()]
-        imp.step(model, states[0], states[1], 1e-3, ctl)
+        imp.step(states[0], states[1], 1e-3, ctl)
 
         def one():
-            imp.step(model, states[0], states[1], 1e-3, ctl)
+            imp.step(states[0], states[1], 1e-3, ctl)
             states.reverse()
         ti = time_call(one, repeats=max(2, repeats // 2), warmup=1)
         out[f'implicit_ms_per_step_tol{tol:g}'] = 1e3 * ti['median_s']
@@ -119,7 +117,7 @@ def mujoco_peer(model, repeats: int) -> dict:
 def _try(fn, *args) -> dict:
     try:
         return {'ok': True, **fn(*args)}
-    except Exception as exc:      # a peer failing must not stop the benchmark
+    except Exception as exc:  # noqa: BLE001 - a peer failing must not stop the benchmark
         return {'ok': False, 'error': f'{type(exc).__name__}: {exc}'.splitlines()[0][:300],
                 'trace_tail': traceback.format_exc().splitlines()[-3:]}
 

@@ -33,13 +33,14 @@ def _zero_terms(n: int, repeats: int) -> list[dict]:
     sub = 10
     h = 0.9 * model.stable_dt_explicit()
     # Gravity: flag off (skipped) vs forced on with a zero vector (evaluated).
-    skip_i, eval_i = SemiImplicitEuler(substeps=sub), SemiImplicitEuler(substeps=sub)
+    skip_i, eval_i = SemiImplicitEuler(model, substeps=sub), SemiImplicitEuler(model, substeps=sub)
     s1, s2 = model.state(), model.state()
-    skip_i.step(model, s1, s1, h * sub)
-    eval_i.step(model, s2, s2, h * sub)
-    eval_i._use_gravity = True        # evaluate m g with g = 0
-    t_skip = time_call(lambda: skip_i.step(model, s1, s1, h * sub), repeats=repeats)
-    t_eval = time_call(lambda: eval_i.step(model, s2, s2, h * sub), repeats=repeats)
+    skip_i.step(s1, s1, h * sub)
+    eval_i.step(s2, s2, h * sub)
+    # Evaluate m g with g = 0: the same kernels with the gravity flag forced on.
+    eval_i._body = tuple(eval_i.nodes._replace(use_gravity=True))
+    t_skip = time_call(lambda: skip_i.step(s1, s1, h * sub), repeats=repeats)
+    t_eval = time_call(lambda: eval_i.step(s2, s2, h * sub), repeats=repeats)
     out.append({'item': 'gravity term (g = 0)', 'skipped_ms': 1e3 * t_skip['median_s'],
                 'evaluated_ms': 1e3 * t_eval['median_s'],
                 'error_m': float(np.abs(s1.particle_q - s2.particle_q).max())})
@@ -47,9 +48,9 @@ def _zero_terms(n: int, repeats: int) -> list[dict]:
     full = model.control()
     full.active = None
     s3 = model.state()
-    eval2 = SemiImplicitEuler(substeps=sub)
-    eval2.step(model, s3, s3, h * sub, full)
-    t_eval2 = time_call(lambda: eval2.step(model, s3, s3, h * sub, full), repeats=repeats)
+    eval2 = SemiImplicitEuler(model, substeps=sub)
+    eval2.step(s3, s3, h * sub, full)
+    t_eval2 = time_call(lambda: eval2.step(s3, s3, h * sub, full), repeats=repeats)
     out.append({'item': 'external force (none)', 'skipped_ms': 1e3 * t_skip['median_s'],
                 'evaluated_ms': 1e3 * t_eval2['median_s'],
                 'error_m': float(np.abs(s1.particle_q - s3.particle_q).max())})
@@ -85,8 +86,8 @@ def _tool_volume_publish(n: int, repeats: int) -> list[dict]:
 def _sleep(n: int, steps: int) -> dict:
     model = icosphere_model(n, material='tissue', gravity=True)
     dt = 1e-3
-    awake = Simulation(model, ImplicitEuler(cg_tolerance=1e-6), sleep=None)
-    asleep = Simulation(model, ImplicitEuler(cg_tolerance=1e-6))
+    awake = Simulation(model, ImplicitEuler(model, cg_tolerance=1e-6), sleep=None)
+    asleep = Simulation(model, ImplicitEuler(model, cg_tolerance=1e-6))
     # Settle both under gravity until the sleeper sleeps.
     for k in range(3000):
         awake.step(dt)
@@ -119,21 +120,22 @@ def _active_region(n: int, steps: int, material: str) -> list[dict]:
                         centre=(0.0, 0.0, 0.0))
     node = press_node(model)
     out = []
-    for full, region, dt in ((ImplicitEuler(), ActiveRegionImplicitEuler(), 1e-3),
-                             (SemiImplicitEuler(), ActiveRegionSemiImplicitEuler(), 1e-3)):
+    for full, region, dt in ((ImplicitEuler(model), ActiveRegionImplicitEuler(model), 1e-3),
+                             (SemiImplicitEuler(model), ActiveRegionSemiImplicitEuler(model),
+                              1e-3)):
         res = {}
         for integ in (full, region):
             ctl = model.control()
             ctl.set_force(node, (0.0, 0.0, -0.05))
             s0, s1 = model.state(), model.state()
-            integ.step(model, s0, s1, dt, ctl)       # warm-up (JIT, bind)
+            integ.step(s0, s1, dt, ctl)       # warm-up (JIT)
             s0, s1 = model.state(), model.state()
             if hasattr(integ, 'reset_region'):
                 integ.reset_region()
             t0 = time.perf_counter()
             counts = []
             for _ in range(steps):
-                integ.step(model, s0, s1, dt, ctl)
+                integ.step(s0, s1, dt, ctl)
                 s0, s1 = s1, s0
                 counts.append(getattr(integ, 'active_node_count', n))
             res[integ is region] = (time.perf_counter() - t0, s0.particle_q.copy(), counts)

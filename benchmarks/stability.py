@@ -68,7 +68,8 @@ def run_case(case: dict, steps: int) -> dict:
                               case.get('gravity', True))
     mesh = case['mesh']
     model = build_model(mesh, material=mat, centre=(0.0, 0.0, 0.0))
-    integ = ImplicitEuler() if case['integrator'] == 'implicit' else SemiImplicitEuler()
+    integ = ImplicitEuler(model) if case['integrator'] == 'implicit' \
+        else SemiImplicitEuler(model)
     sim = Simulation(model, integ, sleep=None)
     dt = case['dt']
     top = int(np.argmax(model.particle_rest_q[:, 2]))
@@ -178,7 +179,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
               for s in ('stable', 'recovered', 'refused', 'failed')}
     bo.results.update(runs=records, counts=counts, volume_band_pct=VOLUME_BAND_PCT)
     bo.md(f'Counts: stable {counts["stable"]}, detected-and-recovered {counts["recovered"]}, '
-          f'refused (substep cap) {counts["refused"]}, failed {counts["failed"]} (volume band {VOLUME_BAND_PCT:g} %).\n')
+          f'refused (substep cap) {counts["refused"]}, failed {counts["failed"]} '
+          f'(volume band {VOLUME_BAND_PCT:g} %).\n')
     bo.md(md_table(['axis', 'value', 'integrator', 'nodes', 'dt [s]', 'status', 'recoveries',
                     'max |dV/V| %', 'cause'], rows))
     pyplot = plt()

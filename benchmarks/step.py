@@ -4,16 +4,22 @@ Explicit (semi-implicit Euler): time per substep, substeps amortised in one
 ``step`` call (and, separately, one substep per call, which adds the Python
 call overhead). Implicit (backward Euler): time per step at dt = 1 ms with the
 tissue-like material and a 0.5 N press, with its CG iterations. Each figure for
-the FAST kernels (the default) and the REFERENCE kernels (the first version).
+the product's kernels ("fast") and the first kernels ("reference", kept as a
+baseline in :mod:`benchmarks.reference_integrators`).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from deformable_sim.integrators import ImplicitEuler, KernelVariant, SemiImplicitEuler
+from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
 
 from .common import BenchmarkOutput, md_table, parse_args, plt, time_call
+from .reference_integrators import ReferenceImplicitEuler, ReferenceSemiImplicitEuler
 from .scenes import icosphere_model, press_node
+
+#: kernel generation -> (explicit, implicit) integrator class.
+KERNELS = {'fast': (SemiImplicitEuler, ImplicitEuler),
+           'reference': (ReferenceSemiImplicitEuler, ReferenceImplicitEuler)}
 
 # Figures from the issues, measured on the development machine (one core).
 REFERENCE_FIGURES = {
@@ -25,22 +31,23 @@ REFERENCE_FIGURES = {
 }
 
 
-def explicit_times(model, kernel: KernelVariant, *, substeps: int, repeats: int) -> dict:
+def explicit_times(model, kernel: str, *, substeps: int, repeats: int) -> dict:
     """ms per substep, amortised over ``substeps`` substeps per call, and with 1 per call."""
     h = 0.9 * model.stable_dt_explicit()
     ctl = model.control()
     ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
-    integ = SemiImplicitEuler(substeps=substeps, kernel=kernel)
+    explicit = KERNELS[kernel][0]
+    integ = explicit(model, substeps=substeps)
     state, nxt = model.state(), model.state()
-    integ.step(model, state, nxt, h * substeps, ctl)           # JIT warm-up and bind
-    t_multi = time_call(lambda: integ.step(model, nxt, nxt, h * substeps, ctl), repeats=repeats)
-    single = SemiImplicitEuler(substeps=1, kernel=kernel)
-    single.step(model, state, nxt, h, ctl)
+    integ.step(state, nxt, h * substeps, ctl)           # JIT warm-up
+    t_multi = time_call(lambda: integ.step(nxt, nxt, h * substeps, ctl), repeats=repeats)
+    single = explicit(model, substeps=1)
+    single.step(state, nxt, h, ctl)
     calls = max(10, substeps)
 
     def run_single():
         for _ in range(calls):
-            single.step(model, nxt, nxt, h, ctl)
+            single.step(nxt, nxt, h, ctl)
     t_single = time_call(run_single, repeats=repeats)
     return {'ms_per_substep': 1e3 * t_multi['median_s'] / substeps,
             'ms_per_substep_min': 1e3 * t_multi['min_s'] / substeps,
@@ -48,19 +55,19 @@ def explicit_times(model, kernel: KernelVariant, *, substeps: int, repeats: int)
             'substep_s': h}
 
 
-def implicit_times(model, kernel: KernelVariant, *, dt: float, tol: float, repeats: int) -> dict:
+def implicit_times(model, kernel: str, *, dt: float, tol: float, repeats: int) -> dict:
     """ms per backward-Euler step (consecutive steps of a press, warm start as in use)."""
     ctl = model.control()
     ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
-    integ = ImplicitEuler(cg_tolerance=tol, kernel=kernel)
+    integ = KERNELS[kernel][1](model, cg_tolerance=tol)
     states = [model.state(), model.state()]
     for _ in range(3):
-        integ.step(model, states[0], states[1], dt, ctl)
+        integ.step(states[0], states[1], dt, ctl)
         states.reverse()
     its = []
 
     def one():
-        integ.step(model, states[0], states[1], dt, ctl)
+        integ.step(states[0], states[1], dt, ctl)
         states.reverse()
         its.append(integ.stats.cg_iterations)
     t = time_call(one, repeats=repeats, warmup=0)
@@ -79,8 +86,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
         model = icosphere_model(n, material='tissue')
         substeps = 50 if n <= 2562 else (20 if n <= 10242 else 10)
         e = {}
-        for kernel in KernelVariant:
-            e[kernel.value] = explicit_times(model, kernel, substeps=substeps, repeats=repeats)
+        for kernel in KERNELS:
+            e[kernel] = explicit_times(model, kernel, substeps=substeps, repeats=repeats)
         results['explicit'][str(n)] = e
         rows_e.append([n, model.spring_count, e['fast']['ms_per_substep'],
                        e['fast']['ms_per_substep_min'], e['reference']['ms_per_substep'],
@@ -88,14 +95,14 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                        e['reference']['ms_per_substep'] / e['fast']['ms_per_substep']])
         imp = {}
         tols = [1e-6] if quick else [1e-6, 1e-3]
-        for kernel in KernelVariant:
+        for kernel in KERNELS:
             for tol in tols:
-                if kernel is KernelVariant.REFERENCE and tol != 1e-6:
+                if kernel == 'reference' and tol != 1e-6:
                     continue
-                key = f'{kernel.value}_tol{tol:g}'
+                key = f'{kernel}_tol{tol:g}'
                 imp[key] = implicit_times(model, kernel, dt=1e-3, tol=tol,
                                           repeats=max(3, repeats // (1 if n <= 10242 else 3)))
-                rows_i.append([n, kernel.value, tol, imp[key]['ms_per_step'],
+                rows_i.append([n, kernel, tol, imp[key]['ms_per_step'],
                                imp[key]['ms_per_step_min'], imp[key]['cg_iterations_mean']])
         results['implicit'][str(n)] = imp
     bo.results.update(results)

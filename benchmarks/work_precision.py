@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from deformable_sim import Material, build_model, shapes
-from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
+from deformable_sim.integrators import SemiImplicitEuler, make_integrator
 
 from .common import BenchmarkOutput, md_table, parse_args, plt
 
@@ -71,7 +71,7 @@ def _simulate(model, sc, integ, dt: float, duration: float, sample_dt: float):
             dev = top + np.array([0.1 * max(0.0, t - 0.05), 0.0,
                                   0.006 - 0.004 * min(1.0, t / 0.05)])
             tool.update(dev, s0.particle_q, ctl)
-        integ.step(model, s0, s1, dt, ctl)
+        integ.step(s0, s1, dt, ctl)
         s0, s1 = s1, s0
         if (k + 1) % every == 0:
             samples.append(s0.particle_q.copy())
@@ -128,16 +128,15 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     fig, axes = pyplot.subplots(1, len(scen), figsize=(4 * len(scen), 3.6), squeeze=False)
     for ax, sc in zip(axes[0], scen):
         model = _build(sc)
-        q_ref, _ = _simulate(model, sc, SemiImplicitEuler(safety=0.1), ref_dt, duration,
+        q_ref, _ = _simulate(model, sc, SemiImplicitEuler(model, safety=0.1), ref_dt, duration,
                              sample_dt)
-        q_ref2, _ = _simulate(model, sc, SemiImplicitEuler(safety=0.2), ref_dt, duration,
+        q_ref2, _ = _simulate(model, sc, SemiImplicitEuler(model, safety=0.2), ref_dt, duration,
                               sample_dt)
         conv = _errors(model, sc, q_ref2, q_ref)
         runs = []
         for name, opts, dt in _settings(quick):
-            integ = SemiImplicitEuler(**opts) if name == 'semi_implicit_euler' \
-                else ImplicitEuler(**opts)
-            # Warm-up (JIT, bind) outside the timed run.
+            integ = make_integrator(name, model, **opts)
+            # Warm-up (JIT) outside the timed run.
             _simulate(model, sc, integ, dt, 2 * sample_dt, sample_dt)
             q, wall = _simulate(model, sc, integ, dt, duration, sample_dt)
             if not np.all(np.isfinite(q)):
@@ -191,7 +190,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
 
 def _recommend(results: list[dict]) -> dict:
     """Cheapest setting (any integrator) whose worst RMS error over the scenarios is < 1 %,
-    and the cheapest implicit one, with their worst errors."""
+    and the cheapest implicit one, with their worst errors.
+    """
     keyed = {}
     for sc in results:
         for r in sc['runs']:

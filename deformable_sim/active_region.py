@@ -1,8 +1,9 @@
-"""Integrate only the region whose motion matters; ordering helpers for locality.
+"""Integrate only the region whose motion matters.
 
-:class:`ActiveRegion` wraps the compiled kernels of an integrator
-(:class:`ActiveRegionSemiImplicitEuler`, :class:`ActiveRegionImplicitEuler`)
-so that a step visits only the *active* nodes and the springs touching them.
+:class:`ActiveRegionSemiImplicitEuler` and :class:`ActiveRegionImplicitEuler`
+answer their integrator's active-set hook
+(:meth:`~deformable_sim.integrators.Integrator._active_set`) so that a step
+visits only the *active* nodes and the springs touching them.
 The active set is: nodes with an external force or an attachment spring,
 nodes moving faster than ``max(speed_m_s, relative * max speed)`` or displaced
 more than ``max(displacement_m, relative * max displacement)`` from where
@@ -16,40 +17,23 @@ The scene should start from equilibrium (at rest, or settled under gravity):
 frozen nodes are then exactly where full integration would keep them until
 the disturbance reaches them, and the error against full integration is
 bounded by what the thresholds let through (the skip benchmark measures it).
-
-:func:`locality_permutation` returns a node order (reverse Cuthill-McKee on
-the spring graph) that keeps neighbours close in memory; applying it when a
-model is built speeds up the spring loops on large meshes.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-import numbers
 
 import numba as nb
 import numpy as np
 
-from .integrators import ImplicitEuler, SemiImplicitEuler
-from .model import Control, Model
+from deformable_haptics_common.validation import check_int, check_real
+
+from .integrators import ActiveSet, ImplicitEuler, IntegratorKind, SemiImplicitEuler
+from .kernels import Inputs, SpringArrays
+from .model import Model
 
 __all__ = ['RegionPolicy', 'ActiveRegionSemiImplicitEuler', 'ActiveRegionImplicitEuler',
-           'locality_permutation', 'node_adjacency']
-
-
-def locality_permutation(particle_count: int, spring_indices: np.ndarray) -> np.ndarray:
-    """Reverse Cuthill-McKee node order of the spring graph, (N,) int64.
-
-    ``perm[k]`` is the old index of new node k: new vertices = old_vertices[perm],
-    new faces = inverse[old_faces] with inverse[perm] = arange(N).
-    """
-    import scipy.sparse as sps
-    from scipy.sparse.csgraph import reverse_cuthill_mckee
-    sp = np.asarray(spring_indices, dtype=np.int64)
-    a = sps.coo_matrix((np.ones(sp.shape[0]), (sp[:, 0], sp[:, 1])),
-                       shape=(particle_count, particle_count)).tocsr()
-    return np.asarray(reverse_cuthill_mckee((a + a.T).tocsr(), symmetric_mode=True),
-                      dtype=np.int64)
+           'node_adjacency']
 
 
 def node_adjacency(particle_count: int, spring_indices: np.ndarray):
@@ -86,27 +70,38 @@ class RegionPolicy:
 
     def __post_init__(self):
         for name in ('relative', 'speed_m_s', 'displacement_m'):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (
-                    v > 0 and math.isfinite(v)):
-                raise ValueError(f'{name} must be a finite positive number, got {v!r}')
+            check_real(name, getattr(self, name), lo=0.0, lo_open=True)
         for name, low in (('rings', 0), ('linger_steps', 0), ('update_every', 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
-                raise ValueError(f'{name} must be an integer >= {low}, got {v!r}')
+            check_int(name, getattr(self, name), lo=low)
 
 
 @nb.njit(cache=True, nogil=True)
-def _update_region(q, qd, q_start, fixed, ext_active, ext_all, att_nodes, adj_ptr, adj,
-                   relative, speed, disp, rings, linger, last_seen, step, mark, frontier, nxt,
-                   si_all, sj_all, rest_all, ks_all,
-                   nodes, si, sj, rest, ks, qd_out, vecs):
+def _seed(rows, mark, frontier, nf):
+    """Mark the unmarked nodes of ``rows`` as seeds; returns the new frontier length."""
+    for a in range(rows.shape[0]):
+        i = rows[a]
+        if mark[i] == 0:
+            mark[i] = 1
+            frontier[nf] = i
+            nf += 1
+    return nf
+
+
+@nb.njit(cache=True, nogil=True)
+def _update_region(q, qd, q_start, fixed, inputs, adj_ptr, adj, thresholds, rings, linger,
+                   last_seen, step, mark, frontier, nxt, full, nodes, region, vecs):
     """Recompute the active set in preallocated buffers; returns (node_count, spring_count).
 
-    last_seen[i]: last step node i qualified (seed or within rings of one).
-    mark: scratch (N,) int8. vecs: (V, N, 3) work vectors whose rows of inactive nodes
-    are zeroed (the solvers require it).
+    inputs: the step's Inputs (plain tuple); thresholds: (relative, speed [m/s],
+    displacement [m]); last_seen[i]: last step node i qualified (seed or within rings
+    of one); mark: scratch (N,) int8; full, region: SpringArrays (plain tuples) of all
+    springs and of the region's (written here). vecs: (N, 3) work vectors whose rows of
+    inactive nodes are zeroed (the solvers require it); qd's rows are zeroed too.
     """
+    inputs = Inputs(*inputs)
+    full = SpringArrays(*full)
+    region = SpringArrays(*region)
+    relative, speed, disp = thresholds
     n = q.shape[0]
     vmax2 = 0.0
     umax2 = 0.0
@@ -133,24 +128,14 @@ def _update_region(q, qd, q_start, fixed, ext_active, ext_all, att_nodes, adj_pt
             mark[i] = 1
             frontier[nf] = i
             nf += 1
-    if ext_all:
+    if inputs.force_all:
         for i in range(n):
             if mark[i] == 0:
                 mark[i] = 1
                 frontier[nf] = i
                 nf += 1
-    for a in range(ext_active.shape[0]):
-        i = ext_active[a]
-        if mark[i] == 0:
-            mark[i] = 1
-            frontier[nf] = i
-            nf += 1
-    for a in range(att_nodes.shape[0]):
-        i = att_nodes[a]
-        if mark[i] == 0:
-            mark[i] = 1
-            frontier[nf] = i
-            nf += 1
+    nf = _seed(inputs.force_rows, mark, frontier, nf)
+    nf = _seed(inputs.attach_nodes, mark, frontier, nf)
     for _ in range(rings):
         nn = 0
         for t in range(nf):
@@ -174,44 +159,46 @@ def _update_region(q, qd, q_start, fixed, ext_active, ext_all, att_nodes, adj_pt
             nodes[count] = i
             count += 1
         else:
-            qd_out[i, 0] = 0.0
-            qd_out[i, 1] = 0.0
-            qd_out[i, 2] = 0.0
-            for v in range(vecs.shape[0]):
-                vecs[v, i, 0] = 0.0
-                vecs[v, i, 1] = 0.0
-                vecs[v, i, 2] = 0.0
+            qd[i, 0] = 0.0
+            qd[i, 1] = 0.0
+            qd[i, 2] = 0.0
+            for v in vecs:
+                v[i, 0] = 0.0
+                v[i, 1] = 0.0
+                v[i, 2] = 0.0
     sc = 0
-    for s in range(si_all.shape[0]):
-        if mark[si_all[s]] or mark[sj_all[s]]:
-            si[sc] = si_all[s]
-            sj[sc] = sj_all[s]
-            rest[sc] = rest_all[s]
-            ks[sc] = ks_all[s]
+    for s in range(full.si.shape[0]):
+        if mark[full.si[s]] or mark[full.sj[s]]:
+            region.si[sc] = full.si[s]
+            region.sj[sc] = full.sj[s]
+            region.rest_length[sc] = full.rest_length[s]
+            region.stiffness[sc] = full.stiffness[s]
             sc += 1
     return count, sc
 
 
 class _RegionMixin:
-    """Replaces the integrator's node list and spring arrays by the active region's."""
+    """Answers the integrator's active-set hook with the active region (module docstring).
 
-    def _init_region(self, policy: RegionPolicy | None):
+    Attributes:
+        policy: the RegionPolicy.
+        region: the ActiveSet of the last step.
+        active_node_count, active_spring_count: its sizes.
+    """
+
+    def _set_policy(self, policy: RegionPolicy | None) -> None:
         if policy is not None and not isinstance(policy, RegionPolicy):
             raise TypeError(f'policy must be a RegionPolicy, got {type(policy).__name__}')
         self.policy = policy or RegionPolicy()
-        self.active_node_count = 0
-        self.active_spring_count = 0
 
-    def _prepare(self, model: Model) -> None:
-        super()._prepare(model)
-        n = model.particle_count
-        self._full = (self._si, self._sj, self._rest, self._ks)
-        self._si = self._si.copy()
-        self._sj = self._sj.copy()
-        self._rest = self._rest.copy()
-        self._ks = self._ks.copy()
-        self._nodes = np.zeros(n, dtype=self._nodes.dtype)
-        self._adj_ptr, self._adj = node_adjacency(n, model.spring_indices)
+    def _init_region(self, policy: RegionPolicy | None) -> None:
+        self._set_policy(policy)
+        n = self.model.particle_count
+        full = self.springs
+        self._region_springs = SpringArrays(*(a.copy() for a in full))
+        self.region = ActiveSet(np.zeros(n, dtype=full.si.dtype), 0,
+                                tuple(self._region_springs), 0)
+        self._adj_ptr, self._adj = node_adjacency(n, self.model.spring_indices)
         self._last_seen = np.full(n, -(2 ** 40), dtype=np.int64)
         self._mark = np.zeros(n, dtype=np.int8)
         self._frontier = np.zeros(n, dtype=np.int64)
@@ -219,84 +206,95 @@ class _RegionMixin:
         self._q_start = None
         self._region_step = 0
         self._forced_key = None
-        # Rebind the force buffer and the solver's work vectors to views of one array so
-        # the region update can zero the rows of inactive nodes in one compiled call.
-        vecs = getattr(self, '_vecs', None) or []
-        self._region_vecs = np.zeros((len(vecs) + 1, n, 3))
-        self._vecs = [self._region_vecs[k] for k in range(len(vecs))]
-        self._f = self._region_vecs[len(vecs)]
+
+    @property
+    def active_node_count(self) -> int:
+        """Nodes integrated by the last step."""
+        return self.region.node_count
+
+    @property
+    def active_spring_count(self) -> int:
+        """Springs evaluated by the last step."""
+        return self.region.spring_count
 
     def reset_region(self) -> None:
         """Take the current state as the region's reference (call after settling)."""
         self._q_start = None
 
-    def _refresh(self, model: Model, state, control: Control | None) -> None:
-        ext_f, ext_idx, ext_all = self._external(model, control)
-        att_nodes, _, _ = self._attachments(control)
-        if self._q_start is None:
+    def _active_set(self, state, inputs) -> ActiveSet:
+        force_rows, force_all, attach_nodes = inputs[1], inputs[2], inputs[3]
+        force_update = self._q_start is None
+        if force_update:
             self._q_start = state.particle_q.copy()
             self._region_step = 0
-            force_update = True
-        else:
-            force_update = False
-        key = (ext_all, ext_idx.shape[0], att_nodes.shape[0],
-               int(ext_idx[0]) if ext_idx.shape[0] else -1,
-               int(att_nodes[0]) if att_nodes.shape[0] else -1)
+        key = (force_all, force_rows.shape[0], attach_nodes.shape[0],
+               int(force_rows[0]) if force_rows.shape[0] else -1,
+               int(attach_nodes[0]) if attach_nodes.shape[0] else -1)
         if key != self._forced_key:
             self._forced_key = key
             force_update = True
         if force_update or self._region_step % self.policy.update_every == 0:
             p = self.policy
-            si_all, sj_all, rest_all, ks_all = self._full
-            self._node_count, self._spring_count = _update_region(
-                state.particle_q, state.particle_qd, self._q_start, model.particle_fixed,
-                ext_idx, ext_all, att_nodes, self._adj_ptr, self._adj, p.relative, p.speed_m_s,
-                p.displacement_m, p.rings, p.linger_steps, self._last_seen, self._region_step,
-                self._mark, self._frontier, self._nxt, si_all, sj_all, rest_all, ks_all,
-                self._nodes, self._si, self._sj, self._rest, self._ks, state.particle_qd,
-                self._region_vecs)
-            self.active_node_count = int(self._node_count)
-            self.active_spring_count = int(self._spring_count)
+            region = self.region
+            region.node_count, region.spring_count = _update_region(
+                state.particle_q, state.particle_qd, self._q_start, self.model.particle_fixed,
+                inputs, self._adj_ptr, self._adj, (p.relative, p.speed_m_s, p.displacement_m),
+                p.rings, p.linger_steps, self._last_seen, self._region_step, self._mark,
+                self._frontier, self._nxt, self.full_set.springs, region.nodes,
+                region.springs, self.row_vectors())
         self._region_step += 1
-
-    def step(self, model, state_in, state_out, dt, control=None):
-        self._bind(model)
-        self._copy_in(state_in, state_out)
-        state_out.time = state_in.time
-        state_out.step_count = state_in.step_count
-        self._refresh(model, state_out, control)
-        return super().step(model, state_out, state_out, dt, control)
+        return self.region
 
 
 class ActiveRegionSemiImplicitEuler(_RegionMixin, SemiImplicitEuler):
     """SemiImplicitEuler on the active region only (see the module docstring).
 
     Args:
+        model: the body.
         policy: what makes a node active.
-        substeps, safety: as :class:`SemiImplicitEuler` (the stable step is the
-            whole model's, so it is the same as full integration).
+        substeps, safety, max_substeps: as :class:`SemiImplicitEuler` (the stable step
+            is the whole model's, so it is the same as full integration).
     """
 
-    name = 'active_region_semi_implicit_euler'
+    kind = IntegratorKind.ACTIVE_REGION_SEMI_IMPLICIT_EULER
 
-    def __init__(self, *, policy: RegionPolicy | None = None, substeps='auto',
-                 safety: float = 0.9):
-        SemiImplicitEuler.__init__(self, substeps=substeps, safety=safety)
+    def __init__(self, model: Model, *, policy: RegionPolicy | None = None, substeps='auto',
+                 safety: float = 0.9, max_substeps: int | None = SemiImplicitEuler.MAX_SUBSTEPS):
+        SemiImplicitEuler.__init__(self, model, substeps=substeps, safety=safety,
+                                   max_substeps=max_substeps)
         self._init_region(policy)
+
+    def options(self) -> dict:
+        return dict(SemiImplicitEuler.options(self), policy=self.policy)
+
+    def _configure(self, *, policy=None, **options) -> None:
+        SemiImplicitEuler._configure(self, **options)
+        if policy is not None:
+            self._set_policy(policy)
 
 
 class ActiveRegionImplicitEuler(_RegionMixin, ImplicitEuler):
     """ImplicitEuler on the active region only (see the module docstring).
 
     Args:
+        model: the body.
         policy: what makes a node active.
         newton_iterations, cg_tolerance, cg_max_iterations: as :class:`ImplicitEuler`.
     """
 
-    name = 'active_region_implicit_euler'
+    kind = IntegratorKind.ACTIVE_REGION_IMPLICIT_EULER
 
-    def __init__(self, *, policy: RegionPolicy | None = None, newton_iterations: int = 1,
-                 cg_tolerance: float = 1e-6, cg_max_iterations: int = 200):
-        ImplicitEuler.__init__(self, newton_iterations=newton_iterations,
+    def __init__(self, model: Model, *, policy: RegionPolicy | None = None,
+                 newton_iterations: int = 1, cg_tolerance: float = 1e-6,
+                 cg_max_iterations: int = 200):
+        ImplicitEuler.__init__(self, model, newton_iterations=newton_iterations,
                                cg_tolerance=cg_tolerance, cg_max_iterations=cg_max_iterations)
         self._init_region(policy)
+
+    def options(self) -> dict:
+        return dict(ImplicitEuler.options(self), policy=self.policy)
+
+    def _configure(self, *, policy=None, **options) -> None:
+        ImplicitEuler._configure(self, **options)
+        if policy is not None:
+            self._set_policy(policy)

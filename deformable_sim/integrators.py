@@ -1,4 +1,4 @@
-"""Integrators: objects with ``step(model, state_in, state_out, dt, control=None)``.
+"""Integrators: bound to one model at construction, ``step(state_in, state_out, dt, control)``.
 
 * :class:`SemiImplicitEuler` - symplectic Euler, explicit; substeps
   automatically so the step never exceeds the model's stable explicit step
@@ -6,33 +6,50 @@
 * :class:`ImplicitEuler` - backward Euler with Newton iterations on a
   positive semi-definite spring Hessian, solved by block-Jacobi CG in a
   compiled kernel; unconditionally stable, for stiff tissue-like moduli.
+* :class:`~deformable_sim.prefactored.PrefactoredImplicitEuler` - the same
+  equations, CG preconditioned by a prefactored sparse Cholesky (the default).
 
-Both are compiled (numba), allocate their work arrays once per model and
-nothing per step, and skip the gravity and external-force terms when a scene
-has none. ``state_in`` and ``state_out`` may be the same object.
+An integrator binds its model when it is built (newton-physics style): it
+sorts the springs, gathers the per-node constants into kernel bundles and
+allocates its work arrays once, so a step allocates nothing. For another
+model (a refinement, a new material) build another one with
+:meth:`Integrator.with_model`; :func:`make_integrator` builds one by
+:class:`IntegratorKind`. ``state_in`` and ``state_out`` may be the same object.
 
-An integrator caches per model (bound on first use): sorted copies of the
-spring arrays, per-node damping, work arrays. After changing a model's arrays
-in place, call :meth:`Integrator.invalidate`.
+A step integrates the nodes and springs of an :class:`ActiveSet`: all free
+nodes and all springs, unless a subclass narrows it through the
+:meth:`Integrator._active_set` hook (the active-region integrators of
+:mod:`deformable_sim.active_region`).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 import enum
 import math
-import numbers
 import warnings
 
 import numba as nb
 import numpy as np
 
+from deformable_haptics_common.validation import check_choice, check_int, check_real
+
+from . import implicit_kernels as ik
 from . import kernels
 from .model import Control, Model, State
 
-__all__ = ['Integrator', 'SemiImplicitEuler', 'ImplicitEuler', 'StepStats', 'make_integrator',
-           'INTEGRATORS', 'KernelVariant', 'sorted_springs', 'SubstepCapExceeded',
-           'default_integrator',
-           'SolverCapWarning']
+__all__ = ['Integrator', 'IntegratorKind', 'SemiImplicitEuler', 'ImplicitEuler', 'StepStats',
+           'ActiveSet', 'make_integrator', 'default_integrator', 'SubstepCapExceeded',
+           'SolverCapWarning', 'check_dt']
+
+
+class IntegratorKind(enum.StrEnum):
+    """The integrators :func:`make_integrator` builds (values: the ROS parameter's names)."""
+
+    SEMI_IMPLICIT_EULER = 'semi_implicit_euler'
+    IMPLICIT_EULER = 'implicit_euler'
+    PREFACTORED_IMPLICIT_EULER = 'prefactored_implicit_euler'
+    ACTIVE_REGION_SEMI_IMPLICIT_EULER = 'active_region_semi_implicit_euler'
+    ACTIVE_REGION_IMPLICIT_EULER = 'active_region_implicit_euler'
 
 
 class SubstepCapExceeded(RuntimeError):
@@ -60,18 +77,6 @@ class SolverCapWarning(RuntimeWarning):
     """A linear solve stopped at its iteration cap before reaching its tolerance."""
 
 
-class KernelVariant(enum.Enum):
-    """Which compiled kernels an integrator runs.
-
-    FAST: sorted springs, blocked vectorised spring loop, symmetric spring blocks in
-    the implicit solve (the default). REFERENCE: the first kernels (one spring at a time,
-    block-CSR matrix), kept as the step benchmark's baseline.
-    """
-
-    FAST = 'fast'
-    REFERENCE = 'reference'
-
-
 @dataclass
 class StepStats:
     """What the last step did (for diagnostics).
@@ -93,108 +98,113 @@ class StepStats:
     external_work_j: float = 0.0
 
 
-def _check_dt(dt) -> float:
-    if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not math.isfinite(dt) \
-            or dt <= 0:
-        raise ValueError(f'dt must be a finite positive number of seconds, got {dt!r}')
-    return float(dt)
+@dataclass
+class ActiveSet:
+    """The nodes and springs one step integrates.
 
-
-def sorted_springs(model: Model):
-    """The model's springs sorted by (i, j) as kernel arrays.
-
-    Returns si, sj (S,) uint32, rest_length (S,), stiffness (S,), order (S,) int64 (the
-    model's spring index of each sorted slot).
+    Attributes:
+        nodes: node indices, (N,) unsigned; the first ``node_count`` are integrated
+            (free nodes only).
+        node_count: how many.
+        springs: kernel bundle of springs; the first ``spring_count`` are evaluated.
+        spring_count: how many.
     """
-    sp = model.spring_indices
-    order = np.lexsort((sp[:, 1], sp[:, 0])).astype(np.int64)
-    idx_type = np.uint32 if model.particle_count < 2 ** 32 else np.uint64
-    return (np.ascontiguousarray(sp[order, 0], dtype=idx_type),
-            np.ascontiguousarray(sp[order, 1], dtype=idx_type),
-            np.ascontiguousarray(model.spring_rest_length[order], dtype=np.float64),
-            np.ascontiguousarray(model.spring_stiffness[order], dtype=np.float64), order)
+
+    nodes: np.ndarray
+    node_count: int
+    springs: tuple
+    spring_count: int
+
+
+def check_dt(dt) -> float:
+    """dt [s] as a float, or ValueError/TypeError naming ``dt``."""
+    if isinstance(dt, State):
+        raise TypeError('step(state_in, state_out, dt, control=None): an integrator is bound '
+                        'to its model when built, so step takes no model argument')
+    return check_real('dt', dt, lo=0.0, lo_open=True)
 
 
 class Integrator:
-    """Base: shared bookkeeping (external-force view, gravity flag, state copy)."""
+    """Base: the bound model's kernel bundles, the active-set hook, the state copy.
 
-    name = 'base'
+    Args:
+        model: the body this integrator steps (fixed for its lifetime).
 
-    def __init__(self, *, kernel: KernelVariant | str = KernelVariant.FAST):
+    Attributes:
+        model: the bound Model.
+        kind: the IntegratorKind; ``name`` is its value.
+        springs: the sorted springs (:class:`~deformable_sim.kernels.SpringArrays`).
+        nodes: the per-node constants (:class:`~deformable_sim.kernels.NodeArrays`).
+        stats: the last step's StepStats (updated in place).
+    """
+
+    kind: IntegratorKind
+
+    def __init__(self, model: Model):
+        if not isinstance(model, Model):
+            raise TypeError(f'model must be a Model, got {type(model).__name__}')
+        self.model = model
         self.stats = StepStats()
-        self.kernel = KernelVariant(kernel)
-        self._model = None
-        self._no_ext_f = None
-        self._no_ext_idx = np.zeros(0, dtype=np.int64)
-        self._no_att_target = np.zeros((0, 3))
-        self._no_att_k = np.zeros(0)
-
-    def _prepare(self, model: Model) -> None:
-        """Allocate per-model work arrays (once per model)."""
         n = model.particle_count
-        self._no_ext_f = np.zeros((n, 3))
-        self._f = np.zeros((n, 3))
-        self._use_gravity = model.has_gravity
-        self._si, self._sj, self._rest, self._ks, self._spring_order = sorted_springs(model)
-        self._spring_count = int(self._si.shape[0])
-        self._damp_node = model.mass_damping_per_s * model.particle_mass \
-            + model.stiffness_damping_s * model.inner_stiffness
-        free = np.flatnonzero(~model.particle_fixed)
-        self._nodes = np.ascontiguousarray(free, dtype=self._si.dtype)
-        self._node_count = int(free.shape[0])
+        self.springs, self.spring_order = kernels.spring_arrays(model)
+        self.nodes = kernels.node_arrays(model)
+        # Launch arguments: plain tuples unbox twice as fast as namedtuples (kernels.py).
+        self._body = tuple(self.nodes)
+        self._volume = tuple(kernels.volume_term(model))
+        self._volume_gradient = self._volume[3]
+        self._no_inputs = kernels.no_inputs(n)
+        free = np.flatnonzero(~model.particle_fixed).astype(self.springs.si.dtype)
+        self.full_set = ActiveSet(np.ascontiguousarray(free), int(free.shape[0]),
+                                  tuple(self.springs), int(self.springs.si.shape[0]))
         self._fixed_idx = np.flatnonzero(model.particle_fixed).astype(np.int64)
+        self._f = np.zeros((n, 3))
         self._scratch = np.zeros((5, kernels.SPRING_BLOCK))
-        self._gvol = np.zeros((n, 3))
-        if model.volume_stiffness > 0 and self.kernel is KernelVariant.REFERENCE:
-            raise ValueError('the volume-preservation term (bulk_modulus_pa > 0) needs the '
-                             'fast kernels (kernel=KernelVariant.FAST)')
 
-    def _bind(self, model: Model) -> None:
-        if self._model is not model:
-            self._prepare(model)
-            self._model = model
+    @property
+    def name(self) -> str:
+        """The kind's value, e.g. 'implicit_euler' (diagnostics, health reports)."""
+        return self.kind.value
 
-    def invalidate(self) -> None:
-        """Drop the per-model cache (call after changing a model's arrays in place)."""
-        self._model = None
+    def options(self) -> dict:
+        """The keyword settings this integrator was built with (for :meth:`with_model`)."""
+        raise NotImplementedError
 
-    def _external(self, model: Model, control: Control | None):
-        if control is None or control.empty:
-            return self._no_ext_f, self._no_ext_idx, False
-        if control.particle_f.shape != (model.particle_count, 3):
-            raise ValueError(f'control.particle_f must have shape ({model.particle_count}, 3), '
-                             f'got {control.particle_f.shape}')
-        if control.active is None:
-            return control.particle_f, self._no_ext_idx, True
-        return control.particle_f, control.active, False
+    def set_options(self, **options) -> None:
+        """Change settings (validated as at construction); unknown names raise TypeError."""
+        unknown = set(options) - set(self.options())
+        if unknown:
+            raise TypeError(f'{self.name} has no option(s) {sorted(unknown)}')
+        self._configure(**{**self.options(), **options})
 
-    def _attachments(self, control: Control | None):
-        if control is None or control.attach_nodes.shape[0] == 0:
-            return self._no_ext_idx, self._no_att_target, self._no_att_k
-        return control.attach_nodes, control.attach_target, control.attach_stiffness
+    def _configure(self, **options) -> None:
+        raise NotImplementedError
+
+    def with_model(self, model: Model) -> 'Integrator':
+        """An integrator of the same kind and settings, bound to ``model``."""
+        return type(self)(model, **self.options())
+
+    def row_vectors(self) -> tuple:
+        """(N, 3) work arrays whose rows of nodes outside the active set must stay zero."""
+        return (self._f,)
+
+    def _active_set(self, state: State, inputs: tuple) -> ActiveSet:
+        """Hook: the nodes and springs to integrate from ``state`` (all free ones here)."""
+        return self.full_set
+
+    def _inputs(self, control: Control | None) -> tuple:
+        return kernels.inputs_from_control(control, self._no_inputs)
 
     def _copy_in(self, state_in: State, state_out: State) -> None:
         if state_out is not state_in:
             np.copyto(state_out.particle_q, state_in.particle_q)
             np.copyto(state_out.particle_qd, state_in.particle_qd)
         if self._fixed_idx.shape[0]:
-            kernels_zero_rows(state_out.particle_qd, self._fixed_idx)
+            kernels.zero_rows(self._fixed_idx, state_out.particle_qd)
 
-    def step(self, model: Model, state_in: State, state_out: State, dt: float,
+    def step(self, state_in: State, state_out: State, dt: float,
              control: Control | None = None) -> StepStats:
+        """Advance ``state_in`` by dt [s] into ``state_out`` under ``control``."""
         raise NotImplementedError
-
-
-def kernels_zero_rows(a: np.ndarray, rows: np.ndarray) -> None:
-    """a[rows] = 0 without a temporary."""
-    _zero_rows(a, rows)
-
-
-@nb.njit(cache=True, nogil=True)
-def _zero_rows(a, rows):
-    for k in range(rows.shape[0]):
-        for c in range(a.shape[1]):
-            a[rows[k], c] = 0.0
 
 
 @nb.njit(cache=True, nogil=True)
@@ -212,89 +222,69 @@ class SemiImplicitEuler(Integrator):
     """Symplectic (semi-implicit) Euler: v += h f/m; x += h v.
 
     Args:
+        model: the body.
         substeps: substeps per ``step`` call, or 'auto' (default): the fewest
             substeps whose size stays under ``safety`` times the model's stable
             explicit step (:meth:`Model.stable_dt_explicit`), attachment springs
             included.
         safety: fraction of the stable step used by 'auto'.
-        kernel: compiled kernel variant (benchmark knob).
         max_substeps: cap on the substeps of one ``step`` (a bound on the work per
             step); a step that needs more raises :class:`SubstepCapExceeded`
             before doing anything. None: no cap (references, offline runs). A
             real mesh with tiny triangles needed 169,026 substeps per 10 ms.
     """
 
-    name = 'semi_implicit_euler'
+    kind = IntegratorKind.SEMI_IMPLICIT_EULER
 
     #: Default cap on substeps per step: a bound, not a budget (10,000 substeps of the
     #: 2,194-node liver take a fraction of a second); stiff generated bodies at dt = 30 ms
     #: need up to about 5,000, the liver at 10 ms about 1e5.
     MAX_SUBSTEPS = 10_000
 
-    def __init__(self, *, substeps: int | str = 'auto', safety: float = 0.9,
-                 kernel: KernelVariant | str = KernelVariant.FAST,
+    def __init__(self, model: Model, *, substeps: int | str = 'auto', safety: float = 0.9,
                  max_substeps: int | None = MAX_SUBSTEPS):
-        super().__init__(kernel=kernel)
-        if max_substeps is not None and (isinstance(max_substeps, bool) or not isinstance(
-                max_substeps, numbers.Integral) or max_substeps < 1):
-            raise ValueError(f'max_substeps must be a positive integer or None, got '
-                             f'{max_substeps!r}')
-        if max_substeps is not None and substeps != 'auto' and substeps > max_substeps:
-            raise ValueError(f'substeps={substeps} is above max_substeps={max_substeps}')
-        self.max_substeps = None if max_substeps is None else int(max_substeps)
-        if substeps != 'auto' and (isinstance(substeps, bool)
-                                   or not isinstance(substeps, numbers.Integral) or substeps < 1):
-            raise ValueError(f"substeps must be a positive integer or 'auto', got {substeps!r}")
-        if isinstance(safety, bool) or not isinstance(safety, numbers.Real) \
-                or not (0 < safety <= 1):
-            raise ValueError(f'safety must be in (0, 1], got {safety!r}')
-        self.substeps = substeps
-        self.safety = float(safety)
-        self._stable_dt = None
-
-    def _prepare(self, model: Model) -> None:
-        super()._prepare(model)
+        super().__init__(model)
+        self._configure(substeps=substeps, safety=safety, max_substeps=max_substeps)
         self._stable_dt = model.stable_dt_explicit()
 
-    def substeps_for(self, model: Model, dt: float, control: Control | None = None) -> int:
-        """Substeps one ``step(dt)`` takes on ``model`` (attachment springs included)."""
-        self._bind(model)
+    def _configure(self, *, substeps, safety, max_substeps) -> None:
+        if max_substeps is not None:
+            max_substeps = check_int('max_substeps', max_substeps, lo=1)
+        if substeps != 'auto':
+            substeps = check_int('substeps', substeps, lo=1)
+            if max_substeps is not None and substeps > max_substeps:
+                raise ValueError(f'substeps={substeps} is above max_substeps={max_substeps}')
+        self.safety = check_real('safety', safety, lo=0.0, hi=1.0, lo_open=True)
+        self.substeps = substeps
+        self.max_substeps = max_substeps
+
+    def options(self) -> dict:
+        return dict(substeps=self.substeps, safety=self.safety, max_substeps=self.max_substeps)
+
+    def substeps_for(self, dt: float, control: Control | None = None) -> int:
+        """Substeps one ``step(dt)`` takes (attachment springs included)."""
         if self.substeps != 'auto':
             return int(self.substeps)
         stable = self._stable_dt
         if control is not None and control.attach_nodes.shape[0]:
             w_model = 2.0 / stable if math.isfinite(stable) else 0.0
             w_att2 = _max_attachment_rate(control.attach_nodes, control.attach_stiffness,
-                                          model.particle_inv_mass)
+                                          self.model.particle_inv_mass)
             stable = 2.0 / math.sqrt(w_model * w_model + w_att2) if w_att2 > 0 else stable
         return max(1, int(math.ceil(dt / (self.safety * stable))))
 
-    def step(self, model, state_in, state_out, dt, control=None) -> StepStats:
-        dt = _check_dt(dt)
-        self._bind(model)
-        n_sub = self.substeps_for(model, dt, control)
+    def step(self, state_in, state_out, dt, control=None) -> StepStats:
+        dt = check_dt(dt)
+        n_sub = self.substeps_for(dt, control)
         if self.max_substeps is not None and n_sub > self.max_substeps:
             raise SubstepCapExceeded(n_sub, self.max_substeps, self._stable_dt, dt)
-        ext_f, ext_idx, ext_all = self._external(model, control)
-        att_nodes, att_target, att_k = self._attachments(control)
+        inputs = self._inputs(control)
         self._copy_in(state_in, state_out)
-        if self.kernel is KernelVariant.REFERENCE:
-            work = kernels.symplectic_euler(
-                state_out.particle_q, state_out.particle_qd, self._f, model.particle_inv_mass,
-                model.particle_mass, model.inner_anchor, model.inner_stiffness,
-                model.spring_indices, model.spring_rest_length, model.spring_stiffness,
-                model.mass_damping_per_s, model.stiffness_damping_s, model.gravity,
-                self._use_gravity, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k,
-                dt / n_sub, n_sub)
-        else:
-            work = kernels.symplectic_euler_fast(
-                state_out.particle_q, state_out.particle_qd, self._f, self._nodes,
-                self._node_count, model.particle_inv_mass, self._damp_node, model.inner_anchor,
-                model.inner_stiffness, model.particle_mass, model.gravity, self._use_gravity,
-                self._si, self._sj, self._rest, self._ks, self._spring_count,
-                model.stiffness_damping_s, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k,
-                model.tri_indices, model.volume_stiffness, model.rest_volume, self._gvol,
-                dt / n_sub, n_sub, self._scratch)
+        active = self._active_set(state_out, inputs)
+        work = kernels.symplectic_euler(
+            state_out.particle_q, state_out.particle_qd, self._f, active.nodes,
+            active.node_count, active.springs, active.spring_count, self._body, inputs,
+            self._volume, dt / n_sub, n_sub, self._scratch)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         self.stats.substeps = n_sub
@@ -302,83 +292,24 @@ class SemiImplicitEuler(Integrator):
         return self.stats
 
 
-def block_sparsity(particle_count: int, springs: np.ndarray):
-    """Block-CSR pattern of the node adjacency (with diagonal) and spring slots.
-
-    Returns row_ptr (N+1,), cols (nnz,), diag_pos (N,), pos_ij (S,), pos_ji (S,).
-    """
-    n = particle_count
-    i, j = springs[:, 0], springs[:, 1]
-    rows = np.concatenate([np.arange(n), i, j])
-    cols = np.concatenate([np.arange(n), j, i])
-    order = np.lexsort((cols, rows))
-    rows_s, cols_s = rows[order], cols[order]
-    row_ptr = np.zeros(n + 1, dtype=np.int64)
-    np.add.at(row_ptr, rows_s + 1, 1)
-    row_ptr = np.cumsum(row_ptr)
-    slot = np.empty_like(order)
-    slot[order] = np.arange(order.shape[0])
-    diag_pos = slot[:n]
-    pos_ij = slot[n:n + springs.shape[0]]
-    pos_ji = slot[n + springs.shape[0]:]
-    return (row_ptr, np.ascontiguousarray(cols_s, dtype=np.int64), diag_pos.astype(np.int64),
-            pos_ij.astype(np.int64), pos_ji.astype(np.int64))
-
-
 class ImplicitEuler(Integrator):
     """Backward Euler with Newton iterations and a sparse PCG solve.
 
+    Each Newton iteration is a list of named launches (predict, forces, residual,
+    Hessian blocks, linear solve, correction); the PCG loop is one compiled call.
+
     Args:
+        model: the body.
         newton_iterations: Newton iterations per step (1 = the classic
             linearised backward Euler of Baraff and Witkin).
         cg_tolerance: relative residual at which CG stops.
-        cg_max_iterations: CG iteration cap per Newton iteration. A step whose
-            last solve stops there above ``cg_tolerance`` is reported in
-            ``StepStats.cg_capped`` and ``capped_steps`` and warned about
-            (:class:`SolverCapWarning`, once per bound model).
-        kernel: compiled kernel variant (benchmark knob).
+        cg_max_iterations: CG iteration cap per Newton iteration. A solve that
+            stops there above ``cg_tolerance`` is reported in
+            ``StepStats.cg_capped``, ``capped_solves`` and ``capped_steps`` and
+            warned about (:class:`SolverCapWarning`, once per integrator).
     """
 
-    name = 'implicit_euler'
-
-    def __init__(self, *, newton_iterations: int = 1, cg_tolerance: float = 1e-6,
-                 cg_max_iterations: int = 200, kernel: KernelVariant | str = KernelVariant.FAST):
-        super().__init__(kernel=kernel)
-        if isinstance(newton_iterations, bool) or not isinstance(newton_iterations,
-                                                                 numbers.Integral) \
-                or newton_iterations < 1:
-            raise ValueError(f'newton_iterations must be an integer >= 1, got {newton_iterations!r}')
-        if isinstance(cg_tolerance, bool) or not isinstance(cg_tolerance, numbers.Real) \
-                or not (0 < cg_tolerance < 1):
-            raise ValueError(f'cg_tolerance must be in (0, 1), got {cg_tolerance!r}')
-        if isinstance(cg_max_iterations, bool) or not isinstance(cg_max_iterations,
-                                                                 numbers.Integral) \
-                or cg_max_iterations < 1:
-            raise ValueError(f'cg_max_iterations must be an integer >= 1, got {cg_max_iterations!r}')
-        self.newton_iterations = int(newton_iterations)
-        self.cg_tolerance = float(cg_tolerance)
-        self.cg_max_iterations = int(cg_max_iterations)
-        self._stats = np.zeros(3)
-        self.capped_steps = 0
-        self._warned_cap = False
-
-    def _prepare(self, model: Model) -> None:
-        super()._prepare(model)
-        self.capped_steps = 0
-        self._warned_cap = False
-        n = model.particle_count
-        if self.kernel is KernelVariant.REFERENCE:
-            (self._row_ptr, self._cols, self._diag_pos, self._pos_ij,
-             self._pos_ji) = block_sparsity(n, model.spring_indices)
-            self._data = np.zeros((self._cols.shape[0], 3, 3))
-            self._dinv = np.zeros((n, 3, 3))
-        else:
-            self._sb = np.zeros((self._spring_count, 5))
-            self._diag = np.zeros((n, 6))
-            self._dinv = np.zeros((n, 6))
-            self._qk = np.zeros((n, 3))
-        # Rows of fixed nodes stay zero in every work vector (the kernels rely on it).
-        self._vecs = [np.zeros((n, 3)) for _ in range(8)]
+    kind = IntegratorKind.IMPLICIT_EULER
 
     #: Newton iterations at least taken when the model has a volume term: its
     #: Gauss-Newton linearisation (the indefinite second derivative of V is left
@@ -387,87 +318,171 @@ class ImplicitEuler(Integrator):
     #: iteration, 18 % with 6). Converged iterations stop early.
     VOLUME_TERM_NEWTON = 6
 
-    def _newton_for(self, model: Model) -> int:
-        if model.volume_stiffness > 0:
+    #: Names of the linear solve's tolerance and cap options (for the cap warning).
+    _TOLERANCE_OPTION = 'cg_tolerance'
+    _CAP_OPTION = 'cg_max_iterations'
+
+    def __init__(self, model: Model, *, newton_iterations: int = 1, cg_tolerance: float = 1e-6,
+                 cg_max_iterations: int = 200):
+        super().__init__(model)
+        self._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
+                        cg_max_iterations=cg_max_iterations)
+        self._allocate_newton()
+
+    def _allocate_newton(self) -> None:
+        self.work = ik.newton_work(self.model.particle_count, self.full_set.spring_count)
+        self._work = tuple(self.work)
+        self.capped_steps = 0
+        self.capped_solves = 0
+        self._warned_cap = False
+
+    def _configure(self, *, newton_iterations, cg_tolerance, cg_max_iterations) -> None:
+        self.newton_iterations = check_int('newton_iterations', newton_iterations, lo=1)
+        self.cg_tolerance = check_real('cg_tolerance', cg_tolerance, lo=0.0, hi=1.0,
+                                       lo_open=True, hi_open=True)
+        self.cg_max_iterations = check_int('cg_max_iterations', cg_max_iterations, lo=1)
+
+    def options(self) -> dict:
+        return dict(newton_iterations=self.newton_iterations, cg_tolerance=self.cg_tolerance,
+                    cg_max_iterations=self.cg_max_iterations)
+
+    @property
+    def _tolerance(self) -> float:
+        return self.cg_tolerance
+
+    @property
+    def _cap(self) -> int:
+        return self.cg_max_iterations
+
+    def row_vectors(self) -> tuple:
+        return self.work.row_vectors()
+
+    def _newton_count(self) -> int:
+        if self.model.volume_stiffness > 0:
             return max(self.newton_iterations, self.VOLUME_TERM_NEWTON)
         return self.newton_iterations
 
-    def step(self, model, state_in, state_out, dt, control=None) -> StepStats:
-        dt = _check_dt(dt)
-        self._bind(model)
-        ext_f, ext_idx, ext_all = self._external(model, control)
-        att_nodes, att_target, att_k = self._attachments(control)
+    # --- launch wrappers: each one term of a Newton iteration --------------------------
+    def _predict_positions(self, a: ActiveSet, q, qd, h) -> None:
+        ik.predict_positions(a.nodes, a.node_count, q, qd, h, self.work.qk)
+
+    def _elastic_damping_gravity_forces(self, a: ActiveSet, qd) -> None:
+        w = self.work
+        kernels.node_forces_init(w.qk, qd, w.f, a.nodes, a.node_count, self._body)
+        kernels.spring_forces_add(w.qk, qd, w.f, a.springs, a.spring_count,
+                                  self.nodes.stiffness_damping, w.scratch)
+
+    def _input_forces(self, inputs) -> None:
+        kernels.input_forces_add(self.work.qk, self.work.f, inputs)
+
+    def _volume_forces(self) -> None:
+        kernels.volume_forces_add(self.work.qk, self.work.f, self._volume)
+
+    def _momentum_residual(self, a: ActiveSet, qd, h) -> None:
+        w = self.work
+        ik.momentum_residual(a.nodes, a.node_count, w.f, qd, w.v0, self.nodes.mass, h, w.rhs)
+
+    def _hessian_blocks(self, a: ActiveSet, h, inputs) -> None:
+        w = self.work
+        ik.spring_blocks(w.qk, a.springs, a.spring_count, self.nodes.stiffness_damping, h,
+                         w.spring_blocks)
+        ik.diagonal_blocks(a.nodes, a.node_count, a.springs, a.spring_count, self._body,
+                           inputs[3], inputs[5], h, self._work)
+
+    def _matvec(self, a: ActiveSet, kh2, x, y) -> None:
+        ik.sym_matvec(a.nodes, a.node_count, a.springs, a.spring_count, self._work,
+                      self._volume_gradient, kh2, x, y)
+
+    def _linear_solve(self, a: ActiveSet, kh2: float) -> tuple[int, float]:
+        """work.dv <- A^-1 work.rhs (warm start in dv); returns (iterations, residual)."""
+        return ik.sym_pcg(a.nodes, a.node_count, a.springs, a.spring_count, self._work,
+                          self._volume_gradient, kh2, self.cg_tolerance,
+                          self.cg_max_iterations)
+
+    # --- the step ----------------------------------------------------------------------
+    def step(self, state_in, state_out, dt, control=None) -> StepStats:
+        """One backward-Euler step of dt [s] from state_in into state_out."""
+        h = check_dt(dt)
+        self._before_step(h)
+        inputs = self._inputs(control)
         self._copy_in(state_in, state_out)
-        v0, qk, rhs, dv, r, z, p, ap = self._vecs
-        if self.kernel is KernelVariant.REFERENCE:
-            work = kernels.backward_euler(
-                state_out.particle_q, state_out.particle_qd, self._f, model.particle_mass,
-                model.particle_inv_mass, model.particle_fixed, model.inner_anchor,
-                model.inner_stiffness, model.spring_indices, model.spring_rest_length,
-                model.spring_stiffness, model.mass_damping_per_s, model.stiffness_damping_s,
-                model.gravity, self._use_gravity, ext_f, ext_idx, ext_all,
-                att_nodes, att_target, att_k, dt,
-                self.newton_iterations, self.cg_tolerance, self.cg_max_iterations,
-                self._row_ptr, self._cols, self._diag_pos, self._pos_ij, self._pos_ji,
-                self._data, self._dinv, v0, qk, rhs, dv, r, z, p, ap, self._stats)
-        else:
-            # Unlisted (fixed) nodes are read by the springs at their current position.
-            np.copyto(qk, state_out.particle_q)
-            work = kernels.backward_euler_fast(
-                state_out.particle_q, state_out.particle_qd, self._f, self._nodes,
-                self._node_count, model.particle_mass, self._damp_node, model.inner_anchor,
-                model.inner_stiffness, model.mass_damping_per_s, model.stiffness_damping_s,
-                model.gravity, self._use_gravity, self._si, self._sj, self._rest, self._ks,
-                self._spring_count, ext_f, ext_idx, ext_all, att_nodes, att_target, att_k,
-                model.tri_indices, model.volume_stiffness, model.rest_volume, self._gvol, dt,
-                self._newton_for(model), self.cg_tolerance, self.cg_max_iterations, self._sb,
-                self._diag, self._dinv, v0, qk, rhs, dv, r, z, p, ap, self._scratch,
-                self._stats)
+        a = self._active_set(state_out, inputs)
+        q, qd, w = state_out.particle_q, state_out.particle_qd, self.work
+        kh2 = h * h * self.model.volume_stiffness
+        ik.copy_rows(a.nodes, a.node_count, qd, w.v0)
+        np.copyto(w.qk, q)      # nodes that do not move are read at their positions
+        total_it, capped, res, done = 0, 0, 0.0, 0
+        for k in range(self._newton_count()):
+            self._predict_positions(a, q, qd, h)
+            self._elastic_damping_gravity_forces(a, qd)
+            self._input_forces(inputs)
+            if kh2 > 0.0:
+                self._volume_forces()
+            self._momentum_residual(a, qd, h)
+            self._hessian_blocks(a, h, inputs)
+            if k > 0:
+                ik.restart_from_zero(a.nodes, a.node_count, w.rhs, w.dv, w.r)
+            it, res = self._linear_solve(a, kh2)
+            total_it += it
+            if it >= self._cap and res > self._tolerance:
+                capped += 1
+            dv_max, v_max = ik.apply_correction(a.nodes, a.node_count, w.dv, qd)
+            done = k + 1
+            # Later Newton iterations stop once the velocity correction is negligible.
+            if k > 0 and dv_max <= 1e-4 * v_max:
+                break
+        ik.advance_positions(a.nodes, a.node_count, qd, h, q)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
-        self.stats.substeps = 1
-        self.stats.newton_iterations = int(self._stats[0])
-        self.stats.cg_iterations = int(self._stats[1])
-        self.stats.cg_residual = float(self._stats[2])
-        # The kernel reports the last solve's residual: above tolerance it hit the cap.
-        self.stats.cg_capped = int(self.stats.cg_residual > self.cg_tolerance)
-        self.stats.external_work_j = work
-        if self.stats.cg_capped:
-            self.capped_steps += 1
-            if not self._warned_cap:
-                self._warned_cap = True
-                warnings.warn(f'{self.name}: CG stopped at cg_max_iterations='
-                              f'{self.cg_max_iterations} with relative residual '
-                              f'{self.stats.cg_residual:.3g} > cg_tolerance {self.cg_tolerance:g} '
-                              '(counted in StepStats.cg_capped and capped_steps; warned once '
-                              'per model)', SolverCapWarning, stacklevel=2)
-        return self.stats
+        stats = self.stats
+        stats.substeps = 1
+        stats.newton_iterations = done
+        stats.cg_iterations = total_it
+        stats.cg_residual = res
+        stats.cg_capped = capped
+        stats.external_work_j = h * kernels.input_power(q, qd, inputs)
+        if capped:
+            self._report_cap(capped, res)
+        return stats
+
+    def _before_step(self, h: float) -> None:
+        """Hook run before a step of h [s] (the prefactored integrator factors here)."""
+
+    def _report_cap(self, capped: int, res: float) -> None:
+        self.capped_solves += capped
+        self.capped_steps += 1
+        if not self._warned_cap:
+            self._warned_cap = True
+            warnings.warn(f'{self.name}: the linear solve stopped at {self._CAP_OPTION}='
+                          f'{self._cap} with relative residual {res:.3g} > '
+                          f'{self._TOLERANCE_OPTION} {self._tolerance:g} (counted in '
+                          'StepStats.cg_capped, capped_solves and capped_steps; warned once '
+                          f'per integrator): raise {self._CAP_OPTION} or the tolerance, or '
+                          'lower dt', SolverCapWarning, stacklevel=3)
 
 
-INTEGRATORS = {
-    'semi_implicit_euler': SemiImplicitEuler,
-    'implicit_euler': ImplicitEuler,
-}
+def make_integrator(kind: IntegratorKind | str, model: Model, **options) -> Integrator:
+    """An integrator of ``kind`` (an IntegratorKind or its value) bound to ``model``.
 
-
-def make_integrator(name: str, model: Model | None = None, **options) -> Integrator:
-    """Integrator by name ('semi_implicit_euler', 'implicit_euler',
-    'prefactored_implicit_euler') with keyword options, for ``model``."""
-    if name == 'prefactored_implicit_euler':
+    ``options`` are the kind's keyword arguments (e.g. ``cg_tolerance``).
+    """
+    kind = check_choice('integrator', kind, IntegratorKind)
+    if kind is IntegratorKind.SEMI_IMPLICIT_EULER:
+        return SemiImplicitEuler(model, **options)
+    if kind is IntegratorKind.IMPLICIT_EULER:
+        return ImplicitEuler(model, **options)
+    if kind is IntegratorKind.PREFACTORED_IMPLICIT_EULER:
         from .prefactored import PrefactoredImplicitEuler   # imports this module
-        return PrefactoredImplicitEuler(**options)
-    try:
-        cls = INTEGRATORS[name]
-    except KeyError:
-        raise ValueError(f'integrator must be one of '
-                         f'{sorted(INTEGRATORS) + ["prefactored_implicit_euler"]}, '
-                         f'got {name!r}') from None
-    return cls(**options)
+        return PrefactoredImplicitEuler(model, **options)
+    from . import active_region                                # imports this module
+    if kind is IntegratorKind.ACTIVE_REGION_SEMI_IMPLICIT_EULER:
+        return active_region.ActiveRegionSemiImplicitEuler(model, **options)
+    return active_region.ActiveRegionImplicitEuler(model, **options)
 
 
-def default_integrator() -> Integrator:
-    """The library's default: PrefactoredImplicitEuler (tolerance 1e-4), or ImplicitEuler
-    (tolerance 1e-4) where cholespy is not installed.
+def default_integrator(model: Model) -> Integrator:
+    """The library's default for ``model``: PrefactoredImplicitEuler (tolerance 1e-4), or
+    ImplicitEuler (tolerance 1e-4) where cholespy is not installed.
 
     Implicit, so a real mesh with tiny triangles never needs the explicit
     integrator's 1e5 substeps; the work per step is bounded by the Newton and
@@ -476,6 +491,6 @@ def default_integrator() -> Integrator:
     try:
         import cholespy  # noqa: F401
     except ImportError:
-        return ImplicitEuler(cg_tolerance=1e-4)
+        return ImplicitEuler(model, cg_tolerance=1e-4)
     from .prefactored import PrefactoredImplicitEuler
-    return PrefactoredImplicitEuler(tolerance=1e-4)
+    return PrefactoredImplicitEuler(model, tolerance=1e-4)

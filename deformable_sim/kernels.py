@@ -1,463 +1,210 @@
-"""Compiled per-step kernels (numba). Nothing here allocates.
+"""Compiled force kernels (numba), the explicit step and the per-step diagnostics.
 
-Arrays follow the Model/State names: q, qd (N, 3) positions [m] and
-velocities [m/s]; springs (S, 2) node pairs with rest length [m] and
-stiffness [N/m]; inner springs: anchor (N, 3), stiffness (N,).
+Nothing here allocates. Kernels read named bundles (numba-compatible
+namedtuples of arrays) instead of long positional lists:
+
+* :class:`SpringArrays` - the surface springs, sorted by (i, j);
+* :class:`NodeArrays` - per-node constants, gravity and the Rayleigh coefficients;
+* :class:`Inputs` - one step's external forces and attachment springs;
+* :class:`VolumeTerm` - the volume-preservation term and its gradient buffer.
+
+Positions and velocities are (N, 3) float64 arrays q [m] and qd [m/s]. A
+kernel visits the nodes ``nodes[:node_count]`` and the springs
+``[0, spring_count)`` of its bundle, so the same kernels serve full
+integration (all free nodes, all springs) and the active-region integrator.
 Terms that are zero for a scene are skipped by flags, not evaluated.
+
+Launches pass each bundle as a plain ``tuple(bundle)``, built once per model:
+numba unboxes a plain tuple of arrays in C but a namedtuple in Python
+(measured: 6 against 14 us per call for four bundles), so every kernel first
+views its tuples by name (``springs = SpringArrays(*springs)``, free in
+compiled code). Kernels call only kernels of their own file: numba's cache
+does not notice a change in another file.
+
+The spring loop is split into short blocks: a gather loop, a loop LLVM
+vectorises (the square root and the division), and a scatter loop; springs
+come pre-sorted with unsigned indices so the rows they touch are close in
+memory (``benchmarks/reference_integrators.py`` keeps the first, one-spring-
+at-a-time kernels as the step benchmark's baseline). fastmath allows
+reassociation and contraction but not "no NaN / no inf": blow-up detection
+relies on non-finite values propagating.
 """
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 
-_JIT = dict(cache=True, nogil=True, fastmath=False, error_model='numpy')
+__all__ = ['SpringArrays', 'NodeArrays', 'Inputs', 'VolumeTerm', 'SPRING_BLOCK', 'JIT_FAST',
+           'spring_arrays', 'node_arrays', 'no_inputs', 'inputs_from_control', 'volume_term',
+           'node_forces_init', 'spring_forces_add', 'input_forces_add', 'total_forces',
+           'input_power', 'volume_forces_add', 'symplectic_euler', 'energies',
+           'max_abs_displacement', 'arrays_equal', 'max_speed_and_accel', 'zero_rows']
 
-
-@nb.njit(**_JIT)
-def accumulate_forces(q, qd, f, mass, anchor, k_in, springs, rest_len, k_s,
-                      alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
-                      att_nodes, att_target, att_k):
-    """f <- total force [N] on every node (overwrites f, shape (N, 3)).
-
-    att_*: attachment springs (zero rest length, node -> moving target) used for
-    tool contact; (K,) nodes, (K, 3) targets [m], (K,) stiffness [N/m].
-    """
-    n = q.shape[0]
-    gx = gravity[0]
-    gy = gravity[1]
-    gz = gravity[2]
-    for i in range(n):
-        k = k_in[i]
-        c = alpha * mass[i] + beta * k
-        fx = -k * (q[i, 0] - anchor[i, 0]) - c * qd[i, 0]
-        fy = -k * (q[i, 1] - anchor[i, 1]) - c * qd[i, 1]
-        fz = -k * (q[i, 2] - anchor[i, 2]) - c * qd[i, 2]
-        if use_gravity:
-            m = mass[i]
-            fx += m * gx
-            fy += m * gy
-            fz += m * gz
-        f[i, 0] = fx
-        f[i, 1] = fy
-        f[i, 2] = fz
-    damp = beta != 0.0
-    for s in range(springs.shape[0]):
-        i = springs[s, 0]
-        j = springs[s, 1]
-        dx = q[j, 0] - q[i, 0]
-        dy = q[j, 1] - q[i, 1]
-        dz = q[j, 2] - q[i, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if length < 1e-300:
-            continue
-        inv = 1.0 / length
-        nx = dx * inv
-        ny = dy * inv
-        nz = dz * inv
-        mag = k_s[s] * (length - rest_len[s])
-        if damp:
-            rel = ((qd[j, 0] - qd[i, 0]) * nx + (qd[j, 1] - qd[i, 1]) * ny
-                   + (qd[j, 2] - qd[i, 2]) * nz)
-            mag += beta * k_s[s] * rel
-        f[i, 0] += mag * nx
-        f[i, 1] += mag * ny
-        f[i, 2] += mag * nz
-        f[j, 0] -= mag * nx
-        f[j, 1] -= mag * ny
-        f[j, 2] -= mag * nz
-    if ext_all:
-        for i in range(n):
-            f[i, 0] += ext_f[i, 0]
-            f[i, 1] += ext_f[i, 1]
-            f[i, 2] += ext_f[i, 2]
-    else:
-        for a in range(ext_active.shape[0]):
-            i = ext_active[a]
-            f[i, 0] += ext_f[i, 0]
-            f[i, 1] += ext_f[i, 1]
-            f[i, 2] += ext_f[i, 2]
-    for a in range(att_nodes.shape[0]):
-        i = att_nodes[a]
-        k = att_k[a]
-        f[i, 0] += k * (att_target[a, 0] - q[i, 0])
-        f[i, 1] += k * (att_target[a, 1] - q[i, 1])
-        f[i, 2] += k * (att_target[a, 2] - q[i, 2])
-
-
-@nb.njit(**_JIT)
-def attachment_power(q, qd, att_nodes, att_target, att_k):
-    """Power [W] the attachment springs deliver at state (q, qd)."""
-    p = 0.0
-    for a in range(att_nodes.shape[0]):
-        i = att_nodes[a]
-        k = att_k[a]
-        p += k * ((att_target[a, 0] - q[i, 0]) * qd[i, 0] + (att_target[a, 1] - q[i, 1]) * qd[i, 1]
-                  + (att_target[a, 2] - q[i, 2]) * qd[i, 2])
-    return p
-
-
-@nb.njit(**_JIT)
-def external_power(qd, ext_f, ext_active, ext_all):
-    """Power [W] delivered by external forces at velocities qd."""
-    p = 0.0
-    if ext_all:
-        for i in range(qd.shape[0]):
-            p += ext_f[i, 0] * qd[i, 0] + ext_f[i, 1] * qd[i, 1] + ext_f[i, 2] * qd[i, 2]
-    else:
-        for a in range(ext_active.shape[0]):
-            i = ext_active[a]
-            p += ext_f[i, 0] * qd[i, 0] + ext_f[i, 1] * qd[i, 1] + ext_f[i, 2] * qd[i, 2]
-    return p
-
-
-@nb.njit(**_JIT)
-def symplectic_euler(q, qd, f, inv_mass, mass, anchor, k_in, springs, rest_len, k_s,
-                     alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
-                     att_nodes, att_target, att_k, h, substeps):
-    """``substeps`` semi-implicit Euler steps of size h [s] in place; returns external work [J]."""
-    work = 0.0
-    n = q.shape[0]
-    for _ in range(substeps):
-        accumulate_forces(q, qd, f, mass, anchor, k_in, springs, rest_len, k_s,
-                          alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
-                          att_nodes, att_target, att_k)
-        for i in range(n):
-            w = inv_mass[i]
-            if w == 0.0:
-                qd[i, 0] = 0.0
-                qd[i, 1] = 0.0
-                qd[i, 2] = 0.0
-                continue
-            qd[i, 0] += h * w * f[i, 0]
-            qd[i, 1] += h * w * f[i, 1]
-            qd[i, 2] += h * w * f[i, 2]
-            q[i, 0] += h * qd[i, 0]
-            q[i, 1] += h * qd[i, 1]
-            q[i, 2] += h * qd[i, 2]
-        work += h * (external_power(qd, ext_f, ext_active, ext_all)
-                     + attachment_power(q, qd, att_nodes, att_target, att_k))
-    return work
-
-
-@nb.njit(**_JIT)
-def energies(q, qd, mass, anchor, rest_q, k_in, springs, rest_len, k_s, gravity, out):
-    """out[:] = (kinetic, surface, inner, gravity) energy [J]; returns True if all finite."""
-    ke = 0.0
-    pe_in = 0.0
-    pe_g = 0.0
-    for i in range(q.shape[0]):
-        m = mass[i]
-        ke += 0.5 * m * (qd[i, 0] * qd[i, 0] + qd[i, 1] * qd[i, 1] + qd[i, 2] * qd[i, 2])
-        dx = q[i, 0] - anchor[i, 0]
-        dy = q[i, 1] - anchor[i, 1]
-        dz = q[i, 2] - anchor[i, 2]
-        pe_in += 0.5 * k_in[i] * (dx * dx + dy * dy + dz * dz)
-        pe_g -= m * ((q[i, 0] - rest_q[i, 0]) * gravity[0] + (q[i, 1] - rest_q[i, 1]) * gravity[1]
-                     + (q[i, 2] - rest_q[i, 2]) * gravity[2])
-    pe_s = 0.0
-    for s in range(springs.shape[0]):
-        i = springs[s, 0]
-        j = springs[s, 1]
-        dx = q[j, 0] - q[i, 0]
-        dy = q[j, 1] - q[i, 1]
-        dz = q[j, 2] - q[i, 2]
-        st = math.sqrt(dx * dx + dy * dy + dz * dz) - rest_len[s]
-        pe_s += 0.5 * k_s[s] * st * st
-    out[0] = ke
-    out[1] = pe_s
-    out[2] = pe_in
-    out[3] = pe_g
-    return math.isfinite(ke) and math.isfinite(pe_s) and math.isfinite(pe_in) \
-        and math.isfinite(pe_g)
-
-
-# --- implicit (backward Euler, Newton, block-CSR PCG) -------------------------------------
-
-@nb.njit(**_JIT)
-def assemble_system(q, qd, mass, k_in, springs, rest_len, k_s, alpha, beta, h,
-                    diag_pos, pos_ij, pos_ji, data, att_nodes, att_k):
-    """data <- blocks of J = M + h D + h^2 K (K: positive semi-definite spring Hessian).
-
-    D = alpha M + beta (K_in + K_axial) matches the damping in accumulate_forces.
-    The transverse part of each spring Hessian k (1 - l0/l)(I - n n^T) is
-    clamped at zero for compressed springs so K stays positive semi-definite.
-    """
-    data[:] = 0.0
-    h2 = h * h
-    for i in range(q.shape[0]):
-        d = mass[i] * (1.0 + h * alpha) + (h * beta + h2) * k_in[i]
-        p = diag_pos[i]
-        data[p, 0, 0] = d
-        data[p, 1, 1] = d
-        data[p, 2, 2] = d
-    for a in range(att_nodes.shape[0]):
-        p = diag_pos[att_nodes[a]]
-        d = h2 * att_k[a]
-        data[p, 0, 0] += d
-        data[p, 1, 1] += d
-        data[p, 2, 2] += d
-    for s in range(springs.shape[0]):
-        i = springs[s, 0]
-        j = springs[s, 1]
-        dx = q[j, 0] - q[i, 0]
-        dy = q[j, 1] - q[i, 1]
-        dz = q[j, 2] - q[i, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if length < 1e-300:
-            continue
-        n0 = dx / length
-        n1 = dy / length
-        n2 = dz / length
-        k = k_s[s]
-        trans = 1.0 - rest_len[s] / length
-        if trans < 0.0:
-            trans = 0.0
-        a = (h * beta + h2) * k          # axial coefficient
-        t = h2 * k * trans               # transverse coefficient
-        pi = diag_pos[i]
-        pj = diag_pos[j]
-        pij = pos_ij[s]
-        pji = pos_ji[s]
-        nv = (n0, n1, n2)
-        for r in range(3):
-            for c in range(3):
-                nn = nv[r] * nv[c]
-                b = a * nn + t * ((1.0 if r == c else 0.0) - nn)
-                data[pi, r, c] += b
-                data[pj, r, c] += b
-                data[pij, r, c] -= b
-                data[pji, r, c] -= b
-
-
-@nb.njit(**_JIT)
-def bsr_matvec(row_ptr, cols, data, fixed, x, y):
-    """y <- A x for block-CSR A; fixed rows act as identity, fixed columns are ignored."""
-    for i in range(row_ptr.shape[0] - 1):
-        if fixed[i]:
-            y[i, 0] = x[i, 0]
-            y[i, 1] = x[i, 1]
-            y[i, 2] = x[i, 2]
-            continue
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for p in range(row_ptr[i], row_ptr[i + 1]):
-            j = cols[p]
-            if fixed[j]:
-                continue
-            x0 = x[j, 0]
-            x1 = x[j, 1]
-            x2 = x[j, 2]
-            s0 += data[p, 0, 0] * x0 + data[p, 0, 1] * x1 + data[p, 0, 2] * x2
-            s1 += data[p, 1, 0] * x0 + data[p, 1, 1] * x1 + data[p, 1, 2] * x2
-            s2 += data[p, 2, 0] * x0 + data[p, 2, 1] * x1 + data[p, 2, 2] * x2
-        y[i, 0] = s0
-        y[i, 1] = s1
-        y[i, 2] = s2
-
-
-@nb.njit(**_JIT)
-def invert_diagonal_blocks(diag_pos, data, fixed, dinv):
-    """dinv[i] <- inverse of the 3x3 diagonal block of row i (identity for fixed rows)."""
-    for i in range(diag_pos.shape[0]):
-        if fixed[i]:
-            for r in range(3):
-                for c in range(3):
-                    dinv[i, r, c] = 1.0 if r == c else 0.0
-            continue
-        a = data[diag_pos[i]]
-        c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
-        c01 = a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]
-        c02 = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
-        det = a[0, 0] * c00 + a[1, 0] * c01 + a[2, 0] * c02
-        inv = 1.0 / det
-        dinv[i, 0, 0] = c00 * inv
-        dinv[i, 0, 1] = c01 * inv
-        dinv[i, 0, 2] = c02 * inv
-        dinv[i, 1, 0] = (a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]) * inv
-        dinv[i, 1, 1] = (a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]) * inv
-        dinv[i, 1, 2] = (a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]) * inv
-        dinv[i, 2, 0] = (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]) * inv
-        dinv[i, 2, 1] = (a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]) * inv
-        dinv[i, 2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) * inv
-
-
-@nb.njit(**_JIT)
-def _apply_block_diag(dinv, fixed, r, z):
-    for i in range(r.shape[0]):
-        if fixed[i]:
-            z[i, 0] = 0.0
-            z[i, 1] = 0.0
-            z[i, 2] = 0.0
-            continue
-        d = dinv[i]
-        z[i, 0] = d[0, 0] * r[i, 0] + d[0, 1] * r[i, 1] + d[0, 2] * r[i, 2]
-        z[i, 1] = d[1, 0] * r[i, 0] + d[1, 1] * r[i, 1] + d[1, 2] * r[i, 2]
-        z[i, 2] = d[2, 0] * r[i, 0] + d[2, 1] * r[i, 1] + d[2, 2] * r[i, 2]
-
-
-@nb.njit(**_JIT)
-def _dot(a, b):
-    s = 0.0
-    for i in range(a.shape[0]):
-        s += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2]
-    return s
-
-
-@nb.njit(**_JIT)
-def pcg(row_ptr, cols, data, fixed, dinv, b, x, r, z, p, ap, tol, max_iter):
-    """Block-Jacobi preconditioned CG for A x = b, x holds the initial guess.
-
-    Returns (iterations, relative residual). Fixed rows of b must be zero.
-    """
-    bsr_matvec(row_ptr, cols, data, fixed, x, ap)
-    for i in range(b.shape[0]):
-        if fixed[i]:
-            for c in range(3):
-                x[i, c] = 0.0
-                r[i, c] = 0.0
-        else:
-            for c in range(3):
-                r[i, c] = b[i, c] - ap[i, c]
-    bnorm = math.sqrt(_dot(b, b))
-    if bnorm == 0.0:
-        for i in range(x.shape[0]):
-            for c in range(3):
-                x[i, c] = 0.0
-        return 0, 0.0
-    rnorm = math.sqrt(_dot(r, r))
-    if rnorm <= tol * bnorm:
-        return 0, rnorm / bnorm
-    _apply_block_diag(dinv, fixed, r, z)
-    for i in range(r.shape[0]):
-        for c in range(3):
-            p[i, c] = z[i, c]
-    rz = _dot(r, z)
-    it = 0
-    while it < max_iter:
-        it += 1
-        bsr_matvec(row_ptr, cols, data, fixed, p, ap)
-        pap = _dot(p, ap)
-        if pap <= 0.0 or not math.isfinite(pap):
-            break
-        alpha = rz / pap
-        for i in range(x.shape[0]):
-            for c in range(3):
-                x[i, c] += alpha * p[i, c]
-                r[i, c] -= alpha * ap[i, c]
-        rnorm = math.sqrt(_dot(r, r))
-        if rnorm <= tol * bnorm:
-            break
-        _apply_block_diag(dinv, fixed, r, z)
-        rz_new = _dot(r, z)
-        beta = rz_new / rz
-        rz = rz_new
-        for i in range(p.shape[0]):
-            for c in range(3):
-                p[i, c] = z[i, c] + beta * p[i, c]
-    return it, rnorm / bnorm
-
-
-@nb.njit(**_JIT)
-def backward_euler(q, qd, f, mass, inv_mass, fixed, anchor, k_in, springs, rest_len, k_s,
-                   alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
-                   att_nodes, att_target, att_k, h,
-                   newton_iterations, cg_tol, cg_max_iter,
-                   row_ptr, cols, diag_pos, pos_ij, pos_ji, data, dinv,
-                   v0, qk, rhs, dv, r, z, p, ap, stats):
-    """One backward-Euler step of size h [s] in place (q, qd hold the start state).
-
-    Solves M (v - v0) = h f(q0 + h v, v) by Newton; each Newton system
-    (M + h D + h^2 K) dv = h f - M (v - v0) is solved by block-Jacobi PCG,
-    warm-started from the previous step's first correction (kept in dv).
-    stats[:] <- (newton iterations, total CG iterations, last relative residual).
-    Returns the external work [J] over the step.
-    """
-    n = q.shape[0]
-    for i in range(n):
-        for c in range(3):
-            v0[i, c] = qd[i, c]
-    total_cg = 0
-    res = 0.0
-    it = 0
-    for it in range(newton_iterations):
-        for i in range(n):
-            for c in range(3):
-                qk[i, c] = q[i, c] + h * qd[i, c]
-        accumulate_forces(qk, qd, f, mass, anchor, k_in, springs, rest_len, k_s,
-                          alpha, beta, gravity, use_gravity, ext_f, ext_active, ext_all,
-                          att_nodes, att_target, att_k)
-        for i in range(n):
-            if fixed[i]:
-                for c in range(3):
-                    rhs[i, c] = 0.0
-            else:
-                for c in range(3):
-                    rhs[i, c] = h * f[i, c] - mass[i] * (qd[i, c] - v0[i, c])
-        assemble_system(qk, qd, mass, k_in, springs, rest_len, k_s, alpha, beta, h,
-                        diag_pos, pos_ij, pos_ji, data, att_nodes, att_k)
-        invert_diagonal_blocks(diag_pos, data, fixed, dinv)
-        if it > 0:
-            for i in range(n):
-                for c in range(3):
-                    dv[i, c] = 0.0
-        cg_it, res = pcg(row_ptr, cols, data, fixed, dinv, rhs, dv, r, z, p, ap,
-                         cg_tol, cg_max_iter)
-        total_cg += cg_it
-        for i in range(n):
-            if fixed[i]:
-                for c in range(3):
-                    qd[i, c] = 0.0
-            else:
-                for c in range(3):
-                    qd[i, c] += dv[i, c]
-    for i in range(n):
-        for c in range(3):
-            q[i, c] += h * qd[i, c]
-    stats[0] = it + 1
-    stats[1] = total_cg
-    stats[2] = res
-    return h * (external_power(qd, ext_f, ext_active, ext_all)
-                + attachment_power(q, qd, att_nodes, att_target, att_k))
-
-
-# --- fast kernels: sorted spring arrays, node lists, symmetric spring blocks ---------------
-#
-# The kernels below are what the integrators run. They differ from the reference kernels
-# above in three ways that the step benchmark measures:
-#  * the spring loop is split into short blocks: a gather loop, a loop LLVM vectorises
-#    (the square root and division, 8 springs per AVX-512 instruction), and a scatter
-#    loop; the reference loop runs the square root and the division one spring at a time;
-#  * springs come pre-sorted by (i, j) with unsigned indices (no negative-index wrap
-#    checks), so the node rows they touch are close in memory;
-#  * they visit only the nodes in ``nodes[:node_count]`` and the springs passed in, so
-#    the same kernels serve full integration and the active-region integrator.
-# fastmath allows reassociation and contraction but not "no NaN / no inf": blow-up
-# detection relies on non-finite values propagating.
-
-_FAST = dict(cache=True, nogil=True, error_model='numpy', boundscheck=False,
-             fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
+#: numba options of every product kernel.
+JIT_FAST = dict(cache=True, nogil=True, error_model='numpy', boundscheck=False,
+                fastmath={'nsz', 'arcp', 'contract', 'afn', 'reassoc'})
 SPRING_BLOCK = 64   # springs per gather / vector / scatter block (scratch is (5, 64))
 
 
-@nb.njit(**_FAST)
-def node_forces_init(q, qd, f, nodes, node_count, damp_node, anchor, k_in, mass, gravity,
-                     use_gravity):
+class SpringArrays(NamedTuple):
+    """The surface springs sorted by (i, j), as the kernels read them (S springs).
+
+    Attributes:
+        si, sj: node indices of each spring's ends, (S,) unsigned.
+        rest_length: rest lengths [m], (S,).
+        stiffness: stiffness k_e [N/m], (S,).
+    """
+
+    si: np.ndarray
+    sj: np.ndarray
+    rest_length: np.ndarray
+    stiffness: np.ndarray
+
+
+class NodeArrays(NamedTuple):
+    """Per-node constants of a model (N nodes) and its Rayleigh coefficients.
+
+    Attributes:
+        mass: m_i [kg], (N,).
+        inv_mass: 1/m_i, 0 for fixed nodes [1/kg], (N,).
+        damping: alpha m_i + beta K_i [N s/m], (N,).
+        anchor: inner-spring anchors [m], (N, 3).
+        inner_stiffness: K_i [N/m], (N,).
+        gravity: [m/s^2], (3,).
+        use_gravity: whether gravity is non-zero (the term is skipped otherwise).
+        mass_damping: alpha [1/s].
+        stiffness_damping: beta [s].
+    """
+
+    mass: np.ndarray
+    inv_mass: np.ndarray
+    damping: np.ndarray
+    anchor: np.ndarray
+    inner_stiffness: np.ndarray
+    gravity: np.ndarray
+    use_gravity: bool
+    mass_damping: float
+    stiffness_damping: float
+
+
+class Inputs(NamedTuple):
+    """One step's external forces and attachment springs (a Control, as kernels read it).
+
+    Attributes:
+        force: external nodal forces [N], (N, 3).
+        force_rows: rows of ``force`` to read, (K,) int64 (ignored when ``force_all``).
+        force_all: read every row of ``force``.
+        attach_nodes: nodes tied to targets by zero-rest-length springs, (A,) int64.
+        attach_target: targets [m], (A, 3).
+        attach_stiffness: stiffness [N/m], (A,).
+    """
+
+    force: np.ndarray
+    force_rows: np.ndarray
+    force_all: bool
+    attach_nodes: np.ndarray
+    attach_target: np.ndarray
+    attach_stiffness: np.ndarray
+
+
+class VolumeTerm(NamedTuple):
+    """The volume-preservation term kappa (V - V0)^2 / 2 (off when stiffness is 0).
+
+    Attributes:
+        tri: surface triangles, (T, 3) int64.
+        stiffness: kappa = bulk modulus / V0 [Pa/m^3].
+        rest_volume: V0 [m^3].
+        gradient: dV/dx buffer [m^2], (N, 3), written by :func:`volume_forces_add`.
+    """
+
+    tri: np.ndarray
+    stiffness: float
+    rest_volume: float
+    gradient: np.ndarray
+
+
+def spring_arrays(model) -> tuple[SpringArrays, np.ndarray]:
+    """The model's springs sorted by (i, j), and ``order`` (S,) int64: the model's
+    spring index of each sorted slot.
+    """
+    sp = model.spring_indices
+    order = np.lexsort((sp[:, 1], sp[:, 0])).astype(np.int64)
+    idx_type = np.uint32 if model.particle_count < 2 ** 32 else np.uint64
+    return SpringArrays(np.ascontiguousarray(sp[order, 0], dtype=idx_type),
+                        np.ascontiguousarray(sp[order, 1], dtype=idx_type),
+                        np.ascontiguousarray(model.spring_rest_length[order], dtype=np.float64),
+                        np.ascontiguousarray(model.spring_stiffness[order], dtype=np.float64)
+                        ), order
+
+
+def node_arrays(model) -> NodeArrays:
+    """The model's per-node constants as a :class:`NodeArrays` bundle."""
+    alpha, beta = float(model.mass_damping_per_s), float(model.stiffness_damping_s)
+    return NodeArrays(model.particle_mass, model.particle_inv_mass,
+                      alpha * model.particle_mass + beta * model.inner_stiffness,
+                      model.inner_anchor, model.inner_stiffness, model.gravity,
+                      bool(model.has_gravity), alpha, beta)
+
+
+def volume_term(model) -> VolumeTerm:
+    """The model's volume term with a fresh (N, 3) gradient buffer."""
+    return VolumeTerm(model.tri_indices, float(model.volume_stiffness),
+                      float(model.rest_volume), np.zeros((model.particle_count, 3)))
+
+
+def no_inputs(particle_count: int) -> tuple:
+    """Inputs with no external force and no attachment, as a launch's plain tuple."""
+    empty = np.zeros(0, dtype=np.int64)
+    return tuple(Inputs(np.zeros((particle_count, 3)), empty, False, empty, np.zeros((0, 3)),
+                        np.zeros(0)))
+
+
+def inputs_from_control(control, none: tuple) -> tuple:
+    """A Control as the plain tuple of an :class:`Inputs` launch argument.
+
+    Args:
+        control: the step's Control, or None.
+        none: :func:`no_inputs` of the model (returned when the control is empty).
+
+    Raises:
+        ValueError: ``control.particle_f`` does not have the model's shape.
+    """
+    if control is None:
+        return none
+    no_force = control.active is not None and control.active.shape[0] == 0
+    if no_force and control.attach_nodes.shape[0] == 0:
+        return none
+    if no_force:
+        return (none[0], none[1], False, control.attach_nodes, control.attach_target,
+                control.attach_stiffness)
+    if control.particle_f.shape != none[0].shape:
+        raise ValueError(f'control.particle_f must have shape {none[0].shape}, '
+                         f'got {control.particle_f.shape}')
+    force_all = control.active is None
+    return (control.particle_f, none[1] if force_all else control.active, force_all,
+            control.attach_nodes, control.attach_target, control.attach_stiffness)
+
+
+@nb.njit(**JIT_FAST)
+def node_forces_init(q, qd, f, nodes, node_count, body):
     """f[i] <- inner-spring, nodal-damping and gravity force [N] for the listed nodes."""
-    gx = gravity[0]
-    gy = gravity[1]
-    gz = gravity[2]
+    body = NodeArrays(*body)
+    gx = body.gravity[0]
+    gy = body.gravity[1]
+    gz = body.gravity[2]
+    anchor = body.anchor
     for t in range(node_count):
         i = nodes[t]
-        k = k_in[i]
-        c = damp_node[i]
+        k = body.inner_stiffness[i]
+        c = body.damping[i]
         fx = -k * (q[i, 0] - anchor[i, 0]) - c * qd[i, 0]
         fy = -k * (q[i, 1] - anchor[i, 1]) - c * qd[i, 1]
         fz = -k * (q[i, 2] - anchor[i, 2]) - c * qd[i, 2]
-        if use_gravity:
-            m = mass[i]
+        if body.use_gravity:
+            m = body.mass[i]
             fx += m * gx
             fy += m * gy
             fz += m * gz
@@ -466,9 +213,14 @@ def node_forces_init(q, qd, f, nodes, node_count, damp_node, anchor, k_in, mass,
         f[i, 2] = fz
 
 
-@nb.njit(**_FAST)
-def spring_forces_add(q, qd, f, si, sj, rest_len, k_s, spring_count, beta, scratch):
+@nb.njit(**JIT_FAST)
+def spring_forces_add(q, qd, f, springs, spring_count, beta, scratch):
     """f += surface-spring forces (elastic + beta k_e axial damping) of springs [0, count)."""
+    springs = SpringArrays(*springs)
+    si = springs.si
+    sj = springs.sj
+    rest_len = springs.rest_length
+    k_s = springs.stiffness
     damp = beta != 0.0
     for b0 in range(0, spring_count, SPRING_BLOCK):
         m = min(SPRING_BLOCK, spring_count - b0)
@@ -510,65 +262,72 @@ def spring_forces_add(q, qd, f, si, sj, rest_len, k_s, spring_count, beta, scrat
             f[j, 2] -= gz
 
 
-@nb.njit(**_FAST)
-def input_forces_add(q, f, ext_f, ext_active, ext_all, att_nodes, att_target, att_k):
+@nb.njit(**JIT_FAST)
+def input_forces_add(q, f, inputs):
     """f += external nodal forces and attachment-spring forces [N]."""
-    if ext_all:
+    inputs = Inputs(*inputs)
+    ext_f = inputs.force
+    if inputs.force_all:
         for i in range(f.shape[0]):
             f[i, 0] += ext_f[i, 0]
             f[i, 1] += ext_f[i, 1]
             f[i, 2] += ext_f[i, 2]
     else:
-        for a in range(ext_active.shape[0]):
-            i = ext_active[a]
+        for a in range(inputs.force_rows.shape[0]):
+            i = inputs.force_rows[a]
             f[i, 0] += ext_f[i, 0]
             f[i, 1] += ext_f[i, 1]
             f[i, 2] += ext_f[i, 2]
-    for a in range(att_nodes.shape[0]):
-        i = att_nodes[a]
-        k = att_k[a]
-        f[i, 0] += k * (att_target[a, 0] - q[i, 0])
-        f[i, 1] += k * (att_target[a, 1] - q[i, 1])
-        f[i, 2] += k * (att_target[a, 2] - q[i, 2])
+    target = inputs.attach_target
+    for a in range(inputs.attach_nodes.shape[0]):
+        i = inputs.attach_nodes[a]
+        k = inputs.attach_stiffness[a]
+        f[i, 0] += k * (target[a, 0] - q[i, 0])
+        f[i, 1] += k * (target[a, 1] - q[i, 1])
+        f[i, 2] += k * (target[a, 2] - q[i, 2])
 
 
-@nb.njit(**_FAST)
-def total_forces(q, qd, f, nodes, node_count, damp_node, anchor, k_in, mass, gravity,
-                 use_gravity, si, sj, rest_len, k_s, spring_count, beta,
-                 ext_f, ext_active, ext_all, att_nodes, att_target, att_k, scratch):
+@nb.njit(**JIT_FAST)
+def total_forces(q, qd, f, nodes, node_count, springs, spring_count, body, inputs, scratch):
     """f <- total force [N] on the listed nodes (other rows are left undefined)."""
-    node_forces_init(q, qd, f, nodes, node_count, damp_node, anchor, k_in, mass, gravity,
-                     use_gravity)
-    spring_forces_add(q, qd, f, si, sj, rest_len, k_s, spring_count, beta, scratch)
-    input_forces_add(q, f, ext_f, ext_active, ext_all, att_nodes, att_target, att_k)
+    body = NodeArrays(*body)
+    node_forces_init(q, qd, f, nodes, node_count, body)
+    spring_forces_add(q, qd, f, springs, spring_count, body.stiffness_damping, scratch)
+    input_forces_add(q, f, inputs)
 
 
-@nb.njit(**_FAST)
-def input_power(q, qd, ext_f, ext_active, ext_all, att_nodes, att_target, att_k):
+@nb.njit(**JIT_FAST)
+def input_power(q, qd, inputs):
     """Power [W] delivered by external forces and attachment springs at (q, qd)."""
+    inputs = Inputs(*inputs)
     p = 0.0
-    if ext_all:
+    ext_f = inputs.force
+    if inputs.force_all:
         for i in range(qd.shape[0]):
             p += ext_f[i, 0] * qd[i, 0] + ext_f[i, 1] * qd[i, 1] + ext_f[i, 2] * qd[i, 2]
     else:
-        for a in range(ext_active.shape[0]):
-            i = ext_active[a]
+        for a in range(inputs.force_rows.shape[0]):
+            i = inputs.force_rows[a]
             p += ext_f[i, 0] * qd[i, 0] + ext_f[i, 1] * qd[i, 1] + ext_f[i, 2] * qd[i, 2]
-    for a in range(att_nodes.shape[0]):
-        i = att_nodes[a]
-        k = att_k[a]
-        p += k * ((att_target[a, 0] - q[i, 0]) * qd[i, 0] + (att_target[a, 1] - q[i, 1])
-                  * qd[i, 1] + (att_target[a, 2] - q[i, 2]) * qd[i, 2])
+    target = inputs.attach_target
+    for a in range(inputs.attach_nodes.shape[0]):
+        i = inputs.attach_nodes[a]
+        k = inputs.attach_stiffness[a]
+        p += k * ((target[a, 0] - q[i, 0]) * qd[i, 0] + (target[a, 1] - q[i, 1]) * qd[i, 1]
+                  + (target[a, 2] - q[i, 2]) * qd[i, 2])
     return p
 
 
-@nb.njit(**_FAST)
-def volume_forces_add(q, f, tri, kappa, rest_volume, gvol):
+@nb.njit(**JIT_FAST)
+def volume_forces_add(q, f, volume):
     """f += pressure force -kappa (V - V0) dV/dx_i on every node; returns V [m^3].
 
-    gvol <- dV/dx (N, 3) [m^2] (also read by the implicit solve's rank-one term).
-    The volume energy is kappa (V - V0)^2 / 2 with kappa = bulk modulus / V0.
+    volume.gradient <- dV/dx (N, 3) [m^2] (also read by the implicit solve's
+    rank-one term). The energy is kappa (V - V0)^2 / 2, kappa = bulk modulus / V0.
     """
+    volume = VolumeTerm(*volume)
+    gvol = volume.gradient
+    tri = volume.tri
     for i in range(gvol.shape[0]):
         gvol[i, 0] = 0.0
         gvol[i, 1] = 0.0
@@ -595,8 +354,8 @@ def volume_forces_add(q, f, tri, kappa, rest_volume, gvol):
         gvol[c, 0] += ay * bz - az * by
         gvol[c, 1] += az * bx - ax * bz
         gvol[c, 2] += ax * by - ay * bx
-    volume = vol6 / 6.0
-    pressure = -kappa * (volume - rest_volume)
+    v = vol6 / 6.0
+    pressure = -volume.stiffness * (v - volume.rest_volume)
     for i in range(gvol.shape[0]):
         gvol[i, 0] *= 1.0 / 6.0
         gvol[i, 1] *= 1.0 / 6.0
@@ -604,27 +363,28 @@ def volume_forces_add(q, f, tri, kappa, rest_volume, gvol):
         f[i, 0] += pressure * gvol[i, 0]
         f[i, 1] += pressure * gvol[i, 1]
         f[i, 2] += pressure * gvol[i, 2]
-    return volume
+    return v
 
 
-@nb.njit(**_FAST)
-def symplectic_euler_fast(q, qd, f, nodes, node_count, inv_mass, damp_node, anchor, k_in,
-                          mass, gravity, use_gravity, si, sj, rest_len, k_s, spring_count, beta,
-                          ext_f, ext_active, ext_all, att_nodes, att_target, att_k,
-                          tri, kappa, rest_volume, gvol, h, substeps, scratch):
+@nb.njit(**JIT_FAST)
+def symplectic_euler(q, qd, f, nodes, node_count, springs, spring_count, body, inputs, volume,
+                     h, substeps, scratch):
     """``substeps`` semi-implicit Euler steps of size h [s] in place on the listed nodes.
 
     Nodes not listed (and nodes with inv_mass 0) do not move. Returns the work [J] done
     by external forces and attachment springs.
     """
-    has_input = ext_all or ext_active.shape[0] > 0 or att_nodes.shape[0] > 0
+    body = NodeArrays(*body)
+    inputs = Inputs(*inputs)
+    volume = VolumeTerm(*volume)
+    has_input = inputs.force_all or inputs.force_rows.shape[0] > 0 \
+        or inputs.attach_nodes.shape[0] > 0
+    inv_mass = body.inv_mass
     work = 0.0
     for _ in range(substeps):
-        total_forces(q, qd, f, nodes, node_count, damp_node, anchor, k_in, mass, gravity,
-                     use_gravity, si, sj, rest_len, k_s, spring_count, beta,
-                     ext_f, ext_active, ext_all, att_nodes, att_target, att_k, scratch)
-        if kappa > 0.0:
-            volume_forces_add(q, f, tri, kappa, rest_volume, gvol)
+        total_forces(q, qd, f, nodes, node_count, springs, spring_count, body, inputs, scratch)
+        if volume.stiffness > 0.0:
+            volume_forces_add(q, f, volume)
         for t in range(node_count):
             i = nodes[t]
             w = h * inv_mass[i]
@@ -643,307 +403,47 @@ def symplectic_euler_fast(q, qd, f, nodes, node_count, inv_mass, damp_node, anch
             q[i, 1] += h * v
             q[i, 2] += h * z
         if has_input:
-            work += h * input_power(q, qd, ext_f, ext_active, ext_all, att_nodes, att_target,
-                                    att_k)
+            work += h * input_power(q, qd, inputs)
     return work
 
 
-@nb.njit(**_FAST)
-def spring_blocks(q, si, sj, rest_len, k_s, spring_count, beta, h, sb):
-    """sb[s] <- (n, t, a - t): spring s's Hessian block of M + h D + h^2 K is t I + (a-t) n n^T.
-
-    a = (h beta + h^2) k (axial: stiffness and damping), t = h^2 k max(0, 1 - l0/l)
-    (transverse geometric stiffness, clamped at 0 under compression so the matrix stays
-    positive definite).
-    """
-    h2 = h * h
-    for s in range(spring_count):
-        i = si[s]
-        j = sj[s]
+@nb.njit(**JIT_FAST)
+def energies(q, qd, rest_q, body, springs, out):
+    """out[:] = (kinetic, surface, inner, gravity) energy [J]; returns True if all finite."""
+    body = NodeArrays(*body)
+    springs = SpringArrays(*springs)
+    ke = 0.0
+    pe_in = 0.0
+    pe_g = 0.0
+    gravity = body.gravity
+    anchor = body.anchor
+    for i in range(q.shape[0]):
+        m = body.mass[i]
+        ke += 0.5 * m * (qd[i, 0] * qd[i, 0] + qd[i, 1] * qd[i, 1] + qd[i, 2] * qd[i, 2])
+        dx = q[i, 0] - anchor[i, 0]
+        dy = q[i, 1] - anchor[i, 1]
+        dz = q[i, 2] - anchor[i, 2]
+        pe_in += 0.5 * body.inner_stiffness[i] * (dx * dx + dy * dy + dz * dz)
+        pe_g -= m * ((q[i, 0] - rest_q[i, 0]) * gravity[0] + (q[i, 1] - rest_q[i, 1]) * gravity[1]
+                     + (q[i, 2] - rest_q[i, 2]) * gravity[2])
+    pe_s = 0.0
+    for s in range(springs.si.shape[0]):
+        i = springs.si[s]
+        j = springs.sj[s]
         dx = q[j, 0] - q[i, 0]
         dy = q[j, 1] - q[i, 1]
         dz = q[j, 2] - q[i, 2]
-        inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-        k = k_s[s]
-        trans = 1.0 - rest_len[s] * inv
-        if trans < 0.0:
-            trans = 0.0
-        a = (h * beta + h2) * k
-        tt = h2 * k * trans
-        sb[s, 0] = dx * inv
-        sb[s, 1] = dy * inv
-        sb[s, 2] = dz * inv
-        sb[s, 3] = tt
-        sb[s, 4] = a - tt
+        st = math.sqrt(dx * dx + dy * dy + dz * dz) - springs.rest_length[s]
+        pe_s += 0.5 * springs.stiffness[s] * st * st
+    out[0] = ke
+    out[1] = pe_s
+    out[2] = pe_in
+    out[3] = pe_g
+    return math.isfinite(ke) and math.isfinite(pe_s) and math.isfinite(pe_in) \
+        and math.isfinite(pe_g)
 
 
-@nb.njit(**_FAST)
-def diagonal_blocks(nodes, node_count, mass, k_in, alpha, beta, h, att_nodes, att_k,
-                    si, sj, sb, spring_count, diag, dinv):
-    """diag[i] <- symmetric 3x3 diagonal block of the listed rows (xx, yy, zz, xy, xz, yz);
-    dinv[i] <- its inverse (the block-Jacobi preconditioner)."""
-    h2 = h * h
-    for t in range(node_count):
-        i = nodes[t]
-        d = mass[i] * (1.0 + h * alpha) + (h * beta + h2) * k_in[i]
-        diag[i, 0] = d
-        diag[i, 1] = d
-        diag[i, 2] = d
-        diag[i, 3] = 0.0
-        diag[i, 4] = 0.0
-        diag[i, 5] = 0.0
-    for a in range(att_nodes.shape[0]):
-        i = att_nodes[a]
-        d = h2 * att_k[a]
-        diag[i, 0] += d
-        diag[i, 1] += d
-        diag[i, 2] += d
-    for s in range(spring_count):
-        n0 = sb[s, 0]
-        n1 = sb[s, 1]
-        n2 = sb[s, 2]
-        tt = sb[s, 3]
-        c = sb[s, 4]
-        b00 = tt + c * n0 * n0
-        b11 = tt + c * n1 * n1
-        b22 = tt + c * n2 * n2
-        b01 = c * n0 * n1
-        b02 = c * n0 * n2
-        b12 = c * n1 * n2
-        for i in (si[s], sj[s]):
-            diag[i, 0] += b00
-            diag[i, 1] += b11
-            diag[i, 2] += b22
-            diag[i, 3] += b01
-            diag[i, 4] += b02
-            diag[i, 5] += b12
-    for t in range(node_count):
-        i = nodes[t]
-        a00 = diag[i, 0]
-        a11 = diag[i, 1]
-        a22 = diag[i, 2]
-        a01 = diag[i, 3]
-        a02 = diag[i, 4]
-        a12 = diag[i, 5]
-        c00 = a11 * a22 - a12 * a12
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-        dinv[i, 0] = c00 * inv
-        dinv[i, 1] = (a00 * a22 - a02 * a02) * inv
-        dinv[i, 2] = (a00 * a11 - a01 * a01) * inv
-        dinv[i, 3] = c01 * inv
-        dinv[i, 4] = c02 * inv
-        dinv[i, 5] = (a01 * a02 - a00 * a12) * inv
-
-
-@nb.njit(**_FAST)
-def sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, gvol, kh2, x, y):
-    """y <- A x on the listed rows. Rows of x that are not listed must be zero.
-
-    kh2 > 0 adds the rank-one volume term h^2 kappa g g^T (g = gvol = dV/dx).
-    """
-    for t in range(node_count):
-        i = nodes[t]
-        x0 = x[i, 0]
-        x1 = x[i, 1]
-        x2 = x[i, 2]
-        y[i, 0] = diag[i, 0] * x0 + diag[i, 3] * x1 + diag[i, 4] * x2
-        y[i, 1] = diag[i, 3] * x0 + diag[i, 1] * x1 + diag[i, 5] * x2
-        y[i, 2] = diag[i, 4] * x0 + diag[i, 5] * x1 + diag[i, 2] * x2
-    for s in range(spring_count):
-        i = si[s]
-        j = sj[s]
-        n0 = sb[s, 0]
-        n1 = sb[s, 1]
-        n2 = sb[s, 2]
-        tt = sb[s, 3]
-        c = sb[s, 4]
-        # Off-diagonal blocks are -B_s: y_i -= B x_j, y_j -= B x_i.
-        pj = c * (n0 * x[j, 0] + n1 * x[j, 1] + n2 * x[j, 2])
-        pi = c * (n0 * x[i, 0] + n1 * x[i, 1] + n2 * x[i, 2])
-        y[i, 0] -= tt * x[j, 0] + pj * n0
-        y[i, 1] -= tt * x[j, 1] + pj * n1
-        y[i, 2] -= tt * x[j, 2] + pj * n2
-        y[j, 0] -= tt * x[i, 0] + pi * n0
-        y[j, 1] -= tt * x[i, 1] + pi * n1
-        y[j, 2] -= tt * x[i, 2] + pi * n2
-    if kh2 > 0.0:
-        gx = 0.0
-        for t in range(node_count):
-            i = nodes[t]
-            gx += gvol[i, 0] * x[i, 0] + gvol[i, 1] * x[i, 1] + gvol[i, 2] * x[i, 2]
-        gx *= kh2
-        for t in range(node_count):
-            i = nodes[t]
-            y[i, 0] += gx * gvol[i, 0]
-            y[i, 1] += gx * gvol[i, 1]
-            y[i, 2] += gx * gvol[i, 2]
-
-
-@nb.njit(**_FAST)
-def _list_dot(nodes, node_count, a, b):
-    s = 0.0
-    for t in range(node_count):
-        i = nodes[t]
-        s += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2]
-    return s
-
-
-@nb.njit(**_FAST)
-def _list_precondition(nodes, node_count, dinv, r, z):
-    for t in range(node_count):
-        i = nodes[t]
-        r0 = r[i, 0]
-        r1 = r[i, 1]
-        r2 = r[i, 2]
-        z[i, 0] = dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2
-        z[i, 1] = dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2
-        z[i, 2] = dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2
-
-
-@nb.njit(**_FAST)
-def sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, gvol, kh2, b, x, r, z,
-            p, ap, tol, max_iter):
-    """Block-Jacobi PCG on the listed rows; x holds the initial guess (warm start).
-
-    Returns (iterations, relative residual |b - A x| / |b|).
-    """
-    bnorm = math.sqrt(_list_dot(nodes, node_count, b, b))
-    if bnorm == 0.0 or not math.isfinite(bnorm):
-        for t in range(node_count):
-            i = nodes[t]
-            x[i, 0] = 0.0
-            x[i, 1] = 0.0
-            x[i, 2] = 0.0
-        return 0, 0.0 if bnorm == 0.0 else bnorm
-    sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, gvol, kh2, x, ap)
-    for t in range(node_count):
-        i = nodes[t]
-        for c in range(3):
-            r[i, c] = b[i, c] - ap[i, c]
-    rnorm = math.sqrt(_list_dot(nodes, node_count, r, r))
-    if not rnorm < bnorm:
-        # The warm start is worse than zero (or non-finite): start from zero.
-        for t in range(node_count):
-            i = nodes[t]
-            for c in range(3):
-                x[i, c] = 0.0
-                r[i, c] = b[i, c]
-        rnorm = bnorm
-    if rnorm <= tol * bnorm:
-        return 0, rnorm / bnorm
-    _list_precondition(nodes, node_count, dinv, r, z)
-    for t in range(node_count):
-        i = nodes[t]
-        for c in range(3):
-            p[i, c] = z[i, c]
-    rz = _list_dot(nodes, node_count, r, z)
-    it = 0
-    while it < max_iter:
-        it += 1
-        sym_matvec(nodes, node_count, diag, si, sj, sb, spring_count, gvol, kh2, p, ap)
-        pap = _list_dot(nodes, node_count, p, ap)
-        if not (pap > 0.0 and math.isfinite(pap)):
-            break
-        a = rz / pap
-        rr = 0.0
-        for t in range(node_count):
-            i = nodes[t]
-            for c in range(3):
-                x[i, c] += a * p[i, c]
-                rc = r[i, c] - a * ap[i, c]
-                r[i, c] = rc
-                rr += rc * rc
-        rnorm = math.sqrt(rr)
-        if rnorm <= tol * bnorm:
-            break
-        _list_precondition(nodes, node_count, dinv, r, z)
-        rz_new = _list_dot(nodes, node_count, r, z)
-        bb = rz_new / rz
-        rz = rz_new
-        for t in range(node_count):
-            i = nodes[t]
-            for c in range(3):
-                p[i, c] = z[i, c] + bb * p[i, c]
-    return it, rnorm / bnorm
-
-
-@nb.njit(**_FAST)
-def backward_euler_fast(q, qd, f, nodes, node_count, mass, damp_node, anchor, k_in, alpha,
-                        beta, gravity, use_gravity, si, sj, rest_len, k_s, spring_count,
-                        ext_f, ext_active, ext_all, att_nodes, att_target, att_k,
-                        tri, kappa, rest_volume, gvol, h,
-                        newton_iterations, cg_tol, cg_max_iter, sb, diag, dinv,
-                        v0, qk, rhs, dv, r, z, p, ap, scratch, stats):
-    """One backward-Euler step of size h [s] in place on the listed nodes.
-
-    Solves M (v - v0) = h f(q0 + h v, v) by Newton; each linear system
-    (M + h D + h^2 K) dv = h f - M (v - v0) by block-Jacobi PCG, the first one
-    warm-started from the previous step's correction (kept in dv). Listed nodes must
-    be free (inv_mass > 0); unlisted nodes do not move and their rows of dv, p, x
-    must be zero. stats[:] <- (Newton iterations, total CG iterations, last residual).
-    Returns the work [J] of external forces and attachment springs over the step.
-    """
-    for t in range(node_count):
-        i = nodes[t]
-        for c in range(3):
-            v0[i, c] = qd[i, c]
-    total_cg = 0
-    res = 0.0
-    it = 0
-    for it in range(newton_iterations):
-        for t in range(node_count):
-            i = nodes[t]
-            for c in range(3):
-                qk[i, c] = q[i, c] + h * qd[i, c]
-        total_forces(qk, qd, f, nodes, node_count, damp_node, anchor, k_in, mass, gravity,
-                     use_gravity, si, sj, rest_len, k_s, spring_count, beta,
-                     ext_f, ext_active, ext_all, att_nodes, att_target, att_k, scratch)
-        if kappa > 0.0:
-            volume_forces_add(qk, f, tri, kappa, rest_volume, gvol)
-        for t in range(node_count):
-            i = nodes[t]
-            m = mass[i]
-            for c in range(3):
-                rhs[i, c] = h * f[i, c] - m * (qd[i, c] - v0[i, c])
-        spring_blocks(qk, si, sj, rest_len, k_s, spring_count, beta, h, sb)
-        diagonal_blocks(nodes, node_count, mass, k_in, alpha, beta, h, att_nodes, att_k,
-                        si, sj, sb, spring_count, diag, dinv)
-        if it > 0:
-            for t in range(node_count):
-                i = nodes[t]
-                for c in range(3):
-                    dv[i, c] = 0.0
-        cg_it, res = sym_pcg(nodes, node_count, diag, dinv, si, sj, sb, spring_count, gvol,
-                             h * h * kappa, rhs, dv, r, z, p, ap, cg_tol, cg_max_iter)
-        total_cg += cg_it
-        dv_max = 0.0
-        v_max = 0.0
-        for t in range(node_count):
-            i = nodes[t]
-            for c in range(3):
-                qd[i, c] += dv[i, c]
-                a = abs(dv[i, c])
-                if a > dv_max:
-                    dv_max = a
-                a = abs(qd[i, c])
-                if a > v_max:
-                    v_max = a
-        # Later Newton iterations stop once the velocity correction is negligible.
-        if it > 0 and dv_max <= 1e-4 * v_max:
-            break
-    for t in range(node_count):
-        i = nodes[t]
-        for c in range(3):
-            q[i, c] += h * qd[i, c]
-    stats[0] = it + 1
-    stats[1] = total_cg
-    stats[2] = res
-    return h * input_power(q, qd, ext_f, ext_active, ext_all, att_nodes, att_target, att_k)
-
-
-@nb.njit(**_FAST)
+@nb.njit(**JIT_FAST)
 def max_abs_displacement(q, anchor):
     """max |q - anchor| over all components [m] (NaN if any entry is NaN)."""
     m = 0.0
@@ -955,7 +455,7 @@ def max_abs_displacement(q, anchor):
     return m
 
 
-@nb.njit(**_FAST)
+@nb.njit(**JIT_FAST)
 def arrays_equal(a, b):
     """Exact equality of two same-shaped float arrays (flattened), without allocating."""
     fa = a.reshape(-1)
@@ -968,7 +468,7 @@ def arrays_equal(a, b):
     return True
 
 
-@nb.njit(**_FAST)
+@nb.njit(**JIT_FAST)
 def max_speed_and_accel(qd, f, inv_mass):
     """(max |v| [m/s], max |f|/m [m/s^2]) over the free nodes."""
     vmax = 0.0
@@ -984,3 +484,12 @@ def max_speed_and_accel(qd, f, inv_mass):
         if not a <= amax:
             amax = a
     return vmax, amax
+
+
+@nb.njit(**JIT_FAST)
+def zero_rows(rows, a):
+    """a[rows] <- 0 for an (N, 3) array (fixed nodes: no velocity, identity rows)."""
+    for k in range(rows.shape[0]):
+        a[rows[k], 0] = 0.0
+        a[rows[k], 1] = 0.0
+        a[rows[k], 2] = 0.0

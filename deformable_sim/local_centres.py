@@ -18,7 +18,6 @@ seconds for 268k.
 """
 from __future__ import annotations
 
-import math
 
 import numba as nb
 import numpy as np

@@ -207,7 +207,8 @@ class SurfaceMesh:
 
     def scaled(self, scale: float) -> 'SurfaceMesh':
         """A copy with all coordinates multiplied by ``scale``."""
-        return SurfaceMesh(self.vertices * float(scale), self.faces.copy(), self.repairs, self.name)
+        return SurfaceMesh(self.vertices * float(scale), self.faces.copy(), self.repairs,
+                           self.name)
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
@@ -497,8 +498,8 @@ def _validate(vertices, faces, *, level: Repair, parts: Parts, weld_tolerance, m
     if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
         raise MeshError(f'{name}: vertices must have shape (N, 3) with N >= 4, got {v.shape}.')
     if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 4:
-        raise MeshError(f'{name}: faces must be triangles, shape (F, 3) with F >= 4, got {f.shape}; '
-                        'triangulate quads/polygons first.')
+        raise MeshError(f'{name}: faces must be triangles, shape (F, 3) with F >= 4, got '
+                        f'{f.shape}; triangulate quads/polygons first.')
     if not np.issubdtype(f.dtype, np.integer):
         if not np.all(np.isfinite(f)) or not np.all(np.mod(f, 1) == 0):
             raise MeshError(f'{name}: face indices must be integers.')
@@ -514,7 +515,8 @@ def _validate(vertices, faces, *, level: Repair, parts: Parts, weld_tolerance, m
         raise MeshError(f'{name}: all vertices coincide.')
     tol = 1e-9 * diag if weld_tolerance is None else float(weld_tolerance)
     if not np.isfinite(tol) or tol < 0:
-        raise ValueError(f'weld_tolerance must be a finite number >= 0 [m], got {weld_tolerance!r}')
+        raise ValueError('weld_tolerance must be a finite number >= 0 [m], got '
+                         f'{weld_tolerance!r}')
     min_edge = 1e-9 * diag if min_edge_length is None else float(min_edge_length)
     numbering = _Numbering(source.base, source.what, np.arange(v.shape[0]))
     state = _Pass(v, f, numbering, tol, min_edge, name, diag)
@@ -725,8 +727,8 @@ class _Pass:
                                      f'{int(part_open.sum())} of them open)',
                                f'{how}; or simulate one closed surface per model: split the file '
                                'or delete the extra parts',
-                               {Parts.LARGEST: 'the largest kept', Parts.MERGE: 'joined by MeshFix',
-                                Parts.REJECT: ''}[parts]))
+                               {Parts.LARGEST: 'the largest kept',
+                                Parts.MERGE: 'joined by MeshFix', Parts.REJECT: ''}[parts]))
 
         # Consistent winding across the manifold edges, then outward per closed part.
         flip, nonorientable = _orientation(f, directed, face_of, order, start, counts)
@@ -804,8 +806,8 @@ def check_centre(vertices: np.ndarray, faces: np.ndarray, centre: np.ndarray, *,
     dist = _point_surface_distance(vertices, faces, centre)
     diag = float(np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0)))
     if dist < 1e-6 * diag:
-        raise MeshError(f'{name}: the centre {np.round(centre, 6).tolist()} m lies on the surface; '
-                        'give a point strictly inside the object.')
+        raise MeshError(f'{name}: the centre {np.round(centre, 6).tolist()} m lies on the '
+                        'surface; give a point strictly inside the object.')
     w = winding_number(vertices, faces, centre)
     if w < 0.5:
         raise MeshError(f'{name}: the centre {np.round(centre, 6).tolist()} m lies outside the '

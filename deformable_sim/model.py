@@ -10,11 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 import enum
-import numbers
 import warnings
 from typing import Sequence
 
 import numpy as np
+
+from deformable_haptics_common.validation import check_real
 
 from .mesh import MeshError, SurfaceMesh, check_centre, unique_edges
 from .volume import mesh_volume
@@ -70,16 +71,6 @@ class CentreMode(enum.Enum):
     ABSOLUTE = 'absolute'
 
 
-def _check_real(name: str, value, *, positive: bool = False, nonnegative: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not np.isfinite(value):
-        raise ValueError(f'{name} must be a finite number, got {value!r}')
-    if positive and value <= 0:
-        raise ValueError(f'{name} must be > 0, got {value!r}')
-    if nonnegative and value < 0:
-        raise ValueError(f'{name} must be >= 0, got {value!r}')
-    return float(value)
-
-
 @dataclass(frozen=True)
 class Material:
     """Material and scene constants.
@@ -111,12 +102,12 @@ class Material:
     bulk_modulus_pa: float = 0.0
 
     def __post_init__(self):
-        _check_real('mass_kg', self.mass_kg, positive=True)
-        _check_real('surface_modulus_pa', self.surface_modulus_pa, nonnegative=True)
-        _check_real('inner_modulus_pa', self.inner_modulus_pa, nonnegative=True)
-        _check_real('mass_damping_per_s', self.mass_damping_per_s, nonnegative=True)
-        _check_real('stiffness_damping_s', self.stiffness_damping_s, nonnegative=True)
-        _check_real('bulk_modulus_pa', self.bulk_modulus_pa, nonnegative=True)
+        check_real('mass_kg', self.mass_kg, lo=0.0, lo_open=True)
+        check_real('surface_modulus_pa', self.surface_modulus_pa, lo=0.0)
+        check_real('inner_modulus_pa', self.inner_modulus_pa, lo=0.0)
+        check_real('mass_damping_per_s', self.mass_damping_per_s, lo=0.0)
+        check_real('stiffness_damping_s', self.stiffness_damping_s, lo=0.0)
+        check_real('bulk_modulus_pa', self.bulk_modulus_pa, lo=0.0)
         g = np.asarray(self.gravity_m_s2, dtype=np.float64)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
             raise ValueError(f'gravity_m_s2 must be 3 finite numbers, got {self.gravity_m_s2!r}')
@@ -432,7 +423,8 @@ class Control:
         if not (np.all(np.isfinite(targets)) and np.all(np.isfinite(k)) and np.all(k >= 0)):
             raise ValueError('attachment targets and stiffness must be finite, stiffness >= 0')
         if nodes.size and (nodes.min() < 0 or nodes.max() >= self.particle_f.shape[0]):
-            raise ValueError(f'attachment node index out of range [0, {self.particle_f.shape[0] - 1}]')
+            raise ValueError('attachment node index out of range '
+                             f'[0, {self.particle_f.shape[0] - 1}]')
         self.attach_nodes, self.attach_target, self.attach_stiffness = nodes, targets, k
 
     def clear_attachments(self) -> None:
@@ -454,7 +446,8 @@ class Control:
         if f.shape == (3,):
             f = np.broadcast_to(f, (nodes.shape[0], 3))
         if f.shape != (nodes.shape[0], 3):
-            raise ValueError(f'force_n must have shape (3,) or ({nodes.shape[0]}, 3), got {f.shape}')
+            raise ValueError(f'force_n must have shape (3,) or ({nodes.shape[0]}, 3), '
+                             f'got {f.shape}')
         if not np.all(np.isfinite(f)):
             raise ValueError('force_n must be finite')
         if nodes.size and (nodes.min() < 0 or nodes.max() >= self.particle_f.shape[0]):

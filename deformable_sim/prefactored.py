@@ -32,7 +32,7 @@ Work per step is bounded: ``newton_iterations`` (at least
 ``VOLUME_TERM_NEWTON`` with a volume term, stopping early once converged)
 times at most ``max_iterations`` PCG iterations. A linear solve that stops at
 the cap without reaching ``tolerance`` is counted in ``StepStats.cg_capped``
-and warned about (:class:`SolverCapWarning`, once per bound model).
+and warned about (:class:`SolverCapWarning`, once per integrator).
 
 Library choice (measured on this machine, 2 cores shared, load average 9,
 so absolute numbers are pessimistic; same run, same matrix P at h = 1 ms,
@@ -48,29 +48,23 @@ measured 3.6x slower than cholespy by a colleague. Hence cholespy.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 import enum
 import math
-import numbers
 import time
-import warnings
 
 import numpy as np
 import scipy.sparse as sp
 
-from . import kernels
-from . import prefactored_kernels as pk
-from .integrators import Integrator, SolverCapWarning, StepStats, _check_dt
-from .model import Control, Model, State
+from deformable_haptics_common.validation import check_choice, check_int, check_real
+
+from . import implicit_kernels as ik
+from .integrators import (ActiveSet, ImplicitEuler, Integrator, IntegratorKind,
+                          SolverCapWarning, check_dt)
+from .kernels import zero_rows
+from .model import Model
 
 __all__ = ['PrefactoredImplicitEuler', 'ConstantPartFactor', 'FactorKind', 'SolverCapWarning',
            'constant_part_matrix']
-
-
-def _check_int(name: str, value, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < lo:
-        raise ValueError(f'{name} must be an integer >= {lo}, got {value!r}')
-    return int(value)
 
 
 class FactorKind(enum.Enum):
@@ -205,96 +199,29 @@ class ConstantPartFactor:
             self._solver.solve(b, x)
 
 
-@dataclass
-class SpringArrays:
-    """The model's surface springs sorted by (i, j), as the kernels read them.
-
-    Attributes (S springs): si, sj: node indices (S,); rest_length [m] (S,);
-    stiffness [N/m] (S,); count: S.
-    """
-
-    si: np.ndarray
-    sj: np.ndarray
-    rest_length: np.ndarray
-    stiffness: np.ndarray
-    count: int
-
-
-@dataclass
-class NodeArrays:
-    """Per-node constants of the free nodes.
-
-    Attributes (N nodes): nodes: free node indices (F,); count: F; fixed: fixed
-    node indices; damping: alpha m_i + beta K_i [N s/m] (N,).
-    """
-
-    nodes: np.ndarray
-    count: int
-    fixed: np.ndarray
-    damping: np.ndarray
-
-
-@dataclass
-class NewtonBuffers:
-    """Work arrays of one step, allocated once per model; each (N, 3) unless noted.
-
-    v0: start velocity; qk: end positions of the iterate; t, y, ax:
-    preconditioner work vectors; f: forces; rhs: Newton
-    right-hand side; dv: velocity correction (kept as the next step's warm
-    start); r, z, p, ap: PCG vectors; gvol: dV/dx; gfree: dV/dx on free rows;
-    wvol: P^-1 gfree; spring_blocks (S, 5) and diag, dinv (N, 6): Hessian
-    blocks; scratch (5, SPRING_BLOCK).
-    """
-
-    v0: np.ndarray
-    qk: np.ndarray
-    t: np.ndarray
-    y: np.ndarray
-    ax: np.ndarray
-    f: np.ndarray
-    rhs: np.ndarray
-    dv: np.ndarray
-    r: np.ndarray
-    z: np.ndarray
-    p: np.ndarray
-    ap: np.ndarray
-    gvol: np.ndarray
-    gfree: np.ndarray
-    wvol: np.ndarray
-    spring_blocks: np.ndarray
-    diag: np.ndarray
-    dinv: np.ndarray
-    scratch: np.ndarray
-
-    @classmethod
-    def allocate(cls, n: int, spring_count: int) -> 'NewtonBuffers':
-        vec = [np.zeros((n, 3)) for _ in range(15)]
-        return cls(*vec, spring_blocks=np.zeros((spring_count, 5)), diag=np.zeros((n, 6)),
-                   dinv=np.zeros((n, 6)), scratch=np.zeros((5, kernels.SPRING_BLOCK)))
-
-
-class PrefactoredImplicitEuler(Integrator):
+class PrefactoredImplicitEuler(ImplicitEuler):
     """Backward Euler, Newton iterations, PCG preconditioned by a prefactored Cholesky.
 
+    The Newton iteration is ImplicitEuler's (the same launches); only the linear
+    solve differs.
+
     Args:
-        model: bind (and factor for ``dt``) now; None binds on the first step.
-        dt: step [s] to factor for at construction (with ``model``).
+        model: the body.
+        dt: step [s] to factor for now (None: on the first step, or call
+            :meth:`prepare`).
         newton_iterations: Newton iterations per step (1: linearised backward
             Euler, as ImplicitEuler's default).
         tolerance: relative residual |b - A x| / |b| at which PCG stops.
         max_iterations: PCG iterations per Newton iteration at most.
+        factor_kind: which constant matrix is factored (FactorKind).
 
-    ``step(model, state_in, state_out, dt, control)`` as every integrator
-    (``state_in`` may be ``state_out``). A step with another model or dt
-    factors again first; call :meth:`prepare` ahead to keep that out of a
-    real-time loop.
+    A step with another dt factors again first; call :meth:`prepare` ahead to
+    keep that out of a real-time loop.
     """
 
-    name = 'prefactored_implicit_euler'
-
-    #: As ImplicitEuler.VOLUME_TERM_NEWTON: the volume term's Gauss-Newton
-    #: linearisation needs a few iterations on a large dent; converged steps stop early.
-    VOLUME_TERM_NEWTON = 6
+    kind = IntegratorKind.PREFACTORED_IMPLICIT_EULER
+    _TOLERANCE_OPTION = 'tolerance'
+    _CAP_OPTION = 'max_iterations'
 
     #: Weight omega of the block-Jacobi sweeps around the factor solve. Measured
     #: on the liver (gravity, 0.5 N point press, h = 1 ms, tolerance 1e-3), PCG
@@ -303,113 +230,82 @@ class PrefactoredImplicitEuler(Integrator):
     #: with sweeps 14-26). omega < 1 keeps the sweep convergent.
     SMOOTHING_WEIGHT = 0.7
 
-    def __init__(self, model: Model | None = None, dt: float | None = None, *,
-                 newton_iterations: int = 1, tolerance: float = 1e-4,
-                 max_iterations: int = 50,
+    def __init__(self, model: Model, dt: float | None = None, *, newton_iterations: int = 1,
+                 tolerance: float = 1e-4, max_iterations: int = 50,
                  factor_kind: FactorKind | str = FactorKind.ISOTROPIC):
-        super().__init__()
-        self.factor_kind = FactorKind(factor_kind)
-        self.newton_iterations = _check_int('newton_iterations', newton_iterations, 1)
-        if isinstance(tolerance, bool) or not isinstance(tolerance, numbers.Real) \
-                or not (0 < tolerance < 1):
-            raise ValueError(f'tolerance must be in (0, 1), got {tolerance!r}')
-        self.tolerance = float(tolerance)
-        self.max_iterations = _check_int('max_iterations', max_iterations, 1)
         self.factor: ConstantPartFactor | None = None
-        self.capped_solves = 0
-        self._warned_cap = False
-        if model is not None:
-            if dt is None:
-                raise ValueError('dt is needed to factor at construction (or pass neither)')
-            self.prepare(model, dt)
+        Integrator.__init__(self, model)      # ImplicitEuler's options are named differently
+        self._configure(newton_iterations=newton_iterations, tolerance=tolerance,
+                        max_iterations=max_iterations, factor_kind=factor_kind)
+        self._allocate_newton()
+        n = model.particle_count
+        # Preconditioner work vectors: t, y, ax; gfree: dV/dx on free rows; wvol: P^-1 gfree.
+        self._t, self._y, self._ax, self._gfree, self._wvol = (np.zeros((n, 3))
+                                                               for _ in range(5))
+        if dt is not None:
+            self.prepare(dt)
 
-    # --- binding -------------------------------------------------------------------
-    def _prepare(self, model: Model) -> None:
-        super()._prepare(model)
-        self.springs = SpringArrays(self._si, self._sj, self._rest, self._ks,
-                                    self._spring_count)
-        self.node_arrays = NodeArrays(self._nodes, self._node_count, self._fixed_idx,
-                                      self._damp_node)
-        self.buffers = NewtonBuffers.allocate(model.particle_count, self._spring_count)
-        self.capped_solves = 0
-        self._warned_cap = False
+    def _configure(self, *, newton_iterations, tolerance, max_iterations,
+                   factor_kind=None) -> None:
+        self.newton_iterations = check_int('newton_iterations', newton_iterations, lo=1)
+        self.tolerance = check_real('tolerance', tolerance, lo=0.0, hi=1.0, lo_open=True,
+                                    hi_open=True)
+        self.max_iterations = check_int('max_iterations', max_iterations, lo=1)
+        if factor_kind is not None:
+            kind = check_choice('factor_kind', factor_kind, FactorKind)
+            if self.factor is not None and kind is not self.factor_kind:
+                self.factor = None
+            self.factor_kind = kind
 
-    def prepare(self, model: Model, dt: float) -> ConstantPartFactor:
-        """Bind ``model`` and factor P for ``dt`` [s] now (start-up, after refinement).
+    def options(self) -> dict:
+        return dict(newton_iterations=self.newton_iterations, tolerance=self.tolerance,
+                    max_iterations=self.max_iterations, factor_kind=self.factor_kind)
+
+    @property
+    def _tolerance(self) -> float:
+        return self.tolerance
+
+    @property
+    def _cap(self) -> int:
+        return self.max_iterations
+
+    def prepare(self, dt: float) -> 'ConstantPartFactor':
+        """Factor P for ``dt`` [s] now (start-up, after refinement), unless already done.
 
         Returns:
             The factor (its ``factor_time_s`` says what it cost).
         """
-        dt = _check_dt(dt)
-        self._bind(model)
-        if self.factor is None or self.factor.model is not model or self.factor.dt != dt:
-            self.factor = ConstantPartFactor(model, dt, self.factor_kind)
+        dt = check_dt(dt)
+        if self.factor is None or self.factor.dt != dt:
+            self.factor = ConstantPartFactor(self.model, dt, self.factor_kind)
         return self.factor
 
-    def invalidate(self) -> None:
-        super().invalidate()
-        self.factor = None
+    def with_model(self, model: Model) -> 'PrefactoredImplicitEuler':
+        """The same settings bound to ``model``, factored for this one's dt if it has one."""
+        other = super().with_model(model)
+        if self.factor is not None:
+            other.prepare(self.factor.dt)
+        return other
 
-    # --- launch wrappers: each one term of the step ---------------------------------
-    def _predict(self, q, qd, h):
-        pk.predict_positions(self._nodes, self._node_count, q, qd, h, self.buffers.qk)
+    def _before_step(self, h: float) -> None:
+        self.prepare(h)
 
-    def _elastic_damping_gravity_forces(self, qd, model):
-        b = self.buffers
-        kernels.node_forces_init(b.qk, qd, b.f, self._nodes, self._node_count, self._damp_node,
-                                 model.inner_anchor, model.inner_stiffness, model.particle_mass,
-                                 model.gravity, self._use_gravity)
-        kernels.spring_forces_add(b.qk, qd, b.f, self._si, self._sj, self._rest, self._ks,
-                                  self._spring_count, model.stiffness_damping_s, b.scratch)
-
-    def _input_forces(self, ext, att):
-        b = self.buffers
-        kernels.input_forces_add(b.qk, b.f, *ext, *att)
-
-    def _volume_forces(self, model):
-        b = self.buffers
-        kernels.volume_forces_add(b.qk, b.f, model.tri_indices, model.volume_stiffness,
-                                  model.rest_volume, b.gvol)
-
-    def _residual(self, qd, model, h):
-        b = self.buffers
-        pk.momentum_residual(self._nodes, self._node_count, b.f, qd, b.v0, model.particle_mass,
-                             h, b.rhs)
-
-    def _hessian_blocks(self, model, h, att):
-        b = self.buffers
-        kernels.spring_blocks(b.qk, self._si, self._sj, self._rest, self._ks,
-                              self._spring_count, model.stiffness_damping_s, h,
-                              b.spring_blocks)
-        kernels.diagonal_blocks(self._nodes, self._node_count, model.particle_mass,
-                                model.inner_stiffness, model.mass_damping_per_s,
-                                model.stiffness_damping_s, h, att[0], att[2], self._si,
-                                self._sj, b.spring_blocks, self._spring_count, b.diag, b.dinv)
-
-    def _matvec(self, kh2, x, y):
-        b = self.buffers
-        kernels.sym_matvec(self._nodes, self._node_count, b.diag, self._si, self._sj,
-                           b.spring_blocks, self._spring_count, b.gvol, kh2, x, y)
-
-    def _volume_preconditioner(self, kh2) -> float:
+    # --- launch wrappers of the preconditioner ---------------------------------------
+    def _volume_preconditioner(self, a: ActiveSet, kh2) -> float:
         """wvol <- P^-1 g; returns the Sherman-Morrison coefficient of P + kh2 g g^T."""
-        b = self.buffers
-        pk.copy_rows(self._nodes, self._node_count, b.gvol, b.gfree)
-        self.factor.solve(b.gfree, b.wvol)
-        if self._fixed_idx.shape[0]:
-            pk.zero_rows(self._fixed_idx, b.wvol)
-        return kh2 / (1.0 + kh2 * pk.dot(self._nodes, self._node_count, b.gfree, b.wvol))
+        ik.copy_rows(a.nodes, a.node_count, self._volume_gradient, self._gfree)
+        self._factor_solve(0.0, a, self._gfree, self._wvol)
+        return kh2 / (1.0 + kh2 * ik.dot(a.nodes, a.node_count, self._gfree, self._wvol))
 
-    def _factor_solve(self, coef, r, z):
+    def _factor_solve(self, coef, a: ActiveSet, r, z) -> None:
         """z <- (P + kh2 g g^T)^-1 r (the factor, Sherman-Morrison for the volume term)."""
         self.factor.solve(r, z)
         if self._fixed_idx.shape[0]:
-            pk.zero_rows(self._fixed_idx, z)
+            zero_rows(self._fixed_idx, z)
         if coef != 0.0:
-            pk.rank_one_correct(self._nodes, self._node_count, self.buffers.wvol,
-                                self.buffers.gfree, coef, z)
+            ik.rank_one_correct(a.nodes, a.node_count, self._wvol, self._gfree, coef, z)
 
-    def _precondition(self, kh2, coef, r, z):
+    def _precondition(self, a: ActiveSet, kh2, coef, r, z) -> None:
         """z <- M^-1 r: block-Jacobi pre-smoothing, factor solve, block-Jacobi post-smoothing.
 
         The symmetric two-level form keeps M symmetric positive definite, so
@@ -417,113 +313,49 @@ class PrefactoredImplicitEuler(Integrator):
         blocks) take the local part that P misses (spring directions,
         geometric stiffness, attachments), the factor the global coupling.
         """
-        b = self.buffers
-        nodes, count, omega = self._nodes, self._node_count, self.SMOOTHING_WEIGHT
-        pk.zero_listed(nodes, count, z)
-        pk.zero_listed(nodes, count, b.ax)
-        pk.jacobi_smooth(nodes, count, b.dinv, omega, r, b.ax, z)
-        self._matvec(kh2, z, b.ax)
-        pk.difference(nodes, count, r, b.ax, b.t)
-        self._factor_solve(coef, b.t, b.y)
-        pk.add_into(nodes, count, b.y, z)
-        self._matvec(kh2, z, b.ax)
-        pk.jacobi_smooth(nodes, count, b.dinv, omega, r, b.ax, z)
+        nodes, count, omega, dinv = a.nodes, a.node_count, self.SMOOTHING_WEIGHT, self.work.dinv
+        ik.zero_listed(nodes, count, z)
+        ik.zero_listed(nodes, count, self._ax)
+        ik.jacobi_smooth(nodes, count, dinv, omega, r, self._ax, z)
+        self._matvec(a, kh2, z, self._ax)
+        ik.difference(nodes, count, r, self._ax, self._t)
+        self._factor_solve(coef, a, self._t, self._y)
+        ik.add_into(nodes, count, self._y, z)
+        self._matvec(a, kh2, z, self._ax)
+        ik.jacobi_smooth(nodes, count, dinv, omega, r, self._ax, z)
 
-    def _pcg(self, kh2: float, coef: float) -> tuple[int, float]:
+    def _linear_solve(self, a: ActiveSet, kh2: float) -> tuple[int, float]:
         """Solve A dv = rhs (warm start in dv); returns (iterations, relative residual)."""
-        b = self.buffers
-        nodes, count = self._nodes, self._node_count
-        bnorm = math.sqrt(pk.dot(nodes, count, b.rhs, b.rhs))
+        w = self.work
+        nodes, count = a.nodes, a.node_count
+        coef = self._volume_preconditioner(a, kh2) if kh2 > 0.0 else 0.0
+        bnorm = math.sqrt(ik.dot(nodes, count, w.rhs, w.rhs))
         if bnorm == 0.0 or not math.isfinite(bnorm):
-            pk.restart_from_zero(nodes, count, b.rhs, b.dv, b.r)
+            ik.restart_from_zero(nodes, count, w.rhs, w.dv, w.r)
             return 0, 0.0 if bnorm == 0.0 else bnorm
-        self._matvec(kh2, b.dv, b.ap)
-        rnorm = pk.residual(nodes, count, b.rhs, b.ap, b.r)
+        self._matvec(a, kh2, w.dv, w.ap)
+        rnorm = ik.residual(nodes, count, w.rhs, w.ap, w.r)
         if not rnorm < bnorm:
-            pk.restart_from_zero(nodes, count, b.rhs, b.dv, b.r)
+            ik.restart_from_zero(nodes, count, w.rhs, w.dv, w.r)
             rnorm = bnorm
         goal = self.tolerance * bnorm
         if rnorm <= goal:
             return 0, rnorm / bnorm
-        self._precondition(kh2, coef, b.r, b.z)
-        pk.copy_rows(nodes, count, b.z, b.p)
-        rz = pk.dot(nodes, count, b.r, b.z)
+        self._precondition(a, kh2, coef, w.r, w.z)
+        ik.copy_rows(nodes, count, w.z, w.p)
+        rz = ik.dot(nodes, count, w.r, w.z)
         it = 0
         while it < self.max_iterations:
             it += 1
-            self._matvec(kh2, b.p, b.ap)
-            pap = pk.dot(nodes, count, b.p, b.ap)
+            self._matvec(a, kh2, w.p, w.ap)
+            pap = ik.dot(nodes, count, w.p, w.ap)
             if not (pap > 0.0 and math.isfinite(pap)):
                 break
-            rnorm = pk.cg_update(nodes, count, rz / pap, b.p, b.ap, b.dv, b.r)
+            rnorm = ik.cg_update(nodes, count, rz / pap, w.p, w.ap, w.dv, w.r)
             if rnorm <= goal:
                 break
-            self._precondition(kh2, coef, b.r, b.z)
-            rz_new = pk.dot(nodes, count, b.r, b.z)
-            pk.cg_direction(nodes, count, b.z, rz_new / rz, b.p)
+            self._precondition(a, kh2, coef, w.r, w.z)
+            rz_new = ik.dot(nodes, count, w.r, w.z)
+            ik.cg_direction(nodes, count, w.z, rz_new / rz, w.p)
             rz = rz_new
         return it, rnorm / bnorm
-
-    # --- the step ---------------------------------------------------------------------
-    def step(self, model: Model, state_in: State, state_out: State, dt: float,
-             control: Control | None = None) -> StepStats:
-        """One backward-Euler step of dt [s] from state_in into state_out."""
-        dt = _check_dt(dt)
-        self.prepare(model, dt)
-        ext = self._external(model, control)
-        att = self._attachments(control)
-        self._copy_in(state_in, state_out)
-        q, qd, b = state_out.particle_q, state_out.particle_qd, self.buffers
-        nodes, count = self._nodes, self._node_count
-        h = dt
-        kappa = model.volume_stiffness
-        kh2 = h * h * kappa
-        newton = max(self.newton_iterations, self.VOLUME_TERM_NEWTON) if kappa > 0 \
-            else self.newton_iterations
-        pk.copy_rows(nodes, count, qd, b.v0)
-        # Fixed nodes are read by the springs at their current position.
-        np.copyto(b.qk, q)
-        total_it, capped, res, done = 0, 0, 0.0, 0
-        for k in range(newton):
-            self._predict(q, qd, h)
-            self._elastic_damping_gravity_forces(qd, model)
-            self._input_forces(ext, att)
-            coef = 0.0
-            if kappa > 0.0:
-                self._volume_forces(model)
-                coef = self._volume_preconditioner(kh2)
-            self._residual(qd, model, h)
-            self._hessian_blocks(model, h, att)
-            if k > 0:
-                pk.restart_from_zero(nodes, count, b.rhs, b.dv, b.r)
-            it, res = self._pcg(kh2, coef)
-            total_it += it
-            if it >= self.max_iterations and res > self.tolerance:
-                capped += 1
-            dv_max, v_max = pk.apply_correction(nodes, count, b.dv, qd)
-            done = k + 1
-            if k > 0 and dv_max <= 1e-4 * v_max:
-                break
-        pk.advance_positions(nodes, count, qd, h, q)
-        state_out.time = state_in.time + dt
-        state_out.step_count = state_in.step_count + 1
-        stats = self.stats
-        stats.substeps = 1
-        stats.newton_iterations = done
-        stats.cg_iterations = total_it
-        stats.cg_residual = res
-        stats.cg_capped = capped
-        stats.external_work_j = h * kernels.input_power(q, qd, *ext, *att)
-        if capped:
-            self._report_cap(capped, res)
-        return stats
-
-    def _report_cap(self, capped: int, res: float) -> None:
-        self.capped_solves += capped
-        if not self._warned_cap:
-            self._warned_cap = True
-            warnings.warn(f'{self.name}: PCG stopped at max_iterations={self.max_iterations} '
-                          f'with relative residual {res:.3g} > tolerance {self.tolerance:g} '
-                          '(counted in StepStats.cg_capped and capped_solves; warned once per '
-                          'model): raise max_iterations or the tolerance, or lower dt',
-                          SolverCapWarning, stacklevel=3)

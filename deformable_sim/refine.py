@@ -53,11 +53,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import enum
-import numbers
 from typing import Sequence
 
 import numpy as np
 import scipy.sparse as sp
+
+from deformable_haptics_common.validation import check_int, check_real, check_vector
 
 from .mesh import SurfaceMesh
 
@@ -171,31 +172,6 @@ def _as_method(method) -> RefinementMethod:
                      f'(or a RefinementMethod), got {method!r}')
 
 
-def _as_centre(centre) -> np.ndarray:
-    try:
-        c = np.asarray(centre, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f'centre must be 3 finite numbers [m], got {centre!r}') from None
-    if c.shape != (3,) or not np.all(np.isfinite(c)):
-        raise ValueError(f'centre must be 3 finite numbers [m], got {centre!r}')
-    return c
-
-
-def _as_positive(value, name: str, *, allow_none: bool = False) -> float | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) \
-            or not np.isfinite(value) or value <= 0:
-        raise ValueError(f'{name} must be a finite positive number [m], got {value!r}')
-    return float(value)
-
-
-def _as_levels(levels) -> int:
-    if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 1:
-        raise ValueError(f'levels must be an integer >= 1, got {levels!r}')
-    return int(levels)
-
-
 def _mesh_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     if not hasattr(mesh, 'vertices') or not hasattr(mesh, 'faces'):
         raise TypeError(f'mesh must be a SurfaceMesh (with .vertices and .faces), got '
@@ -229,8 +205,8 @@ def faces_touching_ball(vertices: np.ndarray, faces: np.ndarray, centre: Sequenc
     Returns:
         Mask of the intersected faces, shape (F,), bool.
     """
-    c = _as_centre(centre)
-    r = _as_positive(radius, 'radius')
+    c = check_vector('centre', centre, (3,))
+    r = check_real('radius', radius, lo=0.0, lo_open=True)
     a = vertices[faces[:, 0]]
     b = vertices[faces[:, 1]]
     d = vertices[faces[:, 2]]
@@ -310,7 +286,10 @@ def _close_marks(vertices, faces, edges, face_edges, marked):
 
 
 def _refine_once(vertices, faces, selected, method, sharp=None):
-    """One pass: (new faces, W (N+K, N) sparse, split edge ends (K, 2), face parent, split mask)."""
+    """One pass of refinement.
+
+    Returns (new faces, W (N+K, N) sparse, split edge ends (K, 2), face parent, split mask).
+    """
     n = vertices.shape[0]
     fc = faces.shape[0]
     edges, face_edges = _edge_table(faces)
@@ -443,11 +422,12 @@ def refine_region(mesh: SurfaceMesh, *, centre: Sequence[float], radius: float,
         TypeError: ``mesh`` is not a mesh.
     """
     v, f = _mesh_arrays(mesh)
-    c = _as_centre(centre)
-    r = _as_positive(radius, 'radius')
+    c = check_vector('centre', centre, (3,))
+    r = check_real('radius', radius, lo=0.0, lo_open=True)
     m = _as_method(method)
-    lv = _as_levels(levels)
-    cap = _as_positive(min_edge_length, 'min_edge_length', allow_none=True)
+    lv = check_int('levels', levels, lo=1)
+    cap = None if min_edge_length is None else check_real('min_edge_length', min_edge_length,
+                                                          lo=0.0, lo_open=True)
     if selection_vertices is None:
         sel_v = v
     else:
@@ -583,8 +563,8 @@ def refine_model(model, state, *, centre: Sequence[float], radius: float,
     for name in ('particle_q', 'particle_qd'):
         arr = getattr(state, name)
         if arr.shape != (n, 3) or not np.all(np.isfinite(arr)):
-            raise ValueError(f'state.{name} must be finite with shape ({n}, 3) to match the model, '
-                             f'got {arr.shape}')
+            raise ValueError(f'state.{name} must be finite with shape ({n}, 3) to match the '
+                             f'model, got {arr.shape}')
     sel = _as_selection(select_on)
     scheme = model.scheme if scheme is None else Scheme.parse(scheme)
     material = model.material if material is None else material

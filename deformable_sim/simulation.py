@@ -24,20 +24,31 @@ outside, or on :meth:`Simulation.wake`.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import enum
 import math
-import numbers
 import time
 
 import numba as nb
 import numpy as np
 
+from deformable_haptics_common.validation import check_int, check_real
+
 from . import kernels
 from .integrators import (ImplicitEuler, Integrator, SemiImplicitEuler, StepStats,
-                          default_integrator, sorted_springs)
+                          default_integrator)
 from .model import Control, Model, State
 from .volume import volume_kernel
 
-__all__ = ['SimulationDiverged', 'StabilityMonitor', 'Simulation', 'Health', 'SleepPolicy']
+__all__ = ['SimulationDiverged', 'DivergenceCause', 'StabilityMonitor', 'Simulation', 'Health',
+           'SleepPolicy']
+
+
+class DivergenceCause(enum.StrEnum):
+    """Why a step failed the stability check (``str(cause)`` is the value)."""
+
+    NON_FINITE_STATE = 'non-finite state'
+    ENERGY_GROWTH = 'energy growth'
+    RUNAWAY_DISPLACEMENT = 'runaway displacement'
 
 
 class SimulationDiverged(RuntimeError):
@@ -45,20 +56,17 @@ class SimulationDiverged(RuntimeError):
 
     Attributes:
         step: index of the step that failed.
-        cause: 'non-finite state', 'energy growth' or 'runaway displacement'.
+        cause: a DivergenceCause.
         attempts: what each retry did and how it ended.
     """
 
-    def __init__(self, step: int, cause: str, detail: str = ''):
+    def __init__(self, step: int, cause: DivergenceCause | str, detail: str = ''):
         self.step = step
-        self.cause = cause
+        self.cause = DivergenceCause(cause)
         self.attempts = detail
-        super().__init__(f'simulation diverged at step {step}: {cause}'
+        super().__init__(f'simulation diverged at step {step}: {self.cause}'
                          + (f' ({detail})' if detail else '')
                          + '; reduce dt, lower the moduli or use the implicit integrator.')
-
-
-CAUSES = ('non-finite state', 'energy growth', 'runaway displacement')
 
 
 class StabilityMonitor:
@@ -74,6 +82,8 @@ class StabilityMonitor:
     def __init__(self, model: Model, *, energy_band: float = 0.5,
                  displacement_limit: float = 20.0):
         self.model = model
+        self._springs = tuple(kernels.spring_arrays(model)[0])
+        self._body = tuple(kernels.node_arrays(model))
         self.energy_band = float(energy_band)
         size = float(np.linalg.norm(np.ptp(model.particle_rest_q, axis=0)))
         self.displacement_limit = displacement_limit * size
@@ -96,10 +106,8 @@ class StabilityMonitor:
     def energy(self, state: State) -> bool:
         """Evaluate the energies of ``state`` into ``self.last``; False if non-finite."""
         m = self.model
-        ok = kernels.energies(state.particle_q, state.particle_qd, m.particle_mass,
-                              m.inner_anchor, m.particle_rest_q, m.inner_stiffness,
-                              m.spring_indices, m.spring_rest_length, m.spring_stiffness,
-                              m.gravity, self._e)
+        ok = kernels.energies(state.particle_q, state.particle_qd, m.particle_rest_q,
+                              self._body, self._springs, self._e)
         ke, pe_s, pe_in, pe_g = self._e
         if m.volume_stiffness > 0.0:
             dv = volume_kernel(state.particle_q, m.tri_indices) - m.rest_volume
@@ -112,16 +120,16 @@ class StabilityMonitor:
         last['total'] = ke + pe_s + pe_in + pe_g
         return bool(ok)
 
-    def check(self, state: State, step_work_j: float) -> str | None:
+    def check(self, state: State, step_work_j: float) -> DivergenceCause | None:
         """Return the cause of instability after a step, or None when healthy.
 
         Only a healthy step is committed to the energy history, so a rejected
         step can be retried against the same reference.
         """
         if not self.energy(state):
-            return 'non-finite state'
+            return DivergenceCause.NON_FINITE_STATE
         if not math.isfinite(step_work_j):
-            return 'non-finite state'
+            return DivergenceCause.NON_FINITE_STATE
         last = self.last
         h_start = last['total'] - step_work_j if self.h_start is None else self.h_start
         work = self.external_work + step_work_j
@@ -130,10 +138,11 @@ class StabilityMonitor:
                         abs(last['gravity']), abs(work))
         scale = max(self.scale, self.energy_floor)
         if h - h_start > self.energy_band * scale and scale_now > 2.0 * scale:
-            return 'energy growth'
+            return DivergenceCause.ENERGY_GROWTH
         disp = kernels.max_abs_displacement(state.particle_q, self.model.inner_anchor)
         if not disp <= self.displacement_limit:
-            return 'runaway displacement' if math.isfinite(disp) else 'non-finite state'
+            return DivergenceCause.RUNAWAY_DISPLACEMENT if math.isfinite(disp) \
+                else DivergenceCause.NON_FINITE_STATE
         self.h_start = h_start
         self.scale = max(self.scale, scale_now)
         self.external_work = work
@@ -154,13 +163,8 @@ class SleepPolicy:
     after_steps: int = 20
 
     def __post_init__(self):
-        if isinstance(self.speed_m_s, bool) or not isinstance(self.speed_m_s, numbers.Real) \
-                or not (self.speed_m_s > 0 and math.isfinite(self.speed_m_s)):
-            raise ValueError(f'speed_m_s must be a finite positive speed, got {self.speed_m_s!r}')
-        if isinstance(self.after_steps, bool) or not isinstance(self.after_steps,
-                                                                numbers.Integral) \
-                or self.after_steps < 1:
-            raise ValueError(f'after_steps must be an integer >= 1, got {self.after_steps!r}')
+        check_real('speed_m_s', self.speed_m_s, lo=0.0, lo_open=True)
+        check_int('after_steps', self.after_steps, lo=1)
 
 
 @dataclass
@@ -170,7 +174,7 @@ class Health:
     Attributes:
         steps: step calls so far.
         recoveries: steps that failed a check and were recovered by a retry.
-        recovery_causes: recoveries per cause ('energy growth', ...).
+        recovery_causes: recoveries per DivergenceCause.
         last_recovery: text of the last recovery ('step k: cause, recovered with ...').
         switched_integrator: text of the last switch of the main integrator ('' if none).
         integrator: name of the integrator now in use.
@@ -269,9 +273,9 @@ class Simulation:
 
     Args:
         model: the body.
-        integrator: any Integrator; default :func:`default_integrator` (implicit,
-            prefactored: a real mesh with tiny triangles would need 1e5 explicit
-            substeps per step).
+        integrator: an Integrator bound to ``model``; default
+            :func:`default_integrator` (implicit, prefactored: a real mesh with tiny
+            triangles would need 1e5 explicit substeps per step).
         monitor: check every step (on) or not (off; a benchmark knob: without
             the monitor nothing stops a non-finite state).
         max_recoveries_per_step: retries per failed step (see the module
@@ -288,14 +292,15 @@ class Simulation:
             raise TypeError(f'model must be a Model, got {type(model).__name__}')
         if integrator is not None and not isinstance(integrator, Integrator):
             raise TypeError(f'integrator must be an Integrator, got {type(integrator).__name__}')
-        if isinstance(max_recoveries_per_step, bool) or not isinstance(
-                max_recoveries_per_step, numbers.Integral) or max_recoveries_per_step < 0:
-            raise ValueError('max_recoveries_per_step must be an integer >= 0, got '
-                             f'{max_recoveries_per_step!r}')
+        if integrator is not None and integrator.model is not model:
+            raise ValueError('integrator is bound to another model: build it for this one '
+                             '(integrator.with_model(model) or make_integrator(kind, model))')
+        check_int('max_recoveries_per_step', max_recoveries_per_step, lo=0)
+        check_int('switch_after', switch_after, lo=0)
         if sleep is not None and not isinstance(sleep, SleepPolicy):
             raise TypeError(f'sleep must be a SleepPolicy or None, got {type(sleep).__name__}')
         self.model = model
-        self.integrator = integrator or default_integrator()
+        self.integrator = integrator or default_integrator(model)
         self.state = model.state()
         self._next = model.state()
         self.control = model.control()
@@ -314,13 +319,12 @@ class Simulation:
         self._snap_q = np.zeros_like(model.particle_rest_q)
         self._snap_qd = np.zeros_like(model.particle_rest_q)
         self._rest_f = np.zeros_like(model.particle_rest_q)
-        self._rest_g = np.zeros_like(self._rest_f)
-        (self._si, self._sj, self._rest_len, self._ks, _) = sorted_springs(model)
-        self._all_nodes = np.arange(model.particle_count, dtype=self._si.dtype)
-        self._damp_node = model.mass_damping_per_s * model.particle_mass \
-            + model.stiffness_damping_s * model.inner_stiffness
+        self._springs = self.integrator.full_set.springs
+        self._body = tuple(self.integrator.nodes)
+        self._volume = tuple(kernels.volume_term(model))
+        self._no_inputs = kernels.no_inputs(model.particle_count)
+        self._all_nodes = np.arange(model.particle_count, dtype=self.integrator.springs.si.dtype)
         self._scratch = np.zeros((5, kernels.SPRING_BLOCK))
-        self._no_idx = np.zeros(0, dtype=np.int64)
         self._stats_asleep = StepStats(substeps=0)
 
     # --- public helpers ----------------------------------------------------------------
@@ -331,7 +335,8 @@ class Simulation:
         settings carry over. ``state`` (same particle count as ``model``) is copied in;
         without it the body starts at the model's rest.
         """
-        sim = Simulation(model, self.integrator, monitor=self.monitor is not None,
+        sim = Simulation(model, self.integrator.with_model(model),
+                         monitor=self.monitor is not None,
                          max_recoveries_per_step=self.max_recoveries_per_step,
                          switch_after=self.switch_after, sleep=self.sleep_policy)
         if state is not None:
@@ -342,11 +347,11 @@ class Simulation:
         """Live integrator settings, e.g. ``newton_iterations``, ``cg_tolerance``.
 
         Applied to the running integrator (also when recovery switched to another
-        one); a setting the running integrator does not have is ignored.
+        one), validated as at construction; a setting the running integrator does
+        not have is ignored.
         """
-        for name, value in options.items():
-            if hasattr(self.integrator, name):
-                setattr(self.integrator, name, value)
+        known = self.integrator.options()
+        self.integrator.set_options(**{k: v for k, v in options.items() if k in known})
 
     def reset(self) -> None:
         """Back to rest, external forces and attachments cleared, awake."""
@@ -395,7 +400,7 @@ class Simulation:
                 # The state was replaced from outside: its energy is a new reference.
                 self.monitor.reset()
             self.wake()
-        stats = self.integrator.step(self.model, self.state, self._next, dt, self.control)
+        stats = self.integrator.step(self.state, self._next, dt, self.control)
         cause = self.monitor.check(self._next, stats.external_work_j) if self.monitor else None
         if cause is not None:
             stats = self._recover(dt, cause)
@@ -429,19 +434,12 @@ class Simulation:
             self._rest_steps = 0
             return
         # Slow everywhere: check the residual force too (one force evaluation).
-        c = self.control
-        ext_f = c.particle_f
-        ext_all = c.active is None
-        ext_idx = self._no_idx if ext_all else c.active
+        inputs = kernels.inputs_from_control(self.control, self._no_inputs)
         kernels.total_forces(q, qd, self._rest_f, self._all_nodes, m.particle_count,
-                             self._damp_node, m.inner_anchor, m.inner_stiffness,
-                             m.particle_mass, m.gravity, m.has_gravity, self._si, self._sj,
-                             self._rest_len, self._ks, self._si.shape[0],
-                             m.stiffness_damping_s, ext_f, ext_idx, ext_all,
-                             c.attach_nodes, c.attach_target, c.attach_stiffness, self._scratch)
+                             self._springs, self._springs[0].shape[0], self._body, inputs,
+                             self._scratch)
         if m.volume_stiffness > 0.0:
-            kernels.volume_forces_add(q, self._rest_f, m.tri_indices, m.volume_stiffness,
-                                      m.rest_volume, self._rest_g)
+            kernels.volume_forces_add(q, self._rest_f, self._volume)
         _, amax = kernels.max_speed_and_accel(qd, self._rest_f, m.particle_inv_mass)
         if not amax * dt < policy.speed_m_s:
             self._rest_steps = 0
@@ -460,24 +458,24 @@ class Simulation:
         base = self.integrator
         plan: list[tuple[Integrator, int]] = []
         if isinstance(base, SemiImplicitEuler):
-            n_sub = base.substeps_for(self.model, dt, self.control)
+            n_sub = base.substeps_for(dt, self.control)
             for factor in (4, 16):
                 if base.max_substeps is not None and n_sub * factor > base.max_substeps:
                     break           # over the work bound: go straight to backward Euler
                 key = ('explicit', n_sub * factor)
                 if key not in self._retry_cache:
-                    self._retry_cache[key] = SemiImplicitEuler(substeps=n_sub * factor,
-                                                               max_substeps=base.max_substeps)
+                    self._retry_cache[key] = SemiImplicitEuler(
+                        self.model, substeps=n_sub * factor, max_substeps=base.max_substeps)
                 plan.append((self._retry_cache[key], 1))
         for splits, newton in ((1, 2), (4, 3), (16, 3)):
             key = ('implicit', newton)
             if key not in self._retry_cache:
-                self._retry_cache[key] = ImplicitEuler(newton_iterations=newton,
+                self._retry_cache[key] = ImplicitEuler(self.model, newton_iterations=newton,
                                                        cg_tolerance=1e-8, cg_max_iterations=500)
             plan.append((self._retry_cache[key], splits))
         return plan
 
-    def _recover(self, dt: float, cause: str) -> StepStats:
+    def _recover(self, dt: float, cause: DivergenceCause) -> StepStats:
         """Roll back and retry the step (more substeps, then implicit, then split)."""
         step_index = self.state.step_count
         attempts = []
@@ -504,7 +502,7 @@ class Simulation:
         stats = None
         saved = (self.monitor.h_start, self.monitor.scale, self.monitor.external_work)
         for k in range(splits):
-            stats = retry.step(self.model, src, self._next, h, self.control)
+            stats = retry.step(src, self._next, h, self.control)
             again = self.monitor.check(self._next, stats.external_work_j)
             if again is not None:
                 self.monitor.h_start, self.monitor.scale, self.monitor.external_work = saved

@@ -1,1 +1,4 @@
-"""The paper's experiments: ``python -m deformable_sim.experiments {gravity,force,refinement} --out DIR``."""
+"""The paper's experiments.
+
+``python -m deformable_sim.experiments {gravity,force,refinement} --out DIR``.
+"""

@@ -10,11 +10,9 @@ Each experiment writes DIR/results.json, DIR/report.md and PNG plots.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
-from dataclasses import asdict
 
 import numpy as np
 
@@ -22,6 +20,7 @@ from .. import shapes
 from ..integrators import ImplicitEuler
 from ..model import Material, Scheme, build_model
 from ..simulation import Simulation
+from .common import finish_axes, inward_normal, save_figure, write_outputs
 
 SCHEMES = [Scheme.A, Scheme.B, Scheme.C, Scheme.C_BARYCENTRIC]
 SIZE_M = 0.1          # sphere radius / ellipsoid major semi-axis / phantom base radius
@@ -56,15 +55,8 @@ def scene_shapes(subdivisions: int, size_m: float = SIZE_M):
     }
 
 
-def _inward_normal(mesh, node: int) -> np.ndarray:
-    v, f = mesh.vertices, mesh.faces
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normal = n[np.any(f == node, axis=1)].sum(axis=0)
-    return -normal / np.linalg.norm(normal)
-
-
 def _run(model, *, dt, duration, force_node=None, force=None):
-    sim = Simulation(model, ImplicitEuler(newton_iterations=1))
+    sim = Simulation(model, ImplicitEuler(model, newton_iterations=1))
     if force_node is not None:
         sim.control.set_force(force_node, force)
     steps = int(round(duration / dt))
@@ -165,8 +157,8 @@ def force(args) -> dict:
             for scheme in FORCE_SCHEMES:
                 model = build_model(mesh, scheme=scheme, material=material, centre=centre,
                                     fixed_nodes=fixed)
-                rows = _press_rows(model, node, _inward_normal(mesh, node), forces, args)
-                rows['sparse_node'] = _press_rows(model, sparse, _inward_normal(mesh, sparse),
+                rows = _press_rows(model, node, inward_normal(mesh, node), forces, args)
+                rows['sparse_node'] = _press_rows(model, sparse, inward_normal(mesh, sparse),
                                                   forces, args)
                 results.setdefault(shape_name, {}).setdefault(set_name, {})[scheme.value] = rows
     return {'experiment': 'force', 'results': results}, None
@@ -182,16 +174,8 @@ def _plot_gravity(series, out, dt):
         for ax, (shape_name, per_set) in zip(axes[0], series.items()):
             for scheme, var in per_set[set_name].items():
                 ax.plot(np.arange(var.shape[0]) * dt, var, label=scheme)
-            ax.set_title(f'{shape_name} ({set_name})')
-            ax.set_xlabel('time [s]')
-            ax.set_ylabel('volume variation [%]')
-            ax.grid(alpha=0.3)
-            ax.legend()
-        fig.tight_layout()
-        path = os.path.join(out, f'gravity_volume_{set_name}.png')
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(os.path.basename(path))
+            finish_axes(ax, f'{shape_name} ({set_name})', 'time [s]', 'volume variation [%]')
+        paths.append(save_figure(fig, out, f'gravity_volume_{set_name}.png'))
     return paths
 
 
@@ -208,16 +192,9 @@ def _plot_force(results, out):
                                 label=f'{scheme} dense node')
                 ax.plot(rows['forces_N'], rows['sparse_node']['mean_volume_variation_pct'], 's--',
                         color=line.get_color(), label=f'{scheme} coarse node')
-            ax.set_title(f'{shape_name} ({set_name})')
-            ax.set_xlabel('force [N]')
-            ax.set_ylabel('mean |volume variation| [%]')
-            ax.grid(alpha=0.3)
-            ax.legend()
-        fig.tight_layout()
-        path = os.path.join(out, f'force_volume_{set_name}.png')
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(os.path.basename(path))
+            finish_axes(ax, f'{shape_name} ({set_name})', 'force [N]',
+                        'mean |volume variation| [%]')
+        paths.append(save_figure(fig, out, f'force_volume_{set_name}.png'))
     return paths
 
 
@@ -293,11 +270,5 @@ def main(name: str, argv=None) -> int:
         report = _report_force(doc)
     doc['meta'] = _meta(args)
     doc['wall_time_s'] = time.perf_counter() - t0
-    with open(os.path.join(args.out, 'results.json'), 'w') as fh:
-        json.dump(doc, fh, indent=1)
-    with open(os.path.join(args.out, 'report.md'), 'w') as fh:
-        fh.write(report)
-    print(report)
-    print(f'wrote {args.out}/results.json, report.md, {", ".join(doc["plots"])} '
-          f'in {doc["wall_time_s"]:.1f} s')
+    write_outputs(args.out, doc, report)
     return 0

@@ -27,7 +27,6 @@ one curve per scheme; displacement curves for one force).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import time
@@ -39,6 +38,7 @@ from ..integrators import ImplicitEuler
 from ..mesh import SurfaceMesh
 from ..model import Material, Scheme, build_model
 from ..refine import RefinementMethod, faces_touching_ball, refine_region
+from .common import finish_axes, inward_normal, save_figure, write_outputs
 
 __all__ = ['SCHEMES', 'MODES', 'Scene', 'scenes', 'patch_loads', 'node_response',
            'deviation_stats', 'run_experiment', 'main']
@@ -72,13 +72,6 @@ class Scene:
     edge_length: float
 
 
-def _inward_normal(mesh: SurfaceMesh, node: int) -> np.ndarray:
-    v, f = mesh.vertices, mesh.faces
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normal = n[np.any(f == node, axis=1)].sum(axis=0)
-    return -normal / np.linalg.norm(normal)
-
-
 def scenes(subdivisions: int, names=('irregular_sphere', 'breast_phantom')) -> list[Scene]:
     """The shapes of the project's paper experiments, pressed where they are densest."""
     from .paper import scene_shapes
@@ -93,7 +86,7 @@ def scenes(subdivisions: int, names=('irregular_sphere', 'breast_phantom')) -> l
         h = float(np.linalg.norm(mesh.vertices[inc[:, 1]] - mesh.vertices[inc[:, 0]],
                                  axis=1).mean())
         out.append(Scene(name, mesh, fixed, None if centre is None else np.asarray(centre),
-                         int(node), _inward_normal(mesh, node), h))
+                         int(node), inward_normal(mesh, node), h))
     return out
 
 
@@ -155,14 +148,14 @@ def patch_loads(mesh: SurfaceMesh, *, centre, radius: float, force_n,
 
 def node_response(model, *, nodes, forces, watch: int, dt: float, steps: int) -> np.ndarray:
     """Displacement [m] of node ``watch`` under constant nodal forces, shape (steps + 1, 3)."""
-    integrator = ImplicitEuler(newton_iterations=1)
+    integrator = ImplicitEuler(model, newton_iterations=1)
     state = model.state()
     control = model.control()
     control.set_force(nodes, forces)
     out = np.zeros((steps + 1, 3))
     rest = model.particle_rest_q[watch].copy()
     for k in range(steps):
-        integrator.step(model, state, state, dt, control)
+        integrator.step(state, state, dt, control)
         out[k + 1] = state.particle_q[watch] - rest
     if not np.all(np.isfinite(out)):
         raise FloatingPointError('the simulation diverged')
@@ -296,7 +289,7 @@ def _diagnose(args, scene, meshes, loads, schemes, steps, material, force):
 def _least_counts(per_scheme: dict, key: str, among) -> dict:
     names = [s.value for s in among if s.value in per_scheme]
     forces = per_scheme[names[0]]['forces_N']
-    wins = {name: 0 for name in names}
+    wins = dict.fromkeys(names, 0)
     for k in range(len(forces)):
         best = min(names, key=lambda s: per_scheme[s][key][k])
         wins[best] += 1
@@ -338,16 +331,9 @@ def _plot(doc, curves, out) -> list[str]:
                                    (row[1], 'std_deviation_m', 'standard deviation')):
                 for scheme, rows in per_scheme.items():
                     ax.plot(rows['forces_N'], 1e3 * np.asarray(rows[key]), 'o-', label=scheme)
-                ax.set_title(f'{shape}, {mode} load: {title} of deviation')
-                ax.set_xlabel('force [N]')
-                ax.set_ylabel('deviation [mm]')
-                ax.grid(alpha=0.3)
-                ax.legend()
-        fig.tight_layout()
-        path = os.path.join(out, f'refinement_deviation_{shape}.png')
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(os.path.basename(path))
+                finish_axes(ax, f'{shape}, {mode} load: {title} of deviation', 'force [N]',
+                            'deviation [mm]')
+        paths.append(save_figure(fig, out, f'refinement_deviation_{shape}.png'))
     # Displacement curves (middle force) to show what the numbers summarise.
     shapes_ = list(doc['results'])
     if curves:
@@ -367,15 +353,9 @@ def _plot(doc, curves, out) -> list[str]:
                 if not ax.lines:
                     ax.set_visible(False)       # mode not run
                     continue
-                ax.set_xlabel('time [s]')
-                ax.set_ylabel('|displacement| [mm]')
-                ax.grid(alpha=0.3)
-                ax.legend(fontsize=7, ncol=2)
-        fig.tight_layout()
-        path = os.path.join(out, 'refinement_curves.png')
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(os.path.basename(path))
+                finish_axes(ax, ax.get_title(), 'time [s]', '|displacement| [mm]', fontsize=7,
+                            ncol=2)
+        paths.append(save_figure(fig, out, 'refinement_curves.png'))
     return paths
 
 
@@ -510,13 +490,7 @@ def main(argv=None) -> int:
     doc['plots'] = _plot(doc, curves, args.out)
     doc['wall_time_s'] = time.perf_counter() - t0
     report = _report(doc)
-    with open(os.path.join(args.out, 'results.json'), 'w') as fh:
-        json.dump(doc, fh, indent=1)
-    with open(os.path.join(args.out, 'report.md'), 'w') as fh:
-        fh.write(report)
-    print(report)
-    print(f'wrote {args.out}/results.json, report.md, {", ".join(doc["plots"])} '
-          f'in {doc["wall_time_s"]:.1f} s')
+    write_outputs(args.out, doc, report)
     return 0
 
 

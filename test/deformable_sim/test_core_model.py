@@ -7,7 +7,8 @@ import trimesh
 from hypothesis import given, settings, strategies as st
 
 from deformable_sim import (ImplicitEuler, Material, Scheme, SemiImplicitEuler, build_model,
-                            estimate_properties, load_mesh, mesh_volume, validate_surface)
+                            estimate_properties, load_mesh, make_integrator, mesh_volume,
+                            validate_surface)
 from deformable_sim import kernels, shapes
 from deformable_sim.model import tetra_volumes
 from deformable_sim.simulation import Simulation, SimulationDiverged
@@ -66,7 +67,7 @@ def test_scheme_c_mass_over_stiffness_is_uniform_on_sphere(sphere):
 def test_gravity_sag_matches_closed_form_and_keeps_volume(sphere):
     material = Material.tissue(mass_damping_per_s=20.0)
     model = build_model(sphere, scheme=Scheme.C, material=material, centre=(0, 0, 0))
-    sim = Simulation(model, ImplicitEuler(newton_iterations=2, cg_tolerance=1e-10))
+    sim = Simulation(model, ImplicitEuler(model, newton_iterations=2, cg_tolerance=1e-10))
     for _ in range(600):
         sim.step(0.005)
     d = sim.state.particle_q - model.particle_rest_q
@@ -98,16 +99,18 @@ def test_cow_is_not_star_shaped_but_builds_with_absolute_tetra_volumes():
         build_model(cow, centre_mode='reject')
 
 
-@pytest.mark.parametrize('integrator', [SemiImplicitEuler(), ImplicitEuler(cg_tolerance=1e-12)],
+@pytest.mark.parametrize('kind, options', [('semi_implicit_euler', {}),
+                                           ('implicit_euler', {'cg_tolerance': 1e-12})],
                          ids=['semi_implicit', 'implicit'])
-def test_free_fall_is_half_g_t_squared(sphere, integrator):
+def test_free_fall_is_half_g_t_squared(sphere, kind, options):
     material = Material.paper(inner_modulus_pa=0.0, mass_damping_per_s=0.0,
                               stiffness_damping_s=0.0)
     model = build_model(sphere, material=material, centre=(0, 0, 0))
+    integrator = make_integrator(kind, model, **options)
     state, nxt = model.state(), model.state()
     h, steps = 1e-3, 300
     for _ in range(steps):
-        integrator.step(model, state, nxt, h)
+        integrator.step(state, nxt, h)
         state, nxt = nxt, state
     t = h * steps
     drop = -(state.particle_q - model.particle_rest_q)[:, 2]
@@ -128,10 +131,10 @@ def test_single_inner_spring_period():
     state, nxt = model.state(), model.state()
     state.particle_q[node, 0] += 1e-3
     h = period / 2000
-    integ = SemiImplicitEuler(substeps=1)
+    integ = SemiImplicitEuler(model, substeps=1)
     xs = []
     for _ in range(5000):
-        integ.step(model, state, nxt, h)
+        integ.step(state, nxt, h)
         state, nxt = nxt, state
         xs.append(state.particle_q[node, 0] - model.particle_rest_q[node, 0])
     xs = np.array(xs)
@@ -146,10 +149,10 @@ def test_damped_energy_never_rises(sphere, scheme):
     rng = np.random.default_rng(1)
     state, nxt = model.state(), model.state()
     state.particle_q += rng.normal(scale=1e-3, size=state.particle_q.shape)
-    integ = ImplicitEuler(newton_iterations=3, cg_tolerance=1e-10)
+    integ = ImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-10)
     energy = [model.energy(state)['total']]
     for _ in range(200):
-        integ.step(model, state, nxt, 1e-3)
+        integ.step(state, nxt, 1e-3)
         state, nxt = nxt, state
         energy.append(model.energy(state)['total'])
     energy = np.array(energy)
@@ -157,13 +160,14 @@ def test_damped_energy_never_rises(sphere, scheme):
     assert energy[-1] < 0.5 * energy[0]
 
 
-@pytest.mark.parametrize('integrator', [SemiImplicitEuler(), ImplicitEuler()],
+@pytest.mark.parametrize('kind', ['semi_implicit_euler', 'implicit_euler'],
                          ids=['semi_implicit', 'implicit'])
-def test_rest_stays_at_rest(sphere, integrator):
+def test_rest_stays_at_rest(sphere, kind):
     model = build_model(sphere, material=Material.tissue(gravity_m_s2=(0, 0, 0)))
+    integrator = make_integrator(kind, model)
     state, nxt = model.state(), model.state()
     for _ in range(50):
-        integrator.step(model, state, nxt, 1e-3)
+        integrator.step(state, nxt, 1e-3)
         state, nxt = nxt, state
     assert np.abs(state.particle_q - model.particle_rest_q).max() < 1e-14
     assert np.abs(state.particle_qd).max() < 1e-11
@@ -172,7 +176,7 @@ def test_rest_stays_at_rest(sphere, integrator):
 def test_fixed_nodes_do_not_move():
     phantom = shapes.breast_phantom(3)
     model = build_model(phantom.mesh, fixed_nodes=phantom.fixed, material=Material.tissue())
-    for integ in (SemiImplicitEuler(), ImplicitEuler()):
+    for integ in (SemiImplicitEuler(model), ImplicitEuler(model)):
         sim = Simulation(model, integ)
         sim.control.set_force(phantom.apex, (0.0, 0.0, -0.5))
         for _ in range(20):
@@ -190,25 +194,28 @@ def test_spring_forces_are_equal_and_opposite(sphere):
     q = model.particle_rest_q + rng.normal(scale=2e-3, size=model.particle_rest_q.shape)
     qd = rng.normal(scale=0.1, size=q.shape)
     f = np.zeros_like(q)
-    kernels.accumulate_forces(q, qd, f, model.particle_mass, model.inner_anchor,
-                              model.inner_stiffness, model.spring_indices,
-                              model.spring_rest_length, model.spring_stiffness, 0.0, 0.01,
-                              model.gravity, False, f * 0, np.zeros(0, np.int64), False,
-                              np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
+    n = model.particle_count
+    springs, _ = kernels.spring_arrays(model)
+    # Spring damping beta = 0.01 s on, nodal (Rayleigh mass) damping and gravity off.
+    body = kernels.node_arrays(model)._replace(damping=np.zeros(n), stiffness_damping=0.01,
+                                               use_gravity=False)
+    kernels.total_forces(q, qd, f, np.arange(n, dtype=springs.si.dtype), n, tuple(springs),
+                         springs.si.shape[0], tuple(body), kernels.no_inputs(n),
+                         np.zeros((5, kernels.SPRING_BLOCK)))
     assert np.abs(f.sum(axis=0)).max() < 1e-12 * np.abs(f).max() * len(f)
 
 
 def test_explicit_auto_substeps_respect_stability_bound(sphere):
     model = build_model(sphere, material=Material.tissue())
-    integ = SemiImplicitEuler()
-    n = integ.substeps_for(model, 0.01)
+    integ = SemiImplicitEuler(model)
+    n = integ.substeps_for(0.01)
     assert 0.01 / n <= model.stable_dt_explicit()
     assert 0.01 / (n - 1) > 0.9 * model.stable_dt_explicit() if n > 1 else True
 
 
 def test_blow_up_is_detected_and_recovered(sphere):
     model = build_model(sphere, material=Material.tissue())
-    sim = Simulation(model, SemiImplicitEuler(substeps=1))
+    sim = Simulation(model, SemiImplicitEuler(model, substeps=1))
     sim.control.set_force(0, (0.0, 0.0, -1.0))
     for _ in range(50):
         sim.step(0.01)                          # far above the explicit limit
@@ -219,7 +226,7 @@ def test_blow_up_is_detected_and_recovered(sphere):
 
 def test_unrecoverable_blow_up_raises_with_step_and_cause(sphere):
     model = build_model(sphere, material=Material.tissue())
-    sim = Simulation(model, SemiImplicitEuler(substeps=1), max_recoveries_per_step=0)
+    sim = Simulation(model, SemiImplicitEuler(model, substeps=1), max_recoveries_per_step=0)
     sim.control.set_force(0, (0.0, 0.0, -1.0))
     with pytest.raises(SimulationDiverged, match='diverged at step') as info:
         for _ in range(200):
@@ -232,7 +239,7 @@ def test_unrecoverable_blow_up_raises_with_step_and_cause(sphere):
 def test_bad_dt_raises(sphere, bad):
     model = build_model(sphere)
     with pytest.raises(ValueError, match='dt'):
-        SemiImplicitEuler().step(model, model.state(), model.state(), bad)
+        SemiImplicitEuler(model).step(model.state(), model.state(), bad)
 
 
 def test_bad_material_raises():
@@ -288,3 +295,22 @@ def test_cow_local_centres_lie_inside_and_give_positive_properties():
     with pytest.warns(UserWarning, match='mid-thickness centre'):
         model = build_model(cow, scheme=Scheme.C)
     assert np.all(model.particle_mass > 0) and np.all(model.inner_stiffness > 0)
+
+
+def test_integrators_are_bound_to_their_model(sphere):
+    model = build_model(sphere)
+    other = build_model(sphere, material=Material.tissue())
+    integ = make_integrator('implicit_euler', model, cg_tolerance=1e-4)
+    assert integ.model is model and integ.kind == 'implicit_euler'
+    twin = integ.with_model(other)
+    assert twin.model is other and twin.options() == integ.options()
+    with pytest.raises(ValueError, match='bound to another model'):
+        Simulation(other, integ)
+    with pytest.raises(TypeError, match='no model argument'):
+        integ.step(model, model.state(), model.state(), 1e-3)
+    sim = Simulation(model, integ)
+    sim.set_integrator_options(newton_iterations=2, substeps=7)   # substeps: not its option
+    assert integ.newton_iterations == 2
+    with pytest.raises(ValueError, match='cg_tolerance'):
+        sim.set_integrator_options(cg_tolerance=2.0)
+    assert sim.with_model(other).integrator.options() == integ.options()

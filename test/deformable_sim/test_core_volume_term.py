@@ -18,7 +18,7 @@ def test_pressure_force_is_minus_the_energy_gradient(sphere):
     kappa, v0 = 3e7, sphere.volume()
     f = np.zeros_like(q)
     g = np.zeros_like(q)
-    kernels.volume_forces_add(q, f, sphere.faces, kappa, v0, g)
+    kernels.volume_forces_add(q, f, (sphere.faces, kappa, v0, g))
 
     def energy(x):
         return 0.5 * kappa * (sphere.__class__(x, sphere.faces).volume() - v0) ** 2
@@ -34,17 +34,17 @@ def test_pressure_force_is_minus_the_energy_gradient(sphere):
     assert np.abs(f.sum(axis=0)).max() < 1e-9 * np.abs(f).max()   # a pressure has no net force
 
 
-@pytest.mark.parametrize('integrator', [ImplicitEuler(), SemiImplicitEuler()],
+@pytest.mark.parametrize('integrator', [ImplicitEuler, SemiImplicitEuler],
                          ids=['implicit', 'semi_implicit'])
 def test_bulk_modulus_keeps_the_volume_under_a_point_force(sphere, integrator):
     results = {}
     for bulk in (0.0, 30000.0):
         material = Material.tissue(gravity_m_s2=(0, 0, 0), bulk_modulus_pa=bulk)
         model = build_model(sphere, material=material, centre=(0, 0, 0))
-        sim = Simulation(model, integrator.__class__())
+        sim = Simulation(model, integrator(model))
         top = int(np.argmax(sphere.vertices[:, 2]))
         sim.control.set_force(top, (0.0, 0.0, -3.0))
-        steps = 60 if isinstance(integrator, ImplicitEuler) else 15
+        steps = 60 if integrator is ImplicitEuler else 15
         late = []
         for k in range(steps):
             sim.step(0.01)
@@ -62,10 +62,10 @@ def test_damped_energy_never_rises_with_the_volume_term(sphere):
     state, nxt = model.state(), model.state()
     state.particle_q *= 1.02                                   # inflated: pressure pulls in
     state.particle_q += rng.normal(scale=2e-4, size=state.particle_q.shape)
-    integ = ImplicitEuler(newton_iterations=3, cg_tolerance=1e-10)
+    integ = ImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-10)
     energy = [model.energy(state)['total']]
     for _ in range(100):
-        integ.step(model, state, nxt, 1e-3)
+        integ.step(state, nxt, 1e-3)
         state, nxt = nxt, state
         energy.append(model.energy(state)['total'])
     energy = np.array(energy)

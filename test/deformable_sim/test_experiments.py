@@ -1,7 +1,6 @@
 """The experiment commands run and write well-formed results (short settings)."""
 import json
 import math
-import os
 import subprocess
 import sys
 
@@ -11,11 +10,19 @@ from deformable_sim.experiments.__main__ import main
 from repo_paths import ROOT
 
 
+@pytest.fixture(scope='module')
+def force_run(tmp_path_factory):
+    """One short force experiment, shared by the tests that read it."""
+    out = tmp_path_factory.mktemp('force')
+    assert main(['force', '--out', str(out), '--subdivisions', '2', '--duration', '0.2']) == 0
+    return json.loads((out / 'results.json').read_text())
+
 
 def _finite(x):
     return isinstance(x, (int, float)) and math.isfinite(x)
 
 
+@pytest.mark.slow
 def test_gravity_experiment_writes_results(tmp_path):
     assert main(['gravity', '--out', str(tmp_path), '--subdivisions', '2',
                  '--duration', '0.3']) == 0
@@ -34,11 +41,9 @@ def test_gravity_experiment_writes_results(tmp_path):
     assert '| irregular_sphere |' in (tmp_path / 'report.md').read_text()
 
 
-def test_force_experiment_writes_results(tmp_path):
-    assert main(['force', '--out', str(tmp_path), '--subdivisions', '2',
-                 '--duration', '0.2']) == 0
-    doc = json.loads((tmp_path / 'results.json').read_text())
-    rows = doc['results']['irregular_sphere']['paper']['C']
+@pytest.mark.slow
+def test_force_experiment_writes_results(force_run):
+    rows = force_run['results']['irregular_sphere']['paper']['C']
     assert len(rows['forces_N']) >= 5
     assert len(rows['mean_volume_variation_pct']) == len(rows['forces_N'])
     assert all(_finite(x) and x >= 0 for x in rows['mean_volume_variation_pct'])
@@ -57,11 +62,9 @@ def test_module_entry_point_prints_usage():
     assert 'gravity' in out.stdout and 'refinement' in out.stdout
 
 
-def test_force_experiment_presses_dense_and_coarse_nodes(tmp_path):
-    assert main(['force', '--out', str(tmp_path), '--subdivisions', '2',
-                 '--duration', '0.2']) == 0
-    doc = json.loads((tmp_path / 'results.json').read_text())
-    for shape in doc['results'].values():
+@pytest.mark.slow
+def test_force_experiment_presses_dense_and_coarse_nodes(force_run):
+    for shape in force_run['results'].values():
         rows = shape['tissue']['C']
         assert rows['sparse_node']['node'] != rows['node']
         assert len(rows['sparse_node']['mean_volume_variation_pct']) == len(rows['forces_N'])

@@ -2,7 +2,8 @@
 what scans leave open. Fixtures are generated here (no ../shared); each test names the defect
 class it covers. Before the repair levels, each of these failed: no ``Repair``/``Parts``
 options, one defect per error, internal vertex numbers, strips dropped by trimesh, a single
-rounding grid for welding."""
+rounding grid for welding.
+"""
 import os
 import re
 

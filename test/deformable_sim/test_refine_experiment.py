@@ -22,6 +22,7 @@ def quick_run(tmp_path_factory):
     return out, doc
 
 
+@pytest.mark.slow
 def test_results_json_has_every_shape_mode_scheme(quick_run):
     _, doc = quick_run
     assert set(doc['results']) == {'irregular_sphere', 'breast_phantom'}
@@ -45,6 +46,7 @@ def test_results_json_has_every_shape_mode_scheme(quick_run):
         assert set(doc['verdict'][shape]) == {'node', 'patch'}
 
 
+@pytest.mark.slow
 def test_report_and_plots_written(quick_run):
     out, doc = quick_run
     report = (out / 'report.md').read_text()
@@ -56,7 +58,8 @@ def test_report_and_plots_written(quick_run):
 
 
 def test_bad_cli_arguments_exit_with_usage(tmp_path, capsys):
-    for argv in (['--forces', '-1'], ['--dt', '0'], ['--patch-radius', '5', '--refine-radius', '2'],
+    for argv in (['--forces', '-1'], ['--dt', '0'],
+                 ['--patch-radius', '5', '--refine-radius', '2'],
                  ['--schemes', 'Z'], ['--levels', '0']):
         with pytest.raises(SystemExit) as exc:
             experiments_main(['refinement', '--out', str(tmp_path), '--quick'] + argv)

@@ -121,7 +121,8 @@ def test_smooth_methods_volume_within_stated_tolerance():
     mesh = icosphere(2)
     v_sphere = 4.0 / 3.0 * np.pi * RADIUS ** 3
     v0 = mesh.volume()
-    vb = refine_region(mesh, centre=mesh.vertices[0], radius=0.03, method='butterfly').mesh.volume()
+    vb = refine_region(mesh, centre=mesh.vertices[0], radius=0.03,
+                       method='butterfly').mesh.volume()
     vl = refine_region(mesh, centre=mesh.vertices[0], radius=0.03, method='loop').mesh.volume()
     assert v0 < vb < v_sphere
     assert vl < v0

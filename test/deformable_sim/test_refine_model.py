@@ -22,12 +22,12 @@ def phantom():
 
 def pressed(model, node, force, steps, integrator=None):
     """State after pressing ``node`` with ``force`` [N] for ``steps`` steps of 0.01 s."""
-    integrator = integrator or ImplicitEuler()
+    integrator = integrator or ImplicitEuler(model)
     state = model.state()
     control = model.control()
     control.set_force(node, force)
     for _ in range(steps):
-        integrator.step(model, state, state, 0.01, control)
+        integrator.step(state, state, 0.01, control)
     return state
 
 
@@ -79,9 +79,8 @@ def test_mid_simulation_refinement_keeps_shape_and_bounds_kinetic_energy(sphere,
     assert np.array_equal(new_state.particle_q[:n], state.particle_q)
     assert np.array_equal(new_state.particle_qd[:n], state.particle_qd)
     ends = r.new_vertex_edges
-    np.testing.assert_allclose(new_state.particle_q[n:], 0.5 * (new_state.particle_q[ends[:, 0]]
-                                                                + new_state.particle_q[ends[:, 1]]),
-                               atol=1e-15)
+    midpoints = 0.5 * (new_state.particle_q[ends[:, 0]] + new_state.particle_q[ends[:, 1]])
+    np.testing.assert_allclose(new_state.particle_q[n:], midpoints, atol=1e-15)
     # Same deformed surface: volume identical.
     assert new_model.volume(new_state.particle_q) == pytest.approx(
         model.volume(state.particle_q), rel=1e-12)
@@ -136,9 +135,9 @@ def test_rest_stays_at_rest_after_refinement(sphere):
     model = build_model(sphere, scheme=Scheme.C, material=MATERIAL)
     new_model, state, _ = refine_model(model, model.state(), centre=sphere.vertices[3],
                                        radius=0.02, method='butterfly')
-    integ = ImplicitEuler()
+    integ = ImplicitEuler(new_model)
     for _ in range(5):
-        integ.step(new_model, state, state, 0.01)
+        integ.step(state, state, 0.01)
     assert np.max(np.abs(state.particle_q - new_model.particle_rest_q)) < 1e-12
     assert np.max(np.abs(state.particle_qd)) < 1e-10
 
@@ -187,16 +186,17 @@ def test_noop_returns_same_model_and_a_copy_of_the_state(sphere):
 def test_repeated_refinement_mid_simulation(sphere):
     model = build_model(sphere, scheme=Scheme.C, material=MATERIAL)
     p = outward_node(sphere)
-    integ = ImplicitEuler()
+    integ = ImplicitEuler(model)
     state = model.state()
     for k in range(3):
         ctl = model.control()
         ctl.set_force(p, [-2e-4, 0.0, 0.0])
         for _ in range(10):
-            integ.step(model, state, state, 0.01, ctl)
+            integ.step(state, state, 0.01, ctl)
         v_before = model.volume(state.particle_q)
         ke_before = model.energy(state)['kinetic']
         model, state, r = refine_model(model, state, centre=state.particle_q[p], radius=0.01)
+        integ = integ.with_model(model)          # same settings, bound to the refined body
         assert not r.is_noop
         assert model.volume(state.particle_q) == pytest.approx(v_before, rel=1e-12)
         assert 0.6 * ke_before <= model.energy(state)['kinetic'] <= ke_before * (1 + 1e-9)

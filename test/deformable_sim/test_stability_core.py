@@ -1,7 +1,7 @@
 """Property tests of the core's numerical stability, allocation-free hot path, sleep and
-active region (issue 6). No timing thresholds."""
+active region (issue 6). No timing thresholds.
+"""
 import math
-import tracemalloc
 
 import numpy as np
 import pytest
@@ -9,10 +9,10 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 from deformable_sim import Material, build_model, shapes, validate_surface
 from deformable_sim.active_region import (ActiveRegionImplicitEuler,
-                                          ActiveRegionSemiImplicitEuler, RegionPolicy,
-                                          locality_permutation)
-from deformable_sim.integrators import ImplicitEuler, KernelVariant, SemiImplicitEuler
-from deformable_sim.simulation import CAUSES, Simulation, SimulationDiverged, SleepPolicy
+                                          ActiveRegionSemiImplicitEuler, RegionPolicy)
+from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
+from deformable_sim.simulation import (DivergenceCause, Simulation, SimulationDiverged,
+                                       SleepPolicy)
 
 
 def _random_model(seed, amp, e_inner, ratio, gravity, level=1):
@@ -32,7 +32,7 @@ def _random_model(seed, amp, e_inner, ratio, gravity, level=1):
 def test_simulation_recovers_or_raises_and_never_publishes_non_finite(
         seed, amp, e_inner, ratio, dt, force, gravity, implicit):
     model = _random_model(seed, amp, e_inner, ratio, gravity)
-    integ = ImplicitEuler() if implicit else SemiImplicitEuler(substeps=1)
+    integ = ImplicitEuler(model) if implicit else SemiImplicitEuler(model, substeps=1)
     sim = Simulation(model, integ, max_recoveries_per_step=5)
     sim.control.set_force(int(seed % model.particle_count), (0.0, 0.0, -force))
     try:
@@ -41,7 +41,8 @@ def test_simulation_recovers_or_raises_and_never_publishes_non_finite(
             assert np.all(np.isfinite(sim.state.particle_q))
             assert np.all(np.isfinite(sim.state.particle_qd))
     except SimulationDiverged as exc:
-        assert exc.cause in CAUSES
+        assert isinstance(exc.cause, DivergenceCause)
+        assert str(exc.cause) in str(exc)
         assert isinstance(exc.step, int) and exc.step >= 0
     assert np.all(np.isfinite(sim.state.particle_q))
 
@@ -55,10 +56,11 @@ def test_damped_free_energy_never_rises_with_implicit(seed, amp, e_inner, ratio,
     rng = np.random.default_rng(seed)
     state, nxt = model.state(), model.state()
     state.particle_q += rng.normal(scale=kick, size=state.particle_q.shape)
-    integ = ImplicitEuler(newton_iterations=3, cg_tolerance=1e-12, cg_max_iterations=1000)
+    integ = ImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-12,
+                          cg_max_iterations=1000)
     energy = [model.energy(state)['total']]
     for _ in range(25):
-        integ.step(model, state, nxt, dt)
+        integ.step(state, nxt, dt)
         state, nxt = nxt, state
         energy.append(model.energy(state)['total'])
     energy = np.array(energy)
@@ -71,77 +73,42 @@ def test_damped_free_energy_never_rises_with_implicit(seed, amp, e_inner, ratio,
        dt=st.floats(1e-4, 3e-2), force=st.floats(0.0, 5.0))
 def test_auto_substepped_explicit_stays_finite(seed, e_inner, ratio, dt, force):
     model = _random_model(seed, 0.1, e_inner, ratio, gravity=True)
-    integ = SemiImplicitEuler()
+    integ = SemiImplicitEuler(model)
     ctl = model.control()
     ctl.set_force(0, (force, 0.0, 0.0))
     state, nxt = model.state(), model.state()
     for _ in range(5):
-        integ.step(model, state, nxt, dt, ctl)
+        integ.step(state, nxt, dt, ctl)
         state, nxt = nxt, state
     assert np.all(np.isfinite(state.particle_q))
     assert np.all(np.isfinite(state.particle_qd))
 
 
-@pytest.mark.parametrize('cls', [SemiImplicitEuler, ImplicitEuler])
-def test_fast_kernels_match_reference_kernels(cls):
-    phantom = shapes.breast_phantom(2)
-    model = build_model(phantom.mesh, fixed_nodes=phantom.fixed, material=Material.tissue())
-    ctl = model.control()
-    ctl.set_force(phantom.apex, (0.0, 0.1, -0.5))
-    ctl.set_attachments([1, 2], [[0.0, 0.0, 0.03], [0.01, 0.0, 0.03]], 50.0)
-    out = {}
-    for kernel in KernelVariant:
-        integ = cls(kernel=kernel, **({'cg_tolerance': 1e-12} if cls is ImplicitEuler else {}))
-        s0, s1 = model.state(), model.state()
-        work = 0.0
-        for _ in range(20):
-            work += integ.step(model, s0, s1, 2e-3, ctl).external_work_j
-            s0, s1 = s1, s0
-        out[kernel] = (s0.particle_q.copy(), work)
-    (qa, wa), (qb, wb) = out[KernelVariant.FAST], out[KernelVariant.REFERENCE]
-    scale = np.abs(qb - model.particle_rest_q).max()
-    assert scale > 1e-5
-    assert np.abs(qa - qb).max() < 1e-8 * scale + 1e-12
-    assert wa == pytest.approx(wb, rel=1e-6)
-    assert np.all(qa[phantom.fixed] == model.particle_rest_q[phantom.fixed])
-
-
-def _traced_peak(fn, reps):
-    fn()                        # warm-up: JIT, binding, first-call caches
-    tracemalloc.start()
-    tracemalloc.reset_peak()
-    base = tracemalloc.get_traced_memory()[0]
-    for _ in range(reps):
-        fn()
-    peak = tracemalloc.get_traced_memory()[1] - base
-    tracemalloc.stop()
-    return peak
-
-
-@pytest.mark.parametrize('make', [lambda: SemiImplicitEuler(),
-                                  lambda: ImplicitEuler()], ids=['explicit', 'implicit'])
-def test_hot_path_allocates_nothing(make):
+@pytest.mark.parametrize('make', [SemiImplicitEuler, ImplicitEuler],
+                         ids=['explicit', 'implicit'])
+def test_hot_path_allocates_nothing(make, traced_peak):
     """No per-step array allocation: the traced peak over 50 steps stays far below the
-    size of one (N, 3) array (what is left is a few boxed Python floats)."""
+    size of one (N, 3) array (what is left is a few boxed Python floats).
+    """
     model = build_model(shapes.icosphere(4, 0.05), material=Material.tissue())
     one_array = model.particle_count * 3 * 8
     ctl = model.control()
     ctl.set_force(5, (0.0, 0.0, -0.2))
     ctl.set_attachments([7], [[0.0, 0.0, 0.049]], 100.0)
-    integ = make()
+    integ = make(model)
     s0, s1 = model.state(), model.state()
 
     def integrator_step():
-        integ.step(model, s0, s1, 1e-3, ctl)
-    assert _traced_peak(integrator_step, 50) < one_array / 8
-    sim = Simulation(model, make())
+        integ.step(s0, s1, 1e-3, ctl)
+    assert traced_peak(integrator_step, 50) < one_array / 8
+    sim = Simulation(model, make(model))
     sim.control.set_force(5, (0.0, 0.0, -0.2))
-    assert _traced_peak(lambda: sim.step(1e-3), 50) < one_array / 8
+    assert traced_peak(lambda: sim.step(1e-3), 50) < one_array / 8
 
 
 def test_sleeps_at_rest_and_wakes_on_input():
     model = build_model(shapes.icosphere(2, 0.05), material=Material.tissue())
-    sim = Simulation(model, ImplicitEuler(), sleep=SleepPolicy(after_steps=5))
+    sim = Simulation(model, ImplicitEuler(model), sleep=SleepPolicy(after_steps=5))
     for _ in range(3000):
         sim.step(1e-3)
         if sim.sleeping:
@@ -161,8 +128,9 @@ def test_sleeps_at_rest_and_wakes_on_input():
 
 
 def test_sleep_wakes_when_state_is_replaced():
-    model = build_model(shapes.icosphere(2, 0.05), material=Material.tissue(gravity_m_s2=(0, 0, 0)))
-    sim = Simulation(model, ImplicitEuler(), sleep=SleepPolicy(after_steps=2))
+    model = build_model(shapes.icosphere(2, 0.05),
+                        material=Material.tissue(gravity_m_s2=(0, 0, 0)))
+    sim = Simulation(model, ImplicitEuler(model), sleep=SleepPolicy(after_steps=2))
     for _ in range(5):
         sim.step(1e-3)
     assert sim.sleeping
@@ -179,13 +147,13 @@ def test_active_region_matches_full_integration_on_a_local_press(full_cls, regio
     model = build_model(shapes.icosphere(3, 0.05), material=mat, centre=(0, 0, 0))
     node = int(np.argmax(model.particle_rest_q[:, 2]))
     res = []
-    region = region_cls(policy=RegionPolicy(relative=1e-4))
-    for integ in (full_cls(), region):
+    region = region_cls(model, policy=RegionPolicy(relative=1e-4))
+    for integ in (full_cls(model), region):
         ctl = model.control()
         ctl.set_force(node, (0.0, 0.0, -0.05))
         s0, s1 = model.state(), model.state()
         for _ in range(40):
-            integ.step(model, s0, s1, 1e-3, ctl)
+            integ.step(s0, s1, 1e-3, ctl)
             s0, s1 = s1, s0
         res.append(s0.particle_q.copy())
     peak = np.abs(res[0] - model.particle_rest_q).max()
@@ -196,7 +164,7 @@ def test_active_region_matches_full_integration_on_a_local_press(full_cls, regio
 
 def test_recovery_is_reported_per_cause_and_switches_integrator():
     model = build_model(shapes.icosphere(2, 0.05), material=Material.tissue())
-    original = SemiImplicitEuler(substeps=1)
+    original = SemiImplicitEuler(model, substeps=1)
     sim = Simulation(model, original, switch_after=2)
     sim.control.set_force(0, (0.0, 0.0, -1.0))
     for _ in range(20):
@@ -204,22 +172,13 @@ def test_recovery_is_reported_per_cause_and_switches_integrator():
     h = sim.health
     assert h.recoveries >= 2
     assert sum(h.recovery_causes.values()) == h.recoveries
-    assert set(h.recovery_causes) <= set(CAUSES)
+    assert set(h.recovery_causes) <= set(DivergenceCause)
+    assert set(map(str, h.recovery_causes)) <= {'non-finite state', 'energy growth',
+                                                'runaway displacement'}
     assert 'switched from semi_implicit_euler' in h.switched_integrator
     assert sim.integrator is not original
     assert h.integrator == sim.integrator.name
     assert np.all(np.isfinite(sim.state.particle_q))
-
-
-def test_locality_permutation_is_a_permutation():
-    model = build_model(shapes.icosphere(3, 0.05))
-    perm = locality_permutation(model.particle_count, model.spring_indices)
-    assert np.array_equal(np.sort(perm), np.arange(model.particle_count))
-    inv = np.empty_like(perm)
-    inv[perm] = np.arange(perm.shape[0])
-    sp = inv[model.spring_indices]
-    bandwidth = np.abs(sp[:, 0] - sp[:, 1]).max()
-    assert bandwidth < np.abs(model.spring_indices[:, 0] - model.spring_indices[:, 1]).max()
 
 
 @pytest.mark.parametrize('bad', [dict(speed_m_s=-1.0), dict(after_steps=0),

@@ -1,0 +1,456 @@
+"""Compiled kernels of the implicit (backward-Euler) solve (numba). Nothing here allocates.
+
+One backward-Euler step of size h solves M (v - v0) = h f(q0 + h v, v) by
+Newton on the velocity; each Newton system
+
+    (M + h D + h^2 K) dv = h f - M (v - v0)
+
+is solved by conjugate gradients. K is the positive semi-definite spring
+Hessian: every spring contributes the symmetric block t I + (a - t) n n^T
+(:func:`spring_blocks`), nodes a symmetric 3x3 diagonal block
+(:func:`diagonal_blocks`), and the volume term the rank-one h^2 kappa g g^T.
+:class:`NewtonWork` bundles the work arrays of one step (allocated once per
+model). Every kernel works on the rows ``nodes[:count]`` of (N, 3) arrays;
+rows that are not listed are neither read nor written unless a docstring
+says so. The Newton loop itself runs in Python, one named launch per term
+(:class:`~deformable_sim.integrators.ImplicitEuler`); the PCG loop is compiled
+here. The row-list vector operations and the smoothing sweeps also serve the
+prefactored preconditioner (:mod:`deformable_sim.prefactored`). Bundles are
+passed as plain tuples (see :mod:`deformable_sim.kernels`).
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from .kernels import JIT_FAST, SPRING_BLOCK, NodeArrays, SpringArrays
+
+__all__ = ['NewtonWork', 'newton_work', 'copy_rows', 'predict_positions', 'momentum_residual',
+           'dot', 'residual', 'restart_from_zero', 'cg_update', 'cg_direction',
+           'apply_correction', 'advance_positions', 'block_jacobi', 'spring_blocks',
+           'diagonal_blocks', 'sym_matvec', 'sym_pcg', 'rank_one_correct', 'jacobi_smooth',
+           'zero_listed', 'difference', 'add_into']
+
+
+class NewtonWork(NamedTuple):
+    """Work arrays of one backward-Euler step, each (N, 3) float64 unless noted.
+
+    Attributes:
+        f: forces [N]. v0: start velocity. qk: end positions of the iterate (rows of
+        nodes that do not move hold their positions). rhs: Newton right-hand side.
+        dv: velocity correction (kept as the next step's warm start). r, z, p, ap:
+        PCG vectors. spring_blocks: (S, 5) per-spring (n, t, a - t).
+        diag, dinv: (N, 6) symmetric diagonal blocks and their inverses
+        (xx, yy, zz, xy, xz, yz). scratch: (5, SPRING_BLOCK) spring-loop buffer.
+    """
+
+    f: np.ndarray
+    v0: np.ndarray
+    qk: np.ndarray
+    rhs: np.ndarray
+    dv: np.ndarray
+    r: np.ndarray
+    z: np.ndarray
+    p: np.ndarray
+    ap: np.ndarray
+    spring_blocks: np.ndarray
+    diag: np.ndarray
+    dinv: np.ndarray
+    scratch: np.ndarray
+
+    def row_vectors(self) -> tuple:
+        """The (N, 3) arrays: rows of nodes outside the integrated set must stay zero."""
+        return (self.f, self.v0, self.qk, self.rhs, self.dv, self.r, self.z, self.p, self.ap)
+
+
+def newton_work(particle_count: int, spring_count: int) -> NewtonWork:
+    """Zeroed work arrays for N = particle_count nodes and S = spring_count springs."""
+    vec = [np.zeros((particle_count, 3)) for _ in range(9)]
+    return NewtonWork(*vec, np.zeros((spring_count, 5)), np.zeros((particle_count, 6)),
+                      np.zeros((particle_count, 6)), np.zeros((5, SPRING_BLOCK)))
+
+
+# --- row-list vector operations --------------------------------------------------------
+
+@nb.njit(**JIT_FAST)
+def copy_rows(nodes, count, src, dst):
+    """dst[i] <- src[i] for the listed rows."""
+    for t in range(count):
+        i = nodes[t]
+        dst[i, 0] = src[i, 0]
+        dst[i, 1] = src[i, 1]
+        dst[i, 2] = src[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def predict_positions(nodes, count, q, qd, h, qk):
+    """qk <- q + h qd [m]: the backward-Euler end positions for the velocity iterate qd."""
+    for t in range(count):
+        i = nodes[t]
+        qk[i, 0] = q[i, 0] + h * qd[i, 0]
+        qk[i, 1] = q[i, 1] + h * qd[i, 1]
+        qk[i, 2] = q[i, 2] + h * qd[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def momentum_residual(nodes, count, f, qd, v0, mass, h, rhs):
+    """rhs <- h f - M (qd - v0) [N s]: the backward-Euler momentum residual."""
+    for t in range(count):
+        i = nodes[t]
+        m = mass[i]
+        rhs[i, 0] = h * f[i, 0] - m * (qd[i, 0] - v0[i, 0])
+        rhs[i, 1] = h * f[i, 1] - m * (qd[i, 1] - v0[i, 1])
+        rhs[i, 2] = h * f[i, 2] - m * (qd[i, 2] - v0[i, 2])
+
+
+@nb.njit(**JIT_FAST)
+def dot(nodes, count, a, b):
+    """sum of a[i] . b[i] over the listed rows."""
+    s = 0.0
+    for t in range(count):
+        i = nodes[t]
+        s += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1] + a[i, 2] * b[i, 2]
+    return s
+
+
+@nb.njit(**JIT_FAST)
+def residual(nodes, count, b, ax, r):
+    """r <- b - ax; returns |r|."""
+    rr = 0.0
+    for t in range(count):
+        i = nodes[t]
+        for c in range(3):
+            v = b[i, c] - ax[i, c]
+            r[i, c] = v
+            rr += v * v
+    return math.sqrt(rr)
+
+
+@nb.njit(**JIT_FAST)
+def restart_from_zero(nodes, count, b, x, r):
+    """x <- 0, r <- b (a warm start that is worse than zero is dropped)."""
+    for t in range(count):
+        i = nodes[t]
+        for c in range(3):
+            x[i, c] = 0.0
+            r[i, c] = b[i, c]
+
+
+@nb.njit(**JIT_FAST)
+def cg_update(nodes, count, alpha, p, ap, x, r):
+    """x += alpha p; r -= alpha ap; returns |r|."""
+    rr = 0.0
+    for t in range(count):
+        i = nodes[t]
+        for c in range(3):
+            x[i, c] += alpha * p[i, c]
+            v = r[i, c] - alpha * ap[i, c]
+            r[i, c] = v
+            rr += v * v
+    return math.sqrt(rr)
+
+
+@nb.njit(**JIT_FAST)
+def cg_direction(nodes, count, z, beta, p):
+    """p <- z + beta p."""
+    for t in range(count):
+        i = nodes[t]
+        p[i, 0] = z[i, 0] + beta * p[i, 0]
+        p[i, 1] = z[i, 1] + beta * p[i, 1]
+        p[i, 2] = z[i, 2] + beta * p[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def apply_correction(nodes, count, dv, qd):
+    """qd += dv; returns (max |dv|, max |qd|) over the components [m/s]."""
+    dv_max = 0.0
+    v_max = 0.0
+    for t in range(count):
+        i = nodes[t]
+        for c in range(3):
+            d = dv[i, c]
+            v = qd[i, c] + d
+            qd[i, c] = v
+            if abs(d) > dv_max:
+                dv_max = abs(d)
+            if abs(v) > v_max:
+                v_max = abs(v)
+    return dv_max, v_max
+
+
+@nb.njit(**JIT_FAST)
+def advance_positions(nodes, count, qd, h, q):
+    """q += h qd [m]."""
+    for t in range(count):
+        i = nodes[t]
+        q[i, 0] += h * qd[i, 0]
+        q[i, 1] += h * qd[i, 1]
+        q[i, 2] += h * qd[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def block_jacobi(nodes, count, dinv, r, z):
+    """z <- D^-1 r: the block-Jacobi preconditioner (dinv: (N, 6) inverse blocks)."""
+    for t in range(count):
+        i = nodes[t]
+        r0 = r[i, 0]
+        r1 = r[i, 1]
+        r2 = r[i, 2]
+        z[i, 0] = dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2
+        z[i, 1] = dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2
+        z[i, 2] = dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2
+
+
+# --- the backward-Euler matrix ---------------------------------------------------------
+
+@nb.njit(**JIT_FAST)
+def spring_blocks(q, springs, spring_count, beta, h, sb):
+    """sb[s] <- (n, t, a - t): spring s's Hessian block of M + h D + h^2 K is t I + (a-t) n n^T.
+
+    a = (h beta + h^2) k (axial: stiffness and damping), t = h^2 k max(0, 1 - l0/l)
+    (transverse geometric stiffness, clamped at 0 under compression so the matrix stays
+    positive definite).
+    """
+    springs = SpringArrays(*springs)
+    si = springs.si
+    sj = springs.sj
+    h2 = h * h
+    for s in range(spring_count):
+        i = si[s]
+        j = sj[s]
+        dx = q[j, 0] - q[i, 0]
+        dy = q[j, 1] - q[i, 1]
+        dz = q[j, 2] - q[i, 2]
+        inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+        k = springs.stiffness[s]
+        trans = 1.0 - springs.rest_length[s] * inv
+        if trans < 0.0:
+            trans = 0.0
+        a = (h * beta + h2) * k
+        tt = h2 * k * trans
+        sb[s, 0] = dx * inv
+        sb[s, 1] = dy * inv
+        sb[s, 2] = dz * inv
+        sb[s, 3] = tt
+        sb[s, 4] = a - tt
+
+
+@nb.njit(**JIT_FAST)
+def diagonal_blocks(nodes, node_count, springs, spring_count, body, attach_nodes,
+                    attach_stiffness, h, work):
+    """work.diag[i] <- symmetric 3x3 diagonal block of the listed rows (xx, yy, zz, xy, xz,
+    yz); work.dinv[i] <- its inverse (the block-Jacobi preconditioner). Reads
+    work.spring_blocks (:func:`spring_blocks`).
+    """
+    springs = SpringArrays(*springs)
+    body = NodeArrays(*body)
+    work = NewtonWork(*work)
+    diag = work.diag
+    dinv = work.dinv
+    sb = work.spring_blocks
+    h2 = h * h
+    alpha = body.mass_damping
+    beta = body.stiffness_damping
+    for t in range(node_count):
+        i = nodes[t]
+        d = body.mass[i] * (1.0 + h * alpha) + (h * beta + h2) * body.inner_stiffness[i]
+        diag[i, 0] = d
+        diag[i, 1] = d
+        diag[i, 2] = d
+        diag[i, 3] = 0.0
+        diag[i, 4] = 0.0
+        diag[i, 5] = 0.0
+    for a in range(attach_nodes.shape[0]):
+        i = attach_nodes[a]
+        d = h2 * attach_stiffness[a]
+        diag[i, 0] += d
+        diag[i, 1] += d
+        diag[i, 2] += d
+    for s in range(spring_count):
+        n0 = sb[s, 0]
+        n1 = sb[s, 1]
+        n2 = sb[s, 2]
+        tt = sb[s, 3]
+        c = sb[s, 4]
+        b00 = tt + c * n0 * n0
+        b11 = tt + c * n1 * n1
+        b22 = tt + c * n2 * n2
+        b01 = c * n0 * n1
+        b02 = c * n0 * n2
+        b12 = c * n1 * n2
+        for i in (springs.si[s], springs.sj[s]):
+            diag[i, 0] += b00
+            diag[i, 1] += b11
+            diag[i, 2] += b22
+            diag[i, 3] += b01
+            diag[i, 4] += b02
+            diag[i, 5] += b12
+    for t in range(node_count):
+        i = nodes[t]
+        a00 = diag[i, 0]
+        a11 = diag[i, 1]
+        a22 = diag[i, 2]
+        a01 = diag[i, 3]
+        a02 = diag[i, 4]
+        a12 = diag[i, 5]
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+        dinv[i, 0] = c00 * inv
+        dinv[i, 1] = (a00 * a22 - a02 * a02) * inv
+        dinv[i, 2] = (a00 * a11 - a01 * a01) * inv
+        dinv[i, 3] = c01 * inv
+        dinv[i, 4] = c02 * inv
+        dinv[i, 5] = (a01 * a02 - a00 * a12) * inv
+
+
+@nb.njit(**JIT_FAST)
+def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, x, y):
+    """y <- A x on the listed rows. Rows of x that are not listed must be zero.
+
+    A is read from work.diag and work.spring_blocks; kh2 > 0 adds the rank-one volume
+    term h^2 kappa g g^T (g = gvol = dV/dx).
+    """
+    springs = SpringArrays(*springs)
+    work = NewtonWork(*work)
+    diag = work.diag
+    sb = work.spring_blocks
+    si = springs.si
+    sj = springs.sj
+    for t in range(node_count):
+        i = nodes[t]
+        x0 = x[i, 0]
+        x1 = x[i, 1]
+        x2 = x[i, 2]
+        y[i, 0] = diag[i, 0] * x0 + diag[i, 3] * x1 + diag[i, 4] * x2
+        y[i, 1] = diag[i, 3] * x0 + diag[i, 1] * x1 + diag[i, 5] * x2
+        y[i, 2] = diag[i, 4] * x0 + diag[i, 5] * x1 + diag[i, 2] * x2
+    for s in range(spring_count):
+        i = si[s]
+        j = sj[s]
+        n0 = sb[s, 0]
+        n1 = sb[s, 1]
+        n2 = sb[s, 2]
+        tt = sb[s, 3]
+        c = sb[s, 4]
+        # Off-diagonal blocks are -B_s: y_i -= B x_j, y_j -= B x_i.
+        pj = c * (n0 * x[j, 0] + n1 * x[j, 1] + n2 * x[j, 2])
+        pi = c * (n0 * x[i, 0] + n1 * x[i, 1] + n2 * x[i, 2])
+        y[i, 0] -= tt * x[j, 0] + pj * n0
+        y[i, 1] -= tt * x[j, 1] + pj * n1
+        y[i, 2] -= tt * x[j, 2] + pj * n2
+        y[j, 0] -= tt * x[i, 0] + pi * n0
+        y[j, 1] -= tt * x[i, 1] + pi * n1
+        y[j, 2] -= tt * x[i, 2] + pi * n2
+    if kh2 > 0.0:
+        gx = kh2 * dot(nodes, node_count, gvol, x)
+        for t in range(node_count):
+            i = nodes[t]
+            y[i, 0] += gx * gvol[i, 0]
+            y[i, 1] += gx * gvol[i, 1]
+            y[i, 2] += gx * gvol[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter):
+    """Block-Jacobi PCG for A work.dv = work.rhs on the listed rows (dv: the warm start).
+
+    Returns (iterations, relative residual |b - A x| / |b|).
+    """
+    work = NewtonWork(*work)
+    b = work.rhs
+    x = work.dv
+    r = work.r
+    z = work.z
+    p = work.p
+    ap = work.ap
+    bnorm = math.sqrt(dot(nodes, count, b, b))
+    if bnorm == 0.0 or not math.isfinite(bnorm):
+        restart_from_zero(nodes, count, b, x, r)
+        return 0, 0.0 if bnorm == 0.0 else bnorm
+    sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, x, ap)
+    rnorm = residual(nodes, count, b, ap, r)
+    if not rnorm < bnorm:
+        # The warm start is worse than zero (or non-finite): start from zero.
+        restart_from_zero(nodes, count, b, x, r)
+        rnorm = bnorm
+    if rnorm <= tol * bnorm:
+        return 0, rnorm / bnorm
+    block_jacobi(nodes, count, work.dinv, r, z)
+    copy_rows(nodes, count, z, p)
+    rz = dot(nodes, count, r, z)
+    it = 0
+    while it < max_iter:
+        it += 1
+        sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, p, ap)
+        pap = dot(nodes, count, p, ap)
+        if not (pap > 0.0 and math.isfinite(pap)):
+            break
+        rnorm = cg_update(nodes, count, rz / pap, p, ap, x, r)
+        if rnorm <= tol * bnorm:
+            break
+        block_jacobi(nodes, count, work.dinv, r, z)
+        rz_new = dot(nodes, count, r, z)
+        cg_direction(nodes, count, z, rz_new / rz, p)
+        rz = rz_new
+    return it, rnorm / bnorm
+
+
+# --- the prefactored preconditioner's sweeps -----------------------------------------
+
+@nb.njit(**JIT_FAST)
+def rank_one_correct(nodes, count, w, g, coef, z):
+    """z <- z - coef (g . z) w: the Sherman-Morrison term of a rank-one update."""
+    s = coef * dot(nodes, count, g, z)
+    for t in range(count):
+        i = nodes[t]
+        z[i, 0] -= s * w[i, 0]
+        z[i, 1] -= s * w[i, 1]
+        z[i, 2] -= s * w[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def jacobi_smooth(nodes, count, dinv, omega, r, ax, z):
+    """z += omega D^-1 (r - ax): one damped block-Jacobi sweep (dinv: (N, 6) inverse blocks)."""
+    for t in range(count):
+        i = nodes[t]
+        r0 = r[i, 0] - ax[i, 0]
+        r1 = r[i, 1] - ax[i, 1]
+        r2 = r[i, 2] - ax[i, 2]
+        z[i, 0] += omega * (dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2)
+        z[i, 1] += omega * (dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2)
+        z[i, 2] += omega * (dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2)
+
+
+@nb.njit(**JIT_FAST)
+def zero_listed(nodes, count, a):
+    """a[i] <- 0 for the listed rows."""
+    for t in range(count):
+        i = nodes[t]
+        a[i, 0] = 0.0
+        a[i, 1] = 0.0
+        a[i, 2] = 0.0
+
+
+@nb.njit(**JIT_FAST)
+def difference(nodes, count, a, b, out):
+    """out <- a - b on the listed rows."""
+    for t in range(count):
+        i = nodes[t]
+        out[i, 0] = a[i, 0] - b[i, 0]
+        out[i, 1] = a[i, 1] - b[i, 1]
+        out[i, 2] = a[i, 2] - b[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def add_into(nodes, count, a, z):
+    """z += a on the listed rows."""
+    for t in range(count):
+        i = nodes[t]
+        z[i, 0] += a[i, 0]
+        z[i, 1] += a[i, 1]
+        z[i, 2] += a[i, 2]
