@@ -43,7 +43,8 @@ def check_real(name: str, value, *, lo: Optional[float] = None, hi: Optional[flo
         lo_open, hi_open: exclude the bound itself (``lo=0, lo_open=True`` means > 0).
     """
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise NumberTypeError(f'{name} must be a real number, got {type(value).__name__} {value!r}')
+        raise NumberTypeError(f'{name} must be a real number, '
+                              f'got {type(value).__name__} {value!r}')
     v = float(value)
     ok = math.isfinite(v)
     if ok and lo is not None:
@@ -51,7 +52,8 @@ def check_real(name: str, value, *, lo: Optional[float] = None, hi: Optional[flo
     if ok and hi is not None:
         ok = v < hi if hi_open else v <= hi
     if not ok:
-        raise ValueError(f'{name} must be a finite number in {_interval(lo, hi, lo_open, hi_open)}, '
+        interval = _interval(lo, hi, lo_open, hi_open)
+        raise ValueError(f'{name} must be a finite number in {interval}, '
                          f'got {value!r}')
     return v
 
@@ -62,7 +64,8 @@ def check_int(name: str, value, *, lo: Optional[int] = None, hi: Optional[int] =
         raise NumberTypeError(f'{name} must be an integer, got {type(value).__name__} {value!r}')
     v = int(value)
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ValueError(f'{name} must be an integer in {_interval(lo, hi, False, False)}, got {v}')
+        interval = _interval(lo, hi, False, False)
+        raise ValueError(f'{name} must be an integer in {interval}, got {v}')
     return v
 
 

@@ -13,8 +13,8 @@ run-time refinement. numba specialises on argument types, not on sizes, and
 the tiny body has the same array types as any body the node builds, so
 nothing compiles later.
 
-The kernels of the reference integrator variant and of the active-region
-integrators serve only the benchmarks; they are not compiled here.
+The active-region integrators serve only the benchmarks, and the reference
+kernels live in ``benchmarks/reference_integrators.py``; neither is compiled here.
 """
 from __future__ import annotations
 
@@ -32,8 +32,8 @@ from .simulation import Simulation, _ControlSnapshot
 
 __all__ = ['WarmupReport', 'compile_kernels', 'kernel_dispatchers']
 
-_KERNEL_MODULES = ('kernels', 'integrators', 'simulation', 'contact', 'volume', 'local_centres',
-                   'active_region')
+_KERNEL_MODULES = ('kernels', 'implicit_kernels', 'integrators', 'simulation', 'contact', 'volume',
+                   'local_centres', 'active_region')
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""Parameters set at run time (`ros2 param set`): live ones change behaviour, read-only ones refuse.
+"""Parameters set at run time (`ros2 param set`): live ones change behaviour, read-only ones
+refuse.
 
 The nodes run in this process on the Cyclone DDS backend; sets go through the node's own
 ``set_parameters`` / ``set_parameters_atomically`` (what the parameter services call).
@@ -14,7 +15,8 @@ import ros_runtime as rt
 from ros_runtime.msgs import PoseStamped
 
 from deformable_haptics_ros import conversions as conv
-from deformable_haptics_ros.simulator_node import LIVE_PARAMETERS, PARAMETERS as SIM_PARAMETERS, SimulatorNode
+from deformable_haptics_ros.simulator_node import (LIVE_PARAMETERS, PARAMETERS as SIM_PARAMETERS,
+                                                  SimulatorNode)
 from haptic_bridge.mock import MockDevice, ScenarioConfig
 from deformable_haptics_ros.bridge_node import PARAMETERS as BRIDGE_PARAMETERS, HapticBridgeNode
 from haptic_bridge import ServoMode
@@ -192,7 +194,8 @@ def test_sim_batch_with_one_bad_value_applies_nothing(ros):
     batches = [
         [_param('tool.contact_stiffness_n_per_m', 8000.0), _param('rate_hz', 150.0),
          _param('device_to_scene.rotation_xyzw', [0.0, 0.0, 0.0, 0.0])],     # refused by the node
-        [_param('tool.contact_stiffness_n_per_m', 8000.0), _param('mesh', 'other.obj')],  # read-only
+        # the second one is read-only
+        [_param('tool.contact_stiffness_n_per_m', 8000.0), _param('mesh', 'other.obj')],
         [_param('material.inner_modulus_pa', 9000.0), _param('cg_tolerance', 0.5)],   # range
     ]
     for batch in batches:
@@ -246,7 +249,8 @@ def test_servo_loop_takes_live_settings_at_the_next_tick():
         force, status = tick()
     np.testing.assert_allclose(force, [0.0, 0.0, 0.4])                 # 200 N/m x 2 mm
     assert status.settings_version == 0 and status.stiffness_n_per_m == 200.0
-    shared.settings.write(ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.0).live_settings())
+    config = ServoConfig(stiffness_n_per_m=100.0, damping_ns_per_m=0.0)
+    shared.settings.write(config.live_settings())
     force, status = tick()
     np.testing.assert_allclose(force, [0.0, 0.0, 0.2])                 # within one tick's slew
     assert status.settings_version == 1 and status.stiffness_n_per_m == 100.0
@@ -321,7 +325,8 @@ def test_bridge_gains_beyond_the_device_bounds_are_clamped_with_the_reason(ros):
     assert 0.0 < out.damping_ns_per_m < 5.0
     assert out.stiffness_n_per_m * 1e-3 / 2 + out.damping_ns_per_m == pytest.approx(0.9 * 4.0)
     diag = _values(node.diagnostics_status())
-    assert 'exceeds' in diag['coupling_clamp'] and float(diag['damping_ns_per_m']) == out.damping_ns_per_m
+    assert 'exceeds' in diag['coupling_clamp']
+    assert float(diag['damping_ns_per_m']) == out.damping_ns_per_m
     # Back inside the bounds: nothing clamped any more.
     assert _set(node, 'coupling.damping_ns_per_m', 0.5).successful
     assert _set(node, 'coupling.stiffness_n_per_m', 300.0).successful

@@ -62,7 +62,8 @@ def _copy_sources(dest: pathlib.Path) -> None:
 @pytest.fixture(scope='module')
 def install(tmp_path_factory):
     """colcon build of this package (with this venv's Python, so the executables have
-    numpy/numba/...), returns the install prefix."""
+    numpy/numba/...), returns the install prefix.
+    """
     ws = tmp_path_factory.mktemp('colcon_ws')
     pkg = ws / 'src' / 'deformable_haptics'
     pkg.mkdir(parents=True)
@@ -74,11 +75,13 @@ def install(tmp_path_factory):
     env['PYTHONPATH'] = os.pathsep.join(p for p in (env.get('PYTHONPATH', ''),
                                                     _ros_python_site()) if p)
     proc = subprocess.run(
-        [sys.executable, '-c', 'import sys; from colcon_core.command import main; sys.exit(main())',
+        [sys.executable, '-c',
+         'import sys; from colcon_core.command import main; sys.exit(main())',
          'build', '--base-paths', 'src', '--packages-select', 'deformable_haptics',
          '--event-handlers', 'console_direct-', 'status-'],
         cwd=ws, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, f'colcon build failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}'
+    assert proc.returncode == 0, \
+        f'colcon build failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}'
     prefix = ws / 'install'
     assert (prefix / 'setup.bash').exists()
     share = prefix / 'deformable_haptics' / 'share' / 'deformable_haptics'

@@ -75,9 +75,10 @@ def test_no_kernel_compiles_after_the_warm_up_in_any_node_configuration(tmp_path
 def test_warm_up_compiles_the_contact_implicit_and_volume_kernels():
     report = warmup.compile_kernels()
     compiled = {name for name, d in warmup.kernel_dispatchers() if d.signatures}
-    for name in ('contact._contacts', 'kernels.backward_euler_fast',
-                 'kernels.symplectic_euler_fast', 'kernels.volume_forces_add',
-                 'kernels.energies', 'volume.volume_kernel', 'local_centres._cast'):
+    for name in ('contact._contacts', 'implicit_kernels.sym_pcg',
+                 'implicit_kernels.diagonal_blocks', 'kernels.symplectic_euler',
+                 'kernels.volume_forces_add', 'kernels.energies', 'volume.volume_kernel',
+                 'local_centres._cast'):
         assert name in compiled, name
     assert report.kernels == len(compiled)
     assert report.signatures_added >= 0

@@ -23,7 +23,7 @@ def test_free_fall_with_inner_springs_is_rigid(sphere):
     h, steps = 1e-3, 200
     for _ in range(steps):
         anchors.update(state.particle_q, state.particle_qd, h)
-        integ.step(model, state, nxt, h)
+        integ.step(state, nxt, h)
         state, nxt = nxt, state
     t = h * steps
     drop = -(state.particle_q - model.particle_rest_q)[:, 2]
@@ -48,7 +48,7 @@ def test_spin_and_drift_are_not_resisted(sphere, kind, options, lead):
     steps = int(round(0.1 / h))
     for _ in range(steps):
         anchors.update(state.particle_q, state.particle_qd, lead * h)
-        integrator.step(model, state, nxt, h)
+        integrator.step(state, nxt, h)
         state, nxt = nxt, state
     t = steps * h
     angle = np.arctan2(anchors.rotation[1, 0], anchors.rotation[0, 0])
@@ -128,7 +128,7 @@ def test_free_body_keeps_linear_and_angular_momentum(free_liver):
     size = np.linalg.norm(p0) + np.linalg.norm(ang0) / 0.1            # liver about 0.1 m
     for _ in range(1000):
         anchors.update(state.particle_q)                               # the substep's positions
-        integrator.step(model, state, nxt, h)
+        integrator.step(state, nxt, h)
         state, nxt = nxt, state
     p, ang = _momenta(model, state)
     assert np.linalg.norm(state.particle_q - model.inner_anchor) > 1e-4   # it deformed

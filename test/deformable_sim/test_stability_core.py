@@ -56,7 +56,10 @@ def test_damped_free_energy_never_rises_with_implicit(seed, amp, e_inner, ratio,
     rng = np.random.default_rng(seed)
     state, nxt = model.state(), model.state()
     state.particle_q += rng.normal(scale=kick, size=state.particle_q.shape)
-    integ = ImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-12,
+    # Backward Euler dissipates energy when its nonlinear solve converges; three Newton
+    # iterations do not always converge at dt ~ 0.02 s (hypothesis found seed 438, amp 0,
+    # e_inner 3065, dt 0.0234: +4.6e-6 J), so give Newton room to stop on its own tolerance.
+    integ = ImplicitEuler(model, newton_iterations=20, cg_tolerance=1e-12,
                           cg_max_iterations=1000)
     energy = [model.energy(state)['total']]
     for _ in range(25):
