@@ -36,7 +36,8 @@ def domain_for(key: str, *, base: int = DOMAIN_BASE, span: int = DOMAIN_SPAN) ->
 
 def child_env(domain_id: int, **extra: str) -> dict:
     """Environment of a node process: this one's, minus inherited DDS settings, plus the
-    domain, the repository on PYTHONPATH and ``extra``."""
+    domain, the repository on PYTHONPATH and ``extra``.
+    """
     env = {k: v for k, v in os.environ.items() if k not in INHERITED_DDS_KEYS}
     env.update(ROS_DOMAIN_ID=str(domain_id), PYTHONPATH=ROOT)
     env.update(extra)
