@@ -1,6 +1,11 @@
 """deformable_sim: irregular surface mass-spring soft bodies (Arnab and Raja 2007) and beyond.
 
-The physics core never imports ROS. Typical use::
+Its one job: simulate a soft body given as a closed surface mesh, and the tool that
+touches it, with no ROS and no device in sight. From the file up: the mesh input
+gate (``mesh``), the model and its property estimation (``model``), compiled force
+and solve kernels with their integrators, ``Simulation`` (recovery, sleep), contact,
+refinement, and ``scene.Scene``, which owns all of them behind one ``step``.
+Typical use::
 
     from deformable_sim import shapes, build_model, Material, Scheme, ImplicitEuler
     mesh = shapes.irregular_sphere(3, 0.05)
