@@ -3,6 +3,14 @@
 # (live): `ros2 param set` takes effect at once; (read-only): restart the node to change it.
 # The coupling stiffness is the bridge's (coupling.stiffness_n_per_m in haptic_bridge.yaml),
 # announced on haptic/coupling; tool.coupling_stiffness_n_per_m is ignored (one release).
+# Work per step is bounded: with integrator semi_implicit_euler, a material and rate_hz
+# whose stable explicit step needs more than max_substeps substeps per step are refused:
+# at start the node exits 2 naming the parameters, the substeps needed and the rate that
+# would keep within the cap; a live set is refused with the same reason. (Chosen over a
+# silent switch to implicit_euler: the integrator asked for is the one that runs.) At run
+# time a contact that needs more is stepped by backward Euler and counted in diagnostics
+# (substep_cap_hits). implicit_euler's work is bounded by newton_iterations x 200 CG
+# iterations (and the recovery retries).
 simulator:
   ros__parameters:
     # (read-only) mesh file (OBJ/STL/PLY/OFF); empty: the generated shape below
@@ -34,6 +42,8 @@ simulator:
       bulk_modulus_pa: 0.0
     # (read-only) integrator: implicit_euler, semi_implicit_euler
     integrator: implicit_euler
+    # (read-only) semi_implicit_euler: most substeps per step, a bound on its work (a material and rate_hz that need more are refused; 642 nodes: about 45 us a substep) [1, 10000]
+    max_substeps: 100
     # (live) Newton iterations per implicit step [1, 20]
     newton_iterations: 1
     # (live) relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
@@ -80,5 +90,9 @@ simulator:
     refine:
       # (live) radius of a run-time refinement around the tool [m] [1e-05, 10.0]
       radius_m: 0.01
+      # (live) a refinement that would leave more nodes is refused [4, 200000]
+      max_nodes: 2562
+      # (live) a refinement sooner than this after the previous one is refused [s] [0.0, 3600.0]
+      min_interval_s: 1.0
     # (live) write a JSON summary here on exit (empty: none)
     summary_path: ''

@@ -5,7 +5,9 @@ Callbacks check (InputGate) and store the latest ``haptic/pose`` and, in force m
 at ``rate_hz`` hands them to :meth:`deformable_sim.scene.Scene.step` and publishes
 the reply on ``haptic/proxy`` and ``haptic/feedback``, stamped with the pose they
 answer. Mesh topics cost nothing while nobody subscribes; ``mesh/topology`` is
-latched. Topics: :mod:`.contract`; parameters: :mod:`.simulator_parameters`.
+latched. ``~/refine`` keeps within ``refine.max_nodes`` and ``refine.min_interval_s``.
+A second publisher on ``haptic/pose`` (bridge) or the replies (simulator) is warned
+about. Topics: :mod:`.contract`; parameters: :mod:`.simulator_parameters`.
 
 Run: ``ros2 run deformable_haptics simulator --ros-args --params-file
 config/simulator.yaml`` (or the same executable from the venv without ROS).
@@ -29,7 +31,8 @@ from deformable_haptics_ros.input_gate import InputGate, clip
 from deformable_haptics_ros.node_parameters import (check_value, declare_parameters,
                                                     report_bad_parameters)
 from deformable_haptics_ros.simulator_parameters import (LIVE_PARAMETERS, PARAMETERS,
-                                                         declare_ignored, scene_changes,
+                                                         PEER_TOPICS, configure_scene,
+                                                         declare_ignored, peer_warnings,
                                                          scene_from)
 from deformable_sim import _numba_cache
 from deformable_sim.mesh import MeshError
@@ -51,8 +54,8 @@ class SimulatorNode(rt.Node):
         self._params = p = declare_parameters(self, PARAMETERS)
         declare_ignored(self)
         self.scene = scene_from(p)
-        self.dt = 1.0 / p['rate_hz']
-        self.device_frame, self.scene_frame = p['device_frame'], p['scene_frame']
+        self.dt, self.device_frame = 1.0 / p['rate_hz'], p['device_frame']
+        self.scene_frame = p['scene_frame']
         gate = dict(frame_id=self.device_frame, max_age_s=p['input.max_age_s'],
                     max_rate_hz=p['input.max_rate_hz'])
         self.pose_gate = InputGate(contract.TOPIC_POSE, **gate)
@@ -60,7 +63,7 @@ class SimulatorNode(rt.Node):
         # The latest valid inputs: (receive ns, device-frame position [m] or force [N], stamp).
         self._pose = self._wrench = None
         self.coupling_announced = None   # the bridge's k [N/m]; None: contract default
-        self.coupling_dropped, self.started = 0, time.time()
+        self.coupling_dropped, self.started, self.peers = 0, time.time(), {}
         pub = self.create_publisher
         self.pub_feedback = pub(WrenchStamped, contract.TOPIC_FEEDBACK, rt.QOS_SENSOR_DATA)
         self.pub_proxy = pub(PoseStamped, contract.TOPIC_PROXY, rt.QOS_SENSOR_DATA)
@@ -74,6 +77,10 @@ class SimulatorNode(rt.Node):
         if self.scene.interaction is Interaction.FORCE:   # contact mode reads no wrench
             sub(WrenchStamped, contract.TOPIC_WRENCH, self._on_wrench, rt.QOS_SENSOR_DATA)
         sub(Float64, contract.TOPIC_COUPLING, self._on_coupling, rt.QOS_LATCHED)
+        # Cyclone's count_publishers counts what this node's readers match (with our own).
+        for msg_type, topic in ((PoseStamped, contract.TOPIC_PROXY),
+                                (WrenchStamped, contract.TOPIC_FEEDBACK)):
+            sub(msg_type, topic, lambda msg: None, rt.QOS_SENSOR_DATA)
         sub(Float64, contract.TOPIC_REFINE, self._on_refine, rt.QOS_DEFAULT)   # the last one
         self._publish_topology()
         self._retime(TIMERS)
@@ -90,15 +97,13 @@ class SimulatorNode(rt.Node):
 
     # --- parameters set at run time -------------------------------------------------------
     def _on_set_parameters(self, parameters) -> 'rt.SetParametersResult':
-        """Apply a batch of live parameters as a whole or not at all (Scene.configure checks
-        before it changes anything; the runtime refused read-only names and ranges).
-        """
+        """A batch of live parameters, all or nothing (configure_scene checks first)."""
         changes = {q.name: q.value for q in parameters if q.name in PARAMETERS}
         p = dict(self._params)
         try:
             for name, value in changes.items():
                 p[name] = check_value(name, PARAMETERS[name], value)
-            self.scene.configure(**scene_changes(p, set(changes)))   # all or nothing
+            configure_scene(self.scene, p, set(changes))   # all or nothing
         except (TypeError, ValueError) as exc:
             return rt.SetParametersResult(successful=False, reason=str(exc))
         # The scene took it: what follows cannot fail. input.timeout_s, input.workspace_*,
@@ -187,11 +192,13 @@ class SimulatorNode(rt.Node):
         self.pub_feedback.publish(conv.wrench_to_ros(fb, reply.force_device))
 
     def refine_at_tool(self, radius_m: float) -> int:
-        """Refine the surface around the proxy (or the apex if no tool) now; nodes added."""
+        """Refine around the proxy (the apex without a tool) within ``refine.*``; nodes added."""
         done = self.scene.refine(radius_m)
-        (self.get_logger().info if done.added else self.get_logger().warning)(str(done))
         if done.added:
+            self.get_logger().info(str(done))
             self._publish_topology()
+        else:              # refused (counted) or nothing there: throttled
+            self.get_logger().warning(f'~/refine: {done}', throttle_duration_sec=2.0)
         return done.added
 
     # --- mesh state and diagnostics ----------------------------------------------------
@@ -221,34 +228,34 @@ class SimulatorNode(rt.Node):
 
     def summary(self) -> dict:
         """Counters and step-time statistics (of the latest steps)."""
-        c, elapsed = self.scene.counters, max(time.time() - self.started, 1e-9)
-        return {
-            'node': 'simulator', 'mesh': self.scene.model.mesh.name,
-            'nodes': self.scene.model.particle_count, 'steps': c.steps,
-            'step_rate_hz': c.steps / elapsed, **c.step_time_ms(),
-            'pose_received': self.pose_gate.accepted,
-            'pose_dropped': dict(self.pose_gate.dropped),
-            'wrench_received': self.wrench_gate.accepted,
-            'wrench_dropped': dict(self.wrench_gate.dropped), 'feedback_published': c.replies,
-            'contact_replies': c.contact_replies, 'peak_feedback_n': c.peak_force_n,
-            'coupling_stiffness_n_per_m': self.scene.coupling_stiffness_n_per_m,
-            'coupling_dropped': self.coupling_dropped,
-            'recoveries': self.scene.sim.health.recoveries,
-            'max_abs_volume_variation_pct': c.max_abs_volume_variation_pct,  # at mesh_rate_hz
-            'diverged_resets': c.diverged_resets, 'refinements': c.refinements,
-            'elapsed_s': elapsed,
-        }
+        s, elapsed = self.scene.summary(), max(time.time() - self.started, 1e-9)
+        pose, wrench = self.pose_gate, self.wrench_gate
+        return {'node': 'simulator', **s, 'step_rate_hz': s['steps'] / elapsed,
+                'pose_received': pose.accepted, 'pose_dropped': dict(pose.dropped),
+                'wrench_received': wrench.accepted, 'wrench_dropped': dict(wrench.dropped),
+                'coupling_dropped': self.coupling_dropped, 'publishers': dict(self.peers),
+                'elapsed_s': elapsed}
+
+    def check_peers(self) -> list:
+        """Count publishers on :data:`PEER_TOPICS`; warn (throttled); return the warnings."""
+        self.peers = {t: self.count_publishers(t) for t in PEER_TOPICS}
+        warnings = peer_warnings(self.peers) + self.scene.take_notices()
+        if warnings:       # one call site: rclpy throttles per site
+            self.get_logger().warning('; '.join(warnings), throttle_duration_sec=5.0)
+        return warnings
 
     def diagnostics_status(self):
         """The simulation DiagnosticStatus: health, and the values the step now uses."""
-        s, status = self.summary(), DiagnosticStatus()
+        warnings, s, status = self.check_peers(), self.summary(), DiagnosticStatus()
         status.name, status.hardware_id = f'{self.get_name()}: simulation', s['mesh']
         status.level, status.message = (
             (DiagnosticStatus.ERROR, 'diverged and was reset') if s['diverged_resets'] else
+            (DiagnosticStatus.WARN, '; '.join(warnings)) if warnings else
             (DiagnosticStatus.WARN, 'slower than real time')
             if s['step_time_ms_p99'] > 1e3 * self.dt else (DiagnosticStatus.OK, 'running'))
         values = {k: s[k] for k in ('step_time_ms_median', 'step_time_ms_p99', 'pose_received',
-                                    'pose_dropped', 'wrench_dropped', 'contact_replies')}
+                                    'pose_dropped', 'wrench_dropped', 'contact_replies',
+                                    'recent_step_rate_hz', 'publishers')}
         # From the objects the step uses, so a parameter set shows once applied.
         values.update(self.scene.describe(), rate_hz=1.0 / self.dt, coupling_source=(
             contract.TOPIC_COUPLING if self.coupling_announced is not None

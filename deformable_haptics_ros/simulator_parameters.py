@@ -8,6 +8,13 @@ transform and the :class:`~deformable_sim.scene.Scene`. A live parameter
 (``live=True``) is applied by the node's set callback; every other one builds
 the body, the integrator or the topic contract with the bridge once, so it is
 read-only: restart the node to change it.
+
+Work per step is bounded by the parameters' ranges: the explicit integrator takes
+at most ``max_substeps`` substeps, and a configuration that would need more
+(``material.*``, ``rate_hz``) is refused, at start (exit 2) and by a live set, with
+a message naming the parameters and the rate that would keep within the cap
+(:func:`step_work_refusal`). :data:`PEER_TOPICS` and :func:`peer_warnings` are what
+the node says about other publishers on its topics.
 """
 from __future__ import annotations
 
@@ -17,12 +24,18 @@ from deformable_haptics_ros import contract
 from deformable_haptics_ros.node_parameters import Param
 from deformable_sim.mesh import MeshError
 from deformable_sim.model import Material, Scheme
-from deformable_sim.scene import BodySpec, Interaction, Scene, Shape, build_body
+from deformable_sim.scene import (BodySpec, Interaction, RefineLimits, Scene, Shape,
+                                  StepWorkExceeded, build_body)
 from deformable_sim.transform import DeviceToScene
 
 __all__ = ['NodeIntegrator', 'PARAMETERS', 'LIVE_PARAMETERS', 'IGNORED_PARAMETERS',
            'declare_ignored', 'scene_changes', 'material_from', 'transform_from',
-           'integrator_options_from', 'scene_from']
+           'integrator_options_from', 'refine_limits_from', 'step_work_refusal', 'scene_from',
+           'configure_scene', 'PEER_TOPICS', 'peer_warnings']
+
+PEER_TOPICS = (contract.TOPIC_POSE, contract.TOPIC_PROXY, contract.TOPIC_FEEDBACK)
+"""Topics with one publisher each when one bridge and one simulator talk (the simulator's
+own reply publishers count)."""
 
 
 class NodeIntegrator(enum.Enum):
@@ -54,6 +67,9 @@ PARAMETERS = {
         0.0, "volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is "
         'nearly incompressible', live=True, lo=0.0, hi=1e9),
     'integrator': Param('implicit_euler', 'integrator', choices=NodeIntegrator),
+    'max_substeps': Param(100, 'semi_implicit_euler: most substeps per step, a bound on its '
+                          'work (a material and rate_hz that need more are refused; 642 nodes: '
+                          'about 45 us a substep)', lo=1, hi=10_000),
     'newton_iterations': Param(1, 'Newton iterations per implicit step', live=True, lo=1,
                                hi=20),
     'cg_tolerance': Param(1e-3, 'relative CG residual of the implicit solve (tighter buys no '
@@ -93,6 +109,10 @@ PARAMETERS = {
                                live=True, lo=1.0, hi=1e6),
     'refine.radius_m': Param(0.01, 'radius of a run-time refinement around the tool [m]',
                              live=True, lo=1e-5, hi=10.0),
+    'refine.max_nodes': Param(2562, 'a refinement that would leave more nodes is refused',
+                              live=True, lo=4, hi=200_000),
+    'refine.min_interval_s': Param(1.0, 'a refinement sooner than this after the previous '
+                                   'one is refused [s]', live=True, lo=0.0, hi=3600.0),
     'summary_path': Param('', 'write a JSON summary here on exit (empty: none)', live=True),
 }
 
@@ -132,7 +152,9 @@ def scene_changes(p: dict, names: set) -> dict:
         except (TypeError, ValueError) as exc:
             raise ValueError(f'parameter "{prefix}": {exc}') from None
 
-    changes = {}
+    changes = {'dt': 1.0 / p['rate_hz']}     # checked against the explicit substep cap
+    if touched('refine.'):
+        changes['refine_limits'] = refine_limits_from(p)
     if touched('material.'):
         changes['material'] = checked('material', lambda: material_from(p))
     if touched('device_to_scene.'):
@@ -144,6 +166,28 @@ def scene_changes(p: dict, names: set) -> dict:
         changes['integrator_options'] = {'newton_iterations': p['newton_iterations'],
                                          'cg_tolerance': p['cg_tolerance']}
     return changes
+
+
+def peer_warnings(publishers: dict) -> list:
+    """What to warn about in ``{topic: publisher count}`` of :data:`PEER_TOPICS`."""
+    return [f'{n} publishers on {topic}: ' + (
+        'more than one bridge sends poses, but one simulator serves one tool (several '
+        'tools: issue 11)' if topic == contract.TOPIC_POSE else
+        'another simulator answers too, and a bridge renders both')
+        for topic, n in publishers.items() if n > 1]
+
+
+def configure_scene(scene: Scene, p: dict, names: set) -> None:
+    """Apply the parameters ``names`` of ``p`` to ``scene``, all of them or none.
+
+    Raises:
+        ValueError: what the core refuses, naming the parameters (a material or rate
+            that needs more explicit substeps than max_substeps: :func:`step_work_refusal`).
+    """
+    try:
+        scene.configure(**scene_changes(p, names))
+    except StepWorkExceeded as exc:
+        raise ValueError(step_work_refusal(exc, p)) from None
 
 
 def material_from(p: dict) -> Material:
@@ -167,7 +211,25 @@ def integrator_options_from(p: dict) -> dict:
     """The integrator's options (the implicit one's Newton iterations and CG tolerance)."""
     if NodeIntegrator(p['integrator']) is NodeIntegrator.IMPLICIT_EULER:
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance']}
-    return {}
+    return {'max_substeps': p['max_substeps']}
+
+
+def refine_limits_from(p: dict) -> RefineLimits:
+    """The RefineLimits of the ``refine.*`` parameters."""
+    return RefineLimits(max_nodes=p['refine.max_nodes'],
+                        min_interval_s=p['refine.min_interval_s'])
+
+
+def step_work_refusal(exc: StepWorkExceeded, p: dict) -> str:
+    """Why a configuration is refused, naming the parameters that set the explicit work."""
+    fix = (f'rate_hz >= {exc.min_rate_hz:.4g}, ' if exc.min_rate_hz <= PARAMETERS['rate_hz'].hi
+           else '')
+    return (f'parameters "integrator" = semi_implicit_euler, "rate_hz" = {p["rate_hz"]:g}, '
+            f'"max_substeps" = {p["max_substeps"]} and "material.*" (mass_kg = '
+            f'{p["material.mass_kg"]:g}, surface_modulus_pa = '
+            f'{p["material.surface_modulus_pa"]:g}, inner_modulus_pa = '
+            f'{p["material.inner_modulus_pa"]:g}): {exc}. Use {fix}integrator:=implicit_euler, '
+            'a heavier or softer material, or a larger max_substeps')
 
 
 def scene_from(p: dict) -> Scene:
@@ -186,12 +248,18 @@ def scene_from(p: dict) -> Scene:
     kind = NodeIntegrator(p['integrator']).value
     transform = transform_from(p)
     try:
-        return Scene(model, integrator=kind, integrator_options=integrator_options_from(p),
+        scene = Scene(model, integrator=kind, integrator_options=integrator_options_from(p),
                      interaction=p['interaction'], floating=p['floating'], transform=transform,
                      tool_radius_m=p['tool.radius_m'],
                      contact_stiffness_n_per_m=p['tool.contact_stiffness_n_per_m'],
-                     coupling_stiffness_n_per_m=contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M)
+                     coupling_stiffness_n_per_m=contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M,
+                     refine_limits=refine_limits_from(p))
     except ValueError as exc:
         if p['floating']:          # what the core refuses beyond the declared ranges
             raise ValueError(f'parameter "floating": {exc}') from None
         raise
+    try:
+        scene.check_step_work(1.0 / p['rate_hz'])
+    except StepWorkExceeded as exc:
+        raise ValueError(step_work_refusal(exc, p)) from None
+    return scene

@@ -39,7 +39,7 @@ from .model import Control, Model, State
 
 __all__ = ['Integrator', 'IntegratorKind', 'SemiImplicitEuler', 'ImplicitEuler', 'StepStats',
            'ActiveSet', 'make_integrator', 'default_integrator', 'SubstepCapExceeded',
-           'SolverCapWarning', 'check_dt']
+           'SolverCapWarning', 'check_dt', 'explicit_substeps']
 
 
 class IntegratorKind(enum.StrEnum):
@@ -207,6 +207,15 @@ class Integrator:
         raise NotImplementedError
 
 
+def explicit_substeps(dt: float, stable_dt: float, safety: float) -> int:
+    """Fewest substeps of ``dt`` [s] whose size stays under ``safety`` x ``stable_dt`` [s].
+
+    At least 1; ``stable_dt`` may be inf (a body without springs). The count is exact
+    however large (a Python int), so a cap compares it before any work is done.
+    """
+    return max(1, int(math.ceil(dt / (safety * stable_dt))))
+
+
 @nb.njit(cache=True, nogil=True)
 def _max_attachment_rate(att_nodes, att_k, inv_mass):
     """max k_a / m_i over attachment springs [1/s^2]."""
@@ -271,7 +280,12 @@ class SemiImplicitEuler(Integrator):
             w_att2 = _max_attachment_rate(control.attach_nodes, control.attach_stiffness,
                                           self.model.particle_inv_mass)
             stable = 2.0 / math.sqrt(w_model * w_model + w_att2) if w_att2 > 0 else stable
-        return max(1, int(math.ceil(dt / (self.safety * stable))))
+        return explicit_substeps(dt, stable, self.safety)
+
+    @property
+    def stable_dt(self) -> float:
+        """The bound model's stable explicit step [s] (attachment springs not included)."""
+        return self._stable_dt
 
     def step(self, state_in, state_out, dt, control=None) -> StepStats:
         dt = check_dt(dt)

@@ -12,9 +12,15 @@ one). In :attr:`Interaction.CONTACT` the tool position drives the proxy and the
 reply is the proxy and the coupling force k (proxy - tool), both in the device
 frame; in :attr:`Interaction.FORCE` the user's force pushes the node nearest the
 tool and the reply is that node and the reaction. :meth:`Scene.refine` rebuilds
-simulation, tool and anchors on a refined mesh keeping the state; :meth:`Scene.reset`
-puts the body back at rest; :meth:`Scene.configure` and
-:meth:`Scene.set_coupling_stiffness` are the live settings.
+simulation, tool and anchors on a refined mesh keeping the state, within the
+scene's :class:`RefineLimits`; :meth:`Scene.reset` puts the body back at rest;
+:meth:`Scene.configure` and :meth:`Scene.set_coupling_stiffness` are the live settings.
+
+Work per step is bounded whatever the settings: the explicit integrator's substeps
+by its ``max_substeps`` (:meth:`Scene.check_step_work` refuses a step size and
+material that would need more; a contact that needs more at run time is stepped by
+backward Euler, see :mod:`deformable_sim.simulation`), the implicit one's by its
+Newton and CG iteration caps.
 
 :func:`build_body` is the builder of the body from a :class:`BodySpec` (a mesh
 file or one of the generated :class:`Shape` s).
@@ -35,7 +41,7 @@ from deformable_haptics_common.validation import check_choice, check_int, check_
 from . import shapes
 from .anchors import FloatingAnchors
 from .contact import ToolContact
-from .integrators import StepStats, make_integrator
+from .integrators import SemiImplicitEuler, StepStats, explicit_substeps, make_integrator
 from .mesh import load_mesh
 from .model import Material, Model, Scheme, build_model
 from .refine import refine_model
@@ -43,7 +49,46 @@ from .simulation import Simulation, SimulationDiverged
 from .transform import DeviceToScene
 
 __all__ = ['Interaction', 'Shape', 'BodySpec', 'build_body', 'StepReply', 'SceneCounters',
-           'Refinement', 'Scene']
+           'Refinement', 'RefineLimits', 'StepWorkExceeded', 'Scene']
+
+STEP_WINDOW = 10_000
+"""Steps the rolling step statistics keep (33 s at 300 Hz): they follow the latest steps."""
+
+
+class StepWorkExceeded(ValueError):
+    """An explicit step of ``dt`` would need more substeps than the integrator's cap.
+
+    Attributes:
+        needed: substeps the stability bound asks for; cap: the integrator's max_substeps.
+        dt: the step [s]; stable_dt: the stable explicit substep [s].
+        min_rate_hz: the lowest step rate [Hz] (dt = 1 / rate) the cap allows.
+    """
+
+    def __init__(self, needed: int, cap: int, dt: float, stable_dt: float, safety: float):
+        self.needed, self.cap, self.dt, self.stable_dt = needed, cap, dt, stable_dt
+        self.min_rate_hz = 1.0 / (cap * safety * stable_dt)
+        super().__init__(f'semi-implicit Euler would need {needed} substeps per step of '
+                         f'{dt:g} s (stable substep {stable_dt:.3g} s), above max_substeps = '
+                         f'{cap}; a step rate of at least {self.min_rate_hz:.4g} Hz keeps '
+                         'within it')
+
+
+@dataclass(frozen=True)
+class RefineLimits:
+    """What :meth:`Scene.refine` refuses.
+
+    Attributes:
+        max_nodes: a refinement that would leave more nodes than this is refused.
+        min_interval_s: a refinement sooner than this after the previous attempt is
+            refused [s] (0: none).
+    """
+
+    max_nodes: int = 2562
+    min_interval_s: float = 1.0
+
+    def __post_init__(self):
+        check_int('max_nodes', self.max_nodes, lo=1)
+        check_real('min_interval_s', self.min_interval_s, lo=0.0)
 
 
 class Interaction(enum.Enum):
@@ -150,10 +195,12 @@ class SceneCounters:
         replies: steps that answered an input; ``contact_replies``: of them in contact.
         peak_force_n: largest |force| of a reply, device frame [N].
         diverged_resets: steps whose body diverged and was reset.
-        refinements: refinements that added nodes.
+        refinements: refinements that added nodes; ``refinements_refused``: requests
+            :class:`RefineLimits` refused.
         max_abs_volume_variation_pct: largest |volume variation| sampled by
             :meth:`Scene.sample_volume` [%].
-        step_time_s: wall time of the latest steps [s].
+        step_time_s: wall time of the latest steps [s]; ``step_start_s``: their start
+            times (``time.perf_counter``) [s]; both keep the latest :data:`STEP_WINDOW`.
     """
 
     steps: int = 0
@@ -162,9 +209,18 @@ class SceneCounters:
     peak_force_n: float = 0.0
     diverged_resets: int = 0
     refinements: int = 0
+    refinements_refused: int = 0
     max_abs_volume_variation_pct: float = 0.0
     step_time_s: collections.deque = field(
-        default_factory=lambda: collections.deque(maxlen=10_000))
+        default_factory=lambda: collections.deque(maxlen=STEP_WINDOW))
+    step_start_s: collections.deque = field(
+        default_factory=lambda: collections.deque(maxlen=STEP_WINDOW))
+
+    def recent_step_rate_hz(self) -> float:
+        """Steps per second over the kept steps (0 with fewer than two) [Hz]."""
+        starts = self.step_start_s
+        span = starts[-1] - starts[0] if len(starts) > 1 else 0.0
+        return (len(starts) - 1) / span if span > 0 else 0.0
 
     def step_time_ms(self) -> dict:
         """Median, 99th percentile and maximum of the kept step times [ms]."""
@@ -176,14 +232,19 @@ class SceneCounters:
 
 @dataclass
 class Refinement:
-    """What :meth:`Scene.refine` did: around ``centre`` [m] (3,), radius [m], nodes added."""
+    """What :meth:`Scene.refine` did: around ``centre`` [m] (3,), radius [m], nodes added;
+    ``refused``: why :class:`RefineLimits` refused it (empty: not refused).
+    """
 
     centre: np.ndarray
     radius_m: float
     added: int
     particle_count: int = field(default=0)
+    refused: str = ''
 
     def __str__(self) -> str:
+        if self.refused:
+            return f'refinement refused: {self.refused}'
         if not self.added:
             return f'refinement within {self.radius_m} m: no triangle there, nothing added'
         return (f'refined around {np.round(self.centre, 4).tolist()} m, r={self.radius_m} m: '
@@ -205,6 +266,7 @@ class Scene:
         contact_stiffness_n_per_m: contact penalty per triangle [N/m].
         coupling_stiffness_n_per_m: device-proxy coupling [N/m], the one the haptic
             bridge renders (it announces it; see :meth:`set_coupling_stiffness`).
+        refine_limits: what :meth:`refine` refuses; None: nothing (library use).
 
     Raises:
         ValueError: an argument the core refuses (the message names it).
@@ -215,7 +277,8 @@ class Scene:
                  interaction: Interaction | str = Interaction.CONTACT, floating: bool = False,
                  transform: Optional[DeviceToScene] = None, tool_radius_m: float = 0.005,
                  contact_stiffness_n_per_m: float = 2000.0,
-                 coupling_stiffness_n_per_m: float = 200.0):
+                 coupling_stiffness_n_per_m: float = 200.0,
+                 refine_limits: Optional[RefineLimits] = None):
         self.interaction = check_choice('interaction', interaction, Interaction)
         self.integrator_options = dict(integrator_options or {})
         self.sim = Simulation(model, make_integrator(integrator, model,
@@ -231,6 +294,9 @@ class Scene:
         self.last_proxy: Optional[np.ndarray] = None
         """The last proxy in the scene [m] (3,), kept after a release: where to refine."""
         self.counters = SceneCounters()
+        self.refine_limits = refine_limits
+        self._last_refine_s: Optional[float] = None
+        self._cap_hits_told = 0
 
     def __str__(self) -> str:
         m = self.model
@@ -257,6 +323,7 @@ class Scene:
         reply = self._answer(tool_position_device, user_force_device, dt)
         c = self.counters
         c.steps += 1
+        c.step_start_s.append(t0)
         c.step_time_s.append(time.perf_counter() - t0)
         if reply.answered:
             c.replies += 1
@@ -308,27 +375,53 @@ class Scene:
         return None
 
     # --- refine and reset ----------------------------------------------------------------
-    def refine(self, radius_m: float, centre=None) -> Refinement:
+    def refine(self, radius_m: float, centre=None, *, now_s: Optional[float] = None
+               ) -> Refinement:
         """Refine the surface within ``radius_m`` [m] of ``centre`` [m] (3,) and step on.
 
         ``centre`` defaults to the last proxy, or the highest node when the tool has
         not touched yet. Old nodes keep their state bit for bit; the tool keeps its
-        proxy and settings, the anchors are rebuilt on the refined body.
+        proxy and settings, the anchors are rebuilt on the refined body. Within
+        :attr:`refine_limits`: a request sooner than ``min_interval_s`` after the
+        previous one (``now_s``: ``time.monotonic()`` [s] by default), or one that would
+        leave more than ``max_nodes`` nodes, changes nothing and is counted in
+        ``counters.refinements_refused``; the Refinement says why.
         """
         radius_m = check_real('radius_m', radius_m, lo=0.0, lo_open=True)
+        limits, now_s = self.refine_limits, time.monotonic() if now_s is None else now_s
         q = self.sim.state.particle_q
         if centre is None:
             centre = self.last_proxy if self.last_proxy is not None else \
                 q[int(np.argmax(q[:, 2]))]
         centre = np.array(centre, dtype=np.float64)
+        count = self.model.particle_count
+        if limits is not None:
+            refused = ''
+            if self._last_refine_s is not None and \
+                    now_s - self._last_refine_s < limits.min_interval_s:
+                refused = (f'{now_s - self._last_refine_s:.3g} s after the previous request, '
+                           f'sooner than refine.min_interval_s = {limits.min_interval_s:g} s')
+            elif count >= limits.max_nodes:
+                refused = f'{count} nodes already, refine.max_nodes = {limits.max_nodes}'
+            if refused:
+                return self._refused(centre, radius_m, refused)
+            self._last_refine_s = now_s
         new_model, new_state, result = refine_model(self.model, self.sim.state, centre=centre,
                                                     radius=radius_m)
         if result.is_noop:
-            return Refinement(centre, radius_m, 0, self.model.particle_count)
+            return Refinement(centre, radius_m, 0, count)
+        if limits is not None and new_model.particle_count > limits.max_nodes:
+            return self._refused(centre, radius_m, (
+                f'it would leave {new_model.particle_count} nodes, above refine.max_nodes = '
+                f'{limits.max_nodes} (now {count}); a smaller radius adds fewer'))
         self._replace_model(new_model, new_state)
         self.counters.refinements += 1
         return Refinement(centre, radius_m, int(result.new_vertex_count),
                           new_model.particle_count)
+
+    def _refused(self, centre, radius_m: float, reason: str) -> Refinement:
+        self.counters.refinements_refused += 1
+        return Refinement(centre, radius_m, 0, self.model.particle_count, refused=reason)
 
     def reset(self) -> None:
         """Body back at rest, inputs cleared, tool released, anchors at rest."""
@@ -356,7 +449,8 @@ class Scene:
                   tool_radius_m: Optional[float] = None,
                   contact_stiffness_n_per_m: Optional[float] = None,
                   transform: Optional[DeviceToScene] = None,
-                  integrator_options: Optional[dict] = None) -> None:
+                  integrator_options: Optional[dict] = None, dt: Optional[float] = None,
+                  refine_limits: Optional[RefineLimits] = None) -> None:
         """Change live settings all together, or raise before changing anything.
 
         Args:
@@ -367,8 +461,12 @@ class Scene:
                 position jumps) and starts again from the next pose.
             integrator_options: ``newton_iterations`` (int >= 1) and ``cg_tolerance``
                 (in (0, 1)) of an implicit integrator; ignored by one without them.
+            dt: the step the caller will use [s]: with the new material it must keep
+                within the explicit integrator's cap (:meth:`check_step_work`).
+            refine_limits: new :class:`RefineLimits`.
 
         Raises:
+            StepWorkExceeded: ``dt`` and the material need more substeps than the cap.
             ValueError, TypeError: a value the core refuses (the message names it).
         """
         new_model = None
@@ -383,7 +481,11 @@ class Scene:
         tool = self._new_tool(self.model if new_model is None else new_model, radius,
                               k_contact)
         options = self._checked_options(integrator_options or {})
+        if dt is not None:
+            self.check_step_work(dt, new_model)
         # Everything is checked: apply.
+        if refine_limits is not None:
+            self.refine_limits = refine_limits
         if new_model is not None:
             self._replace_model(new_model, self.sim.state.copy())
         tool.proxy = self.tool.proxy
@@ -395,6 +497,25 @@ class Scene:
             self.transform = transform
             self.sim.control.clear_attachments()
             self.tool.reset()
+
+    def check_step_work(self, dt: float, model: Optional[Model] = None) -> int:
+        """Substeps an explicit step of ``dt`` [s] takes on ``model`` (default: the body).
+
+        1 for an implicit integrator (its work is bounded by its iteration caps).
+
+        Raises:
+            StepWorkExceeded: more than the explicit integrator's ``max_substeps``.
+        """
+        integrator = self.sim.integrator
+        if not isinstance(integrator, SemiImplicitEuler):
+            return 1
+        stable = integrator.stable_dt if model is None else model.stable_dt_explicit()
+        needed = explicit_substeps(dt, stable, integrator.safety) \
+            if integrator.substeps == 'auto' else int(integrator.substeps)
+        if integrator.max_substeps is not None and needed > integrator.max_substeps:
+            raise StepWorkExceeded(needed, integrator.max_substeps, dt, stable,
+                                   integrator.safety)
+        return needed
 
     @staticmethod
     def _checked_options(options: dict) -> dict:
@@ -425,6 +546,28 @@ class Scene:
         c.max_abs_volume_variation_pct = max(c.max_abs_volume_variation_pct, abs(dv))
         return dv
 
+    def summary(self) -> dict:
+        """Counters and step-time statistics (of the latest :data:`STEP_WINDOW` steps)."""
+        c, h = self.counters, self.sim.health
+        return {'mesh': self.model.mesh.name, 'nodes': self.model.particle_count,
+                'steps': c.steps, 'recent_step_rate_hz': c.recent_step_rate_hz(),
+                **c.step_time_ms(), 'feedback_published': c.replies,
+                'contact_replies': c.contact_replies, 'peak_feedback_n': c.peak_force_n,
+                'coupling_stiffness_n_per_m': self.tool.k_coupling,
+                'recoveries': h.recoveries, 'substep_cap_hits': h.substep_cap_hits,
+                'max_abs_volume_variation_pct': c.max_abs_volume_variation_pct,
+                'diverged_resets': c.diverged_resets, 'refinements': c.refinements,
+                'refinements_refused': c.refinements_refused}
+
+    def take_notices(self) -> list:
+        """What changed in the step's bounds since the last call (texts; [] if nothing)."""
+        hits, told = self.sim.health.substep_cap_hits, self._cap_hits_told
+        self._cap_hits_told = hits
+        if hits <= told:
+            return []
+        return [f'{hits - told} explicit steps needed more than max_substeps and were taken '
+                f'by backward Euler; the last: {self.sim.health.last_substep_cap}']
+
     def describe(self) -> dict:
         """The values the step now uses and the body's health (numbers, strings, dicts)."""
         h = self.sim.health
@@ -433,14 +576,16 @@ class Scene:
                'energy_total_j': h.energy.get('total', 0.0),
                'kinetic_energy_j': h.energy.get('kinetic', 0.0), 'integrator': h.integrator,
                'substeps': h.substeps, 'cg_iterations': h.cg_iterations,
+               'substep_cap_hits': h.substep_cap_hits, 'last_substep_cap': h.last_substep_cap,
                'recoveries': h.recoveries, 'last_recovery': h.last_recovery,
+               'refinements_refused': self.counters.refinements_refused,
                'material': dataclasses.asdict(self.model.material),
                'tool': {'radius_m': self.tool.radius,
                         'contact_stiffness_n_per_m': self.tool.k_contact},
                'coupling_stiffness_n_per_m': self.tool.k_coupling,
                'device_to_scene': self.transform.as_dict()}
         # The running integrator's (recovery may have switched to another one).
-        for name in ('newton_iterations', 'cg_tolerance'):
+        for name in ('newton_iterations', 'cg_tolerance', 'max_substeps'):
             if hasattr(self.sim.integrator, name):
                 out[name] = getattr(self.sim.integrator, name)
         return out

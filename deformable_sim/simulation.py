@@ -9,7 +9,11 @@ node ran away. On a violation the step is rolled back and retried: with 4x
 and 16x the explicit substeps, then with backward Euler (2 Newton
 iterations), then with backward Euler on 4 and 16 sub-steps of dt. After
 ``switch_after`` consecutive recovered steps the simulation switches to the
-integrator that recovered them (reported in :class:`Health`). If every retry
+integrator that recovered them (reported in :class:`Health`). A semi-implicit
+step whose substeps would exceed the integrator's ``max_substeps`` (attachment
+springs of a stiff contact on a light node can raise them at run time) is taken
+by backward Euler instead, and counted (``Health.substep_cap_hits``): no step
+does more than the cap's work. If every retry
 fails, :class:`SimulationDiverged` is raised naming the step and the cause;
 the published state is the last good one, so nothing non-finite is ever
 published.
@@ -35,7 +39,7 @@ from deformable_haptics_common.validation import check_int, check_real
 
 from . import kernels
 from .integrators import (ImplicitEuler, Integrator, SemiImplicitEuler, StepStats,
-                          default_integrator)
+                          SubstepCapExceeded, default_integrator)
 from .model import Control, Model, State
 from .volume import volume_kernel
 
@@ -181,6 +185,9 @@ class Health:
         substeps, cg_iterations, cg_residual: of the last integrated step.
         capped_solves: integrated steps whose linear solve stopped at its
             iteration cap above tolerance (see StepStats.cg_capped).
+        substep_cap_hits: explicit steps that would have needed more substeps than
+            ``max_substeps`` and were taken by backward Euler instead;
+            ``last_substep_cap``: the text of the last one.
         step_time_s: wall time of the last step call [s].
         sleeping: whether the body sleeps now; slept_steps: steps skipped asleep.
         energy: the monitor's last energies [J].
@@ -196,6 +203,8 @@ class Health:
     cg_iterations: int = 0
     cg_residual: float = 0.0
     capped_solves: int = 0
+    substep_cap_hits: int = 0
+    last_substep_cap: str = ''
     step_time_s: float = 0.0
     sleeping: bool = False
     slept_steps: int = 0
@@ -400,7 +409,10 @@ class Simulation:
                 # The state was replaced from outside: its energy is a new reference.
                 self.monitor.reset()
             self.wake()
-        stats = self.integrator.step(self.state, self._next, dt, self.control)
+        try:
+            stats = self.integrator.step(self.state, self._next, dt, self.control)
+        except SubstepCapExceeded as exc:   # raised before the explicit step did anything
+            stats = self._step_over_cap(dt, exc)
         cause = self.monitor.check(self._next, stats.external_work_j) if self.monitor else None
         if cause is not None:
             stats = self._recover(dt, cause)
@@ -451,6 +463,19 @@ class Simulation:
             self._snap_control.take(self.control)
             np.copyto(self._snap_q, q)
             np.copyto(self._snap_qd, qd)
+
+    def _step_over_cap(self, dt: float, exc: SubstepCapExceeded) -> StepStats:
+        """This step by backward Euler: the explicit one would need more than its cap."""
+        key = ('over_cap',)
+        if key not in self._retry_cache:
+            self._retry_cache[key] = ImplicitEuler(self.model, newton_iterations=2,
+                                                   cg_tolerance=1e-4)
+        fallback = self._retry_cache[key]
+        self.health.substep_cap_hits += 1
+        self.health.last_substep_cap = (
+            f'step {self.state.step_count}: {exc.needed} substeps needed, above '
+            f'max_substeps = {exc.cap}: taken by {fallback.name}')
+        return fallback.step(self.state, self._next, dt, self.control)
 
     # --- recovery ----------------------------------------------------------------------
     def _retry_plan(self, dt: float) -> list[tuple[Integrator, int]]:
