@@ -7,6 +7,7 @@ discovery parameters differ from the first one's.
 
 Fixtures (helpers in node_processes.py):
 - ``domain_id``: a ROS_DOMAIN_ID of the test module's own (int);
+- ``ros_domain``: this process joins that domain for one test (nodes made in the test);
 - ``node_env``: the environment for a node process in that domain;
 - ``spawn_node``: ``spawn_node(module, log_path, *ros_args, env=None)`` starts a node
   process; every process it started is stopped (SIGINT, then kill) at teardown.
@@ -27,6 +28,16 @@ def _loopback_discovery(monkeypatch):
 def domain_id(request) -> int:
     """A ROS_DOMAIN_ID that only this test module (in this pytest process) uses."""
     return node_processes.domain_for(request.module.__name__)
+
+
+@pytest.fixture
+def ros_domain(monkeypatch, domain_id) -> int:
+    """This process in the module's domain for one test, without an inherited
+    CYCLONEDDS_URI; the domain id.
+    """
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
+    monkeypatch.delenv('CYCLONEDDS_URI', raising=False)
+    return domain_id
 
 
 @pytest.fixture(scope='module')

@@ -3,16 +3,17 @@
 One copy of what the process tests need: a domain id of their own (so two test
 runs on one host, or two modules in one run, never see each other), the child
 environment (the repository on PYTHONPATH, no inherited DDS configuration), and
-start/stop of ``python -m <module> --ros-args ...`` with its output in a log file.
+start/stop of ``python -m <module> --ros-args ...`` with its output in a log file,
+and this process's own environment for the domain while a module-scoped run lasts.
 conftest.py turns these into fixtures (``domain_id``, ``node_env``, ``spawn_node``).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
-import zlib
 
 from repo_paths import ROOT
 
@@ -25,23 +26,55 @@ INHERITED_DDS_KEYS = ('CYCLONEDDS_URI', 'ROS_LOCALHOST_ONLY', 'ROS_AUTOMATIC_DIS
 """Environment a child must not inherit from the developer's shell."""
 
 
+_DOMAIN_SLOTS: dict = {}
+"""(base, span) -> {key: slot}: the keys of this process in the order they asked."""
+
+
 def domain_for(key: str, *, base: int = DOMAIN_BASE, span: int = DOMAIN_SPAN) -> int:
     """A ROS_DOMAIN_ID for ``key`` (a test module's name) in this pytest process.
 
-    Differs between modules of one run (by the key) and between concurrent runs on
-    one host (by the process id), within ``[base, base + span)``.
+    Within ``[base, base + span)``. Each new key takes the next slot, so the modules
+    of one run never share a domain (up to ``span`` of them); the slots start at an
+    offset set by the process id, so concurrent runs on one host usually differ too.
+    The same key always gets the same id.
     """
-    return base + (zlib.crc32(key.encode()) + 7 * os.getpid()) % span
+    slots = _DOMAIN_SLOTS.setdefault((base, span), {})
+    slot = slots.setdefault(key, len(slots))
+    return base + (7 * os.getpid() + slot) % span
 
 
-def child_env(domain_id: int, **extra: str) -> dict:
+def child_env(domain_id: int, *, inherit_pythonpath: bool = False, **extra: str) -> dict:
     """Environment of a node process: this one's, minus inherited DDS settings, plus the
     domain, the repository on PYTHONPATH and ``extra``.
+
+    With ``inherit_pythonpath`` this process's PYTHONPATH follows the repository (under a
+    sourced ROS 2 the child then imports rclpy and runs on the backend this process
+    does); without, the repository is all of it.
     """
     env = {k: v for k, v in os.environ.items() if k not in INHERITED_DDS_KEYS}
-    env.update(ROS_DOMAIN_ID=str(domain_id), PYTHONPATH=ROOT)
+    paths = [ROOT, os.environ.get('PYTHONPATH', '')] if inherit_pythonpath else [ROOT]
+    env.update(ROS_DOMAIN_ID=str(domain_id), PYTHONPATH=os.pathsep.join(p for p in paths if p))
     env.update(extra)
     return env
+
+
+@contextlib.contextmanager
+def domain_environ(domain_id: int):
+    """This process in ``domain_id`` (``rt.init`` reads os.environ) with no inherited DDS
+    settings, as its node processes get them; os.environ is restored on exit.
+
+    For module-scoped runs (monkeypatch is per test).
+    """
+    keys = ('ROS_DOMAIN_ID', *INHERITED_DDS_KEYS)
+    saved = {key: os.environ.pop(key, None) for key in keys}
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            os.environ.pop(key, None)
+            if value is not None:
+                os.environ[key] = value
 
 
 def spawn_module(module: str, log_path, *ros_args: str, env: dict) -> subprocess.Popen:

@@ -11,8 +11,6 @@ import json
 import math
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -22,11 +20,12 @@ import ros_runtime as rt
 from ros_runtime.msgs import DiagnosticArray, Mesh, PoseStamped, WrenchStamped
 
 from deformable_haptics_ros import conversions as conv
-from repo_paths import ROOT
+import node_processes
+from repo_paths import CONFIG
+from ros_graph import joined_domain, spin_until
 
-# This module's own domain in 100..232 (232 is the highest Cyclone allows): no other test
-# module, parallel run or running demo (domain 0) hears these nodes.
-DOMAIN = str(100 + (os.getpid() + 97) % 133)
+pytestmark = pytest.mark.slow          # a simulator process and 20 000 messages
+
 WAIT_S = 60.0             # upper bound of each wait for an event on a loaded 2-core machine
 MAX_RATE_HZ = 200.0
 PER_KIND = 30             # bad messages of each kind
@@ -61,15 +60,6 @@ def _set(msg, *, position=None, orientation=None, frame=None, stamp_ns=None):
     if stamp_ns is not None:
         conv.ns_to_stamp(stamp_ns, msg.header.stamp)
     return msg
-
-
-def _env():
-    env = dict(os.environ)
-    for key in ('CYCLONEDDS_URI', 'ROS_LOCALHOST_ONLY', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                'ROS_STATIC_PEERS'):
-        env.pop(key, None)
-    env.update(ROS_DOMAIN_ID=DOMAIN, PYTHONPATH=ROOT)
-    return env
 
 
 class Actor:
@@ -109,104 +99,82 @@ class Actor:
             if time.monotonic() >= end:
                 return
 
-    def spin_until(self, predicate, proc, log, timeout_s=WAIT_S):
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            rt.spin_once(self.node, timeout_sec=0.01)
-            if predicate():
-                return True
-            if proc.poll() is not None:
-                pytest.fail(f'simulator exited with {proc.returncode}: {open(log).read()}')
-        return predicate()
-
 
 @pytest.fixture(scope='module')
-def abuse(tmp_path_factory):
+def abuse(tmp_path_factory, domain_id, node_env):
+    """The simulator through the bad poses, the flood and the valid ones; what it did."""
     tmp = tmp_path_factory.mktemp('bad_input')
     log, summary = str(tmp / 'simulator.log'), str(tmp / 'simulator_summary.json')
-    saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'CYCLONEDDS_URI', 'ROS_STATIC_PEERS',
-                                           'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY')}
-    for key in saved:
-        os.environ.pop(key, None)
-    os.environ['ROS_DOMAIN_ID'] = DOMAIN
     proc = None
-    rt.init(args=['bad_actor'])
     try:
-        actor = Actor()
-        with open(log, 'w') as fh:
-            proc = subprocess.Popen(
-                [sys.executable, '-m', 'deformable_haptics_ros.simulator_node', '--ros-args',
-                 '--params-file', os.path.join(ROOT, 'config', 'simulator.yaml'),
-                 '-p', f'input.max_rate_hz:={MAX_RATE_HZ}', '-p', f'summary_path:={summary}'],
-                cwd=ROOT, env=_env(), stdout=fh, stderr=subprocess.STDOUT)
-        assert actor.spin_until(lambda: actor.topology
-                                and actor.pub.get_subscription_count() >= 1, proc, log), \
-            'simulator did not come up'
-        # Matched on our side is not yet matched on the simulator's: send valid poses until
-        # one is answered, so the bad ones below all reach it.
-        valid = set()
+        with joined_domain(domain_id, 'bad_actor'):
+            actor = Actor()
+            proc = node_processes.spawn_module(
+                'deformable_haptics_ros.simulator_node', log,
+                '--params-file', os.fspath(CONFIG / 'simulator.yaml'),
+                '-p', f'input.max_rate_hz:={MAX_RATE_HZ}', '-p', f'summary_path:={summary}',
+                env=node_env)
+            assert spin_until(actor.node, lambda: actor.topology
+                              and actor.pub.get_subscription_count() >= 1,
+                              timeout_s=WAIT_S, procs=[(proc, log)]), \
+                'simulator did not come up'
+            # Matched on our side is not yet matched on the simulator's: send valid poses until
+            # one is answered, so the bad ones below all reach it.
+            valid = set()
 
-        def answered(count):
-            fb = {conv.stamp_to_ns(m.header.stamp) for m in actor.feedback}
-            px = {conv.stamp_to_ns(m.header.stamp) for m in actor.proxies}
-            return len(fb & px & valid) >= count
+            def answered(count):
+                fb = {conv.stamp_to_ns(m.header.stamp) for m in actor.feedback}
+                px = {conv.stamp_to_ns(m.header.stamp) for m in actor.proxies}
+                return len(fb & px & valid) >= count
 
-        deadline = time.monotonic() + WAIT_S
-        while not answered(1) and time.monotonic() < deadline:
-            msg = actor.pose()
-            valid.add(conv.stamp_to_ns(msg.header.stamp))
-            actor.pub.publish(msg)
-            actor.spin_for(0.02)
-        assert answered(1), 'simulator never answered a valid pose'
-        warm_up = len(valid)
-        # The warm-up pose stays fresh for input.timeout_s and is answered meanwhile.
-        actor.spin_for(0.3)
-        sent = {kind: set() for kind in BAD}
-        # Bad messages a few milliseconds apart, so each one reaches the simulator's callback
-        # (its reader keeps the last 50 of this best-effort topic).
-        for kind, (_, spoil) in BAD.items():
-            for i in range(PER_KIND):
-                msg = spoil(actor.pose(), i, actor.now_ns())
-                sent[kind].add(conv.stamp_to_ns(msg.header.stamp))
+            def send_valid():
+                msg = actor.pose()
+                valid.add(conv.stamp_to_ns(msg.header.stamp))
                 actor.pub.publish(msg)
-                actor.spin_for(0.003)
-        t_flood = time.monotonic()
-        flood = set()
-        for i in range(FLOOD):
-            msg = actor.pose((0.0, 0.0, VALID_Z + 0.1))
-            flood.add(conv.stamp_to_ns(msg.header.stamp))
-            actor.pub.publish(msg)
-            if i % 500 == 0:
-                rt.spin_once(actor.node, timeout_sec=0.0)
-        def diag_after_flood():
-            return any(t > t_flood and 'flood' in d.get('pose_dropped', '')
-                       for t, d in actor.diagnostics)
+                actor.spin_for(0.01)        # + spin_until's 10 ms: 50 Hz, << input.max_rate_hz
 
-        deadline = time.monotonic() + WAIT_S
-        while not (answered(warm_up + 20) and diag_after_flood()) and time.monotonic() < deadline:
-            msg = actor.pose()
-            valid.add(conv.stamp_to_ns(msg.header.stamp))
-            actor.pub.publish(msg)
-            actor.spin_for(0.02)                 # 50 Hz: well below input.max_rate_hz
-            if proc.poll() is not None:
-                pytest.fail(f'simulator exited with {proc.returncode}: {open(log).read()}')
-        alive = proc.poll() is None
-        proc.send_signal(signal.SIGINT)
-        rc = proc.wait(timeout=WAIT_S)
-        with open(log) as fh:
-            text = fh.read()
-        yield {'actor': actor, 'sent': sent, 'flood': flood, 'valid': valid, 'alive': alive,
-               'rc': rc, 'log': text, 'warm_up': warm_up,
-               'summary': json.load(open(summary)) if os.path.exists(summary) else None}
+            assert spin_until(actor.node, lambda: answered(1), timeout_s=WAIT_S,
+                              procs=[(proc, log)], each=send_valid), \
+                'simulator never answered a valid pose'
+            warm_up = len(valid)
+            # The warm-up pose stays fresh for input.timeout_s and is answered meanwhile.
+            actor.spin_for(0.3)
+            sent = {kind: set() for kind in BAD}
+            # Bad messages a few milliseconds apart, so each one reaches the simulator's callback
+            # (its reader keeps the last 50 of this best-effort topic).
+            for kind, (_, spoil) in BAD.items():
+                for i in range(PER_KIND):
+                    msg = spoil(actor.pose(), i, actor.now_ns())
+                    sent[kind].add(conv.stamp_to_ns(msg.header.stamp))
+                    actor.pub.publish(msg)
+                    actor.spin_for(0.003)
+            t_flood = time.monotonic()
+            flood = set()
+            for i in range(FLOOD):
+                msg = actor.pose((0.0, 0.0, VALID_Z + 0.1))
+                flood.add(conv.stamp_to_ns(msg.header.stamp))
+                actor.pub.publish(msg)
+                if i % 500 == 0:
+                    rt.spin_once(actor.node, timeout_sec=0.0)
+
+            def diag_after_flood():
+                return any(t > t_flood and 'flood' in d.get('pose_dropped', '')
+                           for t, d in actor.diagnostics)
+
+            spin_until(actor.node, lambda: answered(warm_up + 20) and diag_after_flood(),
+                       timeout_s=WAIT_S, procs=[(proc, log)], each=send_valid)
+            alive = proc.poll() is None
+            proc.send_signal(signal.SIGINT)
+            rc = proc.wait(timeout=WAIT_S)
+            with open(log) as fh:
+                text = fh.read()
+            yield {'actor': actor, 'sent': sent, 'flood': flood, 'valid': valid, 'alive': alive,
+                   'rc': rc, 'log': text, 'warm_up': warm_up,
+                   'summary': json.load(open(summary)) if os.path.exists(summary) else None}
     finally:
         if proc is not None and proc.poll() is None:
             proc.kill()
             proc.wait(timeout=30)
-        rt.try_shutdown()
-        for key, value in saved.items():
-            os.environ.pop(key, None)
-            if value is not None:
-                os.environ[key] = value
 
 
 def _stamps(msgs):

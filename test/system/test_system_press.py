@@ -16,20 +16,13 @@ with a generous upper bound; no assertion is about speed.
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 import yaml
 
-from cyclonedds.builtin import (BuiltinDataReader, BuiltinTopicDcpsPublication,
-                                BuiltinTopicDcpsSubscription)
-from cyclonedds.core import Policy, Qos
-from cyclonedds.domain import DomainParticipant
-from cyclonedds.sub import DataReader
-from cyclonedds.topic import Topic
+from cyclonedds.core import Policy
 
 import ros_runtime as rt
 from ros_runtime import _idl_msgs
@@ -37,12 +30,12 @@ from ros_runtime.msgs import DiagnosticArray, Mesh, PoseStamped, WrenchStamped
 from ros_runtime.typehash import type_hash
 
 from deformable_haptics_ros import conversions as conv
-from repo_paths import ROOT
+import node_processes
+from repo_paths import CONFIG
+from ros_graph import Graph, joined_domain, spin_until
 
-CONFIG = os.path.join(ROOT, 'config')
-# This module's own domain in 100..232 (232 is the highest Cyclone allows): no other test
-# module, parallel run or running demo (domain 0) hears these nodes.
-DOMAIN = str(100 + (os.getpid() + 61) % 133)
+pytestmark = pytest.mark.slow          # the two node processes, about a minute
+
 WAIT_S = 60.0    # upper bound of each wait for an event on a loaded 2-core machine
 
 # The press, from above onto the default body (irregular sphere, radius 5 cm, at the origin).
@@ -64,76 +57,6 @@ SIM = _load_params('simulator')
 BRIDGE = _load_params('haptic_bridge')
 TOOL_RADIUS = SIM['tool']['radius_m']
 TIMEOUT_PLUS_RAMP = BRIDGE['input']['timeout_s'] + BRIDGE['safety']['ramp_time_s']
-
-
-def _env():
-    env = dict(os.environ)
-    for key in ('CYCLONEDDS_URI', 'ROS_LOCALHOST_ONLY', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
-                'ROS_STATIC_PEERS'):
-        env.pop(key, None)
-    env.update(ROS_DOMAIN_ID=DOMAIN, PYTHONPATH=ROOT)
-    return env
-
-
-def _spawn(module, log_path, *ros_args):
-    log = open(log_path, 'w')
-    return subprocess.Popen([sys.executable, '-m', module, '--ros-args', *ros_args], cwd=ROOT,
-                            env=_env(), stdout=log, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-
-
-def _stop(proc, sig=signal.SIGINT):
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=30)
-    return proc.returncode
-
-
-class Graph:
-    """The ROS graph as a raw DDS participant sees it: ros_discovery_info + DCPS endpoints."""
-
-    def __init__(self, domain_id: int):
-        self.participant = DomainParticipant(domain_id)
-        info = Topic(self.participant, 'ros_discovery_info', _idl_msgs.ParticipantEntitiesInfo)
-        # The type has no key: one history for every participant, so keep them all.
-        self._info = DataReader(self.participant, info, qos=Qos(
-            Policy.Reliability.Reliable(max_blocking_time=0), Policy.Durability.TransientLocal,
-            Policy.History.KeepAll))
-        self._pubs = BuiltinDataReader(self.participant, BuiltinTopicDcpsPublication)
-        self._subs = BuiltinDataReader(self.participant, BuiltinTopicDcpsSubscription)
-        self.participants = {}        # participant GID bytes -> latest ParticipantEntitiesInfo
-        self.endpoints = {}           # endpoint GUID bytes -> DcpsEndpoint
-
-    def poll(self) -> None:
-        for sample in self._info.take(N=64):
-            self.participants[bytes(sample.gid.data)] = sample
-        for reader in (self._pubs, self._subs):
-            for ep in reader.take(N=256):
-                self.endpoints[ep.key.bytes] = ep
-
-    def node(self, name, namespace='/'):
-        """{'participant', 'readers', 'writers'} with endpoints resolved by GID, or None."""
-        for gid, info in self.participants.items():
-            for n in info.node_entities_info_seq:
-                if (n.node_namespace, n.node_name) == (namespace, name):
-                    resolve = self.endpoints.get
-                    return {'participant': gid,
-                            'readers': [resolve(bytes(g.data)) for g in n.reader_gid_seq],
-                            'writers': [resolve(bytes(g.data)) for g in n.writer_gid_seq]}
-        return None
-
-    def complete(self, name, last_reader_topic):
-        """The node is listed, every GID resolves, and its last-created reader is there."""
-        entry = self.node(name)
-        return (entry is not None and None not in entry['readers'] + entry['writers']
-                and last_reader_topic in [ep.topic_name for ep in entry['readers']])
-
-    def close(self) -> None:
-        self.participant.__del__()
 
 
 class Observer:
@@ -175,18 +98,9 @@ class Observer:
                                      {kv.key: kv.value for kv in s.values}))
 
 
-def _pump(observer, graph, predicate, procs=(), timeout_s=WAIT_S):
-    """Spin the observer and poll the graph until predicate() or the deadline."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        rt.spin_once(observer.node, timeout_sec=0.01)
-        graph.poll()
-        if predicate():
-            return True
-        for proc, log in procs:
-            if proc.poll() is not None:
-                pytest.fail(f'process exited with {proc.returncode}: {open(log).read()}')
-    return predicate()
+def _pump(observer, graph, predicate, procs=()):
+    """Spin the observer and poll the graph until predicate() or WAIT_S [s]."""
+    return spin_until(observer.node, predicate, timeout_s=WAIT_S, procs=procs, each=graph.poll)
 
 
 def _read_json(path):
@@ -195,75 +109,76 @@ def _read_json(path):
 
 
 @pytest.fixture(scope='module')
-def press(tmp_path_factory):
+def press(tmp_path_factory, domain_id, node_env):
     """Run the press once; everything the tests look at."""
     tmp = tmp_path_factory.mktemp('press')
     sim_log, bridge_log = str(tmp / 'simulator.log'), str(tmp / 'bridge.log')
     bridge_summary, force_csv = str(tmp / 'bridge_summary.json'), str(tmp / 'forces.csv')
-    saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'CYCLONEDDS_URI', 'ROS_STATIC_PEERS',
-                                           'ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_LOCALHOST_ONLY')}
-    for key in saved:
-        os.environ.pop(key, None)
-    os.environ['ROS_DOMAIN_ID'] = DOMAIN
     sim = bridge = graph = None
     out = {}
-    rt.init(args=['system_test_observer'])
     try:
-        observer = Observer()
-        graph = Graph(int(DOMAIN))
-        sim = _spawn('deformable_haptics_ros.simulator_node', sim_log,
-                     '--params-file', os.path.join(CONFIG, 'simulator.yaml'),
-                     '-p', f'summary_path:={tmp / "simulator_summary.json"}')
-        # The simulator is up when its latched topology arrives: start the bridge then, so
-        # the press's out-of-contact start is on the wire.
-        assert _pump(observer, graph, lambda: observer.topology, [(sim, sim_log)])
-        bridge = _spawn('deformable_haptics_ros.bridge_node', bridge_log,
-                        '--params-file', os.path.join(CONFIG, 'haptic_bridge.yaml'),
-                        '-p', 'mock.scenario:=press', '-p', f'mock.point:=[0.0, 0.0, {START_Z}]',
-                        '-p', 'mock.direction:=[0.0, 0.0, -1.0]',
-                        '-p', f'mock.depth_m:={DEPTH}',
-                        '-p', f'mock.speed_m_per_s:={SPEED}',
-                        '-p', f'mock.start_delay_s:={START_DELAY}',
-                        '-p', f'mock.hold_time_s:={HOLD}', '-p', 'publish_wrench:=false',
-                        '-p', f'servo.force_record_path:={force_csv}',
-                        '-p', f'summary_path:={bridge_summary}')
-        procs = [(sim, sim_log), (bridge, bridge_log)]
-        # Both nodes fully in the graph (their last-created readers listed and resolved).
-        assert _pump(observer, graph, lambda: graph.complete('simulator', 'rt/simulator/refine')
-                     and graph.complete('haptic_bridge', 'rt/haptic/feedback'), procs), \
-            'nodes not complete on ros_discovery_info'
-        out['graph'] = {name: graph.node(name) for name in ('simulator', 'haptic_bridge')}
-        out['endpoints'] = dict(graph.endpoints)
-        # Down to full depth, then a little into the hold.
-        assert _pump(observer, graph, lambda: observer.poses
-                     and observer.poses[-1][4] <= BOTTOM_Z + 1e-9, procs), 'press never arrived'
-        t_hold = time.monotonic()
-        _pump(observer, graph, lambda: time.monotonic() > t_hold + KILL_AFTER_HOLD_S, procs)
-        out['kill_wall'] = time.time()
-        out['kill_mono'] = time.monotonic()
-        sim.send_signal(signal.SIGKILL)
-        sim.wait(timeout=30)
-        zero_by = out['kill_wall'] + TIMEOUT_PLUS_RAMP
-        procs = [(bridge, bridge_log)]
+        with joined_domain(domain_id, 'system_test_observer'):
+            observer = Observer()
+            graph = Graph(domain_id)
+            sim = node_processes.spawn_module(
+                'deformable_haptics_ros.simulator_node', sim_log,
+                '--params-file', os.fspath(CONFIG / 'simulator.yaml'),
+                '-p', f'summary_path:={tmp / "simulator_summary.json"}', env=node_env)
+            # The simulator is up when its latched topology arrives: start the bridge then,
+            # so the press's out-of-contact start is on the wire.
+            assert _pump(observer, graph, lambda: observer.topology, [(sim, sim_log)])
+            bridge = node_processes.spawn_module(
+                'deformable_haptics_ros.bridge_node', bridge_log,
+                '--params-file', os.fspath(CONFIG / 'haptic_bridge.yaml'),
+                '-p', 'mock.scenario:=press', '-p', f'mock.point:=[0.0, 0.0, {START_Z}]',
+                '-p', 'mock.direction:=[0.0, 0.0, -1.0]',
+                '-p', f'mock.depth_m:={DEPTH}',
+                '-p', f'mock.speed_m_per_s:={SPEED}',
+                '-p', f'mock.start_delay_s:={START_DELAY}',
+                '-p', f'mock.hold_time_s:={HOLD}', '-p', 'publish_wrench:=false',
+                '-p', f'servo.force_record_path:={force_csv}',
+                '-p', f'summary_path:={bridge_summary}', env=node_env)
+            procs = [(sim, sim_log), (bridge, bridge_log)]
+            # Both nodes fully in the graph (their last-created readers listed and resolved).
+            assert _pump(observer, graph,
+                         lambda: graph.complete('simulator', 'rt/simulator/refine')
+                         and graph.complete('haptic_bridge', 'rt/haptic/feedback'), procs), \
+                'nodes not complete on ros_discovery_info'
+            out['graph'] = {name: graph.node(name) for name in ('simulator', 'haptic_bridge')}
+            out['endpoints'] = dict(graph.endpoints)
+            # Down to full depth, then a little into the hold.
+            assert _pump(observer, graph, lambda: observer.poses
+                         and observer.poses[-1][4] <= BOTTOM_Z + 1e-9, procs), \
+                'press never arrived'
+            t_hold = time.monotonic()
+            _pump(observer, graph, lambda: time.monotonic() > t_hold + KILL_AFTER_HOLD_S, procs)
+            out['kill_wall'] = time.time()
+            out['kill_mono'] = time.monotonic()
+            sim.send_signal(signal.SIGKILL)
+            sim.wait(timeout=30)
+            zero_by = out['kill_wall'] + TIMEOUT_PLUS_RAMP
+            procs = [(bridge, bridge_log)]
 
-        def stale_reported():
-            return any(t > out['kill_wall'] and name.startswith('haptic_bridge')
-                       and 'stale' in message for t, name, _, message, _ in observer.diagnostics)
+            def stale_reported():
+                return any(t > out['kill_wall'] and name.startswith('haptic_bridge')
+                           and 'stale' in message
+                           for t, name, _, message, _ in observer.diagnostics)
 
-        # The bridge says so on /diagnostics and keeps publishing poses well past the deadline.
-        assert _pump(observer, graph, lambda: stale_reported() and observer.poses
-                     and observer.poses[-1][0] * 1e-9 > zero_by + 0.5, procs), \
-            'bridge stopped publishing or never reported the loss'
-        out['bridge_alive_after_kill'] = bridge.poll() is None
-        out['bridge_rc'] = _stop(bridge)
-        out['bridge_summary'] = _read_json(bridge_summary) if os.path.exists(bridge_summary) \
-            else None
-        out['forces'] = np.loadtxt(force_csv, delimiter=',', skiprows=1, ndmin=2)
-        with open(bridge_log) as fh:
-            out['bridge_log'] = fh.read()
-        out['observer'] = observer
-        out['sim_rc'] = sim.returncode
-        yield out
+            # The bridge says so on /diagnostics and keeps publishing poses well past the
+            # deadline.
+            assert _pump(observer, graph, lambda: stale_reported() and observer.poses
+                         and observer.poses[-1][0] * 1e-9 > zero_by + 0.5, procs), \
+                'bridge stopped publishing or never reported the loss'
+            out['bridge_alive_after_kill'] = bridge.poll() is None
+            out['bridge_rc'] = node_processes.stop(bridge)
+            out['bridge_summary'] = _read_json(bridge_summary) \
+                if os.path.exists(bridge_summary) else None
+            out['forces'] = np.loadtxt(force_csv, delimiter=',', skiprows=1, ndmin=2)
+            with open(bridge_log) as fh:
+                out['bridge_log'] = fh.read()
+            out['observer'] = observer
+            out['sim_rc'] = sim.returncode
+            yield out
     finally:
         for proc in (sim, bridge):
             if proc is not None and proc.poll() is None:
@@ -271,11 +186,6 @@ def press(tmp_path_factory):
                 proc.wait(timeout=30)
         if graph is not None:
             graph.close()
-        rt.try_shutdown()
-        for key, value in saved.items():
-            os.environ.pop(key, None)
-            if value is not None:
-                os.environ[key] = value
 
 
 # --- helpers over the recorded run ------------------------------------------------------
