@@ -1,13 +1,14 @@
 """The servo benchmark harness runs and writes its three outputs (smoke run, no timing checks)."""
 
 import json
-import os
+
+import pytest
 
 from benchmarks import servo_loop
 
 
-def test_servo_benchmark_writes_results_report_and_histogram(tmp_path, monkeypatch):
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(200 + os.getpid() % 30))
+@pytest.mark.slow          # the servo benchmark end to end (servo and stand-in processes)
+def test_servo_benchmark_writes_results_report_and_histogram(tmp_path, ros_domain):
     out = tmp_path / 'servo'
     assert (
         servo_loop.main(
@@ -19,7 +20,7 @@ def test_servo_benchmark_writes_results_report_and_histogram(tmp_path, monkeypat
                 '--configs',
                 'process',
                 '--domain',
-                str(200 + os.getpid() % 30),
+                str(ros_domain),
             ]
         )
         == 0

@@ -13,6 +13,7 @@ from deformable_haptics_ros.demo import (
     Watched,
     wait_for_phases,
 )
+from fake_clock import FakeClock
 from haptic_bridge.mock import MockDevice, Scenario, ScenarioConfig
 
 
@@ -31,21 +32,19 @@ class FakeProcess:
         return None
 
 
-class FakeClock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.t += dt
-
-
 def _nodes(tmp_path, sim_proc, bridge_proc):
     sim = Watched('simulator', sim_proc, LogWatch(str(tmp_path / 'simulator.log')))
     bridge = Watched('haptic_bridge', bridge_proc, LogWatch(str(tmp_path / 'bridge.log')))
     return sim, bridge
+
+
+def _not_ready_message(phases, nodes, clock, *, deadline):
+    """What NodeNotReady says when wait_for_phases gives up (``clock`` moves as it sleeps)."""
+    with pytest.raises(NodeNotReady) as info:
+        wait_for_phases(
+            phases, nodes, deadline=deadline, report=lambda _: None, clock=clock, sleep=clock.sleep
+        )
+    return str(info.value)
 
 
 def test_log_watch_sees_lines_appended_later_and_a_missing_file_is_empty(tmp_path):
@@ -88,17 +87,12 @@ def test_phases_are_reported_as_they_happen_in_any_order(tmp_path):
 def test_a_node_that_exits_early_is_named_with_its_exit_code_and_log(tmp_path):
     sim, bridge = _nodes(tmp_path, FakeProcess(exit_after=2, code=1), FakeProcess())
     (tmp_path / 'simulator.log').write_text('simulator: parameter "mesh": no such file\n')
-    clock = FakeClock()
-    with pytest.raises(NodeNotReady) as info:
-        wait_for_phases(
-            [Phase('simulator: ready', sim, lambda: sim.log.seen(SIM_READY))],
-            [sim, bridge],
-            deadline=100.0,
-            report=lambda _: None,
-            clock=clock,
-            sleep=clock.sleep,
-        )
-    message = str(info.value)
+    message = _not_ready_message(
+        [Phase('simulator: ready', sim, lambda: sim.log.seen(SIM_READY))],
+        [sim, bridge],
+        FakeClock(),
+        deadline=100.0,
+    )
     assert 'simulator exited with code 1' in message
     assert str(tmp_path / 'simulator.log') in message
     assert 'no such file' in message  # the log's tail says why
@@ -111,33 +105,30 @@ def test_the_deadline_names_the_node_still_awaited_and_its_log(tmp_path):
         Phase('simulator: ready', sim, lambda: True),
         Phase('haptic_bridge: ready', bridge, lambda: False),
     ]
-    with pytest.raises(NodeNotReady) as info:
-        wait_for_phases(
-            phases,
-            [sim, bridge],
-            deadline=5.0,
-            report=lambda _: None,
-            clock=clock,
-            sleep=clock.sleep,
-        )
-    message = str(info.value)
+    message = _not_ready_message(phases, [sim, bridge], clock, deadline=5.0)
     assert message.startswith('haptic_bridge not there in time')
     assert str(tmp_path / 'bridge.log') in message
     assert clock.t >= 5.0
 
 
-def test_mock_press_holds_its_start_until_the_first_reply():
-    clock = FakeClock()
+def _started_press(clock, **options):
+    """A mock press from 6 cm down 2 cm at 1 cm/s after 1 s, started on ``clock``."""
     config = ScenarioConfig(
         kind=Scenario.PRESS,
         point=(0.0, 0.0, 0.06),
         depth_m=0.02,
         speed_m_per_s=0.01,
         start_delay_s=1.0,
-        start_on_reply=True,
+        **options,
     )
     device = MockDevice(config, clock=clock)
     device.start()
+    return device
+
+
+def test_mock_press_holds_its_start_until_the_first_reply():
+    clock = FakeClock()
+    device = _started_press(clock, start_on_reply=True)
     clock.t = 60.0  # a slow simulator start: the press would be long over
     assert device.waiting_for_reply
     np.testing.assert_array_equal(device.read().position, [0.0, 0.0, 0.06])
@@ -151,15 +142,7 @@ def test_mock_press_holds_its_start_until_the_first_reply():
 
 def test_mock_press_without_the_trigger_runs_on_the_clock():
     clock = FakeClock()
-    config = ScenarioConfig(
-        kind=Scenario.PRESS,
-        point=(0.0, 0.0, 0.06),
-        depth_m=0.02,
-        speed_m_per_s=0.01,
-        start_delay_s=1.0,
-    )
-    device = MockDevice(config, clock=clock)
-    device.start()
+    device = _started_press(clock)
     assert not device.waiting_for_reply
     clock.t = 2.0
     np.testing.assert_allclose(device.read().position, [0.0, 0.0, 0.05], atol=1e-12)

@@ -26,7 +26,6 @@ from haptic_bridge import ServoMode
 from repo_paths import ROOT, HD_DOUBLE
 
 CONFIG = os.path.join(ROOT, 'config', 'haptic_bridge.yaml')
-DOMAIN = str(150 + os.getpid() % 50)
 WAIT_S = 15.0  # generous bound for process start and discovery on a loaded 2-core machine
 
 _spec = importlib.util.spec_from_file_location(
@@ -37,9 +36,8 @@ _spec.loader.exec_module(_build)
 
 
 @pytest.fixture
-def ros(monkeypatch):
-    monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+def ros(ros_domain):
+    """``start(*ros_args)`` initialises ros_runtime in the module's domain; shut down after."""
 
     def start(*ros_args):
         rt.init(args=['test', '--ros-args', *ros_args])
@@ -264,8 +262,7 @@ def test_bridge_node_on_hd_double_reports_device_fault(ros, tmp_path, monkeypatc
     assert 'HD_DEVICE_FAULT' in node.summary['fault']
 
 
-def test_main_exits_nonzero_when_the_device_will_not_open(monkeypatch, tmp_path):
-    monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
+def test_main_exits_nonzero_when_the_device_will_not_open(ros_domain, tmp_path):
     status = bridge.main(
         [
             'haptic_bridge',
@@ -290,8 +287,7 @@ def test_main_exits_nonzero_when_the_device_will_not_open(monkeypatch, tmp_path)
         'mock.scenario:=replay',
     ],
 )
-def test_main_exits_nonzero_on_bad_parameters(monkeypatch, arg):
-    monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
+def test_main_exits_nonzero_on_bad_parameters(ros_domain, arg):
     assert bridge.main(['haptic_bridge', '--ros-args', '-p', arg]) == 2
     assert not rt.ok()
 

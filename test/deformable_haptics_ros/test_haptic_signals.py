@@ -2,38 +2,40 @@
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
-from repo_paths import ROOT
 
+import node_processes
+from repo_paths import CONFIG
+
+pytestmark = pytest.mark.slow          # a bridge process (and its servo process) per signal
+
+WAIT_S = 60.0   # upper bound for the bridge to open its device on a loaded 2-core machine
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_group_signal_stops_servo_through_its_stop_path(tmp_path, sig):
-    summary = tmp_path / 'summary.json'
-    env = dict(os.environ, ROS_DOMAIN_ID=str(100 + (os.getpid() + sig) % 120))
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'deformable_haptics_ros.bridge_node', '--ros-args', '--params-file',
-         os.path.join(ROOT, 'config', 'haptic_bridge.yaml'), '-p', 'scenario:=poke',
-         '-p', f'summary_path:={summary}'],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        start_new_session=True)
+def test_group_signal_stops_servo_through_its_stop_path(tmp_path, sig, domain_id):
+    summary, log = tmp_path / 'summary.json', tmp_path / 'bridge.log'
+    proc = node_processes.spawn_module(
+        'deformable_haptics_ros.bridge_node', log,
+        '--params-file', os.fspath(CONFIG / 'haptic_bridge.yaml'), '-p', 'scenario:=poke',
+        '-p', f'summary_path:={summary}',
+        env=node_processes.child_env(domain_id, inherit_pythonpath=True,
+                                     PYTHONUNBUFFERED='1'))
     try:
-        deadline = time.monotonic() + 60
-        line = ''
-        while 'open' not in line and time.monotonic() < deadline:    # device opened
-            line = proc.stdout.readline()
-            assert line or proc.poll() is None, 'bridge exited before opening the device'
+        deadline = time.monotonic() + WAIT_S
+        while 'open' not in log.read_text() and time.monotonic() < deadline:  # device opened
+            assert proc.poll() is None, 'bridge exited before opening the device'
+            time.sleep(0.05)
         time.sleep(1.0)
         os.killpg(proc.pid, sig)           # like Ctrl-C in a terminal: the whole group
-        out, _ = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+    out = log.read_text()
     assert proc.returncode == 0, out
     doc = json.loads(summary.read_text())
     assert doc['fault'] == ''                       # the servo process sent its summary

@@ -5,7 +5,6 @@ The nodes run in this process on the Cyclone DDS backend; sets go through the no
 ``set_parameters`` / ``set_parameters_atomically`` (what the parameter services call).
 """
 import json
-import os
 import time
 
 import numpy as np
@@ -23,18 +22,17 @@ from haptic_bridge import ServoMode
 from haptic_bridge.servo_core import ServoConfig
 from haptic_bridge.servo_loop import ServoLoop, ServoOutput
 from haptic_bridge.shared import ServoShared
+from fake_clock import FakeClock
 
-DOMAIN = str(100 + (os.getpid() + 61) % 133)
 WAIT_S = 15.0   # generous bound for the servo process to start on a loaded 2-core machine
 SMALL = ('-p', 'subdivisions:=2')   # 162 nodes: the same physics, quicker steps
 
 
 @pytest.fixture
-def ros(monkeypatch):
-    monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
-    for key in ('CYCLONEDDS_URI', 'ROS_STATIC_PEERS'):
-        monkeypatch.delenv(key, raising=False)
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+def ros(ros_domain):
+    """``start(*ros_args)`` initialises ros_runtime in the module's domain and returns the
+    list the test puts its nodes in; they are destroyed afterwards.
+    """
     made = []
 
     def start(*ros_args):
@@ -218,19 +216,8 @@ def test_sim_batch_with_one_bad_value_applies_nothing(ros):
 
 # --- servo loop: the settings block -----------------------------------------------------
 
-class FakeClock:
-    def __init__(self, t=50.0):
-        self.t = t
-
-    def __call__(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.t += dt
-
-
 def test_servo_loop_takes_live_settings_at_the_next_tick():
-    clock = FakeClock()
+    clock = FakeClock(50.0)
     shared = ServoShared(ring_size=4096)
     config = ServoConfig(stiffness_n_per_m=200.0, damping_ns_per_m=0.0, ramp_time_s=0.05)
     loop = ServoLoop(MockDevice(ScenarioConfig(kind='hold'), clock=clock), config, shared,

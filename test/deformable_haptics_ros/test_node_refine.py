@@ -1,6 +1,4 @@
 """Run-time refinement in the simulator node (issue 5, item 4), in process."""
-import os
-
 import numpy as np
 import pytest
 
@@ -8,8 +6,7 @@ import ros_runtime as rt
 
 
 @pytest.fixture
-def node(monkeypatch):
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
+def node(ros_domain):
     rt.init(args=['simulator', '--ros-args', '-p', 'rate_hz:=100.0'])
     from deformable_haptics_ros.simulator_node import SimulatorNode
     n = SimulatorNode()

@@ -20,12 +20,15 @@ import time
 import pytest
 import yaml
 
+import node_processes
 from ros_required import require_ros
 from repo_paths import REPO
 
 require_ros(__name__, need_cli=True)
+pytestmark = pytest.mark.slow          # a colcon build, then the nodes under ros2 run/launch
 
-DOMAIN = str(10 + os.getpid() % 80)            # 10..89: below the other modules' 100..232
+# 10..89: apart from the other modules' 100..232.
+DOMAIN = str(node_processes.domain_for(__name__, base=10, span=80))
 READY_TIMEOUT_S = 300.0                         # a cold numba cache on a loaded machine
 
 

@@ -22,21 +22,19 @@ from deformable_haptics_ros.input_gate import InputGate
 from deformable_haptics_ros.node_parameters import EXIT_BAD_PARAMETERS
 from deformable_haptics_ros.simulator_node import PARAMETERS, SimulatorNode
 from deformable_sim.model import Scheme
+import node_processes
 from repo_paths import ROOT
 
 CONFIG = os.path.join(ROOT, 'config', 'simulator.yaml')
-# Our own domain: no other test module or a running demo can hear these nodes.
-DOMAIN = str(100 + (os.getpid() + 3) % 133)
 NOW = 1_700_000_000_000_000_000        # an arbitrary "now" for the pure gate tests [ns]
 MS = 1_000_000
 
 
 @pytest.fixture
-def ros_env(monkeypatch):
-    monkeypatch.setenv('ROS_DOMAIN_ID', DOMAIN)
-    for key in ('CYCLONEDDS_URI', 'ROS_STATIC_PEERS'):
-        monkeypatch.delenv(key, raising=False)
-    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+def ros_env(ros_domain):
+    """Nodes of the test in the module's own domain (no other test module or a running
+    demo hears them); ros_runtime shut down after it.
+    """
     yield
     rt.try_shutdown()
 
@@ -259,9 +257,10 @@ def test_closed_mesh_file_is_loaded_and_scaled(make_node, tmp_path):
     np.testing.assert_allclose(extent, [0.04, 0.04, 0.04], rtol=1e-12)
 
 
-def test_executable_exits_non_zero_with_the_message_on_stderr(tmp_path):
-    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    env.pop('CYCLONEDDS_URI', None)
+@pytest.mark.slow          # the simulator executable as a process
+def test_executable_exits_non_zero_with_the_message_on_stderr(domain_id):
+    env = node_processes.child_env(domain_id, inherit_pythonpath=True,
+                                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     proc = subprocess.run([sys.executable, '-m', 'deformable_haptics_ros.simulator_node',
                            '--ros-args', '-p', 'scheme:=Q'], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=60)

@@ -3,7 +3,10 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from deformable_sim import _numba_cache, warmup
+import node_processes
 from repo_paths import ROOT
 
 
@@ -62,9 +65,10 @@ print('LAZY', sorted(name for name in after if after[name] > before[name]))
 """
 
 
-def test_no_kernel_compiles_after_the_warm_up_in_any_node_configuration(tmp_path):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(100 + (os.getpid() + 41) % 133),
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+@pytest.mark.slow          # a fresh interpreter compiles every kernel
+def test_no_kernel_compiles_after_the_warm_up_in_any_node_configuration(domain_id):
+    env = node_processes.child_env(domain_id, inherit_pythonpath=True,
+                                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     out = subprocess.run([sys.executable, '-c', _SCRIPT, ROOT], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]

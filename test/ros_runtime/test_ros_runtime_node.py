@@ -1,5 +1,4 @@
 """The Cyclone DDS node runtime in one process (no rclpy needed)."""
-import os
 import threading
 import time
 import uuid
@@ -19,8 +18,9 @@ from ros_runtime.parameters import (InvalidParameterTypeException, InvalidParame
                                     Parameter, ParameterAlreadyDeclaredException,
                                     ParameterDescriptor, ParameterNotDeclaredException,
                                     ParameterUninitializedException, SetParametersResult)
+from node_processes import domain_for
 
-DOMAIN = 100 + os.getpid() % 100  # keep clear of other test runs on this host
+DOMAIN = domain_for(__name__)  # keep clear of other test modules and runs on this host
 WAIT_S = 10.0  # generous upper bound for discovery on a loaded 2-core machine
 
 

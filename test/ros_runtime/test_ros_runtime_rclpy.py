@@ -1,5 +1,4 @@
 """The seam under rclpy, and rclpy <-> Cyclone backend interop (needs ROS 2 Jazzy)."""
-import os
 import subprocess
 import sys
 import textwrap
@@ -12,7 +11,7 @@ from ros_required import require_ros
 require_ros(__name__)
 
 import ros_runtime as rt  # noqa: E402
-from repo_paths import REPO  # noqa: E402
+from node_processes import child_env  # noqa: E402
 
 pytestmark = pytest.mark.skipif(
     rt.backend() != 'rclpy', reason='DEFORMABLE_HAPTICS_BACKEND forces the Cyclone backend')
@@ -49,7 +48,8 @@ def test_bad_parameter_raises_naming_it():
         rt.try_shutdown()
 
 
-def test_rclpy_publisher_reaches_cyclone_backend_subscriber(tmp_path):
+@pytest.mark.slow          # a Cyclone-backend peer process
+def test_rclpy_publisher_reaches_cyclone_backend_subscriber(tmp_path, ros_domain):
     script = tmp_path / 'listen.py'
     script.write_text(textwrap.dedent("""
         import sys
@@ -68,7 +68,8 @@ def test_rclpy_publisher_reaches_cyclone_backend_subscriber(tmp_path):
         rt.spin(node)
         rt.try_shutdown()
     """))
-    env = dict(os.environ, DEFORMABLE_HAPTICS_BACKEND='cyclonedds', PYTHONPATH=str(REPO))
+    env = child_env(ros_domain, DEFORMABLE_HAPTICS_BACKEND='cyclonedds',
+                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     proc = subprocess.Popen([sys.executable, str(script)], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == 'READY'

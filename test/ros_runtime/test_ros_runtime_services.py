@@ -4,7 +4,6 @@ A node with parameters runs in a subprocess (its own participant, spinning);
 this process is the client, with our Cyclone backend's Client and
 Subscription, exactly as a ``ros2 param`` peer would see the node.
 """
-import os
 import textwrap
 
 import pytest
@@ -16,10 +15,12 @@ from ros_runtime._cyclone_context import dds_qos
 from ros_runtime._cyclone_services import Future
 from ros_runtime._parameter_services import SERVICE_SUFFIXES, value_from_msg, value_to_msg
 from ros_runtime.parameters import ParameterType
-from node_processes import child_env
+from node_processes import child_env, domain_for
 from runtime_peers import spin_until, start_peer, stop_peer
 
-DOMAIN = 100 + (os.getpid() + 61) % 133
+pytestmark = pytest.mark.slow  # every test here talks to the parameter server process
+
+DOMAIN = domain_for(__name__)
 WAIT_S = 20.0  # upper bound for start-up and discovery on a loaded 2-core machine
 ENV = {'ROS_DOMAIN_ID': str(DOMAIN), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
 

@@ -4,7 +4,6 @@ A Cyclone-backend node with parameters runs in a subprocess; rclpy clients
 and the ``ros2`` CLI in this environment use its parameter services, read its
 /rosout and /parameter_events, and a Cyclone client calls an rclpy service.
 """
-import os
 import subprocess
 import sys
 import textwrap
@@ -18,13 +17,14 @@ from ros_required import require_ros
 require_ros(__name__, need_cli=True)
 
 import ros_runtime as rt  # noqa: E402
-from repo_paths import REPO  # noqa: E402
+from node_processes import child_env, domain_for  # noqa: E402
 from runtime_peers import start_peer, stop_peer  # noqa: E402
 
-pytestmark = pytest.mark.skipif(
-    rt.backend() != 'rclpy', reason='DEFORMABLE_HAPTICS_BACKEND forces the Cyclone backend')
+pytestmark = [pytest.mark.skipif(
+    rt.backend() != 'rclpy', reason='DEFORMABLE_HAPTICS_BACKEND forces the Cyclone backend'),
+    pytest.mark.slow]           # a Cyclone-backend node process and the ros2 CLI
 
-DOMAIN = str(100 + (os.getpid() + 83) % 133)
+DOMAIN = str(domain_for(__name__))
 WAIT_S = 30.0  # upper bound for start-up and discovery (the ros2 CLI is slow to start)
 
 NODE = textwrap.dedent("""
@@ -50,11 +50,8 @@ NODE = textwrap.dedent("""
 
 
 def _env(**extra):
-    path = os.pathsep.join(p for p in (str(REPO), os.environ.get('PYTHONPATH', '')) if p)
-    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, PYTHONPATH=path,
-               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', **extra)
-    env.pop('CYCLONEDDS_URI', None)
-    return env
+    return child_env(int(DOMAIN), inherit_pythonpath=True,
+                     ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', **extra)
 
 
 @pytest.fixture(scope='module')

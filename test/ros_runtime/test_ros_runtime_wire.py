@@ -3,7 +3,6 @@
 A peer script runs in a subprocess (our Cyclone backend); the test process
 is the other peer, using our runtime or raw cyclonedds-python.
 """
-import os
 import signal
 import subprocess
 import sys
@@ -22,10 +21,12 @@ from ros_runtime import _cyclone_backend as cyc
 from ros_runtime import _idl_msgs as msgs
 from ros_runtime import qos
 from ros_runtime.typehash import type_hash
-from node_processes import child_env
+from node_processes import child_env, domain_for
 from runtime_peers import spin_until, start_peer, stop_peer
 
-DOMAIN = 100 + (os.getpid() + 37) % 100
+pytestmark = pytest.mark.slow  # every test here runs a peer process
+
+DOMAIN = domain_for(__name__)
 WAIT_S = 15.0  # upper bound for discovery and start-up on a loaded 2-core machine
 
 PEER = textwrap.dedent("""
