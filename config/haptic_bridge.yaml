@@ -65,6 +65,13 @@ haptic_bridge:
       ramp_time_s: 0.2
       # (live) largest force change per second [N/s] [0.01, 1000.0]
       slew_rate_n_per_s: 200.0
+      # (live) most net energy per second the device may inject into the hand, whatever
+      # proxy arrives (a passivity observer on the device port shortens the force along
+      # the motion beyond it) [W] [0.001, 1.0]
+      max_injected_power_w: 0.05
+      # (live) most force reversals per second; a further one is held at zero, not
+      # flipped [1/s] [0.5, 50.0]
+      max_force_reversals_hz: 20.0
     mock:
       # (read-only) mock motion: hold, press, poke, circle, replay
       scenario: hold

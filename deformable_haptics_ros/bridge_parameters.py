@@ -13,6 +13,9 @@ servo process or the mock scenario, which are built once, so they are read-only.
 """
 from __future__ import annotations
 
+import dataclasses
+from typing import Optional
+
 from deformable_haptics_ros import contract
 from deformable_haptics_ros.node_parameters import Param
 from haptic_bridge.factory import DeviceKind, DeviceSpec
@@ -20,7 +23,10 @@ from haptic_bridge.mock import Scenario, ScenarioConfig
 from haptic_bridge.servo_core import ServoConfig
 from haptic_bridge.servo_runners import ServoMode
 
-__all__ = ['PARAMETERS', 'SCENARIO_FIELDS', 'SERVO_FIELDS', 'device_spec', 'servo_config']
+BridgeSettings = tuple[DeviceSpec, ServoConfig, ServoMode, str]
+
+__all__ = ['PARAMETERS', 'SCENARIO_FIELDS', 'SERVO_FIELDS', 'bridge_settings', 'device_spec',
+           'servo_config', 'servo_update']
 
 PARAMETERS = {
     'device': Param('mock', 'device back end', choices=DeviceKind),
@@ -79,6 +85,13 @@ PARAMETERS = {
                                 hi=10.0, renamed_from=('ramp_time_s',)),
     'safety.slew_rate_n_per_s': Param(200.0, 'largest force change per second [N/s]', live=True,
                                       lo=0.01, hi=1000.0, renamed_from=('slew_rate_n_per_s',)),
+    'safety.max_injected_power_w': Param(
+        0.05, 'most net energy per second the device may inject into the hand, whatever '
+        'proxy arrives (a passivity observer on the device port shortens the force along '
+        'the motion beyond it) [W]', live=True, lo=0.001, hi=1.0),
+    'safety.max_force_reversals_hz': Param(
+        20.0, 'most force reversals per second; a further one is held at zero, not '
+        'flipped [1/s]', live=True, lo=0.5, hi=50.0),
     'mock.scenario': Param('hold', 'mock motion', choices=Scenario, renamed_from=('scenario',)),
     # Above the default body (simulator: 5 cm sphere at the device origin, 5 mm tool), so the
     # default press starts in free space and ends 1.5 cm past first touch.
@@ -123,6 +136,8 @@ SERVO_FIELDS = {
     'input.timeout_s': 'input_timeout_s',
     'safety.ramp_time_s': 'ramp_time_s',
     'safety.slew_rate_n_per_s': 'slew_rate_n_per_s',
+    'safety.max_injected_power_w': 'max_injected_power_w',
+    'safety.max_force_reversals_hz': 'max_force_reversals_hz',
     'servo.realtime_priority': 'realtime_priority',
     'servo.force_record_path': 'force_record_path',
 }
@@ -166,3 +181,31 @@ def servo_config(p: dict) -> ServoConfig:
     """The servo settings of the parameter values ``p``; ValueError naming the group."""
     return _checked('coupling.* / safety.* / servo.*', lambda: ServoConfig(
         **{field: p[name] for name, field in SERVO_FIELDS.items()}))
+
+
+def bridge_settings(p: dict) -> BridgeSettings:
+    """``(device spec, servo settings, servo mode, device frame)`` of the parameter values.
+
+    Raises:
+        ValueError: A value refused, naming the parameter (or its group).
+    """
+    if not p['device_frame']:
+        raise ValueError("parameter 'device_frame' must not be empty")
+    return device_spec(p), servo_config(p), p['servo.mode'], p['device_frame']
+
+
+def servo_update(config: ServoConfig, changes: dict) -> Optional[ServoConfig]:
+    """``config`` with the servo parameters among ``changes`` (``{name: value}``) applied,
+    or None when none of them is one.
+
+    Raises:
+        ValueError, TypeError: A value the servo settings refuse, the names in front.
+    """
+    servo = {SERVO_FIELDS[n]: v for n, v in changes.items() if n in SERVO_FIELDS}
+    if not servo:
+        return None
+    try:
+        return dataclasses.replace(config, **servo)
+    except (TypeError, ValueError) as exc:
+        names = ', '.join(n for n in changes if n in SERVO_FIELDS)
+        raise type(exc)(f'{names}: {exc}') from None

@@ -5,22 +5,20 @@ spring-damper is passive (Colgate and Schenkel) when the device's own damping
 ``b_dev`` satisfies ``b_dev > k T / 2 + |b|`` for servo period ``T``. The
 requested gains are clamped to a fraction ``margin`` of that budget so the
 inequality holds strictly, and to the vendor's nominal maximum stiffness when
-the device reports one. :class:`FreeSpaceDetector` says when there is no contact to
-render (the spring term is then left out); the force itself is computed each tick by
+the device reports one. :class:`~haptic_bridge.replies.ReplyMatcher` says when there is
+no contact to render (the spring term is then left out) and which replies are not this
+bridge's at all; the force itself is computed each tick by
 :meth:`haptic_bridge.servo_core.ServoCore.step`.
 """
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 from typing import Optional
 
-import numpy as np
-
 from deformable_haptics_common.validation import check_real
 
-__all__ = ['CouplingGains', 'FreeSpaceDetector', 'clamp_coupling']
+__all__ = ['CouplingGains', 'clamp_coupling']
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,38 +104,3 @@ def clamp_coupling(
         reason='; '.join(reasons),
         passivity_budget_ns_per_m=budget,
     )
-
-
-class FreeSpaceDetector:
-    """Tells free space from contact by the tool position a proxy answers.
-
-    Out of contact the simulator's proxy is the tool position it was sent, so a
-    spring towards it would only drag the stylus towards where it was a round trip
-    ago; in contact the proxy stays on the surface. The bridge remembers the
-    positions it sent by key (the pose stamp [ns]) and asks, for each proxy with the
-    key of the pose it answers, whether the two are within ``tolerance_m``.
-
-    Args:
-        tolerance_m: Largest proxy-to-sent distance that means no contact [m]; 0 never does.
-        capacity: Positions remembered (the oldest are forgotten).
-    """
-
-    def __init__(self, *, tolerance_m: float, capacity: int = 4096):
-        self.tolerance_m = check_real('tolerance_m', tolerance_m, lo=0.0)
-        self.capacity = int(capacity)
-        self._sent: collections.OrderedDict = collections.OrderedDict()
-
-    def sent(self, key: int, position: np.ndarray) -> None:
-        """Remember the position [m], shape (3,), sent under ``key``."""
-        self._sent[key] = position
-        if len(self._sent) > self.capacity:
-            self._sent.popitem(last=False)
-
-    def free(self, key: int, proxy: np.ndarray) -> bool:
-        """Whether the proxy [m], shape (3,), answering ``key`` means no contact."""
-        sent = self._sent.get(key)
-        return (
-            sent is not None
-            and self.tolerance_m > 0.0
-            and float(np.linalg.norm(proxy - sent)) <= self.tolerance_m
-        )

@@ -15,6 +15,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 __all__ = [
+    'ButtonReport',
     'DeviceError',
     'DeviceFault',
     'DeviceSample',
@@ -146,6 +147,32 @@ class DeviceSample:
 
 ServoTick = Callable[[DeviceSample], np.ndarray]
 """A servo-loop step: device sample in, force command [N], shape (3,), out."""
+
+
+class ButtonReport:
+    """When to report the stylus buttons: at once when they change, else at a rate.
+
+    Args:
+        count: Buttons reported (Phantom / Touch class devices have two).
+    """
+
+    def __init__(self, count: int = 2):
+        self.count = int(count)
+        self._last: Optional[int] = None
+        self._last_s = -float('inf')
+
+    def due(self, buttons: int, now_s: float, rate_hz: float) -> Optional[list]:
+        """The button states (0/1, button 1 first) to report now, or None.
+
+        Args:
+            buttons: Button bit mask (bit 0 = button 1).
+            now_s: Monotonic time [s].
+            rate_hz: Report rate while nothing changes [Hz].
+        """
+        if buttons == self._last and now_s - self._last_s < 1.0 / rate_hz:
+            return None
+        self._last, self._last_s = buttons, now_s
+        return [int((buttons >> i) & 1) for i in range(self.count)]
 
 
 class HapticDevice(abc.ABC):

@@ -17,6 +17,11 @@ Per tick, in order:
    ``ramp_time_s`` (start and resume ramp in); the command is clamped to
    ``max_force_n`` (direction kept), multiplied by the gain, and the output
    moves toward it by at most ``slew_rate_n_per_s * period_s`` per tick.
+5. Injection bound (:class:`~haptic_bridge.passivity.InjectionLimiter`), on every
+   output: the net energy the device injects into the hand stays under
+   ``max_injected_power_w`` per second (when the caller passes the device
+   position), and the force reverses at most ``max_force_reversals_hz`` times per
+   second, whatever proxy stream arrives. It only ever shortens the force.
 
 Every output is a convex combination of the previous output and a target of
 magnitude at most ``gain * max_force_n``, so ``|F| <= max_force_n`` always and
@@ -34,6 +39,11 @@ from typing import Optional
 import numpy as np
 
 from deformable_haptics_common.validation import check_real
+from haptic_bridge.passivity import (
+    MAX_FORCE_REVERSALS_RANGE_HZ,
+    MAX_INJECTED_POWER_RANGE_W,
+    InjectionLimiter,
+)
 
 __all__ = ['ForceSafety', 'SafetyConfig', 'SafetyStatus']
 
@@ -58,6 +68,9 @@ class SafetyConfig:
         slew_rate_n_per_s: Largest change of the force vector [N/s], in
             [0.01, 1000.0].
         period_s: Servo period [s], in [1e-5, 0.1].
+        max_injected_power_w: Most net energy per second the device may inject into
+            the hand [W], in [0.001, 1.0].
+        max_force_reversals_hz: Most force reversals per second, in [0.5, 50.0].
     """
 
     max_force_n: float
@@ -65,6 +78,8 @@ class SafetyConfig:
     ramp_time_s: float = 0.2
     slew_rate_n_per_s: float = 200.0
     period_s: float = 1e-3
+    max_injected_power_w: float = 0.05
+    max_force_reversals_hz: float = 20.0
 
     def __post_init__(self) -> None:
         ranges = {
@@ -72,6 +87,8 @@ class SafetyConfig:
             'ramp_time_s': RAMP_TIME_RANGE_S,
             'slew_rate_n_per_s': SLEW_RATE_RANGE_N_PER_S,
             'period_s': PERIOD_RANGE_S,
+            'max_injected_power_w': MAX_INJECTED_POWER_RANGE_W,
+            'max_force_reversals_hz': MAX_FORCE_REVERSALS_RANGE_HZ,
         }
         object.__setattr__(
             self, 'max_force_n', check_real('max_force_n', self.max_force_n, lo=0.0, lo_open=True)
@@ -140,6 +157,10 @@ class ForceSafety:
         self._stale_count = 0
         self._peak = 0.0
         self._zero = np.zeros(3)
+        self.limiter = InjectionLimiter(
+            max_power_w=config.max_injected_power_w,
+            max_reversals_hz=config.max_force_reversals_hz,
+        )
 
     def reconfigure(self, config: SafetyConfig) -> None:
         """Move the stages to new settings at run time, keeping the ramp gain and last output.
@@ -155,6 +176,10 @@ class ForceSafety:
         if not isinstance(config, SafetyConfig):
             raise TypeError(f'config must be a SafetyConfig, got {type(config).__name__}')
         self.config = config
+        self.limiter.configure(
+            max_power_w=config.max_injected_power_w,
+            max_reversals_hz=config.max_force_reversals_hz,
+        )
 
     # --- read-only state (what the servo loop publishes every tick, without an object) ---
     @property
@@ -200,7 +225,14 @@ class ForceSafety:
         self._gain = 0.0
         self._prev = np.zeros(3)
 
-    def filter(self, force_cmd, now: float, last_input_time: Optional[float]) -> np.ndarray:
+    def filter(
+        self,
+        force_cmd,
+        now: float,
+        last_input_time: Optional[float],
+        *,
+        position: Optional[np.ndarray] = None,
+    ) -> np.ndarray:
         """Turn a raw force command into the force to send to the device.
 
         Args:
@@ -208,6 +240,8 @@ class ForceSafety:
             now: Current time [s], monotonic (the same clock as ``last_input_time``).
             last_input_time: Time the latest proxy/feedback arrived [s], or
                 None / NaN when none has arrived yet (treated as stale).
+            position: Device position this tick [m], shape (3,), for the injected-energy
+                bound; None: that bound observes nothing (the reversal bound still acts).
 
         Returns:
             The safe force [N], shape (3,), a new array.
@@ -245,6 +279,7 @@ class ForceSafety:
             self._prev = np.zeros(3)
             if stale:
                 self._stale_fade(dt_real)
+            self.limiter.limit(self._zero, now, position=position, clamp_n=cfg.max_force_n)
             return self._zero.copy()
 
         if stale:
@@ -265,6 +300,7 @@ class ForceSafety:
                 step *= step_limit / step_norm
                 self._slew_active = True
             out = self._prev + step
+        out = self.limiter.limit(out, now, position=position, clamp_n=cfg.max_force_n)
         out_norm = math.hypot(out[0], out[1], out[2])
         # Rounding guard: the stages above already keep |out| <= max_force_n.
         if out_norm > cfg.max_force_n:

@@ -40,6 +40,9 @@ class ServoConfig:
             ``min(max_force_n, device nominal continuous force)``; None or 0:
             the device's value.
         passivity_margin: Fraction of the device damping the coupling may use, (0, 1).
+        max_injected_power_w: Most net energy per second the device may inject [W]
+            (:mod:`haptic_bridge.passivity`).
+        max_force_reversals_hz: Most force reversals per second.
         realtime_priority: SCHED_FIFO priority for the servo thread (1..99), 0 = leave it.
         force_record_path: Mock only: write the recorded forces here as CSV at stop.
     """
@@ -52,6 +55,8 @@ class ServoConfig:
     slew_rate_n_per_s: float = 200.0
     max_force_n: Optional[float] = None
     passivity_margin: float = 0.9
+    max_injected_power_w: float = 0.05
+    max_force_reversals_hz: float = 20.0
     realtime_priority: int = 0
     force_record_path: str = ''
 
@@ -76,6 +81,8 @@ class ServoConfig:
             input_timeout_s=self.input_timeout_s,
             ramp_time_s=self.ramp_time_s,
             slew_rate_n_per_s=self.slew_rate_n_per_s,
+            max_injected_power_w=self.max_injected_power_w,
+            max_force_reversals_hz=self.max_force_reversals_hz,
         )
 
     def live_settings(self) -> np.ndarray:
@@ -93,6 +100,8 @@ class ServoConfig:
         v[SettingSlot.INPUT_TIMEOUT] = self.input_timeout_s
         v[SettingSlot.RAMP_TIME] = self.ramp_time_s
         v[SettingSlot.SLEW_RATE] = self.slew_rate_n_per_s
+        v[SettingSlot.MAX_INJECTED_POWER] = self.max_injected_power_w
+        v[SettingSlot.MAX_FORCE_REVERSALS] = self.max_force_reversals_hz
         return v
 
     def with_live_settings(self, values: np.ndarray) -> 'ServoConfig':
@@ -115,6 +124,8 @@ class ServoConfig:
             input_timeout_s=float(values[S.INPUT_TIMEOUT]),
             ramp_time_s=float(values[S.RAMP_TIME]),
             slew_rate_n_per_s=float(values[S.SLEW_RATE]),
+            max_injected_power_w=float(values[S.MAX_INJECTED_POWER]),
+            max_force_reversals_hz=float(values[S.MAX_FORCE_REVERSALS]),
         )
 
 
@@ -194,6 +205,8 @@ class ServoCore:
             ramp_time_s=config.ramp_time_s,
             slew_rate_n_per_s=config.slew_rate_n_per_s,
             period_s=period_s,
+            max_injected_power_w=config.max_injected_power_w,
+            max_force_reversals_hz=config.max_force_reversals_hz,
         )
         return gains, safety
 
@@ -285,4 +298,4 @@ class ServoCore:
                 cmd = cmd + self._ff * feedback[:3]
                 if last_input is not None:
                     last_input = min(last_input, float(feedback[3]))
-        return self.safety.filter(cmd, now, last_input)
+        return self.safety.filter(cmd, now, last_input, position=sample.position)

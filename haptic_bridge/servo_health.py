@@ -12,7 +12,8 @@ import dataclasses
 import enum
 import json
 import os
-from typing import Optional
+import time
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -23,9 +24,11 @@ __all__ = [
     'HealthLevel',
     'ServoHealth',
     'ServoWatch',
+    'log_lines',
     'start_report',
     'run_summary',
     'save_summary',
+    'summary_lines',
     'servo_health',
 ]
 
@@ -62,6 +65,7 @@ def servo_health(
     device_info: dict,
     fault_text: str = '',
     had_input: bool = False,
+    wire_problems: Sequence[str] = (),
 ) -> ServoHealth:
     """Judge the latest output and a window of ticks.
 
@@ -73,6 +77,8 @@ def servo_health(
         device_info: What the runner's start returned (updated by live settings).
         fault_text: Why the loop stopped, '' while it runs.
         had_input: A fresh proxy has been seen (stale then means the simulator went away).
+        wire_problems: What the node sees wrong on the wire (a second simulator), each a
+            warning.
     """
     stats = interval_stats(intervals_s)
     problems, level = [], HealthLevel.OK
@@ -95,6 +101,10 @@ def servo_health(
             problems.append(f'{stats["gaps_over_5ms"]} tick gaps > 5 ms')
         if out.clamp_active:
             problems.append('force clamp active')
+    for problem in wire_problems:
+        if problem:
+            level = max(level, HealthLevel.WARN)
+            problems.append(problem)
     work = work_s[np.isfinite(work_s)]
     info = device_info
     values = {
@@ -121,6 +131,11 @@ def servo_health(
         'input_timeout_s': config.input_timeout_s,
         'ramp_time_s': config.ramp_time_s,
         'slew_rate_n_per_s': config.slew_rate_n_per_s,
+        'injected_energy_last_s_j': f'{out.injected_energy_j:.5f}' if out else '0',
+        'energy_limited_ticks': out.energy_limited_count if out else 0,
+        'reversal_blocked_ticks': out.reversal_blocked_count if out else 0,
+        'max_injected_power_w': config.max_injected_power_w,
+        'max_force_reversals_hz': config.max_force_reversals_hz,
         'fault': fault_text or 'none',
     }
     return ServoHealth(
@@ -134,17 +149,33 @@ class ServoWatch:
     """Follows a runner between ticks of a supervisor: faults, loss, stale and fresh inputs.
 
     :meth:`poll` returns what changed as ``(level, text)`` lines to log; the watch keeps
-    the fault text and whether input was ever fresh, for :func:`servo_health`.
+    the fault text and whether input was ever fresh, for :func:`servo_health`. Changes
+    between stale and fresh input are said at most once per ``warn_interval_s``, so an
+    input that comes and goes cannot flood the log; the next line counts the changes
+    in between, and the state it ends in is always said.
+
+    Args:
+        warn_interval_s: Least time between two stale/fresh lines [s].
     """
 
-    def __init__(self) -> None:
+    def __init__(self, *, warn_interval_s: float = 2.0) -> None:
         self.fault_text = ''
         self.had_input = False
+        self.warn_interval_s = float(warn_interval_s)
         self._was_stale: Optional[bool] = None
+        self._said_stale: Optional[bool] = None
+        self._said_at = -float('inf')
+        self._changes = 0
         self._lost = False
 
-    def poll(self, runner) -> list[tuple[HealthLevel, str]]:
-        """Read the runner's events and latest output; the lines to log, oldest first."""
+    def poll(self, runner, now: Optional[float] = None) -> list[tuple[HealthLevel, str]]:
+        """Read the runner's events and latest output; the lines to log, oldest first.
+
+        Args:
+            runner: The servo runner.
+            now: Monotonic time [s] (default: now).
+        """
+        now = time.monotonic() if now is None else now
         lines = []
         for event in runner.poll_events():
             if event['type'] in ('fault', 'error'):
@@ -168,26 +199,27 @@ class ServoWatch:
         if out is None:
             return lines
         if out.stale != self._was_stale:
-            if out.stale and self.had_input:
-                lines.append(
-                    (
-                        HealthLevel.WARN,
-                        'proxy/feedback stale (simulator stopped?): '
-                        'force ramping to zero; still running',
-                    )
-                )
-            elif not out.stale:
-                lines.append(
-                    (
-                        HealthLevel.OK,
-                        'proxy/feedback fresh again: force ramping in'
-                        if self.had_input
-                        else 'receiving haptic/proxy: force ramping in',
-                    )
-                )
-        self.had_input = self.had_input or not out.stale
+            self._changes += 1
         self._was_stale = out.stale
+        if out.stale != self._said_stale and now - self._said_at >= self.warn_interval_s:
+            line = self._stale_line(out.stale)
+            if line is not None:
+                if self._changes > 1:
+                    line = (line[0], f'{line[1]} ({self._changes} changes since the last line)')
+                lines.append(line)
+                self._said_at = now
+            self._said_stale, self._changes = out.stale, 0
+        self.had_input = self.had_input or not out.stale
         return lines
+
+    def _stale_line(self, stale: bool) -> Optional[tuple[HealthLevel, str]]:
+        if stale and self.had_input:
+            return (HealthLevel.WARN, 'proxy/feedback stale (simulator stopped?): '
+                    'force ramping to zero; still running')
+        if not stale:
+            return (HealthLevel.OK, 'proxy/feedback fresh again: force ramping in'
+                    if self.had_input else 'receiving haptic/proxy: force ramping in')
+        return None
 
 
 def start_report(
@@ -215,6 +247,18 @@ def start_report(
     if realtime_requested and info.get('realtime'):
         lines.append((HealthLevel.WARN, f'real-time priority not applied: {info["realtime"]}'))
     return lines
+
+
+def log_lines(logger, lines) -> None:
+    """Log ``(level, text)`` lines on a ROS-style logger (error / warning / info)."""
+    # One call site per severity: rclpy's logger refuses a site whose severity changes.
+    for level, text in lines:
+        if level is HealthLevel.ERROR:
+            logger.error(text)
+        elif level is HealthLevel.WARN:
+            logger.warning(text)
+        else:
+            logger.info(text)
 
 
 def run_summary(
@@ -253,3 +297,12 @@ def save_summary(path: str, summary: dict) -> str:
     except OSError as exc:
         return f'cannot write {path!r}: {exc}'
     return ''
+
+
+def summary_lines(summary: dict, path: str) -> list[tuple[HealthLevel, str]]:
+    """Write ``summary`` to ``path`` ('' = nowhere); the lines to log: it, and any error."""
+    lines = [(HealthLevel.OK, 'summary: ' + json.dumps(summary, default=str))]
+    error = path and save_summary(path, summary)
+    if error:
+        lines.append((HealthLevel.ERROR, f'summary_path: {error}'))
+    return lines

@@ -68,6 +68,9 @@ class ServoOutput:
         damping_ns_per_m: Coupling damping rendered [N s/m].
         force_clamp_n: Force clamp in use [N].
         settings_version: Version of the live settings the loop runs with (0: start-up).
+        injected_energy_j: Net energy the device injected over the last second [J].
+        energy_limited_count: Ticks the injected-energy bound shortened the force.
+        reversal_blocked_count: Ticks the reversal bound kept the force from flipping.
     """
 
     sample: DeviceSample
@@ -90,6 +93,9 @@ class ServoOutput:
     damping_ns_per_m: float
     force_clamp_n: float
     settings_version: int
+    injected_energy_j: float = 0.0
+    energy_limited_count: int = 0
+    reversal_blocked_count: int = 0
 
     @classmethod
     def from_slots(cls, v: np.ndarray) -> 'ServoOutput':
@@ -125,6 +131,9 @@ class ServoOutput:
             damping_ns_per_m=float(v[S.DAMPING]),
             force_clamp_n=float(v[S.FORCE_CLAMP]),
             settings_version=int(v[S.SETTINGS_VERSION]),
+            injected_energy_j=float(v[S.INJECTED_ENERGY]),
+            energy_limited_count=int(v[S.ENERGY_LIMITED_COUNT]),
+            reversal_blocked_count=int(v[S.REVERSAL_BLOCKED_COUNT]),
         )
 
 
@@ -218,6 +227,7 @@ class ServoLoop:
         self._opened = False
         self._count_missed_from_intervals = bool(device.scheduler_driven)
         self._last_interval = math.nan
+        self._inputs_cut_at: Optional[float] = None
         self.realtime_note = 'not requested'
 
     # --- life cycle ---
@@ -278,6 +288,24 @@ class ServoLoop:
         """The device fault that stopped the loop, if any."""
         return self._fault or self.device.fault
 
+    def cut_inputs(self) -> None:
+        """Treat the inputs as gone from now on (the bridge died): the force ramps out.
+
+        The safety layer then fades the force to zero over ``ramp_time_s`` of real time,
+        as for a stale simulator; :meth:`ramped_out` says when it is done.
+        """
+        if self._inputs_cut_at is None:
+            self._inputs_cut_at = self._clock()
+
+    def ramped_out(self) -> bool:
+        """After :meth:`cut_inputs`: the force is zero (or the ramp time, plus margin, is over)."""
+        if self._inputs_cut_at is None:
+            return False
+        if self.core is None or self.core.safety.gain <= 0.0 or self._fault is not None:
+            return True
+        limit = self.core.safety.config.ramp_time_s + 0.1
+        return self._clock() - self._inputs_cut_at > limit
+
     # --- one tick ---
     def compute(self, sample: DeviceSample, now: float) -> np.ndarray:
         """Inputs from the exchange + sample -> safe force; publishes output and stats.
@@ -293,8 +321,9 @@ class ServoLoop:
             self._has_proxy = True
         if self.shared.feedback.read(self._feedback):
             self._has_feedback = True
-        proxy = self._proxy if self._has_proxy else None
-        feedback = self._feedback if self._has_feedback else None
+        cut = self._inputs_cut_at is not None
+        proxy = self._proxy if self._has_proxy and not cut else None
+        feedback = self._feedback if self._has_feedback and not cut else None
         if self._fault is not None:
             force = np.zeros(3)
         else:
@@ -408,6 +437,10 @@ class ServoLoop:
         o[S.DAMPING] = core.damping_ns_per_m
         o[S.FORCE_CLAMP] = core.force_clamp_n
         o[S.SETTINGS_VERSION] = self._settings_version
+        limiter = st.limiter
+        o[S.INJECTED_ENERGY] = limiter.window_energy_j
+        o[S.ENERGY_LIMITED_COUNT] = limiter.energy_limited_ticks
+        o[S.REVERSAL_BLOCKED_COUNT] = limiter.reversal_blocked_ticks
         self.shared.output.write(o)
 
     # --- real-time loop ---
@@ -480,6 +513,10 @@ class ServoLoop:
             'clamp_ticks': st.clamp_count if st else 0,
             'stale_ticks': st.stale_count if st else 0,
             'nonfinite_ticks': st.nonfinite_count if st else 0,
+            'energy_limited_ticks': self.core.safety.limiter.energy_limited_ticks if st else 0,
+            'reversal_blocked_ticks': (
+                self.core.safety.limiter.reversal_blocked_ticks if st else 0
+            ),
             'fault': str(fault) if fault else '',
             'fault_names': list(fault.error_names) if fault else [],
         }

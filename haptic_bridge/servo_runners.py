@@ -17,6 +17,7 @@ import gc
 import multiprocessing
 import os
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -255,10 +256,29 @@ class ServoThread(ServoRunner):
         return self._summary
 
 
+def _send(conn, message: dict) -> bool:
+    """Send to the bridge; False (nothing raised) when it is gone (a closed pipe)."""
+    try:
+        conn.send(message)
+        return True
+    except (BrokenPipeError, ConnectionError, EOFError, OSError):
+        return False
+
+
+PARENT_CHECK_EVERY = 10
+"""The servo process looks for its bridge every this many stop checks (10 ms at 1 kHz)."""
+
+
 def _servo_process_main(
     conn, shm_name: str, ring_size: int, spec: DeviceSpec, config: ServoConfig, parent_pid: int
 ) -> None:
-    """Entry point of the servo process: no DDS, no ROS, just the loop."""
+    """Entry point of the servo process: no DDS, no ROS, just the loop.
+
+    When the bridge process dies without stopping it (SIGKILL, a crash), its pid is no
+    longer this process's parent: the loop then treats the inputs as gone, lets the
+    force ramp to zero over ``ramp_time_s`` (not a one-tick cut), closes the device and
+    unlinks the shared memory itself, as its last user, and exits quietly.
+    """
     # Ctrl-C in a terminal and `ros2 launch` signal the whole process group: the loop
     # must still end through its own stop path (zero force, device closed, summary sent),
     # never by the default handlers, which end the process without running `finally`.
@@ -271,6 +291,7 @@ def _servo_process_main(
     signal.signal(signal.SIGTERM, on_signal)
     shared = ServoShared(name=shm_name, ring_size=ring_size)
     loop = None
+    orphaned = False
     try:
         try:
             device = open_device(spec)
@@ -279,39 +300,46 @@ def _servo_process_main(
         except Exception as exc:  # noqa: BLE001 - report any reason the device will not open
             shared.state = ServoState.FAILED
             names = list(exc.error_names) if isinstance(exc, DeviceFault) else []
-            conn.send(
-                {'type': 'failed', 'message': f'{type(exc).__name__}: {exc}', 'names': names}
-            )
+            _send(conn, {'type': 'failed', 'message': f'{type(exc).__name__}: {exc}',
+                         'names': names})
             return
         loop.realtime_note = set_realtime_priority(config.realtime_priority)
         info['realtime'] = loop.realtime_note
         info['pid'] = os.getpid()
-        conn.send({'type': 'ready', 'info': info})
+        _send(conn, {'type': 'ready', 'info': info})
         # Keep collector passes short: everything allocated so far is permanent.
         gc.collect()
         gc.freeze()
         check = [0]
 
         def should_stop() -> bool:
+            nonlocal orphaned
             check[0] += 1
-            return signalled[0] or (check[0] % 100 == 0 and os.getppid() != parent_pid)
+            if not orphaned and check[0] % PARENT_CHECK_EVERY == 0 \
+                    and os.getppid() != parent_pid:
+                orphaned = True
+                loop.cut_inputs()
+                sys.stderr.write('haptic_servo: the bridge process is gone; ramping the '
+                                 'force to zero and exiting\n')
+            return signalled[0] or (orphaned and loop.ramped_out())
 
         try:
             loop.run(should_stop=should_stop)
         except DeviceFault as exc:
-            conn.send({'type': 'fault', 'message': str(exc), 'names': list(exc.error_names)})
+            _send(conn, {'type': 'fault', 'message': str(exc), 'names': list(exc.error_names)})
         except Exception as exc:  # noqa: BLE001
             loop.core.safety.trip(repr(exc))
-            conn.send({'type': 'error', 'message': f'{exc!r}\n{traceback.format_exc()}'})
+            _send(conn, {'type': 'error', 'message': f'{exc!r}\n{traceback.format_exc()}'})
     finally:
         try:
             if loop is not None:
                 try:
                     loop.close()
                 finally:
-                    conn.send({'type': 'summary', 'summary': loop.summary()})
+                    _send(conn, {'type': 'summary', 'summary': loop.summary()})
         finally:
-            shared.close()
+            orphaned = orphaned or os.getppid() != parent_pid
+            shared.close(unlink=orphaned)   # the bridge cannot unlink it any more
             conn.close()
 
 

@@ -65,7 +65,10 @@ class OutputSlot(enum.IntEnum):
     DAMPING = 38  # rendered coupling damping b [N s/m]
     FORCE_CLAMP = 39  # force clamp in use [N]
     SETTINGS_VERSION = 40  # version of the settings block applied (0: the start-up config)
-    COUNT = 41
+    INJECTED_ENERGY = 41  # net energy the device injected over the last second [J]
+    ENERGY_LIMITED_COUNT = 42  # ticks the injected-energy bound shortened the force
+    REVERSAL_BLOCKED_COUNT = 43  # ticks the reversal bound kept the force from flipping
+    COUNT = 44
 
 
 class SettingSlot(enum.IntEnum):
@@ -79,7 +82,9 @@ class SettingSlot(enum.IntEnum):
     INPUT_TIMEOUT = 5  # [s]
     RAMP_TIME = 6  # [s]
     SLEW_RATE = 7  # [N/s]
-    COUNT = 8
+    MAX_INJECTED_POWER = 8  # [W]
+    MAX_FORCE_REVERSALS = 9  # [1/s]
+    COUNT = 10
 
 
 class ServoState(enum.IntEnum):
@@ -260,8 +265,10 @@ class ServoShared:
         idx = np.arange(total - avail, total) % self.ring_size
         return self.interval_ring[idx].copy(), self.work_ring[idx].copy(), total
 
-    def close(self) -> None:
-        """Detach (and unlink if this object created the shared memory)."""
+    def close(self, *, unlink: bool = False) -> None:
+        """Detach; unlink if this object created the shared memory or ``unlink`` is set
+        (the servo process outliving its bridge is the block's last user).
+        """
         # Drop the numpy views before closing or SharedMemory refuses (exported buffers).
         for attr in ('proxy', 'feedback', 'output', 'settings'):
             setattr(self, attr, None)
@@ -276,3 +283,8 @@ class ServoShared:
             finally:
                 if self._owner:
                     shm.unlink()
+                elif unlink:
+                    try:
+                        shm.unlink()
+                    except FileNotFoundError:  # its creator was faster
+                        pass
