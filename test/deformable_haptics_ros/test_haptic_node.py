@@ -177,8 +177,10 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         assert _spin_until(nodes, free, each=lambda: peer.answer((0.0, 0.0, 0.0)))
         assert node.counters()['proxy_free_space'] > 0
 
-        # A proxy with an unknown stamp is rendered as a spring (the contract's default).
-        assert _spin_until(nodes, pushing, each=lambda: peer.proxy((0.01, 0.02, 0.032)))
+        # A proxy with an unknown stamp answers another bridge's pose: dropped, counted.
+        peer.proxy((0.01, 0.02, 0.032))
+        assert _spin_until(nodes, lambda: node.counters()['proxy_not_our_pose'] == 1)
+        assert _spin_until(nodes, pushing, each=lambda: peer.answer((0.0, 0.0, 0.002)))
 
         # Bad messages are dropped, counted, and never reach the servo loop.
         before = node.runner.latest().force.copy()

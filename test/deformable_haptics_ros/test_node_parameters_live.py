@@ -258,13 +258,15 @@ def _bridge(made):
 
 
 def _proxy(node, offset=(0.0, 0.0, 0.002), age_s=0.0):
-    """Hand the bridge a proxy ``offset`` [m] from where the mock holds the stylus."""
-    out = node.runner.latest()
-    if out is None:
+    """Hand the bridge a proxy ``offset`` [m] from where the mock holds the stylus,
+    answering the latest pose it sent (its stamp, ``age_s`` [s] earlier).
+    """
+    out, sent = node.runner.latest(), node.replies.latest()
+    if out is None or sent is None:
         return
     msg = PoseStamped()
     msg.header.frame_id = 'haptic_base'
-    conv.ns_to_stamp(node.get_clock().now().nanoseconds - int(age_s * 1e9), msg.header.stamp)
+    conv.ns_to_stamp(sent[0] - int(age_s * 1e9), msg.header.stamp)
     conv.pose_to_ros(msg, out.sample.position + np.asarray(offset))
     node._on_proxy(msg)
 
