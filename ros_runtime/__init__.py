@@ -49,10 +49,27 @@ additional_constraints=)``, ``Parameter``, ``SetParametersResult``, ``Time``,
 raised for bad parameter values (the message names the parameter), and
 ``backend()`` -> ``'rclpy'`` or ``'cyclonedds'``. Message classes live in
 ``ros_runtime.msgs``.
+
+Hostile input: no sample a peer sends can raise into spin. A sample that
+does not decode (bad UTF-8, an unknown or unsupported encapsulation, a short
+buffer, a length past the end, a string over ``max_string_bytes``) is
+dropped, counted per subscription and reason, and warned about at most once
+per 5 s per subscription (text shortened); lost and overwritten samples are
+counted too (:mod:`ros_runtime.input_health`). ``drop_counts(node)`` ->
+``{topic: {reason: n}}`` and ``subscription_drop_counts(sub)`` -> ``{reason:
+n}`` read them on either backend, e.g. for diagnostics.
+
+Security: ``init`` raises :class:`SecurityError` (one line naming the
+variables) when ``ROS_SECURITY_ENABLE=true`` under
+``ROS_SECURITY_STRATEGY=Enforce`` cannot be honoured, and warns under
+Permissive (:mod:`ros_runtime.security`).
 """
 import os as _os
+from typing import Dict as _Dict
 
 from ros_runtime._select import choose_backend as _choose_backend
+from ros_runtime.input_health import health_of as _health_of
+from ros_runtime.security import SecurityError  # noqa: F401
 
 _BACKEND = _choose_backend(_os.environ)
 
@@ -78,7 +95,8 @@ __all__ = ['init', 'Node', 'spin', 'spin_once', 'spin_until_future_complete', 't
            'ParameterDescriptor', 'Parameter', 'SetParametersResult', 'Time', 'Duration',
            'remove_ros_args',
            'InvalidParameterValueException', 'InvalidParameterTypeException', 'backend',
-           'PARAMETER_ERRORS', 'describe_parameter_error']
+           'PARAMETER_ERRORS', 'describe_parameter_error', 'SecurityError', 'drop_counts',
+           'subscription_drop_counts']
 
 # What a bad parameter raises on either backend (rclpy's parameter exceptions are
 # not ValueError/TypeError; ours are both).
@@ -106,3 +124,30 @@ def describe_parameter_error(exc: BaseException) -> str:
 def backend() -> str:
     """'rclpy' or 'cyclonedds': the runtime in use (fixed at import)."""
     return _BACKEND
+
+
+def subscription_drop_counts(subscription) -> _Dict[str, int]:
+    """{reason: samples dropped or lost} of one subscription since it was created.
+
+    Reasons: ``encapsulation``, ``truncated``, ``length``, ``utf8``,
+    ``string_size``, ``bound``, ``malformed``, ``take_error`` (decoding), and
+    ``queue_overflow``, ``sample_lost``, ``sample_rejected`` (losses); only
+    reasons with drops appear. Empty before the first spin under rclpy.
+    """
+    counts = getattr(subscription, 'drop_counts', None)  # Cyclone: polls DDS statuses too
+    if isinstance(counts, dict):
+        return counts
+    health = _health_of(subscription)
+    return {} if health is None else health.counts
+
+
+def drop_counts(node) -> _Dict[str, _Dict[str, int]]:
+    """{topic: {reason: samples}} of every subscription of ``node`` (topics with drops only)."""
+    out: _Dict[str, _Dict[str, int]] = {}
+    for subscription in node.subscriptions:
+        counts = subscription_drop_counts(subscription)
+        if counts:
+            merged = out.setdefault(subscription.topic_name, {})
+            for reason, n in counts.items():
+                merged[reason] = merged.get(reason, 0) + n
+    return out

@@ -22,9 +22,9 @@ from cyclonedds.sub import Subscriber as DdsSubscriber
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
-from ros_runtime import dds_config, rosargs
+from ros_runtime import dds_config, rosargs, security
 from ros_runtime._idl_msgs import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo
-from ros_runtime._logging import set_logger_levels
+from ros_runtime._logging import get_logger, set_logger_levels
 from ros_runtime.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from ros_runtime.typehash import type_hash
 
@@ -314,6 +314,9 @@ def init(args: Optional[Sequence[str]] = None, *, environ=None,
     Raises:
         RuntimeError: already initialised and not shut down.
         ValueError: malformed ROS arguments or ROS_DOMAIN_ID.
+        SecurityError: ``ROS_SECURITY_ENABLE=true`` under
+            ``ROS_SECURITY_STRATEGY=Enforce``: this backend has no DDS Security
+            (:mod:`ros_runtime.security`); Permissive only warns.
     """
     global _context
     with _context_lock:
@@ -322,7 +325,11 @@ def init(args: Optional[Sequence[str]] = None, *, environ=None,
                 raise RuntimeError(
                     'ros_runtime.init() was already called; call try_shutdown() first')
             _context.close()  # shut down by a signal but never cleaned up
-        _context = Context(args, environ)
+        context = Context(args, environ)
+        security.check_request(
+            security.SecurityRequest.from_environ(context.environ, context.ros_args.enclave),
+            backend='cyclonedds', warn=get_logger('ros_runtime').warning)
+        _context = context
         if install_signal_handlers:
             _context.install_signal_handlers()
 

@@ -5,21 +5,36 @@ A Publisher is a DDS DataWriter and a Subscription a DataReader on
 the type's REP-2011 hash in USER_DATA. Nodes create them
 (``node.create_publisher`` ...); the executor takes a subscription's samples
 and runs due timers on the spinning thread.
+
+A Subscription takes raw samples and decodes them itself
+(:mod:`ros_runtime._cdr_decode`), so a malformed sample is dropped and
+counted (``subscription.drop_counts``) instead of raising inside the take:
+nothing a peer sends can end the executor.
 """
 import time
-from typing import Any, Callable, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
-from cyclonedds.core import DDSException, InstanceState, ReadCondition, SampleState, ViewState
+from cyclonedds._clayer import ddspy_take
+from cyclonedds.core import (DDSException, InstanceState, Listener, ReadCondition, SampleState,
+                             ViewState)
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 
 from deformable_haptics_common.validation import check_real
 from ros_runtime import rosargs
+from ros_runtime._cdr_decode import DecodeError, DropReason, deserialize
 from ros_runtime._cyclone_context import TAKE_BATCH, dds_qos, gid_of
+from ros_runtime.input_health import (QUEUE_OVERFLOW, SAMPLE_LOST, SAMPLE_REJECTED,
+                                      InputHealth)
 from ros_runtime.qos import QoSProfile
 from ros_runtime.typehash import type_hash
 
-__all__ = ['Publisher', 'Subscription', 'Timer']
+__all__ = ['Publisher', 'Subscription', 'Timer', 'MAX_STRING_BYTES']
+
+MAX_STRING_BYTES = 65536
+"""Default longest string a subscription accepts [bytes] (``subscription.max_string_bytes``)."""
+STATUS_POLL_S = 1.0
+"""How often a subscription reads its DDS sample-lost / rejected statuses [s]."""
 
 
 class Publisher:
@@ -90,6 +105,17 @@ class Publisher:
             writer.__del__()
 
 
+class _ArrivalCounter(Listener):
+    """Counts every sample the reader receives (DDS thread), for queue-overflow accounting."""
+
+    def __init__(self):
+        super().__init__()
+        self.arrived = 0
+
+    def on_data_available(self, reader) -> None:
+        self.arrived += 1
+
+
 class Subscription:
     """A ROS 2 subscription (DDS DataReader on ``rt/<topic>``).
 
@@ -99,6 +125,12 @@ class Subscription:
         topic_name: fully qualified topic name.
         callback: ``callback(msg)``, run by the executor for each sample.
         qos: the QoS profile of the reader.
+
+    Attributes:
+        max_string_bytes: longest string a sample may hold [bytes]; longer ones
+            are dropped as ``string_size`` (None: no limit). Default
+            :data:`MAX_STRING_BYTES`.
+        health: its :class:`ros_runtime.input_health.InputHealth`.
     """
 
     def __init__(self, node, msg_type: type, topic_name: str,
@@ -108,12 +140,25 @@ class Subscription:
         self.topic_name = topic_name
         self.callback = callback
         self.qos_profile = qos
+        self.max_string_bytes: Optional[int] = MAX_STRING_BYTES
+        self.health = self._rt_health = InputHealth(topic_name, node.get_logger())
         topic = node.context.topic(rosargs.dds_topic_name(topic_name), msg_type)
+        self._arrivals = _ArrivalCounter()
+        self._taken = 0
+        self._overwritten = 0
+        self._next_status_poll = 0.0
         self._reader = DataReader(node.context.dds_subscriber, topic,
-                                  qos=dds_qos(qos, type_hash_text=type_hash(msg_type)))
+                                  qos=dds_qos(qos, type_hash_text=type_hash(msg_type)),
+                                  listener=self._arrivals)
         self.condition = ReadCondition(
             self._reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
         self.gid = gid_of(self._reader)
+
+    @property
+    def drop_counts(self) -> Dict[str, int]:
+        """{reason: samples dropped or lost} since creation (see :mod:`.input_health`)."""
+        self._poll_statuses()
+        return self.health.counts
 
     def get_publisher_count(self) -> int:
         """Number of matched publications (DDS writers) right now."""
@@ -122,12 +167,61 @@ class Subscription:
         return int(self._reader.get_subscription_matched_status().current_count)
 
     def take(self) -> List[Any]:
-        """Take up to a batch of new samples (valid data only)."""
-        if self._reader is None:
+        """Take up to a batch of new samples: the valid, decodable ones.
+
+        A sample that does not decode is dropped and counted by reason; this
+        never raises for what a peer sent.
+        """
+        reader = self._reader
+        if reader is None:
             return []
-        samples = self._reader.take(N=TAKE_BATCH, condition=self.condition)
-        return [s for s in samples if getattr(s, 'sample_info', None) is None
-                or s.sample_info.valid_data]
+        arrived = self._arrivals.arrived
+        raw = ddspy_take(reader._ref, self.condition.mask, TAKE_BATCH)
+        if isinstance(raw, int):  # a DDS error code: the reader is going away
+            return []
+        self._taken += len(raw)
+        samples = []
+        for data, info in raw:
+            if not info.valid_data:
+                continue
+            try:
+                msg = deserialize(self.msg_type, data, max_string_bytes=self.max_string_bytes)
+            except DecodeError as exc:
+                self.health.drop(exc.reason, str(exc))
+                continue
+            except Exception as exc:  # noqa: BLE001 - a decoder bug must not end spin
+                self.health.drop(DropReason.MALFORMED, f'{type(exc).__name__}: {exc}')
+                continue
+            msg.sample_info = info
+            samples.append(msg)
+        if len(raw) < TAKE_BATCH:  # drained: what arrived before is taken or overwritten
+            self._count_overwritten(arrived)
+        if time.monotonic() >= self._next_status_poll:
+            self._poll_statuses()
+        return samples
+
+    def _count_overwritten(self, arrived: int) -> None:
+        overwritten = arrived - self._taken
+        if overwritten > self._overwritten:
+            depth = self.qos_profile.depth
+            self.health.drop(QUEUE_OVERFLOW, f'samples overwritten in the keep-last {depth} '
+                             'reader queue before the executor took them',
+                             overwritten - self._overwritten)
+            self._overwritten = overwritten
+
+    def _poll_statuses(self) -> None:
+        reader = self._reader
+        if reader is None:
+            return
+        self._next_status_poll = time.monotonic() + STATUS_POLL_S
+        try:
+            lost = reader.get_sample_lost_status().total_count
+            rejected = reader.get_sample_rejected_status().total_count
+        except DDSException:
+            return
+        self.health.set_total(SAMPLE_LOST, lost, 'DDS reported samples lost on the way')
+        self.health.set_total(SAMPLE_REJECTED, rejected,
+                              'DDS rejected samples (reader resource limits)')
 
     def destroy(self) -> None:
         """Delete the DataReader (also done by node.destroy_subscription)."""

@@ -1,8 +1,9 @@
 """The rclpy backend: the seam's names mapped onto plain rclpy.
 
-This module and ``_rclpy_executor`` are the only ones of the project that
-import rclpy.
+This module, ``_rclpy_executor`` and ``_rclpy_input`` are the only ones of
+the project that import rclpy.
 """
+import os
 import signal
 import threading
 import weakref
@@ -10,6 +11,8 @@ import weakref
 import rclpy
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.logging import get_logger
 from rclpy.exceptions import (InvalidParameterTypeException,  # noqa: F401 - re-exported
                               InvalidParameterValueException)
 from rclpy.node import Node  # noqa: F401 - re-exported
@@ -23,6 +26,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor as _ParameterDescriptorMsg
 from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - re-exported
 
+from ros_runtime import security
 from ros_runtime._rclpy_executor import LeanExecutor
 
 __all__ = ['init', 'shutdown', 'try_shutdown', 'ok', 'Node', 'spin', 'spin_once',
@@ -88,14 +92,35 @@ def init(args=None, **kwargs) -> None:
     Unless the caller passes ``signal_handler_options``, rclpy's handlers are
     not installed; ours make spin() return on SIGINT/SIGTERM and leave the
     context valid until try_shutdown(), as on the Cyclone backend.
+
+    Raises:
+        SecurityError: ``ROS_SECURITY_ENABLE=true`` under Enforce without the
+            enclave's keys (rcl's own refusal is raised as one too); under
+            Permissive a missing keystore is warned about, where rcl is silent.
     """
     ours = 'signal_handler_options' not in kwargs
     if ours:
         kwargs['signal_handler_options'] = SignalHandlerOptions.NO
     _stop_requested.clear()
-    rclpy.init(args=args, **kwargs)
+    request = security.SecurityRequest.from_environ(os.environ, _enclave_of(args))
+    security.check_request(request, backend='rclpy', warn=get_logger('ros_runtime').warning)
+    try:
+        rclpy.init(args=args, **kwargs)
+    except _rclpy.RCLError as exc:
+        if 'SECURITY' in str(exc):  # rcl refused the keys: one line, not a traceback
+            raise security.SecurityError(str(exc).split(', at ')[0]) from None
+        raise
     if ours:
         _install_signal_handlers()
+
+
+def _enclave_of(args):
+    """The ``--enclave`` of ``args`` (None: the default ``/``)."""
+    from ros_runtime import rosargs
+    try:
+        return rosargs.parse_ros_args(args)[0].enclave
+    except ValueError:
+        return None  # rcl reports malformed arguments itself
 
 
 def shutdown() -> None:

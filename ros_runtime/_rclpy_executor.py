@@ -13,6 +13,9 @@ the cost of the hot path:
 - timers and subscriptions run their callbacks directly (no Task), and a
   ready subscription is drained (up to ``max_takes_per_wait`` messages) in
   one pass, so a burst never overflows a shallow best-effort queue;
+- each sample is taken serialised and checked (:mod:`ros_runtime._rclpy_input`):
+  one that does not decode is dropped and counted per subscription
+  (``rt.drop_counts(node)``), never raised into spin;
 - the entity lists and wait sets are rebuilt only when rclpy signals that a
   node's entities changed (the executor guard);
 - QoS event handlers (waitables that only report incompatible QoS or types)
@@ -34,6 +37,8 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.subscription import Subscription
+
+from ros_runtime._rclpy_input import attach_health, take_checked
 
 __all__ = ['LeanExecutor']
 
@@ -64,6 +69,8 @@ class LeanExecutor(Executor):
     def _gather(self):
         subs, timers, services, clients, guards, waitables = [], [], [], [], [], []
         for node in self.get_nodes():
+            for sub in node.subscriptions:
+                attach_health(sub, node)  # first sight: counters and a message-lost handler
             subs.extend((s, node) for s in node.subscriptions)
             timers.extend((t, node) for t in node.timers)
             services.extend((s, node) for s in node.services)
@@ -196,14 +203,16 @@ class LeanExecutor(Executor):
     def _drain(self, sub, node) -> None:
         with_info = sub._callback_type is not Subscription.CallbackType.MessageOnly
         callback = sub.callback
+        health = attach_health(sub, node)
         for _ in range(self.max_takes_per_wait):
             try:
-                with sub.handle:
-                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                more, taken = take_checked(sub, health)
             except InvalidHandle:
                 return
-            if taken is None:
+            if not more:
                 return
+            if taken is None:
+                continue  # dropped and counted by take_checked
             result = callback(*taken) if with_info else callback(taken[0])
             if inspect.isawaitable(result):
                 self.create_task(result)
