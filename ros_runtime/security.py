@@ -77,6 +77,10 @@ class SecurityRequest:
             return f'keystore ROS_SECURITY_KEYSTORE={self.keystore!r} is not a directory'
         if not os.path.isdir(self.enclave_dir):
             return f'enclave directory {self.enclave_dir!r} does not exist'
+        missing = [name for name in ENCLAVE_FILES
+                   if not os.path.isfile(os.path.join(self.enclave_dir, name))]
+        if missing:
+            return f'enclave directory {self.enclave_dir!r} lacks {", ".join(missing)}'
         return None
 
 
@@ -85,6 +89,10 @@ def cyclone_has_security() -> bool:
     from cyclonedds.internal import load_cyclonedds
     return hasattr(load_cyclonedds(), 'DDS_Security_BinaryProperty_alloc')
 
+
+ENCLAVE_FILES = ('identity_ca.cert.pem', 'cert.pem', 'key.pem', 'permissions_ca.cert.pem',
+                 'governance.p7s', 'permissions.p7s')
+"""The files rmw_cyclonedds_cpp needs in an enclave (it runs unsecured without them)."""
 
 _ASKED = 'ROS_SECURITY_ENABLE=true'
 
