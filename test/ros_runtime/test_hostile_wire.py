@@ -19,7 +19,7 @@ from ros_runtime import _idl_msgs as msgs
 from ros_runtime import qos
 from ros_runtime._cdr_decode import DecodeError, DropReason, deserialize
 from ros_runtime.input_health import InputHealth, shorten
-from ros_runtime.security import (SecurityError, SecurityRequest, check_request,
+from ros_runtime.security import (ENCLAVE_FILES, SecurityError, SecurityRequest, check_request,
                                   cyclone_has_security)
 import ros_runtime as rt
 from hostile_peer import EXPECTED_REASON, RawWriter, hostile_sample, pose
@@ -197,7 +197,10 @@ def test_rcl_semantics_of_the_variables(tmp_path):
     lax = SecurityRequest.from_environ({'ROS_SECURITY_ENABLE': 'true',
                                         'ROS_SECURITY_STRATEGY': 'enforce'})
     assert lax.strategy.value == 'Permissive'
-    (tmp_path / 'enclaves' / 'haptics').mkdir(parents=True)
+    enclave = tmp_path / 'enclaves' / 'haptics'
+    enclave.mkdir(parents=True)
+    for name in ENCLAVE_FILES:
+        (enclave / name).write_text('')
     ok = SecurityRequest.from_environ({'ROS_SECURITY_ENABLE': 'true',
                                        'ROS_SECURITY_KEYSTORE': str(tmp_path)}, '/haptics')
     assert ok.missing_keys() is None
