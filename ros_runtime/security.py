@@ -25,8 +25,8 @@ import os
 from dataclasses import dataclass
 from typing import Callable, Mapping, Optional
 
-__all__ = ['SecurityError', 'SecurityStrategy', 'SecurityRequest', 'check_request', 'ENCLAVE_FILES',
-           'cyclone_has_security']
+__all__ = ['SecurityError', 'SecurityStrategy', 'SecurityRequest', 'check_request',
+           'ENCLAVE_FILES', 'cyclone_has_security']
 
 
 class SecurityError(RuntimeError):
