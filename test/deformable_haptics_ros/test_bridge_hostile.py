@@ -110,6 +110,7 @@ def _shm_blocks(pid):
         return {line.split()[-1] for line in fh if '/dev/shm/' in line}
 
 
+@pytest.mark.slow          # the bridge executable as a process, killed
 def test_sigkill_of_the_bridge_ramps_the_force_to_zero_and_releases_the_shm(
         ros, spawn_node, node_env, tmp_path):
     record, log = tmp_path / 'forces.csv', tmp_path / 'bridge.log'
@@ -152,3 +153,182 @@ def test_sigkill_of_the_bridge_ramps_the_force_to_zero_and_releases_the_shm(
     # A ramp, not a cut: the force falls in small steps, never rising, until it is zero.
     assert np.all(np.diff(tail) <= 1e-9)
     assert np.max(-np.diff(tail)) < 0.05, np.max(-np.diff(tail))
+
+
+# --- two bridges on one simulator, a second simulator ----------------------------------
+
+def _bridge(name, point):
+    from deformable_haptics_ros.bridge_node import HapticBridgeNode
+    return HapticBridgeNode(cli_args=['--ros-args', '-r', f'__node:={name}', '-p',
+                                      f'mock.point:={point}'])
+
+
+def test_two_bridges_on_one_simulator_render_free_space_and_drop_each_others_replies(ros):
+    from deformable_haptics_ros.simulator_node import SimulatorNode
+    # Both styli above the default body (a 5 cm sphere at the origin), 2 cm apart: a
+    # reply to one bridge's pose, rendered by the other, would pull it 2 cm (0.88 N).
+    ros('-p', 'servo.mode:=thread', '-p', 'servo.realtime_priority:=0')
+    nodes = []
+    try:
+        nodes.append(SimulatorNode())
+        a = _bridge('bridge_a', '[0.0, 0.0, 0.07]')
+        nodes.append(a)
+        b = _bridge('bridge_b', '[0.02, 0.0, 0.07]')
+        nodes.append(b)
+        bridges = (a, b)
+
+        # One simulator has one tool: it answers whichever pose came last, so each bridge
+        # gets replies to its own poses and to the other's.
+        def settled():
+            return all(n.counters()['proxy_not_our_pose'] > 20
+                       and n.counters()['proxy_free_space'] > 20 for n in bridges)
+
+        assert _spin_until(nodes, settled), [n.counters() for n in bridges]
+        _spin_until(nodes, lambda: False, timeout_s=1.0)
+        for n in bridges:
+            c = n.counters()
+            assert c['proxy_dropped'] == 0 and c['feedback_not_our_pose'] > 20, c
+            # Free space on both devices: not one tick of force, ever.
+            assert n.runner.latest().peak_force_n == 0.0
+    finally:
+        for n in reversed(nodes):
+            n.destroy_node()
+
+
+def test_a_second_simulator_on_the_reply_topic_is_reported(ros):
+    ros('-p', 'servo.mode:=thread', '-p', 'servo.realtime_priority:=0')
+    bridge = _bridge('bridge', '[0.0, 0.0, 0.07]')
+    first = second = None
+    try:
+        first = Answerer('simulator')
+        nodes = [bridge, first.node]
+        assert _spin_until(nodes, lambda: bridge.counters()['proxy_free_space'] > 20
+                           and bridge.counters()['proxy_publishers'] == 1,
+                           each=lambda: first.answer((0.0, 0.0, 0.0)))
+        assert 'publishers' not in bridge.diagnostics_status().message
+        second = Answerer('second_simulator')
+        nodes.append(second.node)
+
+        def reported():
+            status = bridge.diagnostics_status()
+            return bridge.counters()['proxy_publishers'] == 2 and status.level == status.WARN \
+                and '2 publishers on haptic/proxy' in status.message
+
+        def both():
+            first.answer((0.0, 0.0, 0.0))
+            second.answer((0.0, 0.0, 0.003))
+
+        assert _spin_until(nodes, reported, each=both), bridge.diagnostics_status().message
+    finally:
+        bridge.destroy_node()
+        for peer in (first, second):
+            if peer is not None:
+                peer.node.destroy_node()
+
+
+# --- a spoofed proxy stream: the force may not chatter ---------------------------------
+
+def test_a_spoofed_alternating_proxy_stream_cannot_make_the_force_chatter(ros):
+    """Replies to the bridge's own poses (a spoofer reads haptic/pose), 5 mm to one side,
+    then the other, flipping every 5 poses (before the bound: 157 sign changes in 3 s).
+    """
+    ros('-p', 'servo.mode:=thread', '-p', 'servo.realtime_priority:=0')
+    bridge = _bridge('bridge', '[0.0, 0.0, 0.07]')
+    spoofer = None
+    try:
+        spoofer = Answerer('spoofer')
+        nodes = [bridge, spoofer.node]
+        flips = [0]
+
+        def spoof():
+            flips[0] += 1
+            spoofer.answer((0.0, 0.0, 0.005 if flips[0] // 5 % 2 else -0.005))
+
+        assert _spin_until(nodes, lambda: bridge.counters()['proxy_received'] > 100, each=spoof)
+        start = bridge.runner.device.recorded_forces().shape[0]
+        _spin_until(nodes, lambda: False, timeout_s=3.0, each=spoof)
+        record = bridge.runner.device.recorded_forces()[start:]
+    finally:
+        bridge.destroy_node()
+        if spoofer is not None:
+            spoofer.node.destroy_node()
+    seconds = record[-1, 0] - record[0, 0]
+    fz = record[:, 3]
+    signs = np.sign(fz[np.abs(fz) > 0.1 * 0.88])
+    changes = int(np.count_nonzero(np.diff(signs)))
+    assert np.abs(fz).max() > 0.5                   # the stream does drive the device
+    # At most safety.max_force_reversals_hz (20) reversals in any second.
+    assert changes <= 20 * np.ceil(seconds), (changes, seconds)
+
+
+# --- logging and counting that an input cannot blow up ---------------------------------
+
+class _FlappingRunner:
+    """A runner whose input turns stale and fresh again every poll."""
+
+    alive = True
+
+    def __init__(self):
+        self.polls = 0
+
+    def poll_events(self):
+        return []
+
+    def latest(self):
+        self.polls += 1
+        return type('Out', (), {'stale': self.polls % 2 == 0})()
+
+
+def test_a_flapping_input_logs_at_most_one_stale_line_per_interval():
+    from haptic_bridge.servo_health import ServoWatch
+    watch, runner = ServoWatch(warn_interval_s=2.0), _FlappingRunner()
+    lines = []
+    for i in range(2000):              # 100 s of polls every 50 ms, a change at each one
+        lines += watch.poll(runner, now=i * 0.05)
+    assert 40 <= len(lines) <= 51, len(lines)
+    assert any('changes since the last line' in text for _, text in lines)
+
+
+def test_a_huge_frame_id_gives_bounded_log_lines(ros, capfd):
+    ros('-p', 'servo.mode:=thread', '-p', 'servo.realtime_priority:=0')
+    bridge = _bridge('bridge', '[0.0, 0.0, 0.07]')
+    try:
+        msg = PoseStamped()
+        msg.header.frame_id = 'x' * (1 << 20)                   # 1 MiB
+        conv.ns_to_stamp(bridge.get_clock().now().nanoseconds, msg.header.stamp)
+        start = time.monotonic()
+        for _ in range(200):
+            bridge._on_proxy(msg)
+        elapsed = time.monotonic() - start
+        assert bridge.counters()['proxy_dropped'] == 200
+        interval = bridge.proxy_gate.warn_interval_s
+    finally:
+        bridge.destroy_node()
+    err = capfd.readouterr().err
+    dropped = [line for line in err.splitlines() if 'dropped message' in line]
+    assert 1 <= len(dropped) <= 1 + elapsed / interval           # throttled per reason
+    assert max(map(len, err.splitlines())) < 4096
+
+
+def test_a_flood_above_the_reader_queue_is_counted(ros):
+    ros('-p', 'servo.mode:=thread', '-p', 'servo.realtime_priority:=0')
+    bridge = _bridge('bridge', '[0.0, 0.0, 0.07]')
+    flooder = None
+    try:
+        if not hasattr(bridge._input_subs[0], 'drop_counts'):
+            pytest.skip('this runtime backend does not count reader drops')
+        flooder = Answerer('flooder')
+        nodes = [bridge, flooder.node]
+        assert _spin_until(nodes, lambda: flooder.poses and bridge.count_publishers(
+            'haptic/proxy') == 1)
+        for _ in range(20000):          # far faster than the bridge takes them
+            flooder.answer((0.0, 0.0, 0.0))
+
+        def counted():
+            c = bridge.counters()
+            return c['proxy_reader_dropped'] + c['proxy_dropped'] > 0
+        assert _spin_until(nodes, counted), bridge.counters()
+    finally:
+        bridge.destroy_node()
+        if flooder is not None:
+            flooder.node.destroy_node()
