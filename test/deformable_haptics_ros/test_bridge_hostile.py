@@ -332,3 +332,26 @@ def test_a_flood_above_the_reader_queue_is_counted(ros):
         bridge.destroy_node()
         if flooder is not None:
             flooder.node.destroy_node()
+
+
+def test_the_injection_bounds_are_live_parameters_with_ranges(ros):
+    ros('-p', 'servo.mode:=thread', '-p', 'servo.realtime_priority:=0')
+    bridge = _bridge('bridge', '[0.0, 0.0, 0.07]')
+    try:
+        limiter = bridge.runner.loop.core.safety.limiter
+        assert (limiter.max_power_w, limiter.max_reversals_hz) == (0.05, 20.0)
+        results = bridge.set_parameters([rt.Parameter('safety.max_injected_power_w', value=0.2),
+                                         rt.Parameter('safety.max_force_reversals_hz',
+                                                      value=5.0)])
+        assert all(r.successful for r in results), results
+        assert _spin_until([bridge], lambda: bridge.runner.latest().settings_version >= 2)
+        assert (limiter.max_power_w, limiter.max_reversals_hz) == (0.2, 5.0)
+        values = {kv.key: kv.value for kv in bridge.diagnostics_status().values}
+        assert values['max_injected_power_w'] == '0.2'
+        for name, value in (('safety.max_injected_power_w', 5.0),
+                            ('safety.max_force_reversals_hz', 0.0)):
+            [result] = bridge.set_parameters([rt.Parameter(name, value=value)])
+            assert not result.successful                  # outside the declared range
+        assert (limiter.max_power_w, limiter.max_reversals_hz) == (0.2, 5.0)
+    finally:
+        bridge.destroy_node()

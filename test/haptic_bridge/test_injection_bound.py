@@ -129,3 +129,38 @@ def test_a_normal_press_renders_as_without_the_bound():
     assert forces.max() > 0.8                # the press reaches the clamp region
     np.testing.assert_allclose(forces, unbounded, atol=1e-3)
     assert bounded.safety.limiter.reversal_blocked_ticks == 0
+
+
+@pytest.mark.parametrize('field, value', [
+    ('max_injected_power_w', 0.0), ('max_injected_power_w', 2.0),
+    ('max_injected_power_w', float('nan')), ('max_force_reversals_hz', 0.0),
+    ('max_force_reversals_hz', 1000.0),
+])
+def test_the_bounds_cannot_be_configured_away(field, value):
+    from haptic_bridge.safety import SafetyConfig
+    with pytest.raises(ValueError, match=field):
+        SafetyConfig(max_force_n=1.0, **{field: value})
+    with pytest.raises(ValueError, match=field):
+        ServoConfig(**{field: value})
+
+
+def test_the_bounds_travel_with_the_live_settings():
+    cfg = ServoConfig(max_injected_power_w=0.2, max_force_reversals_hz=5.0)
+    back = ServoConfig().with_live_settings(cfg.live_settings())
+    assert (back.max_injected_power_w, back.max_force_reversals_hz) == (0.2, 5.0)
+    core = _core()
+    core.reconfigure(back)
+    limiter = core.safety.limiter
+    assert (limiter.max_power_w, limiter.max_reversals_hz) == (0.2, 5.0)
+
+
+def test_a_blocked_reversal_holds_the_force_at_zero_instead_of_flipping():
+    from haptic_bridge.passivity import InjectionLimiter
+    limiter = InjectionLimiter(max_power_w=1.0, max_reversals_hz=1.0)
+    up, down = np.array([0.0, 0.0, 0.5]), np.array([0.0, 0.0, -0.5])
+    assert limiter.limit(up, 0.0, position=None, clamp_n=CLAMP_N)[2] == 0.5
+    assert limiter.limit(down, 0.1, position=None, clamp_n=CLAMP_N)[2] == -0.5   # the one
+    assert limiter.limit(up, 0.2, position=None, clamp_n=CLAMP_N)[2] == 0.0      # blocked
+    assert limiter.reversal_blocked_ticks == 1 and limiter.reversal_count == 1
+    # A second later the window has room again.
+    assert limiter.limit(up, 1.2, position=None, clamp_n=CLAMP_N)[2] == 0.5
