@@ -66,7 +66,7 @@ class StepWorkExceeded(ValueError):
 
     def __init__(self, needed: int, cap: int, dt: float, stable_dt: float, safety: float):
         self.needed, self.cap, self.dt, self.stable_dt = needed, cap, dt, stable_dt
-        self.min_rate_hz = 1.0 / (cap * safety * stable_dt)
+        self.min_rate_hz = 1.001 / (cap * safety * stable_dt)    # a margin for round-off
         super().__init__(f'semi-implicit Euler would need {needed} substeps per step of '
                          f'{dt:g} s (stable substep {stable_dt:.3g} s), above max_substeps = '
                          f'{cap}; a step rate of at least {self.min_rate_hz:.4g} Hz keeps '
