@@ -58,7 +58,7 @@ def _copy_sources(dest: pathlib.Path) -> None:
                 (dest / rel).parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(src, dest / rel)
     else:
-        shutil.copytree(REPO, dest, ignore=shutil.ignore_patterns(
+        shutil.copytree(REPO, dest, dirs_exist_ok=True, ignore=shutil.ignore_patterns(
             '.venv', 'build', 'install', 'log', 'out', '.git', '__pycache__'))
 
 
