@@ -125,8 +125,11 @@ def test_sigkill_of_the_bridge_ramps_the_force_to_zero_and_releases_the_shm(
         force = peer.diag_values().get('force_n', '0 0 0').split()
         return abs(float(force[2]) - 0.4) < 1e-3
 
-    assert _spin_until([peer.node], pushing, each=lambda: peer.answer((0.0, 0.0, 0.002))), \
-        log.read_text()
+    try:
+        assert _spin_until([peer.node], pushing,
+                           each=lambda: peer.answer((0.0, 0.0, 0.002))), log.read_text()
+    finally:
+        peer.node.destroy_node()   # under rclpy a node outlives the context's shutdown
     servo = [pid for pid in _children(bridge.pid)
              if 'haptic_servo' in open(f'/proc/{pid}/cmdline').read()
              or _shm_blocks(pid)]
