@@ -8,8 +8,11 @@ safe to feel. Modules, from the device up:
   :mod:`~haptic_bridge.mock` and :mod:`~haptic_bridge.openhaptics` (the two devices),
   :mod:`~haptic_bridge.factory` (a picklable spec that opens one);
 - :mod:`~haptic_bridge.coupling` (passivity clamp of the coupling gains),
-  :mod:`~haptic_bridge.safety` (the force filter), :mod:`~haptic_bridge.servo_core`
-  (one tick, pure);
+  :mod:`~haptic_bridge.safety` (the force filter) with :mod:`~haptic_bridge.passivity`
+  (the bound on the energy and the force reversals any proxy stream can inject),
+  :mod:`~haptic_bridge.servo_core` (one tick, pure);
+- :mod:`~haptic_bridge.replies` (which simulator replies a bridge renders: only those
+  to its own poses; who else answers);
 - :mod:`~haptic_bridge.shared` (the lock-free exchange), :mod:`~haptic_bridge.servo_loop`
   (the ticking loop), :mod:`~haptic_bridge.servo_runners` (in a thread or a process).
 

@@ -12,7 +12,6 @@ own) is :mod:`haptic_bridge.servo_runners`' business.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
@@ -26,6 +25,7 @@ from haptic_bridge.shared import (
     FEEDBACK_SLOTS,
     PROXY_SLOTS,
     OutputSlot,
+    ServoOutput,
     ServoShared,
     ServoState,
     SettingSlot,
@@ -41,100 +41,6 @@ __all__ = [
 
 GAP_THRESHOLD_S = 5e-3
 """A tick interval longer than this counts as a gap [s]."""
-
-
-@dataclasses.dataclass(frozen=True)
-class ServoOutput:
-    """Latest device sample and servo status, as read from the exchange.
-
-    Attributes:
-        sample: The device sample of the latest tick.
-        force: Force written that tick [N], shape (3,).
-        tick_time: Monotonic time of the tick [s].
-        tick_count: Ticks so far.
-        missed_ticks: Periods without a tick.
-        gaps_over_5ms: Tick intervals longer than 5 ms.
-        max_interval_s: Longest tick interval [s].
-        stale: Inputs were stale that tick.
-        clamp_active: The clamp acted that tick.
-        slew_active: The slew limit acted that tick.
-        gain: Ramp gain.
-        faulted: A device fault stopped the output.
-        peak_force_n: Largest |force| so far [N].
-        clamp_count: Ticks with the clamp acting.
-        stale_count: Ticks with stale inputs.
-        nonfinite_count: Ticks zeroed for a NaN/inf command.
-        stiffness_n_per_m: Coupling stiffness rendered [N/m] (after the passivity clamp).
-        damping_ns_per_m: Coupling damping rendered [N s/m].
-        force_clamp_n: Force clamp in use [N].
-        settings_version: Version of the live settings the loop runs with (0: start-up).
-        injected_energy_j: Net energy the device injected over the last second [J].
-        energy_limited_count: Ticks the injected-energy bound shortened the force.
-        reversal_blocked_count: Ticks the reversal bound kept the force from flipping.
-    """
-
-    sample: DeviceSample
-    force: np.ndarray
-    tick_time: float
-    tick_count: int
-    missed_ticks: int
-    gaps_over_5ms: int
-    max_interval_s: float
-    stale: bool
-    clamp_active: bool
-    slew_active: bool
-    gain: float
-    faulted: bool
-    peak_force_n: float
-    clamp_count: int
-    stale_count: int
-    nonfinite_count: int
-    stiffness_n_per_m: float
-    damping_ns_per_m: float
-    force_clamp_n: float
-    settings_version: int
-    injected_energy_j: float = 0.0
-    energy_limited_count: int = 0
-    reversal_blocked_count: int = 0
-
-    @classmethod
-    def from_slots(cls, v: np.ndarray) -> 'ServoOutput':
-        """Decode an output block snapshot, shape (OutputSlot.COUNT,)."""
-        S = OutputSlot
-        uf = v[S.USER_FORCE : S.USER_FORCE + 3]
-        sample = DeviceSample(
-            position=v[S.POS : S.POS + 3].copy(),
-            velocity=v[S.VEL : S.VEL + 3].copy(),
-            rotation=v[S.ROT : S.ROT + 9].reshape(3, 3).copy(),
-            buttons=int(v[S.BUTTONS]),
-            timestamp=float(v[S.DEVICE_TIME]),
-            user_force=None if np.isnan(uf[0]) else uf.copy(),
-        )
-        return cls(
-            sample=sample,
-            force=v[S.FORCE : S.FORCE + 3].copy(),
-            tick_time=float(v[S.TICK_TIME]),
-            tick_count=int(v[S.TICK_COUNT]),
-            missed_ticks=int(v[S.MISSED]),
-            gaps_over_5ms=int(v[S.GAPS_5MS]),
-            max_interval_s=float(v[S.MAX_INTERVAL]),
-            stale=bool(v[S.STALE]),
-            clamp_active=bool(v[S.CLAMP]),
-            slew_active=bool(v[S.SLEW]),
-            gain=float(v[S.GAIN]),
-            faulted=bool(v[S.FAULTED]),
-            peak_force_n=float(v[S.PEAK_FORCE]),
-            clamp_count=int(v[S.CLAMP_COUNT]),
-            stale_count=int(v[S.STALE_COUNT]),
-            nonfinite_count=int(v[S.NONFINITE_COUNT]),
-            stiffness_n_per_m=float(v[S.STIFFNESS]),
-            damping_ns_per_m=float(v[S.DAMPING]),
-            force_clamp_n=float(v[S.FORCE_CLAMP]),
-            settings_version=int(v[S.SETTINGS_VERSION]),
-            injected_energy_j=float(v[S.INJECTED_ENERGY]),
-            energy_limited_count=int(v[S.ENERGY_LIMITED_COUNT]),
-            reversal_blocked_count=int(v[S.REVERSAL_BLOCKED_COUNT]),
-        )
 
 
 def interval_stats(intervals_s, *, period_s: float = 1e-3) -> dict:

@@ -10,6 +10,8 @@ One flat buffer holds:
 * two rings of per-tick figures (interval between ticks, tick work time)
   with a monotonically increasing write count.
 
+:class:`ServoOutput` is the output block decoded (what the bridge reads).
+
 The servo never waits on the bridge: a seqlock reader that finds a write in
 progress retries a few times and otherwise keeps its previous value. This is
 why a lock is not used: a Python writer holding a lock can lose the GIL to
@@ -25,13 +27,17 @@ and all are checked for finiteness.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from multiprocessing import shared_memory
 from typing import Optional
 
 import numpy as np
 
-__all__ = ['OutputSlot', 'SeqlockBlock', 'ServoShared', 'ServoState', 'SettingSlot']
+from haptic_bridge.device import DeviceSample
+
+__all__ = ['OutputSlot', 'SeqlockBlock', 'ServoOutput', 'ServoShared', 'ServoState',
+           'SettingSlot']
 
 PROXY_SLOTS = 5  # x, y, z [m], receipt time [s, monotonic], free-space flag (1.0: no spring)
 FEEDBACK_SLOTS = 4  # fx, fy, fz [N], receipt time [s, monotonic]
@@ -85,6 +91,100 @@ class SettingSlot(enum.IntEnum):
     MAX_INJECTED_POWER = 8  # [W]
     MAX_FORCE_REVERSALS = 9  # [1/s]
     COUNT = 10
+
+
+@dataclasses.dataclass(frozen=True)
+class ServoOutput:
+    """Latest device sample and servo status, as read from the exchange.
+
+    Attributes:
+        sample: The device sample of the latest tick.
+        force: Force written that tick [N], shape (3,).
+        tick_time: Monotonic time of the tick [s].
+        tick_count: Ticks so far.
+        missed_ticks: Periods without a tick.
+        gaps_over_5ms: Tick intervals longer than 5 ms.
+        max_interval_s: Longest tick interval [s].
+        stale: Inputs were stale that tick.
+        clamp_active: The clamp acted that tick.
+        slew_active: The slew limit acted that tick.
+        gain: Ramp gain.
+        faulted: A device fault stopped the output.
+        peak_force_n: Largest |force| so far [N].
+        clamp_count: Ticks with the clamp acting.
+        stale_count: Ticks with stale inputs.
+        nonfinite_count: Ticks zeroed for a NaN/inf command.
+        stiffness_n_per_m: Coupling stiffness rendered [N/m] (after the passivity clamp).
+        damping_ns_per_m: Coupling damping rendered [N s/m].
+        force_clamp_n: Force clamp in use [N].
+        settings_version: Version of the live settings the loop runs with (0: start-up).
+        injected_energy_j: Net energy the device injected over the last second [J].
+        energy_limited_count: Ticks the injected-energy bound shortened the force.
+        reversal_blocked_count: Ticks the reversal bound kept the force from flipping.
+    """
+
+    sample: DeviceSample
+    force: np.ndarray
+    tick_time: float
+    tick_count: int
+    missed_ticks: int
+    gaps_over_5ms: int
+    max_interval_s: float
+    stale: bool
+    clamp_active: bool
+    slew_active: bool
+    gain: float
+    faulted: bool
+    peak_force_n: float
+    clamp_count: int
+    stale_count: int
+    nonfinite_count: int
+    stiffness_n_per_m: float
+    damping_ns_per_m: float
+    force_clamp_n: float
+    settings_version: int
+    injected_energy_j: float = 0.0
+    energy_limited_count: int = 0
+    reversal_blocked_count: int = 0
+
+    @classmethod
+    def from_slots(cls, v: np.ndarray) -> 'ServoOutput':
+        """Decode an output block snapshot, shape (OutputSlot.COUNT,)."""
+        S = OutputSlot
+        uf = v[S.USER_FORCE : S.USER_FORCE + 3]
+        sample = DeviceSample(
+            position=v[S.POS : S.POS + 3].copy(),
+            velocity=v[S.VEL : S.VEL + 3].copy(),
+            rotation=v[S.ROT : S.ROT + 9].reshape(3, 3).copy(),
+            buttons=int(v[S.BUTTONS]),
+            timestamp=float(v[S.DEVICE_TIME]),
+            user_force=None if np.isnan(uf[0]) else uf.copy(),
+        )
+        return cls(
+            sample=sample,
+            force=v[S.FORCE : S.FORCE + 3].copy(),
+            tick_time=float(v[S.TICK_TIME]),
+            tick_count=int(v[S.TICK_COUNT]),
+            missed_ticks=int(v[S.MISSED]),
+            gaps_over_5ms=int(v[S.GAPS_5MS]),
+            max_interval_s=float(v[S.MAX_INTERVAL]),
+            stale=bool(v[S.STALE]),
+            clamp_active=bool(v[S.CLAMP]),
+            slew_active=bool(v[S.SLEW]),
+            gain=float(v[S.GAIN]),
+            faulted=bool(v[S.FAULTED]),
+            peak_force_n=float(v[S.PEAK_FORCE]),
+            clamp_count=int(v[S.CLAMP_COUNT]),
+            stale_count=int(v[S.STALE_COUNT]),
+            nonfinite_count=int(v[S.NONFINITE_COUNT]),
+            stiffness_n_per_m=float(v[S.STIFFNESS]),
+            damping_ns_per_m=float(v[S.DAMPING]),
+            force_clamp_n=float(v[S.FORCE_CLAMP]),
+            settings_version=int(v[S.SETTINGS_VERSION]),
+            injected_energy_j=float(v[S.INJECTED_ENERGY]),
+            energy_limited_count=int(v[S.ENERGY_LIMITED_COUNT]),
+            reversal_blocked_count=int(v[S.REVERSAL_BLOCKED_COUNT]),
+        )
 
 
 class ServoState(enum.IntEnum):
