@@ -77,10 +77,6 @@ class SimulatorNode(rt.Node):
         if self.scene.interaction is Interaction.FORCE:   # contact mode reads no wrench
             sub(WrenchStamped, contract.TOPIC_WRENCH, self._on_wrench, rt.QOS_SENSOR_DATA)
         sub(Float64, contract.TOPIC_COUPLING, self._on_coupling, rt.QOS_LATCHED)
-        # Cyclone's count_publishers counts what this node's readers match (with our own).
-        for msg_type, topic in ((PoseStamped, contract.TOPIC_PROXY),
-                                (WrenchStamped, contract.TOPIC_FEEDBACK)):
-            sub(msg_type, topic, lambda msg: None, rt.QOS_SENSOR_DATA)
         sub(Float64, contract.TOPIC_REFINE, self._on_refine, rt.QOS_DEFAULT)   # the last one
         self._publish_topology()
         self._retime(TIMERS)

@@ -34,8 +34,12 @@ __all__ = ['NodeIntegrator', 'PARAMETERS', 'LIVE_PARAMETERS', 'IGNORED_PARAMETER
            'configure_scene', 'PEER_TOPICS', 'peer_warnings']
 
 PEER_TOPICS = (contract.TOPIC_POSE, contract.TOPIC_PROXY, contract.TOPIC_FEEDBACK)
-"""Topics with one publisher each when one bridge and one simulator talk (the simulator's
-own reply publishers count)."""
+"""Topics with one publisher each when one bridge and one simulator talk. rclpy's
+count_publishers counts the graph (the simulator's own reply publishers included);
+the Cyclone runtime's counts only the writers this node's readers match, and the node
+does not read its own reply topics (a reader of a topic its own writer publishes can
+deadlock the Cyclone runtime's listener against the GIL), so there the reply topics
+count 0 until ros_runtime counts the graph."""
 
 
 class NodeIntegrator(enum.Enum):

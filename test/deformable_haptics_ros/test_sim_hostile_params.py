@@ -164,33 +164,43 @@ def _spin_until(nodes, predicate, timeout_s=30.0):
     return predicate()
 
 
-def test_a_second_simulator_and_a_second_bridge_are_reported(ros):
+def test_a_second_bridge_is_reported(ros):
     node = ros(subdivisions=1)
-    other = rt.Node('other_simulator')          # answers on the same reply topics
     bridges = [rt.Node('bridge_a'), rt.Node('bridge_b')]
-    peers = [other, *bridges]
     try:
         bridges[0].create_publisher(PoseStamped, contract.TOPIC_POSE, rt.QOS_SENSOR_DATA)
-        # One bridge and this simulator alone: counted, and nothing to warn about.
-        assert _spin_until([node, *peers], lambda: not node.check_peers()
+        # One bridge: counted, and nothing to warn about.
+        assert _spin_until([node, *bridges], lambda: not node.check_peers()
                            and node.peers[contract.TOPIC_POSE] == 1)
-        assert node.peers[contract.TOPIC_FEEDBACK] == 1          # its own publisher
-        other.create_publisher(WrenchStamped, contract.TOPIC_FEEDBACK, rt.QOS_SENSOR_DATA)
-        other.create_publisher(PoseStamped, contract.TOPIC_PROXY, rt.QOS_SENSOR_DATA)
         bridges[1].create_publisher(PoseStamped, contract.TOPIC_POSE, rt.QOS_SENSOR_DATA)
-        assert _spin_until([node, *peers], lambda: len(node.check_peers()) == 3)
-        warnings = node.check_peers()
-        assert sum('another simulator' in w for w in warnings) == 2
-        assert any('one simulator serves one tool' in w for w in warnings)
-        assert node.peers == {contract.TOPIC_POSE: 2, contract.TOPIC_PROXY: 2,
-                              contract.TOPIC_FEEDBACK: 2}
+        assert _spin_until([node, *bridges], lambda: node.check_peers() != [])
+        [warning] = node.check_peers()
+        assert '2 publishers on haptic/pose' in warning and 'one simulator serves one tool' \
+            in warning
         status = node.diagnostics_status()
         values = {kv.key: kv.value for kv in status.values}
-        assert 'haptic/feedback' in values['publishers']
-        assert 'another simulator' in status.message
+        assert '"haptic/pose": 2' in values['publishers'] and 'one tool' in status.message
     finally:
-        for peer in peers:
-            peer.destroy_node()
+        for bridge in bridges:
+            bridge.destroy_node()
+
+
+@pytest.mark.skipif(rt.backend() != 'rclpy', reason='the Cyclone runtime counts only the '
+                    'writers its readers match, and the simulator does not read its own reply '
+                    'topics (a reader of its own writer can deadlock that runtime)')
+def test_a_second_simulator_is_reported(ros):
+    node = ros(subdivisions=1)
+    other = rt.Node('other_simulator')          # answers on the same reply topics
+    try:
+        assert _spin_until([node, other], lambda: not node.check_peers()
+                           and node.peers[contract.TOPIC_FEEDBACK] == 1)   # its own
+        other.create_publisher(WrenchStamped, contract.TOPIC_FEEDBACK, rt.QOS_SENSOR_DATA)
+        other.create_publisher(PoseStamped, contract.TOPIC_PROXY, rt.QOS_SENSOR_DATA)
+        assert _spin_until([node, other], lambda: len(node.check_peers()) == 2)
+        assert all('another simulator' in w for w in node.check_peers())
+        assert 'another simulator' in node.diagnostics_status().message
+    finally:
+        other.destroy_node()
 
 
 # --- as processes: start, poses, SIGINT -------------------------------------------------
