@@ -63,7 +63,8 @@ class InputGate:
     def check(self, header, now_ns: int) -> str | None:
         """Reason to drop a message with this header at ``now_ns``, or None to accept."""
         if header.frame_id != self.frame_id:
-            return (f'wrong frame_id ({clip(repr(header.frame_id))}, '
+            # Cut before repr: a 1 MiB frame_id must not cost a 1 MiB string per message.
+            return (f'wrong frame_id ({clip(repr(header.frame_id[:TEXT_LIMIT]))}, '
                     f'expected {clip(repr(self.frame_id))})')
         stamp = conv.stamp_to_ns(header.stamp)
         if stamp == 0:
