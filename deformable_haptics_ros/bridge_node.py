@@ -12,11 +12,9 @@ config/haptic_bridge.yaml`` or ``python -m deformable_haptics_ros.bridge_node``.
 """
 from __future__ import annotations
 
-import functools
 import sys
 import time
 from typing import Optional
-
 
 import ros_runtime as rt
 from ros_runtime.msgs import (DiagnosticArray, DiagnosticStatus, Float64, Joy, KeyValue,
@@ -24,9 +22,10 @@ from ros_runtime.msgs import (DiagnosticArray, DiagnosticStatus, Float64, Joy, K
 
 from deformable_haptics_ros import contract, conversions as conv
 from deformable_haptics_ros.bridge_parameters import PARAMETERS, bridge_settings, servo_update
-from deformable_haptics_ros.input_gate import InputGate, clip
-from deformable_haptics_ros.node_parameters import (EXIT_DEVICE_FAULT, declare_parameters,
-                                                    report_bad_parameters)
+from deformable_haptics_ros.input_gate import InputGate, never_raises
+from deformable_haptics_ros.node_parameters import (
+    EXIT_DEVICE_FAULT, declare_parameters, report_bad_parameters, report_security_refusal,
+    start_runtime)
 from haptic_bridge import DeviceFault, make_runner
 from haptic_bridge.device import ButtonReport
 from haptic_bridge.frames import quaternion_from_rotation
@@ -38,20 +37,6 @@ from haptic_bridge.servo_health import (ServoWatch, log_lines, run_summary, serv
 __all__ = ['HapticBridgeNode', 'main']
 
 NODE_NAME = 'haptic_bridge'
-
-
-def _never_raises(what: str):
-    """Wrap a callback so an exception is a throttled warning: callbacks must never raise."""
-    def wrap(method):
-        @functools.wraps(method)
-        def guarded(self, *args):
-            try:
-                method(self, *args)
-            except Exception as exc:  # noqa: BLE001
-                self.get_logger().warning(f'{what} failed: {clip(repr(exc))}',
-                                          throttle_duration_sec=1.0)
-        return guarded
-    return wrap
 
 
 class HapticBridgeNode(rt.Node):
@@ -160,7 +145,7 @@ class HapticBridgeNode(rt.Node):
             self.get_logger().warning(warning)
         return False
 
-    @_never_raises('haptic/proxy callback')
+    @never_raises('haptic/proxy callback')
     def _on_proxy(self, msg) -> None:
         now = self.get_clock().now().nanoseconds
         reason, kind = self.proxy_gate.check_pose(msg, now), None
@@ -173,7 +158,7 @@ class HapticBridgeNode(rt.Node):
             self.runner.set_proxy(position, free_space=free)
             self._counts['free_space'] += free
 
-    @_never_raises('haptic/feedback callback')
+    @never_raises('haptic/feedback callback')
     def _on_feedback(self, msg) -> None:
         now = self.get_clock().now().nanoseconds
         reason = self.feedback_gate.check_wrench(msg, now)
@@ -188,7 +173,7 @@ class HapticBridgeNode(rt.Node):
         header.frame_id = self.device_frame
         return header
 
-    @_never_raises('publishing the device state')
+    @never_raises('publishing the device state')
     def _publish_state(self) -> None:
         out = self.runner.latest()
         if out is None or out.tick_count == self._last_tick:
@@ -211,7 +196,7 @@ class HapticBridgeNode(rt.Node):
             self.buttons_pub.publish(joy)
             counts['buttons'] += 1
 
-    @_never_raises('servo monitor')
+    @never_raises('servo monitor')
     def _monitor(self) -> None:
         log_lines(self.get_logger(), self.watch.poll(self.runner) + self.reply_sources.poll(
             self.count_publishers(contract.TOPIC_PROXY)))
@@ -244,7 +229,7 @@ class HapticBridgeNode(rt.Node):
         st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         return st
 
-    @_never_raises('publishing diagnostics')
+    @never_raises('publishing diagnostics')
     def _publish_diagnostics(self) -> None:
         arr = DiagnosticArray()
         conv.ns_to_stamp(self.get_clock().now().nanoseconds, arr.header.stamp)
@@ -277,13 +262,16 @@ class HapticBridgeNode(rt.Node):
 
 def main(args=None) -> int:
     """Entry point: run the bridge until Ctrl-C / SIGTERM. Returns the exit status."""
-    rt.init(args=sys.argv if args is None else args)
+    if (status := start_runtime(NODE_NAME, args)) is not None:
+        return status                        # security requested and not available
     node, status = None, 0
     try:
         node = HapticBridgeNode()
         rt.spin(node)
     except KeyboardInterrupt:
         pass
+    except rt.SecurityError as exc:
+        status = report_security_refusal(NODE_NAME, exc)
     except DeviceFault:
         status = EXIT_DEVICE_FAULT           # logged by the node: why the device did not open
     except rt.PARAMETER_ERRORS as exc:

@@ -19,6 +19,7 @@ A node's callback reads::
 """
 from __future__ import annotations
 
+import functools
 import math
 
 from deformable_haptics_ros import conversions as conv
@@ -146,3 +147,20 @@ class InputGate:
         self._warned[key] = now_monotonic_s
         return (f'{self.topic}: dropped message: {clip(reason, 2 * TEXT_LIMIT)} '
                 f'({self.dropped[key]} so far)')
+
+
+def never_raises(what: str):
+    """Decorate a node's callback so an exception is a throttled warning naming ``what``.
+
+    A callback must never raise into the executor: one bad message would end the node.
+    """
+    def wrap(method):
+        @functools.wraps(method)
+        def guarded(self, *args):
+            try:
+                method(self, *args)
+            except Exception as exc:  # noqa: BLE001 - a callback must never raise
+                self.get_logger().warning(f'{what} failed: {clip(repr(exc))}',
+                                          throttle_duration_sec=1.0)
+        return guarded
+    return wrap

@@ -32,6 +32,10 @@ EXIT_BAD_PARAMETERS = 2
 EXIT_DEVICE_FAULT = 1
 """Exit status of the bridge when the haptic device does not open or faults at start."""
 
+EXIT_SECURITY_REFUSED = 3
+"""Exit status of a node that refuses to start because the DDS security it was asked for
+(``ROS_SECURITY_ENABLE``, ``ROS_SECURITY_STRATEGY=Enforce``) cannot be provided."""
+
 
 @dataclasses.dataclass(frozen=True)
 class Param:
@@ -123,6 +127,26 @@ def declare_parameters(node, schema: Mapping[str, Param]) -> dict:
 def deprecated_names(schema: Mapping[str, Param]) -> dict:
     """``{old name: new name}`` of every rename in ``schema``."""
     return {old: name for name, spec in schema.items() for old in spec.renamed_from}
+
+
+def start_runtime(node_name: str, args) -> Optional[int]:
+    """``rt.init(args)``; None when the runtime is up, else the exit status to return.
+
+    A security refusal (:class:`ros_runtime.SecurityError`) is one line on stderr and
+    :data:`EXIT_SECURITY_REFUSED`, never a traceback.
+    """
+    try:
+        rt.init(args=sys.argv if args is None else args)
+    except rt.SecurityError as exc:
+        return report_security_refusal(node_name, exc)
+    return None
+
+
+def report_security_refusal(node_name: str, exc: BaseException) -> int:
+    """Write why the node will not start unsecured; return :data:`EXIT_SECURITY_REFUSED`."""
+    sys.stderr.write(f'{node_name}: {exc}\n')
+    sys.stderr.flush()
+    return EXIT_SECURITY_REFUSED
 
 
 def report_bad_parameters(node_name: str, exc: BaseException) -> int:

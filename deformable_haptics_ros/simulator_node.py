@@ -29,7 +29,8 @@ from deformable_haptics_ros import contract
 from deformable_haptics_ros import conversions as conv
 from deformable_haptics_ros.input_gate import InputGate, clip
 from deformable_haptics_ros.node_parameters import (check_value, declare_parameters,
-                                                    report_bad_parameters)
+                                                    report_bad_parameters,
+                                                    report_security_refusal, start_runtime)
 from deformable_haptics_ros.simulator_parameters import (LIVE_PARAMETERS, PARAMETERS,
                                                          PEER_TOPICS, configure_scene,
                                                          declare_ignored, peer_warnings,
@@ -265,14 +266,17 @@ class SimulatorNode(rt.Node):
 
 
 def main(args=None) -> int:
-    """Entry point: ``simulator [--ros-args ...]``; exit 2 on bad parameters or mesh."""
-    rt.init(args=sys.argv if args is None else args)
+    """Entry point: ``simulator [--ros-args ...]``; exit 2: bad parameters or mesh, 3: security."""
+    if (status := start_runtime('simulator', args)) is not None:
+        return status
     node = None
     try:
         try:
             node = SimulatorNode()
         except (MeshError, *rt.PARAMETER_ERRORS) as exc:
             return report_bad_parameters('simulator', exc)
+        except rt.SecurityError as exc:
+            return report_security_refusal('simulator', exc)
         # Every kernel compiles before the first pose, not inside the first contact step.
         node.get_logger().info(f'compiling kernels (numba cache {_numba_cache.CACHE_DIR})')
         report = compile_kernels()
