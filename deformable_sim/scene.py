@@ -22,8 +22,9 @@ material that would need more; a contact that needs more at run time is stepped 
 backward Euler, see :mod:`deformable_sim.simulation`), the implicit one's by its
 Newton and CG iteration caps.
 
-:func:`build_body` is the builder of the body from a :class:`BodySpec` (a mesh
-file or one of the generated :class:`Shape` s).
+:func:`~deformable_sim.body.build_body` builds the body from a
+:class:`~deformable_sim.body.BodySpec` (a mesh file or one of the generated shapes); the
+scene re-exports both with :class:`~deformable_sim.body.Shape`.
 """
 from __future__ import annotations
 
@@ -38,12 +39,11 @@ import numpy as np
 
 from deformable_haptics_common.validation import check_choice, check_int, check_real
 
-from . import shapes
 from .anchors import FloatingAnchors
+from .body import BodySpec, Shape, build_body
 from .contact import ToolContact
 from .integrators import SemiImplicitEuler, StepStats, explicit_substeps, make_integrator
-from .mesh import load_mesh
-from .model import Material, Model, Scheme, build_model
+from .model import Material, Model, build_model
 from .refine import refine_model
 from .simulation import Simulation, SimulationDiverged
 from .transform import DeviceToScene
@@ -98,62 +98,6 @@ class Interaction(enum.Enum):
     """The device pose drives a sphere tool; the reply is the proxy and the coupling force."""
     FORCE = 'force'
     """The user's force pushes the node nearest the device point."""
-
-
-class Shape(enum.Enum):
-    """The generated bodies (used when no mesh file is given)."""
-
-    IRREGULAR_SPHERE = 'irregular_sphere'
-    IRREGULAR_ELLIPSOID = 'irregular_ellipsoid'
-    BREAST_PHANTOM = 'breast_phantom'
-    ICOSPHERE = 'icosphere'
-
-
-@dataclass(frozen=True)
-class BodySpec:
-    """Which body to build: a mesh file, or a generated shape.
-
-    Attributes:
-        mesh_path: OBJ/STL/PLY/OFF file; empty: the generated ``shape``.
-        mesh_scale: file units to metres.
-        shape: generated shape when ``mesh_path`` is empty.
-        subdivisions: icosphere level of the generated shape (3: 642 nodes).
-        size_m: generated shape radius (phantom: base radius) [m].
-        scheme: property-estimation scheme.
-    """
-
-    mesh_path: str = ''
-    mesh_scale: float = 1.0
-    shape: Shape = Shape.IRREGULAR_SPHERE
-    subdivisions: int = 3
-    size_m: float = 0.05
-    scheme: Scheme = Scheme.C
-
-
-def build_body(spec: BodySpec, material: Material) -> Model:
-    """The Model of ``spec`` with ``material``.
-
-    Generated shapes are built about the origin (centre (0, 0, 0)); the breast
-    phantom has its base nodes fixed. A mesh file is loaded and validated by
-    :func:`deformable_sim.mesh.load_mesh` (raises MeshError saying what is wrong).
-    """
-    shape = check_choice('shape', spec.shape, Shape)
-    size = check_real('size_m', spec.size_m, lo=0.0, lo_open=True)
-    level = check_int('subdivisions', spec.subdivisions, lo=0)
-    fixed, centre = None, np.zeros(3)
-    if spec.mesh_path:
-        mesh, centre = load_mesh(spec.mesh_path, scale=spec.mesh_scale), None
-    elif shape is Shape.BREAST_PHANTOM:
-        phantom = shapes.breast_phantom(level, size, 0.8 * size)
-        mesh, fixed, centre = phantom.mesh, phantom.fixed, None
-    elif shape is Shape.IRREGULAR_ELLIPSOID:
-        mesh = shapes.irregular_ellipsoid(level, (size, 0.75 * size, 0.6 * size))
-    elif shape is Shape.ICOSPHERE:
-        mesh = shapes.icosphere(level, size)
-    else:
-        mesh = shapes.irregular_sphere(level, size)
-    return build_model(mesh, scheme=spec.scheme, material=material, centre=centre,
-                       fixed_nodes=fixed)
 
 
 @dataclass
