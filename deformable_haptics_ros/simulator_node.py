@@ -231,7 +231,7 @@ class SimulatorNode(rt.Node):
                 'pose_received': pose.accepted, 'pose_dropped': dict(pose.dropped),
                 'wrench_received': wrench.accepted, 'wrench_dropped': dict(wrench.dropped),
                 'coupling_dropped': self.coupling_dropped, 'publishers': dict(self.peers),
-                'elapsed_s': elapsed}
+                'reader_dropped': rt.drop_counts(self), 'elapsed_s': elapsed}
 
     def check_peers(self) -> list:
         """Count publishers on :data:`PEER_TOPICS`; warn (throttled); return the warnings."""
@@ -252,7 +252,7 @@ class SimulatorNode(rt.Node):
             if s['step_time_ms_p99'] > 1e3 * self.dt else (DiagnosticStatus.OK, 'running'))
         values = {k: s[k] for k in ('step_time_ms_median', 'step_time_ms_p99', 'pose_received',
                                     'pose_dropped', 'wrench_dropped', 'contact_replies',
-                                    'recent_step_rate_hz', 'publishers')}
+                                    'recent_step_rate_hz', 'publishers', 'reader_dropped')}
         # From the objects the step uses, so a parameter set shows once applied.
         values.update(self.scene.describe(), rate_hz=1.0 / self.dt, coupling_source=(
             contract.TOPIC_COUPLING if self.coupling_announced is not None
