@@ -237,6 +237,7 @@ def _send_poses(node, pub, seconds):
     ('-p', 'floating:=true', '-p', 'material.surface_modulus_pa:=1e9',
      '-p', 'material.inner_modulus_pa:=1e9', '-p', 'rate_hz:=1.0'),
 ], ids=['explicit', 'implicit-extremes', 'floating-1Hz'])
+@pytest.mark.slow
 def test_accepted_extremes_answer_and_end_on_sigint(ros_domain, node_env, spawn_node, tmp_path,
                                                     args):
     log = tmp_path / 'sim.log'
@@ -268,6 +269,7 @@ def test_accepted_extremes_answer_and_end_on_sigint(ros_domain, node_env, spawn_
      '-p', 'material.inner_modulus_pa:=1e9', '-p', 'rate_hz:=50.0'),
     ('-p', 'integrator:=semi_implicit_euler', '-p', 'material.mass_kg:=1e-6'),
 ], ids=['stiff-50Hz', 'light-300Hz'])
+@pytest.mark.slow
 def test_the_issue_stalls_exit_2_naming_the_parameters(spawn_node, tmp_path, args):
     log = tmp_path / 'sim.log'
     proc = spawn_node(SIM, log, *args)
