@@ -136,14 +136,7 @@ class HapticBridgeNode(rt.Node):
 
     # --- inputs: gate, keep replies to our own poses, hand them to the loop, never raise ---
     def _admitted(self, gate: InputGate, reason, now_ns: int) -> bool:
-        """Accept (no reason) or count, drop and warn about (throttled per reason) a message."""
-        if reason is None:
-            gate.accept(now_ns)
-            return True
-        warning = gate.reject(reason, time.monotonic())
-        if warning:
-            self.get_logger().warning(warning)
-        return False
+        return gate.admit(reason, now_ns, self.get_logger())
 
     @never_raises('haptic/proxy callback')
     def _on_proxy(self, msg) -> None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 
 from deformable_haptics_ros import conversions as conv
 
@@ -115,6 +116,18 @@ class InputGate:
         if magnitude > max_force_n:
             return f'force above input.max_force_n ({magnitude:.1f} N)'
         return None
+
+    def admit(self, reason, now_ns: int, logger) -> bool:
+        """Accept the message (``reason`` None) or count, drop and warn about it on ``logger``
+        (throttled per reason, :meth:`reject`). True when accepted.
+        """
+        if reason is None:
+            self.accept(now_ns)
+            return True
+        warning = self.reject(reason, time.monotonic())
+        if warning:
+            logger.warning(warning)
+        return False
 
     def configure(self, *, max_age_s: float, max_rate_hz: float) -> None:
         """New limits at run time: age [s] and sustained rate [Hz] (a full bucket stays full)."""

@@ -120,14 +120,7 @@ class SimulatorNode(rt.Node):
         return self.get_clock().now().nanoseconds
 
     def _admit(self, gate: InputGate, reason, now_ns: int = 0) -> bool:
-        """Accept (no reason) or count, drop and warn about (throttled) one message."""
-        if reason is None:
-            gate.accept(now_ns)
-            return True
-        warning = gate.reject(reason, time.monotonic())
-        if warning:
-            self.get_logger().warning(warning)
-        return False
+        return gate.admit(reason, now_ns, self.get_logger())
 
     def _on_pose(self, msg) -> None:
         try:
