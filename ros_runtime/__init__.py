@@ -54,8 +54,9 @@ Hostile input: no sample a peer sends can raise into spin. A sample that
 does not decode (bad UTF-8, an unknown or unsupported encapsulation, a short
 buffer, a length past the end, a string over ``max_string_bytes``) is
 dropped, counted per subscription and reason, and warned about at most once
-per 5 s per subscription (text shortened); lost and overwritten samples are
-counted too (:mod:`ros_runtime.input_health`). ``drop_counts(node)`` ->
+per 5 s per subscription (text shortened); lost samples, and full reader
+queues that may have overwritten some, are counted too
+(:mod:`ros_runtime.input_health`). ``drop_counts(node)`` ->
 ``{topic: {reason: n}}`` and ``subscription_drop_counts(sub)`` -> ``{reason:
 n}`` read them on either backend, e.g. for diagnostics.
 
@@ -131,8 +132,10 @@ def subscription_drop_counts(subscription) -> _Dict[str, int]:
 
     Reasons: ``encapsulation``, ``truncated``, ``length``, ``utf8``,
     ``string_size``, ``bound``, ``malformed``, ``take_error`` (decoding), and
-    ``queue_overflow``, ``sample_lost``, ``sample_rejected`` (losses); only
-    reasons with drops appear. Empty before the first spin under rclpy.
+    ``queue_full`` (takes that found a keep-last queue full: events, not
+    samples), ``queue_overflow``, ``sample_lost``, ``sample_rejected``
+    (losses); only reasons with drops appear. Empty before the first spin
+    under rclpy.
     """
     counts = getattr(subscription, 'drop_counts', None)  # Cyclone: polls DDS statuses too
     if isinstance(counts, dict):

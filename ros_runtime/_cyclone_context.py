@@ -23,6 +23,7 @@ from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
 from ros_runtime import dds_config, rosargs, security
+from ros_runtime._cyclone_graph import EndpointGraph
 from ros_runtime._idl_msgs import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo
 from ros_runtime._logging import get_logger, set_logger_levels
 from ros_runtime.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -107,6 +108,7 @@ class Context:
         self._guards: List[GuardCondition] = []
         self._signals: Optional['SignalWaker'] = None
         self._client_service_count = 0
+        self._graph: Optional[EndpointGraph] = None
 
     def next_client_service_number(self) -> int:
         """A new counter for an rmw_cyclonedds client/service id (1, 2, ...)."""
@@ -160,6 +162,14 @@ class Context:
         self._discovery_writer = DataWriter(
             self._dds_publisher, topic,
             qos=dds_qos(profile, type_hash_text=type_hash(ParticipantEntitiesInfo)))
+
+    @property
+    def graph(self) -> EndpointGraph:
+        """The domain's endpoints (builtin-topic readers), made on first use."""
+        with self.lock:
+            if self._graph is None:
+                self._graph = EndpointGraph(self.participant)
+            return self._graph
 
     def topic(self, name: str, msg_type: type) -> Topic:
         """The DDS topic ``name`` of ``msg_type`` (one per name and type)."""
@@ -237,6 +247,7 @@ class Context:
                 node.destroy_node()
             self._topics.clear()
             self._discovery_writer = None
+            self._graph = None
             self._guards.clear()
             participant, self._participant = self._participant, None
             if participant is not None:

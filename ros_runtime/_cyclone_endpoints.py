@@ -10,6 +10,21 @@ A Subscription takes raw samples and decodes them itself
 (:mod:`ros_runtime._cdr_decode`), so a malformed sample is dropped and
 counted (``subscription.drop_counts``) instead of raising inside the take:
 nothing a peer sends can end the executor.
+
+No Python runs on a DDS thread for a subscription: it has no listener (the
+executor waits on its read condition). A Python listener would deadlock a
+process that writes to a topic it reads while another process writes there
+too: ``dds_write`` holds the GIL while local delivery waits for the reader's
+listener to finish, and the listener, on a DDS receive thread, waits for the
+GIL (``dds_delete`` of the reader waits for it the same way). So a keep-last
+reader counts what its history may have lost without counting arrivals:
+
+- ``queue_full``: takes that found the history of an instance full (as many
+  samples as the keep-last depth): at least one sample may have been
+  overwritten before the executor took them. It counts events, not samples;
+  a flood over the depth makes it grow, a reader that keeps up leaves it 0.
+- ``queue_overflow``: samples overwritten exactly (arrivals minus takes),
+  only with ``count_arrivals=True`` (opt-in, see :class:`Subscription`).
 """
 import time
 from typing import Any, Callable, Dict, List, Optional
@@ -24,9 +39,9 @@ from deformable_haptics_common.validation import check_real
 from ros_runtime import rosargs
 from ros_runtime._cdr_decode import DecodeError, DropReason, deserialize
 from ros_runtime._cyclone_context import TAKE_BATCH, dds_qos, gid_of
-from ros_runtime.input_health import (QUEUE_OVERFLOW, SAMPLE_LOST, SAMPLE_REJECTED,
-                                      InputHealth)
-from ros_runtime.qos import QoSProfile
+from ros_runtime.input_health import (QUEUE_FULL, QUEUE_OVERFLOW, SAMPLE_LOST,
+                                      SAMPLE_REJECTED, InputHealth)
+from ros_runtime.qos import HistoryPolicy, QoSProfile
 from ros_runtime.typehash import type_hash
 
 __all__ = ['Publisher', 'Subscription', 'Timer', 'MAX_STRING_BYTES']
@@ -106,7 +121,7 @@ class Publisher:
 
 
 class _ArrivalCounter(Listener):
-    """Counts every sample the reader receives (DDS thread), for queue-overflow accounting."""
+    """Counts every sample the reader receives (on a DDS thread): ``count_arrivals`` only."""
 
     def __init__(self):
         super().__init__()
@@ -125,6 +140,13 @@ class Subscription:
         topic_name: fully qualified topic name.
         callback: ``callback(msg)``, run by the executor for each sample.
         qos: the QoS profile of the reader.
+        count_arrivals: also count ``queue_overflow`` exactly, with a DDS
+            data-available listener that runs Python on a DDS thread for
+            every sample that arrives (a GIL round trip per sample, which
+            slows the whole process under a flood). Never on a topic this
+            process also writes while another process writes there: the
+            writer and the listener deadlock on the GIL. For tests and
+            benchmarks; default off.
 
     Attributes:
         max_string_bytes: longest string a sample may hold [bytes]; longer ones
@@ -134,7 +156,8 @@ class Subscription:
     """
 
     def __init__(self, node, msg_type: type, topic_name: str,
-                 callback: Callable[[Any], None], qos: QoSProfile):
+                 callback: Callable[[Any], None], qos: QoSProfile, *,
+                 count_arrivals: bool = False):
         self.node = node
         self.msg_type = msg_type
         self.topic_name = topic_name
@@ -143,10 +166,14 @@ class Subscription:
         self.max_string_bytes: Optional[int] = MAX_STRING_BYTES
         self.health = self._rt_health = InputHealth(topic_name, node.get_logger())
         topic = node.context.topic(rosargs.dds_topic_name(topic_name), msg_type)
-        self._arrivals = _ArrivalCounter()
+        self._arrivals = _ArrivalCounter() if count_arrivals else None
         self._taken = 0
         self._overwritten = 0
         self._next_status_poll = 0.0
+        keep_last = qos.history is HistoryPolicy.KEEP_LAST
+        self._full_depth = qos.depth if keep_last and qos.depth > 0 else None
+        # One take can see a whole history, so a full one shows as `depth` samples.
+        self._batch = max(TAKE_BATCH, self._full_depth or 0)
         self._reader = DataReader(node.context.dds_subscriber, topic,
                                   qos=dds_qos(qos, type_hash_text=type_hash(msg_type)),
                                   listener=self._arrivals)
@@ -175,8 +202,8 @@ class Subscription:
         reader = self._reader
         if reader is None:
             return []
-        arrived = self._arrivals.arrived
-        raw = ddspy_take(reader._ref, self.condition.mask, TAKE_BATCH)
+        arrived = None if self._arrivals is None else self._arrivals.arrived
+        raw = ddspy_take(reader._ref, self.condition.mask, self._batch)
         if isinstance(raw, int):  # a DDS error code: the reader is going away
             return []
         self._taken += len(raw)
@@ -194,11 +221,24 @@ class Subscription:
                 continue
             msg.sample_info = info
             samples.append(msg)
-        if len(raw) < TAKE_BATCH:  # drained: what arrived before is taken or overwritten
-            self._count_overwritten(arrived)
+        if self._full_depth is not None and len(raw) >= self._full_depth:
+            self._count_full(raw)
+        if arrived is not None and len(raw) < self._batch:
+            self._count_overwritten(arrived)  # drained: arrivals are taken or overwritten
         if time.monotonic() >= self._next_status_poll:
             self._poll_statuses()
         return samples
+
+    def _count_full(self, raw) -> None:
+        """Count a ``queue_full`` per instance whose whole keep-last history this take got."""
+        per_instance: Dict[int, int] = {}
+        for _, info in raw:
+            handle = info.instance_handle
+            per_instance[handle] = per_instance.get(handle, 0) + 1
+        full = sum(1 for n in per_instance.values() if n >= self._full_depth)
+        self.health.drop(QUEUE_FULL, f'a take found the keep-last {self._full_depth} reader '
+                         'queue full: samples may have been overwritten before the executor '
+                         'took them', full)
 
     def _count_overwritten(self, arrived: int) -> None:
         overwritten = arrived - self._taken

@@ -1,20 +1,21 @@
 """The executor of the Cyclone DDS backend: spin, spin_once, spin_until_future_complete.
 
 One single-threaded executor per node, made on its first spin. It blocks in
-a DDS WaitSet on the node's subscriptions' read conditions and its guard
-condition until data arrives, a timer is due, or the guard fires (new
-entities, a service or client marked ready by a DDS listener, shutdown,
-SIGINT / SIGTERM); it never polls. Callbacks run on the spinning thread:
-subscriptions first, then services and clients, then due timers.
+a DDS WaitSet on the read conditions of the node's subscriptions, services
+and clients and on its guard condition until data arrives, a timer is due,
+or the guard fires (new entities, shutdown, SIGINT / SIGTERM); it polls only
+while a service reply waits for its client's reply reader (every
+``PENDING_RETRY_S``). No DDS listener is involved: no Python runs on a DDS
+thread. Callbacks run on the spinning thread: subscriptions first, then
+services and clients, then due timers.
 """
 import time
-from typing import List, Optional
+from typing import Optional
 
 from cyclonedds.core import DDSException, WaitSet
 
-from ros_runtime._cyclone_endpoints import Subscription, Timer
 from ros_runtime._cyclone_node import Node
-from ros_runtime._cyclone_services import Future
+from ros_runtime._cyclone_services import PENDING_RETRY_S, Future
 
 __all__ = ['Executor', 'spin', 'spin_once', 'spin_until_future_complete']
 
@@ -33,7 +34,7 @@ class Executor:
         self.node = node
         self.waitset = WaitSet(node.context.participant)
         self._attached_version = -1
-        self._attached: List[Subscription] = []
+        self._attached: list = []  # subscriptions, services and clients (with .condition)
         self.waitset.attach(node._rt_guard)
 
     def _detach(self, condition) -> None:
@@ -43,24 +44,25 @@ class Executor:
             pass  # already gone with its reader
 
     def _sync(self) -> None:
-        """Attach new subscriptions and detach removed ones (after a node change)."""
+        """Attach new readers' conditions and detach removed ones (after a node change)."""
         node = self.node
         if node._rt_version == self._attached_version:
             return
         with node._rt_lock:
-            current = list(node._rt_subscriptions)
+            current = (list(node._rt_subscriptions) + list(node._rt_services)
+                       + list(node._rt_clients))
             version = node._rt_version
-        for sub in self._attached:
-            if sub not in current:
-                self._detach(sub.condition)
-        for sub in current:
-            if sub not in self._attached:
-                self.waitset.attach(sub.condition)
+        for entity in self._attached:
+            if not any(entity is c for c in current):
+                self._detach(entity.condition)
+        for entity in current:
+            if not any(entity is a for a in self._attached):
+                self.waitset.attach(entity.condition)
         self._attached = current
         self._attached_version = version
 
     def forget(self, entity) -> None:
-        """Detach ``entity`` if it is an attached subscription (the node deletes it)."""
+        """Detach ``entity`` if it is attached (the node deletes it)."""
         if any(s is entity for s in self._attached):
             self._detach(entity.condition)
             self._attached = [s for s in self._attached if s is not entity]
@@ -87,16 +89,23 @@ class Executor:
             due = timer.time_until_next_call()
             if due is not None:
                 wait_ns = min(wait_ns, due)
-        if not self._anything_ready(timers):
-            if wait_ns > 0:
-                self.waitset.wait(wait_ns)
-        node._rt_guard.take()
+        endpoints = node._rt_endpoints()
+        retrying = any(e.waits_for_match for e in endpoints)
+        if retrying:
+            wait_ns = min(wait_ns, int(PENDING_RETRY_S * 1e9))
+        now = time.monotonic_ns()
+        if any(t.is_ready(now) for t in timers):
+            wait_ns = 0
+        # One C call tells whether any reader or the guard triggered (0: none, or timeout).
+        triggered = self.waitset.wait(wait_ns)
         ran = False
-        for sub in list(node._rt_subscriptions):
-            for msg in sub.take():
-                sub.callback(msg)
-                ran = True
-        if node._rt_ready:
+        if triggered:
+            node._rt_guard.take()
+            for sub in list(node._rt_subscriptions):
+                for msg in sub.take():
+                    sub.callback(msg)
+                    ran = True
+        if triggered or retrying:
             ran |= node._rt_process_ready()
         now = time.monotonic_ns()
         for timer in list(node._rt_timers):
@@ -105,13 +114,6 @@ class Executor:
                 timer.callback()
                 ran = True
         return ran
-
-    def _anything_ready(self, timers: List[Timer]) -> bool:
-        now = time.monotonic_ns()
-        if any(t.is_ready(now) for t in timers):
-            return True
-        return bool(self.node._rt_ready) or any(
-            s.condition.is_triggered() for s in self._attached) or bool(self.node._rt_guard.read())
 
 
 def _executor(node: Node) -> Executor:

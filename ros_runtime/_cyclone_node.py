@@ -81,8 +81,6 @@ class Node(ParameterStore):
         self._rt_destroyed = False
         self._rt_services: List[Service] = []
         self._rt_clients: List[Client] = []
-        self._rt_ready: set = set()  # services / clients with data, filled by DDS listeners
-        self._rt_ready_lock = threading.Lock()
         self._rt_builtin_publishers: List[Publisher] = []
         self._rt_parameter_events: Optional[Publisher] = None
 
@@ -206,20 +204,16 @@ class Node(ParameterStore):
                 writers.append(client.writer_gid)
         return readers, writers
 
-    def _rt_mark_ready(self, endpoint) -> None:
-        """Called from DDS listener threads: ``endpoint`` has data; wake the executor."""
-        with self._rt_ready_lock:
-            self._rt_ready.add(endpoint)
-        self._rt_wake()
+    def _rt_endpoints(self) -> list:
+        """The node's services and clients (a copy)."""
+        with self._rt_lock:
+            return self._rt_services + self._rt_clients
 
     def _rt_process_ready(self) -> bool:
-        """Serve the services and clients marked ready (spin thread); True if any ran."""
-        with self._rt_ready_lock:
-            ready = list(self._rt_ready)
-            self._rt_ready.clear()
+        """Serve the services and clients with work (spin thread); True if a callback ran."""
         ran = False
-        for endpoint in ready:
-            if endpoint._reader is not None:
+        for endpoint in self._rt_endpoints():
+            if endpoint.has_work():
                 ran |= endpoint._process()
         return ran
 
@@ -236,13 +230,20 @@ class Node(ParameterStore):
             self, msg_type, self.resolve_topic_name(topic), as_profile(qos_profile)))
 
     def create_subscription(self, msg_type: type, topic: str, callback: Callable[[Any], None],
-                            qos_profile, **_ignored) -> Subscription:
-        """Subscription calling ``callback(msg)`` on the spin thread for each message."""
+                            qos_profile, *, count_arrivals: bool = False,
+                            **_ignored) -> Subscription:
+        """Subscription calling ``callback(msg)`` on the spin thread for each message.
+
+        ``count_arrivals=True`` (this backend only; tests and benchmarks) counts
+        reader-queue overflow exactly with a DDS listener: never on a topic this
+        process also publishes (see :class:`Subscription`).
+        """
         self._rt_check_type(msg_type)
         if not callable(callback):
             raise TypeError(f'callback: expected a callable, got {callback!r}')
         return self._rt_add(self._rt_subscriptions, Subscription(
-            self, msg_type, self.resolve_topic_name(topic), callback, as_profile(qos_profile)))
+            self, msg_type, self.resolve_topic_name(topic), callback, as_profile(qos_profile),
+            count_arrivals=count_arrivals))
 
     def create_timer(self, timer_period_sec: float, callback: Callable[[], None],
                      callback_group=None, clock=None, autostart: bool = True) -> Timer:
@@ -320,8 +321,6 @@ class Node(ParameterStore):
             if entity not in entities:
                 return False
             entities.remove(entity)
-        with self._rt_ready_lock:
-            self._rt_ready.discard(entity)
         executor = self._rt_executor
         if executor is not None:
             executor.forget(entity)
@@ -362,11 +361,15 @@ class Node(ParameterStore):
         self._rt_context.publish_graph()
 
     def count_subscribers(self, topic_name: str) -> int:
-        """Matched subscriptions of this node's publishers on ``topic_name``."""
-        name = self.resolve_topic_name(topic_name)
-        return sum(p.get_subscription_count() for p in self._rt_publishers if p.topic_name == name)
+        """DDS readers on ``topic_name`` in the whole domain, this process's included (as
+        rclpy counts: whether or not a writer of this node matches them).
+        """
+        return self._rt_context.graph.count_readers(
+            rosargs.dds_topic_name(self.resolve_topic_name(topic_name)))
 
     def count_publishers(self, topic_name: str) -> int:
-        """Matched publishers of this node's subscriptions on ``topic_name``."""
-        name = self.resolve_topic_name(topic_name)
-        return sum(s.get_publisher_count() for s in self._rt_subscriptions if s.topic_name == name)
+        """DDS writers on ``topic_name`` in the whole domain, this process's included (as
+        rclpy counts: whether or not a reader of this node matches them).
+        """
+        return self._rt_context.graph.count_writers(
+            rosargs.dds_topic_name(self.resolve_topic_name(topic_name)))

@@ -24,15 +24,19 @@ Each reader and writer carries USER_DATA ``clientid=<id>;typehash=RIHS01_...;``
 prefix (12 bytes) and a big-endian counter, printed in hex as rmw's
 ``csid_to_string``. A service replies only once it has matched the reply
 reader whose ``clientid`` equals that of the request's writer (rmw blocks up
-to 100 ms for it; here the reply waits, without blocking the executor, until
-the reply writer's publication-matched listener fires). Both endpoints are
+to 100 ms for it; here the reply waits, without blocking the executor, and
+the executor retries it every :data:`PENDING_RETRY_S` until that reader has
+matched or the wait is over). Both endpoints are
 listed under the node in ``ros_discovery_info`` (request reader and reply
 writer for a service; request writer and reply reader for a client), which
 is what ``ros2 service list`` reads.
 
-Requests and replies are taken on the thread that spins the node: a DDS
-listener only marks the endpoint ready and wakes the executor's WaitSet, so
-ordinary topics pay nothing for the services a node offers.
+Requests and replies are taken on the thread that spins the node, which
+waits on the endpoints' read conditions in its WaitSet. No DDS listener:
+Python on a DDS thread deadlocks against a thread of this process that holds
+the GIL in ``dds_write`` to a local reader (a client of a service in the same
+process, replies every client of the service reads) or in ``dds_delete``,
+both of which wait for the reader's listener to finish.
 """
 import functools
 import struct
@@ -43,8 +47,8 @@ import typing
 from dataclasses import dataclass
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
-from cyclonedds.core import (DDSException, InstanceState, Listener, Policy, ReadCondition,
-                             SampleState, ViewState, WaitSet)
+from cyclonedds.core import (DDSException, InstanceState, Policy, ReadCondition, SampleState,
+                             ViewState, WaitSet)
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.annotations import final
 import cyclonedds.idl.types as idl_types
@@ -58,13 +62,17 @@ from ros_runtime.typehash import type_hash
 
 __all__ = ['REQUEST_HEADER', 'encode_with_header', 'decode_with_header', 'client_service_id',
            'client_service_id_text', 'user_data_value', 'request_topic_name',
-           'reply_topic_name', 'QOS_SERVICES_DEFAULT', 'Future', 'Service', 'Client']
+           'reply_topic_name', 'QOS_SERVICES_DEFAULT', 'PENDING_RETRY_S', 'Future', 'Service',
+           'Client']
 
 REQUEST_HEADER = struct.Struct('<Qq')
 """cdds_request_header_t: uint64 guid (the client's request writer), int64 seq."""
 
 QOS_SERVICES_DEFAULT = QoSProfile(depth=10)
 """rmw_qos_profile_services_default: keep-last 10, reliable, volatile."""
+
+PENDING_RETRY_S = 0.01
+"""How often the executor retries a reply that waits for the client's reply reader [s]."""
 
 _CDR_LE = b'\x00\x01'
 _REPLY_MATCH_WAIT_S = 2.0  # how long a reply waits for the client's reply reader
@@ -251,20 +259,6 @@ class Future:
             callback(self)
 
 
-class _ReadyListener(Listener):
-    """Marks an endpoint ready on new data or a new match; the executor does the work."""
-
-    def __init__(self, endpoint: '_Endpoint'):
-        super().__init__()
-        self._endpoint = endpoint
-
-    def on_data_available(self, reader) -> None:
-        self._endpoint._mark_ready()
-
-    def on_publication_matched(self, writer, status) -> None:
-        self._endpoint._mark_ready()
-
-
 class _Endpoint:
     """Common part of Service and Client: one reader and one writer with a shared id."""
 
@@ -287,25 +281,36 @@ class _Endpoint:
         extra = f'{key}={self.csid_text};'
         self._reader_type = _wire_type(reader_body)
         self._writer_type = _wire_type(writer_body)
-        self._listener = _ReadyListener(self)
         self._reader = DataReader(
             context.dds_subscriber, context.topic(reader_topic, self._reader_type),
-            qos=dds_qos(qos, type_hash_text=type_hash(reader_body), extra_user_data=extra),
-            listener=self._listener)
+            qos=dds_qos(qos, type_hash_text=type_hash(reader_body), extra_user_data=extra))
         self._writer = DataWriter(
             context.dds_publisher, context.topic(writer_topic, self._writer_type),
-            qos=dds_qos(qos, type_hash_text=type_hash(writer_body), extra_user_data=extra),
-            listener=self._listener)
+            qos=dds_qos(qos, type_hash_text=type_hash(writer_body), extra_user_data=extra))
         self._condition = ReadCondition(
             self._reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
         self.reader_gid = gid_of(self._reader)
         self.writer_gid = gid_of(self._writer)
         self._lock = threading.Lock()
 
-    def _mark_ready(self) -> None:
-        node = self.node
-        if node is not None:
-            node._rt_mark_ready(self)
+    @property
+    def condition(self) -> ReadCondition:
+        """The read condition of the endpoint's reader (new samples), for a WaitSet."""
+        return self._condition
+
+    @property
+    def waits_for_match(self) -> bool:
+        """Whether replies wait for a client's reply reader (the executor retries them)."""
+        return False
+
+    def has_work(self) -> bool:
+        """Whether ``_process`` has something to do (new samples, or replies to retry)."""
+        if self._reader is None:
+            return False
+        try:
+            return self.waits_for_match or bool(self._condition.is_triggered())
+        except DDSException:
+            return False
 
     def _take(self) -> List[Any]:
         reader = self._reader
@@ -346,6 +351,11 @@ class Service(_Endpoint):
         self.callback = callback
         # Replies waiting for the client's reply reader: (deadline, writer handle, sample).
         self._pending: List[Tuple[float, int, Any]] = []
+
+    @property
+    def waits_for_match(self) -> bool:
+        """Whether replies wait for a client's reply reader (the executor retries them)."""
+        return bool(self._pending)
 
     def _process(self) -> bool:
         """Answer what arrived and retry held replies; True if a callback ran."""

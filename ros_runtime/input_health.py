@@ -8,9 +8,14 @@ and counted under its reason (the values of
 :class:`ros_runtime._cdr_decode.DropReason`), and so are samples the
 middleware lost:
 
+- ``queue_full`` (Cyclone backend): takes that found a keep-last reader
+  queue full, so that samples may have been overwritten before they were
+  taken; events, not samples (no Python runs on DDS threads to count
+  arrivals);
 - ``queue_overflow``: overwritten in the keep-last reader queue before they
-  were taken (Cyclone backend: arrivals counted by a DDS listener minus the
-  samples taken; a lower bound between takes);
+  were taken (Cyclone backend only with ``count_arrivals=True``: arrivals
+  counted by a DDS listener minus the samples taken; a lower bound between
+  takes);
 - ``sample_lost``: DDS SAMPLE_LOST (Cyclone) or rmw's message-lost event
   (rclpy): gaps the middleware detected;
 - ``sample_rejected``: DDS SAMPLE_REJECTED (resource limits, Cyclone).
@@ -22,13 +27,14 @@ last one, with the last reason and its text cut to :data:`WARN_TEXT_CHARS`.
 import time
 from typing import Dict, Optional
 
-__all__ = ['InputHealth', 'WARN_INTERVAL_S', 'WARN_TEXT_CHARS', 'QUEUE_OVERFLOW',
+__all__ = ['InputHealth', 'WARN_INTERVAL_S', 'WARN_TEXT_CHARS', 'QUEUE_FULL', 'QUEUE_OVERFLOW',
            'SAMPLE_LOST', 'SAMPLE_REJECTED', 'health_of', 'shorten']
 
 WARN_INTERVAL_S = 5.0
 """Least time between two drop warnings of one subscription [s]."""
 WARN_TEXT_CHARS = 160
 """Longest text of a drop reason in a warning [characters]."""
+QUEUE_FULL = 'queue_full'
 QUEUE_OVERFLOW = 'queue_overflow'
 SAMPLE_LOST = 'sample_lost'
 SAMPLE_REJECTED = 'sample_rejected'

@@ -185,9 +185,6 @@ def test_a_second_bridge_is_reported(ros):
             bridge.destroy_node()
 
 
-@pytest.mark.skipif(rt.backend() != 'rclpy', reason='the Cyclone runtime counts only the '
-                    'writers its readers match, and the simulator does not read its own reply '
-                    'topics (a reader of its own writer can deadlock that runtime)')
 def test_a_second_simulator_is_reported(ros):
     node = ros(subdivisions=1)
     other = rt.Node('other_simulator')          # answers on the same reply topics

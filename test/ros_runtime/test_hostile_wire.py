@@ -98,21 +98,52 @@ def test_malformed_flood_warns_once_per_interval_with_short_text(victim):
     bad = pose('x' * 60000).serialize().replace(b'x' * 4, b'\xff\xfe\xfd\xfc', 1)
     _send_then_valid(node, got, writer, bad, count=500)  # into a keep-last 10 queue
     counts = sub.drop_counts
-    assert counts['utf8'] >= 1 and counts['utf8'] + counts.get('queue_overflow', 0) == 500
+    assert 1 <= counts['utf8'] <= 500 and 'queue_overflow' not in counts  # no arrival count
     assert len(lines.lines) == 1  # the first drop; the rest within the 5 s interval
     assert len(lines.lines[0]) < 400 and 'utf8' in lines.lines[0]
 
 
-def test_valid_flood_over_the_queue_counts_overwritten_samples(victim):
-    node, sub, got, writer = victim
-    sent = 2000  # into a keep-last 10 queue, without spinning
-    for i in range(sent):
+def _flood(node, got, writer, sent: int) -> None:
+    for i in range(sent):  # into a keep-last 10 queue, without spinning
         writer.write(pose(x=float(i)).serialize())
     writer.write(pose(x=1.0e9).serialize())
     assert spin_until(cyc.spin_once, node, lambda: any(m.pose.position.x == 1.0e9 for m in got))
+
+
+def test_valid_flood_over_the_queue_counts_a_full_queue(victim):
+    node, sub, got, writer = victim
+    _flood(node, got, writer, 2000)
     counts = sub.drop_counts
-    assert counts['queue_overflow'] > 0
-    assert counts['queue_overflow'] + len(got) == sent + 1  # local delivery loses nothing else
+    assert counts['queue_full'] >= 1 and set(counts) == {'queue_full'}
+    assert len(got) <= 10 * counts['queue_full'] + 10  # what was taken: full takes and a rest
+
+
+def test_a_reader_that_keeps_up_counts_no_full_queue(victim):
+    node, sub, got, writer = victim
+    for i in range(30):
+        writer.write(pose(x=float(i)).serialize())
+        assert spin_until(cyc.spin_once, node, lambda: len(got) == i + 1)
+    assert sub.drop_counts == {}
+
+
+def test_count_arrivals_counts_overwritten_samples_exactly():
+    cyc.init(['test'], environ={'ROS_DOMAIN_ID': str(DOMAIN)}, install_signal_handlers=False)
+    try:
+        node = cyc.Node('victim')
+        topic = '/hostile_' + uuid.uuid4().hex[:8]
+        got = []
+        # Safe here: no other process writes the topic (see Subscription's count_arrivals).
+        sub = node.create_subscription(msgs.PoseStamped, topic, got.append, qos.QOS_DEFAULT,
+                                       count_arrivals=True)
+        writer = RawWriter(DOMAIN, topic, participant=node.context.participant)
+        assert writer.wait_matched()
+        sent = 2000
+        _flood(node, got, writer, sent)
+        counts = sub.drop_counts
+        assert counts['queue_overflow'] > 0
+        assert counts['queue_overflow'] + len(got) == sent + 1  # local delivery loses no other
+    finally:
+        cyc.try_shutdown()
 
 
 # --- the decoder on what PyPI Cyclone's writer refuses to send ----------------------
