@@ -34,12 +34,9 @@ __all__ = ['NodeIntegrator', 'PARAMETERS', 'LIVE_PARAMETERS', 'IGNORED_PARAMETER
            'configure_scene', 'PEER_TOPICS', 'peer_warnings']
 
 PEER_TOPICS = (contract.TOPIC_POSE, contract.TOPIC_PROXY, contract.TOPIC_FEEDBACK)
-"""Topics with one publisher each when one bridge and one simulator talk. rclpy's
-count_publishers counts the graph (the simulator's own reply publishers included);
-the Cyclone runtime's counts only the writers this node's readers match, and the node
-does not read its own reply topics (a reader of a topic its own writer publishes can
-deadlock the Cyclone runtime's listener against the GIL), so there the reply topics
-count 0 until ros_runtime counts the graph."""
+"""Topics with one publisher each when one bridge and one simulator talk.
+``count_publishers`` counts the whole graph on both backends (the simulator's own reply
+publishers included), so a second bridge or a second simulator shows as 2."""
 
 
 class NodeIntegrator(enum.Enum):
