@@ -199,12 +199,14 @@ class HapticBridgeNode(rt.Node):
         inputs (by the gate, 'not our pose' among them, and by the runtime's reader).
         """
         c, (proxy_sub, feedback_sub) = self._counts, self._input_subs
+        drops = rt.drop_counts(self)      # one poll of every reader: {topic: {reason: n}}
         return {'poses_published': c['poses'], 'wrenches_published': c['wrenches'],
                 'buttons_published': c['buttons'], 'proxy_free_space': c['free_space'],
                 'proxy_publishers': self.reply_sources.count,
-                **input_counters('proxy', self.proxy_gate, getattr(proxy_sub, 'drop_counts', {})),
+                **input_counters('proxy', self.proxy_gate, drops.get(proxy_sub.topic_name, {})),
                 **input_counters('feedback', self.feedback_gate,
-                                 getattr(feedback_sub, 'drop_counts', {}))}
+                                 drops.get(feedback_sub.topic_name, {})),
+                'reader_dropped': drops}
 
     def diagnostics_status(self):
         """The servo-loop DiagnosticStatus (also used by tests)."""

@@ -201,7 +201,11 @@ class ServoWatch:
         if out.stale != self._was_stale:
             self._changes += 1
         self._was_stale = out.stale
-        if out.stale != self._said_stale and now - self._said_at >= self.warn_interval_s:
+        # Say the state when it differs from the last line, or when it flapped since (a
+        # stale line, an unsaid fresh spell, stale again: the new stale spell is news).
+        flapped = self._changes > 0 and self._said_stale is not None
+        if (out.stale != self._said_stale or flapped) \
+                and now - self._said_at >= self.warn_interval_s:
             line = self._stale_line(out.stale)
             if line is not None:
                 if self._changes > 1:

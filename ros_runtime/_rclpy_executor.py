@@ -36,9 +36,11 @@ from typing import List, Optional
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.qos import HistoryPolicy
 from rclpy.subscription import Subscription
 
 from ros_runtime._rclpy_input import attach_health, take_checked
+from ros_runtime.input_health import QUEUE_FULL
 
 __all__ = ['LeanExecutor']
 
@@ -204,18 +206,21 @@ class LeanExecutor(Executor):
         with_info = sub._callback_type is not Subscription.CallbackType.MessageOnly
         callback = sub.callback
         health = attach_health(sub, node)
+        taken_count = 0
         for _ in range(self.max_takes_per_wait):
             try:
                 more, taken = take_checked(sub, health)
             except InvalidHandle:
                 return
             if not more:
-                return
+                break
+            taken_count += 1
             if taken is None:
                 continue  # dropped and counted by take_checked
             result = callback(*taken) if with_info else callback(taken[0])
             if inspect.isawaitable(result):
                 self.create_task(result)
+        _count_queue_full(sub, health, taken_count)
 
     # --- everything else: rclpy's own handlers ---------------------------------
     def _run_handler(self, entity, node, take) -> None:
@@ -237,3 +242,17 @@ class LeanExecutor(Executor):
                     raise task.exception()
         with self._tasks_lock:
             self._tasks = [t for t in self._tasks if not t[0].done()]
+
+
+def _count_queue_full(sub, health, taken_count: int) -> None:
+    """One ``queue_full`` event when a pass took a whole keep-last history.
+
+    rmw keeps no count of the samples a keep-last reader overwrote, so (as on the
+    Cyclone path) a pass that found the history full says "at least one sample may
+    have been overwritten"; a reader that keeps up counts nothing.
+    """
+    qos = sub.qos_profile
+    if qos.history != HistoryPolicy.KEEP_LAST or qos.depth < 1 or taken_count < qos.depth:
+        return
+    health.drop(QUEUE_FULL, f'a take found the keep-last {qos.depth} reader queue full: '
+                'samples may have been overwritten before the executor took them')

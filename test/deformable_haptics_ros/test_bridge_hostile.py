@@ -4,6 +4,7 @@ streams, a second simulator, and its own death by SIGKILL (issue 10).
 
 import os
 import signal
+import random
 import time
 
 import numpy as np
@@ -32,12 +33,18 @@ def ros(monkeypatch, domain_id):
     rt.try_shutdown()
 
 
-def _spin_until(nodes, predicate, timeout_s=WAIT_S, each=None):
+def _spin_until(nodes, predicate, timeout_s=WAIT_S, each=None, rng=None):
+    """Spin ``nodes`` in turn until ``predicate``; with ``rng``, the nodes after the
+    first in a new random order each round (so no node always publishes last).
+    """
     deadline = time.monotonic() + timeout_s
+    order = list(nodes)
     while time.monotonic() < deadline:
         if each is not None:
             each()
-        for n in nodes:
+        if rng is not None:
+            order[1:] = rng.sample(order[1:], len(order) - 1)
+        for n in order:
             rt.spin_once(n, timeout_sec=0.002)
         if predicate():
             return True
@@ -181,13 +188,17 @@ def test_two_bridges_on_one_simulator_render_free_space_and_drop_each_others_rep
         bridges = (a, b)
 
         # One simulator has one tool: it answers whichever pose came last, so each bridge
-        # gets replies to its own poses and to the other's.
+        # gets replies to its own poses and to the other's. The bridges are spun in a
+        # random order each round: in a fixed order the later one's pose is always the
+        # last, and the other bridge would hardly ever get an answer of its own.
+        rng = random.Random(20261216)
+
         def settled():
             return all(n.counters()['proxy_not_our_pose'] > 20
                        and n.counters()['proxy_free_space'] > 20 for n in bridges)
 
-        assert _spin_until(nodes, settled), [n.counters() for n in bridges]
-        _spin_until(nodes, lambda: False, timeout_s=1.0)
+        assert _spin_until(nodes, settled, rng=rng), [n.counters() for n in bridges]
+        _spin_until(nodes, lambda: False, timeout_s=1.0, rng=rng)
         for n in bridges:
             c = n.counters()
             assert c['proxy_dropped'] == 0 and c['feedback_not_our_pose'] > 20, c

@@ -63,12 +63,6 @@ TARGETS = {'/haptic/pose': (idl.PoseStamped, 'simulator'),
            '/haptic/proxy': (idl.PoseStamped, 'bridge'),
            '/haptic/feedback': (idl.WrenchStamped, 'bridge')}
 BACKENDS = ('cyclonedds', 'rclpy')
-RCLPY_LOSS_UNCOUNTED = ('rclpy path: samples overwritten in the reader queue are not counted '
-                        '(no queue_full/queue_overflow; rmw reports no message lost)')
-BRIDGE_RCLPY_READER_DROPS = ("bridge_node.counters reads getattr(sub, 'drop_counts', {}), which "
-                             'an rclpy subscription lacks; rt.subscription_drop_counts reads both')
-BRIDGE_NO_REASONS = ("the bridge's summary sums reader drops per input; by reason needs "
-                     "'reader_dropped': rt.drop_counts(node), as the simulator's")
 LOSS_REASONS = ('queue_overflow', 'queue_full', 'sample_lost', 'sample_rejected')
 """The runtime's reasons for samples lost before a take (ros_runtime.input_health)."""
 
@@ -356,15 +350,18 @@ def test_the_simulator_gate_counts_what_decodes_but_is_refused(attacked):
     """At least one of each (a best-effort 60 kB sample may lose a fragment); under rclpy the
     valid XCDR2 sample may be refused as 'encapsulation' instead of reaching the gate.
     """
-    dropped = attacked['summary']['simulator']['pose_dropped']
+    summary = attacked['summary']['simulator']
+    dropped = summary['pose_dropped']
+    refused_by_reader = summary['reader_dropped'].get('/haptic/pose', {})
     for attack, word in hs.GATE_ATTACKS.items():
         keys = [k for k in dropped if k.startswith(word)]
+        if attack == 'xcdr2' and attacked['backend'] == 'rclpy' and not keys:
+            assert refused_by_reader.get('encapsulation', 0) >= 1, (attack, summary)
+            continue
         assert keys and dropped[keys[0]] >= 1, (attack, dropped)
 
 
-def test_the_simulator_counts_the_flood(attacked, request):
-    if attacked['backend'] == 'rclpy':
-        request.applymarker(pytest.mark.xfail(strict=True, reason=RCLPY_LOSS_UNCOUNTED))
+def test_the_simulator_counts_the_flood(attacked):
     summary = attacked['summary']['simulator']
     flood = summary['pose_dropped'].get('flood', 0)
     reader = summary['reader_dropped'].get('/haptic/pose', {})
@@ -373,10 +370,8 @@ def test_the_simulator_counts_the_flood(attacked, request):
     assert flood + overflow <= FLOOD + PER_ATTACK * len(hs.ATTACKS), summary
 
 
-def test_the_bridge_counts_reader_drops_on_both_inputs(attacked, request):
-    """The bridge's summary sums its reader drops per input (no reason there)."""
-    if attacked['backend'] == 'rclpy':
-        request.applymarker(pytest.mark.xfail(strict=True, reason=BRIDGE_RCLPY_READER_DROPS))
+def test_the_bridge_counts_reader_drops_on_both_inputs(attacked):
+    """The bridge's summary sums its reader drops per input (and by reason, below)."""
     summary = attacked['summary']['bridge']
     for topic, name in (('/haptic/proxy', 'proxy'), ('/haptic/feedback', 'feedback')):
         expected = _decoder_reasons(attacked, topic)
@@ -395,9 +390,11 @@ def test_the_bridge_gate_counts_what_decodes_but_is_refused_and_the_flood(attack
         + summary['proxy_reader_dropped'] > PER_ATTACK * len(hs.GATE_ATTACKS), summary
 
 
-@pytest.mark.xfail(strict=True, reason=BRIDGE_NO_REASONS)
 def test_the_bridge_summary_counts_reader_drops_by_reason(attacked):
+    """Every reason of the attacks sent (a best-effort 1 MiB sample may lose a fragment
+    on the way and never reach the reader, so string_size is not required).
+    """
     dropped = attacked['summary']['bridge']['reader_dropped']
     for topic in ('/haptic/proxy', '/haptic/feedback'):
-        for reason in _decoder_reasons(attacked, topic):
+        for reason in set(_decoder_reasons(attacked, topic)) - {'string_size'}:
             assert dropped[topic].get(reason, 0) >= 1, (topic, reason, dropped)
