@@ -16,7 +16,7 @@ ROS_TESTS := test/ros_runtime/test_ros_runtime_rclpy.py test/deformable_haptics_
 	test/deformable_haptics_ros/test_haptic_node.py test/deformable_haptics_ros/test_haptic_signals.py \
 	test/system/test_system_press.py test/ros_runtime/test_ros_runtime_services_rclpy.py \
 	test/ros_runtime/test_hostile_wire_rclpy.py test/system/test_system_hostile.py \
-	test/deformable_haptics_ros/test_bridge_hostile.py \
+	test/deformable_haptics_ros/test_bridge_hostile.py test/system/test_system_security_rclpy.py \
 	test/deformable_haptics_ros/test_ros_cli.py
 
 venv: $(STAMP)
