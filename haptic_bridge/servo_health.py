@@ -152,16 +152,22 @@ class ServoWatch:
     the fault text and whether input was ever fresh, for :func:`servo_health`. Changes
     between stale and fresh input are said at most once per ``warn_interval_s``, so an
     input that comes and goes cannot flood the log; the next line counts the changes
-    in between, and the state it ends in is always said.
+    in between, and the state it ends in is always said. Input that goes stale after
+    a steady fresh spell (at least ``steady_s``: the simulator stopped, not a flap) is
+    said at once: that line is the one a user needs.
 
     Args:
-        warn_interval_s: Least time between two stale/fresh lines [s].
+        warn_interval_s: Least time between two stale/fresh lines of a flapping input [s].
+        steady_s: A fresh spell this long makes the next stale line due at once [s].
     """
 
-    def __init__(self, *, warn_interval_s: float = 2.0) -> None:
+    def __init__(self, *, warn_interval_s: float = 2.0, steady_s: float = 0.5) -> None:
         self.fault_text = ''
         self.had_input = False
         self.warn_interval_s = float(warn_interval_s)
+        self.steady_s = float(steady_s)
+        self._changed_at = -float('inf')
+        self._steady_fresh_then_stale = False
         self._was_stale: Optional[bool] = None
         self._said_stale: Optional[bool] = None
         self._said_at = -float('inf')
@@ -200,12 +206,18 @@ class ServoWatch:
             return lines
         if out.stale != self._was_stale:
             self._changes += 1
+            self._steady_fresh_then_stale = bool(
+                out.stale and self._was_stale is False and now - self._changed_at >= self.steady_s)
+            self._changed_at = now
         self._was_stale = out.stale
         # Say the state when it differs from the last line, or when it flapped since (a
-        # stale line, an unsaid fresh spell, stale again: the new stale spell is news).
+        # stale line, an unsaid fresh spell, stale again: the new stale spell is news);
+        # a flapping input at most once per interval, a stop after steady input at once.
         flapped = self._changes > 0 and self._said_stale is not None
-        if (out.stale != self._said_stale or flapped) \
-                and now - self._said_at >= self.warn_interval_s:
+        due = now - self._said_at >= self.warn_interval_s \
+            or (out.stale and self._steady_fresh_then_stale)
+        if (out.stale != self._said_stale or flapped) and due:
+            self._steady_fresh_then_stale = False
             line = self._stale_line(out.stale)
             if line is not None:
                 if self._changes > 1:

@@ -303,6 +303,36 @@ def test_a_flapping_input_logs_at_most_one_stale_line_per_interval():
     assert any('changes since the last line' in text for _, text in lines)
 
 
+class _ScriptedRunner:
+    """A runner whose input is stale or fresh as a script says, by poll time."""
+
+    alive = True
+
+    def __init__(self, spells):
+        self.spells, self.now = spells, 0.0      # [(until_s, stale)], ascending
+
+    def poll_events(self):
+        return []
+
+    def latest(self):
+        stale = next(st for until, st in self.spells if self.now < until)
+        return type('Out', (), {'stale': stale})()
+
+
+def test_a_stop_after_steady_input_is_said_at_once_even_inside_the_interval():
+    from haptic_bridge.servo_health import ServoWatch
+    # fresh; a 60 ms hiccup at 1.0 s (said); steady again; the simulator stops at 2.2 s,
+    # 1.2 s after the last line: inside the 2 s interval, and still said at once.
+    runner = _ScriptedRunner([(1.0, False), (1.06, True), (2.2, False), (9.0, True)])
+    watch, said = ServoWatch(warn_interval_s=2.0, steady_s=0.5), []
+    for i in range(300):
+        runner.now = i * 0.01
+        said += [(runner.now, text) for _, text in watch.poll(runner, now=runner.now)]
+    stale_lines = [t for t, text in said if 'stale' in text]
+    assert stale_lines[0] == pytest.approx(1.0) and len(stale_lines) == 2, said
+    assert 2.2 <= stale_lines[1] < 2.25, said
+
+
 def test_a_huge_frame_id_gives_bounded_log_lines(ros, capfd):
     ros('-p', 'servo.mode:=thread', '-p', 'servo.realtime_priority:=0')
     bridge = _bridge('bridge', '[0.0, 0.0, 0.07]')
