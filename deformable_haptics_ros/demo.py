@@ -50,7 +50,7 @@ class WireObserver:
         self.latency_s = []
         self.forces = []
         self.node.create_subscription(
-            PoseStamped, 'haptic/pose', self._on_pose, rt.QOS_SENSOR_DATA
+            PoseStamped, 'haptic/pose', self._on_pose, rt.QOS_SENSOR_STREAM
         )
         self.node.create_subscription(
             WrenchStamped, 'haptic/feedback', self._on_feedback, rt.QOS_SENSOR_DATA
@@ -409,8 +409,8 @@ def main(argv=None) -> int:
         )
     print(
         f'simulator       {g(s, "nodes", "{}")} nodes, {g(s, "steps", "{}")} steps at '
-        f'{g(s, "step_rate_hz", "{:.0f}")} Hz, step time median {g(s, "step_time_ms_median")} '
-        f'ms, p99 {g(s, "step_time_ms_p99")} ms'
+        f'{g(s, "recent_step_rate_hz", "{:.0f}")} Hz, step time median '
+        f'{g(s, "step_time_ms_median")} ms, p99 {g(s, "step_time_ms_p99")} ms'
     )
     print(f'volume          max |variation| {g(s, "max_abs_volume_variation_pct", "{:.4f}")} %')
     print(
