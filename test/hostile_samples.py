@@ -15,7 +15,6 @@ Two senders, because neither can send everything:
 from __future__ import annotations
 
 import importlib.util
-import struct
 import sys
 
 from ros_runtime import _idl_msgs as msgs
@@ -51,7 +50,6 @@ ATTACKS = DECODE_ATTACKS + tuple(GATE_ATTACKS)
 
 LONG_FRAME_BYTES = 60_000
 HUGE_FRAME_BYTES = 1 << 20
-FRAME_LENGTH_AT = hostile_peer.FRAME_LENGTH_AT
 
 
 def stamped(msg_type: type, frame_id: str = hostile_peer.FRAME, *, stamp_ns: int = 10**9,
@@ -74,24 +72,13 @@ def hostile_bytes(msg_type: type, attack: str, *, now_ns: int) -> bytes:
     The transformations of ``hostile_peer.hostile_sample``, for any stamped type;
     ``now_ns`` [ns] stamps the ``long_frame`` sample (the others are stamped at 1 s).
     """
-    good = stamped(msg_type, 'abcd').serialize()
-    if attack == 'bad_utf8':
-        return good.replace(b'abcd', b'\xff\xfe\xc3\x28')
+    bad = hostile_peer.corrupted(stamped(msg_type, 'abcd').serialize(), attack)
+    if bad is not None:
+        return bad
     if attack == 'xcdr2':
         return msg_type.__idl__.serialize(stamped(msg_type, x=2.0), use_version_2=True)
     if attack == 'long_frame':
         return stamped(msg_type, 'f' * LONG_FRAME_BYTES, stamp_ns=now_ns).serialize()
-    heads = {'xcdr2_delimited': b'\x00\x09', 'xcdr2_mutable': b'\x00\x0b',
-             'big_endian': b'\x00\x00', 'xcdr2_big_endian': b'\x00\x06'}
-    if attack in heads:
-        return heads[attack] + good[2:]
-    if attack == 'truncated':
-        return good[:len(good) - 20]
-    if attack == 'header_only':
-        return good[:4]
-    if attack == 'length_past_end':
-        at = FRAME_LENGTH_AT
-        return good[:at] + struct.pack('<I', 0xFFFFFFF0) + good[at + 4:]
     if attack == 'huge_string':
         return stamped(msg_type, 'f' * HUGE_FRAME_BYTES).serialize()
     if attack == 'wrong_type_bytes':

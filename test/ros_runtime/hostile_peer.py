@@ -58,17 +58,18 @@ FRAME_LENGTH_AT = 4 + 8
 """Byte offset of frame_id's uint32 length: the encapsulation header, then the stamp."""
 
 
-def hostile_sample(attack: str) -> bytes:
-    """The bytes of one PoseStamped sample of ``attack`` (one of :data:`ATTACKS`)."""
-    good = pose('abcd').serialize()
+_HEADS = {'xcdr2_delimited': b'\x00\x09', 'xcdr2_mutable': b'\x00\x0b',
+          'big_endian': b'\x00\x00', 'xcdr2_big_endian': b'\x00\x06'}
+
+
+def corrupted(good: bytes, attack: str):
+    """``good`` (a stamped sample whose frame_id is ``'abcd'``) made into ``attack``, for
+    the attacks that only change bytes; None for the others.
+    """
     if attack == 'bad_utf8':
         return good.replace(b'abcd', b'\xff\xfe\xc3\x28')
-    if attack == 'xcdr2':
-        return msgs.PoseStamped.__idl__.serialize(pose(x=2.0), use_version_2=True)
-    heads = {'xcdr2_delimited': b'\x00\x09', 'xcdr2_mutable': b'\x00\x0b',
-             'big_endian': b'\x00\x00', 'xcdr2_big_endian': b'\x00\x06'}
-    if attack in heads:
-        return heads[attack] + good[2:]
+    if attack in _HEADS:
+        return _HEADS[attack] + good[2:]
     if attack == 'truncated':
         return good[:len(good) - 20]
     if attack == 'header_only':
@@ -76,6 +77,16 @@ def hostile_sample(attack: str) -> bytes:
     if attack == 'length_past_end':
         at = FRAME_LENGTH_AT
         return good[:at] + struct.pack('<I', 0xFFFFFFF0) + good[at + 4:]
+    return None
+
+
+def hostile_sample(attack: str) -> bytes:
+    """The bytes of one PoseStamped sample of ``attack`` (one of :data:`ATTACKS`)."""
+    bad = corrupted(pose('abcd').serialize(), attack)
+    if bad is not None:
+        return bad
+    if attack == 'xcdr2':
+        return msgs.PoseStamped.__idl__.serialize(pose(x=2.0), use_version_2=True)
     if attack == 'huge_string':
         return pose('f' * (1 << 20)).serialize()
     if attack == 'wrong_type_bytes':
