@@ -38,7 +38,8 @@ __all__ = [
     'UVCoordinate', 'MeshFile', 'Marker',
     'KeyValue', 'DiagnosticStatus', 'DiagnosticArray',
     'Gid', 'NodeEntitiesInfo', 'ParticipantEntitiesInfo',
-    'ALL_MESSAGE_TYPES',
+    'ContactModel',
+    'ALL_MESSAGE_TYPES', 'OUR_MESSAGE_TYPES',
 ]
 
 
@@ -389,6 +390,35 @@ class ParticipantEntitiesInfo(IdlStruct,
 
 
 
+# --- deformable_haptics_interfaces (this repository's interface package) ----------
+
+@final
+@dataclass
+class ContactModel(IdlStruct,
+                   typename=_typename('deformable_haptics_interfaces/msg/ContactModel')):
+    """deformable_haptics_interfaces/msg/ContactModel: the local contact model of one reply.
+
+    Mirrors ``deformable_haptics_interfaces/msg/ContactModel.msg`` (the colcon-built
+    interface package); see that file for each field's meaning and unit.
+    """
+
+    header: Header = field(default_factory=Header)
+    sequence: t.uint64 = 0
+    in_contact: bool = False
+    tool_position: Point = field(default_factory=Point)
+    proxy: Point = field(default_factory=Point)
+    contact_point: Point = field(default_factory=Point)
+    normal: Vector3 = field(default_factory=Vector3)
+    tissue_stiffness_n_per_m: t.array[t.float64, 9] = field(default_factory=lambda: [0.0] * 9)
+    coupling_stiffness_n_per_m: t.float64 = 0.0
+    friction_static: t.float64 = 0.0
+    friction_kinetic: t.float64 = 0.0
+    sticking: bool = False
+
+
+OUR_MESSAGE_TYPES: List[type] = [ContactModel]
+"""Messages of this repository's own interface package (not in the Jazzy set)."""
+
 ALL_MESSAGE_TYPES: List[type] = [
     Time, Duration,
     Header, ColorRGBA, Float64,
@@ -401,6 +431,6 @@ ALL_MESSAGE_TYPES: List[type] = [
 ]
 """Every message class defined here, dependencies before dependents."""
 
-for _cls in ALL_MESSAGE_TYPES:
+for _cls in ALL_MESSAGE_TYPES + OUR_MESSAGE_TYPES:
     install_codec(_cls)
 del _cls

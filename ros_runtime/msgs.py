@@ -17,6 +17,12 @@ Portable value types: lists (or ``bytes`` for ``uint8[]``) for sequences,
 The set is what the nodes, the demo and the benchmarks use, with the types
 those messages nest (``Marker`` holds a ``CompressedImage`` and a
 ``MeshFile``), and the ``rmw_dds_common`` types of ``ros_discovery_info``.
+
+``ContactModel`` is this repository's own message
+(``deformable_haptics_interfaces/msg/ContactModel``): on the Cyclone path our IdlStruct;
+under rclpy the class of the colcon-built interface package when it is sourced
+(``colcon build --base-paths deformable_haptics_interfaces``, then source its
+``install/setup.bash``), else None (a node then leaves its topic out and says so).
 """
 from ros_runtime import backend as _backend
 
@@ -26,7 +32,7 @@ __all__ = [
     'CompressedImage', 'PointField', 'PointCloud2', 'Joy', 'MeshTriangle', 'Mesh',
     'UVCoordinate', 'MeshFile', 'Marker',
     'KeyValue', 'DiagnosticStatus', 'DiagnosticArray',
-    'Gid', 'NodeEntitiesInfo', 'ParticipantEntitiesInfo',
+    'Gid', 'NodeEntitiesInfo', 'ParticipantEntitiesInfo', 'ContactModel',
 ]
 
 if _backend() == 'rclpy':
@@ -42,9 +48,13 @@ if _backend() == 'rclpy':
         from rmw_dds_common.msg import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo  # noqa
     except ImportError:  # only needed by the Cyclone backend
         from ros_runtime._idl_msgs import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo  # noqa
+    try:
+        from deformable_haptics_interfaces.msg import ContactModel  # noqa: F401
+    except ImportError:  # the interface package is not built and sourced
+        ContactModel = None
 else:
     from ros_runtime._idl_msgs import (  # noqa: F401
-        ColorRGBA, CompressedImage, DiagnosticArray, DiagnosticStatus, Duration, Float64, Gid,
-        Header, Joy, KeyValue, Marker, Mesh, MeshFile, MeshTriangle, NodeEntitiesInfo,
-        ParticipantEntitiesInfo, Point, PointCloud2, PointField, Pose, PoseStamped, Quaternion,
-        Time, UVCoordinate, Vector3, Wrench, WrenchStamped)
+        ColorRGBA, CompressedImage, ContactModel, DiagnosticArray, DiagnosticStatus, Duration,
+        Float64, Gid, Header, Joy, KeyValue, Marker, Mesh, MeshFile, MeshTriangle,
+        NodeEntitiesInfo, ParticipantEntitiesInfo, Point, PointCloud2, PointField, Pose,
+        PoseStamped, Quaternion, Time, UVCoordinate, Vector3, Wrench, WrenchStamped)
