@@ -33,9 +33,10 @@ __all__ = [
     'Time', 'Duration',
     'Header', 'ColorRGBA', 'Float64',
     'Point', 'Vector3', 'Quaternion', 'Pose', 'PoseStamped', 'Wrench', 'WrenchStamped',
+    'Transform', 'TransformStamped',
     'CompressedImage', 'PointField', 'PointCloud2', 'Joy',
     'MeshTriangle', 'Mesh',
-    'UVCoordinate', 'MeshFile', 'Marker',
+    'UVCoordinate', 'MeshFile', 'Marker', 'MarkerArray', 'TFMessage',
     'KeyValue', 'DiagnosticStatus', 'DiagnosticArray',
     'Gid', 'NodeEntitiesInfo', 'ParticipantEntitiesInfo',
     'ContactModel',
@@ -166,6 +167,25 @@ class WrenchStamped(IdlStruct, typename=_typename('geometry_msgs/msg/WrenchStamp
 
     header: Header = field(default_factory=Header)
     wrench: Wrench = field(default_factory=Wrench)
+
+
+@final
+@dataclass
+class Transform(IdlStruct, typename=_typename('geometry_msgs/msg/Transform')):
+    """geometry_msgs/msg/Transform: translation [m] and rotation of a child frame."""
+
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@final
+@dataclass
+class TransformStamped(IdlStruct, typename=_typename('geometry_msgs/msg/TransformStamped')):
+    """geometry_msgs/msg/TransformStamped: header.frame_id is the parent frame."""
+
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ''
+    transform: Transform = field(default_factory=Transform)
 
 
 
@@ -317,6 +337,24 @@ class Marker(IdlStruct, typename=_typename('visualization_msgs/msg/Marker')):
     mesh_use_embedded_materials: bool = False
 
 
+@final
+@dataclass
+class MarkerArray(IdlStruct, typename=_typename('visualization_msgs/msg/MarkerArray')):
+    """visualization_msgs/msg/MarkerArray."""
+
+    markers: t.sequence[Marker] = field(default_factory=list)
+
+
+# --- tf2_msgs ----------------------------------------------------------------
+
+@final
+@dataclass
+class TFMessage(IdlStruct, typename=_typename('tf2_msgs/msg/TFMessage')):
+    """tf2_msgs/msg/TFMessage: the message of /tf and /tf_static."""
+
+    transforms: t.sequence[TransformStamped] = field(default_factory=list)
+
+
 
 
 # --- diagnostic_msgs ---------------------------------------------------------
@@ -423,9 +461,10 @@ ALL_MESSAGE_TYPES: List[type] = [
     Time, Duration,
     Header, ColorRGBA, Float64,
     Point, Vector3, Quaternion, Pose, PoseStamped, Wrench, WrenchStamped,
+    Transform, TransformStamped,
     CompressedImage, PointField, PointCloud2, Joy,
     MeshTriangle, Mesh,
-    UVCoordinate, MeshFile, Marker,
+    UVCoordinate, MeshFile, Marker, MarkerArray, TFMessage,
     KeyValue, DiagnosticStatus, DiagnosticArray,
     Gid, NodeEntitiesInfo, ParticipantEntitiesInfo,
 ]

@@ -29,6 +29,7 @@ from ros_runtime import backend as _backend
 __all__ = [
     'Time', 'Duration', 'Header', 'ColorRGBA', 'Float64',
     'Point', 'Vector3', 'Quaternion', 'Pose', 'PoseStamped', 'Wrench', 'WrenchStamped',
+    'Transform', 'TransformStamped', 'TFMessage', 'MarkerArray',
     'CompressedImage', 'PointField', 'PointCloud2', 'Joy', 'MeshTriangle', 'Mesh',
     'UVCoordinate', 'MeshFile', 'Marker',
     'KeyValue', 'DiagnosticStatus', 'DiagnosticArray',
@@ -39,11 +40,13 @@ if _backend() == 'rclpy':
     from builtin_interfaces.msg import Duration, Time  # noqa: F401
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: F401
     from geometry_msgs.msg import (Point, Pose, PoseStamped, Quaternion,  # noqa: F401
-                                   Vector3, Wrench, WrenchStamped)
+                                   Transform, TransformStamped, Vector3, Wrench,
+                                   WrenchStamped)
     from sensor_msgs.msg import CompressedImage, Joy, PointCloud2, PointField  # noqa: F401
     from shape_msgs.msg import Mesh, MeshTriangle  # noqa: F401
     from std_msgs.msg import ColorRGBA, Float64, Header  # noqa: F401
-    from visualization_msgs.msg import Marker, MeshFile, UVCoordinate  # noqa: F401
+    from tf2_msgs.msg import TFMessage  # noqa: F401
+    from visualization_msgs.msg import Marker, MarkerArray, MeshFile, UVCoordinate  # noqa: F401
     try:
         from rmw_dds_common.msg import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo  # noqa
     except ImportError:  # only needed by the Cyclone backend
@@ -55,6 +58,7 @@ if _backend() == 'rclpy':
 else:
     from ros_runtime._idl_msgs import (  # noqa: F401
         ColorRGBA, CompressedImage, ContactModel, DiagnosticArray, DiagnosticStatus, Duration,
-        Float64, Gid, Header, Joy, KeyValue, Marker, Mesh, MeshFile, MeshTriangle,
+        Float64, Gid, Header, Joy, KeyValue, Marker, MarkerArray, Mesh, MeshFile, MeshTriangle,
         NodeEntitiesInfo, ParticipantEntitiesInfo, Point, PointCloud2, PointField, Pose,
-        PoseStamped, Quaternion, Time, UVCoordinate, Vector3, Wrench, WrenchStamped)
+        PoseStamped, Quaternion, TFMessage, Time, Transform, TransformStamped, UVCoordinate,
+        Vector3, Wrench, WrenchStamped)
