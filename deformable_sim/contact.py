@@ -189,6 +189,8 @@ class ToolContact:
         self.k_coupling = float(coupling_stiffness_n_per_m)
         self.max_iterations = int(max_iterations)
         self.proxy: np.ndarray | None = None
+        self.friction = None
+        """A :class:`~deformable_sim.friction.CoulombFriction`, or None: frictionless."""
         self._hit_tri = np.zeros(max_contacts, dtype=np.int64)
         self._hit_pen = np.zeros(max_contacts)
         self._hit_normal = np.zeros((max_contacts, 3))
@@ -199,6 +201,8 @@ class ToolContact:
     def reset(self) -> None:
         """Forget the proxy history (next update starts at the device point)."""
         self.proxy = None
+        if self.friction is not None:
+            self.friction.reset()
 
     def set_coupling_stiffness(self, stiffness_n_per_m: float) -> None:
         """Use k_c = ``stiffness_n_per_m`` [N/m] (> 0) from the next update on."""
@@ -256,7 +260,15 @@ class ToolContact:
             The contact result (proxy, reaction force, ...).
         """
         d = check_vector('device_point', device_point, (3,))
+        previous = self.proxy
         p, count = self._solve_proxy(q, d)
+        if self.friction is not None and count and previous is not None:
+            held = self.friction.constrain(p, previous, d, self.k_coupling)   # friction.py
+            held_count, _ = self._query(q, held)
+            if held_count:     # a held proxy that left the surface slips to the free one
+                p, count = held, held_count
+            else:
+                self.friction.sticking = False
         self.proxy = p
         nearest = int(np.argmin(np.sum((q - d) ** 2, axis=1)))
         if count == 0:
