@@ -100,6 +100,9 @@ haptic_bridge:
       user_force_n: 1.0
       # (read-only) mock replay CSV (t,x,y,z[,fx,fy,fz])
       replay_path: ''
+      # (read-only) mock replay: a rosbag2 MCAP bag (directory or .mcap) whose haptic/pose
+      # drives the device (with mock.scenario replay)
+      replay_bag: ''
       # (read-only) mock: inject HD_DEVICE_FAULT after this time [s], < 0 = never
       # [-1.0, 1000000.0]
       fault_after_s: -1.0

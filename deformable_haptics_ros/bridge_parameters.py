@@ -17,6 +17,7 @@ import dataclasses
 from typing import Optional
 
 from deformable_haptics_ros import contract
+from deformable_haptics_ros.bag_replay import load_pose_trajectory
 from deformable_haptics_ros.node_parameters import Param
 from haptic_bridge.factory import DeviceKind, DeviceSpec
 from haptic_bridge.mock import Scenario, ScenarioConfig
@@ -120,6 +121,8 @@ PARAMETERS = {
                                hi=100.0, renamed_from=('scenario_user_force_n',)),
     'mock.replay_path': Param('', 'mock replay CSV (t,x,y,z[,fx,fy,fz])',
                               renamed_from=('scenario_replay_path',)),
+    'mock.replay_bag': Param('', 'mock replay: a rosbag2 MCAP bag (directory or .mcap) whose '
+                             'haptic/pose drives the device (with mock.scenario replay)'),
     'mock.fault_after_s': Param(-1.0, 'mock: inject HD_DEVICE_FAULT after this time [s], '
                                 '< 0 = never', lo=-1.0, hi=1e6,
                                 renamed_from=('mock_fault_after_s',)),
@@ -168,8 +171,11 @@ def device_spec(p: dict) -> DeviceSpec:
     Raises:
         ValueError: A value the device or the mock scenario refuses, naming the parameter.
     """
-    scenario = _checked('mock.*', lambda: ScenarioConfig(
-        **{field: p[name] for name, field in SCENARIO_FIELDS.items()}))
+    fields = {field: p[name] for name, field in SCENARIO_FIELDS.items()}
+    if p.get('mock.replay_bag'):   # the bag's poses, read here: the library reads no bags
+        fields['replay'] = _checked('mock.replay_bag', lambda: load_pose_trajectory(
+            p['mock.replay_bag'], frame_id=p.get('device_frame')))
+    scenario = _checked('mock.*', lambda: ScenarioConfig(**fields))
     fault_after = p['mock.fault_after_s']
     return DeviceSpec(kind=p['device'], scenario=scenario,
                       mock_fault_after_s=None if fault_after < 0 else fault_after,

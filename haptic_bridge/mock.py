@@ -46,7 +46,8 @@ class Scenario(enum.Enum):
     POKE = 'poke'
     #: circle of ``radius_m`` around ``point`` in the plane normal to ``direction``
     CIRCLE = 'circle'
-    REPLAY = 'replay'  #: CSV ``t,x,y,z[,fx,fy,fz]``, linearly interpolated
+    #: a trajectory (CSV ``t,x,y,z[,fx,fy,fz]`` or given), linearly interpolated
+    REPLAY = 'replay'
 
     @classmethod
     def parse(cls, value) -> 'Scenario':
@@ -81,7 +82,33 @@ class ReplayTrajectory:
 
     time_s: np.ndarray
     position_m: np.ndarray
-    user_force_n: Optional[np.ndarray]
+    user_force_n: Optional[np.ndarray] = None
+
+    def __post_init__(self) -> None:
+        t = np.array(self.time_s, dtype=float)
+        p = np.array(self.position_m, dtype=float)
+        if t.ndim != 1 or t.shape[0] < 2:
+            raise ValueError(f'replay time_s must be a 1-D array of at least 2 times, '
+                             f'got shape {t.shape}')
+        if p.shape != (t.shape[0], 3):
+            raise ValueError(f'replay position_m must have shape ({t.shape[0]}, 3), '
+                             f'got {p.shape}')
+        f = None
+        if self.user_force_n is not None:
+            f = np.array(self.user_force_n, dtype=float)
+            if f.shape != p.shape:
+                raise ValueError(f'replay user_force_n must have shape {p.shape}, got {f.shape}')
+        if not all(np.isfinite(a).all() for a in (t, p) + (() if f is None else (f,))):
+            raise ValueError('replay trajectory holds NaN or inf')
+        steps = np.diff(t)
+        if (steps <= 0.0).any():
+            i = int(np.argmax(steps <= 0.0)) + 1
+            raise ValueError(f'replay time_s must strictly increase: sample {i} (t = {t[i]} s) '
+                             f'is not after sample {i - 1} (t = {t[i - 1]} s)')
+        for name, a in (('time_s', t), ('position_m', p), ('user_force_n', f)):
+            if a is not None:
+                a.setflags(write=False)
+            object.__setattr__(self, name, a)
 
 
 _REPLAY_COLUMNS = ('t', 'x', 'y', 'z')
@@ -177,6 +204,9 @@ class ScenarioConfig:
         user_force_n: Press: user force magnitude along ``direction`` during
             approach and hold [N] (0 while retracting and afterwards).
         replay_path: Replay CSV (see :func:`load_replay_csv`).
+        replay: Replay trajectory given directly (e.g. the poses of a recorded
+            bag, read by the caller); ``kind`` replay takes either this or
+            ``replay_path``, not both.
         start_on_reply: Hold the scenario's start pose until the first
             simulator reply (haptic/proxy) reaches the servo loop, then start
             the motion (:meth:`MockDevice.on_first_reply`), so a press cannot
@@ -196,6 +226,7 @@ class ScenarioConfig:
     user_force_n: float = 1.0
     replay_path: str = ''
     start_on_reply: bool = False
+    replay: Optional[ReplayTrajectory] = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'kind', Scenario.parse(self.kind))
@@ -221,8 +252,16 @@ class ScenarioConfig:
         if not isinstance(self.start_on_reply, (bool, np.bool_)):
             raise TypeError(f'start_on_reply must be a bool, got {self.start_on_reply!r}')
         object.__setattr__(self, 'start_on_reply', bool(self.start_on_reply))
-        if self.kind is Scenario.REPLAY and not self.replay_path:
-            raise ValueError('replay_path must be set for scenario "replay"')
+        if self.replay is not None and not isinstance(self.replay, ReplayTrajectory):
+            raise TypeError(f'replay must be a ReplayTrajectory, got {type(self.replay).__name__}')
+        if self.kind is Scenario.REPLAY and not self.replay_path and self.replay is None:
+            raise ValueError('replay_path (or a replay trajectory) must be set for scenario '
+                             '"replay"')
+        if self.replay_path and self.replay is not None:
+            raise ValueError('give replay_path or a replay trajectory, not both')
+        if self.replay is not None and self.kind is not Scenario.REPLAY:
+            raise ValueError(f'a replay trajectory was given but the scenario is '
+                             f'"{self.kind.value}": set it to "replay"')
 
 
 class _Trajectory:
@@ -230,9 +269,11 @@ class _Trajectory:
 
     def __init__(self, config: ScenarioConfig):
         self.config = config
-        self.replay = (
-            load_replay_csv(config.replay_path) if config.kind is Scenario.REPLAY else None
-        )
+        self.replay = None
+        if config.kind is Scenario.REPLAY:
+            self.replay = (
+                config.replay if config.replay is not None else load_replay_csv(config.replay_path)
+            )
         if config.kind is Scenario.CIRCLE:
             n = config.direction
             helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
