@@ -10,6 +10,8 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
+    # The Jazzy .msg texts a recorded bag's ros2msg schemas are made of (record.py).
+    package_data={'deformable_haptics_ros': ['interfaces/README.md', 'interfaces/*/msg/*.msg']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -36,10 +38,14 @@ setup(
             'pytest>=8',
             'hypothesis>=6.100',
             'mcap-ros2-support>=0.5',
+            # The independent reader of recorded bags (test_record*.py).
+            'rosbags>=0.10',
             'matplotlib>=3.7',
             'ruff>=0.6',
         ],
         'plots': ['matplotlib>=3.7'],
+        # `record` and mock.replay_bag: rosbag2 MCAP bags.
+        'bag': ['mcap>=1.1', 'mcap-ros2-support>=0.5'],
         # Peer simulators, only for the scaling benchmark.
         # mujoco 4.1 needs a mujoco-core the registry does not have yet.
         'peers': ['warp-lang>=1.5', 'newton>=1.0', 'mujoco>=3.3,<4.1'],
@@ -54,6 +60,7 @@ setup(
         'console_scripts': [
             'simulator = deformable_haptics_ros.simulator_node:main',
             'haptic_bridge = deformable_haptics_ros.bridge_node:main',
+            'record = deformable_haptics_ros.record:main',
         ],
     },
 )
