@@ -96,3 +96,24 @@ simulator:
       min_interval_s: 1.0
     # (live) write a JSON summary here on exit (empty: none)
     summary_path: ''
+    # TF and RViz (deformable_haptics_ros/tf_frames.py; rviz/teleop.rviz shows them).
+    tf:
+      # (read-only) publish scene_frame -> device_frame on /tf_static from device_to_scene.* (not with tf.device_frame_from_tf)
+      publish_static: true
+      # (read-only) publish scene_frame -> tf.tool_frame and tf.proxy_frame on /tf at tf.rate_hz
+      publish_tool: false
+      # (read-only) TF frame of the tool centre (tf.publish_tool)
+      tool_frame: haptic_tool
+      # (read-only) TF frame of the proxy (tf.publish_tool)
+      proxy_frame: haptic_proxy
+      # (read-only) rate of /tf and of the tool markers [Hz] [0.5, 1000.0]
+      rate_hz: 30.0
+      # (read-only) take scene_frame <- device_frame from /tf_static (a robot stack publishes it) instead of device_to_scene.translation/rotation_xyzw; the tool is held released until it arrives
+      device_frame_from_tf: false
+      # (read-only) tf.device_frame_from_tf: log an error when the transform has not arrived after this long [s] (the node keeps waiting) [0.1, 3600.0]
+      wait_s: 5.0
+    markers:
+      # (live) length of the force arrow per newton [m/N] [0.0, 10.0]
+      force_scale_m_per_n: 0.01
+      # (live) surface marker: the displacement from rest drawn with the last colour [m] [1e-06, 10.0]
+      displacement_full_scale_m: 0.01

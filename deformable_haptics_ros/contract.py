@@ -24,6 +24,9 @@ TOPIC_PROXY = 'haptic/proxy'
 TOPIC_FEEDBACK = 'haptic/feedback'
 TOPIC_COUPLING = 'haptic/coupling'
 TOPIC_REFINE = '~/refine'
+TOPIC_TOOL_MARKERS = 'mesh/tool_markers'
+"""visualization_msgs/MarkerArray (sim ->, frame ``world``): tool, proxy and feedback arrow
+for RViz (tf_frames.py); /tf_static carries world -> haptic_base."""
 
 DEVICE_FRAME = 'haptic_base'
 """Default frame of every haptic/* topic (ROS z-up, metres)."""

@@ -21,7 +21,8 @@ import time
 import numpy as np
 
 import ros_runtime as rt
-from ros_runtime.msgs import (DiagnosticArray, DiagnosticStatus, Float64, KeyValue, Marker,
+from ros_runtime.msgs import (ColorRGBA, DiagnosticArray, DiagnosticStatus, Float64, KeyValue,
+                              Marker,
                               Mesh, MeshTriangle, Point, PointCloud2, PointField, PoseStamped,
                               WrenchStamped)
 
@@ -35,6 +36,7 @@ from deformable_haptics_ros.simulator_parameters import (LIVE_PARAMETERS, PARAME
                                                          PEER_TOPICS, configure_scene,
                                                          declare_ignored, peer_warnings,
                                                          scene_from)
+from deformable_haptics_ros.tf_frames import NodeFrames
 from deformable_sim import _numba_cache
 from deformable_sim.mesh import MeshError
 from deformable_sim.scene import Interaction
@@ -69,10 +71,12 @@ class SimulatorNode(rt.Node):
         self.pub_feedback = pub(WrenchStamped, contract.TOPIC_FEEDBACK, rt.QOS_SENSOR_DATA)
         self.pub_proxy = pub(PoseStamped, contract.TOPIC_PROXY, rt.QOS_SENSOR_DATA)
         self._proxy_msg, self._feedback_msg = PoseStamped(), WrenchStamped()
+        self._marker = Marker()        # refilled each publish: its Point objects are reused
         self.pub_marker = pub(Marker, 'mesh/marker', rt.QOS_DEFAULT)
         self.pub_points = pub(PointCloud2, 'mesh/points', rt.QOS_SENSOR_DATA)
         self.pub_topology = pub(Mesh, 'mesh/topology', rt.QOS_LATCHED)
         self.pub_diag = pub(DiagnosticArray, '/diagnostics', rt.QOS_DEFAULT)
+        self.frames = NodeFrames(self, p)     # /tf_static, /tf, mesh/tool_markers (tf_frames.py)
         sub = self.create_subscription
         sub(PoseStamped, contract.TOPIC_POSE, self._on_pose, rt.QOS_SENSOR_STREAM)
         if self.scene.interaction is Interaction.FORCE:   # contact mode reads no wrench
@@ -106,6 +110,7 @@ class SimulatorNode(rt.Node):
         # The scene took it: what follows cannot fail. input.timeout_s, input.workspace_*,
         # input.max_force_n, refine.radius_m and summary_path are read where used.
         self._params = p
+        self.frames.on_parameters(p, set(changes))
         for gate in (self.pose_gate, self.wrench_gate):
             gate.configure(max_age_s=p['input.max_age_s'], max_rate_hz=p['input.max_rate_hz'])
         self.dt, self.scene_frame = 1.0 / p['rate_hz'], p['scene_frame']
@@ -166,9 +171,11 @@ class SimulatorNode(rt.Node):
 
     def _step(self) -> None:
         now = self._now_ns()
-        pose, wrench = self._fresh(self._pose, now), self._fresh(self._wrench, now)
+        pose, wrench = self.frames.hold(self._fresh(self._pose, now),
+                                        self._fresh(self._wrench, now))
         reply = self.scene.step(None if pose is None else pose[1],
                                 None if wrench is None else wrench[1], self.dt)
+        self.frames.on_step(pose, reply)
         if reply.problem:
             self.get_logger().error(reply.problem, throttle_duration_sec=1.0)
         if not reply.answered:
@@ -213,8 +220,10 @@ class SimulatorNode(rt.Node):
             self.pub_points.publish(conv.cloud_to_ros(
                 self._header(PointCloud2(), self.scene_frame), q, PointField))
         if self.pub_marker.get_subscription_count() > 0:
-            self.pub_marker.publish(conv.marker_to_ros(
-                self._header(Marker(), self.scene_frame), q, sim.model.tri_indices, Point))
+            self.pub_marker.publish(conv.marker_to_ros(   # coloured by displacement
+                self._header(self._marker, self.scene_frame), q, sim.model.tri_indices, Point,
+                rest_positions=sim.model.particle_rest_q, color_cls=ColorRGBA,
+                full_scale_m=self._params['markers.displacement_full_scale_m']))
 
     def summary(self) -> dict:
         """Counters and step-time statistics (of the latest steps)."""
@@ -247,6 +256,7 @@ class SimulatorNode(rt.Node):
                                     'pose_dropped', 'wrench_dropped', 'contact_replies',
                                     'recent_step_rate_hz', 'publishers', 'reader_dropped')}
         # From the objects the step uses, so a parameter set shows once applied.
+        values.update(self.frames.describe())
         values.update(self.scene.describe(), rate_hz=1.0 / self.dt, coupling_source=(
             contract.TOPIC_COUPLING if self.coupling_announced is not None
             else 'default (nothing announced yet)'))

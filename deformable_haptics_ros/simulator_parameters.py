@@ -22,6 +22,7 @@ import enum
 
 from deformable_haptics_ros import contract
 from deformable_haptics_ros.node_parameters import Param
+from deformable_haptics_ros.tf_frames import FRAME_PARAMETERS
 from deformable_sim.mesh import MeshError
 from deformable_sim.model import Material, Scheme
 from deformable_sim.scene import (BodySpec, Interaction, RefineLimits, Scene, Shape,
@@ -115,6 +116,7 @@ PARAMETERS = {
     'refine.min_interval_s': Param(1.0, 'a refinement sooner than this after the previous '
                                    'one is refused [s]', live=True, lo=0.0, hi=3600.0),
     'summary_path': Param('', 'write a JSON summary here on exit (empty: none)', live=True),
+    **FRAME_PARAMETERS,     # tf.* and markers.*: /tf_static, /tf, RViz markers (tf_frames.py)
 }
 
 LIVE_PARAMETERS = frozenset(name for name, spec in PARAMETERS.items() if spec.live)
