@@ -2,7 +2,10 @@
 
 Arguments: ``device`` (mock | openhaptics), ``scenario`` (the bridge's
 ``mock.scenario``: hold, press, poke, circle, replay), ``simulator_params`` and
-``bridge_params`` (parameter files; default the installed config/*.yaml).
+``bridge_params`` (parameter files; default the installed config/*.yaml),
+``rviz`` (true: also open RViz2 with ``rviz_config``, default the installed
+rviz/teleop.rviz: the surface coloured by displacement, the nodes, tool, proxy,
+feedback force and TF, fixed frame ``world``; needs the rviz2 package).
 
 With the default configs, ``scenario:=press`` starts 1 cm above the default
 body (a 5 cm sphere at the device origin, device_to_scene the identity) and
@@ -14,6 +17,7 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -29,10 +33,17 @@ def generate_launch_description():
                               default_value=os.path.join(share, 'config', 'haptic_bridge.yaml')),
         DeclareLaunchArgument('device', default_value='mock'),
         DeclareLaunchArgument('scenario', default_value='hold'),
+        DeclareLaunchArgument('rviz', default_value='false', choices=['true', 'false'],
+                              description='also open RViz2 with rviz_config'),
+        DeclareLaunchArgument('rviz_config',
+                              default_value=os.path.join(share, 'rviz', 'teleop.rviz')),
         Node(package='deformable_haptics', executable='simulator', name='simulator',
              parameters=[sim_params], output='screen'),
         Node(package='deformable_haptics', executable='haptic_bridge', name='haptic_bridge',
              parameters=[bridge_params, {'device': LaunchConfiguration('device'),
                                          'mock.scenario': LaunchConfiguration('scenario')}],
              output='screen'),
+        Node(package='rviz2', executable='rviz2', name='rviz2', output='screen',
+             arguments=['-d', LaunchConfiguration('rviz_config')],
+             condition=IfCondition(LaunchConfiguration('rviz'))),
     ])
