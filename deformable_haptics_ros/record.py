@@ -160,7 +160,7 @@ class Recorder(rt.Node):
         self.raw = rt.backend() == 'rclpy'
         self.duration_ns = int(round(p['duration_s'] * 1e9))
         self.done = False
-        self._subscriptions: Dict[str, object] = {}
+        self._recording: Dict[str, object] = {}
         self._first_ns: Optional[int] = None
         try:
             self._discover()
@@ -171,7 +171,7 @@ class Recorder(rt.Node):
         self.get_logger().info(f'recording {len(self.wanted)} topics to {path}')
 
     # --- discovery ------------------------------------------------------------------------
-    def _publishers(self, topic: str, qos_name: str) -> Tuple[List[OfferedQos], str]:
+    def _offers(self, topic: str, qos_name: str) -> Tuple[List[OfferedQos], str]:
         """(offered profiles, type hash) of the topic's publishers now ([] when none)."""
         info = getattr(self, 'get_publishers_info_by_topic', None)
         if info is not None:   # rclpy: what discovery says, as rosbag2 reads it
@@ -186,9 +186,9 @@ class Recorder(rt.Node):
 
     def _discover(self) -> None:
         for topic, (type_name, cls, qos_name) in self.wanted.items():
-            if topic in self._subscriptions:
+            if topic in self._recording:
                 continue
-            offered, type_hash_text = self._publishers(topic, qos_name)
+            offered, type_hash_text = self._offers(topic, qos_name)
             if not offered:
                 continue
             reliable = all(o.reliability == 'reliable' for o in offered)
@@ -197,10 +197,10 @@ class Recorder(rt.Node):
             qos = reader_qos(self.params['queue_depth'], reliable=reliable,
                              transient_local=latched)
             if self.raw:
-                self._subscriptions[topic] = self.create_subscription(
+                self._recording[topic] = self.create_subscription(
                     cls, topic, self._raw_callback(topic), qos, raw=True)
             else:
-                self._subscriptions[topic] = self.create_subscription(
+                self._recording[topic] = self.create_subscription(
                     cls, topic, self._decoded_callback(topic), qos)
             self.get_logger().info(f'subscribed to {topic} ({type_name})')
         if self._first_ns is not None and self.duration_ns and \
