@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+from typing import Optional
 
 from repo_paths import ROOT
 
@@ -94,10 +95,16 @@ def spawn_module(module: str, log_path, *ros_args: str, env: dict) -> subprocess
         log.close()      # the child holds its own descriptor
 
 
-def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout_s: float = 30.0) -> int:
-    """Send ``sig`` if the process still runs, wait; kill it after ``timeout_s``. Exit code."""
+def stop(proc: subprocess.Popen, sig: Optional[int] = signal.SIGINT,
+         timeout_s: float = 30.0) -> int:
+    """Send ``sig`` if the process still runs, wait; kill it after ``timeout_s``. Exit code.
+
+    ``sig=None`` only waits: for a process already signalled (a second SIGINT is the
+    nodes' "interrupt a hanging clean-up" and ends them with -2).
+    """
     if proc.poll() is None:
-        proc.send_signal(sig)
+        if sig is not None:
+            proc.send_signal(sig)
         try:
             proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:

@@ -239,7 +239,7 @@ def attacked(request, tmp_path_factory):
             alive = {name: proc.poll() is None for name, proc in procs.items()}
             for proc in procs.values():
                 proc.send_signal(signal.SIGINT)
-            rc = {name: node_processes.stop(proc, timeout_s=WAIT_S)
+            rc = {name: node_processes.stop(proc, sig=None, timeout_s=WAIT_S)
                   for name, proc in procs.items()}
             logs = {}
             for name, (log, _) in paths.items():
