@@ -42,6 +42,9 @@ from deformable_haptics_common.validation import check_choice, check_int, check_
 from .anchors import FloatingAnchors
 from .body import BodySpec, Shape, build_body
 from .contact import ToolContact
+from .contact_model import (ContactModel, LocalStiffness, build_contact_model,
+                            contact_model_to_device)
+from .friction import CoulombFriction
 from .integrators import SemiImplicitEuler, StepStats, explicit_substeps, make_integrator
 from .model import Material, Model, build_model
 from .refine import refine_model
@@ -123,6 +126,8 @@ class StepReply:
     stats: Optional[StepStats] = None
     problem: str = ''
     diverged: bool = False
+    contact: Optional[ContactModel] = None
+    """Contact mode: the local contact model in the device frame (contact_model.py)."""
 
     @property
     def answered(self) -> bool:
@@ -241,6 +246,8 @@ class Scene:
         self.refine_limits = refine_limits
         self._last_refine_s: Optional[float] = None
         self._cap_hits_told = 0
+        self._stiffness: Optional[LocalStiffness] = None
+        self._contact_input = None
 
     def __str__(self) -> str:
         m = self.model
@@ -292,16 +299,32 @@ class Scene:
         force = self.transform.force_to_device(force_scene)
         if not (np.all(np.isfinite(proxy)) and np.all(np.isfinite(force))):
             return StepReply(stats=stats, problem='non-finite proxy or force')
-        return StepReply(proxy, force, in_contact, stats)
+        return StepReply(proxy, force, in_contact, stats, contact=self._contact_model(dt))
+
+    def _contact_model(self, dt: float) -> Optional[ContactModel]:
+        if self._contact_input is None:
+            return None
+        res, device = self._contact_input
+        if self._stiffness is None or self._stiffness.model is not self.model:
+            self._stiffness = LocalStiffness(self.model)
+        model = build_contact_model(res, device, self.sim.state.particle_q, self.sim.control,
+                                    self.tool, self._stiffness, dt)
+        return contact_model_to_device(model, self.transform)
+
+    def set_friction(self, static: float, kinetic: float) -> None:
+        """Coulomb friction at the proxy (mu_s >= mu_k >= 0; 0, 0: frictionless)."""
+        self.tool.friction = CoulombFriction(static, kinetic) if static or kinetic else None
 
     def _apply_inputs(self, position_device, force_device):
         """Set the control for this step; the (proxy, force, in_contact) in the scene or None."""
         control = self.sim.control
+        self._contact_input = None
         if self.interaction is Interaction.CONTACT:
             if position_device is not None:
                 device = self.transform.point_to_scene(position_device)
                 res = self.tool.update(device, self.sim.state.particle_q, control)
                 self.last_proxy = res.proxy
+                self._contact_input = (res, device)
                 return res.proxy, res.force_n, res.in_contact
             if control.attach_nodes.size or self.tool.proxy is not None:
                 control.clear_attachments()      # tool released: no contact query, no force
@@ -384,9 +407,11 @@ class Scene:
         self.tool.proxy = proxy
 
     def _new_tool(self, model, radius_m, contact_stiffness_n_per_m) -> ToolContact:
-        return ToolContact(model, radius_m=radius_m,
+        tool = ToolContact(model, radius_m=radius_m,
                            contact_stiffness_n_per_m=contact_stiffness_n_per_m,
                            coupling_stiffness_n_per_m=self.tool.k_coupling)
+        tool.friction = self.tool.friction
+        return tool
 
     # --- live settings -------------------------------------------------------------------
     def configure(self, *, material: Optional[Material] = None,

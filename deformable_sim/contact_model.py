@@ -1,0 +1,329 @@
+"""The local contact model a reply carries: contact plane, proxy and the tissue's 3x3 stiffness.
+
+A haptic servo loop at 1 kHz renders the contact between the simulator's replies
+(multirate / intermediate representation: Adachi 1995; Mark et al. 1996; Cavusoglu and
+Tendick 2000). It needs, with each reply, the contact plane (the surface point under the
+proxy and the outward normal), the proxy, and how stiff the tissue is there.
+
+The stiffness is the solver's own: over one simulator step h the body answers a force
+f on its free nodes with the displacement ``A^-1 f``, where
+
+    A = M (1/h^2 + alpha/h) + K_inner
+        + sum_springs [(1 + beta/h) k n n^T + k max(0, 1 - l0/l) (I - n n^T)]
+
+is the backward-Euler Newton matrix (:mod:`deformable_sim.implicit_kernels`) divided by
+h^2, without the contact's attachment springs and without the volume term (a rank-one
+global term that barely changes a local stiffness). The contact point is the
+attachment-weighted mean of the attached nodes (J: (3, 3R), weights w_i = k_i / sum k),
+so its compliance is ``C = J A^-1 J^T`` and, in series with the contact penalty along
+the normal, the proxy's tissue stiffness is ``K_local = (C + n n^T / k_pen)^-1``.
+
+A is assembled on the attached nodes and the nodes within ``rings`` spring hops of them
+(at most ``max_nodes``), the rest held still: a little stiffer than the whole body
+(test/deformable_sim/test_contact_model.py compares it with the full solve), and a dense
+solve of a few hundred unknowns per step instead of three more PCG solves of the body.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+
+import numba as nb
+import numpy as np
+
+from .model import Model
+
+__all__ = ['ContactModel', 'LocalStiffness', 'build_contact_model', 'contact_model_to_device']
+
+
+@dataclass
+class ContactModel:
+    """One reply's local contact model, in the scene frame.
+
+    Attributes:
+        in_contact: the proxy touches the surface (else the rest is zeros).
+        tool_position: the device point it answers [m], (3,).
+        proxy: the god-object centre [m], (3,).
+        contact_point: the surface point under the proxy [m], (3,).
+        normal: outward unit normal of the contact plane, (3,).
+        tissue_stiffness_n_per_m: K_local [N/m], (3, 3), symmetric.
+        coupling_stiffness_n_per_m: k_c the proxy was solved with [N/m].
+        friction_static, friction_kinetic: mu_s, mu_k.
+        sticking: the proxy sticks (friction holds it).
+    """
+
+    in_contact: bool = False
+    tool_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    proxy: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    contact_point: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    normal: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tissue_stiffness_n_per_m: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    coupling_stiffness_n_per_m: float = 0.0
+    friction_static: float = 0.0
+    friction_kinetic: float = 0.0
+    sticking: bool = False
+
+
+@nb.njit(cache=True, nogil=True)
+def _region(seeds, rings, max_nodes, start, nbr, fixed, mark, out):
+    """Seeds and the nodes within ``rings`` hops (breadth first, at most ``max_nodes``)
+    into out[:count], fixed nodes left out; returns count. ``mark`` (N,) is all -1 on
+    entry and on return.
+    """
+    count = 0
+    for s in seeds:
+        if mark[s] < 0 and count < max_nodes:
+            mark[s] = 0
+            out[count] = s
+            count += 1
+    lo = 0
+    for ring in range(rings):
+        hi = count
+        for x in range(lo, hi):
+            a = out[x]
+            for e in range(start[a], start[a + 1]):
+                b = nbr[e]
+                if mark[b] < 0 and count < max_nodes:
+                    mark[b] = ring + 1
+                    out[count] = b
+                    count += 1
+        lo = hi
+    kept = 0
+    for x in range(count):
+        v = out[x]
+        mark[v] = -1
+        if not fixed[v]:
+            out[kept] = v
+            kept += 1
+    return kept
+
+
+@nb.njit(cache=True, nogil=True)
+def _assemble(q, region, count, local, start, nbr, nbr_spring, si, sj, stiffness, rest,
+              mass, inner, alpha, beta, h, a):
+    """a[:3c, :3c] <- the solver's matrix A on the region (module docstring), the nodes
+    outside it held still; ``local`` maps a node to its region index (-1: outside).
+    """
+    n3 = 3 * count
+    for i in range(n3):
+        for j in range(n3):
+            a[i, j] = 0.0
+    for x in range(count):
+        v = region[x]
+        d = mass[v] * (1.0 / (h * h) + alpha / h) + inner[v]
+        for c in range(3):
+            a[3 * x + c, 3 * x + c] += d
+        for e in range(start[v], start[v + 1]):
+            s = nbr_spring[e]
+            y = local[nbr[e]]
+            dx = q[sj[s], 0] - q[si[s], 0]
+            dy = q[sj[s], 1] - q[si[s], 1]
+            dz = q[sj[s], 2] - q[si[s], 2]
+            length = math.sqrt(dx * dx + dy * dy + dz * dz)
+            n0, n1, n2 = dx / length, dy / length, dz / length
+            k = stiffness[s]
+            axial = (1.0 + beta / h) * k
+            trans = k * max(0.0, 1.0 - rest[s] / length)
+            nn = (n0, n1, n2)
+            for r in range(3):
+                for c in range(3):
+                    b = (axial - trans) * nn[r] * nn[c]
+                    if r == c:
+                        b += trans
+                    a[3 * x + r, 3 * x + c] += b
+                    if y >= 0:
+                        a[3 * x + r, 3 * y + c] -= b
+
+
+@nb.njit(cache=True, nogil=True)
+def _cholesky_solve(a, n, b):
+    """b[:n] <- A^-1 b[:n] for the SPD a[:n, :n] (overwritten by its Cholesky factor).
+
+    Own loops rather than LAPACK: a few hundred unknowns, and no BLAS threads to wait on.
+    Returns False when A is not positive definite.
+    """
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= a[j, k] * a[j, k]
+        if d <= 0.0:
+            return False
+        d = math.sqrt(d)
+        a[j, j] = d
+        for i in range(j + 1, n):
+            v = a[i, j]
+            for k in range(j):
+                v -= a[i, k] * a[j, k]
+            a[i, j] = v / d
+    for c in range(b.shape[1]):
+        for i in range(n):
+            v = b[i, c]
+            for k in range(i):
+                v -= a[i, k] * b[k, c]
+            b[i, c] = v / a[i, i]
+        for i in range(n - 1, -1, -1):
+            v = b[i, c]
+            for k in range(i + 1, n):
+                v -= a[k, i] * b[k, c]
+            b[i, c] = v / a[i, i]
+    return True
+
+
+class LocalStiffness:
+    """The tissue's stiffness at a contact, from the solver's system (module docstring).
+
+    Args:
+        model: the body.
+        rings: spring hops around the attached nodes that move in the local solve.
+        max_nodes: most nodes in the local solve (nearest hops first).
+    """
+
+    def __init__(self, model: Model, *, rings: int = 2, max_nodes: int = 160):
+        self.model = model
+        self.rings = int(rings)
+        self.max_nodes = int(max_nodes)
+        n = model.particle_count
+        i, j = model.spring_indices[:, 0], model.spring_indices[:, 1]
+        both = np.concatenate([i, j])
+        other = np.concatenate([j, i])
+        spring = np.concatenate([np.arange(i.size), np.arange(i.size)])
+        order = np.argsort(both, kind='stable')
+        self._nbr = np.ascontiguousarray(other[order])
+        self._nbr_spring = np.ascontiguousarray(spring[order])
+        self._start = np.searchsorted(both[order], np.arange(n + 1))
+        self._local = np.full(n, -1, dtype=np.int64)
+        self._mark = np.full(n, -1, dtype=np.int64)
+        self._nodes = np.zeros(self.max_nodes, dtype=np.int64)
+        self._a = np.zeros((3 * self.max_nodes, 3 * self.max_nodes))
+        self._jt = np.zeros((3 * self.max_nodes, 3))
+        self._sol = np.zeros((3 * self.max_nodes, 3))
+
+    def region(self, seeds: np.ndarray) -> np.ndarray:
+        """The free nodes of the local solve around ``seeds`` (R,), a copy."""
+        count = _region(np.asarray(seeds, dtype=np.int64), self.rings, self.max_nodes,
+                        self._start, self._nbr, self.model.particle_fixed, self._mark,
+                        self._nodes)
+        return self._nodes[:count].copy()
+
+    def compliance(self, q: np.ndarray, nodes: np.ndarray, weights: np.ndarray,
+                   dt: float) -> np.ndarray:
+        """C = J A^-1 J^T [m/N], (3, 3): the contact point's compliance over one step.
+
+        Args:
+            q: node positions [m], (N, 3).
+            nodes: the attached nodes, (R,).
+            weights: their share of the contact force (sums to 1), (R,).
+            dt: the simulator step h [s].
+        """
+        m = self.model
+        nodes = np.asarray(nodes, dtype=np.int64)
+        count = _region(nodes, self.rings, self.max_nodes, self._start, self._nbr,
+                        m.particle_fixed, self._mark, self._nodes)
+        if count == 0:
+            return np.zeros((3, 3))
+        region = self._nodes[:count]
+        local = self._local
+        local[region] = np.arange(count)
+        _assemble(q, region, count, local, self._start, self._nbr, self._nbr_spring,
+                  m.spring_indices[:, 0], m.spring_indices[:, 1], m.spring_stiffness,
+                  m.spring_rest_length, m.particle_mass, m.inner_stiffness,
+                  float(m.mass_damping_per_s), float(m.stiffness_damping_s), float(dt),
+                  self._a)
+        jt = self._jt[:3 * count]
+        jt[:] = 0.0
+        rows = local[nodes]
+        keep = rows >= 0
+        for c in range(3):
+            np.add.at(jt[:, c], 3 * rows[keep] + c, weights[keep])
+        local[region] = -1
+        sol = self._sol[:3 * count]
+        sol[:] = jt
+        if not _cholesky_solve(self._a, 3 * count, sol):
+            raise ValueError('the local stiffness system is not positive definite (a spring '
+                             'of zero length, or a non-finite position)')
+        c = jt.T @ sol
+        return 0.5 * (c + c.T)
+
+    def stiffness(self, q: np.ndarray, nodes: np.ndarray, node_stiffness: np.ndarray,
+                  normal: np.ndarray, penalty_n_per_m: float, dt: float) -> np.ndarray:
+        """K_local [N/m], (3, 3): the tissue in series with the contact penalty.
+
+        Args:
+            q: node positions [m], (N, 3).
+            nodes: attached nodes, (R,); node_stiffness: their attachment k [N/m], (R,).
+            normal: outward unit contact normal, (3,).
+            penalty_n_per_m: the normal penalty stiffness between proxy and surface [N/m].
+            dt: the simulator step h [s].
+        """
+        total = float(node_stiffness.sum())
+        if nodes.size == 0 or total <= 0.0:
+            return np.zeros((3, 3))
+        c = self.compliance(q, nodes, node_stiffness / total, dt)
+        if penalty_n_per_m > 0.0 and math.isfinite(penalty_n_per_m):
+            c = c + np.outer(normal, normal) / penalty_n_per_m
+        k = np.linalg.inv(c)
+        return 0.5 * (k + k.T)
+
+
+def build_contact_model(result, device_point: np.ndarray, q: np.ndarray, control,
+                        tool, estimator: LocalStiffness, dt: float) -> ContactModel:
+    """The contact model of one tool update, in the scene frame.
+
+    Args:
+        result: the :class:`~deformable_sim.contact.ContactResult` of the update.
+        device_point: the device point it answered [m], (3,).
+        q: node positions [m], (N, 3).
+        control: the control holding the contact's attachment springs.
+        tool: the :class:`~deformable_sim.contact.ToolContact` (radius, penalty, k_c,
+            friction).
+        estimator: the body's :class:`LocalStiffness`.
+        dt: the simulator step [s].
+    """
+    friction = tool.friction
+    out = ContactModel(tool_position=np.array(device_point, float),
+                       proxy=result.proxy.copy(),
+                       coupling_stiffness_n_per_m=float(tool.k_coupling),
+                       friction_static=friction.static if friction is not None else 0.0,
+                       friction_kinetic=friction.kinetic if friction is not None else 0.0)
+    nodes = control.attach_nodes
+    if not result.in_contact or nodes.size == 0:
+        out.proxy = out.tool_position.copy()
+        return out
+    k_node = control.attach_stiffness
+    pull = result.proxy - out.tool_position
+    size = float(np.linalg.norm(pull))
+    if size > 1e-12:
+        normal = pull / size     # at the god-object's rest the coupling force is normal
+    else:
+        push = ((control.attach_target - q[nodes]) * k_node[:, None]).sum(0)
+        normal = -push / max(float(np.linalg.norm(push)), 1e-300)
+    out.in_contact = True
+    out.normal = normal
+    out.contact_point = result.proxy - tool.radius * normal
+    out.sticking = bool(friction is not None and friction.sticking)
+    penalty = tool.k_contact * max(1, int(result.triangles.size))
+    out.tissue_stiffness_n_per_m = estimator.stiffness(q, nodes, k_node, normal, penalty, dt)
+    return out
+
+
+def contact_model_to_device(model: ContactModel, transform) -> ContactModel:
+    """The model in the device frame through a :class:`~deformable_sim.transform.DeviceToScene`.
+
+    A device displacement dd moves the scene point by ``s R dd``; the scene force
+    ``K s R dd`` reaches the device as ``f_s R^T K s R dd``, so
+    ``K_device = f_s s R^T K R`` (and the coupling ``f_s s k_c``).
+    """
+    r = transform.rotation
+    return ContactModel(
+        in_contact=model.in_contact,
+        tool_position=transform.point_to_device(model.tool_position),
+        proxy=transform.point_to_device(model.proxy),
+        contact_point=(transform.point_to_device(model.contact_point) if model.in_contact
+                       else np.zeros(3)),
+        normal=r.T @ model.normal,
+        tissue_stiffness_n_per_m=(transform.force_scale * transform.scale)
+        * (r.T @ model.tissue_stiffness_n_per_m @ r),
+        coupling_stiffness_n_per_m=(transform.force_scale * transform.scale
+                                    * model.coupling_stiffness_n_per_m),
+        friction_static=model.friction_static, friction_kinetic=model.friction_kinetic,
+        sticking=model.sticking)
