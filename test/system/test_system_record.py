@@ -196,6 +196,9 @@ def test_replay_reproduces_the_recorded_poses(bags):
     print(f'replay: {len(t_rep)} poses against {len(t_rec)} recorded, offset {offset:.4f} s, '
           f'largest deviation {worst * 1e3:.3f} mm over {inside.mean():.0%} of them')
     assert worst < REPLAY_TOLERANCE_M, f'replayed poses off by {worst * 1e3:.3f} mm'
-    # The comparison covers the run: most replayed poses, most of the circle.
-    assert inside.mean() > 0.8
+    # The comparison covers the run: most of its duration, most of the circle.
+    assert np.ptp(t_rep[inside]) > 0.8 * t_rec[-1]
     assert (np.ptp(x_rep[inside][:, :2], axis=0) > RADIUS_M).all()
+    # After its end the replay holds the last recorded pose.
+    after = t_rep + offset > t_rec[-1]
+    assert np.abs(x_rep[after] - x_rec[-1]).max(initial=0.0) < REPLAY_TOLERANCE_M
