@@ -19,6 +19,7 @@ import numpy as np
 from deformable_haptics_common.validation import check_int, check_real
 from haptic_bridge.coupling import CouplingGains, clamp_coupling
 from haptic_bridge.device import DeviceSample, HapticDevice
+from haptic_bridge.local_model import LocalContactModel
 from haptic_bridge.safety import ForceSafety, SafetyConfig
 from haptic_bridge.shared import SettingSlot
 
@@ -45,6 +46,10 @@ class ServoConfig:
         max_force_reversals_hz: Most force reversals per second.
         realtime_priority: SCHED_FIFO priority for the servo thread (1..99), 0 = leave it.
         force_record_path: Mock only: write the recorded forces here as CSV at stop.
+        local_model: Render the simulator's local contact model every tick when its
+            replies carry one (:mod:`haptic_bridge.local_model`); False: the reply's
+            proxy as it comes (a staircase at the simulator's rate).
+        local_model_blend_s: Time constant of the blend to each new reply [s].
     """
 
     stiffness_n_per_m: float = 200.0
@@ -59,12 +64,15 @@ class ServoConfig:
     max_force_reversals_hz: float = 20.0
     realtime_priority: int = 0
     force_record_path: str = ''
+    local_model: bool = True
+    local_model_blend_s: float = 0.003
 
     def __post_init__(self) -> None:
         for name, lo, hi in (
             ('stiffness_n_per_m', 0.0, 1e5),
             ('damping_ns_per_m', -1e3, 1e3),
             ('feedforward_gain', 0.0, 1.0),
+            ('local_model_blend_s', 1e-4, 1.0),
         ):
             object.__setattr__(self, name, check_real(name, getattr(self, name), lo=lo, hi=hi))
         if self.max_force_n is not None:
@@ -162,6 +170,7 @@ class ServoCore:
         self._k = self.gains.stiffness_n_per_m
         self._b = self.gains.damping_ns_per_m
         self._ff = config.feedforward_gain
+        self.local = LocalContactModel(config.local_model_blend_s) if config.local_model else None
 
     @staticmethod
     def resolve(
@@ -270,11 +279,13 @@ class ServoCore:
         Args:
             sample: The device reading.
             now: Current time [s] (same clock as the input receipt times).
-            proxy: ``(x, y, z [m], receipt time [s][, free space])``, shape
-                (4,) or (5,), or None if none has arrived. A free-space flag
-                > 0.5 means the simulator reports no contact: the spring term
-                is left out (so the stylus does not drag the delayed proxy
-                through free space); staleness still counts.
+            proxy: ``(x, y, z [m], receipt time [s][, free space][, contact model])``,
+                shape (4,), (5,) or the proxy block (:class:`~haptic_bridge.shared.ProxySlot`),
+                or None if none has arrived. A free-space flag > 0.5 means the
+                simulator reports no contact: the spring term is left out (so the
+                stylus does not drag the delayed proxy through free space); staleness
+                still counts. With a contact model (and ``config.local_model``) the
+                proxy is the model's at this tick's position (:mod:`haptic_bridge.local_model`).
             feedback: ``(fx, fy, fz [N], receipt time [s])``, shape (4,), or None.
 
         Returns:
@@ -286,7 +297,10 @@ class ServoCore:
             spring = np.zeros(3)
         else:
             last_input = float(proxy[3])
-            if proxy.shape[0] > 4 and proxy[4] > 0.5:
+            if self.local is not None and LocalContactModel.has_model(proxy):
+                point, free = self.local.update(proxy, sample.position, now, self._k)
+                spring = np.zeros(3) if free else self._k * (point - sample.position)
+            elif proxy.shape[0] > 4 and proxy[4] > 0.5:
                 spring = np.zeros(3)
             else:
                 spring = self._k * (proxy[:3] - sample.position)

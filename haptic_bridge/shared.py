@@ -2,8 +2,9 @@
 
 One flat buffer holds:
 
-* four seqlock blocks of float64 slots: ``proxy`` and ``feedback`` (bridge
-  writes, servo reads), ``output`` (servo writes the latest device sample,
+* four seqlock blocks of float64 slots: ``proxy`` (the latest reply's proxy and,
+  when the simulator sends one, its local contact model: :class:`ProxySlot`) and
+  ``feedback`` (bridge writes, servo reads), ``output`` (servo writes the latest device sample,
   force and status; bridge reads) and ``settings`` (bridge writes the live
   servo settings after a parameter change; servo reads when its version moves);
 * a few control words (stop request, state);
@@ -36,11 +37,68 @@ import numpy as np
 
 from haptic_bridge.device import DeviceSample
 
-__all__ = ['OutputSlot', 'SeqlockBlock', 'ServoOutput', 'ServoShared', 'ServoState',
-           'SettingSlot']
+__all__ = ['OutputSlot', 'ProxySlot', 'SeqlockBlock', 'ServoOutput', 'ServoShared',
+           'ServoState', 'SettingSlot', 'pack_contact_model']
 
-PROXY_SLOTS = 5  # x, y, z [m], receipt time [s, monotonic], free-space flag (1.0: no spring)
+
+class ProxySlot(enum.IntEnum):
+    """Slot indices in the proxy block (all float64), device frame, SI units.
+
+    The first five are the reply's proxy; from ``MODEL`` on, the local contact model
+    of ``haptic/contact`` (:mod:`haptic_bridge.local_model`), all zero until one came.
+    """
+
+    POS = 0  # 0..2 proxy [m]
+    RECEIPT_TIME = 3  # [s, monotonic] of the latest reply (proxy or model)
+    FREE = 4  # 1.0: the simulator reports no contact (no spring)
+    MODEL = 5  # 1.0: the slots below hold a contact model
+    IN_CONTACT = 6  # 1.0: the model's proxy touches the surface
+    TOOL = 7  # 7..9 the device point the model answers [m]
+    MODEL_PROXY = 10  # 10..12 the model's proxy [m]
+    NORMAL = 13  # 13..15 outward unit normal of the contact plane
+    STIFFNESS = 16  # 16..24 tissue stiffness K_local [N/m], 3x3 row-major
+    COUPLING = 25  # k_c the simulator solved with [N/m]
+    FRICTION_STATIC = 26
+    FRICTION_KINETIC = 27
+    STICKING = 28  # 1.0: the proxy sticks
+    SEQUENCE = 29  # the simulator's reply count (a new value: a new model)
+    COUNT = 30
+
+
+PROXY_SLOTS = int(ProxySlot.COUNT)
 FEEDBACK_SLOTS = 4  # fx, fy, fz [N], receipt time [s, monotonic]
+
+
+def pack_contact_model(out: np.ndarray, *, in_contact: bool, tool, proxy, normal, stiffness,
+                       coupling_n_per_m: float, friction_static: float,
+                       friction_kinetic: float, sticking: bool, sequence: int,
+                       receipt_time: float) -> np.ndarray:
+    """Write a contact model into a proxy block buffer ``out`` (PROXY_SLOTS,) and return it.
+
+    Args:
+        in_contact: the proxy touches the surface.
+        tool, proxy, normal: device point, proxy [m] and unit normal, each (3,).
+        stiffness: K_local [N/m], (3, 3) or (9,).
+        coupling_n_per_m, friction_static, friction_kinetic, sticking: as in the message.
+        sequence: the simulator's reply count.
+        receipt_time: monotonic time it arrived [s].
+    """
+    S = ProxySlot
+    out[S.POS : S.POS + 3] = tool if not in_contact else proxy
+    out[S.RECEIPT_TIME] = receipt_time
+    out[S.FREE] = 0.0 if in_contact else 1.0
+    out[S.MODEL] = 1.0
+    out[S.IN_CONTACT] = 1.0 if in_contact else 0.0
+    out[S.TOOL : S.TOOL + 3] = tool
+    out[S.MODEL_PROXY : S.MODEL_PROXY + 3] = proxy
+    out[S.NORMAL : S.NORMAL + 3] = normal
+    out[S.STIFFNESS : S.STIFFNESS + 9] = np.ravel(stiffness)
+    out[S.COUPLING] = coupling_n_per_m
+    out[S.FRICTION_STATIC] = friction_static
+    out[S.FRICTION_KINETIC] = friction_kinetic
+    out[S.STICKING] = 1.0 if sticking else 0.0
+    out[S.SEQUENCE] = float(sequence)
+    return out
 
 
 class OutputSlot(enum.IntEnum):
@@ -217,10 +275,13 @@ class SeqlockBlock:
         return 8 + 8 * n
 
     def write(self, values) -> None:
-        """Publish ``values``, shape (n,). Only one thread/process may write a block."""
+        """Publish ``values``, shape (m,), m <= n: the first m slots (the rest keep
+        theirs, e.g. a proxy without a contact model). Only one thread/process may write
+        a block.
+        """
         s = int(self._seq[0])
         self._seq[0] = s + 1  # odd: write in progress
-        self._data[:] = values
+        self._data[: len(values)] = values
         self._seq[0] = s + 2
 
     def read(self, out: np.ndarray, *, tries: int = 8) -> bool:

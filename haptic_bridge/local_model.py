@@ -1,0 +1,157 @@
+"""The 1 kHz local contact model: proxy and force every tick between simulator replies.
+
+The simulator answers a pose every few milliseconds (300 Hz); rendering its proxy
+as it comes makes the force a staircase. With each reply it also sends a local
+model of the contact (``haptic/contact``, :class:`~haptic_bridge.shared.ProxySlot`):
+the device point x0 it answers, the proxy p0, the outward normal n of the contact
+plane, the tissue's stiffness K_local there and the friction coefficients. Between
+replies the servo loop moves the proxy with the device x every tick (the
+intermediate representation of Adachi 1995, Mark et al. 1996, Cavusoglu and Tendick
+2000):
+
+- along the normal the proxy sits on tissue of stiffness ``k_n = n^T K_local n``, in
+  series with the coupling k: it sinks by ``k / (k_n + k)`` of the device's normal
+  motion, so the depth ``d = n . (p - x)`` and the normal force ``k d`` change with
+  the series stiffness ``(1/k_n + 1/k)^-1`` per metre pressed. ``d <= 0``: the device
+  has left the plane, the proxy is the device point (no force);
+- along the plane the proxy follows the friction cone of Ruspini et al. 1997
+  (:func:`deformable_sim.friction.friction_offset`, the same rule the simulator
+  runs): it holds its place while the tangential force ``k |u|`` is inside
+  ``mu_s k d``, otherwise slides on the kinetic cone ``mu_k k d``; frictionless, it
+  stays over the device point.
+
+When a new reply arrives, the model switches to it without a jump: the difference
+between the old model's proxy and the new one's at the same device position is
+added to the new proxy and decays as ``exp(-t / blend_time_s)``; the force at the
+switch tick is the old model's force, and it moves to the new one within a few
+blend times.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from deformable_haptics_common.validation import check_real
+from deformable_sim.friction import friction_offset
+from haptic_bridge.shared import ProxySlot
+
+__all__ = ['LocalContactModel']
+
+
+class LocalContactModel:
+    """Proxy of the latest contact model at the device's current position, blended.
+
+    Args:
+        blend_time_s: time constant of the blend to a new reply [s], > 0.
+    """
+
+    def __init__(self, blend_time_s: float = 0.003):
+        self.blend_time_s = check_real('coupling.local_model_blend_s', blend_time_s, lo=0.0,
+                                       lo_open=True, hi=1.0)
+        self.sequence = math.nan
+        self.in_contact = False
+        self.tool = np.zeros(3)
+        self.proxy = np.zeros(3)
+        self.normal = np.zeros(3)
+        self.normal_stiffness_n_per_m = 0.0
+        self.friction_static = 0.0
+        self.friction_kinetic = 0.0
+        self.sticking = False
+        self.touching = False         # this tick's device point is under the contact plane
+        self.anchor = np.zeros(3)     # the proxy's place on the surface (friction)
+        self.offset = np.zeros(3)     # blend offset at the switch [m]
+        self.switch_time = -math.inf
+        self._out = np.zeros(3)
+        self.switches = 0
+
+    @staticmethod
+    def has_model(slots: np.ndarray) -> bool:
+        """Whether a proxy block holds a contact model."""
+        return slots.shape[0] > ProxySlot.MODEL and slots[ProxySlot.MODEL] > 0.5
+
+    def _take(self, slots: np.ndarray) -> None:
+        S = ProxySlot
+        self.sequence = float(slots[S.SEQUENCE])
+        self.in_contact = bool(slots[S.IN_CONTACT] > 0.5)
+        self.tool[:] = slots[S.TOOL : S.TOOL + 3]
+        self.proxy[:] = slots[S.MODEL_PROXY : S.MODEL_PROXY + 3]
+        n = slots[S.NORMAL : S.NORMAL + 3]
+        size = math.sqrt(float(n @ n))
+        k = slots[S.STIFFNESS : S.STIFFNESS + 9].reshape(3, 3)
+        if self.in_contact and size > 0.0 and math.isfinite(size):
+            self.normal[:] = n / size
+            kn = float(self.normal @ k @ self.normal)
+            self.normal_stiffness_n_per_m = kn if math.isfinite(kn) and kn > 0.0 else math.inf
+        else:
+            self.in_contact = False
+            self.normal[:] = 0.0
+            self.normal_stiffness_n_per_m = 0.0
+        self.friction_static = max(0.0, float(slots[S.FRICTION_STATIC]))
+        self.friction_kinetic = max(0.0, float(slots[S.FRICTION_KINETIC]))
+        self.sticking = bool(slots[S.STICKING] > 0.5)
+        self.anchor[:] = self.proxy
+
+    def _model_proxy(self, x: np.ndarray, k: float, commit: bool) -> np.ndarray:
+        """The model's proxy at device point x [m] (3,) with coupling k [N/m]."""
+        out = self._out
+        if commit:
+            self.touching = False
+        if not self.in_contact or k <= 0.0:
+            out[:] = x
+            return out
+        n = self.normal
+        kn = self.normal_stiffness_n_per_m
+        sink = 1.0 if math.isinf(kn) else k / (kn + k)   # a rigid surface does not give
+        dx = x - self.tool
+        dxn = float(n @ dx)
+        depth = float(n @ (self.proxy - self.tool)) + (sink - 1.0) * dxn
+        if depth <= 0.0:
+            if commit:
+                self.sticking = False
+                self.anchor[:] = x
+            out[:] = x
+            return out
+        back = self.anchor - x
+        tangential = back - n * float(n @ back)
+        offset, sticking = friction_offset(tangential, k * depth, k, self.friction_static,
+                                           self.friction_kinetic, self.sticking)
+        out[:] = x + depth * n + offset
+        if commit:
+            self.touching = True
+            self.sticking = sticking
+            self.anchor[:] = out
+        return out
+
+    def update(self, slots: np.ndarray, position: np.ndarray, now: float,
+               stiffness_n_per_m: float) -> tuple[np.ndarray, bool]:
+        """The proxy to render this tick.
+
+        Args:
+            slots: the proxy block (:class:`~haptic_bridge.shared.ProxySlot`), with a model.
+            position: the device position [m], (3,).
+            now: the tick's time [s].
+            stiffness_n_per_m: the coupling k the loop renders [N/m].
+
+        Returns:
+            ``(proxy [m] (3,), free)``: free when there is no contact and no blend left
+            (the loop then renders no spring).
+        """
+        k = float(stiffness_n_per_m)
+        if float(slots[ProxySlot.SEQUENCE]) != self.sequence:
+            before = self._model_proxy(position, k, commit=False) + self._blend(now)
+            self._take(slots)
+            self.offset[:] = before - self._model_proxy(position, k, commit=False)
+            self.switch_time = now
+            self.switches += 1
+        proxy = self._model_proxy(position, k, commit=True) + self._blend(now)
+        free = not self.touching and not np.any(np.abs(proxy - position) > 1e-9)
+        return proxy, free
+
+    def _blend(self, now: float) -> np.ndarray:
+        """The blend offset left at ``now`` [m] (3,): zero before any switch."""
+        age = now - self.switch_time
+        if not age < math.inf:
+            return 0.0 * self.offset
+        return self.offset * math.exp(-max(age, 0.0) / self.blend_time_s)
