@@ -9,14 +9,19 @@
 # would keep within the cap; a live set is refused with the same reason. (Chosen over a
 # silent switch to implicit_euler: the integrator asked for is the one that runs.) At run
 # time a contact that needs more is stepped by backward Euler and counted in diagnostics
-# (substep_cap_hits). implicit_euler's work is bounded by newton_iterations x 200 CG
-# iterations (and the recovery retries).
+# (substep_cap_hits). compiled_implicit_euler's work is bounded by newton_iterations x
+# cg_max_iterations PCG iterations, implicit_euler's by newton_iterations x 200 (and the
+# recovery retries).
 simulator:
   ros__parameters:
     # (read-only) mesh file (OBJ/STL/PLY/OFF); empty: the generated shape below
     mesh: ''
     # (read-only) file units to metres [1e-06, 1000.0]
     mesh_scale: 1.0
+    # (read-only) how much loading may repair the mesh file (none: validate only; basic: weld, drop degenerate and duplicate faces, fix the winding; close: also fill holes, cut non-manifold edges, handle parts): none, basic, close
+    mesh_repair: basic
+    # (read-only) mesh_repair close with several parts: keep the largest, merge open parts, or reject: largest, merge, reject
+    mesh_parts: largest
     # (read-only) generated shape when mesh is empty: irregular_sphere, irregular_ellipsoid, breast_phantom, icosphere
     shape: irregular_sphere
     # (read-only) icosphere level of the generated shape (3: 642 nodes) [1, 7]
@@ -40,12 +45,14 @@ simulator:
       gravity: false
       # (live) volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is nearly incompressible [0.0, 1000000000.0]
       bulk_modulus_pa: 0.0
-    # (read-only) integrator: implicit_euler, semi_implicit_euler
-    integrator: implicit_euler
+    # (read-only) integrator (compiled_implicit_euler: backward Euler in one compiled call per step, the fastest at equal accuracy: benchmarks real_meshes): compiled_implicit_euler, implicit_euler, semi_implicit_euler
+    integrator: compiled_implicit_euler
     # (read-only) semi_implicit_euler: most substeps per step, a bound on its work (a material and rate_hz that need more are refused; 642 nodes: about 45 us a substep) [1, 10000]
     max_substeps: 100
-    # (live) Newton iterations per implicit step [1, 20]
-    newton_iterations: 1
+    # (live) Newton iterations per implicit step (1: linearised backward Euler, about 1 % off the converged step on a real mesh) [1, 20]
+    newton_iterations: 2
+    # (read-only) compiled_implicit_euler: PCG iterations per Newton iteration at most (a bound on its work per step) [1, 10000]
+    cg_max_iterations: 10
     # (live) relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
     cg_tolerance: 0.001
     # (live) simulation steps per second (dt = 1 / rate_hz) [1.0, 5000.0]

@@ -23,7 +23,7 @@ import enum
 from deformable_haptics_ros import contract
 from deformable_haptics_ros.node_parameters import Param
 from deformable_haptics_ros.tf_frames import FRAME_PARAMETERS
-from deformable_sim.mesh import MeshError
+from deformable_sim.mesh import MeshError, Parts, Repair
 from deformable_sim.model import Material, Scheme
 from deformable_sim.scene import (BodySpec, Interaction, RefineLimits, Scene, Shape,
                                   StepWorkExceeded, build_body)
@@ -43,6 +43,7 @@ publishers included), so a second bridge or a second simulator shows as 2."""
 class NodeIntegrator(enum.Enum):
     """The integrators the node offers (values: names :func:`make_integrator` takes)."""
 
+    COMPILED_IMPLICIT_EULER = 'compiled_implicit_euler'
     IMPLICIT_EULER = 'implicit_euler'
     SEMI_IMPLICIT_EULER = 'semi_implicit_euler'
 
@@ -50,6 +51,12 @@ class NodeIntegrator(enum.Enum):
 PARAMETERS = {
     'mesh': Param('', 'mesh file (OBJ/STL/PLY/OFF); empty: the generated shape below'),
     'mesh_scale': Param(1.0, 'file units to metres', lo=1e-6, hi=1e3),
+    'mesh_repair': Param('basic', 'how much loading may repair the mesh file (none: validate '
+                         'only; basic: weld, drop degenerate and duplicate faces, fix the '
+                         'winding; close: also fill holes, cut non-manifold edges, handle parts)',
+                         choices=Repair),
+    'mesh_parts': Param('largest', 'mesh_repair close with several parts: keep the largest, '
+                        'merge open parts, or reject', choices=Parts),
     'shape': Param('irregular_sphere', 'generated shape when mesh is empty', choices=Shape),
     'subdivisions': Param(3, 'icosphere level of the generated shape (3: 642 nodes)',
                           lo=1, hi=7),
@@ -68,12 +75,18 @@ PARAMETERS = {
     'material.bulk_modulus_pa': Param(
         0.0, "volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is "
         'nearly incompressible', live=True, lo=0.0, hi=1e9),
-    'integrator': Param('implicit_euler', 'integrator', choices=NodeIntegrator),
+    'integrator': Param('compiled_implicit_euler', 'integrator (compiled_implicit_euler: '
+                        'backward Euler in one compiled call per step, the fastest at equal '
+                        'accuracy: benchmarks real_meshes)', choices=NodeIntegrator),
     'max_substeps': Param(100, 'semi_implicit_euler: most substeps per step, a bound on its '
                           'work (a material and rate_hz that need more are refused; 642 nodes: '
                           'about 45 us a substep)', lo=1, hi=10_000),
-    'newton_iterations': Param(1, 'Newton iterations per implicit step', live=True, lo=1,
-                               hi=20),
+    'newton_iterations': Param(2, 'Newton iterations per implicit step (1: linearised '
+                               'backward Euler, about 1 % off the converged step on a real '
+                               'mesh)', live=True, lo=1, hi=20),
+    'cg_max_iterations': Param(10, 'compiled_implicit_euler: PCG iterations per Newton '
+                               'iteration at most (a bound on its work per step)', lo=1,
+                               hi=10_000),
     'cg_tolerance': Param(1e-3, 'relative CG residual of the implicit solve (tighter buys no '
                           'accuracy: benchmarks work_precision)', live=True, lo=1e-12, hi=0.1),
     'rate_hz': Param(300.0, 'simulation steps per second (dt = 1 / rate_hz)', live=True,
@@ -212,7 +225,11 @@ def transform_from(p: dict) -> DeviceToScene:
 
 def integrator_options_from(p: dict) -> dict:
     """The integrator's options (the implicit one's Newton iterations and CG tolerance)."""
-    if NodeIntegrator(p['integrator']) is NodeIntegrator.IMPLICIT_EULER:
+    kind = NodeIntegrator(p['integrator'])
+    if kind is NodeIntegrator.COMPILED_IMPLICIT_EULER:
+        return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance'],
+                'cg_max_iterations': p['cg_max_iterations']}
+    if kind is NodeIntegrator.IMPLICIT_EULER:
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance']}
     return {'max_substeps': p['max_substeps']}
 
@@ -231,7 +248,8 @@ def step_work_refusal(exc: StepWorkExceeded, p: dict) -> str:
             f'"max_substeps" = {p["max_substeps"]} and "material.*" (mass_kg = '
             f'{p["material.mass_kg"]:g}, surface_modulus_pa = '
             f'{p["material.surface_modulus_pa"]:g}, inner_modulus_pa = '
-            f'{p["material.inner_modulus_pa"]:g}): {exc}. Use {fix}integrator:=implicit_euler, '
+            f'{p["material.inner_modulus_pa"]:g}): {exc}. Use {fix}'
+            'integrator:=compiled_implicit_euler (or implicit_euler), '
             'a heavier or softer material, or a larger max_substeps')
 
 
@@ -243,7 +261,8 @@ def scene_from(p: dict) -> Scene:
             parameter (``"mesh"``, ``"floating"``, ``device_to_scene.*`` ...).
     """
     spec = BodySpec(mesh_path=p['mesh'], mesh_scale=p['mesh_scale'], shape=p['shape'],
-                    subdivisions=p['subdivisions'], size_m=p['size_m'], scheme=p['scheme'])
+                    subdivisions=p['subdivisions'], size_m=p['size_m'], scheme=p['scheme'],
+                    mesh_repair=Repair(p['mesh_repair']), mesh_parts=Parts(p['mesh_parts']))
     try:
         model = build_body(spec, material_from(p))
     except MeshError as exc:

@@ -14,7 +14,7 @@ import numpy as np
 from deformable_haptics_common.validation import check_choice, check_int, check_real
 
 from . import shapes
-from .mesh import load_mesh
+from .mesh import Parts, Repair, load_mesh
 from .model import Material, Model, Scheme, build_model
 
 __all__ = ['Shape', 'BodySpec', 'build_body']
@@ -40,6 +40,9 @@ class BodySpec:
         subdivisions: icosphere level of the generated shape (3: 642 nodes).
         size_m: generated shape radius (phantom: base radius) [m].
         scheme: property-estimation scheme.
+        mesh_repair: how much loading may repair the file (:class:`~deformable_sim.mesh.Repair`).
+        mesh_parts: what ``Repair.CLOSE`` does with several parts
+            (:class:`~deformable_sim.mesh.Parts`).
     """
 
     mesh_path: str = ''
@@ -48,6 +51,8 @@ class BodySpec:
     subdivisions: int = 3
     size_m: float = 0.05
     scheme: Scheme = Scheme.C
+    mesh_repair: Repair = Repair.BASIC
+    mesh_parts: Parts = Parts.LARGEST
 
 
 def build_body(spec: BodySpec, material: Material) -> Model:
@@ -62,7 +67,8 @@ def build_body(spec: BodySpec, material: Material) -> Model:
     level = check_int('subdivisions', spec.subdivisions, lo=0)
     fixed, centre = None, np.zeros(3)
     if spec.mesh_path:
-        mesh, centre = load_mesh(spec.mesh_path, scale=spec.mesh_scale), None
+        mesh, centre = load_mesh(spec.mesh_path, scale=spec.mesh_scale,
+                                 repair=spec.mesh_repair, parts=spec.mesh_parts), None
     elif shape is Shape.BREAST_PHANTOM:
         phantom = shapes.breast_phantom(level, size, 0.8 * size)
         mesh, fixed, centre = phantom.mesh, phantom.fixed, None

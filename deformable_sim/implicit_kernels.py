@@ -26,13 +26,13 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .kernels import JIT_FAST, SPRING_BLOCK, NodeArrays, SpringArrays
+from .kernels import JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, VolumeTerm
 
 __all__ = ['NewtonWork', 'newton_work', 'copy_rows', 'predict_positions', 'momentum_residual',
            'dot', 'residual', 'restart_from_zero', 'cg_update', 'cg_direction',
            'apply_correction', 'advance_positions', 'block_jacobi', 'spring_blocks',
            'diagonal_blocks', 'sym_matvec', 'sym_pcg', 'rank_one_correct', 'jacobi_smooth',
-           'zero_listed', 'difference', 'add_into']
+           'zero_listed', 'difference', 'add_into', 'backward_euler_step']
 
 
 class NewtonWork(NamedTuple):
@@ -454,3 +454,310 @@ def add_into(nodes, count, a, z):
         z[i, 0] += a[i, 0]
         z[i, 1] += a[i, 1]
         z[i, 2] += a[i, 2]
+
+
+# --- the whole backward-Euler step in one call ---------------------------------------
+# The force terms below repeat kernels.py's (node_forces_init, spring_forces_add,
+# input_forces_add, volume_forces_add) because a cached kernel may call only kernels of
+# its own file (numba's cache does not see a change in another file);
+# test/deformable_sim/test_compiled_implicit.py checks the fused step against
+# ImplicitEuler's launches, which use kernels.py's, to rounding.
+
+@nb.njit(**JIT_FAST)
+def _step_forces(qk, qd, f, nodes, count, springs, spring_count, body, inputs, volume):
+    """f <- total force [N] at (qk, qd) on the listed rows (plus the volume term on all rows);
+    returns V(qk) [m^3] (0 without a volume term).
+    """
+    springs = SpringArrays(*springs)
+    body = NodeArrays(*body)
+    inputs = Inputs(*inputs)
+    volume = VolumeTerm(*volume)
+    anchor = body.anchor
+    beta = body.stiffness_damping
+    for t in range(count):
+        i = nodes[t]
+        k = body.inner_stiffness[i]
+        c = body.damping[i]
+        fx = -k * (qk[i, 0] - anchor[i, 0]) - c * qd[i, 0]
+        fy = -k * (qk[i, 1] - anchor[i, 1]) - c * qd[i, 1]
+        fz = -k * (qk[i, 2] - anchor[i, 2]) - c * qd[i, 2]
+        if body.use_gravity:
+            m = body.mass[i]
+            fx += m * body.gravity[0]
+            fy += m * body.gravity[1]
+            fz += m * body.gravity[2]
+        f[i, 0] = fx
+        f[i, 1] = fy
+        f[i, 2] = fz
+    si = springs.si
+    sj = springs.sj
+    for s in range(spring_count):
+        i = si[s]
+        j = sj[s]
+        dx = qk[j, 0] - qk[i, 0]
+        dy = qk[j, 1] - qk[i, 1]
+        dz = qk[j, 2] - qk[i, 2]
+        inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+        k = springs.stiffness[s]
+        rel = (qd[j, 0] - qd[i, 0]) * dx + (qd[j, 1] - qd[i, 1]) * dy \
+            + (qd[j, 2] - qd[i, 2]) * dz
+        mag = k * (1.0 - springs.rest_length[s] * inv) + beta * k * rel * inv * inv
+        f[i, 0] += mag * dx
+        f[i, 1] += mag * dy
+        f[i, 2] += mag * dz
+        f[j, 0] -= mag * dx
+        f[j, 1] -= mag * dy
+        f[j, 2] -= mag * dz
+    ext_f = inputs.force
+    if inputs.force_all:
+        for i in range(f.shape[0]):
+            f[i, 0] += ext_f[i, 0]
+            f[i, 1] += ext_f[i, 1]
+            f[i, 2] += ext_f[i, 2]
+    else:
+        for a in range(inputs.force_rows.shape[0]):
+            i = inputs.force_rows[a]
+            f[i, 0] += ext_f[i, 0]
+            f[i, 1] += ext_f[i, 1]
+            f[i, 2] += ext_f[i, 2]
+    target = inputs.attach_target
+    for a in range(inputs.attach_nodes.shape[0]):
+        i = inputs.attach_nodes[a]
+        k = inputs.attach_stiffness[a]
+        f[i, 0] += k * (target[a, 0] - qk[i, 0])
+        f[i, 1] += k * (target[a, 1] - qk[i, 1])
+        f[i, 2] += k * (target[a, 2] - qk[i, 2])
+    if volume.stiffness <= 0.0:
+        return 0.0
+    gvol = volume.gradient
+    tri = volume.tri
+    gvol[:, :] = 0.0
+    vol6 = 0.0
+    for t in range(tri.shape[0]):
+        a = tri[t, 0]
+        b = tri[t, 1]
+        c = tri[t, 2]
+        ax, ay, az = qk[a, 0], qk[a, 1], qk[a, 2]
+        bx, by, bz = qk[b, 0], qk[b, 1], qk[b, 2]
+        cx, cy, cz = qk[c, 0], qk[c, 1], qk[c, 2]
+        bcx = by * cz - bz * cy
+        bcy = bz * cx - bx * cz
+        bcz = bx * cy - by * cx
+        vol6 += ax * bcx + ay * bcy + az * bcz
+        gvol[a, 0] += bcx
+        gvol[a, 1] += bcy
+        gvol[a, 2] += bcz
+        gvol[b, 0] += cy * az - cz * ay
+        gvol[b, 1] += cz * ax - cx * az
+        gvol[b, 2] += cx * ay - cy * ax
+        gvol[c, 0] += ay * bz - az * by
+        gvol[c, 1] += az * bx - ax * bz
+        gvol[c, 2] += ax * by - ay * bx
+    v = vol6 / 6.0
+    pressure = -volume.stiffness * (v - volume.rest_volume)
+    for i in range(gvol.shape[0]):
+        gvol[i, 0] *= 1.0 / 6.0
+        gvol[i, 1] *= 1.0 / 6.0
+        gvol[i, 2] *= 1.0 / 6.0
+        f[i, 0] += pressure * gvol[i, 0]
+        f[i, 1] += pressure * gvol[i, 1]
+        f[i, 2] += pressure * gvol[i, 2]
+    return v
+
+
+@nb.njit(**JIT_FAST)
+def _input_power(q, qd, inputs):
+    """Power [W] of external forces and attachment springs at (q, qd) (kernels.input_power)."""
+    inputs = Inputs(*inputs)
+    p = 0.0
+    ext_f = inputs.force
+    if inputs.force_all:
+        for i in range(qd.shape[0]):
+            p += ext_f[i, 0] * qd[i, 0] + ext_f[i, 1] * qd[i, 1] + ext_f[i, 2] * qd[i, 2]
+    else:
+        for a in range(inputs.force_rows.shape[0]):
+            i = inputs.force_rows[a]
+            p += ext_f[i, 0] * qd[i, 0] + ext_f[i, 1] * qd[i, 1] + ext_f[i, 2] * qd[i, 2]
+    target = inputs.attach_target
+    for a in range(inputs.attach_nodes.shape[0]):
+        i = inputs.attach_nodes[a]
+        k = inputs.attach_stiffness[a]
+        p += k * ((target[a, 0] - q[i, 0]) * qd[i, 0] + (target[a, 1] - q[i, 1]) * qd[i, 1]
+                  + (target[a, 2] - q[i, 2]) * qd[i, 2])
+    return p
+
+
+@nb.njit(**JIT_FAST)
+def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, beta, p, y):
+    """p <- z + beta p, then y <- A p (sym_matvec), in one pass over the nodes and one over
+    the springs; returns p . A p. Rows of p that are not listed must be zero.
+    """
+    springs = SpringArrays(*springs)
+    work = NewtonWork(*work)
+    diag = work.diag
+    sb = work.spring_blocks
+    si = springs.si
+    sj = springs.sj
+    gp = 0.0
+    for t in range(count):
+        i = nodes[t]
+        x0 = z[i, 0] + beta * p[i, 0]
+        x1 = z[i, 1] + beta * p[i, 1]
+        x2 = z[i, 2] + beta * p[i, 2]
+        p[i, 0] = x0
+        p[i, 1] = x1
+        p[i, 2] = x2
+        y[i, 0] = diag[i, 0] * x0 + diag[i, 3] * x1 + diag[i, 4] * x2
+        y[i, 1] = diag[i, 3] * x0 + diag[i, 1] * x1 + diag[i, 5] * x2
+        y[i, 2] = diag[i, 4] * x0 + diag[i, 5] * x1 + diag[i, 2] * x2
+        if kh2 > 0.0:
+            gp += gvol[i, 0] * x0 + gvol[i, 1] * x1 + gvol[i, 2] * x2
+    for s in range(spring_count):
+        i = si[s]
+        j = sj[s]
+        n0 = sb[s, 0]
+        n1 = sb[s, 1]
+        n2 = sb[s, 2]
+        tt = sb[s, 3]
+        c = sb[s, 4]
+        pj = c * (n0 * p[j, 0] + n1 * p[j, 1] + n2 * p[j, 2])
+        pi = c * (n0 * p[i, 0] + n1 * p[i, 1] + n2 * p[i, 2])
+        y[i, 0] -= tt * p[j, 0] + pj * n0
+        y[i, 1] -= tt * p[j, 1] + pj * n1
+        y[i, 2] -= tt * p[j, 2] + pj * n2
+        y[j, 0] -= tt * p[i, 0] + pi * n0
+        y[j, 1] -= tt * p[i, 1] + pi * n1
+        y[j, 2] -= tt * p[i, 2] + pi * n2
+    if kh2 > 0.0:
+        gx = kh2 * gp
+        for t in range(count):
+            i = nodes[t]
+            y[i, 0] += gx * gvol[i, 0]
+            y[i, 1] += gx * gvol[i, 1]
+            y[i, 2] += gx * gvol[i, 2]
+    return dot(nodes, count, p, y)
+
+
+@nb.njit(**JIT_FAST)
+def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z):
+    """x += alpha p; r -= alpha ap; z <- D^-1 r (block Jacobi); returns (|r|, r . z)."""
+    rr = 0.0
+    rz = 0.0
+    for t in range(count):
+        i = nodes[t]
+        x[i, 0] += alpha * p[i, 0]
+        x[i, 1] += alpha * p[i, 1]
+        x[i, 2] += alpha * p[i, 2]
+        r0 = r[i, 0] - alpha * ap[i, 0]
+        r1 = r[i, 1] - alpha * ap[i, 1]
+        r2 = r[i, 2] - alpha * ap[i, 2]
+        r[i, 0] = r0
+        r[i, 1] = r1
+        r[i, 2] = r2
+        z0 = dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2
+        z1 = dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2
+        z2 = dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2
+        z[i, 0] = z0
+        z[i, 1] = z1
+        z[i, 2] = z2
+        rr += r0 * r0 + r1 * r1 + r2 * r2
+        rz += r0 * z0 + r1 * z1 + r2 * z2
+    return math.sqrt(rr), rz
+
+
+@nb.njit(**JIT_FAST)
+def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter):
+    """:func:`sym_pcg` (the same iterates, to rounding) with its vector operations fused:
+    one spring pass and three node passes per iteration instead of six.
+
+    Returns (iterations, relative residual |b - A x| / |b|).
+    """
+    w = NewtonWork(*work)
+    b = w.rhs
+    x = w.dv
+    r = w.r
+    z = w.z
+    p = w.p
+    ap = w.ap
+    bnorm = math.sqrt(dot(nodes, count, b, b))
+    if bnorm == 0.0 or not math.isfinite(bnorm):
+        restart_from_zero(nodes, count, b, x, r)
+        return 0, 0.0 if bnorm == 0.0 else bnorm
+    sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, x, ap)
+    rnorm = residual(nodes, count, b, ap, r)
+    if not rnorm < bnorm:
+        restart_from_zero(nodes, count, b, x, r)
+        rnorm = bnorm
+    if rnorm <= tol * bnorm:
+        return 0, rnorm / bnorm
+    block_jacobi(nodes, count, w.dinv, r, z)
+    zero_listed(nodes, count, p)
+    rz = dot(nodes, count, r, z)
+    beta = 0.0
+    it = 0
+    while it < max_iter:
+        it += 1
+        pap = _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, beta,
+                                p, ap)
+        if not (pap > 0.0 and math.isfinite(pap)):
+            break
+        rnorm, rz_new = _update_precondition(nodes, count, rz / pap, p, ap, x, r, w.dinv, z)
+        if rnorm <= tol * bnorm:
+            break
+        beta = rz_new / rz
+        rz = rz_new
+    return it, rnorm / bnorm
+
+
+@nb.njit(**JIT_FAST)
+def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs, volume, work,
+                        h, newton_iterations, tol, max_iter, stats):
+    """One backward-Euler step of h [s] in place on (q, qd): ImplicitEuler's Newton loop,
+    block-Jacobi PCG, all in one call (no Python between the terms).
+
+    Args:
+        q, qd: positions [m] and velocities [m/s] at the start, (N, 3); overwritten.
+        nodes, count: the integrated rows. springs, spring_count: the springs.
+        body, inputs, volume, work: the bundles (plain tuples) of the model, the step's
+            control, the volume term and :class:`NewtonWork`.
+        newton_iterations: Newton iterations at most (later ones stop once the
+            velocity correction is below 1e-4 of the largest velocity).
+        tol, max_iter: PCG relative residual and iteration cap per Newton iteration.
+        stats: (5,) float64 out: Newton iterations, PCG iterations, last relative
+            residual, capped solves, input work [J].
+    """
+    w = NewtonWork(*work)
+    vt = VolumeTerm(*volume)
+    kh2 = h * h * vt.stiffness
+    body_n = NodeArrays(*body)
+    inputs_n = Inputs(*inputs)
+    copy_rows(nodes, count, qd, w.v0)
+    w.qk[:, :] = q
+    total_it = 0
+    capped = 0
+    res = 0.0
+    done = 0
+    for k in range(newton_iterations):
+        predict_positions(nodes, count, q, qd, h, w.qk)
+        _step_forces(w.qk, qd, w.f, nodes, count, springs, spring_count, body, inputs, volume)
+        momentum_residual(nodes, count, w.f, qd, w.v0, body_n.mass, h, w.rhs)
+        spring_blocks(w.qk, springs, spring_count, body_n.stiffness_damping, h, w.spring_blocks)
+        diagonal_blocks(nodes, count, springs, spring_count, body, inputs_n.attach_nodes,
+                        inputs_n.attach_stiffness, h, work)
+        if k > 0:
+            restart_from_zero(nodes, count, w.rhs, w.dv, w.r)
+        it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2, tol,
+                            max_iter)
+        total_it += it
+        if it >= max_iter and res > tol:
+            capped += 1
+        dv_max, v_max = apply_correction(nodes, count, w.dv, qd)
+        done = k + 1
+        if k > 0 and dv_max <= 1e-4 * v_max:
+            break
+    advance_positions(nodes, count, qd, h, q)
+    stats[0] = done
+    stats[1] = total_it
+    stats[2] = res
+    stats[3] = capped
+    stats[4] = h * _input_power(q, qd, inputs)

@@ -7,7 +7,11 @@
   positive semi-definite spring Hessian, solved by block-Jacobi CG in a
   compiled kernel; unconditionally stable, for stiff tissue-like moduli.
 * :class:`~deformable_sim.prefactored.PrefactoredImplicitEuler` - the same
-  equations, CG preconditioned by a prefactored sparse Cholesky (the default).
+  equations, CG preconditioned by a prefactored sparse Cholesky.
+* :class:`CompiledImplicitEuler` - ImplicitEuler's Newton and PCG with the
+  whole step in one compiled call and the PCG's vector passes fused; two
+  Newton iterations of at most 10 PCG iterations by default (the library
+  default: measured faster than both at equal accuracy).
 
 An integrator binds its model when it is built (newton-physics style): it
 sorts the springs, gathers the per-node constants into kernel bundles and
@@ -39,7 +43,7 @@ from .model import Control, Model, State
 
 __all__ = ['Integrator', 'IntegratorKind', 'SemiImplicitEuler', 'ImplicitEuler', 'StepStats',
            'ActiveSet', 'make_integrator', 'default_integrator', 'SubstepCapExceeded',
-           'SolverCapWarning', 'check_dt', 'explicit_substeps']
+           'SolverCapWarning', 'check_dt', 'explicit_substeps', 'CompiledImplicitEuler']
 
 
 class IntegratorKind(enum.StrEnum):
@@ -48,6 +52,7 @@ class IntegratorKind(enum.StrEnum):
     SEMI_IMPLICIT_EULER = 'semi_implicit_euler'
     IMPLICIT_EULER = 'implicit_euler'
     PREFACTORED_IMPLICIT_EULER = 'prefactored_implicit_euler'
+    COMPILED_IMPLICIT_EULER = 'compiled_implicit_euler'
     ACTIVE_REGION_SEMI_IMPLICIT_EULER = 'active_region_semi_implicit_euler'
     ACTIVE_REGION_IMPLICIT_EULER = 'active_region_implicit_euler'
 
@@ -475,6 +480,64 @@ class ImplicitEuler(Integrator):
                           'lower dt', SolverCapWarning, stacklevel=3)
 
 
+class CompiledImplicitEuler(ImplicitEuler):
+    """ImplicitEuler's backward Euler in one compiled call per step.
+
+    The equations, the Newton iteration and the block-Jacobi PCG are
+    ImplicitEuler's (with the same settings the two agree to rounding); the
+    whole step runs in :func:`~deformable_sim.implicit_kernels.backward_euler_step`
+    (no Python between the terms), and each PCG iteration makes one pass over
+    the springs and three over the nodes instead of six. The defaults bound the
+    work per step (2 Newton iterations of at most 10 PCG iterations) where a
+    tolerance alone does not: one Newton iteration (linearised backward Euler) stays
+    1.08 % off the converged step on the 2,194-node liver at dt = 1 ms (0.5 N
+    press and gravity, 150 steps), two iterations of 10 are 0.63 % off (benchmarks
+    real_meshes).
+
+    Args:
+        model: the body.
+        newton_iterations: Newton iterations per step at most (more with a volume
+            term, ``VOLUME_TERM_NEWTON``; later ones stop once converged).
+        cg_tolerance: relative residual at which a PCG solve stops.
+        cg_max_iterations: PCG iterations per Newton iteration at most; a solve
+            that stops there is counted (``StepStats.cg_capped``) but not warned
+            about: the cap is this integrator's budget, not a failure.
+    """
+
+    kind = IntegratorKind.COMPILED_IMPLICIT_EULER
+
+    def __init__(self, model: Model, *, newton_iterations: int = 2, cg_tolerance: float = 1e-3,
+                 cg_max_iterations: int = 10):
+        super().__init__(model, newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
+                         cg_max_iterations=cg_max_iterations)
+        self._step_stats = np.zeros(5)
+        self._warned_cap = True      # the cap is the budget (see the class docstring)
+
+    def step(self, state_in, state_out, dt, control=None) -> StepStats:
+        """One backward-Euler step of dt [s] from state_in into state_out."""
+        h = check_dt(dt)
+        inputs = self._inputs(control)
+        self._copy_in(state_in, state_out)
+        a = self._active_set(state_out, inputs)
+        out = self._step_stats
+        ik.backward_euler_step(state_out.particle_q, state_out.particle_qd, a.nodes,
+                               a.node_count, a.springs, a.spring_count, self._body, inputs,
+                               self._volume, self._work, h, self._newton_count(),
+                               self.cg_tolerance, self.cg_max_iterations, out)
+        state_out.time = state_in.time + dt
+        state_out.step_count = state_in.step_count + 1
+        stats = self.stats
+        stats.substeps = 1
+        stats.newton_iterations = int(out[0])
+        stats.cg_iterations = int(out[1])
+        stats.cg_residual = float(out[2])
+        stats.cg_capped = int(out[3])
+        stats.external_work_j = float(out[4])
+        if stats.cg_capped:
+            self._report_cap(stats.cg_capped, stats.cg_residual)
+        return stats
+
+
 def make_integrator(kind: IntegratorKind | str, model: Model, **options) -> Integrator:
     """An integrator of ``kind`` (an IntegratorKind or its value) bound to ``model``.
 
@@ -485,6 +548,8 @@ def make_integrator(kind: IntegratorKind | str, model: Model, **options) -> Inte
         return SemiImplicitEuler(model, **options)
     if kind is IntegratorKind.IMPLICIT_EULER:
         return ImplicitEuler(model, **options)
+    if kind is IntegratorKind.COMPILED_IMPLICIT_EULER:
+        return CompiledImplicitEuler(model, **options)
     if kind is IntegratorKind.PREFACTORED_IMPLICIT_EULER:
         from .prefactored import PrefactoredImplicitEuler   # imports this module
         return PrefactoredImplicitEuler(model, **options)
@@ -495,16 +560,14 @@ def make_integrator(kind: IntegratorKind | str, model: Model, **options) -> Inte
 
 
 def default_integrator(model: Model) -> Integrator:
-    """The library's default for ``model``: PrefactoredImplicitEuler (tolerance 1e-4), or
-    ImplicitEuler (tolerance 1e-4) where cholespy is not installed.
+    """The library's default for ``model``: :class:`CompiledImplicitEuler` with its defaults.
 
     Implicit, so a real mesh with tiny triangles never needs the explicit
-    integrator's 1e5 substeps; the work per step is bounded by the Newton and
-    PCG iteration caps.
+    integrator's 1e5 substeps; the work per step is bounded by its Newton and
+    PCG caps (2 x 10). Measured against ImplicitEuler and PrefactoredImplicitEuler
+    at equal settings and error in ``python -m benchmarks real_meshes``: the
+    prefactored one's Cholesky solve alone (cholespy, 3 right-hand sides) costs
+    about 0.2 ms on the 2,194-node liver and 22 ms on a 40,962-node icosphere,
+    more than a dozen fused PCG iterations.
     """
-    try:
-        import cholespy  # noqa: F401
-    except ImportError:
-        return ImplicitEuler(model, cg_tolerance=1e-4)
-    from .prefactored import PrefactoredImplicitEuler
-    return PrefactoredImplicitEuler(model, tolerance=1e-4)
+    return CompiledImplicitEuler(model)

@@ -86,7 +86,8 @@ class FactorKind(enum.Enum):
 
 
 def constant_part_matrix(model: Model, dt: float,
-                         kind: FactorKind | str = FactorKind.ISOTROPIC) -> sp.csc_matrix:
+                         kind: FactorKind | str = FactorKind.ISOTROPIC,
+                         attachments: tuple | None = None) -> sp.csc_matrix:
     """The constant part P of the backward-Euler matrix (module docstring), CSC.
 
     Args:
@@ -94,6 +95,9 @@ def constant_part_matrix(model: Model, dt: float,
         dt: step h [s].
         kind: REST_HESSIAN (3N x 3N, node-major: row 3 i + c is node i, axis c)
             or ISOTROPIC (N x N).
+        attachments: (nodes (A,), stiffness [N/m] (A,)) of attachment springs to
+            include (h^2 k on their diagonal), or None (the integrator's factor: the
+            attachments of a step are left to the PCG, so contact never refactors).
 
     Returns:
         P [kg], symmetric positive definite; rows and columns of fixed nodes
@@ -106,6 +110,10 @@ def constant_part_matrix(model: Model, dt: float,
     fixed = model.particle_fixed
     node_diag = model.particle_mass * (1.0 + h * model.mass_damping_per_s) \
         + (h * beta + h * h) * model.inner_stiffness
+    if attachments is not None:
+        att_nodes, att_k = (np.asarray(x).reshape(-1) for x in attachments)
+        node_diag = node_diag + h * h * np.bincount(att_nodes.astype(np.int64), weights=att_k,
+                                                    minlength=n)
     a = (h * beta + h * h) * model.spring_stiffness
     i, j = model.spring_indices[:, 0], model.spring_indices[:, 1]
     both_free = ~(fixed[i] | fixed[j])
@@ -161,6 +169,7 @@ class ConstantPartFactor:
         model: the body.
         dt: step h [s].
         kind: which P (see FactorKind).
+        attachments: attachment springs to include (see :func:`constant_part_matrix`).
 
     Attributes:
         dt: the step it was factored for [s].
@@ -169,7 +178,8 @@ class ConstantPartFactor:
         nnz: non-zeros of P (both triangles).
     """
 
-    def __init__(self, model: Model, dt: float, kind: FactorKind | str = FactorKind.ISOTROPIC):
+    def __init__(self, model: Model, dt: float, kind: FactorKind | str = FactorKind.ISOTROPIC,
+                 attachments: tuple | None = None):
         try:
             import cholespy
         except ImportError as exc:     # a soft dependency: raise only when used
@@ -177,7 +187,7 @@ class ConstantPartFactor:
                               'cholespy)') from exc
         t0 = time.perf_counter()
         self.kind = FactorKind(kind)
-        mat = constant_part_matrix(model, dt, self.kind)
+        mat = constant_part_matrix(model, dt, self.kind, attachments)
         self.model = model
         self.dt = float(dt)
         self.nnz = int(mat.nnz)

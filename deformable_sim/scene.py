@@ -221,7 +221,7 @@ class Scene:
         ValueError: an argument the core refuses (the message names it).
     """
 
-    def __init__(self, model: Model, *, integrator: str = 'implicit_euler',
+    def __init__(self, model: Model, *, integrator: str = 'compiled_implicit_euler',
                  integrator_options: Optional[dict] = None,
                  interaction: Interaction | str = Interaction.CONTACT, floating: bool = False,
                  transform: Optional[DeviceToScene] = None, tool_radius_m: float = 0.005,

@@ -5,7 +5,7 @@ cache, see :mod:`deformable_sim._numba_cache`). Left to the first call, the
 compile lands inside a haptic step: the first contact stalled the simulator
 for seconds. :func:`compile_kernels` instead drives the same code paths the
 simulator node uses, through the same :class:`~deformable_sim.scene.Scene`, on a
-tiny body at start-up: both integrators (and the
+tiny body at start-up: the node's three integrators (and the
 recovery retries, which use the same kernels), the stability monitor,
 sleeping, the volume-preservation term, gravity, tool contact (approach,
 contact, release), force input, floating anchors, per-triangle centres and
@@ -75,9 +75,13 @@ def _signature_count() -> int:
     return sum(len(d.signatures) for _, d in kernel_dispatchers())
 
 
-_OPTIONS = {'implicit_euler': {'newton_iterations': 1, 'cg_tolerance': 1e-3},
+_OPTIONS = {'compiled_implicit_euler': {'newton_iterations': 2, 'cg_tolerance': 1e-3},
+            'implicit_euler': {'newton_iterations': 1, 'cg_tolerance': 1e-3},
             'semi_implicit_euler': {}}
 """The node's integrators with the options its defaults give them."""
+
+IMPLICIT_KINDS = ('compiled_implicit_euler', 'implicit_euler')
+"""The node's implicit integrators (floating anchors and refinement are warmed on each)."""
 
 
 def _press(scene: Scene, dt: float, top: float, steps: int) -> float:
@@ -149,14 +153,15 @@ def compile_kernels() -> WarmupReport:
                 scene.step(None, None, dt)
             _compare_controls(scene.sim, int(np.argmax(scene.sim.state.particle_q[:, 2])))
         if fixed is None:   # floating anchors need a free body
-            Scene(model, integrator='implicit_euler', integrator_options=_OPTIONS[
-                'implicit_euler'], floating=True).step(None, None, dt)
+            for kind in IMPLICIT_KINDS:
+                Scene(model, integrator=kind, integrator_options=_OPTIONS[kind],
+                      floating=True).step(None, None, dt)
     # Run-time refinement (the node's ~/refine): rebuild, carry the state, step on.
-    scene = Scene(model, integrator='implicit_euler', integrator_options=_OPTIONS[
-        'implicit_euler'])
-    scene.step(None, None, dt)
-    scene.refine(0.02, centre=(0.0, 0.0, top))
-    _press(scene, dt, top, 6)
+    for kind in IMPLICIT_KINDS:
+        scene = Scene(model, integrator=kind, integrator_options=_OPTIONS[kind])
+        scene.step(None, None, dt)
+        scene.refine(0.02, centre=(0.0, 0.0, top))
+        _press(scene, dt, top, 6)
     kernels = sum(1 for _, d in kernel_dispatchers() if d.signatures)
     return WarmupReport(seconds=time.perf_counter() - t0, kernels=kernels,
                         signatures_added=_signature_count() - before)

@@ -9,7 +9,8 @@ import pytest
 
 from deformable_sim import Material, Scheme, build_model, load_mesh, shapes
 from deformable_sim.contact import ToolContact
-from deformable_sim.integrators import (ImplicitEuler, IntegratorKind, SemiImplicitEuler,
+from deformable_sim.integrators import (CompiledImplicitEuler, ImplicitEuler, IntegratorKind,
+                                        SemiImplicitEuler,
                                         SolverCapWarning, SubstepCapExceeded,
                                         default_integrator, make_integrator)
 from deformable_sim.prefactored import (FactorKind, PrefactoredImplicitEuler,
@@ -231,8 +232,8 @@ def test_explicit_substep_cap_raises_before_stepping(sphere):
 def test_simulation_default_is_implicit_and_recovery_respects_the_cap(sphere):
     model = build_model(sphere, material=Material.tissue())
     sim = Simulation(model)
-    assert isinstance(sim.integrator, PrefactoredImplicitEuler)
-    assert isinstance(default_integrator(model), PrefactoredImplicitEuler)
+    assert isinstance(sim.integrator, CompiledImplicitEuler)
+    assert isinstance(default_integrator(model), CompiledImplicitEuler)
     assert isinstance(make_integrator('prefactored_implicit_euler', model, tolerance=1e-3),
                       PrefactoredImplicitEuler)
     assert isinstance(make_integrator(IntegratorKind.PREFACTORED_IMPLICIT_EULER, model),
@@ -240,7 +241,7 @@ def test_simulation_default_is_implicit_and_recovery_respects_the_cap(sphere):
     with pytest.raises(ValueError, match='integrator'):
         make_integrator('nope', model)
     sim.step(1e-2)
-    assert sim.health.integrator == 'prefactored_implicit_euler'
+    assert sim.health.integrator == 'compiled_implicit_euler'
     capped = Simulation(model, SemiImplicitEuler(model, substeps=1, max_substeps=3))
     plan = capped._retry_plan(1e-2)
     assert all(not isinstance(r, SemiImplicitEuler) for r, _ in plan)

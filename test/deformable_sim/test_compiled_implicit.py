@@ -1,0 +1,169 @@
+"""CompiledImplicitEuler (the whole backward-Euler step in one compiled call) against
+ImplicitEuler's launches and a converged reference; contact attachments in the
+prefactored integrator without refactoring; no allocation per step. No timing thresholds.
+"""
+import os
+import tracemalloc
+import warnings
+
+import numpy as np
+import pytest
+
+from deformable_sim import Material, build_model, load_mesh, shapes
+from deformable_sim.integrators import (CompiledImplicitEuler, ImplicitEuler, IntegratorKind,
+                                        default_integrator, make_integrator)
+from repo_paths import MESHES
+
+LIVER = os.path.join(os.fspath(MESHES), 'liver-smooth.obj')
+
+
+@pytest.fixture(scope='module')
+def sphere():
+    return shapes.irregular_sphere(2, 0.05)
+
+
+@pytest.fixture(scope='module')
+def liver_model():
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', UserWarning)       # not star-shaped: local centres
+        mesh = load_mesh(LIVER, scale=0.01)
+        return build_model(mesh, material=Material.tissue())
+
+
+def _press(model, force_n=0.5, nodes=10):
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    near = np.argsort(np.linalg.norm(model.particle_rest_q - model.particle_rest_q[top],
+                                     axis=1))[:nodes]
+    ctl = model.control()
+    ctl.set_force(near, (0.0, 0.0, -force_n / nodes))
+    return ctl
+
+
+def _run(integ, model, steps, dt, ctl=None):
+    s0, s1 = model.state(), model.state()
+    for _ in range(steps):
+        integ.step(s0, s1, dt, ctl)
+        s0, s1 = s1, s0
+    return s0
+
+
+@pytest.mark.parametrize('bulk, fixed', [(0.0, None), (2e4, None), (0.0, [0, 1, 2])])
+def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed):
+    """Same settings, same iterates: the fused force terms and PCG are ImplicitEuler's."""
+    mat = Material.tissue(bulk_modulus_pa=bulk)
+    model = build_model(sphere, material=mat, fixed_nodes=fixed)
+    ctl = _press(model)
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
+    opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40)
+    a, b = CompiledImplicitEuler(model, **opts), ImplicitEuler(model, **opts)
+    sa, sb = _run(a, model, 20, 1e-3, ctl), _run(b, model, 20, 1e-3, ctl)
+    disp = np.abs(sb.particle_q - model.particle_rest_q).max()
+    assert disp > 1e-5
+    assert np.abs(sa.particle_q - sb.particle_q).max() <= 1e-9 * disp
+    assert np.abs(sa.particle_qd - sb.particle_qd).max() <= 1e-7 * np.abs(sb.particle_qd).max()
+    assert a.stats.newton_iterations == b.stats.newton_iterations
+    assert a.stats.cg_iterations == b.stats.cg_iterations
+    assert a.stats.external_work_j == pytest.approx(b.stats.external_work_j, rel=1e-6)
+    if fixed:
+        assert np.all(sa.particle_q[fixed] == model.particle_rest_q[fixed])
+
+
+def test_free_fall_is_backward_euler_exactly(sphere):
+    mat = Material.paper(surface_modulus_pa=0.0, inner_modulus_pa=0.0, mass_damping_per_s=0.0,
+                         stiffness_damping_s=0.0)
+    model = build_model(sphere, material=mat)
+    dt, steps = 1e-3, 50
+    s = _run(CompiledImplicitEuler(model), model, steps, dt)
+    drop = model.particle_rest_q[:, 2] - s.particle_q[:, 2]
+    assert np.allclose(drop, 9.81 * dt * dt * steps * (steps + 1) / 2, rtol=1e-9)
+    assert s.step_count == steps and s.time == pytest.approx(steps * dt)
+
+
+@pytest.mark.skipif(not os.path.exists(LIVER), reason='test/data/meshes/liver-smooth.obj absent')
+def test_liver_converges_to_the_reference_and_defaults_stay_within_one_percent(liver_model):
+    model = liver_model
+    dt, steps = 1e-3, 30
+    ctl = _press(model)
+    ref = _run(ImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-10,
+                             cg_max_iterations=20000), model, steps, dt, ctl)
+    peak = np.abs(ref.particle_q - model.particle_rest_q).max()
+    assert peak > 1e-4
+    tight = _run(CompiledImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-10,
+                                       cg_max_iterations=20000), model, steps, dt, ctl)
+    assert np.abs(tight.particle_q - ref.particle_q).max() < 1e-6 * peak
+    fast = _run(CompiledImplicitEuler(model), model, steps, dt, ctl)
+    rms = np.sqrt(np.mean(np.sum((fast.particle_q - ref.particle_q) ** 2, axis=1)))
+    assert rms < 0.01 * peak
+
+
+def test_work_per_step_is_bounded_and_counted(sphere):
+    model = build_model(sphere, material=Material.tissue())
+    integ = CompiledImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-12,
+                                  cg_max_iterations=4)
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')          # the cap is the budget: no warning
+        _run(integ, model, 5, 1e-2, _press(model))
+    assert integ.stats.newton_iterations <= 3
+    assert integ.stats.cg_iterations <= 12
+    assert integ.stats.cg_capped >= 1 and integ.capped_steps >= 1
+
+
+def test_no_allocation_per_step(sphere):
+    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=1e4))
+    integ = CompiledImplicitEuler(model)
+    ctl = _press(model)
+    s0, s1 = model.state(), model.state()
+    for _ in range(3):                          # compile, warm start
+        integ.step(s0, s1, 1e-3, ctl)
+        s0, s1 = s1, s0
+    tracemalloc.start()
+    try:
+        before = tracemalloc.take_snapshot()
+        for _ in range(50):
+            integ.step(s0, s1, 1e-3, ctl)
+            s0, s1 = s1, s0
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    grown = sum(d.size_diff for d in after.compare_to(before, 'filename') if d.size_diff > 0
+                and 'tracemalloc' not in str(d.traceback))
+    # Python's own small-object churn (floats, the stats) stays under a kilobyte; one (N, 3)
+    # array per step would be 50 * 642 * 24 bytes.
+    assert grown < 1024
+
+
+def test_kind_and_default(sphere):
+    model = build_model(sphere, material=Material.tissue())
+    assert isinstance(default_integrator(model), CompiledImplicitEuler)
+    integ = make_integrator(IntegratorKind.COMPILED_IMPLICIT_EULER, model, cg_max_iterations=5)
+    assert isinstance(integ, CompiledImplicitEuler) and integ.cg_max_iterations == 5
+    assert integ.name == 'compiled_implicit_euler'
+    other = integ.with_model(build_model(sphere, material=Material.paper()))
+    assert isinstance(other, CompiledImplicitEuler) and other.options() == integ.options()
+    with pytest.raises(ValueError, match='cg_max_iterations'):
+        CompiledImplicitEuler(model, cg_max_iterations=0)
+
+
+def test_prefactored_contact_without_refactoring_equals_a_refactor(sphere):
+    """Attachments left to the PCG give what a factor that includes them gives."""
+    pytest.importorskip('cholespy')
+    from deformable_sim.prefactored import ConstantPartFactor, PrefactoredImplicitEuler
+    model = build_model(sphere, material=Material.tissue())
+    dt = 1e-3
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    near = np.argsort(np.linalg.norm(model.particle_rest_q - model.particle_rest_q[top],
+                                     axis=1))[:4]
+    ctl = model.control()
+    k = np.full(4, 2000.0)
+    ctl.set_attachments(near, model.particle_rest_q[near] - [0.0, 0.0, 0.003], k)
+    opts = dict(newton_iterations=3, tolerance=1e-12, max_iterations=2000)
+    kept = PrefactoredImplicitEuler(model, dt, **opts)
+    refactored = PrefactoredImplicitEuler(model, dt, **opts)
+    refactored.factor = ConstantPartFactor(model, dt, attachments=(near, k))
+    a = _run(kept, model, 20, dt, ctl)
+    b = _run(refactored, model, 20, dt, ctl)
+    assert kept.factor.dt == dt and kept.factor.nnz == refactored.factor.nnz
+    disp = np.abs(b.particle_q - model.particle_rest_q).max()
+    assert disp > 1e-4
+    assert np.abs(a.particle_q - b.particle_q).max() < 1e-8 * disp
