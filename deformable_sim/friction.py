@@ -12,8 +12,9 @@ sticks again once its offset fits inside the kinetic cone (so mu_s >= mu_k gives
 usual stick-slip hysteresis). With ``mu_s = mu_k = 0`` the proxy is ``p_free``.
 
 :func:`friction_offset` is the pure rule on 3-vectors; :class:`CoulombFriction` holds
-the coefficients and the stick/slip state between updates. The same rule runs in the
-haptic bridge's 1 kHz local model (:mod:`haptic_bridge.local_model`).
+the coefficients and the stick/slip state between updates. The rule lives in
+:mod:`deformable_haptics_common.friction`: the haptic bridge's 1 kHz local model
+(:mod:`haptic_bridge.local_model`) runs the same one.
 """
 from __future__ import annotations
 
@@ -21,37 +22,10 @@ import math
 
 import numpy as np
 
+from deformable_haptics_common.friction import friction_offset
 from deformable_haptics_common.validation import check_real
 
 __all__ = ['CoulombFriction', 'friction_offset']
-
-
-def friction_offset(tangential_offset: np.ndarray, normal_force_n: float,
-                    coupling_n_per_m: float, mu_static: float, mu_kinetic: float,
-                    sticking: bool) -> tuple[np.ndarray, bool]:
-    """The proxy's tangential offset from its frictionless place, and whether it sticks.
-
-    Args:
-        tangential_offset: where the previous proxy lies on the tangent plane, relative
-            to the frictionless proxy [m], (3,) (normal part already removed).
-        normal_force_n: the normal coupling force F_n [N] (<= 0: no contact, no friction).
-        coupling_n_per_m: the coupling stiffness k_c [N/m] (> 0).
-        mu_static, mu_kinetic: Coulomb coefficients (>= 0).
-        sticking: the proxy stuck at the previous update (a slipping proxy re-sticks
-            inside the kinetic cone, a sticking one holds inside the static cone).
-
-    Returns:
-        ``(offset [m] (3,), sticking)``: the offset to add to the frictionless proxy.
-    """
-    if normal_force_n <= 0.0 or (mu_static <= 0.0 and mu_kinetic <= 0.0):
-        return np.zeros(3), False
-    size = math.sqrt(float(tangential_offset @ tangential_offset))
-    tangential_force = coupling_n_per_m * size
-    hold = (mu_static if sticking else mu_kinetic) * normal_force_n
-    if tangential_force <= hold:
-        return tangential_offset.copy(), True
-    reach = mu_kinetic * normal_force_n / coupling_n_per_m
-    return tangential_offset * (reach / size), False
 
 
 class CoulombFriction:

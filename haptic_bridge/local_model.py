@@ -15,7 +15,7 @@ intermediate representation of Adachi 1995, Mark et al. 1996, Cavusoglu and Tend
   the series stiffness ``(1/k_n + 1/k)^-1`` per metre pressed. ``d <= 0``: the device
   has left the plane, the proxy is the device point (no force);
 - along the plane the proxy follows the friction cone of Ruspini et al. 1997
-  (:func:`deformable_sim.friction.friction_offset`, the same rule the simulator
+  (:func:`deformable_haptics_common.friction.friction_offset`, the rule the simulator
   runs): it holds its place while the tangential force ``k |u|`` is inside
   ``mu_s k d``, otherwise slides on the kinetic cone ``mu_k k d``; frictionless, it
   stays over the device point.
@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from deformable_haptics_common.validation import check_real
-from deformable_sim.friction import friction_offset
+from deformable_haptics_common.friction import friction_offset
 from haptic_bridge.shared import ProxySlot
 
 __all__ = ['LocalContactModel']
