@@ -359,8 +359,6 @@ def test_a_flood_above_the_reader_queue_is_counted(ros):
     bridge = _bridge('bridge', '[0.0, 0.0, 0.07]')
     flooder = None
     try:
-        if not hasattr(bridge._input_subs[0], 'drop_counts'):
-            pytest.skip('this runtime backend does not count reader drops')
         flooder = Answerer('flooder')
         nodes = [bridge, flooder.node]
         assert _spin_until(nodes, lambda: flooder.poses and bridge.count_publishers(
