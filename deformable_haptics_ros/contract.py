@@ -13,6 +13,10 @@ prose. Names are relative, so a namespace or a remap moves both ends together.
   bridge's coupling renders for that proxy in steady state, with the stiffness the
   bridge announced; stamped like the proxy. A diagnostic and, scaled by the
   bridge's ``coupling.feedforward_gain``, a feed-forward term.
+- ``haptic/contact`` (deformable_haptics_interfaces/ContactModel, sim -> bridge): the
+  local contact model of the same reply (contact plane, proxy, the tissue's 3x3
+  stiffness, friction), stamped like the proxy; the bridge's servo loop renders it
+  every tick between replies (haptic_bridge.local_model).
 - ``haptic/coupling`` (Float64, bridge -> sim, latched): the coupling stiffness k
   [N/m] the bridge renders (after its passivity clamp). The bridge owns the one
   coupling; the simulator's proxy solve uses the announced k.
@@ -23,6 +27,7 @@ TOPIC_BUTTONS = 'haptic/buttons'
 TOPIC_PROXY = 'haptic/proxy'
 TOPIC_FEEDBACK = 'haptic/feedback'
 TOPIC_COUPLING = 'haptic/coupling'
+TOPIC_CONTACT = 'haptic/contact'
 TOPIC_REFINE = '~/refine'
 TOPIC_TOOL_MARKERS = 'mesh/tool_markers'
 """visualization_msgs/MarkerArray (sim ->, frame ``world``): tool, proxy and feedback arrow

@@ -112,6 +112,10 @@ PARAMETERS = {
     'tool.radius_m': Param(0.005, 'tool sphere radius [m]', live=True, lo=1e-5, hi=1.0),
     'tool.contact_stiffness_n_per_m': Param(2000.0, 'contact penalty per triangle [N/m]',
                                             live=True, lo=1e-3, hi=1e7),
+    'contact.friction_static': Param(0.0, 'static Coulomb friction mu_s at the proxy (0: '
+                                     'frictionless)', lo=0.0, hi=10.0),
+    'contact.friction_kinetic': Param(0.0, 'kinetic Coulomb friction mu_k at the proxy, at '
+                                      'most mu_s', lo=0.0, hi=10.0),
     'input.max_age_s': Param(0.5, 'inputs older than this are dropped as stale [s]',
                              live=True, lo=1e-3, hi=60.0),
     'input.timeout_s': Param(0.1, 'no fresh pose for this long: tool released [s]', live=True,
@@ -280,6 +284,7 @@ def scene_from(p: dict) -> Scene:
         if p['floating']:          # what the core refuses beyond the declared ranges
             raise ValueError(f'parameter "floating": {exc}') from None
         raise
+    scene.set_friction(p['contact.friction_static'], p['contact.friction_kinetic'])  # names them
     try:
         scene.check_step_work(1.0 / p['rate_hz'])
     except StepWorkExceeded as exc:
