@@ -162,11 +162,21 @@ def test_rosbags_lists_every_topic_with_its_type_and_count(bags):
 
 
 def test_every_recorded_message_decodes_to_its_bytes(bags):
+    """rosbags decodes each message and encodes it back to the recorded bytes.
+
+    Taken raw under rclpy, a message whose CDR length is not a multiple of 4 keeps the
+    up to 3 zero bytes DDS pads its payload with (mesh/marker, mesh/points here), as
+    rosbag2 would record it; rosbags writes the CDR without them.
+    """
     n = 0
     with Reader(bags['run']) as reader:
         for conn, _, raw in reader.messages():
+            raw = bytes(raw)
             msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
-            assert bytes(TYPESTORE.serialize_cdr(msg, conn.msgtype)) == bytes(raw), conn.topic
+            again = bytes(TYPESTORE.serialize_cdr(msg, conn.msgtype))
+            pad = raw[len(again):]
+            assert raw[:len(again)] == again and pad == bytes(len(pad)), conn.topic
+            assert len(pad) == (-len(again)) % 4 or not pad, conn.topic
             n += 1
     assert n == sum(c for _, c in _topics(bags['run']).values())
 
