@@ -83,6 +83,11 @@ simulator:
       radius_m: 0.005
       # (live) contact penalty per triangle [N/m] [0.001, 10000000.0]
       contact_stiffness_n_per_m: 2000.0
+    contact:
+      # (read-only) static Coulomb friction mu_s at the proxy (0: frictionless) [0.0, 10.0]
+      friction_static: 0.0
+      # (read-only) kinetic Coulomb friction mu_k at the proxy, at most mu_s [0.0, 10.0]
+      friction_kinetic: 0.0
     input:
       # (live) inputs older than this are dropped as stale [s] [0.001, 60.0]
       max_age_s: 0.5
