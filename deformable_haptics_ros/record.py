@@ -21,10 +21,12 @@ topic of the contract, :data:`DEFAULT_TOPICS`), ``duration_s`` (0: until
 stopped), ``queue_depth`` (reader history per topic).
 
 Bytes: under rclpy each message is taken serialized (``raw=True``) and
-written as received. On the Cyclone DDS backend a subscription hands decoded
-messages, so each is re-serialized with the runtime's codec: the bytes
-received for a sender that writes zero padding (ours: encode, decode and encode
-again give the same bytes, test/deformable_haptics_ros/test_record.py). ``publish_time`` is
+written as received, as rosbag2 does (with the up to 3 zero bytes DDS pads a
+payload to a multiple of 4 with). On the Cyclone DDS backend a subscription
+hands decoded messages, so each is re-serialized with the runtime's codec: the
+CDR received, without that trailing padding, for a sender that writes zero
+padding between fields (ours: encode, decode and encode again give the same
+bytes, test/deformable_haptics_ros/test_record.py). ``publish_time`` is
 the sample's DDS source timestamp, ``log_time`` the receive time.
 """
 from __future__ import annotations
