@@ -21,6 +21,7 @@ import time
 import numpy as np
 
 import ros_runtime as rt
+from ros_runtime.msgs import ContactModel as ContactModelMsg
 from ros_runtime.msgs import (ColorRGBA, DiagnosticArray, DiagnosticStatus, Float64, KeyValue,
                               Marker,
                               Mesh, MeshTriangle, Point, PointCloud2, PointField, PoseStamped,
@@ -28,6 +29,7 @@ from ros_runtime.msgs import (ColorRGBA, DiagnosticArray, DiagnosticStatus, Floa
 
 from deformable_haptics_ros import contract
 from deformable_haptics_ros import conversions as conv
+from deformable_haptics_ros.contact_conversions import contact_model_to_ros
 from deformable_haptics_ros.input_gate import InputGate, clip
 from deformable_haptics_ros.node_parameters import (check_value, declare_parameters,
                                                     report_bad_parameters,
@@ -71,6 +73,13 @@ class SimulatorNode(rt.Node):
         self.pub_feedback = pub(WrenchStamped, contract.TOPIC_FEEDBACK, rt.QOS_SENSOR_DATA)
         self.pub_proxy = pub(PoseStamped, contract.TOPIC_PROXY, rt.QOS_SENSOR_DATA)
         self._proxy_msg, self._feedback_msg = PoseStamped(), WrenchStamped()
+        self.pub_contact, self._contact_sequence = None, 0   # haptic/contact: the local model
+        if ContactModelMsg is None:
+            self.get_logger().warning(f'{contract.TOPIC_CONTACT} not published: source the '
+                                      'colcon-built deformable_haptics_interfaces')
+        else:
+            self.pub_contact = pub(ContactModelMsg, contract.TOPIC_CONTACT, rt.QOS_SENSOR_DATA)
+            self._contact_msg = ContactModelMsg()
         self._marker = Marker()        # refilled each publish: its Point objects are reused
         self.pub_marker = pub(Marker, 'mesh/marker', rt.QOS_DEFAULT)
         self.pub_points = pub(PointCloud2, 'mesh/points', rt.QOS_SENSOR_DATA)
@@ -187,6 +196,11 @@ class SimulatorNode(rt.Node):
         fb = self._feedback_msg
         fb.header.stamp, fb.header.frame_id = stamp, self.device_frame
         self.pub_feedback.publish(conv.wrench_to_ros(fb, reply.force_device))
+        if self.pub_contact is not None and reply.contact is not None:
+            self._contact_sequence += 1
+            self.pub_contact.publish(contact_model_to_ros(
+                self._contact_msg, reply.contact, stamp=stamp, frame_id=self.device_frame,
+                sequence=self._contact_sequence))
 
     def refine_at_tool(self, radius_m: float) -> int:
         """Refine around the proxy (the apex without a tool) within ``refine.*``; nodes added."""
