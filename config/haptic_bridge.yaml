@@ -51,6 +51,12 @@ haptic_bridge:
       damping_ns_per_m: 0.5
       # (live) fraction of haptic/feedback added to the coupling force [0.0, 1.0]
       feedforward_gain: 0.0
+      # (read-only) render the simulator's local contact model (haptic/contact) every servo
+      # tick between replies, blended to each new reply; false: the reply's proxy as it comes
+      local_model: true
+      # (read-only) time constant of the blend from one reply's contact model to the next
+      # [s] [0.0001, 1.0]
+      local_model_blend_s: 0.003
       # (live) fraction of the device damping the coupling may use [0.05, 0.99]
       passivity_margin: 0.9
       # (live) a proxy within this distance of the pose it answers (matched by stamp) means

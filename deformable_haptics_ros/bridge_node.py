@@ -17,10 +17,11 @@ import time
 from typing import Optional
 
 import ros_runtime as rt
-from ros_runtime.msgs import (DiagnosticArray, DiagnosticStatus, Float64, Joy, KeyValue,
-                              PoseStamped, WrenchStamped)
+from ros_runtime.msgs import (ContactModel, DiagnosticArray, DiagnosticStatus, Float64, Joy,
+                              KeyValue, PoseStamped, WrenchStamped)
 
 from deformable_haptics_ros import contract, conversions as conv
+from deformable_haptics_ros.contact_conversions import contact_slots_from_ros
 from deformable_haptics_ros.bridge_parameters import PARAMETERS, bridge_settings, servo_update
 from deformable_haptics_ros.input_gate import InputGate, never_raises
 from deformable_haptics_ros.node_parameters import (
@@ -79,7 +80,10 @@ class HapticBridgeNode(rt.Node):
                     max_rate_hz=self.params['input.max_rate_hz'])
         self.proxy_gate = InputGate(contract.TOPIC_PROXY, **gate)
         self.feedback_gate = InputGate(contract.TOPIC_FEEDBACK, **gate)
+        self.contact_gate = InputGate(contract.TOPIC_CONTACT, **gate)
         qos = rt.QOS_SENSOR_DATA
+        if ContactModel is not None:   # the local model the servo renders between replies
+            self.create_subscription(ContactModel, contract.TOPIC_CONTACT, self._on_contact, qos)
         self.pose_pub = self.create_publisher(PoseStamped, contract.TOPIC_POSE, qos)
         self.wrench_pub = self.create_publisher(WrenchStamped, contract.TOPIC_WRENCH, qos)
         # Refilled each tick, not rebuilt: publish() serializes at once (a measured cost).
@@ -127,7 +131,7 @@ class HapticBridgeNode(rt.Node):
             if name in changes:
                 self.destroy_timer(getattr(self, timer))
                 setattr(self, timer, self.create_timer(1.0 / changes[name], callback))
-        for gate in (self.proxy_gate, self.feedback_gate):
+        for gate in (self.proxy_gate, self.feedback_gate, self.contact_gate):
             gate.configure(max_age_s=self.params['input.max_age_s'],
                            max_rate_hz=self.params['input.max_rate_hz'])
         if changes:
@@ -150,6 +154,17 @@ class HapticBridgeNode(rt.Node):
             free = kind is ReplyKind.FREE_SPACE
             self.runner.set_proxy(position, free_space=free)
             self._counts['free_space'] += free
+
+    @never_raises('haptic/contact callback')
+    def _on_contact(self, msg) -> None:
+        now, slots = self.get_clock().now().nanoseconds, None
+        reason = self.contact_gate.check(msg.header, now)
+        if reason is None and not self.replies.ours(conv.stamp_to_ns(msg.header.stamp)):
+            reason = NOT_OUR_POSE
+        if reason is None:
+            slots, reason = contact_slots_from_ros(msg, time.monotonic())
+        if self._admitted(self.contact_gate, reason or None, now):
+            self.runner.set_contact_model(slots)
 
     @never_raises('haptic/feedback callback')
     def _on_feedback(self, msg) -> None:

@@ -79,6 +79,12 @@ PARAMETERS = {
         'no contact: no spring is rendered, so the stylus does not drag the delayed proxy '
         'through free space; 0 = always render the spring [m]', live=True, lo=0.0, hi=0.01,
         renamed_from=('free_space_tolerance_m',)),
+    'coupling.local_model': Param(
+        True, "render the simulator's local contact model (haptic/contact) every servo tick "
+        "between replies, blended to each new reply; false: the reply's proxy as it comes"),
+    'coupling.local_model_blend_s': Param(
+        0.003, "time constant of the blend from one reply's contact model to the next [s]",
+        lo=1e-4, hi=1.0),
     'safety.max_force_n': Param(
         0.0, 'extra force clamp [N]; 0 = the device nominal continuous force (a larger value '
         'never raises the clamp)', live=True, lo=0.0, hi=100.0, renamed_from=('max_force_n',)),
@@ -135,6 +141,8 @@ SERVO_FIELDS = {
     'coupling.damping_ns_per_m': 'damping_ns_per_m',
     'coupling.feedforward_gain': 'feedforward_gain',
     'coupling.passivity_margin': 'passivity_margin',
+    'coupling.local_model': 'local_model',
+    'coupling.local_model_blend_s': 'local_model_blend_s',
     'safety.max_force_n': 'max_force_n',
     'input.timeout_s': 'input_timeout_s',
     'safety.ramp_time_s': 'ramp_time_s',

@@ -106,6 +106,17 @@ class ServoRunner(abc.ABC):
             self._proxy_buf[4] = 1.0 if free_space else 0.0
             self.shared.proxy.write(self._proxy_buf)
 
+    def set_contact_model(self, slots) -> None:
+        """Hand the latest reply's contact model to the loop (local_model.py renders it).
+
+        Args:
+            slots: a proxy block, shape (PROXY_SLOTS,), as
+                :func:`~haptic_bridge.shared.pack_contact_model` fills it.
+        """
+        with self._lock:
+            self._proxy_buf[:] = slots
+            self.shared.proxy.write(self._proxy_buf)
+
     def set_feedback(self, force, receipt_time: Optional[float] = None) -> None:
         """Hand the latest simulator feedback force [N], shape (3,), to the loop."""
         with self._lock:
