@@ -26,26 +26,35 @@ SIMULATOR = 'deformable_haptics_ros.simulator_node'
 ROTATION = np.array([0.0, 0.5, 0.0, 0.5])      # 90 degrees about y, not normalised
 
 
-@pytest.fixture
-def tf_listener(ros_domain):
-    """An rclpy node in the module's domain; rclpy shut down after the test."""
+@pytest.fixture(scope='module')
+def tf_listener(domain_id):
+    """One rclpy node in the module's domain, on loopback like the children, for the module."""
+    import os
+
     import rclpy
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node('tf_listener', context=context)
-    yield rclpy, node, context
-    node.destroy_node()
-    rclpy.shutdown(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+    with node_processes.domain_environ(domain_id):
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        node = rclpy.create_node('tf_listener', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        yield node, executor
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
 
 
 @pytest.mark.parametrize('backend', ['rclpy', 'cyclonedds'])
 def test_rclpy_listener_reads_the_static_transform(tf_listener, domain_id, tmp_path, backend):
-    rclpy, node, context = tf_listener
-    from rclpy.executors import SingleThreadedExecutor
+    node, executor = tf_listener
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from tf2_msgs.msg import TFMessage
+    # The child discovers on loopback like this process (conftest), on either backend.
     env = node_processes.child_env(domain_id, inherit_pythonpath=backend == 'rclpy',
-                                   DEFORMABLE_HAPTICS_BACKEND=backend, PYTHONUNBUFFERED='1')
+                                   DEFORMABLE_HAPTICS_BACKEND=backend, PYTHONUNBUFFERED='1',
+                                   ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     log = tmp_path / 'simulator.log'
     proc = node_processes.spawn_module(
         SIMULATOR, log, '-p', 'subdivisions:=2', '-p', 'scene_frame:=world',
@@ -61,11 +70,10 @@ def test_rclpy_listener_reads_the_static_transform(tf_listener, domain_id, tmp_p
         static_qos = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                                 reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        node.create_subscription(TFMessage, '/tf_static', heard.append, static_qos)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
+        sub = node.create_subscription(TFMessage, '/tf_static', heard.append, static_qos)
         while time.monotonic() < deadline and not heard:
             executor.spin_once(timeout_sec=0.1)
+        node.destroy_subscription(sub)
         assert heard, f'no /tf_static from the {backend} simulator:\n{log.read_text()[-3000:]}'
     finally:
         node_processes.stop(proc)
