@@ -41,6 +41,8 @@ import time
 
 import numpy as np
 
+from deformable_haptics_common.progress import Progress
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PAIRS = [
     ('cyclonedds', 'cyclonedds'),
@@ -356,6 +358,7 @@ def main(argv=None) -> int:
         'pairs': [],
     }
     observer = _Observer(domain)
+    progress = Progress('backends', len(pairs))
     try:
         for sim_backend, bridge_backend in pairs:
             if 'rclpy' in (sim_backend, bridge_backend) and not have_rclpy:
@@ -366,6 +369,8 @@ def main(argv=None) -> int:
                         'skipped': 'rclpy not importable (source ROS 2 Jazzy)',
                     }
                 )
+                progress.done(f'simulator {sim_backend}, bridge {bridge_backend}',
+                              note='skipped: rclpy not importable')
                 continue
             results['pairs'].append(
                 run_pair(
@@ -379,6 +384,7 @@ def main(argv=None) -> int:
                     ready_timeout_s=args.ready_timeout,
                 )
             )
+            progress.done(f'simulator {sim_backend}, bridge {bridge_backend}')
     finally:
         observer.close()
     with open(os.path.join(args.out, 'results.json'), 'w') as fh:

@@ -1,4 +1,11 @@
-"""Shared helpers: machine info, timing, result/report writing, argument parsing."""
+"""Shared helpers: machine info, timing, result/report writing, argument parsing.
+
+Progress and plot styles come from :mod:`deformable_haptics_common` (re-exported
+here): ``bo.progress(total)`` writes a line per case with elapsed time and ETA to
+stderr; ``series_style(k, points=n)`` gives series k its own colour, marker, line
+style and width; ``subplots(...)`` makes a constrained-layout figure;
+``finish_axes(ax, title, xlabel, ylabel)`` wraps the title to the axes.
+"""
 from __future__ import annotations
 
 import argparse
@@ -12,8 +19,11 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from deformable_haptics_common.plot_style import finish_axes, series_style, subplots
+from deformable_haptics_common.progress import Progress
+
 __all__ = ['machine_info', 'time_call', 'BenchmarkOutput', 'parse_args', 'md_table',
-           'finite_or_none']
+           'finite_or_none', 'Progress', 'series_style', 'subplots', 'finish_axes']
 
 
 def machine_info() -> dict:
@@ -104,6 +114,11 @@ class BenchmarkOutput:
 
     def md(self, text: str) -> None:
         self.report.append(text)
+
+    def progress(self, total: float, *, cases: int | None = None) -> Progress:
+        """A :class:`Progress` labelled with this benchmark's name (lines to stderr)."""
+        label = f'{self.name} quick' if self.quick else self.name
+        return Progress(label, total, cases=cases)
 
     def figure(self, fig, filename: str) -> None:
         path = os.path.join(self.out, filename)

@@ -32,6 +32,9 @@ import time
 
 import numpy as np
 
+from deformable_haptics_common.plot_style import subplots, wrap_title
+from deformable_haptics_common.progress import Progress
+
 GOAL_P99_MS = 1.5
 GOAL_MAX_GAP_MS = 5.0
 
@@ -211,14 +214,11 @@ def run_config(name: str, *, duration_s: float, domain: str, warmup_s: float = 0
 
 
 def _plot(results: dict, path: str) -> None:
-    import matplotlib
-
-    matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     names = list(results)
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.2 * len(names)), sharex=True)
-    axes = np.atleast_1d(axes)
+    fig, axes = subplots(len(names), 1, figsize=(8, 2.4 * len(names)), sharex=True)
+    axes = axes[:, 0]
     top = max(
         10.0,
         max(
@@ -235,7 +235,8 @@ def _plot(results: dict, path: str) -> None:
         ax.axvline(GOAL_P99_MS, color='tab:orange', lw=1, label=f'p99 goal {GOAL_P99_MS} ms')
         ax.axvline(GOAL_MAX_GAP_MS, color='tab:red', lw=1, label=f'gap limit {GOAL_MAX_GAP_MS} ms')
         r = results[name]
-        ax.set_title(
+        wrap_title(
+            ax,
             f'{name}: median {r["interval_median_ms"]:.3f} ms, p99 {r["interval_p99_ms"]:.3f} ms, '
             f'max {r["interval_max_ms"]:.2f} ms',
             fontsize=9,
@@ -243,8 +244,7 @@ def _plot(results: dict, path: str) -> None:
         ax.set_ylabel('ticks')
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel('servo tick interval [ms] (clipped at the right edge)')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches='tight')
     plt.close(fig)
 
 
@@ -315,16 +315,15 @@ def main(argv=None) -> int:
     import ros_runtime as rt
 
     results = {}
+    progress = Progress('servo quick' if args.quick else 'servo', len(names))
     for name in names:
-        print(f'[servo] {name}: {duration:g} s ...', file=sys.stderr, flush=True)
         results[name] = run_config(name, duration_s=duration, domain=str(args.domain))
         r = results[name]
-        print(
-            f'[servo] {name}: median {r["interval_median_ms"]:.3f} ms, '
+        progress.done(
+            f'{name} ({duration:g} s)',
+            note=f'median {r["interval_median_ms"]:.3f} ms, '
             f'p99 {r["interval_p99_ms"]:.3f} ms, max {r["interval_max_ms"]:.2f} ms, '
             f'missed {r["missed_ticks"]}, gaps>5ms {r["gaps_over_5ms"]}',
-            file=sys.stderr,
-            flush=True,
         )
     meta = {
         'cpu_count': os.cpu_count(),

@@ -156,11 +156,18 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     bo = BenchmarkOutput('skip', out, quick=quick)
     n = 642 if quick else 10242
     repeats = 3 if quick else 9
-    zero = _zero_terms(n, repeats) + _tool_volume_publish(n, repeats)
+    progress = bo.progress(5)
+    zero = _zero_terms(n, repeats)
+    progress.done(f'zero terms, {n} nodes')
+    zero += _tool_volume_publish(n, repeats)
+    progress.done(f'tool, volume, publish, {n} nodes')
     sleep = _sleep(162 if quick else 2562, 20 if quick else 200)
+    progress.done('sleep')
     steps = 20 if quick else 100
-    region = _active_region(642 if quick else 10242, steps, 'local') \
-        + _active_region(642 if quick else 10242, steps, 'tissue')
+    region = _active_region(642 if quick else 10242, steps, 'local')
+    progress.done('active region, local press')
+    region += _active_region(642 if quick else 10242, steps, 'tissue')
+    progress.done('active region, tissue')
     bo.results.update(zero_terms=zero, sleep=sleep, active_region=region, nodes=n)
     bo.md(f'## Zero terms and per-step extras ({n} nodes), ms per call\n')
     bo.md(md_table(['item', 'skipped ms', 'evaluated ms', 'saved ms', 'error [m]'],

@@ -163,7 +163,9 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     bo = BenchmarkOutput('stability', out, quick=quick)
     steps_default = 15 if quick else 60
     rows, records = [], []
-    for case in cases(quick):
+    all_cases = cases(quick)
+    progress = bo.progress(len(all_cases))
+    for case in all_cases:
         steps = steps_default
         if case['dt'] < 1e-3:
             steps = max(steps, 10) if quick else 100
@@ -173,6 +175,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
         rec = {'axis': case['axis'], 'value': case['value'], 'integrator': case['integrator'],
                'nodes': case['mesh'].vertex_count, 'dt_s': case['dt'], **r}
         records.append(rec)
+        progress.done(f'{case["integrator"]} {case["axis"]} = {case["value"]}',
+                      note=rec['status'])
         rows.append([rec['axis'], rec['value'], rec['integrator'], rec['nodes'], rec['dt_s'],
                      rec['status'], rec['recoveries'], rec['max_abs_volume_pct'], rec['cause']])
     counts = {s: sum(1 for r in records if r['status'] == s)

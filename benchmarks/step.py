@@ -13,7 +13,8 @@ import numpy as np
 
 from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
 
-from .common import BenchmarkOutput, md_table, parse_args, plt, time_call
+from .common import (BenchmarkOutput, finish_axes, md_table, parse_args, series_style, subplots,
+                     time_call)
 from .reference_integrators import ReferenceImplicitEuler, ReferenceSemiImplicitEuler
 from .scenes import icosphere_model, press_node
 
@@ -82,6 +83,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     rows_e, rows_i = [], []
     results = {'explicit': {}, 'implicit': {}, 'reference_figures': REFERENCE_FIGURES,
                'material': 'tissue', 'sizes': sizes}
+    # Work per size ~ node count: the ETA follows the sizes left, not the count.
+    progress = bo.progress(sum(sizes), cases=len(sizes))
     for n in sizes:
         model = icosphere_model(n, material='tissue')
         substeps = 50 if n <= 2562 else (20 if n <= 10242 else 10)
@@ -105,6 +108,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                 rows_i.append([n, kernel, tol, imp[key]['ms_per_step'],
                                imp[key]['ms_per_step_min'], imp[key]['cg_iterations_mean']])
         results['implicit'][str(n)] = imp
+        progress.done(f'{n} nodes', work=n,
+                      note=f'explicit {e["fast"]["ms_per_substep"]:.3g} ms/substep')
     bo.results.update(results)
     bo.md('## Explicit (semi-implicit Euler), tissue material, ms per substep\n')
     bo.md('Substeps amortised in one call; "1/call" is one substep per `step` call '
@@ -117,25 +122,22 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     bo.md('## Implicit (backward Euler, 1 Newton iteration), dt = 1 ms, tissue, 0.5 N press\n')
     bo.md(md_table(['nodes', 'kernel', 'CG tol', 'ms/step median', 'ms/step min',
                     'CG iterations'], rows_i))
-    pyplot = plt()
-    fig, ax = pyplot.subplots(1, 2, figsize=(10, 4))
+    fig, axes = subplots(1, 2, figsize=(10, 4))
+    ax = axes[0]
     ns = np.array(sizes)
-    for kernel, style in (('fast', 'o-'), ('reference', 's--')):
+    for k, kernel in enumerate(('fast', 'reference')):
         ax[0].loglog(ns, [results['explicit'][str(n)][kernel]['ms_per_substep'] for n in sizes],
-                     style, label=f'{kernel} kernel')
+                     label=f'{kernel} kernel', **series_style(k))
         ax[1].loglog(ns, [results['implicit'][str(n)][f'{kernel}_tol1e-06']['ms_per_step']
-                          for n in sizes], style, label=f'{kernel}, tol 1e-6')
+                          for n in sizes], label=f'{kernel}, tol 1e-6', **series_style(k))
     if not quick:
         ax[1].loglog(ns, [results['implicit'][str(n)]['fast_tol0.001']['ms_per_step']
-                          for n in sizes], 'o:', label='fast, tol 1e-3')
+                          for n in sizes], label='fast, tol 1e-3', **series_style(2))
     ax[0].loglog([2562, 10242], [0.08, 0.35], 'k^', label='plain numba (issue)')
     ax[0].loglog([2562, 10242], [0.15, 0.48], 'kv', label='Newton CPU (issue)')
     ax[0].loglog([10242], [0.1], 'kx', label='memory floor (issue)')
-    ax[0].set(xlabel='nodes', ylabel='ms per substep', title='explicit substep')
-    ax[1].set(xlabel='nodes', ylabel='ms per step', title='implicit step, dt 1 ms')
-    for a in ax:
-        a.legend(fontsize=7)
-        a.grid(True, which='both', alpha=0.3)
+    finish_axes(ax[0], 'explicit substep', 'nodes', 'ms per substep', fontsize=7)
+    finish_axes(ax[1], 'implicit step, dt 1 ms', 'nodes', 'ms per step', fontsize=7)
     bo.figure(fig, 'step_times.png')
     return bo
 

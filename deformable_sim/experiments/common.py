@@ -1,4 +1,9 @@
-"""Helpers shared by the experiments: load directions and figure output."""
+"""Helpers shared by the experiments: load directions, figure output and progress.
+
+Figures use :mod:`deformable_haptics_common.plot_style` (a distinct colour, marker
+and line style per series, constrained layout, wrapped titles); long runs write
+a progress line per case to stderr (:class:`deformable_haptics_common.progress.Progress`).
+"""
 from __future__ import annotations
 
 import json
@@ -6,7 +11,11 @@ import os
 
 import numpy as np
 
-__all__ = ['inward_normal', 'finish_axes', 'save_figure', 'write_outputs']
+from deformable_haptics_common.plot_style import finish_axes, series_style, subplots
+from deformable_haptics_common.progress import Progress
+
+__all__ = ['inward_normal', 'finish_axes', 'series_style', 'subplots', 'Progress',
+           'save_figure', 'write_outputs']
 
 
 def inward_normal(mesh, node: int) -> np.ndarray:
@@ -17,20 +26,16 @@ def inward_normal(mesh, node: int) -> np.ndarray:
     return -normal / np.linalg.norm(normal)
 
 
-def finish_axes(ax, title: str, xlabel: str, ylabel: str, **legend) -> None:
-    """Title, axis labels, a light grid and the legend (``legend``: its keyword options)."""
-    ax.set_title(title)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend(**legend)
-
-
 def save_figure(fig, out: str, filename: str) -> str:
-    """Lay out, write ``out/filename`` at 110 dpi, close; returns the file name."""
+    """Write ``out/filename`` at 110 dpi (nothing cut off at the edges), close; returns the name.
+
+    The figure should come from :func:`subplots` (constrained layout); others are
+    laid out with ``tight_layout`` first.
+    """
     import matplotlib.pyplot as plt
-    fig.tight_layout()
-    fig.savefig(os.path.join(out, filename), dpi=110)
+    if fig.get_layout_engine() is None:
+        fig.tight_layout()
+    fig.savefig(os.path.join(out, filename), dpi=110, bbox_inches='tight')
     plt.close(fig)
     return filename
 

@@ -20,7 +20,8 @@ from .. import shapes
 from ..integrators import ImplicitEuler
 from ..model import Material, Scheme, build_model
 from ..simulation import Simulation
-from .common import finish_axes, inward_normal, save_figure, write_outputs
+from .common import (Progress, finish_axes, inward_normal, save_figure, series_style, subplots,
+                     write_outputs)
 
 SCHEMES = [Scheme.A, Scheme.B, Scheme.C, Scheme.C_BARYCENTRIC]
 SIZE_M = 0.1          # sphere radius / ellipsoid major semi-axis / phantom base radius
@@ -81,7 +82,9 @@ def gravity(args) -> dict:
     """Figures 7-8: gravity on, volume variation over time."""
     results = {}
     series = {}
-    for set_name, (material, _forces, size) in material_sets().items():
+    sets = material_sets()
+    progress = Progress('gravity', total=len(sets) * 3 * len(SCHEMES))
+    for set_name, (material, _forces, size) in sets.items():
         material = material.with_gravity(True)
         for shape_name, (mesh, fixed, centre, _node) in scene_shapes(args.subdivisions,
                                                                       size).items():
@@ -104,6 +107,8 @@ def gravity(args) -> dict:
                 }
                 results.setdefault(shape_name, {}).setdefault(set_name, {})[scheme.value] = entry
                 series.setdefault(shape_name, {}).setdefault(set_name, {})[scheme.value] = var
+                progress.done(f'{shape_name} {set_name} {scheme.value}',
+                              note=f'max |dV| {entry["max_volume_variation_pct"]:.3g} %')
     return {'experiment': 'gravity', 'results': results}, series
 
 
@@ -149,7 +154,9 @@ def force(args) -> dict:
     coarsest (``sparse_node``): the schemes rank differently at the two.
     """
     results = {}
-    for set_name, (material, forces, size) in material_sets().items():
+    sets = material_sets()
+    progress = Progress('force', total=len(sets) * 3 * len(FORCE_SCHEMES))
+    for set_name, (material, forces, size) in sets.items():
         material = material.with_gravity(False)
         for shape_name, (mesh, fixed, centre, node) in scene_shapes(args.subdivisions,
                                                                      size).items():
@@ -161,39 +168,39 @@ def force(args) -> dict:
                 rows['sparse_node'] = _press_rows(model, sparse, inward_normal(mesh, sparse),
                                                   forces, args)
                 results.setdefault(shape_name, {}).setdefault(set_name, {})[scheme.value] = rows
+                progress.done(f'{shape_name} {set_name} {scheme.value}, '
+                              f'{2 * len(forces)} presses')
     return {'experiment': 'force', 'results': results}, None
 
 
 def _plot_gravity(series, out, dt):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
     paths = []
     for set_name in material_sets():
-        fig, axes = plt.subplots(1, len(series), figsize=(5 * len(series), 3.6), squeeze=False)
+        fig, axes = subplots(1, len(series), figsize=(5 * len(series), 3.8))
         for ax, (shape_name, per_set) in zip(axes[0], series.items()):
-            for scheme, var in per_set[set_name].items():
-                ax.plot(np.arange(var.shape[0]) * dt, var, label=scheme)
+            for k, (scheme, var) in enumerate(per_set[set_name].items()):
+                ax.plot(np.arange(var.shape[0]) * dt, var, label=scheme,
+                        **series_style(k, points=var.shape[0]))
             finish_axes(ax, f'{shape_name} ({set_name})', 'time [s]', 'volume variation [%]')
         paths.append(save_figure(fig, out, f'gravity_volume_{set_name}.png'))
     return paths
 
 
 def _plot_force(results, out):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
     paths = []
     for set_name in material_sets():
-        fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 3.6), squeeze=False)
+        fig, axes = subplots(1, len(results), figsize=(5 * len(results), 4.0))
         for ax, (shape_name, per_set) in zip(axes[0], results.items()):
-            for scheme, rows in per_set[set_name].items():
-                line, = ax.plot(rows['forces_N'], rows['mean_volume_variation_pct'], 'o-',
-                                label=f'{scheme} dense node')
-                ax.plot(rows['forces_N'], rows['sparse_node']['mean_volume_variation_pct'], 's--',
-                        color=line.get_color(), label=f'{scheme} coarse node')
+            for k, (scheme, rows) in enumerate(per_set[set_name].items()):
+                # Scheme: colour, marker and width; node: solid (dense) or dotted (coarse).
+                style = series_style(k)
+                ax.plot(rows['forces_N'], rows['mean_volume_variation_pct'],
+                        label=f'{scheme} dense node', **{**style, 'linestyle': '-'})
+                ax.plot(rows['forces_N'], rows['sparse_node']['mean_volume_variation_pct'],
+                        label=f'{scheme} coarse node',
+                        **{**style, 'linestyle': ':', 'markerfacecolor': style['color']})
             finish_axes(ax, f'{shape_name} ({set_name})', 'force [N]',
-                        'mean |volume variation| [%]')
+                        'mean |volume variation| [%]', ncol=2, fontsize=7)
         paths.append(save_figure(fig, out, f'force_volume_{set_name}.png'))
     return paths
 

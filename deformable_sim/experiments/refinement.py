@@ -38,7 +38,8 @@ from ..integrators import ImplicitEuler
 from ..mesh import SurfaceMesh
 from ..model import Material, Scheme, build_model
 from ..refine import RefinementMethod, faces_touching_ball, refine_region
-from .common import finish_axes, inward_normal, save_figure, write_outputs
+from .common import (Progress, finish_axes, inward_normal, save_figure, series_style, subplots,
+                     write_outputs)
 
 __all__ = ['SCHEMES', 'MODES', 'Scene', 'scenes', 'patch_loads', 'node_response',
            'deviation_stats', 'run_experiment', 'main']
@@ -190,6 +191,13 @@ def run_experiment(args) -> tuple[dict, dict]:
     mid = len(args.forces) // 2
     # "Late" statistics skip the first 10 % of the run (the start transient).
     late_from = max(1, int(round(0.1 * steps)))
+    # Progress in runs of ``steps`` steps: 2 meshes per force per case, and the
+    # diagnostics' 2 variants x 2 meshes per scheme and mode.
+    case_runs = 2 * len(args.forces)
+    diagnostic_runs = 0 if args.no_diagnostics else 4 * len(schemes) * len(args.modes)
+    progress = Progress('refinement', cases=len(args.shapes) * (
+        len(args.modes) * len(schemes) + (0 if args.no_diagnostics else 1)),
+        total=len(args.shapes) * (len(args.modes) * len(schemes) * case_runs + diagnostic_runs))
     for scene in scenes(args.subdivisions, args.shapes):
         refine_radius = args.refine_radius * scene.edge_length
         patch_radius = args.patch_radius * scene.edge_length
@@ -250,9 +258,12 @@ def run_experiment(args) -> tuple[dict, dict]:
                         curves[scene.name, mode, scheme.value] = (magnitude, u['coarse'],
                                                                   u['refined'])
                 doc['results'].setdefault(scene.name, {}).setdefault(mode, {})[scheme.value] = rows
+                progress.done(f'{scene.name} {mode} {scheme.value}', work=case_runs,
+                              note=f'{len(args.forces)} forces')
         if not args.no_diagnostics:
             doc['diagnostics'][scene.name] = _diagnose(args, scene, meshes, loads, schemes,
                                                        steps, material, args.forces[mid])
+            progress.done(f'{scene.name} diagnostics', work=diagnostic_runs)
     doc['verdict'] = verdict(doc['results'])
     return doc, curves
 
@@ -319,36 +330,36 @@ def verdict(results: dict) -> dict:
 
 
 def _plot(doc, curves, out) -> list[str]:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
     paths = []
     for shape, per_mode in doc['results'].items():
-        fig, axes = plt.subplots(len(per_mode), 2, figsize=(10, 3.4 * len(per_mode)),
-                                 squeeze=False)
+        fig, axes = subplots(len(per_mode), 2, figsize=(10, 3.6 * len(per_mode)))
         for row, (mode, per_scheme) in zip(axes, per_mode.items()):
             for ax, key, title in ((row[0], 'mean_deviation_m', 'mean'),
                                    (row[1], 'std_deviation_m', 'standard deviation')):
-                for scheme, rows in per_scheme.items():
-                    ax.plot(rows['forces_N'], 1e3 * np.asarray(rows[key]), 'o-', label=scheme)
+                for k, (scheme, rows) in enumerate(per_scheme.items()):
+                    ax.plot(rows['forces_N'], 1e3 * np.asarray(rows[key]), label=scheme,
+                            **series_style(k))
                 finish_axes(ax, f'{shape}, {mode} load: {title} of deviation', 'force [N]',
                             'deviation [mm]')
         paths.append(save_figure(fig, out, f'refinement_deviation_{shape}.png'))
     # Displacement curves (middle force) to show what the numbers summarise.
     shapes_ = list(doc['results'])
     if curves:
-        fig, axes = plt.subplots(len(shapes_), 2, figsize=(10, 3.4 * len(shapes_)), squeeze=False)
+        fig, axes = subplots(len(shapes_), 2, figsize=(10, 4.0 * len(shapes_)))
         for r, shape in enumerate(shapes_):
             for c, mode in enumerate(MODES):
                 ax = axes[r][c]
-                for scheme in doc['results'][shape].get(mode, {}):
+                for k, scheme in enumerate(doc['results'][shape].get(mode, {})):
                     if (shape, mode, scheme) not in curves:
                         continue
                     magnitude, uc, uf = curves[shape, mode, scheme]
                     t = np.arange(uc.shape[0]) * doc['meta']['args']['dt']
-                    line, = ax.plot(t, 1e3 * np.linalg.norm(uc, axis=1), label=f'{scheme} coarse')
-                    ax.plot(t, 1e3 * np.linalg.norm(uf, axis=1), '--', color=line.get_color(),
-                            label=f'{scheme} refined')
+                    # Scheme: colour, marker, width; coarse solid, refined dotted.
+                    style = series_style(k, points=t.size)
+                    ax.plot(t, 1e3 * np.linalg.norm(uc, axis=1), label=f'{scheme} coarse',
+                            **{**style, 'linestyle': '-'})
+                    ax.plot(t, 1e3 * np.linalg.norm(uf, axis=1), label=f'{scheme} refined',
+                            **{**style, 'linestyle': ':', 'markerfacecolor': style['color']})
                     ax.set_title(f'{shape}, {mode} load, {magnitude:g} N')
                 if not ax.lines:
                     ax.set_visible(False)       # mode not run
