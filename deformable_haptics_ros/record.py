@@ -65,6 +65,8 @@ TOPIC_TYPES: Dict[str, Tuple[str, str, str]] = {
     'mesh/points': ('sensor_msgs/msg/PointCloud2', 'PointCloud2', 'QOS_SENSOR_DATA'),
     'mesh/topology': ('shape_msgs/msg/Mesh', 'Mesh', 'QOS_LATCHED'),
     'mesh/marker': ('visualization_msgs/msg/Marker', 'Marker', 'QOS_DEFAULT'),
+    contract.TOPIC_TOOL_MARKERS: ('visualization_msgs/msg/MarkerArray', 'MarkerArray',
+                                  'QOS_DEFAULT'),
     '/diagnostics': ('diagnostic_msgs/msg/DiagnosticArray', 'DiagnosticArray', 'QOS_DEFAULT'),
     '/tf_static': ('tf2_msgs/msg/TFMessage', 'TFMessage', 'QOS_LATCHED'),
     '/tf': ('tf2_msgs/msg/TFMessage', 'TFMessage', 'QOS_DEFAULT'),
