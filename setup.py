@@ -43,8 +43,13 @@ setup(
             'rosbags>=0.10',
             'matplotlib>=3.7',
             'ruff>=0.6',
+            # The browser view and its headless-Chromium test (test_view.py).
+            'viser>=1.1.1,<2',
         ],
         'plots': ['matplotlib>=3.7'],
+        # The browser view (deformable_haptics_ros.view, `make view`): viser serves its own
+        # built web client, so it works offline.
+        'view': ['viser>=1.1.1,<2'],
         # `record` and mock.replay_bag: rosbag2 MCAP bags.
         'bag': ['mcap>=1.1', 'mcap-ros2-support>=0.5'],
         # Peer simulators, only for the scaling benchmark.
