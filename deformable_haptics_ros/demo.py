@@ -256,6 +256,13 @@ def main(argv=None) -> int:
     parser.add_argument(
         '--out', default=os.path.join(ROOT, 'out', 'demo'), help='directory for logs and summaries'
     )
+    parser.add_argument(
+        '--view',
+        action='store_true',
+        help='also serve the browser view (deformable_haptics_ros.view, the view extra) and '
+        'print its URL; `make view`',
+    )
+    parser.add_argument('--view-port', type=int, default=8080, help='the browser view port')
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     sim_summary = os.path.join(args.out, 'simulator_summary.json')
@@ -274,7 +281,9 @@ def main(argv=None) -> int:
             os.path.join(config, 'simulator.yaml'),
             '-p',
             f'summary_path:={sim_summary}',
-        ],
+        ]
+        # The view's step-time plot reads the diagnostics: 5 Hz instead of 1.
+        + (['-p', 'diagnostics_rate_hz:=5.0'] if args.view else []),
         sim_log,
     )
     # The default model is a 5 cm sphere at the origin; the mock stylus starts 2 cm above
@@ -308,6 +317,16 @@ def main(argv=None) -> int:
         ],
         bridge_log,
     )
+    view = None
+    if args.view:
+        view_log = os.path.join(args.out, 'view.log')
+        view = subprocess.Popen(
+            [sys.executable, '-m', 'deformable_haptics_ros.view', '--port', str(args.view_port)],
+            cwd=ROOT, stdout=open(view_log, 'w'), stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        print(f'demo: browser view pid {view.pid}: open http://localhost:{args.view_port}/ '
+              f'(a busy port: the next free one, see {view_log})', flush=True)
     observer = WireObserver()
     observer.start()
     print(
@@ -358,6 +377,8 @@ def main(argv=None) -> int:
         )
     except NodeNotReady as exc:
         failure = str(exc)
+    if view is not None:
+        _stop(view)
     sim_rc = _stop(sim)
     bridge_rc = _stop(bridge)
     observer.stop()
