@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 OUT ?= out
 
-.PHONY: venv test test-ros lint demo experiments bench clean
+.PHONY: venv test test-ros lint demo view browser experiments bench clean
 
 # A ROS 2 Jazzy to test against: ROS_SETUP, else /opt/ros/jazzy (env.sh of the source
 # build in ../shared/ros2-jazzy, or setup.bash of a binary install).
@@ -46,6 +46,21 @@ test-ros: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m deformable_haptics_ros.demo --out $(OUT)/demo
+
+# The demo with the browser view: open the URL it prints (VIEW_PORT, default 8080).
+VIEW_PORT ?= 8080
+view: $(STAMP)
+	$(PY) -m deformable_haptics_ros.demo --view --view-port $(VIEW_PORT) --duration 60 \
+	  --out $(OUT)/demo
+
+# Headless Chromium for the browser view's test (test_view.py skips without it): Debian's
+# chromium package, installed when missing (needs root and the Debian archive).
+browser:
+	@if command -v chromium >/dev/null 2>&1; then echo "browser: $$(command -v chromium)"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	    --no-install-recommends chromium; \
+	else echo "make browser: no chromium; as root: apt-get install -y chromium" >&2; exit 2; fi
 
 experiments: $(STAMP)
 	$(PY) -m deformable_sim.experiments gravity --out $(OUT)/gravity
