@@ -20,7 +20,8 @@ ROS_TESTS := test/ros_runtime/test_ros_runtime_rclpy.py test/deformable_haptics_
 	test/ros_runtime/test_hostile_wire_rclpy.py \
 	test/deformable_haptics_ros/test_bridge_hostile.py test/system/test_system_security_rclpy.py \
 	test/deformable_haptics_ros/test_ros_cli.py test/deformable_haptics_ros/test_tf_frames_rclpy.py \
-	test/deformable_haptics_ros/test_rviz_launch_rclpy.py test/deformable_haptics_ros/test_tf_frames.py
+	test/deformable_haptics_ros/test_rviz_launch_rclpy.py test/deformable_haptics_ros/test_tf_frames.py \
+	test/deformable_haptics_ros/test_record.py test/system/test_system_record.py
 
 venv: $(STAMP)
 
