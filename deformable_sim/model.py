@@ -22,7 +22,7 @@ from .volume import mesh_volume
 
 __all__ = [
     'Scheme', 'Material', 'Model', 'State', 'Control', 'build_model', 'estimate_properties',
-    'tetra_volumes', 'surface_spring_stiffness', 'CentreMode',
+    'tetra_volumes', 'surface_spring_stiffness', 'CentreMode', 'rigid_gravity_stiffness',
 ]
 
 
@@ -33,12 +33,17 @@ class Scheme(enum.Enum):
     B: irregular mass (eq. 1-2), uniform inner stiffness.
     C: irregular mass (eq. 1-2) and irregular inner stiffness (eq. 3): the paper's.
     C_BARYCENTRIC: eq. 1 with C_i^t = 1/3 (no distance correction), eq. 3 stiffness.
+    C_RIGID: eq. 1-2 masses and K_i = m_i K_eq3 / M (K_eq3: eq. 3's total stiffness),
+        so m_i / K_i is one number and gravity translates any body rigidly, keeping
+        its volume, also where the surface is not star-shaped (beyond the paper; see
+        :func:`rigid_gravity_stiffness` for the derivation). Equals C on a sphere.
     """
 
     A = 'A'
     B = 'B'
     C = 'C'
     C_BARYCENTRIC = 'C_barycentric'
+    C_RIGID = 'C_rigid'
 
     @classmethod
     def parse(cls, value: 'Scheme | str') -> 'Scheme':
@@ -167,7 +172,7 @@ def estimate_properties(vertices: np.ndarray, faces: np.ndarray, *, centre: np.n
         vertices: rest positions [m], shape (N, 3).
         faces: outward triangles, shape (F, 3).
         centre: object centre c [m], shape (3,).
-        scheme: A, B, C or C_BARYCENTRIC.
+        scheme: A, B, C, C_BARYCENTRIC or C_RIGID.
         total_mass_kg: M [kg].
         inner_modulus_pa: E_inner [N/m^2].
         centre_mode: handling of negative tetrahedra (non-star-shaped surfaces).
@@ -219,7 +224,55 @@ def _distribute(f, vt, lf, scheme, n, total_mass_kg, inner_modulus_pa):
     if scheme in (Scheme.A, Scheme.B):
         # Same total inner stiffness as eq. 3, spread evenly.
         return mass, np.full(n, k_irregular.mean())
+    if scheme is Scheme.C_RIGID:
+        return mass, rigid_gravity_stiffness(mass, float(k_irregular.sum()))
     return mass, k_irregular
+
+
+def rigid_gravity_stiffness(mass: np.ndarray, total_stiffness_n_per_m: float) -> np.ndarray:
+    """Inner stiffness K_i [N/m], (N,), under which gravity moves the body rigidly.
+
+    Scheme C_RIGID: ``K_i = m_i K / M`` with ``M = sum m_i`` and ``K`` the total
+    stiffness eq. 3 gives (``total_stiffness_n_per_m``).
+
+    Derivation. Node i feels gravity m_i g, its inner spring -K_i (x_i - X_i)
+    (zero rest length, anchor X_i), the surface springs and the Rayleigh damping
+    -alpha m_i v_i - beta K_i v_i. Try a rigid translation x_i(t) = X_i + u(t):
+    every surface spring keeps its length, so it pulls nothing, and node i's
+    equation divided by m_i reads
+
+        u'' = g - (K_i / m_i) (u + beta u') - alpha u'.
+
+    One u(t) solves all N equations exactly when K_i / m_i is the same number
+    1 / r at every node; then the body translates rigidly at every instant (the
+    transient too, not only the equilibrium u = r g), and its volume never
+    changes. Conversely, if the ratios differ, the equilibrium sags
+    u_i = (m_i / K_i) g differ from node to node, the surface springs stretch
+    and the volume changes: uniform m/K is necessary and sufficient (for
+    isotropic inner springs on fixed anchors). With eq. 1-2's masses kept, the
+    stiffness is therefore fixed up to the one number r: K_i = m_i / r.
+
+    On a star-shaped surface around the centre c with every L_i = R (a sphere),
+    eq. 1-2 give m_i = (M / V) sum_t V_t / 3 and eq. 3 gives
+    K_i = (E / R^2) sum_t V_t, so m_i / K_i = M R^2 / (3 V E) = M / K_eq3 with
+    K_eq3 = sum_i K_i = 3 V E / R^2 (each tetrahedron counted by its three
+    nodes): the paper's C already has uniform m/K, and r = M / K_eq3 reproduces
+    it exactly. Off the sphere (and with per-triangle centres, whose L_i^t vary
+    from triangle to triangle) eq. 3's K_i / m_i varies, 5-200x on the livers;
+    this scheme keeps eq. 3's total K_eq3 (so a press on the whole body, and the
+    gravity sag g M / K_eq3 of schemes A and B, are unchanged) and distributes it
+    in proportion to eq. 1-2's masses instead of eq. 3's per-node sums.
+
+    The price: where eq. 3 makes a thin region stiff (K_i ~ E A_i / L_i, small
+    L_i) this makes it soft (K_i ~ m_i ~ A_i L_i); the surface springs carry most
+    of a local press there (``python -m benchmarks schemes`` reports both).
+
+    Args:
+        mass: nodal masses m_i [kg], (N,), all > 0.
+        total_stiffness_n_per_m: K [N/m] > 0, the sum the K_i must have.
+    """
+    mass = np.asarray(mass, dtype=np.float64)
+    return mass * (float(total_stiffness_n_per_m) / float(mass.sum()))
 
 
 def _estimate_local(v, f, scheme, total_mass_kg, inner_modulus_pa):
@@ -478,7 +531,7 @@ def build_model(mesh: SurfaceMesh, *, scheme: Scheme | str = Scheme.C,
     Args:
         mesh: the rest surface (from :func:`deformable_sim.mesh.load_mesh` or a
             shape generator).
-        scheme: property-estimation scheme (A, B, C, C_BARYCENTRIC).
+        scheme: property-estimation scheme (A, B, C, C_BARYCENTRIC, C_RIGID).
         material: material constants; default :meth:`Material.paper`.
         centre: object centre c [m]; default the volume centroid.
         fixed_nodes: node indices (or a boolean mask of length N) held still.
