@@ -315,6 +315,8 @@ class NodeFrames:
                 self.pub_markers.publish(conv.clear_markers_to_ros(MarkerArray(), Marker, header))
             self._shown = False
             return
+        if self.pub_tf is None and not markers_wanted:
+            return
         tool, proxy, force, in_contact = latest
         transform = self.node.scene.transform
         proxy = transform.point_to_scene(proxy)
