@@ -18,6 +18,7 @@ it is not run. Under ``make test-ros`` the two recorders run on rclpy (the nodes
 on Cyclone DDS), so the bags are the bytes rmw_cyclonedds handed over.
 """
 import os
+import time
 
 import numpy as np
 import pytest
@@ -52,12 +53,22 @@ REQUIRED = {'/haptic/pose', '/haptic/proxy', '/haptic/feedback', '/haptic/coupli
 """Topics the simulator and the bridge always publish (mesh/* once a reader is there)."""
 
 
-def _wait_exit(proc, log, timeout_s):
-    try:
-        return proc.wait(timeout=timeout_s)
-    except Exception:      # noqa: BLE001 - report the log instead of a bare timeout
-        with open(log) as fh:
-            pytest.fail(f'{log}: still running after {timeout_s} s: {fh.read()[-3000:]}')
+def _wait_exit(proc, log, timeout_s, others=()):
+    """Wait for ``proc`` to exit; fail with a log if it does not, or if one of ``others``
+    ((Popen, log) pairs that must stay up meanwhile) exits first. Its exit code.
+    """
+    deadline = time.monotonic() + timeout_s
+    while proc.poll() is None:
+        for other, other_log in others:
+            if other.poll() is not None:
+                with open(other_log) as fh:
+                    pytest.fail(f'{other_log}: exited with {other.returncode}: '
+                                f'{fh.read()[-3000:]}')
+        if time.monotonic() > deadline:
+            with open(log) as fh:
+                pytest.fail(f'{log}: still running after {timeout_s} s: {fh.read()[-3000:]}')
+        time.sleep(0.2)
+    return proc.returncode
 
 
 @pytest.fixture(scope='module')
@@ -99,7 +110,7 @@ def bags(tmp_path_factory, domain_id, node_env):
                               procs=[sim, bridge])
             rec = spawn('record', 'deformable_haptics_ros.record',
                         '-p', f'output_path:={run_bag}', '-p', f'duration_s:={RECORD_S}')
-            assert _wait_exit(*rec, timeout_s=WAIT_S + RECORD_S) == 0
+            assert _wait_exit(*rec, timeout_s=WAIT_S + RECORD_S, others=[sim, bridge]) == 0
             for name in ('bridge', 'simulator'):
                 node_processes.stop(procs[name])
             # The replay: its recorder first (it subscribes once the bridge publishes).
@@ -109,7 +120,7 @@ def bags(tmp_path_factory, domain_id, node_env):
             replay = spawn('replay_bridge', 'deformable_haptics_ros.bridge_node',
                            '--params-file', os.fspath(CONFIG / 'haptic_bridge.yaml'),
                            '-p', 'mock.scenario:=replay', '-p', f'mock.replay_bag:={run_bag}')
-            assert _wait_exit(*rec2, timeout_s=WAIT_S + RECORD_S) == 0
+            assert _wait_exit(*rec2, timeout_s=WAIT_S + RECORD_S, others=[replay]) == 0
             node_processes.stop(replay[0])
             node.destroy_node()
         yield {'run': run_bag, 'replay': replay_bag, 'logs': logs}
