@@ -16,6 +16,7 @@ from cyclonedds.core import DDSException, WaitSet
 
 from ros_runtime._cyclone_node import Node
 from ros_runtime._cyclone_services import PENDING_RETRY_S, Future
+from ros_runtime.hang_watchdog import HangWatchdog, timeout_from_env
 
 __all__ = ['Executor', 'spin', 'spin_once', 'spin_until_future_complete']
 
@@ -149,7 +150,13 @@ def spin_until_future_complete(node: Node, future: Future,
 
 
 def spin(node: Node) -> None:
-    """Run the node's callbacks until shutdown, SIGINT or SIGTERM; then return normally."""
+    """Run the node's callbacks until shutdown, SIGINT or SIGTERM; then return normally.
+
+    A loop that stops coming round is dumped and ended (:mod:`ros_runtime.hang_watchdog`);
+    an idle wait returns within MAX_WAIT_NS (1 s = REARM_PERIOD_S) to pet it.
+    """
     executor = _executor(node)
-    while not node.context.is_shutdown and not node._rt_destroyed:
-        executor.spin_once(None)
+    with HangWatchdog(timeout_from_env()) as watchdog:
+        while not node.context.is_shutdown and not node._rt_destroyed:
+            executor.spin_once(None)
+            watchdog.pet()

@@ -28,6 +28,7 @@ from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - re-exported
 
 from ros_runtime import security
 from ros_runtime._rclpy_executor import LeanExecutor
+from ros_runtime.hang_watchdog import HangWatchdog, timeout_from_env
 
 __all__ = ['init', 'shutdown', 'try_shutdown', 'ok', 'Node', 'spin', 'spin_once',
            'spin_until_future_complete', 'QOS_DEFAULT', 'QOS_SENSOR_DATA', 'QOS_SENSOR_STREAM',
@@ -151,11 +152,16 @@ def _executor_for(node) -> LeanExecutor:
 
 
 def spin(node) -> None:
-    """Run the node's callbacks until SIGINT/SIGTERM or shutdown; both return normally."""
+    """Run the node's callbacks until SIGINT/SIGTERM or shutdown; both return normally.
+
+    A loop that stops coming round is dumped and ended (:mod:`ros_runtime.hang_watchdog`).
+    """
     executor = _executor_for(node)
     try:
-        while ok():
-            executor.spin_once(timeout_sec=0.1)
+        with HangWatchdog(timeout_from_env()) as watchdog:
+            while ok():
+                executor.spin_once(timeout_sec=0.1)
+                watchdog.pet()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
 
