@@ -39,6 +39,7 @@ import pytest
 
 import ros_runtime as rt
 from ros_runtime import _idl_msgs as idl
+from ros_runtime.hang_watchdog import ENV_VAR as HANG_VAR
 from ros_runtime.msgs import DiagnosticArray, Mesh, PoseStamped, WrenchStamped
 
 from deformable_haptics_ros import conversions as conv
@@ -138,17 +139,17 @@ class Attacker:
         self.sent = {topic: {} for topic in TARGETS}     # topic -> {attack: samples sent}
 
     def send(self, topic, attack, data, count):
-        """Write ``data`` ``count`` times on ``topic``; by rclpy where PyPI Cyclone refuses."""
+        """Write ``data`` ``count`` times on ``topic`` (by rclpy where PyPI Cyclone refuses)."""
         try:
             for _ in range(count):
                 self.raw[topic].write(data)
         except RuntimeError:          # ddspy_write -3: Cyclone's type cannot parse it
             if topic not in self.rclpy:
-                self.sent[topic][attack] = 0
+                self.sent[topic].setdefault(attack, 0)
                 return
             for _ in range(count):
                 self.rclpy[topic].publish(data)
-        self.sent[topic][attack] = count
+        self.sent[topic][attack] = self.sent[topic].get(attack, 0) + count
 
     def flood(self, topic, count):
         """``count`` fresh, valid samples as fast as the raw writer writes them; the time [s]."""
@@ -166,10 +167,14 @@ class Attacker:
 
 
 def _node_env(backend, domain_id):
+    # A node whose spin loop hangs dumps every thread's stack into its log and exits 1
+    # (ros_runtime.hang_watchdog) well before this harness's WAIT_S gives up on it.
+    watchdog = {HANG_VAR: '30'}
     if backend == 'rclpy':
         return node_processes.child_env(domain_id, inherit_pythonpath=True,
-                                        DEFORMABLE_HAPTICS_BACKEND='rclpy')
-    return node_processes.child_env(domain_id, DEFORMABLE_HAPTICS_BACKEND='cyclonedds')
+                                        DEFORMABLE_HAPTICS_BACKEND='rclpy', **watchdog)
+    return node_processes.child_env(domain_id, DEFORMABLE_HAPTICS_BACKEND='cyclonedds',
+                                    **watchdog)
 
 
 def _read_json(path):
@@ -218,11 +223,13 @@ def attacked(request, tmp_path_factory):
             t_attack = time.monotonic()
             before = {'bridge': observer.last_diag('haptic_bridge')}
             for attack in hs.ATTACKS:
-                for topic, (msg_type, _) in TARGETS.items():
-                    data = hs.hostile_bytes(msg_type, attack, now_ns=time.time_ns())
-                    attacker.send(topic, attack, data, PER_ATTACK)
-                # a pause per attack, so the keep-last queues of the readers hold them all
-                spin_until(observer.node, lambda: False, timeout_s=0.1)
+                for _ in range(PER_ATTACK):
+                    for topic, (msg_type, _) in TARGETS.items():
+                        data = hs.hostile_bytes(msg_type, attack, now_ns=time.time_ns())
+                        attacker.send(topic, attack, data, 1)
+                    # a pause per sample: the bridge's keep-last 5 inputs also carry the
+                    # simulator's 300 Hz replies, and a busy machine may hold its spin
+                    spin_until(observer.node, lambda: False, timeout_s=0.04)
             for topic, writer in attacker.wrong_type.items():
                 for _ in range(PER_ATTACK):
                     writer.write(idl.Float64(data=3.0).serialize())
