@@ -1,11 +1,17 @@
 """``real_meshes``: real organ and scan meshes at haptic rates, per scheme and integrator.
 
 Per mesh (the livers in cm, scaled by 0.01; the armadillo scaled to 15 cm;
-a 40,962-node icosphere) and scheme (A, B, C): nodes, model build time, step
-time (median, p99) per integrator at the mesh's target rate, error against a
-converged reference, and max |volume variation| under gravity and under a
-press. Tissue material, gravity on. The press: 0.5 N down, spread over the 10
-nodes nearest the top node, from rest with gravity.
+a 40,962-node icosphere) and scheme (every member of ``Scheme``): nodes, model
+build time, step time (min, median, p99) per integrator at the mesh's target
+rate, error against a converged reference, and max |volume variation| under
+gravity and under a press. Tissue material, gravity on. The press: 0.5 N down,
+spread over the 10 nodes nearest the top node, from rest with gravity.
+Integrators: the library and node default ``CompiledImplicitEuler`` (2 Newton x
+at most 10 PCG iterations, one compiled call per step) and a 2 x 5 budget, the
+previous node setting (ImplicitEuler, 1 Newton, tolerance 1e-3) and the previous
+library default (PrefactoredImplicitEuler, tolerance 1e-4). Step times on a
+shared machine are noisy: the min is what a quiet core gives, the median what
+the run got (the load average is in the header).
 
 Reference: backward Euler at the same dt converged to a relative residual of
 1e-10 with 4 Newton iterations (PrefactoredImplicitEuler; its converged
@@ -27,8 +33,9 @@ import warnings
 
 import numpy as np
 
+from deformable_haptics_common.progress import Progress
 from deformable_sim import Material, Scheme, build_model, load_mesh, shapes
-from deformable_sim.integrators import ImplicitEuler
+from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler
 from deformable_sim.prefactored import PrefactoredImplicitEuler
 
 from .common import BenchmarkOutput, md_table
@@ -40,18 +47,24 @@ DEFAULT_MESHES = os.path.normpath(os.path.join(REPO, '..', 'shared', 'data', 'me
 MESHES = [
     ('liver', 'liver.obj', ('scale', 0.01), 1000.0, 1e-3),
     ('liver-smooth', 'liver-smooth.obj', ('scale', 0.01), 1000.0, 1e-3),
+    ('liver-smoothUV', 'liver-smoothUV.obj', ('scale', 0.01), 1000.0, 1e-3),
     ('armadillo', 'armadillo-simplified.obj', ('size', 0.15), 300.0, 1 / 300),
     ('icosphere-40962', None, None, 100.0, 1e-2),
 ]
 
 
+#: Above this many nodes a run takes fewer steps and skips the slowest settings.
+LARGE = 20000
+
+
 def _integrators(model, dt):
-    """(label, integrator) per setting; the prefactored ones are factored here (untimed)."""
-    out = [('ImplicitEuler tol 1e-3 (node)', ImplicitEuler(model, cg_tolerance=1e-3)),
-           ('ImplicitEuler tol 1e-6 (old library default)', ImplicitEuler(model)),
-           ('Prefactored tol 1e-4 (library default)',
-            PrefactoredImplicitEuler(model, dt, tolerance=1e-4)),
-           ('Prefactored tol 1e-3', PrefactoredImplicitEuler(model, dt, tolerance=1e-3))]
+    """(label, integrator) per setting; the prefactored one is factored here (untimed)."""
+    out = [('Compiled 2x10 (default)', CompiledImplicitEuler(model)),
+           ('Compiled 2x5', CompiledImplicitEuler(model, cg_max_iterations=5)),
+           ('ImplicitEuler 1x tol 1e-3 (old node)', ImplicitEuler(model, cg_tolerance=1e-3))]
+    if model.particle_count <= LARGE:
+        out.append(('Prefactored 1x tol 1e-4 (old library default)',
+                    PrefactoredImplicitEuler(model, dt, tolerance=1e-4)))
     return out
 
 
@@ -111,16 +124,19 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None) -> Benc
     if schemes:
         schemes = [Scheme.parse(x) for x in schemes]
     else:
-        schemes = [Scheme.C] if quick else [Scheme.A, Scheme.B, Scheme.C]
+        schemes = [Scheme.C] if quick else list(Scheme)
     rows, results, skipped = [], [], []
+    progress = Progress(bo.name, len(selected) * len(schemes), cases=len(selected) * len(schemes))
     for name, filename, sizing, rate, dt in selected:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore', UserWarning)      # not star-shaped: local centres
             mesh = _load(meshes_dir, name, filename, sizing)
         if mesh is None:
             skipped.append(f'{name}: {os.path.join(meshes_dir, filename)} not found, skipped')
+            for _ in schemes:
+                progress.done(f'{name}: skipped')
             continue
-        steps = 30 if quick else (60 if mesh.vertex_count > 20000 else 150)
+        steps = 30 if quick else (20 if mesh.vertex_count > LARGE else 150)
         sample_every = 10
         for scheme in schemes:
             t0 = time.perf_counter()
@@ -131,28 +147,35 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None) -> Benc
             press = _press_control(model)
             ref = PrefactoredImplicitEuler(model, dt, newton_iterations=4, tolerance=1e-10,
                                            max_iterations=5000)
-            _, q_ref, v_press_ref, _ = _run(model, ref, dt, steps, press, sample_every)
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore')      # a capped reference is in the table
+                _, q_ref, v_press_ref, ref_capped = _run(model, ref, dt, steps, press,
+                                                         sample_every)
             entry = {'mesh': name, 'scheme': scheme.value, 'nodes': model.particle_count,
                      'build_s': build_s, 'dt_s': dt, 'rate_hz': rate, 'steps': steps,
-                     'reference_volume_press_pct': v_press_ref, 'integrators': []}
+                     'reference_volume_press_pct': v_press_ref,
+                     'reference_capped_solves': int(ref_capped), 'integrators': []}
             for label, integ in _integrators(model, dt):
                 factor_s = integ.factor.factor_time_s if hasattr(integ, 'factor') else 0.0
-                _run(model, integ, dt, 3, press, 1)                 # JIT, warm start
-                times, q, v_press, capped = _run(model, integ, dt, steps, press, sample_every)
-                _, _, v_grav, _ = _run(model, integ, dt, steps, None, sample_every)
+                with warnings.catch_warnings():
+                    warnings.simplefilter('ignore')  # capped solves are counted in the table
+                    _run(model, integ, dt, 3, press, 1)             # JIT, warm start
+                    times, q, v_press, capped = _run(model, integ, dt, steps, press,
+                                                     sample_every)
+                    _, _, v_grav, _ = _run(model, integ, dt, steps, None, sample_every)
                 t = times[3:]
                 r = {'integrator': label, 'factor_s': factor_s,
-                     'step_median_s': float(np.median(t)),
+                     'step_min_s': float(np.min(t)), 'step_median_s': float(np.median(t)),
                      'step_p99_s': float(np.percentile(t, 99)),
                      'error_rel_peak': _error(model, q, q_ref), 'volume_gravity_pct': v_grav,
                      'volume_press_pct': v_press, 'capped_solves': int(capped)}
                 entry['integrators'].append(r)
                 rows.append([name, scheme.value, model.particle_count, build_s, f'{rate:g}',
-                             label, factor_s * 1e3, r['step_median_s'] * 1e3,
-                             r['step_p99_s'] * 1e3, 100 * r['error_rel_peak'], v_grav, v_press,
-                             int(capped)])
+                             label, factor_s * 1e3, r['step_min_s'] * 1e3,
+                             r['step_median_s'] * 1e3, r['step_p99_s'] * 1e3,
+                             100 * r['error_rel_peak'], v_grav, v_press, int(capped)])
             results.append(entry)
-            print(f'{name} {scheme.value}: done', flush=True)
+            progress.done(f'{name} {scheme.value}')
             bo.results['runs'] = results
             _json_partial(bo)
     bo.results['runs'] = results
@@ -161,9 +184,39 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None) -> Benc
     if skipped:
         bo.md('Skipped: ' + '; '.join(skipped) + '\n')
     bo.md(md_table(['mesh', 'scheme', 'nodes', 'build [s]', 'rate [Hz]', 'integrator',
-                    'factor [ms]', 'step median [ms]', 'step p99 [ms]', 'error [% of peak]',
-                    'max |dV| gravity [%]', 'max |dV| press [%]', 'capped solves'], rows))
+                    'factor [ms]', 'step min [ms]', 'step median [ms]', 'step p99 [ms]',
+                    'error [% of peak]', 'max |dV| gravity [%]', 'max |dV| press [%]',
+                    'capped solves'], rows))
+    bo.md(_targets(results))
     return bo
+
+
+#: The issue's targets: mesh -> step time budget [s] at its rate, error bound (of peak).
+TARGETS = {'liver-smooth': (1e-3, 0.01), 'armadillo': (1 / 300, 0.01),
+           'icosphere-40962': (1e-2, 0.01)}
+
+
+def _targets(results: list) -> str:
+    """Per target mesh and scheme C: the default integrator's min / median step against the
+    budget, and its error against the 1 % bound.
+    """
+    rows = []
+    for entry in results:
+        goal = TARGETS.get(entry['mesh'])
+        if goal is None or entry['scheme'] != Scheme.C.value:
+            continue
+        r = entry['integrators'][0]
+        rows.append([entry['mesh'], entry['nodes'], f"{entry['rate_hz']:g}", goal[0] * 1e3,
+                     r['step_min_s'] * 1e3, r['step_median_s'] * 1e3,
+                     100 * r['error_rel_peak'],
+                     'yes' if r['step_median_s'] < goal[0] and r['error_rel_peak'] < goal[1]
+                     else ('min only' if r['step_min_s'] < goal[0]
+                           and r['error_rel_peak'] < goal[1] else 'no')])
+    if not rows:
+        return ''
+    return ('## Targets (scheme C, default integrator)\n\n'
+            + md_table(['mesh', 'nodes', 'rate [Hz]', 'budget [ms]', 'step min [ms]',
+                        'step median [ms]', 'error [% of peak]', 'met'], rows))
 
 
 def _json_partial(bo: BenchmarkOutput) -> None:
@@ -183,7 +236,7 @@ def main(argv=None) -> int:
                    help=f'folder with the real meshes (default {DEFAULT_MESHES})')
     p.add_argument('--mesh', action='append', choices=[m[0] for m in MESHES],
                    help='run only this mesh (repeatable)')
-    p.add_argument('--scheme', action='append', choices=['A', 'B', 'C'],
+    p.add_argument('--scheme', action='append', choices=[s.value for s in Scheme],
                    help='run only this scheme (repeatable)')
     args = p.parse_args(argv)
     if not os.path.isdir(args.meshes):

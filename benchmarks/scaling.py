@@ -1,7 +1,9 @@
 """``scaling``: step time against node count (642..163842) per integrator, with peers.
 
-Ours: the explicit substep (semi-implicit Euler, FAST kernels) and the implicit
-step (dt 1 ms, tissue, CG tolerance 1e-3 and 1e-6). Peers, installed only for
+Ours: the explicit substep (semi-implicit Euler, FAST kernels), the implicit
+step (dt 1 ms, tissue, CG tolerance 1e-3 and 1e-6) and the library default
+CompiledImplicitEuler (dt 1 ms, 2 Newton x at most 10 PCG iterations, one
+compiled call per step). Peers, installed only for
 benchmarks (``pip install .[peers]``), on the same icosphere meshes in the same
 run: NVIDIA Newton's SolverSemiImplicit on warp's CPU device (surface springs
 and gravity; Newton has no zero-rest-length anchor spring, its spring kernel
@@ -15,9 +17,11 @@ import tempfile
 import traceback
 
 
-from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
+from deformable_haptics_common.plot_style import finish_axes, series_style, subplots
+from deformable_haptics_common.progress import Progress
+from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler, SemiImplicitEuler
 
-from .common import BenchmarkOutput, md_table, parse_args, plt, time_call
+from .common import BenchmarkOutput, md_table, parse_args, time_call
 from .scenes import icosphere_model, press_node
 
 
@@ -43,6 +47,19 @@ def ours(model, repeats: int) -> dict:
         ti = time_call(one, repeats=max(2, repeats // 2), warmup=1)
         out[f'implicit_ms_per_step_tol{tol:g}'] = 1e3 * ti['median_s']
         out[f'implicit_cg_iterations_tol{tol:g}'] = imp.stats.cg_iterations
+    ctl = model.control()
+    ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
+    fast = CompiledImplicitEuler(model)
+    states = [model.state(), model.state()]
+    fast.step(states[0], states[1], 1e-3, ctl)
+
+    def one_fast():
+        fast.step(states[0], states[1], 1e-3, ctl)
+        states.reverse()
+    tf = time_call(one_fast, repeats=repeats, warmup=1)
+    out['compiled_ms_per_step'] = 1e3 * tf['median_s']
+    out['compiled_ms_per_step_min'] = 1e3 * tf['min_s']
+    out['compiled_cg_iterations'] = fast.stats.cg_iterations
     return out
 
 
@@ -127,6 +144,7 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     sizes = [642, 2562] if quick else [642, 2562, 10242, 40962, 163842]
     repeats = 3 if quick else 7
     res, rows = {}, []
+    progress = Progress(bo.name, sum(sizes), cases=len(sizes))
     for n in sizes:
         model = icosphere_model(n, material='tissue', gravity=True)
         r = {'ours': ours(model, repeats)}
@@ -141,7 +159,9 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
         o = r['ours']['explicit_ms_per_substep']
         def ratio(peer):
             return r[peer]['ms_per_substep'] / o if r[peer].get('ok') else None
-        rows.append([n, o, r['ours']['implicit_ms_per_step_tol0.001'],
+        progress.done(f'{n} nodes', work=n)
+        rows.append([n, o, r['ours']['compiled_ms_per_step'],
+                     r['ours']['implicit_ms_per_step_tol0.001'],
                      r['ours']['implicit_ms_per_step_tol1e-06'],
                      r['newton'].get('ms_per_substep') if r['newton'].get('ok') else
                      r['newton']['error'][:60], ratio('newton'),
@@ -149,27 +169,31 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                      r['mujoco']['error'][:60], ratio('mujoco')])
     bo.results.update(sizes=sizes, results=res)
     bo.md('## Step time vs nodes (tissue); peer ratio = peer ms / our explicit ms per substep\n')
-    bo.md(md_table(['nodes', 'ours explicit ms/substep', 'ours implicit ms/step (tol 1e-3)',
+    bo.md(md_table(['nodes', 'ours explicit ms/substep', 'ours compiled implicit ms/step (2x10)',
+                    'ours implicit ms/step (tol 1e-3)',
                     'ours implicit ms/step (tol 1e-6)', 'Newton CPU ms/substep',
                     'Newton / ours', 'MuJoCo flex ms/step', 'MuJoCo / ours'], rows))
     bo.md('Newton runs surface springs and gravity only (no anchor springs); MuJoCo flex '
           'models the membrane its own way (a 2-D elasticity membrane, Young modulus '
           'E_surface / 1 mm on a 1 mm sheet): '
           'the ratios compare cost per step on the same mesh, not identical physics.\n')
-    pyplot = plt()
-    fig, ax = pyplot.subplots(figsize=(6, 4))
-    ax.loglog(sizes, [res[str(n)]['ours']['explicit_ms_per_substep'] for n in sizes], 'o-',
-              label='ours explicit / substep')
-    ax.loglog(sizes, [res[str(n)]['ours']['implicit_ms_per_step_tol0.001'] for n in sizes],
-              's-', label='ours implicit / step (tol 1e-3)')
-    for peer, mark in (('newton', '^--'), ('mujoco', 'v--')):
+    fig, axes = subplots(figsize=(6.5, 4.2))
+    ax = axes[0, 0]
+    series = [('ours explicit / substep', [res[str(n)]['ours']['explicit_ms_per_substep']
+                                           for n in sizes]),
+              ('ours compiled implicit / step (2x10, default)',
+               [res[str(n)]['ours']['compiled_ms_per_step'] for n in sizes]),
+              ('ours implicit / step (tol 1e-3)',
+               [res[str(n)]['ours']['implicit_ms_per_step_tol0.001'] for n in sizes])]
+    for peer in ('newton', 'mujoco'):
         pts = [(n, res[str(n)][peer]['ms_per_substep']) for n in sizes
                if res[str(n)][peer].get('ok')]
         if pts:
-            ax.loglog(*zip(*pts), mark, label=f'{peer} / substep')
-    ax.set(xlabel='nodes', ylabel='ms')
-    ax.grid(True, which='both', alpha=0.3)
-    ax.legend(fontsize=7)
+            series.append((f'{peer} / substep', pts))
+    for k, (label, ys) in enumerate(series):
+        xs, ys = (zip(*ys) if ys and isinstance(ys[0], tuple) else (sizes, ys))
+        ax.loglog(list(xs), list(ys), label=label, **series_style(k))
+    finish_axes(ax, 'Step time vs nodes (tissue, icospheres)', 'nodes', 'ms')
     bo.figure(fig, 'scaling.png')
     return bo
 

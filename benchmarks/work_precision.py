@@ -10,17 +10,23 @@ tool pose) change at the 1 ms outer step in the reference and every run at
 dt <= 1 ms. Errors at common sample times: node
 position RMS error relative to the peak displacement, volume error (points
 of percent), pressed-node displacement error relative to its peak.
+Settings: semi-implicit Euler, ImplicitEuler over dt x CG tolerance x Newton
+iterations, and CompiledImplicitEuler (the library default) over dt x Newton
+iterations x PCG cap per Newton iteration, in the same run.
 """
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 
+from deformable_haptics_common.plot_style import finish_axes, series_style, subplots
+from deformable_haptics_common.progress import Progress
 from deformable_sim import Material, build_model, shapes
 from deformable_sim.integrators import SemiImplicitEuler, make_integrator
 
-from .common import BenchmarkOutput, md_table, parse_args, plt
+from .common import BenchmarkOutput, md_table, parse_args
 
 
 def _scenarios(quick: bool) -> list[dict]:
@@ -102,6 +108,11 @@ def _settings(quick: bool):
         for tol in tols:
             for nw in newtons:
                 out.append(('implicit_euler', {'cg_tolerance': tol, 'newton_iterations': nw}, dt))
+    budgets = [(2, 10)] if quick else [(1, 10), (2, 5), (2, 10), (2, 20), (3, 10)]
+    for dt in dts:
+        for nw, cap in budgets:
+            out.append(('compiled_implicit_euler', {'newton_iterations': nw, 'cg_tolerance': 1e-3,
+                                                    'cg_max_iterations': cap}, dt))
     return out
 
 
@@ -123,9 +134,9 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     ref_dt = 1e-3
     results = []
     rows = []
-    pyplot = plt()
     scen = _scenarios(quick)
-    fig, axes = pyplot.subplots(1, len(scen), figsize=(4 * len(scen), 3.6), squeeze=False)
+    fig, axes = subplots(1, len(scen), figsize=(4 * len(scen), 3.8))
+    progress = Progress(bo.name, len(scen))
     for ax, sc in zip(axes[0], scen):
         model = _build(sc)
         q_ref, _ = _simulate(model, sc, SemiImplicitEuler(model, safety=0.1), ref_dt, duration,
@@ -136,9 +147,11 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
         runs = []
         for name, opts, dt in _settings(quick):
             integ = make_integrator(name, model, **opts)
-            # Warm-up (JIT) outside the timed run.
-            _simulate(model, sc, integ, dt, 2 * sample_dt, sample_dt)
-            q, wall = _simulate(model, sc, integ, dt, duration, sample_dt)
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore')     # capped solves: the error shows them
+                # Warm-up (JIT) outside the timed run.
+                _simulate(model, sc, integ, dt, 2 * sample_dt, sample_dt)
+                q, wall = _simulate(model, sc, integ, dt, duration, sample_dt)
             if not np.all(np.isfinite(q)):
                 err = {'rms_error_rel_peak': None, 'node_error_rel_peak': None,
                        'volume_error_pct_points': None}
@@ -159,17 +172,23 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
         for r in runs:
             rows.append([sc['name'], r['integrator'], r['dt_s'],
                          r['options'].get('cg_tolerance', ''),
-                         r['options'].get('newton_iterations', ''), r['wall_s_per_sim_s'],
+                         r['options'].get('newton_iterations', ''),
+                         r['options'].get('cg_max_iterations', ''), r['wall_s_per_sim_s'],
                          r['rms_error_rel_peak'], r['node_error_rel_peak'],
                          r['volume_error_pct_points'], '*' if r['pareto'] else ''])
-        xs = [runs[i]['wall_s_per_sim_s'] for i in ok]
-        ys = [max(runs[i]['rms_error_rel_peak'], 1e-16) for i in ok]
-        ax.loglog(xs, ys, 'o', ms=3, alpha=0.6)
+        kinds = sorted({runs[i]['integrator'] for i in ok})
+        for k, kind in enumerate(kinds):
+            pts = [i for i in ok if runs[i]['integrator'] == kind]
+            style = {**series_style(k), 'linestyle': 'none'}
+            ax.loglog([runs[i]['wall_s_per_sim_s'] for i in pts],
+                      [max(runs[i]['rms_error_rel_peak'], 1e-16) for i in pts], label=kind,
+                      **style)
         fx = [runs[i]['wall_s_per_sim_s'] for i in front]
         fy = [max(runs[i]['rms_error_rel_peak'], 1e-16) for i in front]
-        ax.loglog(fx, fy, 'r-', lw=1)
-        ax.set(title=sc['name'], xlabel='wall s per simulated s', ylabel='RMS err / peak')
-        ax.grid(True, which='both', alpha=0.3)
+        ax.loglog(fx, fy, 'k-', lw=1, label='Pareto front')
+        finish_axes(ax, sc['name'], 'wall s per simulated s', 'RMS err / peak', fontsize=6)
+        front_kinds = sorted({runs[i]['integrator'] for i in front})
+        progress.done(sc['name'], note='front: ' + ', '.join(front_kinds))
     bo.figure(fig, 'work_precision.png')
     # Recommendation: the cheapest Pareto setting under 1 % error in every scenario.
     rec = _recommend(results)
@@ -182,7 +201,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                      r['reference']['convergence_vs_2dt']['node_error_rel_peak']]
                     for r in results]))
     bo.md('## Runs (* = on the Pareto front of wall time vs RMS error)\n')
-    bo.md(md_table(['scenario', 'integrator', 'dt', 'CG tol', 'Newton', 'wall s / sim s',
+    bo.md(md_table(['scenario', 'integrator', 'dt', 'CG tol', 'Newton', 'PCG cap',
+                    'wall s / sim s',
                     'RMS err / peak', 'node err / peak', 'volume err [pct-pt]', 'front'], rows))
     bo.md(f'## Recommendation\n\n{rec["text"]}\n')
     return bo
@@ -196,16 +216,17 @@ def _recommend(results: list[dict]) -> dict:
     for sc in results:
         for r in sc['runs']:
             key = (r['integrator'], r['dt_s'], r['options'].get('cg_tolerance'),
-                   r['options'].get('newton_iterations'))
+                   r['options'].get('newton_iterations'), r['options'].get('cg_max_iterations'))
             e = r['rms_error_rel_peak']
             worst, cost = keyed.get(key, (0.0, 0.0))
             keyed[key] = (max(worst, e if e is not None else float('inf')),
                           cost + r['wall_s_per_sim_s'])
 
     def describe(key, worst, cost):
-        name, dt, tol, newton = key
+        name, dt, tol, newton, cap = key
         opts = "substeps='auto'" if name == 'semi_implicit_euler' \
-            else f'newton_iterations={newton}, cg_tolerance={tol:g}'
+            else f'newton_iterations={newton}, cg_tolerance={tol:g}' + (
+                f', cg_max_iterations={cap}' if cap is not None else '')
         return {'integrator': name, 'dt_s': dt, 'cg_tolerance': tol,
                 'newton_iterations': newton, 'worst_rms_error_rel_peak': worst,
                 'total_wall_s_per_sim_s': cost,
@@ -214,7 +235,7 @@ def _recommend(results: list[dict]) -> dict:
                         f'summed cost {cost:.3g} wall s per simulated s.'}
     good = sorted((cost, key, worst) for key, (worst, cost) in keyed.items() if worst < 0.01)
     implicit = sorted((worst, cost, key) for key, (worst, cost) in keyed.items()
-                      if key[0] == 'implicit_euler')
+                      if key[0] in ('implicit_euler', 'compiled_implicit_euler'))
     out = {'best_under_1pct': describe(good[0][1], good[0][2], good[0][0]) if good else None,
            'most_accurate_implicit': describe(implicit[0][2], implicit[0][0], implicit[0][1])
            if implicit else None}
