@@ -21,7 +21,8 @@ ROS_TESTS := test/ros_runtime/test_ros_runtime_rclpy.py test/deformable_haptics_
 	test/deformable_haptics_ros/test_bridge_hostile.py test/system/test_system_security_rclpy.py \
 	test/deformable_haptics_ros/test_ros_cli.py test/deformable_haptics_ros/test_tf_frames_rclpy.py \
 	test/deformable_haptics_ros/test_rviz_launch_rclpy.py test/deformable_haptics_ros/test_tf_frames.py \
-	test/deformable_haptics_ros/test_record.py test/system/test_system_record.py
+	test/deformable_haptics_ros/test_record.py test/system/test_system_record.py \
+	test/ros_runtime/test_hang_watchdog.py
 
 venv: $(STAMP)
 
