@@ -34,6 +34,16 @@ times at most ``max_iterations`` PCG iterations. A linear solve that stops at
 the cap without reaching ``tolerance`` is counted in ``StepStats.cg_capped``
 and warned about (:class:`SolverCapWarning`, once per integrator).
 
+Not the default (:func:`~deformable_sim.integrators.default_integrator` is
+:class:`~deformable_sim.integrators.CompiledImplicitEuler`): one cholespy solve
+(3 right-hand sides) costs 0.2 ms minimum on the 2,194-node liver and 22 ms on
+the 40,962-node icosphere (measured 2026-12-16, this machine), more than a
+dozen of the compiled integrator's fused PCG iterations on the liver and above
+the 10 ms budget of a 100 Hz step on the icosphere; interleaved on one liver
+state (press and gravity, dt = 1 ms, load 13 on 2 cores), this integrator took
+15.8 ms CPU per step (median; tolerance 1e-4, 1.08 % off the converged step)
+against the compiled one's 6.5 ms (2 x 10, 0.63 % off).
+
 Library choice (measured on this machine, 2 cores shared, load average 9,
 so absolute numbers are pessimistic; same run, same matrix P at h = 1 ms,
 tissue material): ``cholespy`` 2.2.0 (PyPI wheel, no system dependency)
