@@ -115,7 +115,8 @@ def _error(model, q, q_ref):
     return float(np.sqrt(np.mean(np.sum((q - q_ref) ** 2, axis=2), axis=1)).max()) / peak
 
 
-def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None) -> BenchmarkOutput:
+def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
+        steps_override: int | None = None) -> BenchmarkOutput:
     bo = BenchmarkOutput('real_meshes', out, quick=quick)
     bo.results['meshes_dir'] = meshes_dir
     selected = [m for m in MESHES if m[0] == 'liver-smooth'] if quick else MESHES
@@ -137,6 +138,7 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None) -> Benc
                 progress.done(f'{name}: skipped')
             continue
         steps = 30 if quick else (20 if mesh.vertex_count > LARGE else 150)
+        steps = steps_override or steps
         sample_every = 10
         for scheme in schemes:
             t0 = time.perf_counter()
@@ -238,11 +240,16 @@ def main(argv=None) -> int:
                    help='run only this mesh (repeatable)')
     p.add_argument('--scheme', action='append', choices=[s.value for s in Scheme],
                    help='run only this scheme (repeatable)')
+    p.add_argument('--steps', type=int, default=None,
+                   help='steps per run (default 150; 20 above 20k nodes; 30 quick)')
     args = p.parse_args(argv)
+    if args.steps is not None and args.steps < 13:
+        p.error(f'--steps must be at least 13 (samples every 10 steps, 3 warm-up), '
+                f'got {args.steps}')
     if not os.path.isdir(args.meshes):
         print(f'real_meshes: mesh folder {args.meshes} not found; only the generated '
               'icosphere runs (pass --meshes DIR)')
-    bo = run(args.out, args.quick, args.meshes, args.mesh, args.scheme)
+    bo = run(args.out, args.quick, args.meshes, args.mesh, args.scheme, args.steps)
     bo.write()
     print('\n'.join(bo.report))
     return 0
