@@ -228,7 +228,8 @@ class TopicView:
         sub(Mesh, 'mesh/topology', self._on_topology, rt.QOS_LATCHED)
         sub(PointCloud2, 'mesh/points', self._on_points, rt.QOS_SENSOR_DATA)
         sub(MarkerArray, contract.TOPIC_TOOL_MARKERS, self._on_markers, rt.QOS_DEFAULT)
-        sub(WrenchStamped, contract.TOPIC_FEEDBACK, self._on_feedback, rt.QOS_SENSOR_DATA)
+        # The feedback comes at the step rate (300 Hz): a deeper queue between spins.
+        sub(WrenchStamped, contract.TOPIC_FEEDBACK, self._on_feedback, rt.QOS_SENSOR_STREAM)
         sub(DiagnosticArray, '/diagnostics', self._on_diagnostics, rt.QOS_DEFAULT)
 
     def _warn(self, what: str, exc: Exception) -> None:
