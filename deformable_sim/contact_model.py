@@ -8,7 +8,7 @@ proxy and the outward normal), the proxy, and how stiff the tissue is there.
 The stiffness is the solver's own: over one simulator step h the body answers a force
 f on its free nodes with the displacement ``A^-1 f``, where
 
-    A = M (1/h^2 + alpha/h) + K_inner
+    A = M (1/h^2 + alpha/h) + (1 + beta/h) K_inner
         + sum_springs [(1 + beta/h) k n n^T + k max(0, 1 - l0/l) (I - n n^T)]
 
 is the backward-Euler Newton matrix (:mod:`deformable_sim.implicit_kernels`) divided by
@@ -110,7 +110,7 @@ def _assemble(q, region, count, local, start, nbr, nbr_spring, si, sj, stiffness
             a[i, j] = 0.0
     for x in range(count):
         v = region[x]
-        d = mass[v] * (1.0 / (h * h) + alpha / h) + inner[v]
+        d = mass[v] * (1.0 / (h * h) + alpha / h) + inner[v] * (1.0 + beta / h)
         for c in range(3):
             a[3 * x + c, 3 * x + c] += d
         for e in range(start[v], start[v + 1]):

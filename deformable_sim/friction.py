@@ -45,7 +45,9 @@ class CoulombFriction:
         if self.kinetic > self.static:
             raise ValueError(f'contact.friction_kinetic ({self.kinetic:g}) must not exceed '
                              f'contact.friction_static ({self.static:g}): set mu_k <= mu_s')
-        self.sticking = False
+        self.sticking = True
+        """The proxy holds its place; a proxy that has just touched starts at rest (the static
+        cone applies)."""
 
     @property
     def active(self) -> bool:
@@ -53,8 +55,8 @@ class CoulombFriction:
         return self.static > 0.0 or self.kinetic > 0.0
 
     def reset(self) -> None:
-        """Forget the stick state (the tool was released)."""
-        self.sticking = False
+        """The tool was released: the next touch starts at rest (the static cone)."""
+        self.sticking = True
 
     def constrain(self, free_proxy: np.ndarray, previous_proxy: np.ndarray,
                   device_point: np.ndarray, coupling_n_per_m: float) -> np.ndarray:
@@ -72,7 +74,7 @@ class CoulombFriction:
         pull = free_proxy - device_point
         depth = math.sqrt(float(pull @ pull))
         if depth <= 0.0 or not self.active:
-            self.sticking = False
+            self.sticking = self.active
             return free_proxy
         normal = pull / depth
         back = previous_proxy - free_proxy
