@@ -22,7 +22,9 @@ ROS_TESTS := test/ros_runtime/test_ros_runtime_rclpy.py test/deformable_haptics_
 	test/deformable_haptics_ros/test_ros_cli.py test/deformable_haptics_ros/test_tf_frames_rclpy.py \
 	test/deformable_haptics_ros/test_rviz_launch_rclpy.py test/deformable_haptics_ros/test_tf_frames.py \
 	test/deformable_haptics_ros/test_record.py test/system/test_system_record.py \
-	test/ros_runtime/test_hang_watchdog.py
+	test/ros_runtime/test_hang_watchdog.py test/ros_runtime/test_contact_model_rclpy.py
+# The interface package (ContactModel on haptic/contact), colcon-built for the rclpy suite.
+IFACE := $(OUT)/interfaces
 
 venv: $(STAMP)
 
@@ -43,7 +45,12 @@ test-ros: $(STAMP)
 	  echo "make test-ros: no ROS 2 Jazzy found. Set ROS_SETUP=/path/to/setup.bash, or build" \
 	       "one: bash ../shared/ros2-jazzy/build.sh (about 20 min, once per machine)" >&2; \
 	  exit 2; fi
-	bash -c 'source "$(ROS_SETUP)" && DEFORMABLE_HAPTICS_REQUIRE_ROS=1 \
+	mkdir -p $(IFACE)
+	bash -c 'source "$(ROS_SETUP)" && colcon build --base-paths deformable_haptics_interfaces \
+	  --build-base $(IFACE)/build --install-base $(IFACE)/install --log-base $(IFACE)/log \
+	  > $(IFACE).log 2>&1 || { tail -30 $(IFACE).log; exit 1; }'
+	bash -c 'source "$(ROS_SETUP)" && source $(IFACE)/install/local_setup.bash && \
+	  DEFORMABLE_HAPTICS_INTERFACES_INSTALL=$(abspath $(IFACE))/install DEFORMABLE_HAPTICS_REQUIRE_ROS=1 \
 	  $(PY) -m pytest -q -p no:cacheprovider $(ROS_TESTS)'
 
 demo: $(STAMP)
