@@ -23,7 +23,7 @@ from deformable_sim.active_region import (ActiveRegionImplicitEuler,
 from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
 from deformable_sim.simulation import Simulation
 
-from .common import BenchmarkOutput, md_table, parse_args, plt, time_call
+from .common import BenchmarkOutput, finish_axes, md_table, parse_args, subplots, time_call
 from .scenes import icosphere_model, press_node
 
 
@@ -191,17 +191,19 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
           '(decay length sqrt(3 R E_s / E_in) ~ 16 cm > the body), so a press moves the '
           'whole body and the region grows to all nodes; with a stiff inner volume and a '
           'soft membrane the motion stays local.\n')
-    pyplot = plt()
-    fig, ax = pyplot.subplots(figsize=(7, 3.5))
+    fig, axes = subplots(1, 1, figsize=(8, 3.8))
+    ax = axes[0][0]
     labels = [z['item'] for z in zero if z['evaluated_ms'] is not None] + \
         ['sleep'] + [r['item'] for r in region]
     values = [z['evaluated_ms'] - z['skipped_ms'] for z in zero if z['evaluated_ms'] is not None]
     speed = [max(sleep['speedup'], 1e-3)] + [r['speedup'] for r in region]
-    ax.barh(range(len(speed)), speed)
+    ax.barh(range(len(speed)), speed, color=['C0' if s >= 1 else 'C3' for s in speed])
+    ax.axvline(1.0, color='k', lw=1, ls='--')
     ax.set_yticks(range(len(speed)))
-    ax.set_yticklabels(labels[len(values):], fontsize=6)
+    ax.set_yticklabels(labels[len(values):], fontsize=8)
     ax.set_xscale('log')
-    ax.set_xlabel('speed-up (x)')
+    finish_axes(ax, f'what skipping saves ({n} nodes; sleep {sleep["nodes"]}): speed-up, '
+                'left of the dashed line slower', 'speed-up (x)', '', legend=False)
     bo.figure(fig, 'skip_speedups.png')
     return bo
 
