@@ -17,6 +17,12 @@ BENCHMARKS = {
     'real_meshes': ('benchmarks.real_meshes',
                     'real organ meshes: build, step time, error, volume per scheme and '
                     'integrator'),
+    'schemes': ('benchmarks.schemes',
+                'schemes A, B, C, C_rigid on real meshes: gravity and press volume, '
+                'distributions'),
+    'contact_tip': ('benchmarks.contact_tip',
+                    'tool pressed on sharp tips and thin parts: force spikes, angle, '
+                    'recoveries'),
     'backends': ('benchmarks.backends',
                  'pose rate, acceptance, latency: Cyclone/rclpy pairings side by side'),
 }
