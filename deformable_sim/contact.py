@@ -37,10 +37,12 @@ __all__ = ['ToolContact', 'ContactResult']
 
 
 @nb.njit(cache=True, nogil=True)
-def _closest_point(p, a, b, c, out):
+def _closest_feature(p, a, b, c, out):
     """Closest point on triangle abc to p (Ericson, Real-Time Collision Detection 5.1.5).
 
-    Writes the barycentric weights (wa, wb, wc) to out[0:3].
+    Writes the barycentric weights (wa, wb, wc) to out[0:3] and returns the feature
+    the point lies on: 0 the interior, 1 + k vertex k, 4 + k edge k (edge k joins
+    vertices k and k + 1 mod 3).
     """
     abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
@@ -49,94 +51,262 @@ def _closest_point(p, a, b, c, out):
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
         out[0], out[1], out[2] = 1.0, 0.0, 0.0
-        return
+        return 1
     bpx, bpy, bpz = p[0] - b[0], p[1] - b[1], p[2] - b[2]
     d3 = abx * bpx + aby * bpy + abz * bpz
     d4 = acx * bpx + acy * bpy + acz * bpz
     if d3 >= 0.0 and d4 <= d3:
         out[0], out[1], out[2] = 0.0, 1.0, 0.0
-        return
+        return 2
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         v = d1 / (d1 - d3)
         out[0], out[1], out[2] = 1.0 - v, v, 0.0
-        return
+        return 4
     cpx, cpy, cpz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
     d5 = abx * cpx + aby * cpy + abz * cpz
     d6 = acx * cpx + acy * cpy + acz * cpz
     if d6 >= 0.0 and d5 <= d6:
         out[0], out[1], out[2] = 0.0, 0.0, 1.0
-        return
+        return 3
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
         w = d2 / (d2 - d6)
         out[0], out[1], out[2] = 1.0 - w, 0.0, w
-        return
+        return 6
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
         w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
         out[0], out[1], out[2] = 0.0, 1.0 - w, w
-        return
+        return 5
     denom = 1.0 / (va + vb + vc)
     v = vb * denom
     w = vc * denom
     out[0], out[1], out[2] = 1.0 - v - w, v, w
+    return 0
 
 
 @nb.njit(cache=True, nogil=True)
-def _contacts(q, tri, p, radius, reach, hit_tri, hit_pen, hit_normal, hit_bary):
-    """Triangles within ``radius`` of p; returns (count, clearance = min distance - radius).
+def _closest_point(p, a, b, c, out):
+    """Closest point on triangle abc to p: its barycentric weights in out[0:3]."""
+    _closest_feature(p, a, b, c, out)
 
-    ``reach``: triangles whose first vertex is farther than this from p are
-    skipped (a bound: longest edge + radius + margin).
+
+@nb.njit(cache=True, nogil=True, inline='always')
+def _face_normal(q, tri, t):
+    """Unit outward normal of triangle t, a tuple (zero if the triangle is degenerate)."""
+    a, b, c = q[tri[t, 0]], q[tri[t, 1]], q[tri[t, 2]]
+    e1x, e1y, e1z = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    e2x, e2y, e2z = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    fx = e1y * e2z - e1z * e2y
+    fy = e1z * e2x - e1x * e2z
+    fz = e1x * e2y - e1y * e2x
+    ln = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if ln == 0.0:
+        return 0.0, 0.0, 0.0
+    return fx / ln, fy / ln, fz / ln
+
+
+@nb.njit(cache=True, nogil=True)
+def _pseudonormal(q, tri, nbr, vt_ptr, vt_idx, t, feature, out):
+    """Angle-weighted pseudonormal of triangle t's feature (Baerentzen and Aanaes 2005).
+
+    The face normal for the interior, the sum of the two face normals for an edge,
+    the sum of the face normals weighted by their angle at the vertex for a vertex:
+    the sign of (p - c) . N at the closest point c tells inside from outside on a
+    closed surface, also at edges and vertices.
     """
-    count = 0
-    best = np.inf
+    if feature == 0:
+        out[0], out[1], out[2] = _face_normal(q, tri, t)
+        return
+    if feature >= 4:
+        out[0], out[1], out[2] = _face_normal(q, tri, t)
+        other = nbr[t, feature - 4]
+        if other >= 0:
+            fx, fy, fz = _face_normal(q, tri, other)
+            out[0] += fx
+            out[1] += fy
+            out[2] += fz
+    else:
+        v = tri[t, feature - 1]
+        out[0], out[1], out[2] = 0.0, 0.0, 0.0
+        for j in range(vt_ptr[v], vt_ptr[v + 1]):
+            s = vt_idx[j]
+            k = 0
+            while tri[s, k] != v:
+                k += 1
+            x0, x1, x2 = q[v], q[tri[s, (k + 1) % 3]], q[tri[s, (k + 2) % 3]]
+            ux, uy, uz = x1[0] - x0[0], x1[1] - x0[1], x1[2] - x0[2]
+            wx, wy, wz = x2[0] - x0[0], x2[1] - x0[1], x2[2] - x0[2]
+            lu = math.sqrt(ux * ux + uy * uy + uz * uz)
+            lw = math.sqrt(wx * wx + wy * wy + wz * wz)
+            if lu == 0.0 or lw == 0.0:
+                continue
+            cosine = (ux * wx + uy * wy + uz * wz) / (lu * lw)
+            angle = math.acos(min(1.0, max(-1.0, cosine)))
+            fx, fy, fz = _face_normal(q, tri, s)
+            out[0] += angle * fx
+            out[1] += angle * fy
+            out[2] += angle * fz
+    ln = math.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    if ln > 0.0:
+        out[0] /= ln
+        out[1] /= ln
+        out[2] /= ln
+
+
+@nb.njit(cache=True, nogil=True, inline='always')
+def _rank(feature):
+    return 0 if feature == 0 else (1 if feature >= 4 else 2)
+
+
+@nb.njit(cache=True, nogil=True, inline='always')
+def _beats(s, t, feature_t, dist_t, tol, stamp, query, slot, cand_dist, cand_feature):
+    """Whether candidate s offers a point at least as close as t's (on t's feature)."""
+    if s < 0 or s == t or stamp[s] != query:
+        return False
+    j = slot[s]
+    ds = cand_dist[j]
+    if ds < dist_t - tol:
+        return True
+    if ds > dist_t + tol:
+        return False
+    rs, rt = _rank(cand_feature[j]), _rank(feature_t)
+    return rs < rt or (rs == rt and s < t)
+
+
+@nb.njit(cache=True, nogil=True)
+def _contacts(q, tri, nbr, vt_ptr, vt_idx, p, radius, reach, inside_band, stamp, slot, query,
+              cand_tri, cand_dist, cand_bary, cand_feature, hit_tri, hit_pen, hit_normal,
+              hit_bary):
+    """The proxy's contacts: one per local minimum of the distance to the surface.
+
+    Returns (count, clearance = signed distance of p to the surface - radius).
+
+    Every triangle within ``reach`` of p (a bound: its first vertex farther than
+    this is skipped) gives its closest point and the feature that point lies on.
+    The distance from p to the surface, restricted to the triangles within the
+    radius, has a local minimum at a triangle's interior point, and at an edge or
+    a vertex only if no triangle around that feature comes closer; each minimum
+    is one contact, counted once (the triangles sharing an edge or a vertex
+    report it once between them). So a tip or an edge touched by many triangles
+    pushes as one contact, not once per triangle, and the contact normal
+    (p - c) / |p - c| turns continuously around edges and tips.
+
+    Inside or outside comes from the closest feature's pseudonormal, never from
+    a far triangle's plane, and only within ``inside_band`` [m] of the surface: a
+    proxy centre that was outside can only be inside if the surface swept across
+    it, so it is near the surface; farther away a negative sign is a folded or
+    inverted patch of the deformed surface, not the inside (the contact normals
+    (p - c) / |p - c| do not depend on the triangles' orientation). When p is
+    inside, there is one contact, at the closest point, pushing out along the
+    pseudonormal by radius + distance.
+    """
+    fc = tri.shape[0]
     bary = np.zeros(3)
+    normal = np.zeros(3)
     reach2 = reach * reach
-    for t in range(tri.shape[0]):
+    nc = 0
+    best = np.inf
+    best_t, best_feature = -1, 0
+    bcx, bcy, bcz = 0.0, 0.0, 0.0
+    for t in range(fc):
         a = q[tri[t, 0]]
         dx, dy, dz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
         if dx * dx + dy * dy + dz * dz > reach2:
             continue
         b = q[tri[t, 1]]
         c = q[tri[t, 2]]
-        _closest_point(p, a, b, c, bary)
+        feature = _closest_feature(p, a, b, c, bary)
         cx = bary[0] * a[0] + bary[1] * b[0] + bary[2] * c[0]
         cy = bary[0] * a[1] + bary[1] * b[1] + bary[2] * c[1]
         cz = bary[0] * a[2] + bary[1] * b[2] + bary[2] * c[2]
         ux, uy, uz = p[0] - cx, p[1] - cy, p[2] - cz
         dist = math.sqrt(ux * ux + uy * uy + uz * uz)
-        e1x, e1y, e1z = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-        e2x, e2y, e2z = c[0] - a[0], c[1] - a[1], c[2] - a[2]
-        fx = e1y * e2z - e1z * e2y
-        fy = e1z * e2x - e1x * e2z
-        fz = e1x * e2y - e1y * e2x
-        ln = math.sqrt(fx * fx + fy * fy + fz * fz)
-        fx, fy, fz = fx / ln, fy / ln, fz / ln
-        # Behind a face whose interior is closest: inside the body, push out along the
-        # outward face normal. (At edges and vertices the side is ambiguous: unsigned.)
-        interior = bary[0] > 1e-9 and bary[1] > 1e-9 and bary[2] > 1e-9
-        behind = interior and (ux * fx + uy * fy + uz * fz) < 0.0
-        signed = -dist if behind else dist
-        if signed < best:
-            best = signed
-        if (behind or dist < radius) and count < hit_tri.shape[0]:
-            if behind or dist <= 1e-12 * radius:
-                nx, ny, nz = fx, fy, fz
-            else:
-                nx, ny, nz = ux / dist, uy / dist, uz / dist
-            pen = radius - signed
-            hit_tri[count] = t
-            hit_pen[count] = pen
-            hit_normal[count, 0] = nx
-            hit_normal[count, 1] = ny
-            hit_normal[count, 2] = nz
-            hit_bary[count, 0] = bary[0]
-            hit_bary[count, 1] = bary[1]
-            hit_bary[count, 2] = bary[2]
-            count += 1
+        if dist < best:
+            best, best_t, best_feature = dist, t, feature
+            bcx, bcy, bcz = cx, cy, cz
+            for k in range(3):
+                hit_bary[0, k] = bary[k]
+        if dist < radius:
+            cand_tri[nc] = t
+            cand_dist[nc] = dist
+            cand_feature[nc] = feature
+            for k in range(3):
+                cand_bary[nc, k] = bary[k]
+            stamp[t] = query
+            slot[t] = nc
+            nc += 1
+    if best_t < 0:
+        return 0, np.inf
+    _pseudonormal(q, tri, nbr, vt_ptr, vt_idx, best_t, best_feature, normal)
+    side = (p[0] - bcx) * normal[0] + (p[1] - bcy) * normal[1] + (p[2] - bcz) * normal[2]
+    if side < 0.0 and best < inside_band:
+        # The proxy centre is inside: one contact, out along the pseudonormal.
+        hit_tri[0] = best_t
+        hit_pen[0] = radius + best
+        for k in range(3):
+            hit_normal[0, k] = normal[k]
+        return 1, -best - radius
+    tol = 1e-9 * radius
+    count = 0
+    for i in range(nc):
+        t = cand_tri[i]
+        feature = cand_feature[i]
+        dist = cand_dist[i]
+        if feature >= 4:
+            if _beats(nbr[t, feature - 4], t, feature, dist, tol, stamp, query, slot,
+                      cand_dist, cand_feature):
+                continue
+        elif feature >= 1:
+            v = tri[t, feature - 1]
+            beaten = False
+            for j in range(vt_ptr[v], vt_ptr[v + 1]):
+                if _beats(vt_idx[j], t, feature, dist, tol, stamp, query, slot, cand_dist,
+                          cand_feature):
+                    beaten = True
+                    break
+            if beaten:
+                continue
+        if count >= hit_tri.shape[0]:
+            break
+        if dist > 1e-9 * radius:
+            a, b, c = q[tri[t, 0]], q[tri[t, 1]], q[tri[t, 2]]
+            for k in range(3):
+                ck = cand_bary[i, 0] * a[k] + cand_bary[i, 1] * b[k] + cand_bary[i, 2] * c[k]
+                hit_normal[count, k] = (p[k] - ck) / dist
+        else:
+            _pseudonormal(q, tri, nbr, vt_ptr, vt_idx, t, feature, normal)
+            for k in range(3):
+                hit_normal[count, k] = normal[k]
+        hit_tri[count] = t
+        hit_pen[count] = radius - dist
+        for k in range(3):
+            hit_bary[count, k] = cand_bary[i, k]
+        count += 1
     return count, best - radius
+
+
+def _adjacency(tri: np.ndarray, node_count: int):
+    """Edge neighbours (F, 3) (-1: none) and the triangles around each vertex (CSR).
+
+    ``neighbour[t, k]`` shares edge k of t (vertices k, k + 1 mod 3); ``vt_idx[vt_ptr[v]:
+    vt_ptr[v + 1]]`` are the triangles that contain vertex v.
+    """
+    fc = tri.shape[0]
+    a = tri.reshape(-1)
+    b = np.roll(tri, -1, axis=1).reshape(-1)
+    owner = np.repeat(np.arange(fc), 3)
+    key = a * node_count + b                       # directed edge a -> b of triangle owner
+    order = np.argsort(key)
+    twin = np.searchsorted(key[order], b * node_count + a)   # the reverse edge b -> a
+    twin = np.minimum(twin, key.size - 1)
+    found = key[order][twin] == b * node_count + a
+    neighbour = np.where(found, owner[order][twin], -1).reshape(fc, 3).astype(np.int64)
+    vt_ptr = np.zeros(node_count + 1, dtype=np.int64)
+    np.cumsum(np.bincount(a, minlength=node_count), out=vt_ptr[1:])
+    vt_idx = owner[np.argsort(a, kind='stable')].astype(np.int64)
+    return np.ascontiguousarray(neighbour), vt_ptr, np.ascontiguousarray(vt_idx)
 
 
 @dataclass
@@ -197,6 +367,17 @@ class ToolContact:
         self._hit_bary = np.zeros((max_contacts, 3))
         edges = model.spring_rest_length
         self._reach_base = 2.0 * float(edges.max())
+        tri = model.tri_indices
+        self._neighbour, self._vt_ptr, self._vt_idx = _adjacency(tri, model.particle_count)
+        fc = tri.shape[0]
+        self._stamp = np.full(fc, -1, dtype=np.int64)
+        self._slot = np.zeros(fc, dtype=np.int64)
+        self._cand_tri = np.zeros(fc, dtype=np.int64)
+        self._cand_dist = np.zeros(fc)
+        self._cand_bary = np.zeros((fc, 3))
+        self._cand_feature = np.zeros(fc, dtype=np.int64)
+        self._queries = 0
+        self._inside_band = np.inf
 
     def reset(self) -> None:
         """Forget the proxy history (next update starts at the device point)."""
@@ -210,28 +391,39 @@ class ToolContact:
                                      lo_open=True)
 
     def _query(self, q, p):
+        """(contacts, clearance [m]) of a proxy at p (3,) on positions q (N, 3)."""
         reach = self._reach_base + self.radius + 1e-9
-        return _contacts(q, self.model.tri_indices, p, self.radius, reach, self._hit_tri,
-                         self._hit_pen, self._hit_normal, self._hit_bary)
+        self._queries += 1
+        return _contacts(q, self.model.tri_indices, self._neighbour, self._vt_ptr, self._vt_idx,
+                         p, self.radius, reach, self._inside_band, self._stamp, self._slot,
+                         self._queries,
+                         self._cand_tri, self._cand_dist, self._cand_bary, self._cand_feature,
+                         self._hit_tri, self._hit_pen, self._hit_normal, self._hit_bary)
 
     def _solve_proxy(self, q: np.ndarray, device: np.ndarray) -> tuple[np.ndarray, int]:
-        p = device.copy() if self.proxy is None else self.proxy.copy()
-        count = 0
+        fresh = self.proxy is None
+        p = device.copy() if fresh else self.proxy.copy()
+        # A proxy that starts at the device may start inside; one that was outside
+        # can only be inside within a sweep of the surface (see _contacts).
+        self._inside_band = np.inf if fresh else 0.25 * self.radius
+        count, clearance = self._query(q, p)
         for _ in range(self.max_iterations):
-            count, clearance = self._query(q, p)
             to_device = device - p
             dist = float(np.linalg.norm(to_device))
             if count == 0:
                 if dist < 1e-12:
                     break
-                # Conservative advancement: moving by the clearance cannot penetrate.
-                reach = max(clearance, 0.0) if np.isfinite(clearance) else dist
-                step = min(dist, reach if reach > 1e-6 * self.radius else 0.25 * self.radius)
+                # Conservative advancement: the centre is clearance + r from the surface,
+                # so a step shorter than that cannot take it through (a grazing approach
+                # that only stepped by the clearance would stall short of the surface);
+                # the sphere's overlap it may leave is what the Newton steps resolve.
+                reach = max(clearance, 0.0) + 0.25 * self.radius \
+                    if np.isfinite(clearance) else dist
+                step = min(dist, reach)
                 p = p + to_device * (step / dist)
-                if step >= dist:
-                    count, _ = self._query(q, p)
-                    if count == 0:
-                        break
+                count, clearance = self._query(q, p)
+                if step >= dist and count == 0:
+                    break
                 continue
             pen = self._hit_pen[:count]
             normal = self._hit_normal[:count]
@@ -239,13 +431,18 @@ class ToolContact:
             hess = self.k_coupling * np.eye(3) + self.k_contact * normal.T @ normal
             step = -np.linalg.solve(hess, grad)
             size = float(np.linalg.norm(step))
+            # An outside centre moves less than its distance to the surface
+            # (clearance + r), so it never crosses the surface: the proxy cannot
+            # tunnel into, or through, a thin part or a tip, whatever the normals say.
             limit = 0.5 * self.radius
+            if clearance >= -self.radius:
+                limit = min(limit, 0.9 * (clearance + self.radius))
             if size > limit:
                 step *= limit / size
             p = p + step
+            count, clearance = self._query(q, p)
             if size < 1e-6 * self.radius:
                 break
-        count, _ = self._query(q, p)
         return p, count
 
     def update(self, device_point, q: np.ndarray, control: Control) -> ContactResult:
@@ -269,6 +466,7 @@ class ToolContact:
                 p, count = held, held_count
             else:
                 self.friction.sticking = False
+                count, _ = self._query(q, p)       # the hit buffers for the free proxy
         self.proxy = p
         nearest = int(np.argmin(np.sum((q - d) ** 2, axis=1)))
         if count == 0:
