@@ -4,22 +4,31 @@ The device drives a *device point* d (the tool centre as the user holds it).
 The *proxy* p is a sphere of radius r that may not sink into the surface:
 each update finds p minimising
 
-    1/2 k_c |p - d|^2 + sum_t 1/2 k_p pen_t(p)^2,   pen_t = max(0, r - dist(p, triangle t))
+    1/2 k_c |p - d|^2 + sum_c 1/2 k_p pen_c(p)^2,   pen_c = r - |p - x_c|
 
-(k_c: virtual coupling between device and proxy, k_p: contact penalty), by
-conservative advancement while the proxy is clear of the surface (it moves
-at most its clearance, so it never tunnels through a triangle) and damped
-Newton steps once it touches. The history (starting from the last proxy)
-is what makes it a god-object: a device pushed deep inside keeps the proxy
-on the side it entered from.
+(k_c: virtual coupling between device and proxy, k_p: contact penalty), where
+the contacts c are the local minima x_c of the distance from p to the surface
+closer than r: a triangle's interior point, or an edge or vertex that no
+triangle around it comes closer than. A tip or an edge shared by many
+triangles is one contact (not one per triangle), and the normal
+(p - x_c) / |p - x_c| turns continuously around it, so pressing a sharp tip
+neither multiplies the stiffness nor jumps. Inside or outside is decided by
+the closest feature's angle-weighted pseudonormal, and only near the surface
+(:func:`_contacts`): a folded patch or the far side of a thin part never
+pulls the proxy through. The proxy moves by conservative advancement while it
+is clear of the surface and by damped Newton steps once it touches; its
+centre never moves farther than its distance to the surface, so it never
+tunnels into or through a thin part. The history (starting from the last
+proxy) is what makes it a god-object: a device pushed deep inside keeps the
+proxy on the side it entered from.
 
 The body feels the contact through attachment springs (Control.attach_*):
-every vertex of a touched triangle gets a zero-rest-length spring of
-stiffness k_p b (b: barycentric weight of the closest point) towards its
-position pushed out of the proxy. The integrators treat these implicitly,
-so a stiff contact is stable at the simulator's dt. The reaction force on
-the tool, which the haptic device renders, is k_c (p - d): equal and
-opposite to the force the proxy puts on the surface.
+every vertex of a touched feature gets a zero-rest-length spring of stiffness
+k_p b (b: barycentric weight of the contact point) towards its position pushed
+out of the proxy. The integrators treat these implicitly, so a stiff contact
+is stable at the simulator's dt. The reaction force on the tool, which the
+haptic device renders, is k_c (p - d): equal and opposite to the force the
+proxy puts on the surface. ``python -m benchmarks contact_tip`` presses tips.
 """
 from __future__ import annotations
 
@@ -318,7 +327,7 @@ class ContactResult:
         force_n: reaction force on the tool [N], (3,) = k_c (proxy - device).
         in_contact: whether the proxy touches the surface.
         depth_m: |proxy - device| [m], how far the device is inside the proxy.
-        triangles: indices of touched triangles.
+        triangles: the triangle of each contact (one per touched feature).
         nearest_node: surface node nearest the device point.
     """
 
@@ -336,12 +345,12 @@ class ToolContact:
     Args:
         model: the body (its triangles).
         radius_m: tool sphere radius [m].
-        contact_stiffness_n_per_m: penalty k_p per touched triangle [N/m].
+        contact_stiffness_n_per_m: penalty k_p per contact (touched feature) [N/m].
         coupling_stiffness_n_per_m: device-proxy coupling k_c [N/m]: the stiffness
             the haptic bridge renders at 1 kHz (it owns the coupling and announces
             it; see :meth:`set_coupling_stiffness`).
         max_iterations: proxy solver iterations per update.
-        max_contacts: cap on touched triangles per update.
+        max_contacts: cap on contacts per update.
     """
 
     def __init__(self, model: Model, *, radius_m: float = 0.005,
