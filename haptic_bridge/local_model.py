@@ -64,6 +64,12 @@ class LocalContactModel:
         self.offset = np.zeros(3)     # blend offset at the switch [m]
         self.switch_time = -math.inf
         self._out = np.zeros(3)
+        self._proxy = np.zeros(3)
+        self._u = np.zeros(3)
+        self._friction = False
+        self._n = self._t = (0.0, 0.0, 0.0)
+        self._depth0 = 0.0
+        self._offset_size = 0.0
         self.switches = 0
 
     @staticmethod
@@ -92,36 +98,53 @@ class LocalContactModel:
         self.friction_kinetic = max(0.0, float(slots[S.FRICTION_KINETIC]))
         self.sticking = bool(slots[S.STICKING] > 0.5)
         self.anchor[:] = self.proxy
+        self._friction = self.friction_static > 0.0 or self.friction_kinetic > 0.0
+        self._n = tuple(float(v) for v in self.normal)
+        self._t = tuple(float(v) for v in self.tool)
+        self._depth0 = float(self.normal @ (self.proxy - self.tool))
 
     def _model_proxy(self, x: np.ndarray, k: float, commit: bool) -> np.ndarray:
-        """The model's proxy at device point x [m] (3,) with coupling k [N/m]."""
+        """The model's proxy at device point x [m] (3,) with coupling k [N/m].
+
+        Float arithmetic on the three components (numpy on 3-vectors costs more than
+        the arithmetic); the friction rule runs only with friction.
+        """
         out = self._out
         if commit:
             self.touching = False
+        x0, x1, x2 = float(x[0]), float(x[1]), float(x[2])
         if not self.in_contact or k <= 0.0:
-            out[:] = x
+            out[0], out[1], out[2] = x0, x1, x2
             return out
-        n = self.normal
+        n0, n1, n2 = self._n
+        t0, t1, t2 = self._t
         kn = self.normal_stiffness_n_per_m
         sink = 1.0 if math.isinf(kn) else k / (kn + k)   # a rigid surface does not give
-        dx = x - self.tool
-        dxn = float(n @ dx)
-        depth = float(n @ (self.proxy - self.tool)) + (sink - 1.0) * dxn
+        dxn = n0 * (x0 - t0) + n1 * (x1 - t1) + n2 * (x2 - t2)
+        depth = self._depth0 + (sink - 1.0) * dxn
         if depth <= 0.0:
             if commit:
                 self.sticking = False
                 self.anchor[:] = x
-            out[:] = x
+            out[0], out[1], out[2] = x0, x1, x2
             return out
-        back = self.anchor - x
-        tangential = back - n * float(n @ back)
-        offset, sticking = friction_offset(tangential, k * depth, k, self.friction_static,
-                                           self.friction_kinetic, self.sticking)
-        out[:] = x + depth * n + offset
+        p0, p1, p2 = x0 + depth * n0, x1 + depth * n1, x2 + depth * n2
+        sticking = False
+        if self._friction:
+            a = self.anchor
+            b0, b1, b2 = float(a[0]) - x0, float(a[1]) - x1, float(a[2]) - x2
+            bn = n0 * b0 + n1 * b1 + n2 * b2
+            tangential = self._u
+            tangential[0], tangential[1], tangential[2] = b0 - n0 * bn, b1 - n1 * bn, b2 - n2 * bn
+            offset, sticking = friction_offset(tangential, k * depth, k, self.friction_static,
+                                               self.friction_kinetic, self.sticking)
+            p0, p1, p2 = p0 + float(offset[0]), p1 + float(offset[1]), p2 + float(offset[2])
+        out[0], out[1], out[2] = p0, p1, p2
         if commit:
             self.touching = True
             self.sticking = sticking
-            self.anchor[:] = out
+            if self._friction:
+                self.anchor[:] = out
         return out
 
     def update(self, slots: np.ndarray, position: np.ndarray, now: float,
@@ -143,15 +166,23 @@ class LocalContactModel:
             before = self._model_proxy(position, k, commit=False) + self._blend(now)
             self._take(slots)
             self.offset[:] = before - self._model_proxy(position, k, commit=False)
+            self._offset_size = float(np.abs(self.offset).max())
             self.switch_time = now
             self.switches += 1
-        proxy = self._model_proxy(position, k, commit=True) + self._blend(now)
-        free = not self.touching and not np.any(np.abs(proxy - position) > 1e-9)
+        weight = self._weight(now)
+        proxy = self._proxy
+        np.multiply(self.offset, weight, out=proxy)
+        proxy += self._model_proxy(position, k, commit=True)
+        free = not self.touching and weight * self._offset_size <= 1e-9
         return proxy, free
 
-    def _blend(self, now: float) -> np.ndarray:
-        """The blend offset left at ``now`` [m] (3,): zero before any switch."""
+    def _weight(self, now: float) -> float:
+        """The share of the switch offset left at ``now``: 0 before any switch."""
         age = now - self.switch_time
         if not age < math.inf:
-            return 0.0 * self.offset
-        return self.offset * math.exp(-max(age, 0.0) / self.blend_time_s)
+            return 0.0
+        return math.exp(-max(age, 0.0) / self.blend_time_s)
+
+    def _blend(self, now: float) -> np.ndarray:
+        """The blend offset left at ``now`` [m] (3,)."""
+        return self.offset * self._weight(now)
