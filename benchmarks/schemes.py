@@ -164,8 +164,10 @@ def run(out: str, quick: bool, meshes_dir: str, only=None) -> BenchmarkOutput:
             entry = {'mesh': name, 'scheme': scheme.value, 'nodes': model.particle_count,
                      'local_centres': model.negative_tetra_count > 0,
                      **_distribution(model, k_c), 'gravity': _gravity(model, steps)}
-            free = build_model(mesh, scheme=scheme, material=material.with_gravity(False),
-                               centre=centre) if model.has_gravity else model
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', UserWarning)
+                free = build_model(mesh, scheme=scheme, material=material.with_gravity(False),
+                                   centre=centre)
             entry['press'] = [_press(free, f, steps) for f in forces]
             runs.append(entry)
             _partial(bo, runs)
