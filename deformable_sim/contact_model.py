@@ -176,10 +176,15 @@ class LocalStiffness:
         model: the body.
         rings: spring hops around the attached nodes that move in the local solve.
         max_nodes: most nodes in the local solve (nearest hops first).
+        refresh: calls a solve is reused for while the attached nodes stay the same.
     """
 
-    def __init__(self, model: Model, *, rings: int = 2, max_nodes: int = 160):
+    def __init__(self, model: Model, *, rings: int = 2, max_nodes: int = 160,
+                 refresh: int = 8):
         self.model = model
+        self.refresh = int(refresh)
+        self._cache = None
+        self._age = 0
         self.rings = int(rings)
         self.max_nodes = int(max_nodes)
         n = model.particle_count
@@ -195,8 +200,6 @@ class LocalStiffness:
         self._mark = np.full(n, -1, dtype=np.int64)
         self._nodes = np.zeros(self.max_nodes, dtype=np.int64)
         self._a = np.zeros((3 * self.max_nodes, 3 * self.max_nodes))
-        self._jt = np.zeros((3 * self.max_nodes, 3))
-        self._sol = np.zeros((3 * self.max_nodes, 3))
 
     def region(self, seeds: np.ndarray) -> np.ndarray:
         """The free nodes of the local solve around ``seeds`` (R,), a copy."""
@@ -204,6 +207,52 @@ class LocalStiffness:
                         self._start, self._nbr, self.model.particle_fixed, self._mark,
                         self._nodes)
         return self._nodes[:count].copy()
+
+    def blocks(self, q: np.ndarray, nodes: np.ndarray, dt: float) -> np.ndarray:
+        """G = the rows and columns of A^-1 at ``nodes`` [m/N], (R, 3, R, 3).
+
+        The last result is reused while ``nodes`` and ``dt`` are the same and it is at
+        most ``refresh`` calls old (the body moves little in a few steps; the solve is
+        the expensive part of a contact model).
+
+        Args:
+            q: node positions [m], (N, 3).
+            nodes: the attached nodes, (R,).
+            dt: the simulator step h [s].
+        """
+        nodes = np.asarray(nodes, dtype=np.int64)
+        cached = self._cache
+        if (cached is not None and cached[0] == dt and self._age < self.refresh
+                and np.array_equal(cached[1], nodes)):
+            self._age += 1
+            return cached[2]
+        m = self.model
+        r = nodes.size
+        count = _region(nodes, self.rings, self.max_nodes, self._start, self._nbr,
+                        m.particle_fixed, self._mark, self._nodes)
+        g = np.zeros((r, 3, r, 3))
+        if count:
+            region = self._nodes[:count]
+            local = self._local
+            local[region] = np.arange(count)
+            _assemble(q, region, count, local, self._start, self._nbr, self._nbr_spring,
+                      m.spring_indices[:, 0], m.spring_indices[:, 1], m.spring_stiffness,
+                      m.spring_rest_length, m.particle_mass, m.inner_stiffness,
+                      float(m.mass_damping_per_s), float(m.stiffness_damping_s), float(dt),
+                      self._a)
+            rows = local[nodes]
+            local[region] = -1
+            rhs = np.zeros((3 * count, 3 * r))
+            for i in range(r):
+                if rows[i] >= 0:
+                    rhs[3 * rows[i]:3 * rows[i] + 3, 3 * i:3 * i + 3] = np.eye(3)
+            sol = rhs.copy()
+            if not _cholesky_solve(self._a, 3 * count, sol):
+                raise ValueError('the local stiffness system is not positive definite (a '
+                                 'spring of zero length, or a non-finite position)')
+            g = (rhs.T @ sol).reshape(r, 3, r, 3)
+        self._cache, self._age = (dt, nodes.copy(), g), 1
+        return g
 
     def compliance(self, q: np.ndarray, nodes: np.ndarray, weights: np.ndarray,
                    dt: float) -> np.ndarray:
@@ -215,33 +264,9 @@ class LocalStiffness:
             weights: their share of the contact force (sums to 1), (R,).
             dt: the simulator step h [s].
         """
-        m = self.model
-        nodes = np.asarray(nodes, dtype=np.int64)
-        count = _region(nodes, self.rings, self.max_nodes, self._start, self._nbr,
-                        m.particle_fixed, self._mark, self._nodes)
-        if count == 0:
-            return np.zeros((3, 3))
-        region = self._nodes[:count]
-        local = self._local
-        local[region] = np.arange(count)
-        _assemble(q, region, count, local, self._start, self._nbr, self._nbr_spring,
-                  m.spring_indices[:, 0], m.spring_indices[:, 1], m.spring_stiffness,
-                  m.spring_rest_length, m.particle_mass, m.inner_stiffness,
-                  float(m.mass_damping_per_s), float(m.stiffness_damping_s), float(dt),
-                  self._a)
-        jt = self._jt[:3 * count]
-        jt[:] = 0.0
-        rows = local[nodes]
-        keep = rows >= 0
-        for c in range(3):
-            np.add.at(jt[:, c], 3 * rows[keep] + c, weights[keep])
-        local[region] = -1
-        sol = self._sol[:3 * count]
-        sol[:] = jt
-        if not _cholesky_solve(self._a, 3 * count, sol):
-            raise ValueError('the local stiffness system is not positive definite (a spring '
-                             'of zero length, or a non-finite position)')
-        c = jt.T @ sol
+        g = self.blocks(q, nodes, dt)
+        w = np.asarray(weights, dtype=float)
+        c = np.einsum('i,iajb,j->ab', w, g, w)
         return 0.5 * (c + c.T)
 
     def stiffness(self, q: np.ndarray, nodes: np.ndarray, node_stiffness: np.ndarray,
