@@ -11,6 +11,7 @@ files in test/data/ros2_jazzy_interfaces.
 The in-process recorder test runs on the backend in use: the Cyclone DDS runtime
 under ``make test``, rclpy (``raw=True`` subscriptions) under ``make test-ros``.
 """
+import signal
 import time
 from pathlib import Path
 
@@ -392,3 +393,27 @@ def test_default_bag_name_is_rosbag2s():
 
 def test_bag_dir_name_gives_the_file_name():
     assert fmt.bag_file_name(Path('/x/run7')) == 'run7_0.mcap'
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_record_process_closes_its_bag_when_stopped(spawn_node, tmp_path, sig):
+    bag, log = tmp_path / 'stopped', tmp_path / 'record.log'
+    proc = spawn_node('deformable_haptics_ros.record', log, '-p', f'output_path:={bag}')
+    deadline = time.monotonic() + 60.0
+    while 'recording' not in log.read_text() and time.monotonic() < deadline:
+        assert proc.poll() is None, log.read_text()
+        time.sleep(0.1)
+    proc.send_signal(sig)
+    assert proc.wait(timeout=30) == 0, log.read_text()
+    assert 'bag ' in log.read_text()
+    with Reader(bag) as reader:          # summary and metadata.yaml were written
+        assert reader.message_count == 0
+
+
+def test_record_process_with_a_bad_parameter_exits_2(spawn_node, tmp_path):
+    log = tmp_path / 'record.log'
+    proc = spawn_node('deformable_haptics_ros.record', log, '-p', f'output_path:={tmp_path}')
+    assert proc.wait(timeout=60) == 2
+    assert "recorder: parameter 'output_path':" in log.read_text()
+    assert 'already exists' in log.read_text()
