@@ -66,7 +66,11 @@ class HapticBridgeNode(rt.Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _abort(self) -> None:
-        self._stop_servo(write_summary=False)
+        # Called while an exception propagates: clean up without hiding it.
+        try:
+            self._stop_servo(write_summary=False)
+        except Exception as exc:  # noqa: BLE001 - the start failure is what the user needs
+            self.get_logger().warning(f'servo clean-up after a failed start: {exc!r}')
         super().destroy_node()
 
     def _setup_ros(self) -> None:

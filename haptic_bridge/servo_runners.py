@@ -34,7 +34,12 @@ from haptic_bridge.servo_core import ServoConfig, ServoCore
 from haptic_bridge.servo_loop import ServoLoop, ServoOutput, set_realtime_priority
 from haptic_bridge.shared import FEEDBACK_SLOTS, PROXY_SLOTS, OutputSlot, ServoShared, ServoState
 
-__all__ = ['ServoMode', 'ServoProcess', 'ServoRunner', 'ServoThread', 'make_runner']
+__all__ = ['START_TIMEOUT_S', 'ServoMode', 'ServoProcess', 'ServoRunner', 'ServoThread',
+           'make_runner']
+
+START_TIMEOUT_S = 60.0
+"""How long a servo process may take to start and open its device [s]: a spawned
+interpreter importing numpy took over 15 s on a 2-core machine at load 14."""
 
 
 class ServoMode(enum.Enum):
@@ -379,7 +384,7 @@ class ServoProcess(ServoRunner):
         self._process = None
         self._events: list = []
 
-    def start(self, *, timeout_s: float = 15.0) -> dict:
+    def start(self, *, timeout_s: float = START_TIMEOUT_S) -> dict:
         self._process = self._ctx.Process(
             target=_servo_process_main,
             name='haptic_servo',
@@ -400,8 +405,11 @@ class ServoProcess(ServoRunner):
             left = deadline - time.monotonic()
             if left <= 0:
                 self._kill()
+                self._process = None
                 self._close_shared()
-                raise DeviceFault(f'servo process did not report ready within {timeout_s} s')
+                raise DeviceFault(f'servo process did not report ready within {timeout_s} s '
+                                  '(a loaded machine: start the bridge again; a real device: '
+                                  'check that its driver answers)')
             try:
                 has_msg = self._conn.poll(min(left, 0.1))
                 msg = self._conn.recv() if has_msg else None
@@ -410,6 +418,7 @@ class ServoProcess(ServoRunner):
             if msg is None:
                 if not self._process.is_alive():
                     code = self._process.exitcode
+                    self._process = None
                     self._close_shared()
                     raise DeviceFault(
                         f'servo process exited (code {code}) while opening the device'

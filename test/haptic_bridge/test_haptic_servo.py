@@ -288,3 +288,16 @@ def test_servo_process_reports_why_the_device_did_not_open(tmp_path):
     with pytest.raises(DeviceFault, match='does not exist'):
         runner.start()
     runner.close()
+
+
+def test_servo_process_start_timeout_is_a_device_fault_and_cleans_up():
+    """A servo process that does not report ready in time: DeviceFault with advice, and
+    stop/close after it (the bridge's clean-up path) neither raise nor leave a process.
+    """
+    runner = ServoProcess(DeviceSpec(scenario=ScenarioConfig(kind='hold', point=(0.0, 0.0, 0.0))),
+                          ServoConfig())
+    with pytest.raises(DeviceFault, match='did not report ready within 0.0 s'):
+        runner.start(timeout_s=0.0)
+    assert not runner.alive
+    assert runner.stop() == {}
+    runner.close()
