@@ -19,7 +19,7 @@ so its compliance is ``C = J A^-1 J^T`` and, in series with the contact penalty 
 the normal, the proxy's tissue stiffness is ``K_local = (C + n n^T / k_pen)^-1``.
 
 A is assembled on the attached nodes and the nodes within ``rings`` spring hops of them
-(at most ``max_nodes``), the rest held still: a little stiffer than the whole body
+(at most ``max_nodes``, 64 by default), the rest held still: a little stiffer than the whole body
 (test/deformable_sim/test_contact_model.py compares it with the full solve), and a dense
 solve of a few hundred unknowns per step instead of three more PCG solves of the body.
 """
@@ -175,11 +175,13 @@ class LocalStiffness:
     Args:
         model: the body.
         rings: spring hops around the attached nodes that move in the local solve.
-        max_nodes: most nodes in the local solve (nearest hops first).
+        max_nodes: most nodes in the local solve (nearest hops first): its dense solve
+            costs (3 max_nodes)^3 / 3 flops, ~2 ms at 64 (a deep press touches many
+            nodes; 160 made a 30-40 ms step on a loaded core).
         refresh: calls a solve is reused for while the attached nodes stay the same.
     """
 
-    def __init__(self, model: Model, *, rings: int = 2, max_nodes: int = 160,
+    def __init__(self, model: Model, *, rings: int = 2, max_nodes: int = 64,
                  refresh: int = 8):
         self.model = model
         self.refresh = int(refresh)
