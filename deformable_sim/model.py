@@ -258,14 +258,19 @@ def rigid_gravity_stiffness(mass: np.ndarray, total_stiffness_n_per_m: float) ->
     K_eq3 = sum_i K_i = 3 V E / R^2 (each tetrahedron counted by its three
     nodes): the paper's C already has uniform m/K, and r = M / K_eq3 reproduces
     it exactly. Off the sphere (and with per-triangle centres, whose L_i^t vary
-    from triangle to triangle) eq. 3's K_i / m_i varies, 5-200x on the livers;
-    this scheme keeps eq. 3's total K_eq3 (so a press on the whole body, and the
-    gravity sag g M / K_eq3 of schemes A and B, are unchanged) and distributes it
-    in proportion to eq. 1-2's masses instead of eq. 3's per-node sums.
+    from triangle to triangle) eq. 3's m_i / K_i varies (max/min 16x on the
+    coarse SOFA liver, 205x on the smooth one; 7x and 20x between the 5th and 95th
+    percentiles) and gravity changes the volume by 0.4-0.9 %. This scheme keeps
+    eq. 3's total K_eq3 (so the gravity sag g M / K_eq3 is that of schemes A and
+    B) and distributes it in proportion to eq. 1-2's masses instead of eq. 3's
+    per-node sums.
 
-    The price: where eq. 3 makes a thin region stiff (K_i ~ E A_i / L_i, small
-    L_i) this makes it soft (K_i ~ m_i ~ A_i L_i); the surface springs carry most
-    of a local press there (``python -m benchmarks schemes`` reports both).
+    The price is the local response: eq. 3 gives K_i ~ E A_i / L_i (a thin region
+    is stiff), mass-proportional stiffness K_i ~ m_i ~ A_i L_i (a thin region is
+    soft). Both cannot hold off the sphere: exact rigid gravity forces K ~ m. On
+    the livers a 0.5 N press on the top is 1.8-2.9x deeper than with C and changes
+    the volume 3x more (``python -m benchmarks schemes`` reports both; a volume
+    term, ``Material.bulk_modulus_pa``, bounds the latter).
 
     Args:
         mass: nodal masses m_i [kg], (N,), all > 0.
