@@ -56,7 +56,7 @@ haptic_bridge:
       local_model: true
       # (read-only) time constant of the blend from one reply's contact model to the next
       # [s] [0.0001, 1.0]
-      local_model_blend_s: 0.003
+      local_model_blend_s: 0.01
       # (live) fraction of the device damping the coupling may use [0.05, 0.99]
       passivity_margin: 0.9
       # (live) a proxy within this distance of the pose it answers (matched by stamp) means

@@ -83,7 +83,7 @@ PARAMETERS = {
         True, "render the simulator's local contact model (haptic/contact) every servo tick "
         "between replies, blended to each new reply; false: the reply's proxy as it comes"),
     'coupling.local_model_blend_s': Param(
-        0.003, "time constant of the blend from one reply's contact model to the next [s]",
+        0.01, "time constant of the blend from one reply's contact model to the next [s]",
         lo=1e-4, hi=1.0),
     'safety.max_force_n': Param(
         0.0, 'extra force clamp [N]; 0 = the device nominal continuous force (a larger value '

@@ -47,7 +47,7 @@ class LocalContactModel:
         blend_time_s: time constant of the blend to a new reply [s], > 0.
     """
 
-    def __init__(self, blend_time_s: float = 0.003):
+    def __init__(self, blend_time_s: float = 0.01):
         self.blend_time_s = check_real('coupling.local_model_blend_s', blend_time_s, lo=0.0,
                                        lo_open=True, hi=1.0)
         self.sequence = math.nan

@@ -65,7 +65,7 @@ class ServoConfig:
     realtime_priority: int = 0
     force_record_path: str = ''
     local_model: bool = True
-    local_model_blend_s: float = 0.003
+    local_model_blend_s: float = 0.01
 
     def __post_init__(self) -> None:
         for name, lo, hi in (
