@@ -46,8 +46,9 @@ test-ros: $(STAMP)
 	       "one: bash ../shared/ros2-jazzy/build.sh (about 20 min, once per machine)" >&2; \
 	  exit 2; fi
 	mkdir -p $(IFACE)
-	bash -c 'source "$(ROS_SETUP)" && colcon build --base-paths deformable_haptics_interfaces \
-	  --build-base $(IFACE)/build --install-base $(IFACE)/install --log-base $(IFACE)/log \
+	bash -c 'source "$(ROS_SETUP)" && colcon --log-base $(IFACE)/log build \
+	  --base-paths deformable_haptics_interfaces --build-base $(IFACE)/build \
+	  --install-base $(IFACE)/install \
 	  > $(IFACE).log 2>&1 || { tail -30 $(IFACE).log; exit 1; }'
 	bash -c 'source "$(ROS_SETUP)" && source $(IFACE)/install/local_setup.bash && \
 	  DEFORMABLE_HAPTICS_INTERFACES_INSTALL=$(abspath $(IFACE))/install DEFORMABLE_HAPTICS_REQUIRE_ROS=1 \
