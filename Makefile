@@ -12,8 +12,6 @@ OUT ?= out
 ROS_SETUP ?= $(firstword $(wildcard /opt/ros/jazzy/env.sh /opt/ros/jazzy/setup.bash))
 # The rclpy-backend suite: the seam under rclpy and mixed with Cyclone, both nodes in
 # process, the two-process system tests, and the package through colcon and the ros2 CLI.
-# Not here yet: test/system/test_system_hostile.py's rclpy half, whose simulator stopped
-# answering after the 50k flood in 2 of 9 runs (an open bug; run it by hand to work on it).
 ROS_TESTS := test/ros_runtime/test_ros_runtime_rclpy.py test/deformable_haptics_ros/test_sim_node.py \
 	test/deformable_haptics_ros/test_haptic_node.py test/deformable_haptics_ros/test_haptic_signals.py \
 	test/system/test_system_press.py test/ros_runtime/test_ros_runtime_services_rclpy.py \
@@ -22,7 +20,7 @@ ROS_TESTS := test/ros_runtime/test_ros_runtime_rclpy.py test/deformable_haptics_
 	test/deformable_haptics_ros/test_ros_cli.py test/deformable_haptics_ros/test_tf_frames_rclpy.py \
 	test/deformable_haptics_ros/test_rviz_launch_rclpy.py test/deformable_haptics_ros/test_tf_frames.py \
 	test/deformable_haptics_ros/test_record.py test/system/test_system_record.py \
-	test/ros_runtime/test_hang_watchdog.py test/ros_runtime/test_contact_model_rclpy.py
+	test/ros_runtime/test_hang_watchdog.py test/system/test_system_hostile.py test/ros_runtime/test_contact_model_rclpy.py
 # The interface package (ContactModel on haptic/contact), colcon-built for the rclpy suite.
 IFACE := $(OUT)/interfaces
 
