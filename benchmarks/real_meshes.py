@@ -7,7 +7,7 @@ rate, error against a converged reference, and max |volume variation| under
 gravity and under a press. Tissue material, gravity on. The press: 0.5 N down,
 spread over the 10 nodes nearest the top node, from rest with gravity.
 Integrators: the library and node default ``CompiledImplicitEuler`` (2 Newton x
-at most 10 PCG iterations, one compiled call per step) and a 2 x 5 budget, the
+at most 50 PCG iterations, one compiled call per step) and a 2 x 10 budget, the
 previous node setting (ImplicitEuler, 1 Newton, tolerance 1e-3) and the previous
 library default (PrefactoredImplicitEuler, tolerance 1e-4). Step times on a
 shared machine are noisy: the min is what a quiet core gives, the median what
@@ -59,8 +59,8 @@ LARGE = 20000
 
 def _integrators(model, dt):
     """(label, integrator) per setting; the prefactored one is factored here (untimed)."""
-    out = [('Compiled 2x10 (default)', CompiledImplicitEuler(model)),
-           ('Compiled 2x5', CompiledImplicitEuler(model, cg_max_iterations=5)),
+    out = [('Compiled 2x50 (default)', CompiledImplicitEuler(model)),
+           ('Compiled 2x10', CompiledImplicitEuler(model, cg_max_iterations=10)),
            ('ImplicitEuler 1x tol 1e-3 (old node)', ImplicitEuler(model, cg_tolerance=1e-3))]
     if model.particle_count <= LARGE:
         out.append(('Prefactored 1x tol 1e-4 (old library default)',

@@ -2,7 +2,7 @@
 
 Ours: the explicit substep (semi-implicit Euler, FAST kernels), the implicit
 step (dt 1 ms, tissue, CG tolerance 1e-3 and 1e-6) and the library default
-CompiledImplicitEuler (dt 1 ms, 2 Newton x at most 10 PCG iterations, one
+CompiledImplicitEuler (dt 1 ms, 2 Newton x at most 50 PCG iterations, one
 compiled call per step). Peers, installed only for
 benchmarks (``pip install .[peers]``), on the same icosphere meshes in the same
 run: NVIDIA Newton's SolverSemiImplicit on warp's CPU device (surface springs
@@ -169,7 +169,7 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                      r['mujoco']['error'][:60], ratio('mujoco')])
     bo.results.update(sizes=sizes, results=res)
     bo.md('## Step time vs nodes (tissue); peer ratio = peer ms / our explicit ms per substep\n')
-    bo.md(md_table(['nodes', 'ours explicit ms/substep', 'ours compiled implicit ms/step (2x10)',
+    bo.md(md_table(['nodes', 'ours explicit ms/substep', 'ours compiled implicit ms/step (2x50)',
                     'ours implicit ms/step (tol 1e-3)',
                     'ours implicit ms/step (tol 1e-6)', 'Newton CPU ms/substep',
                     'Newton / ours', 'MuJoCo flex ms/step', 'MuJoCo / ours'], rows))
@@ -181,7 +181,7 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     ax = axes[0, 0]
     series = [('ours explicit / substep', [res[str(n)]['ours']['explicit_ms_per_substep']
                                            for n in sizes]),
-              ('ours compiled implicit / step (2x10, default)',
+              ('ours compiled implicit / step (2x50, default)',
                [res[str(n)]['ours']['compiled_ms_per_step'] for n in sizes]),
               ('ours implicit / step (tol 1e-3)',
                [res[str(n)]['ours']['implicit_ms_per_step_tol0.001'] for n in sizes])]

@@ -52,7 +52,7 @@ simulator:
     # (live) Newton iterations per implicit step (1: linearised backward Euler, about 1 % off the converged step on a real mesh) [1, 20]
     newton_iterations: 2
     # (read-only) compiled_implicit_euler: PCG iterations per Newton iteration at most (a bound on its work per step) [1, 10000]
-    cg_max_iterations: 10
+    cg_max_iterations: 50
     # (live) relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
     cg_tolerance: 0.001
     # (live) simulation steps per second (dt = 1 / rate_hz) [1.0, 5000.0]

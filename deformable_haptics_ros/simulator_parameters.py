@@ -84,7 +84,7 @@ PARAMETERS = {
     'newton_iterations': Param(2, 'Newton iterations per implicit step (1: linearised '
                                'backward Euler, about 1 % off the converged step on a real '
                                'mesh)', live=True, lo=1, hi=20),
-    'cg_max_iterations': Param(10, 'compiled_implicit_euler: PCG iterations per Newton '
+    'cg_max_iterations': Param(50, 'compiled_implicit_euler: PCG iterations per Newton '
                                'iteration at most (a bound on its work per step)', lo=1,
                                hi=10_000),
     'cg_tolerance': Param(1e-3, 'relative CG residual of the implicit solve (tighter buys no '

@@ -666,11 +666,15 @@ def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z):
 
 
 @nb.njit(**JIT_FAST)
-def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter):
+def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter, ref_norm):
     """:func:`sym_pcg` (the same iterates, to rounding) with its vector operations fused:
     one spring pass and three node passes per iteration instead of six.
 
-    Returns (iterations, relative residual |b - A x| / |b|).
+    The solve stops at |b - A x| <= tol max(|b|, ref_norm): ref_norm 0 is sym_pcg's
+    relative test; a later Newton iteration passes the first one's |b|, so a small
+    correction is solved to the step's accuracy, not to its own.
+
+    Returns (iterations, |b - A x| / max(|b|, ref_norm)).
     """
     w = NewtonWork(*work)
     b = w.rhs
@@ -683,13 +687,14 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_ite
     if bnorm == 0.0 or not math.isfinite(bnorm):
         restart_from_zero(nodes, count, b, x, r)
         return 0, 0.0 if bnorm == 0.0 else bnorm
+    scale = max(bnorm, ref_norm)
     sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, x, ap)
     rnorm = residual(nodes, count, b, ap, r)
     if not rnorm < bnorm:
         restart_from_zero(nodes, count, b, x, r)
         rnorm = bnorm
-    if rnorm <= tol * bnorm:
-        return 0, rnorm / bnorm
+    if rnorm <= tol * scale:
+        return 0, rnorm / scale
     block_jacobi(nodes, count, w.dinv, r, z)
     zero_listed(nodes, count, p)
     rz = dot(nodes, count, r, z)
@@ -702,16 +707,16 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_ite
         if not (pap > 0.0 and math.isfinite(pap)):
             break
         rnorm, rz_new = _update_precondition(nodes, count, rz / pap, p, ap, x, r, w.dinv, z)
-        if rnorm <= tol * bnorm:
+        if rnorm <= tol * scale:
             break
         beta = rz_new / rz
         rz = rz_new
-    return it, rnorm / bnorm
+    return it, rnorm / scale
 
 
 @nb.njit(**JIT_FAST)
 def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs, volume, work,
-                        h, newton_iterations, tol, max_iter, stats):
+                        h, newton_iterations, tol, max_iter, step_relative, stats):
     """One backward-Euler step of h [s] in place on (q, qd): ImplicitEuler's Newton loop,
     block-Jacobi PCG, all in one call (no Python between the terms).
 
@@ -723,6 +728,9 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
         newton_iterations: Newton iterations at most (later ones stop once the
             velocity correction is below 1e-4 of the largest velocity).
         tol, max_iter: PCG relative residual and iteration cap per Newton iteration.
+        step_relative: later Newton iterations' solves stop at tol times the first
+            one's right-hand side norm (the step's residual) instead of their own
+            (False: ImplicitEuler's test).
         stats: (5,) float64 out: Newton iterations, PCG iterations, last relative
             residual, capped solves, input work [J].
     """
@@ -737,6 +745,7 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
     capped = 0
     res = 0.0
     done = 0
+    first_norm = 0.0
     for k in range(newton_iterations):
         predict_positions(nodes, count, q, qd, h, w.qk)
         _step_forces(w.qk, qd, w.f, nodes, count, springs, spring_count, body, inputs, volume)
@@ -746,8 +755,10 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
                         inputs_n.attach_stiffness, h, work)
         if k > 0:
             restart_from_zero(nodes, count, w.rhs, w.dv, w.r)
+        if k == 0 and step_relative:
+            first_norm = math.sqrt(dot(nodes, count, w.rhs, w.rhs))
         it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2, tol,
-                            max_iter)
+                            max_iter, first_norm if k > 0 else 0.0)
         total_it += it
         if it >= max_iter and res > tol:
             capped += 1

@@ -10,7 +10,7 @@
   equations, CG preconditioned by a prefactored sparse Cholesky.
 * :class:`CompiledImplicitEuler` - ImplicitEuler's Newton and PCG with the
   whole step in one compiled call and the PCG's vector passes fused; two
-  Newton iterations of at most 10 PCG iterations by default (the library
+  Newton iterations of at most 50 PCG iterations by default (the library
   default: measured faster than both at equal accuracy).
 
 An integrator binds its model when it is built (newton-physics style): it
@@ -488,11 +488,14 @@ class CompiledImplicitEuler(ImplicitEuler):
     whole step runs in :func:`~deformable_sim.implicit_kernels.backward_euler_step`
     (no Python between the terms), and each PCG iteration makes one pass over
     the springs and three over the nodes instead of six. The defaults bound the
-    work per step (2 Newton iterations of at most 10 PCG iterations) where a
-    tolerance alone does not: one Newton iteration (linearised backward Euler) stays
-    1.08 % off the converged step on the 2,194-node liver at dt = 1 ms (0.5 N
-    press and gravity, 150 steps), two iterations of 10 are 0.63 % off (benchmarks
-    real_meshes).
+    work per step (2 Newton iterations of at most 50 PCG iterations), and the second
+    Newton iteration's solve stops at the step's accuracy (``step_relative``). One
+    Newton iteration (linearised backward Euler) stays 1.08 % off the converged step
+    on the 2,194-node liver at dt = 1 ms (0.5 N press and gravity, 150 steps, scheme
+    C); two are 0.33 % off. A tighter budget is cheaper but breaks what the schemes
+    promise: with at most 10 PCG iterations the liver's volume under gravity varies
+    by 0.016 % (scheme A) and 0.041 % (C_rigid) instead of 1e-4 %, and the step is
+    1.5 % off with A (benchmarks real_meshes).
 
     Args:
         model: the body.
@@ -502,12 +505,27 @@ class CompiledImplicitEuler(ImplicitEuler):
         cg_max_iterations: PCG iterations per Newton iteration at most; a solve
             that stops there is counted (``StepStats.cg_capped``) but not warned
             about: the cap is this integrator's budget, not a failure.
+        step_relative: a later Newton iteration's PCG stops at ``cg_tolerance``
+            times the first iteration's residual (the step's), not its own, so a
+            small correction costs few iterations (False: ImplicitEuler's test,
+            with which the two agree to rounding).
     """
 
     kind = IntegratorKind.COMPILED_IMPLICIT_EULER
 
+    def _configure(self, *, newton_iterations, cg_tolerance, cg_max_iterations,
+                   step_relative=None) -> None:
+        super()._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
+                           cg_max_iterations=cg_max_iterations)
+        if step_relative is not None:
+            self.step_relative = bool(step_relative)
+
+    def options(self) -> dict:
+        return {**super().options(), 'step_relative': self.step_relative}
+
     def __init__(self, model: Model, *, newton_iterations: int = 2, cg_tolerance: float = 1e-3,
-                 cg_max_iterations: int = 10):
+                 cg_max_iterations: int = 50, step_relative: bool = True):
+        self.step_relative = bool(step_relative)
         super().__init__(model, newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                          cg_max_iterations=cg_max_iterations)
         self._step_stats = np.zeros(5)
@@ -523,7 +541,8 @@ class CompiledImplicitEuler(ImplicitEuler):
         ik.backward_euler_step(state_out.particle_q, state_out.particle_qd, a.nodes,
                                a.node_count, a.springs, a.spring_count, self._body, inputs,
                                self._volume, self._work, h, self._newton_count(),
-                               self.cg_tolerance, self.cg_max_iterations, out)
+                               self.cg_tolerance, self.cg_max_iterations,
+                               self.step_relative, out)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         stats = self.stats
@@ -564,7 +583,7 @@ def default_integrator(model: Model) -> Integrator:
 
     Implicit, so a real mesh with tiny triangles never needs the explicit
     integrator's 1e5 substeps; the work per step is bounded by its Newton and
-    PCG caps (2 x 10). Measured against ImplicitEuler and PrefactoredImplicitEuler
+    PCG caps (2 x 50). Measured against ImplicitEuler and PrefactoredImplicitEuler
     at equal settings and error in ``python -m benchmarks real_meshes``: the
     prefactored one's Cholesky solve alone (cholespy, 3 right-hand sides) costs
     about 0.2 ms on the 2,194-node liver and 22 ms on a 40,962-node icosphere,

@@ -42,7 +42,8 @@ dozen of the compiled integrator's fused PCG iterations on the liver and above
 the 10 ms budget of a 100 Hz step on the icosphere; interleaved on one liver
 state (press and gravity, dt = 1 ms, load 13 on 2 cores), this integrator took
 15.8 ms CPU per step (median; tolerance 1e-4, 1.08 % off the converged step)
-against the compiled one's 6.5 ms (2 x 10, 0.63 % off).
+against the compiled one's 6.5 ms (with at most 10 PCG iterations per Newton
+iteration, 0.63 % off).
 
 Library choice (measured on this machine, 2 cores shared, load average 9,
 so absolute numbers are pessimistic; same run, same matrix P at h = 1 ms,

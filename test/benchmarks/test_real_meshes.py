@@ -24,7 +24,7 @@ def test_quick_run_on_test_data_writes_rows(tmp_path):
     for entry in res['runs']:
         assert entry['nodes'] == 2194 and entry['build_s'] > 0
         labels = [r['integrator'] for r in entry['integrators']]
-        assert labels[0].startswith('Compiled 2x10')
+        assert labels[0].startswith('Compiled 2x50')
         for r in entry['integrators']:
             for key in ('step_min_s', 'step_median_s', 'error_rel_peak', 'volume_gravity_pct',
                         'volume_press_pct'):

@@ -77,4 +77,5 @@ def test_real_mesh_builds_with_the_node_defaults():
                                mesh_scale=0.01, rate_hz=1000.0))
     assert scene.model.particle_count == 2194
     stats = scene.sim.step(1e-3)
-    assert stats.newton_iterations <= 2 and stats.cg_iterations <= 20
+    assert stats.newton_iterations <= 2
+    assert stats.cg_iterations <= 2 * PARAMETERS['cg_max_iterations'].default

@@ -56,7 +56,8 @@ def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed):
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
     opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40)
-    a, b = CompiledImplicitEuler(model, **opts), ImplicitEuler(model, **opts)
+    a = CompiledImplicitEuler(model, step_relative=False, **opts)
+    b = ImplicitEuler(model, **opts)
     sa, sb = _run(a, model, 20, 1e-3, ctl), _run(b, model, 20, 1e-3, ctl)
     disp = np.abs(sb.particle_q - model.particle_rest_q).max()
     assert disp > 1e-5
@@ -141,6 +142,7 @@ def test_kind_and_default(sphere):
     assert integ.name == 'compiled_implicit_euler'
     other = integ.with_model(build_model(sphere, material=Material.paper()))
     assert isinstance(other, CompiledImplicitEuler) and other.options() == integ.options()
+    assert integ.options()['step_relative'] is True
     with pytest.raises(ValueError, match='cg_max_iterations'):
         CompiledImplicitEuler(model, cg_max_iterations=0)
 
@@ -167,3 +169,21 @@ def test_prefactored_contact_without_refactoring_equals_a_refactor(sphere):
     disp = np.abs(b.particle_q - model.particle_rest_q).max()
     assert disp > 1e-4
     assert np.abs(a.particle_q - b.particle_q).max() < 1e-8 * disp
+
+
+def test_step_relative_stops_later_solves_sooner_at_the_same_solution(sphere):
+    model = build_model(sphere, material=Material.tissue())
+    ctl = _press(model)
+    runs = {}
+    for rel in (True, False):
+        integ = CompiledImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-5,
+                                      cg_max_iterations=500, step_relative=rel)
+        s0, s1 = model.state(), model.state()
+        its = 0
+        for _ in range(10):
+            its += integ.step(s0, s1, 1e-3, ctl).cg_iterations
+            s0, s1 = s1, s0
+        runs[rel] = (s0.particle_q.copy(), its)
+    disp = np.abs(runs[False][0] - model.particle_rest_q).max()
+    assert runs[True][1] < runs[False][1]
+    assert np.abs(runs[True][0] - runs[False][0]).max() < 1e-3 * disp
