@@ -76,8 +76,9 @@ PARAMETERS = {
         0.0, "volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is "
         'nearly incompressible', live=True, lo=0.0, hi=1e9),
     'integrator': Param('compiled_implicit_euler', 'integrator (compiled_implicit_euler: '
-                        'backward Euler in one compiled call per step, the fastest at equal '
-                        'accuracy: benchmarks real_meshes)', choices=NodeIntegrator),
+                        'backward Euler in one compiled call per step, faster than '
+                        'implicit_euler at equal settings: benchmarks real_meshes)',
+                        choices=NodeIntegrator),
     'max_substeps': Param(100, 'semi_implicit_euler: most substeps per step, a bound on its '
                           'work (a material and rate_hz that need more are refused; 642 nodes: '
                           'about 45 us a substep)', lo=1, hi=10_000),

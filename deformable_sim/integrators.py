@@ -11,7 +11,8 @@
 * :class:`CompiledImplicitEuler` - ImplicitEuler's Newton and PCG with the
   whole step in one compiled call and the PCG's vector passes fused; two
   Newton iterations of at most 50 PCG iterations by default (the library
-  default: measured faster than both at equal accuracy).
+  default: faster than both at equal settings, and at its defaults a third of
+  ImplicitEuler's one-iteration error for 1.2x its time).
 
 An integrator binds its model when it is built (newton-physics style): it
 sorts the springs, gathers the per-node constants into kernel bundles and
@@ -583,10 +584,13 @@ def default_integrator(model: Model) -> Integrator:
 
     Implicit, so a real mesh with tiny triangles never needs the explicit
     integrator's 1e5 substeps; the work per step is bounded by its Newton and
-    PCG caps (2 x 50). Measured against ImplicitEuler and PrefactoredImplicitEuler
-    at equal settings and error in ``python -m benchmarks real_meshes``: the
-    prefactored one's Cholesky solve alone (cholespy, 3 right-hand sides) costs
-    about 0.2 ms on the 2,194-node liver and 22 ms on a 40,962-node icosphere,
-    more than a dozen fused PCG iterations.
+    PCG caps (2 x 50). Measured on the 2,194-node liver (dt = 1 ms, press and
+    gravity, one state, interleaved, load 1.7 on 2 cores; min CPU per step): at
+    ImplicitEuler's settings 3.5 ms against its 4.3 ms (the same iterates); at its
+    defaults 5.3 ms and 0.33 % off the converged step, against ImplicitEuler's 4.3 ms
+    and 1.08 % (one Newton iteration, tolerance 1e-3) and PrefactoredImplicitEuler's
+    7.8 ms and 1.08 % (tolerance 1e-4): the prefactored one's Cholesky solve alone
+    (cholespy, 3 right-hand sides) costs 0.2 ms on the liver and 22 ms on a
+    40,962-node icosphere.
     """
     return CompiledImplicitEuler(model)
