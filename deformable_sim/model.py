@@ -269,7 +269,10 @@ def rigid_gravity_stiffness(mass: np.ndarray, total_stiffness_n_per_m: float) ->
     is stiff), mass-proportional stiffness K_i ~ m_i ~ A_i L_i (a thin region is
     soft). Both cannot hold off the sphere: exact rigid gravity forces K ~ m. On
     the livers a 0.5 N press on the top is 1.8-2.9x deeper than with C and changes
-    the volume 3x more (``python -m benchmarks schemes`` reports both).
+    the volume 3x more; on the armadillo, whose top is a thin ear, it is 4x deeper
+    (44 mm) and the ear folds into the body (volume +126 %): use C where local
+    presses on thin parts matter more than gravity (``python -m benchmarks
+    schemes`` reports both).
 
     Args:
         mass: nodal masses m_i [kg], (N,), all > 0.
