@@ -184,11 +184,18 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
 
         # Bad messages are dropped, counted, and never reach the servo loop.
         before = node.runner.latest().force.copy()
+        dropped_before = dict(node.proxy_gate.dropped)
         peer.proxy((0.01, 0.02, 0.05), frame='world')
         peer.proxy((math.nan, 0.02, 0.05))
         peer.proxy((0.01, 0.02, 0.05), age_s=5.0)
-        assert _spin_until(nodes, lambda: node.counters()['proxy_dropped'] >= 3)
-        assert node.counters()['proxy_dropped'] == 3
+
+        def new_drops():
+            return {k: n - dropped_before.get(k, 0) for k, n in node.proxy_gate.dropped.items()
+                    if n != dropped_before.get(k, 0)}
+        # One of each (a loaded machine may also age a valid answer past input.max_age_s).
+        assert _spin_until(nodes, lambda: {'wrong frame_id', 'NaN or inf in the pose',
+                                           'stale'} <= set(new_drops())), new_drops()
+        assert all(new_drops()[k] == 1 for k in ('wrong frame_id', 'NaN or inf in the pose'))
         np.testing.assert_allclose(node.runner.latest().force, before, atol=1e-6)
 
         # The simulator stops: the force ramps to zero, the node keeps running and says so.
