@@ -26,7 +26,8 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from .kernels import JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, VolumeTerm
+from .kernels import (JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, VolumeTerm,
+                      volume_forces_add)
 
 __all__ = ['NewtonWork', 'newton_work', 'copy_rows', 'predict_positions', 'momentum_residual',
            'dot', 'residual', 'restart_from_zero', 'cg_update', 'cg_direction',
@@ -528,41 +529,8 @@ def _step_forces(qk, qd, f, nodes, count, springs, spring_count, body, inputs, v
         f[i, 1] += k * (target[a, 1] - qk[i, 1])
         f[i, 2] += k * (target[a, 2] - qk[i, 2])
     if volume.stiffness <= 0.0:
-        return 0.0
-    gvol = volume.gradient
-    tri = volume.tri
-    gvol[:, :] = 0.0
-    vol6 = 0.0
-    for t in range(tri.shape[0]):
-        a = tri[t, 0]
-        b = tri[t, 1]
-        c = tri[t, 2]
-        ax, ay, az = qk[a, 0], qk[a, 1], qk[a, 2]
-        bx, by, bz = qk[b, 0], qk[b, 1], qk[b, 2]
-        cx, cy, cz = qk[c, 0], qk[c, 1], qk[c, 2]
-        bcx = by * cz - bz * cy
-        bcy = bz * cx - bx * cz
-        bcz = bx * cy - by * cx
-        vol6 += ax * bcx + ay * bcy + az * bcz
-        gvol[a, 0] += bcx
-        gvol[a, 1] += bcy
-        gvol[a, 2] += bcz
-        gvol[b, 0] += cy * az - cz * ay
-        gvol[b, 1] += cz * ax - cx * az
-        gvol[b, 2] += cx * ay - cy * ax
-        gvol[c, 0] += ay * bz - az * by
-        gvol[c, 1] += az * bx - ax * bz
-        gvol[c, 2] += ax * by - ay * bx
-    v = vol6 / 6.0
-    pressure = -volume.stiffness * (v - volume.rest_volume)
-    for i in range(gvol.shape[0]):
-        gvol[i, 0] *= 1.0 / 6.0
-        gvol[i, 1] *= 1.0 / 6.0
-        gvol[i, 2] *= 1.0 / 6.0
-        f[i, 0] += pressure * gvol[i, 0]
-        f[i, 1] += pressure * gvol[i, 1]
-        f[i, 2] += pressure * gvol[i, 2]
-    return v
+        return 0.0                  # no bulk term: the O(F) volume pass is skipped
+    return volume_forces_add(qk, f, volume)
 
 
 @nb.njit(**JIT_FAST)
