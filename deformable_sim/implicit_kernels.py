@@ -27,7 +27,7 @@ import numba as nb
 import numpy as np
 
 from .kernels import (JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, VolumeTerm,
-                      volume_forces_add)
+                      input_power, volume_forces_add)
 
 __all__ = ['NewtonWork', 'newton_work', 'copy_rows', 'predict_positions', 'momentum_residual',
            'dot', 'residual', 'restart_from_zero', 'cg_update', 'cg_direction',
@@ -534,28 +534,6 @@ def _step_forces(qk, qd, f, nodes, count, springs, spring_count, body, inputs, v
 
 
 @nb.njit(**JIT_FAST)
-def _input_power(q, qd, inputs):
-    """Power [W] of external forces and attachment springs at (q, qd) (kernels.input_power)."""
-    inputs = Inputs(*inputs)
-    p = 0.0
-    ext_f = inputs.force
-    if inputs.force_all:
-        for i in range(qd.shape[0]):
-            p += ext_f[i, 0] * qd[i, 0] + ext_f[i, 1] * qd[i, 1] + ext_f[i, 2] * qd[i, 2]
-    else:
-        for a in range(inputs.force_rows.shape[0]):
-            i = inputs.force_rows[a]
-            p += ext_f[i, 0] * qd[i, 0] + ext_f[i, 1] * qd[i, 1] + ext_f[i, 2] * qd[i, 2]
-    target = inputs.attach_target
-    for a in range(inputs.attach_nodes.shape[0]):
-        i = inputs.attach_nodes[a]
-        k = inputs.attach_stiffness[a]
-        p += k * ((target[a, 0] - q[i, 0]) * qd[i, 0] + (target[a, 1] - q[i, 1]) * qd[i, 1]
-                  + (target[a, 2] - q[i, 2]) * qd[i, 2])
-    return p
-
-
-@nb.njit(**JIT_FAST)
 def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, beta, p, y):
     """p <- z + beta p, then y <- A p (sym_matvec), in one pass over the nodes and one over
     the springs; returns p . A p. Rows of p that are not listed must be zero.
@@ -739,4 +717,4 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
     stats[1] = total_it
     stats[2] = res
     stats[3] = capped
-    stats[4] = h * _input_power(q, qd, inputs)
+    stats[4] = h * input_power(q, qd, inputs)
