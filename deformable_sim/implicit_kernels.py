@@ -27,7 +27,7 @@ import numba as nb
 import numpy as np
 
 from .kernels import (JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, VolumeTerm,
-                      input_power, volume_forces_add)
+                      input_forces_add, input_power, volume_forces_add)
 
 __all__ = ['NewtonWork', 'newton_work', 'copy_rows', 'predict_positions', 'momentum_residual',
            'dot', 'residual', 'restart_from_zero', 'cg_update', 'cg_direction',
@@ -471,7 +471,6 @@ def _step_forces(qk, qd, f, nodes, count, springs, spring_count, body, inputs, v
     """
     springs = SpringArrays(*springs)
     body = NodeArrays(*body)
-    inputs = Inputs(*inputs)
     volume = VolumeTerm(*volume)
     anchor = body.anchor
     beta = body.stiffness_damping
@@ -509,25 +508,7 @@ def _step_forces(qk, qd, f, nodes, count, springs, spring_count, body, inputs, v
         f[j, 0] -= mag * dx
         f[j, 1] -= mag * dy
         f[j, 2] -= mag * dz
-    ext_f = inputs.force
-    if inputs.force_all:
-        for i in range(f.shape[0]):
-            f[i, 0] += ext_f[i, 0]
-            f[i, 1] += ext_f[i, 1]
-            f[i, 2] += ext_f[i, 2]
-    else:
-        for a in range(inputs.force_rows.shape[0]):
-            i = inputs.force_rows[a]
-            f[i, 0] += ext_f[i, 0]
-            f[i, 1] += ext_f[i, 1]
-            f[i, 2] += ext_f[i, 2]
-    target = inputs.attach_target
-    for a in range(inputs.attach_nodes.shape[0]):
-        i = inputs.attach_nodes[a]
-        k = inputs.attach_stiffness[a]
-        f[i, 0] += k * (target[a, 0] - qk[i, 0])
-        f[i, 1] += k * (target[a, 1] - qk[i, 1])
-        f[i, 2] += k * (target[a, 2] - qk[i, 2])
+    input_forces_add(qk, f, inputs)
     if volume.stiffness <= 0.0:
         return 0.0                  # no bulk term: the O(F) volume pass is skipped
     return volume_forces_add(qk, f, volume)
