@@ -1,4 +1,4 @@
-"""The scene the simulator node steps: one body, one tool, one device, no ROS.
+"""The scene the simulator node steps: one body, one or several tools, no ROS.
 
 A :class:`Scene` owns the model, the :class:`~deformable_sim.simulation.Simulation`
 stepping it, the tool contact (a god-object proxy, :mod:`deformable_sim.contact`),
@@ -8,12 +8,26 @@ is one call::
     reply = scene.step(tool_position_device, user_force_device, dt)
 
 with the latest inputs in the device frame (``None`` where there is no fresh
-one). In :attr:`Interaction.CONTACT` the tool position drives the proxy and the
-reply is the proxy and the coupling force k (proxy - tool), both in the device
-frame; in :attr:`Interaction.FORCE` the user's force pushes the node nearest the
-tool and the reply is that node and the reaction. :meth:`Scene.refine` rebuilds
-simulation, tool and anchors on a refined mesh keeping the state, within the
-scene's :class:`RefineLimits`; :meth:`Scene.reset` puts the body back at rest;
+one). A scene built with several ``tool_names`` (or given more by
+:meth:`Scene.add_tool`) steps them all on the one body::
+
+    replies = scene.step_tools([(left_position, None), (right_position, None)], dt)
+
+Each :class:`SceneTool` has its own :class:`~deformable_sim.contact.ToolContact`
+(radius, penalty, coupling, friction, proxy), its own attachment springs and its
+own offset of the device origin in the scene; before the one integrator step the
+springs of all tools are merged into the simulation's Control (a node two tools
+press gets k1 + k2 towards (k1 t1 + k2 t2) / (k1 + k2): the same force and
+stiffness as the two springs), so the body feels both at once, and each tool gets
+its own reply (proxy, force, contact model). A tool without a fresh input is
+released: only its springs go.
+
+In :attr:`Interaction.CONTACT` the tool position drives the proxy and the reply
+is the proxy and the coupling force k (proxy - tool), both in the device frame; in
+:attr:`Interaction.FORCE` the user's force pushes the node nearest the tool and the
+reply is that node and the reaction. :meth:`Scene.refine` rebuilds simulation,
+tools and anchors on a refined mesh keeping the state, within the scene's
+:class:`RefineLimits`; :meth:`Scene.reset` puts the body back at rest;
 :meth:`Scene.configure` and :meth:`Scene.set_coupling_stiffness` are the live settings.
 
 Work per step is bounded whatever the settings: the explicit integrator's substeps
@@ -33,11 +47,11 @@ import dataclasses
 from dataclasses import dataclass, field
 import enum
 import time
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
-from deformable_haptics_common.validation import check_choice, check_int, check_real
+from deformable_haptics_common.validation import check_choice, check_int, check_real, check_vector
 
 from .anchors import FloatingAnchors
 from .body import BodySpec, Shape, build_body
@@ -46,13 +60,14 @@ from .contact_model import (ContactModel, LocalStiffness, build_contact_model,
                             contact_model_to_device)
 from .friction import CoulombFriction
 from .integrators import SemiImplicitEuler, StepStats, explicit_substeps, make_integrator
-from .model import Material, Model, build_model
+from .model import Control, Material, Model, build_model
 from .refine import refine_model
 from .simulation import Simulation, SimulationDiverged
 from .transform import DeviceToScene
 
 __all__ = ['Interaction', 'Shape', 'BodySpec', 'build_body', 'StepReply', 'SceneCounters',
-           'Refinement', 'RefineLimits', 'StepWorkExceeded', 'Scene']
+           'Refinement', 'RefineLimits', 'StepWorkExceeded', 'SceneTool', 'merge_attachments',
+           'Scene']
 
 STEP_WINDOW = 10_000
 """Steps the rolling step statistics keep (33 s at 300 Hz): they follow the latest steps."""
@@ -200,8 +215,79 @@ class Refinement:
                 f'+{self.added} nodes, now {self.particle_count}')
 
 
+class SceneTool:
+    """One tool of a :class:`Scene`: its contact, springs, transform and counters.
+
+    Attributes:
+        name: the tool's name (unique in its scene; the node's topic namespace).
+        contact: its :class:`~deformable_sim.contact.ToolContact`.
+        control: its own attachment springs (only ``attach_*`` used), merged into the
+            simulation's Control before each step.
+        scene_offset_m: where this tool's device origin sits relative to the scene's
+            device-to-scene transform, in the scene [m], (3,).
+        transform: the scene's transform moved by ``scene_offset_m``.
+        replies, contact_replies: steps that answered this tool, of them in contact.
+    """
+
+    def __init__(self, name: str, contact: ToolContact, scene_offset_m=(0.0, 0.0, 0.0)):
+        self.name = str(name)
+        self.contact = contact
+        self.control = Control(np.zeros((contact.model.particle_count, 3)))
+        self.scene_offset_m = check_vector('scene_offset_m', scene_offset_m, (3,)).copy()
+        self.transform = DeviceToScene()
+        self.replies = self.contact_replies = 0
+        self.stiffness: Optional[LocalStiffness] = None
+        self.contact_input = None      # (ContactResult, scene device point) of this step
+
+    def place(self, transform: DeviceToScene) -> None:
+        """Use the scene's ``transform`` moved by this tool's offset."""
+        self.transform = transform if not np.any(self.scene_offset_m) else DeviceToScene(
+            transform.translation + self.scene_offset_m, transform.rotation_xyzw,
+            transform.scale, transform.force_scale)
+
+    def release(self) -> None:
+        """No input this step: its springs go, its proxy history is forgotten."""
+        if self.control.attach_nodes.size or self.contact.proxy is not None:
+            self.control.clear_attachments()
+            self.contact.reset()
+
+
+def merge_attachments(controls, out: Control) -> None:
+    """Set ``out``'s attachment springs to those of all ``controls`` acting together.
+
+    Zero-rest-length springs on one node add up to one spring of stiffness sum k_i
+    towards sum k_i t_i / sum k_i (the same force and the same stiffness), so a node
+    two tools press is listed once. One control with springs is copied unchanged.
+
+    Args:
+        controls: the tools' controls (their ``attach_*``).
+        out: the simulation's control; its attachments are replaced (cleared if none).
+    """
+    used = [c for c in controls if c.attach_nodes.size]
+    if not used:
+        out.clear_attachments()
+        return
+    if len(used) == 1:
+        c = used[0]
+        out.set_attachments(c.attach_nodes, c.attach_target, c.attach_stiffness)
+        return
+    nodes = np.concatenate([c.attach_nodes for c in used])
+    k = np.concatenate([c.attach_stiffness for c in used])
+    pull = np.concatenate([c.attach_target * c.attach_stiffness[:, None] for c in used])
+    uniq, inv = np.unique(nodes, return_inverse=True)
+    k_node = np.bincount(inv, weights=k)
+    target = np.stack([np.bincount(inv, weights=pull[:, i]) for i in range(3)], axis=1)
+    keep = k_node > 0
+    out.set_attachments(uniq[keep], target[keep] / k_node[keep, None], k_node[keep])
+
+
+def _friction_copy(friction):
+    """A fresh CoulombFriction with ``friction``'s coefficients (None: None)."""
+    return None if friction is None else CoulombFriction(friction.static, friction.kinetic)
+
+
 class Scene:
-    """One deformable body, its simulation, the tool and the device transform.
+    """One deformable body, its simulation, the tools and the device transform.
 
     Args:
         model: the body (see :func:`build_body`).
@@ -216,6 +302,10 @@ class Scene:
         coupling_stiffness_n_per_m: device-proxy coupling [N/m], the one the haptic
             bridge renders (it announces it; see :meth:`set_coupling_stiffness`).
         refine_limits: what :meth:`refine` refuses; None: nothing (library use).
+        tool_names: one name per tool (all with the radius, penalty and coupling
+            above; :meth:`add_tool` adds others); default one tool named ''.
+        tool_offsets_m: per tool, its device origin's offset in the scene from
+            ``transform`` [m], (T, 3); default none.
 
     Raises:
         ValueError: an argument the core refuses (the message names it).
@@ -227,7 +317,8 @@ class Scene:
                  transform: Optional[DeviceToScene] = None, tool_radius_m: float = 0.005,
                  contact_stiffness_n_per_m: float = 2000.0,
                  coupling_stiffness_n_per_m: float = 200.0,
-                 refine_limits: Optional[RefineLimits] = None):
+                 refine_limits: Optional[RefineLimits] = None,
+                 tool_names: Sequence[str] = ('',), tool_offsets_m=None):
         self.interaction = check_choice('interaction', interaction, Interaction)
         self.integrator_options = dict(integrator_options or {})
         self.sim = Simulation(model, make_integrator(integrator, model,
@@ -237,17 +328,27 @@ class Scene:
                              'integrator would need them refitted at every substep)')
         self.anchors = FloatingAnchors(model) if floating else None
         self.transform = transform if transform is not None else DeviceToScene()
-        self.tool = ToolContact(model, radius_m=tool_radius_m,
-                                contact_stiffness_n_per_m=contact_stiffness_n_per_m,
-                                coupling_stiffness_n_per_m=coupling_stiffness_n_per_m)
+        names = [tool_names] if isinstance(tool_names, str) else list(tool_names)
+        if not names:
+            raise ValueError('tool_names must name at least one tool')
+        offsets = (np.zeros((len(names), 3)) if tool_offsets_m is None
+                   else np.asarray(tool_offsets_m, dtype=np.float64))
+        if offsets.shape != (len(names), 3) or not np.all(np.isfinite(offsets)):
+            raise ValueError(f'tool_offsets_m must be {len(names)} finite 3-vectors (one per '
+                             f'tool name) [m], got shape {offsets.shape}')
+        self.tools: list = []
+        """The :class:`SceneTool` s, in the order :meth:`step_tools` takes inputs."""
+        for name, offset in zip(names, offsets):
+            self.add_tool(name, radius_m=tool_radius_m,
+                          contact_stiffness_n_per_m=contact_stiffness_n_per_m,
+                          coupling_stiffness_n_per_m=coupling_stiffness_n_per_m,
+                          scene_offset_m=offset)
         self.last_proxy: Optional[np.ndarray] = None
         """The last proxy in the scene [m] (3,), kept after a release: where to refine."""
         self.counters = SceneCounters()
         self.refine_limits = refine_limits
         self._last_refine_s: Optional[float] = None
         self._cap_hits_told = 0
-        self._stiffness: Optional[LocalStiffness] = None
-        self._contact_input = None
 
     def __str__(self) -> str:
         m = self.model
@@ -258,6 +359,64 @@ class Scene:
     def model(self) -> Model:
         """The body being simulated (replaced by :meth:`refine` and material changes)."""
         return self.sim.model
+
+    @property
+    def tool(self) -> ToolContact:
+        """The first tool's contact (the only one of a one-tool scene)."""
+        return self.tools[0].contact
+
+    @tool.setter
+    def tool(self, contact: ToolContact) -> None:
+        self.tools[0].contact = contact
+
+    def add_tool(self, name: str, *, radius_m: Optional[float] = None,
+                 contact_stiffness_n_per_m: Optional[float] = None,
+                 coupling_stiffness_n_per_m: Optional[float] = None,
+                 scene_offset_m=(0.0, 0.0, 0.0)) -> SceneTool:
+        """Add a tool; unset settings are the first tool's.
+
+        Args:
+            name: unique among the scene's tools.
+            radius_m, contact_stiffness_n_per_m, coupling_stiffness_n_per_m: as
+                :class:`~deformable_sim.contact.ToolContact` takes them.
+            scene_offset_m: its device origin's offset from the scene transform [m], (3,).
+
+        Raises:
+            ValueError: a name already used, or a setting ToolContact refuses.
+        """
+        if any(t.name == name for t in self.tools):
+            raise ValueError(f'tool name {name!r} is used twice; each tool needs its own name')
+        first = self.tools[0].contact if self.tools else None
+        contact = ToolContact(
+            self.model, radius_m=radius_m if radius_m is not None else first.radius,
+            contact_stiffness_n_per_m=(contact_stiffness_n_per_m if contact_stiffness_n_per_m
+                                       is not None else first.k_contact),
+            coupling_stiffness_n_per_m=(coupling_stiffness_n_per_m
+                                        if coupling_stiffness_n_per_m is not None
+                                        else first.k_coupling))
+        if first is not None:
+            contact.friction = _friction_copy(first.friction)
+        tool = SceneTool(name, contact, scene_offset_m)
+        tool.place(self.transform)
+        self.tools.append(tool)
+        return tool
+
+    def tool_index(self, tool) -> int:
+        """The index of ``tool`` (an index or a name) in :attr:`tools`.
+
+        Raises:
+            ValueError: no such tool.
+        """
+        if isinstance(tool, str):
+            for i, t in enumerate(self.tools):
+                if t.name == tool:
+                    return i
+            raise ValueError(f'no tool named {tool!r}; the tools are '
+                             f'{[t.name for t in self.tools]}')
+        index = int(tool)
+        if not 0 <= index < len(self.tools):
+            raise ValueError(f'tool index {index} out of range: {len(self.tools)} tools')
+        return index
 
     # --- the step ----------------------------------------------------------------------
     def step(self, tool_position_device, user_force_device, dt: float) -> StepReply:
@@ -270,76 +429,121 @@ class Scene:
                 (force mode only; needs a tool position to say where it pushes).
             dt: the step [s].
         """
+        if len(self.tools) != 1:
+            raise ValueError(f'this scene has {len(self.tools)} tools: step them with '
+                             'step_tools (one input pair per tool)')
+        return self.step_tools(((tool_position_device, user_force_device),), dt)[0]
+
+    def step_tools(self, inputs, dt: float) -> list:
+        """Apply every tool's latest inputs, advance the body once by ``dt``, answer each.
+
+        Args:
+            inputs: one ``(tool_position_device, user_force_device)`` pair per tool, in
+                the order of :attr:`tools`, each as :meth:`step` takes it (None: no
+                fresh input; a tool without a position is released).
+            dt: the step [s].
+
+        Returns:
+            One :class:`StepReply` per tool (in the device frame of that tool); ``stats``,
+            ``problem`` and ``diverged`` are the one step's, on each.
+
+        Raises:
+            ValueError: not one input pair per tool.
+        """
+        inputs = list(inputs)
+        if len(inputs) != len(self.tools):
+            raise ValueError(f'step_tools takes one (position, force) pair per tool: '
+                             f'{len(self.tools)} tools, {len(inputs)} pairs')
         t0 = time.perf_counter()
-        reply = self._answer(tool_position_device, user_force_device, dt)
+        replies = self._answer(inputs, dt)
         c = self.counters
         c.steps += 1
         c.step_start_s.append(t0)
         c.step_time_s.append(time.perf_counter() - t0)
-        if reply.answered:
-            c.replies += 1
-            c.contact_replies += reply.in_contact
-            c.peak_force_n = max(c.peak_force_n, float(np.linalg.norm(reply.force_device)))
-        c.diverged_resets += reply.diverged
-        return reply
+        for tool, reply in zip(self.tools, replies):
+            if reply.answered:
+                c.replies += 1
+                c.contact_replies += reply.in_contact
+                tool.replies += 1
+                tool.contact_replies += reply.in_contact
+                c.peak_force_n = max(c.peak_force_n, float(np.linalg.norm(reply.force_device)))
+        c.diverged_resets += replies[0].diverged
+        return replies
 
-    def _answer(self, tool_position_device, user_force_device, dt: float) -> StepReply:
-        reply = self._apply_inputs(tool_position_device, user_force_device)
+    def _answer(self, inputs, dt: float) -> list:
+        answers = self._apply_inputs(inputs)
         if self.anchors is not None:
             self.anchors.update(self.sim.state.particle_q, self.sim.state.particle_qd, dt)
         try:
             stats = self.sim.step(dt)
         except SimulationDiverged as exc:
             self.reset()
-            return StepReply(problem=f'{exc}; the body was reset to rest', diverged=True)
-        if reply is None:
+            problem = f'{exc}; the body was reset to rest'
+            return [StepReply(problem=problem, diverged=True) for _ in self.tools]
+        return [self._reply(tool, answer, stats, dt)
+                for tool, answer in zip(self.tools, answers)]
+
+    def _reply(self, tool: SceneTool, answer, stats, dt: float) -> StepReply:
+        if answer is None:
             return StepReply(stats=stats)
-        proxy_scene, force_scene, in_contact = reply
-        proxy = self.transform.point_to_device(proxy_scene)
-        force = self.transform.force_to_device(force_scene)
+        proxy_scene, force_scene, in_contact = answer
+        proxy = tool.transform.point_to_device(proxy_scene)
+        force = tool.transform.force_to_device(force_scene)
         if not (np.all(np.isfinite(proxy)) and np.all(np.isfinite(force))):
             return StepReply(stats=stats, problem='non-finite proxy or force')
-        return StepReply(proxy, force, in_contact, stats, contact=self._contact_model(dt))
+        return StepReply(proxy, force, in_contact, stats, contact=self._contact_model(tool, dt))
 
-    def _contact_model(self, dt: float) -> Optional[ContactModel]:
-        if self._contact_input is None:
+    def _contact_model(self, tool: SceneTool, dt: float) -> Optional[ContactModel]:
+        if tool.contact_input is None:
             return None
-        res, device = self._contact_input
-        if self._stiffness is None or self._stiffness.model is not self.model:
-            self._stiffness = LocalStiffness(self.model)
-        model = build_contact_model(res, device, self.sim.state.particle_q, self.sim.control,
-                                    self.tool, self._stiffness, dt)
-        return contact_model_to_device(model, self.transform)
+        res, device = tool.contact_input
+        if tool.stiffness is None or tool.stiffness.model is not self.model:
+            tool.stiffness = LocalStiffness(self.model)
+        model = build_contact_model(res, device, self.sim.state.particle_q, tool.control,
+                                    tool.contact, tool.stiffness, dt)
+        return contact_model_to_device(model, tool.transform)
 
-    def set_friction(self, static: float, kinetic: float) -> None:
-        """Coulomb friction at the proxy (mu_s >= mu_k >= 0; 0, 0: frictionless)."""
-        self.tool.friction = CoulombFriction(static, kinetic) if static or kinetic else None
+    def set_friction(self, static: float, kinetic: float, tool=None) -> None:
+        """Coulomb friction at the proxy (mu_s >= mu_k >= 0; 0, 0: frictionless).
 
-    def _apply_inputs(self, position_device, force_device):
-        """Set the control for this step; the (proxy, force, in_contact) in the scene or None."""
+        ``tool``: an index or name (see :meth:`tool_index`); None: every tool.
+        """
+        chosen = self.tools if tool is None else [self.tools[self.tool_index(tool)]]
+        for t in chosen:
+            t.contact.friction = (CoulombFriction(static, kinetic) if static or kinetic
+                                  else None)
+
+    def _apply_inputs(self, inputs) -> list:
+        """Set the control for this step; per tool (proxy, force, in_contact), scene, or None."""
         control = self.sim.control
-        self._contact_input = None
+        q = self.sim.state.particle_q
+        answers = []
         if self.interaction is Interaction.CONTACT:
-            if position_device is not None:
-                device = self.transform.point_to_scene(position_device)
-                res = self.tool.update(device, self.sim.state.particle_q, control)
+            for tool, (position_device, _) in zip(self.tools, inputs):
+                tool.contact_input = None
+                if position_device is None:
+                    tool.release()           # no contact query, no force
+                    answers.append(None)
+                    continue
+                device = tool.transform.point_to_scene(position_device)
+                res = tool.contact.update(device, q, tool.control)
                 self.last_proxy = res.proxy
-                self._contact_input = (res, device)
-                return res.proxy, res.force_n, res.in_contact
-            if control.attach_nodes.size or self.tool.proxy is not None:
-                control.clear_attachments()      # tool released: no contact query, no force
-                self.tool.reset()
-            return None
-        if position_device is not None and force_device is not None:
-            q = self.sim.state.particle_q
-            device = self.transform.point_to_scene(position_device)
-            node = int(np.argmin(np.sum((q - device) ** 2, axis=1)))
-            force = self.transform.force_to_scene(force_device)
-            control.set_force(node, force)
-            return q[node].copy(), -force, True
+                tool.contact_input = (res, device)
+                answers.append((res.proxy, res.force_n, res.in_contact))
+            merge_attachments([t.control for t in self.tools], control)
+            return answers
         if not control.empty:
             control.clear()
-        return None
+        for tool, (position_device, force_device) in zip(self.tools, inputs):
+            if position_device is None or force_device is None:
+                answers.append(None)
+                continue
+            device = tool.transform.point_to_scene(position_device)
+            node = int(np.argmin(np.sum((q - device) ** 2, axis=1)))
+            force = tool.transform.force_to_scene(force_device)
+            control.add_force(node, force)
+            answers.append((q[node].copy(), -force, True))
+        return answers
 
     # --- refine and reset ----------------------------------------------------------------
     def refine(self, radius_m: float, centre=None, *, now_s: Optional[float] = None
@@ -393,7 +597,9 @@ class Scene:
     def reset(self) -> None:
         """Body back at rest, inputs cleared, tool released, anchors at rest."""
         self.sim.reset()
-        self.tool.reset()
+        for tool in self.tools:
+            tool.control.clear_attachments()
+            tool.contact.reset()
         self.last_proxy = None
         if self.anchors is not None:
             self.anchors.reset()
@@ -402,15 +608,18 @@ class Scene:
         self.sim = self.sim.with_model(model, state)
         if self.anchors is not None:
             self.anchors = FloatingAnchors(model)
-        proxy = self.tool.proxy
-        self.tool = self._new_tool(model, self.tool.radius, self.tool.k_contact)
-        self.tool.proxy = proxy
+        for tool in self.tools:
+            old = tool.contact
+            tool.contact = self._new_tool(model, old.radius, old.k_contact, old)
+            tool.contact.proxy = old.proxy
+            tool.control = Control(np.zeros((model.particle_count, 3)))
 
-    def _new_tool(self, model, radius_m, contact_stiffness_n_per_m) -> ToolContact:
+    @staticmethod
+    def _new_tool(model, radius_m, contact_stiffness_n_per_m, old: ToolContact) -> ToolContact:
         tool = ToolContact(model, radius_m=radius_m,
                            contact_stiffness_n_per_m=contact_stiffness_n_per_m,
-                           coupling_stiffness_n_per_m=self.tool.k_coupling)
-        tool.friction = self.tool.friction
+                           coupling_stiffness_n_per_m=old.k_coupling)
+        tool.friction = old.friction
         return tool
 
     # --- live settings -------------------------------------------------------------------
@@ -425,7 +634,7 @@ class Scene:
         Args:
             material: re-estimate the body's properties on the current rest mesh; the
                 body keeps its state (positions, velocities, anchors).
-            tool_radius_m, contact_stiffness_n_per_m: the tool; it keeps its proxy.
+            tool_radius_m, contact_stiffness_n_per_m: every tool's; each keeps its proxy.
             transform: a new device-to-scene transform; the tool is released (its scene
                 position jumps) and starts again from the next pose.
             integrator_options: ``newton_iterations`` (int >= 1) and ``cg_tolerance``
@@ -444,11 +653,13 @@ class Scene:
             new_model = build_model(m.mesh, scheme=m.scheme, material=material,
                                     centre=m.centre, fixed_nodes=m.particle_fixed)
             new_model.inner_anchor = m.inner_anchor.copy()
-        radius = self.tool.radius if tool_radius_m is None else tool_radius_m
-        k_contact = (self.tool.k_contact if contact_stiffness_n_per_m is None
-                     else contact_stiffness_n_per_m)
-        tool = self._new_tool(self.model if new_model is None else new_model, radius,
-                              k_contact)
+        contacts = []
+        for t in self.tools:
+            radius = t.contact.radius if tool_radius_m is None else tool_radius_m
+            k_contact = (t.contact.k_contact if contact_stiffness_n_per_m is None
+                         else contact_stiffness_n_per_m)
+            contacts.append(self._new_tool(self.model if new_model is None else new_model,
+                                           radius, k_contact, t.contact))
         options = self._checked_options(integrator_options or {})
         if dt is not None:
             self.check_step_work(dt, new_model)
@@ -457,15 +668,19 @@ class Scene:
             self.refine_limits = refine_limits
         if new_model is not None:
             self._replace_model(new_model, self.sim.state.copy())
-        tool.proxy = self.tool.proxy
-        self.tool = tool
+        for t, contact in zip(self.tools, contacts):
+            contact.proxy = t.contact.proxy
+            t.contact = contact
         if options:
             self.integrator_options.update(options)
             self.sim.set_integrator_options(**options)
         if transform is not None:
             self.transform = transform
             self.sim.control.clear_attachments()
-            self.tool.reset()
+            for t in self.tools:
+                t.place(transform)
+                t.control.clear_attachments()
+                t.contact.reset()
 
     def check_step_work(self, dt: float, model: Optional[Model] = None) -> int:
         """Substeps an explicit step of ``dt`` [s] takes on ``model`` (default: the body).
@@ -499,13 +714,19 @@ class Scene:
                 raise ValueError(f'unknown live integrator option {name!r}')
         return checked
 
-    def set_coupling_stiffness(self, stiffness_n_per_m: float) -> None:
-        """The coupling the haptic bridge renders [N/m] (> 0), from the next step on."""
-        self.tool.set_coupling_stiffness(stiffness_n_per_m)
+    def set_coupling_stiffness(self, stiffness_n_per_m: float, tool=None) -> None:
+        """The coupling the haptic bridge renders [N/m] (> 0), from the next step on.
+
+        ``tool``: an index or name (see :meth:`tool_index`); None: every tool.
+        """
+        chosen = self.tools if tool is None else [self.tools[self.tool_index(tool)]]
+        k = check_real('coupling_stiffness_n_per_m', stiffness_n_per_m, lo=0.0, lo_open=True)
+        for t in chosen:
+            t.contact.set_coupling_stiffness(k)
 
     @property
     def coupling_stiffness_n_per_m(self) -> float:
-        """The coupling stiffness the proxy solve and the reply force use [N/m]."""
+        """The first tool's coupling stiffness, used by its proxy solve and reply [N/m]."""
         return self.tool.k_coupling
 
     def sample_volume(self) -> float:
@@ -526,7 +747,11 @@ class Scene:
                 'recoveries': h.recoveries, 'substep_cap_hits': h.substep_cap_hits,
                 'max_abs_volume_variation_pct': c.max_abs_volume_variation_pct,
                 'diverged_resets': c.diverged_resets, 'refinements': c.refinements,
-                'refinements_refused': c.refinements_refused}
+                'refinements_refused': c.refinements_refused,
+                **({'tools': {t.name: {'replies': t.replies,
+                                       'contact_replies': t.contact_replies,
+                                       'coupling_stiffness_n_per_m': t.contact.k_coupling}
+                              for t in self.tools}} if len(self.tools) > 1 else {})}
 
     def take_notices(self) -> list:
         """What changed in the step's bounds since the last call (texts; [] if nothing)."""
@@ -553,6 +778,11 @@ class Scene:
                         'contact_stiffness_n_per_m': self.tool.k_contact},
                'coupling_stiffness_n_per_m': self.tool.k_coupling,
                'device_to_scene': self.transform.as_dict()}
+        if len(self.tools) > 1:
+            out['tools'] = {t.name: {'radius_m': t.contact.radius,
+                                     'coupling_stiffness_n_per_m': t.contact.k_coupling,
+                                     'scene_offset_m': t.scene_offset_m.tolist()}
+                            for t in self.tools}
         # The running integrator's (recovery may have switched to another one).
         for name in ('newton_iterations', 'cg_tolerance', 'max_substeps'):
             if hasattr(self.sim.integrator, name):
