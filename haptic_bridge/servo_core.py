@@ -44,6 +44,9 @@ class ServoConfig:
         max_injected_power_w: Most net energy per second the device may inject [W]
             (:mod:`haptic_bridge.passivity`).
         max_force_reversals_hz: Most force reversals per second.
+        passivity_controller: The time-domain passivity controller: each contact's net
+            injected energy stays at or below zero, however late the replies
+            (:mod:`haptic_bridge.passivity`); on by default. Not a live setting.
         realtime_priority: SCHED_FIFO priority for the servo thread (1..99), 0 = leave it.
         force_record_path: Mock only: write the recorded forces here as CSV at stop.
         local_model: Render the simulator's local contact model every tick when its
@@ -62,6 +65,7 @@ class ServoConfig:
     passivity_margin: float = 0.9
     max_injected_power_w: float = 0.05
     max_force_reversals_hz: float = 20.0
+    passivity_controller: bool = True
     realtime_priority: int = 0
     force_record_path: str = ''
     local_model: bool = True
@@ -91,6 +95,7 @@ class ServoConfig:
             slew_rate_n_per_s=self.slew_rate_n_per_s,
             max_injected_power_w=self.max_injected_power_w,
             max_force_reversals_hz=self.max_force_reversals_hz,
+            passivity_controller=self.passivity_controller,
         )
 
     def live_settings(self) -> np.ndarray:
@@ -216,6 +221,7 @@ class ServoCore:
             period_s=period_s,
             max_injected_power_w=config.max_injected_power_w,
             max_force_reversals_hz=config.max_force_reversals_hz,
+            passivity_controller=config.passivity_controller,
         )
         return gains, safety
 
@@ -292,6 +298,7 @@ class ServoCore:
             Force [N], shape (3,), to write to the device.
         """
         # Inputs that are required: the proxy always; the feedback only when fed forward.
+        free = True     # no coupling spring this tick (the passivity controller's reset)
         if proxy is None:
             last_input = None
             spring = np.zeros(3)
@@ -303,6 +310,7 @@ class ServoCore:
             elif proxy.shape[0] > 4 and proxy[4] > 0.5:
                 spring = np.zeros(3)
             else:
+                free = False
                 spring = self._k * (proxy[:3] - sample.position)
         cmd = spring - self._b * sample.velocity
         if self._ff > 0.0:
@@ -310,6 +318,8 @@ class ServoCore:
                 last_input = None
             else:
                 cmd = cmd + self._ff * feedback[:3]
+                if feedback[0] or feedback[1] or feedback[2]:
+                    free = False
                 if last_input is not None:
                     last_input = min(last_input, float(feedback[3]))
-        return self.safety.filter(cmd, now, last_input, position=sample.position)
+        return self.safety.filter(cmd, now, last_input, position=sample.position, free=free)
