@@ -17,11 +17,13 @@ Per tick, in order:
    ``ramp_time_s`` (start and resume ramp in); the command is clamped to
    ``max_force_n`` (direction kept), multiplied by the gain, and the output
    moves toward it by at most ``slew_rate_n_per_s * period_s`` per tick.
-5. Injection bound (:class:`~haptic_bridge.passivity.InjectionLimiter`), on every
-   output: the net energy the device injects into the hand stays under
-   ``max_injected_power_w`` per second (when the caller passes the device
-   position), and the force reverses at most ``max_force_reversals_hz`` times per
-   second, whatever proxy stream arrives. It only ever shortens the force.
+5. Passivity and injection bounds (:class:`~haptic_bridge.passivity.InjectionLimiter`),
+   on every output, when the caller passes the device position: with
+   ``passivity_controller`` (the default) the device injects no net energy over a
+   contact, however late the replies (the time-domain passivity controller); in any
+   case the net energy it injects stays under ``max_injected_power_w`` per second,
+   and the force reverses at most ``max_force_reversals_hz`` times per second,
+   whatever proxy stream arrives. It only ever shortens the force.
 
 Every output is a convex combination of the previous output and a target of
 magnitude at most ``gain * max_force_n``, so ``|F| <= max_force_n`` always and
@@ -71,6 +73,8 @@ class SafetyConfig:
         max_injected_power_w: Most net energy per second the device may inject into
             the hand [W], in [0.001, 1.0].
         max_force_reversals_hz: Most force reversals per second, in [0.5, 50.0].
+        passivity_controller: Keep each contact's net injected energy at or below zero
+            (:mod:`haptic_bridge.passivity`); the windowed bound acts either way.
     """
 
     max_force_n: float
@@ -80,8 +84,13 @@ class SafetyConfig:
     period_s: float = 1e-3
     max_injected_power_w: float = 0.05
     max_force_reversals_hz: float = 20.0
+    passivity_controller: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.passivity_controller, (bool, np.bool_)):
+            raise TypeError('passivity_controller must be True or False, got '
+                            f'{self.passivity_controller!r}')
+        object.__setattr__(self, 'passivity_controller', bool(self.passivity_controller))
         ranges = {
             'input_timeout_s': INPUT_TIMEOUT_RANGE_S,
             'ramp_time_s': RAMP_TIME_RANGE_S,
@@ -160,6 +169,7 @@ class ForceSafety:
         self.limiter = InjectionLimiter(
             max_power_w=config.max_injected_power_w,
             max_reversals_hz=config.max_force_reversals_hz,
+            passivity_controller=config.passivity_controller,
         )
 
     def reconfigure(self, config: SafetyConfig) -> None:
@@ -179,6 +189,7 @@ class ForceSafety:
         self.limiter.configure(
             max_power_w=config.max_injected_power_w,
             max_reversals_hz=config.max_force_reversals_hz,
+            passivity_controller=config.passivity_controller,
         )
 
     # --- read-only state (what the servo loop publishes every tick, without an object) ---
@@ -232,6 +243,7 @@ class ForceSafety:
         last_input_time: Optional[float],
         *,
         position: Optional[np.ndarray] = None,
+        free: bool = False,
     ) -> np.ndarray:
         """Turn a raw force command into the force to send to the device.
 
@@ -242,6 +254,8 @@ class ForceSafety:
                 None / NaN when none has arrived yet (treated as stale).
             position: Device position this tick [m], shape (3,), for the injected-energy
                 bound; None: that bound observes nothing (the reversal bound still acts).
+            free: The command has no coupling spring this tick (free space): the
+                passivity controller forgets its credit.
 
         Returns:
             The safe force [N], shape (3,), a new array.
@@ -279,7 +293,8 @@ class ForceSafety:
             self._prev = np.zeros(3)
             if stale:
                 self._stale_fade(dt_real)
-            self.limiter.limit(self._zero, now, position=position, clamp_n=cfg.max_force_n)
+            self.limiter.limit(self._zero, now, position=position, clamp_n=cfg.max_force_n,
+                               free=free)
             return self._zero.copy()
 
         if stale:
@@ -300,7 +315,8 @@ class ForceSafety:
                 step *= step_limit / step_norm
                 self._slew_active = True
             out = self._prev + step
-        out = self.limiter.limit(out, now, position=position, clamp_n=cfg.max_force_n)
+        out = self.limiter.limit(out, now, position=position, clamp_n=cfg.max_force_n,
+                                 free=free)
         out_norm = math.hypot(out[0], out[1], out[2])
         # Rounding guard: the stages above already keep |out| <= max_force_n.
         if out_norm > cfg.max_force_n:

@@ -79,8 +79,10 @@ def _sign_changes(forces, threshold=0.1 * CLAMP_N):
 
 @pytest.mark.parametrize('flip_hz', [4.0, 47.0], ids=['at-grip-resonance', 'issue-10-rate'])
 def test_a_spoofed_stream_injects_no_more_than_the_bound(flip_hz):
+    """The windowed bound alone (the passivity controller off)."""
     bound_w = 0.02
-    forces, works = _spoof(_core(max_injected_power_w=bound_w), flip_hz=flip_hz)
+    forces, works = _spoof(_core(max_injected_power_w=bound_w, passivity_controller=False),
+                           flip_hz=flip_hz)
     per_second = _energy_per_window(works)
     # A physical bound: the work done on the hand in every second stays under P x 1 s
     # (plus one period's prediction error of the controller, far below it).
@@ -91,13 +93,30 @@ def test_a_spoofed_stream_injects_no_more_than_the_bound(flip_hz):
 
 def test_without_the_bounds_at_their_tightest_the_same_stream_does_far_more():
     """The attack is real: at the widest settings the same streams inject and chatter."""
-    tight = _energy_per_window(_spoof(_core(max_injected_power_w=0.02), flip_hz=4.0)[1])
-    loose = _core(max_injected_power_w=1.0, max_force_reversals_hz=50.0)
+    off = dict(passivity_controller=False)
+    tight = _energy_per_window(_spoof(_core(max_injected_power_w=0.02, **off), flip_hz=4.0)[1])
+    loose = _core(max_injected_power_w=1.0, max_force_reversals_hz=50.0, **off)
     loose_energy = _energy_per_window(_spoof(loose, flip_hz=4.0)[1])
     assert loose_energy.min() > 5 * tight.max()
     assert loose.safety.limiter.energy_limited_ticks == 0      # 1 W: the bound never acted
-    chatter = _sign_changes(_spoof(_core(max_force_reversals_hz=50.0), flip_hz=47.0)[0])
-    assert chatter > _sign_changes(_spoof(_core(), flip_hz=47.0)[0]) <= 20 * 4
+    chatter = _sign_changes(_spoof(_core(max_force_reversals_hz=50.0, **off), flip_hz=47.0)[0])
+    assert chatter > _sign_changes(_spoof(_core(**off), flip_hz=47.0)[0]) <= 20 * 4
+
+
+def test_with_the_passivity_controller_the_spoofed_stream_injects_nothing_net():
+    """The default (controller on) at the widest windowed bound: the attack's net energy
+    over the run is the controller's prediction error only, a thousandth of the windowed
+    bound's, and far below what the attack does with the controller off.
+    """
+    on = _core(max_injected_power_w=1.0, max_force_reversals_hz=50.0)
+    works = _spoof(on, flip_hz=4.0)[1]
+    off = _spoof(_core(max_injected_power_w=1.0, max_force_reversals_hz=50.0,
+                       passivity_controller=False), flip_hz=4.0)[1]
+    assert works.sum() <= 1e-3 * 1.0 * 4.0                  # 4 s at 1 W: 4 J
+    assert works.sum() < 1e-3 * off.sum()
+    limiter = on.safety.limiter
+    assert limiter.passivity_limited_ticks > 0 and limiter.energy_limited_ticks == 0
+    assert limiter.injected_energy_j == pytest.approx(works[:-1].sum(), abs=1e-12)
 
 
 def _press(core, *, delay_ticks=3, depth_m=0.01, seconds=3.0):
