@@ -78,6 +78,11 @@ haptic_bridge:
       # (live) most force reversals per second; a further one is held at zero, not
       # flipped [1/s] [0.5, 50.0]
       max_force_reversals_hz: 20.0
+      # (read-only) time-domain passivity controller (Hannaford and Ryu 2002): the device
+      # injects no net energy over a contact, however late the replies (it adds damping along
+      # the motion when the contact would give back more than it took); false: only
+      # safety.max_injected_power_w bounds it
+      passivity_controller: true
     mock:
       # (read-only) mock motion: hold, press, poke, circle, replay
       scenario: hold

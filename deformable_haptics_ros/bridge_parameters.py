@@ -99,6 +99,11 @@ PARAMETERS = {
     'safety.max_force_reversals_hz': Param(
         20.0, 'most force reversals per second; a further one is held at zero, not '
         'flipped [1/s]', live=True, lo=0.5, hi=50.0),
+    'safety.passivity_controller': Param(
+        True, 'time-domain passivity controller (Hannaford and Ryu 2002): the device injects '
+        'no net energy over a contact, however late the replies (it adds damping along the '
+        'motion when the contact would give back more than it took); false: only '
+        'safety.max_injected_power_w bounds it'),
     'mock.scenario': Param('hold', 'mock motion', choices=Scenario, renamed_from=('scenario',)),
     # Above the default body (simulator: 5 cm sphere at the device origin, 5 mm tool), so the
     # default press starts in free space and ends 1.5 cm past first touch.
@@ -149,6 +154,7 @@ SERVO_FIELDS = {
     'safety.slew_rate_n_per_s': 'slew_rate_n_per_s',
     'safety.max_injected_power_w': 'max_injected_power_w',
     'safety.max_force_reversals_hz': 'max_force_reversals_hz',
+    'safety.passivity_controller': 'passivity_controller',
     'servo.realtime_priority': 'realtime_priority',
     'servo.force_record_path': 'force_record_path',
 }
