@@ -20,7 +20,13 @@ prose. Names are relative, so a namespace or a remap moves both ends together.
 - ``haptic/coupling`` (Float64, bridge -> sim, latched): the coupling stiffness k
   [N/m] the bridge renders (after its passivity clamp). The bridge owns the one
   coupling; the simulator's proxy solve uses the announced k.
+
+Several tools (the simulator's ``tools.names``): each tool has the whole ``haptic/*``
+set under its name, ``<name>/haptic/pose`` ... ``<name>/haptic/contact``
+(:func:`tool_topic`); a bridge started in namespace ``/<name>`` uses exactly those. The
+unnamed tool ('') is the node's own ``haptic/*``.
 """
+import re
 TOPIC_POSE = 'haptic/pose'
 TOPIC_WRENCH = 'haptic/wrench'
 TOPIC_BUTTONS = 'haptic/buttons'
@@ -42,3 +48,16 @@ SCENE_FRAME = 'world'
 DEFAULT_COUPLING_STIFFNESS_N_PER_M = 200.0
 """The bridge's default coupling stiffness, and what the simulator assumes until the
 bridge has announced its own on ``haptic/coupling``."""
+
+
+TOOL_NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*\Z')
+"""A tool name: ROS name tokens (a letter or _, then letters, digits, _) joined by '/'."""
+
+
+def tool_topic(tool_name: str, topic: str) -> str:
+    """The name of ``topic`` (a relative ``haptic/*`` name) for the tool ``tool_name``.
+
+    ``tool_topic('left', TOPIC_POSE)`` is ``'left/haptic/pose'``; the unnamed tool ('')
+    keeps ``topic`` as it is.
+    """
+    return f'{tool_name}/{topic}' if tool_name else topic
