@@ -76,6 +76,17 @@ simulator:
       force_scale: 1.0
     # (read-only) anchors follow the body (it may move and turn as a whole); needs implicit_euler and no fixed base
     floating: false
+    # Several tools on one body (docs/ARCHITECTURE.md, "Several tools"): each name gets its
+    # own topic set <name>/haptic/pose, wrench, coupling, proxy, feedback, contact (a bridge
+    # started in namespace /<name> matches); its own input gate, coupling and contact; the
+    # replies go to the tool they answer. config/bimanual_simulator.yaml has two tools.
+    tools:
+      # (read-only) the tools this simulator serves, one topic set each: <name>/haptic/pose ... <name>/haptic/contact (a bridge in namespace /<name> matches); '': the node's own haptic/* (the default: one tool); names are ROS name tokens, each used once
+      names: ['']
+      # (read-only) frame of each tool's haptic/* topics, one per tool in tools.names; '' (or the default, one empty entry, for every tool): device_frame
+      device_frames: ['']
+      # (read-only) each tool's device origin in the scene relative to device_to_scene.translation, x y z per tool in tools.names order [m]; the default, three zeros: no offset for any tool
+      scene_offsets_m: [0.0, 0.0, 0.0]
     # (read-only) contact (pose drives a tool) or force (wrench at nearest node): contact, force
     interaction: contact
     tool:

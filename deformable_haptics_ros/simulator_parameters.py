@@ -15,10 +15,19 @@ at most ``max_substeps`` substeps, and a configuration that would need more
 a message naming the parameters and the rate that would keep within the cap
 (:func:`step_work_refusal`). :data:`PEER_TOPICS` and :func:`peer_warnings` are what
 the node says about other publishers on its topics.
+
+``tools.*`` sets the tools one simulator serves (:func:`tools_from`): one per name in
+``tools.names``, each with its own topic set (``<name>/haptic/*``, the unnamed tool ''
+the node's own ``haptic/*``), device frame and offset in the scene. The default, one
+unnamed tool, is the one-tool contract exactly.
 """
 from __future__ import annotations
 
 import enum
+
+from dataclasses import dataclass
+
+import numpy as np
 
 from deformable_haptics_ros import contract
 from deformable_haptics_ros.node_parameters import Param
@@ -32,12 +41,74 @@ from deformable_sim.transform import DeviceToScene
 __all__ = ['NodeIntegrator', 'PARAMETERS', 'LIVE_PARAMETERS', 'IGNORED_PARAMETERS',
            'declare_ignored', 'scene_changes', 'material_from', 'transform_from',
            'integrator_options_from', 'refine_limits_from', 'step_work_refusal', 'scene_from',
-           'configure_scene', 'PEER_TOPICS', 'peer_warnings']
+           'configure_scene', 'PEER_TOPICS', 'peer_topics', 'peer_warnings', 'ToolSpec',
+           'tools_from']
 
 PEER_TOPICS = (contract.TOPIC_POSE, contract.TOPIC_PROXY, contract.TOPIC_FEEDBACK)
-"""Topics with one publisher each when one bridge and one simulator talk.
-``count_publishers`` counts the whole graph on both backends (the simulator's own reply
-publishers included), so a second bridge or a second simulator shows as 2."""
+"""Topics with one publisher each when one bridge and one simulator talk (per tool:
+:func:`peer_topics`). ``count_publishers`` counts the whole graph on both backends (the
+simulator's own reply publishers included), so a second bridge or a second simulator
+shows as 2."""
+
+
+def peer_topics(tool_names) -> tuple:
+    """:data:`PEER_TOPICS` of every tool (``<name>/haptic/pose`` ...), in tool order."""
+    return tuple(contract.tool_topic(name, topic) for name in tool_names
+                 for topic in PEER_TOPICS)
+
+
+@dataclass(frozen=True)
+class ToolSpec:
+    """One tool of the node: its name, the frame of its topics, its offset in the scene [m]."""
+
+    name: str
+    device_frame: str
+    scene_offset_m: tuple
+
+    def topic(self, topic: str) -> str:
+        """``topic`` (a relative ``haptic/*`` name) in this tool's topic set."""
+        return contract.tool_topic(self.name, topic)
+
+
+def tools_from(p: dict) -> list:
+    """The :class:`ToolSpec` s of the ``tools.*`` parameters.
+
+    Raises:
+        ValueError: a bad or repeated name, or a ``tools.device_frames`` or
+            ``tools.scene_offsets_m`` whose length does not match ``tools.names``
+            (the message names the parameter and what to write).
+    """
+    names = [str(n) for n in p['tools.names']]
+    if not names:
+        raise ValueError('parameter "tools.names" is empty: name at least one tool, or [\'\'] '
+                         "for one tool on the node's own haptic/* topics")
+    for name in names:
+        if name and not contract.TOOL_NAME.match(name):
+            raise ValueError(f'parameter "tools.names": {name!r} is not a tool name: use ROS '
+                             'name tokens (a letter or _, then letters, digits or _, tokens '
+                             "joined by '/'), no leading or trailing '/', or '' for the "
+                             "node's own haptic/* topics")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f'parameter "tools.names": {repeated} given more than once; each '
+                         'tool needs its own name (its own topic set)')
+    frames = [str(f) for f in p['tools.device_frames']]
+    if frames == ['']:
+        frames = [''] * len(names)
+    if len(frames) != len(names):
+        raise ValueError(f'parameter "tools.device_frames" has {len(frames)} entries for '
+                         f"{len(names)} tools in tools.names: give one frame per tool ('': "
+                         "device_frame), or leave it at its default ['']")
+    offsets = np.asarray(p['tools.scene_offsets_m'], dtype=np.float64).reshape(-1)
+    if offsets.size == 3 and not np.any(offsets):
+        offsets = np.zeros(3 * len(names))
+    if offsets.size != 3 * len(names) or not np.all(np.isfinite(offsets)):
+        raise ValueError(f'parameter "tools.scene_offsets_m" has {offsets.size} numbers for '
+                         f'{len(names)} tools in tools.names: give x, y, z [m] per tool '
+                         f'({3 * len(names)} finite numbers), or three zeros for none')
+    return [ToolSpec(name, frame or p['device_frame'],
+                     tuple(float(x) for x in offsets[3 * i:3 * i + 3]))
+            for i, (name, frame) in enumerate(zip(names, frames))]
 
 
 class NodeIntegrator(enum.Enum):
@@ -108,6 +179,17 @@ PARAMETERS = {
                                          lo=0.0, hi=1e3),
     'floating': Param(False, 'anchors follow the body (it may move and turn as a whole); '
                       'needs implicit_euler and no fixed base'),
+    'tools.names': Param(
+        [''], 'the tools this simulator serves, one topic set each: <name>/haptic/pose ... '
+        "<name>/haptic/contact (a bridge in namespace /<name> matches); '': the node's own "
+        'haptic/* (the default: one tool); names are ROS name tokens, each used once'),
+    'tools.device_frames': Param(
+        [''], "frame of each tool's haptic/* topics, one per tool in tools.names; '' (or the "
+        'default, one empty entry, for every tool): device_frame'),
+    'tools.scene_offsets_m': Param(
+        [0.0, 0.0, 0.0], "each tool's device origin in the scene relative to "
+        'device_to_scene.translation, x y z per tool in tools.names order [m]; the default, '
+        'three zeros: no offset for any tool'),
     'interaction': Param('contact', 'how the device acts (contact: the pose drives a tool; '
                          'force: the wrench pushes the nearest node)', choices=Interaction),
     'tool.radius_m': Param(0.005, 'tool sphere radius [m]', live=True, lo=1e-5, hi=1.0),
@@ -192,8 +274,9 @@ def scene_changes(p: dict, names: set) -> dict:
 def peer_warnings(publishers: dict) -> list:
     """What to warn about in ``{topic: publisher count}`` of :data:`PEER_TOPICS`."""
     return [f'{n} publishers on {topic}: ' + (
-        'more than one bridge sends poses, but one simulator serves one tool (several '
-        'tools: issue 11)' if topic == contract.TOPIC_POSE else
+        'more than one bridge sends poses, but one simulator serves one tool on one topic '
+        'set (several bridges: one name each in tools.names)'
+        if topic.endswith(contract.TOPIC_POSE) else
         'another simulator answers too, and a bridge renders both')
         for topic, n in publishers.items() if n > 1]
 
@@ -263,8 +346,9 @@ def scene_from(p: dict) -> Scene:
 
     Raises:
         MeshError, ValueError: a mesh or value the core refuses; the message names the
-            parameter (``"mesh"``, ``"floating"``, ``device_to_scene.*`` ...).
+            parameter (``"mesh"``, ``"floating"``, ``device_to_scene.*``, ``tools.*`` ...).
     """
+    tools = tools_from(p)
     spec = BodySpec(mesh_path=p['mesh'], mesh_scale=p['mesh_scale'], shape=p['shape'],
                     subdivisions=p['subdivisions'], size_m=p['size_m'], scheme=p['scheme'],
                     mesh_repair=Repair(p['mesh_repair']), mesh_parts=Parts(p['mesh_parts']))
@@ -280,7 +364,9 @@ def scene_from(p: dict) -> Scene:
                      tool_radius_m=p['tool.radius_m'],
                      contact_stiffness_n_per_m=p['tool.contact_stiffness_n_per_m'],
                      coupling_stiffness_n_per_m=contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M,
-                     refine_limits=refine_limits_from(p))
+                     refine_limits=refine_limits_from(p),
+                     tool_names=[t.name for t in tools],
+                     tool_offsets_m=[t.scene_offset_m for t in tools])
     except ValueError as exc:
         if p['floating']:          # what the core refuses beyond the declared ranges
             raise ValueError(f'parameter "floating": {exc}') from None
