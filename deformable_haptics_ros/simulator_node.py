@@ -9,11 +9,19 @@ latched. ``~/refine`` keeps within ``refine.max_nodes`` and ``refine.min_interva
 A second publisher on ``haptic/pose`` (bridge) or the replies (simulator) is warned
 about. Topics: :mod:`.contract`; parameters: :mod:`.simulator_parameters`.
 
+Several tools (``tools.names``): each :class:`ToolEndpoints` has its own topic set
+(``<name>/haptic/*``), input gates, latest inputs and announced coupling; one step
+takes every tool's input (:meth:`deformable_sim.scene.Scene.step_tools`) and each
+reply goes out on the topics of the tool it answers, stamped with that tool's pose.
+A tool whose pose is stale (``input.timeout_s``) is released alone. The markers and
+``/tf`` show the first tool.
+
 Run: ``ros2 run deformable_haptics simulator --ros-args --params-file
 config/simulator.yaml`` (or the same executable from the venv without ROS).
 """
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -35,24 +43,82 @@ from deformable_haptics_ros.node_parameters import (check_value, declare_paramet
                                                     report_bad_parameters,
                                                     report_security_refusal, start_runtime)
 from deformable_haptics_ros.simulator_parameters import (LIVE_PARAMETERS, PARAMETERS,
-                                                         PEER_TOPICS, configure_scene,
-                                                         declare_ignored, peer_warnings,
-                                                         scene_from)
+                                                         ToolSpec, configure_scene,
+                                                         declare_ignored, peer_topics,
+                                                         peer_warnings, scene_from,
+                                                         tools_from)
 from deformable_haptics_ros.tf_frames import NodeFrames
 from deformable_sim import _numba_cache
 from deformable_sim.mesh import MeshError
 from deformable_sim.scene import Interaction
 from deformable_sim.warmup import compile_kernels
 
-__all__ = ['SimulatorNode', 'main', 'PARAMETERS', 'LIVE_PARAMETERS']
+__all__ = ['SimulatorNode', 'ToolEndpoints', 'main', 'PARAMETERS', 'LIVE_PARAMETERS']
 
 TIMERS = {'step_timer': ('rate_hz', '_step'), 'mesh_timer': ('mesh_rate_hz', '_publish_mesh'),
           'diagnostics_timer': ('diagnostics_rate_hz', '_publish_diagnostics')}
 """Each timer, the rate parameter that sets its period and the method it calls."""
 
 
+class ToolEndpoints:
+    """One tool's side of the node: its topics, input gates, latest inputs and coupling.
+
+    Attributes:
+        spec: the tool's name, device frame and offset (:class:`ToolSpec`).
+        index: its index in the scene's tools.
+        pose_gate, wrench_gate: the :class:`InputGate` of its ``haptic/pose`` and
+            ``haptic/wrench``.
+        pose, wrench: the latest valid inputs, (receive ns, device-frame position [m] or
+            force [N], stamp), or None.
+        coupling_announced: the k its bridge announced [N/m]; None: the contract default.
+        coupling_dropped: announcements refused.
+        pub_proxy, pub_feedback, pub_contact: its reply publishers (``pub_contact`` None
+            without the ContactModel type).
+    """
+
+    def __init__(self, node, spec: ToolSpec, index: int, p: dict):
+        self.spec, self.index = spec, index
+        gate = dict(frame_id=spec.device_frame, max_age_s=p['input.max_age_s'],
+                    max_rate_hz=p['input.max_rate_hz'])
+        self.pose_gate = InputGate(spec.topic(contract.TOPIC_POSE), **gate)
+        self.wrench_gate = InputGate(spec.topic(contract.TOPIC_WRENCH), **gate)
+        self.pose = self.wrench = None
+        self.coupling_announced, self.coupling_dropped = None, 0
+        pub = node.create_publisher
+        self.pub_feedback = pub(WrenchStamped, spec.topic(contract.TOPIC_FEEDBACK),
+                                rt.QOS_SENSOR_DATA)
+        self.pub_proxy = pub(PoseStamped, spec.topic(contract.TOPIC_PROXY), rt.QOS_SENSOR_DATA)
+        self.proxy_msg, self.feedback_msg = PoseStamped(), WrenchStamped()   # refilled
+        self.pub_contact, self.contact_sequence = None, 0   # haptic/contact: the local model
+        if ContactModelMsg is not None:
+            self.pub_contact = pub(ContactModelMsg, spec.topic(contract.TOPIC_CONTACT),
+                                   rt.QOS_SENSOR_DATA)
+            self.contact_msg = ContactModelMsg()
+
+    def counts(self) -> dict:
+        """What its gates took and dropped, and the refused coupling announcements."""
+        return {'pose_received': self.pose_gate.accepted,
+                'pose_dropped': dict(self.pose_gate.dropped),
+                'wrench_received': self.wrench_gate.accepted,
+                'wrench_dropped': dict(self.wrench_gate.dropped),
+                'coupling_dropped': self.coupling_dropped}
+
+
+def _sum_counts(counts: list) -> dict:
+    """Per-tool :meth:`ToolEndpoints.counts` added up (drop reasons key by key)."""
+    total = dict(counts[0])
+    for more in counts[1:]:
+        for key, value in more.items():
+            if isinstance(value, dict):
+                total[key] = {r: total[key].get(r, 0) + value.get(r, 0)
+                              for r in {**total[key], **value}}
+            else:
+                total[key] += value
+    return total
+
+
 class SimulatorNode(rt.Node):
-    """ROS 2 node stepping one deformable body (see module docstring)."""
+    """ROS 2 node stepping one deformable body for one or several tools (module docstring)."""
 
     def __init__(self, **kwargs):
         super().__init__('simulator', **kwargs)
@@ -61,25 +127,13 @@ class SimulatorNode(rt.Node):
         self.scene = scene_from(p)
         self.dt, self.device_frame = 1.0 / p['rate_hz'], p['device_frame']
         self.scene_frame = p['scene_frame']
-        gate = dict(frame_id=self.device_frame, max_age_s=p['input.max_age_s'],
-                    max_rate_hz=p['input.max_rate_hz'])
-        self.pose_gate = InputGate(contract.TOPIC_POSE, **gate)
-        self.wrench_gate = InputGate(contract.TOPIC_WRENCH, **gate)
-        # The latest valid inputs: (receive ns, device-frame position [m] or force [N], stamp).
-        self._pose = self._wrench = None
-        self.coupling_announced = None   # the bridge's k [N/m]; None: contract default
-        self.coupling_dropped, self.started, self.peers = 0, time.time(), {}
-        pub = self.create_publisher
-        self.pub_feedback = pub(WrenchStamped, contract.TOPIC_FEEDBACK, rt.QOS_SENSOR_DATA)
-        self.pub_proxy = pub(PoseStamped, contract.TOPIC_PROXY, rt.QOS_SENSOR_DATA)
-        self._proxy_msg, self._feedback_msg = PoseStamped(), WrenchStamped()
-        self.pub_contact, self._contact_sequence = None, 0   # haptic/contact: the local model
+        self.started, self.peers = time.time(), {}
+        self.tools = [ToolEndpoints(self, spec, i, p) for i, spec in enumerate(tools_from(p))]
+        """One :class:`ToolEndpoints` per tool, in the scene's tool order."""
         if ContactModelMsg is None:
             self.get_logger().warning(f'{contract.TOPIC_CONTACT} not published: source the '
                                       'colcon-built deformable_haptics_interfaces')
-        else:
-            self.pub_contact = pub(ContactModelMsg, contract.TOPIC_CONTACT, rt.QOS_SENSOR_DATA)
-            self._contact_msg = ContactModelMsg()
+        pub = self.create_publisher
         self._marker = Marker()        # refilled each publish: its Point objects are reused
         self.pub_marker = pub(Marker, 'mesh/marker', rt.QOS_DEFAULT)
         self.pub_points = pub(PointCloud2, 'mesh/points', rt.QOS_SENSOR_DATA)
@@ -87,15 +141,48 @@ class SimulatorNode(rt.Node):
         self.pub_diag = pub(DiagnosticArray, '/diagnostics', rt.QOS_DEFAULT)
         self.frames = NodeFrames(self, p)     # /tf_static, /tf, mesh/tool_markers (tf_frames.py)
         sub = self.create_subscription
-        sub(PoseStamped, contract.TOPIC_POSE, self._on_pose, rt.QOS_SENSOR_STREAM)
-        if self.scene.interaction is Interaction.FORCE:   # contact mode reads no wrench
-            sub(WrenchStamped, contract.TOPIC_WRENCH, self._on_wrench, rt.QOS_SENSOR_DATA)
-        sub(Float64, contract.TOPIC_COUPLING, self._on_coupling, rt.QOS_LATCHED)
+        for tool in self.tools:
+            topic = tool.spec.topic
+            sub(PoseStamped, topic(contract.TOPIC_POSE),
+                functools.partial(self._on_pose, tool=tool), rt.QOS_SENSOR_STREAM)
+            if self.scene.interaction is Interaction.FORCE:   # contact mode reads no wrench
+                sub(WrenchStamped, topic(contract.TOPIC_WRENCH),
+                    functools.partial(self._on_wrench, tool=tool), rt.QOS_SENSOR_DATA)
+            sub(Float64, topic(contract.TOPIC_COUPLING),
+                functools.partial(self._on_coupling, tool=tool), rt.QOS_LATCHED)
         sub(Float64, contract.TOPIC_REFINE, self._on_refine, rt.QOS_DEFAULT)   # the last one
         self._publish_topology()
         self._retime(TIMERS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.get_logger().info(f'{self.scene}, at {p["rate_hz"]:g} Hz')
+        tools = '' if len(self.tools) == 1 and not self.tools[0].spec.name else (
+            ', tools: ' + ', '.join(f'{t.spec.name or "(unnamed)"} on '
+                                    f'{t.spec.topic("haptic/*")} in {t.spec.device_frame}'
+                                    for t in self.tools))
+        self.get_logger().info(f'{self.scene}, at {p["rate_hz"]:g} Hz{tools}')
+
+    # --- the first tool's endpoints under their one-tool names ----------------------------
+    pose_gate = property(lambda self: self.tools[0].pose_gate)
+    wrench_gate = property(lambda self: self.tools[0].wrench_gate)
+    pub_proxy = property(lambda self: self.tools[0].pub_proxy)
+    pub_feedback = property(lambda self: self.tools[0].pub_feedback)
+    pub_contact = property(lambda self: self.tools[0].pub_contact)
+    coupling_announced = property(lambda self: self.tools[0].coupling_announced)
+
+    @property
+    def _pose(self):
+        return self.tools[0].pose
+
+    @_pose.setter
+    def _pose(self, value):
+        self.tools[0].pose = value
+
+    @property
+    def _wrench(self):
+        return self.tools[0].wrench
+
+    @_wrench.setter
+    def _wrench(self, value):
+        self.tools[0].wrench = value
 
     def _retime(self, names) -> None:
         for name in names:
@@ -120,8 +207,10 @@ class SimulatorNode(rt.Node):
         # input.max_force_n, refine.radius_m and summary_path are read where used.
         self._params = p
         self.frames.on_parameters(p, set(changes))
-        for gate in (self.pose_gate, self.wrench_gate):
-            gate.configure(max_age_s=p['input.max_age_s'], max_rate_hz=p['input.max_rate_hz'])
+        for tool in self.tools:
+            for gate in (tool.pose_gate, tool.wrench_gate):
+                gate.configure(max_age_s=p['input.max_age_s'],
+                               max_rate_hz=p['input.max_rate_hz'])
         self.dt, self.scene_frame = 1.0 / p['rate_hz'], p['scene_frame']
         self._retime(t for t, (rate, _) in TIMERS.items() if rate in changes)
         if changes:
@@ -136,34 +225,38 @@ class SimulatorNode(rt.Node):
     def _admit(self, gate: InputGate, reason, now_ns: int = 0) -> bool:
         return gate.admit(reason, now_ns, self.get_logger())
 
-    def _on_pose(self, msg) -> None:
+    def _on_pose(self, msg, tool: ToolEndpoints = None) -> None:
+        tool = self.tools[0] if tool is None else tool
         try:
             now = self._now_ns()
-            reason = self.pose_gate.check_pose(
+            reason = tool.pose_gate.check_pose(
                 msg, now, workspace_radius_m=self._params['input.workspace_radius_m'])
-            if self._admit(self.pose_gate, reason, now):
-                self._pose = (now, conv.point_from_ros(msg.pose.position), msg.header.stamp)
+            if self._admit(tool.pose_gate, reason, now):
+                tool.pose = (now, conv.point_from_ros(msg.pose.position), msg.header.stamp)
         except Exception as exc:  # noqa: BLE001 - a callback must never take the node down
-            self._admit(self.pose_gate, f'unreadable message ({clip(exc)})')
+            self._admit(tool.pose_gate, f'unreadable message ({clip(exc)})')
 
-    def _on_wrench(self, msg) -> None:
+    def _on_wrench(self, msg, tool: ToolEndpoints = None) -> None:
+        tool = self.tools[0] if tool is None else tool
         try:
             now = self._now_ns()
-            reason = self.wrench_gate.check_wrench(
+            reason = tool.wrench_gate.check_wrench(
                 msg, now, max_force_n=self._params['input.max_force_n'])
-            if self._admit(self.wrench_gate, reason, now):
-                self._wrench = (now, conv.wrench_from_ros(msg)[0], msg.header.stamp)
+            if self._admit(tool.wrench_gate, reason, now):
+                tool.wrench = (now, conv.wrench_from_ros(msg)[0], msg.header.stamp)
         except Exception as exc:  # noqa: BLE001
-            self._admit(self.wrench_gate, f'unreadable message ({clip(exc)})')
+            self._admit(tool.wrench_gate, f'unreadable message ({clip(exc)})')
 
-    def _on_coupling(self, msg) -> None:
-        try:
-            self.scene.set_coupling_stiffness(float(msg.data))   # refuses non-finite, <= 0
-            self.coupling_announced = self.scene.coupling_stiffness_n_per_m
+    def _on_coupling(self, msg, tool: ToolEndpoints = None) -> None:
+        tool = self.tools[0] if tool is None else tool
+        try:   # refuses non-finite, <= 0
+            self.scene.set_coupling_stiffness(float(msg.data), tool=tool.index)
+            tool.coupling_announced = self.scene.tools[tool.index].contact.k_coupling
         except Exception as exc:  # noqa: BLE001
-            self.coupling_dropped += 1
-            self.get_logger().warning(f'{contract.TOPIC_COUPLING}: dropped: {clip(exc)}',
-                                      throttle_duration_sec=2.0)
+            tool.coupling_dropped += 1
+            self.get_logger().warning(
+                f'{tool.spec.topic(contract.TOPIC_COUPLING)}: dropped: {clip(exc)}',
+                throttle_duration_sec=2.0)
 
     def _on_refine(self, msg) -> None:
         try:
@@ -180,27 +273,34 @@ class SimulatorNode(rt.Node):
 
     def _step(self) -> None:
         now = self._now_ns()
-        pose, wrench = self.frames.hold(self._fresh(self._pose, now),
-                                        self._fresh(self._wrench, now))
-        reply = self.scene.step(None if pose is None else pose[1],
-                                None if wrench is None else wrench[1], self.dt)
-        self.frames.on_step(pose, reply)
-        if reply.problem:
-            self.get_logger().error(reply.problem, throttle_duration_sec=1.0)
-        if not reply.answered:
-            return
-        stamp = (pose if self.scene.interaction is Interaction.CONTACT else wrench)[2]
-        msg = self._proxy_msg          # refilled, not rebuilt: publish() serializes at once
-        msg.header.stamp, msg.header.frame_id = stamp, self.device_frame
-        self.pub_proxy.publish(conv.pose_to_ros(msg, reply.proxy_device))
-        fb = self._feedback_msg
-        fb.header.stamp, fb.header.frame_id = stamp, self.device_frame
-        self.pub_feedback.publish(conv.wrench_to_ros(fb, reply.force_device))
-        if self.pub_contact is not None and reply.contact is not None:
-            self._contact_sequence += 1
-            self.pub_contact.publish(contact_model_to_ros(
-                self._contact_msg, reply.contact, stamp=stamp, frame_id=self.device_frame,
-                sequence=self._contact_sequence))
+        held = [self.frames.hold(self._fresh(t.pose, now), self._fresh(t.wrench, now))
+                for t in self.tools]
+        replies = self.scene.step_tools([(None if pose is None else pose[1],
+                                          None if wrench is None else wrench[1])
+                                         for pose, wrench in held], self.dt)
+        self.frames.on_step(held[0][0], replies[0])
+        problems = list(dict.fromkeys(r.problem for r in replies if r.problem))
+        if problems:
+            self.get_logger().error('; '.join(problems), throttle_duration_sec=1.0)
+        contact = self.scene.interaction is Interaction.CONTACT
+        for tool, (pose, wrench), reply in zip(self.tools, held, replies):
+            if reply.answered:
+                self._publish_reply(tool, (pose if contact else wrench)[2], reply)
+
+    def _publish_reply(self, tool: ToolEndpoints, stamp, reply) -> None:
+        """Proxy, feedback and contact model on ``tool``'s topics, stamped ``stamp``."""
+        frame = tool.spec.device_frame
+        msg = tool.proxy_msg           # refilled, not rebuilt: publish() serializes at once
+        msg.header.stamp, msg.header.frame_id = stamp, frame
+        tool.pub_proxy.publish(conv.pose_to_ros(msg, reply.proxy_device))
+        fb = tool.feedback_msg
+        fb.header.stamp, fb.header.frame_id = stamp, frame
+        tool.pub_feedback.publish(conv.wrench_to_ros(fb, reply.force_device))
+        if tool.pub_contact is not None and reply.contact is not None:
+            tool.contact_sequence += 1
+            tool.pub_contact.publish(contact_model_to_ros(
+                tool.contact_msg, reply.contact, stamp=stamp, frame_id=frame,
+                sequence=tool.contact_sequence))
 
     def refine_at_tool(self, radius_m: float) -> int:
         """Refine around the proxy (the apex without a tool) within ``refine.*``; nodes added."""
@@ -242,16 +342,18 @@ class SimulatorNode(rt.Node):
     def summary(self) -> dict:
         """Counters and step-time statistics (of the latest steps)."""
         s, elapsed = self.scene.summary(), max(time.time() - self.started, 1e-9)
-        pose, wrench = self.pose_gate, self.wrench_gate
+        counts = [t.counts() for t in self.tools]
+        if 'tools' in s:           # several tools: each one's counts beside the sums
+            for tool, count in zip(self.tools, counts):
+                s['tools'][tool.spec.name].update(count, device_frame=tool.spec.device_frame)
         return {'node': 'simulator', **s, 'step_rate_hz': s['steps'] / elapsed,
-                'pose_received': pose.accepted, 'pose_dropped': dict(pose.dropped),
-                'wrench_received': wrench.accepted, 'wrench_dropped': dict(wrench.dropped),
-                'coupling_dropped': self.coupling_dropped, 'publishers': dict(self.peers),
+                **_sum_counts(counts), 'publishers': dict(self.peers),
                 'reader_dropped': rt.drop_counts(self), 'elapsed_s': elapsed}
 
     def check_peers(self) -> list:
         """Count publishers on :data:`PEER_TOPICS`; warn (throttled); return the warnings."""
-        self.peers = {t: self.count_publishers(t) for t in PEER_TOPICS}
+        self.peers = {t: self.count_publishers(t)
+                      for t in peer_topics(t.spec.name for t in self.tools)}
         warnings = peer_warnings(self.peers) + self.scene.take_notices()
         if warnings:       # one call site: rclpy throttles per site
             self.get_logger().warning('; '.join(warnings), throttle_duration_sec=5.0)
