@@ -25,6 +25,10 @@ BENCHMARKS = {
                     'recoveries'),
     'backends': ('benchmarks.backends',
                  'pose rate, acceptance, latency: Cyclone/rclpy pairings side by side'),
+    'passivity_delay': ('benchmarks.passivity_delay',
+                        'a hand-held device pressing through delayed, jittered replies: '
+                        'energy injected, peak force, oscillation, passivity controller '
+                        'on/off'),
 }
 
 
