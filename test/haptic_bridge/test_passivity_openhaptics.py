@@ -1,0 +1,110 @@
+"""The passivity controller on the scheduler-driven path: the HD double's servo callback.
+
+The stylus sits 3 mm deep under a contact model it never pressed into (the coupling
+holds no energy the hand gave it), then rises 2 mm along the contact's force: the
+rendered spring would push it out, giving the hand energy it never put in. With the
+controller (the default) the servo callback removes most of that; without it the
+device does that work. The HD double's scheduler runs in its own thread, so how many
+servo ticks see each pose step can vary under load: the test moves the stylus once per
+scheduler tick and asserts only what holds with motion on most ticks.
+"""
+import ctypes
+import importlib.util
+import os
+import time
+
+import numpy as np
+import pytest
+
+from haptic_bridge.openhaptics import OpenHapticsDevice
+from haptic_bridge.servo_core import ServoConfig
+from haptic_bridge.servo_runners import ServoThread
+from haptic_bridge.shared import PROXY_SLOTS, pack_contact_model
+from repo_paths import HD_DOUBLE
+
+_spec = importlib.util.spec_from_file_location('hd_double_build',
+                                               os.fspath(HD_DOUBLE / 'build.py'))
+_build = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_build)
+
+D3 = ctypes.c_double * 3
+D9 = ctypes.c_double * 9
+EYE = D9(*np.eye(3).ravel())
+K = 100.0           # coupling [N/m]
+K_TISSUE = 100.0    # tissue along the normal [N/m]
+
+
+@pytest.fixture(scope='module')
+def hd_path(tmp_path_factory):
+    return _build.build_hd_double(tmp_path_factory.mktemp('hd_double'))
+
+
+@pytest.fixture
+def hd(hd_path):
+    lib = ctypes.CDLL(hd_path)
+    lib.hdDoubleReset()
+    yield lib
+    lib.hdDoubleReset()
+
+
+def _force_z(hd):
+    out = D3()
+    hd.hdDoubleGetForce(out)
+    return out[1]                        # device y is ROS z
+
+
+def _model():
+    """The reply to the pose at the origin: proxy 3 mm above it, floor normal +z (ROS)."""
+    return pack_contact_model(
+        np.zeros(PROXY_SLOTS), in_contact=True, tool=np.zeros(3),
+        proxy=np.array([0.0, 0.0, 0.003]), normal=np.array([0.0, 0.0, 1.0]),
+        stiffness=np.diag([0.0, 0.0, K_TISSUE]), coupling_n_per_m=K, friction_static=0.0,
+        friction_kinetic=0.0, sticking=False, sequence=1, receipt_time=time.monotonic())
+
+
+def _next_tick(hd, timeout=0.5):
+    """Wait until the double's scheduler has run another tick (a step per tick, as a
+    device moving smoothly would show).
+    """
+    start = hd.hdDoubleTicks()
+    deadline = time.monotonic() + timeout
+    while hd.hdDoubleTicks() == start and time.monotonic() < deadline:
+        time.sleep(0.0001)
+
+
+def _rise(hd, hd_path, **config):
+    """Hold the stylus under the model until the force is rendered, then raise it 2 mm in
+    0.02 mm steps, one per scheduler tick; the servo's limiter afterwards.
+    """
+    hd.hdDoubleSetPose(D3(0.0, 0.0, 0.0), EYE)
+    cfg = ServoConfig(stiffness_n_per_m=K, damping_ns_per_m=0.0, ramp_time_s=0.01,
+                      input_timeout_s=0.5, slew_rate_n_per_s=1000.0, **config)
+    runner = ServoThread(OpenHapticsDevice(library_path=hd_path), cfg)
+    runner.start()
+    try:
+        deadline = time.monotonic() + 5.0
+        while abs(_force_z(hd) - K * 0.003) > 1e-6 and time.monotonic() < deadline:
+            runner.set_contact_model(_model())
+            time.sleep(0.005)
+        assert abs(_force_z(hd) - K * 0.003) <= 1e-6, _force_z(hd)
+        for i in range(1, 101):
+            hd.hdDoubleSetPose(D3(0.0, 0.02 * i, 0.0), EYE)
+            if i % 20 == 0:
+                runner.set_contact_model(_model())      # the same reply, kept fresh
+            _next_tick(hd)
+        time.sleep(0.01)
+    finally:
+        runner.stop()
+    return runner.loop.core.safety.limiter
+
+
+def test_hd_servo_callback_runs_the_passivity_controller(hd, hd_path):
+    off = _rise(hd, hd_path, passivity_controller=False)
+    on = _rise(hd, hd_path)                             # the default
+    assert on.passivity_controller and not off.passivity_controller
+    # Off: the spring pushed the stylus out, ~0.25 N over 2 mm (0.5 mJ).
+    assert off.injected_energy_j > 2e-4 and off.passivity_limited_ticks == 0
+    # On: the controller shortened the force on the ticks that saw the stylus move.
+    assert on.passivity_limited_ticks > 0
+    assert on.injected_energy_j < 0.5 * off.injected_energy_j
+    assert on.passivity_removed_j > 0.5 * off.injected_energy_j
