@@ -28,7 +28,11 @@ spirit of the time-domain passivity observer and controller of Hannaford and Ryu
   coupling, so the credit is forgotten (``E := max(E, 0)``: energy the hand put in
   and the environment dissipated can never be handed back later), while a debt (a
   prediction error, an injection while the controller was off) is carried on and
-  must be absorbed first.
+  must be absorbed first. Within one long contact the credit is what the hand put in
+  and the coupling and tissue dissipated; the windowed bound below caps how fast it
+  can be handed back. The prediction assumes the device moves smoothly (as a
+  hand-held stylus does at 1 kHz); a position that jumps after a still tick is not
+  predicted and its work is booked as a debt.
 * **Windowed bound.** Whether or not the controller runs, if the last window's
   energy plus the prediction would exceed ``max_power_w * INJECTION_WINDOW_S``, the
   force along the motion is reduced the same way: the net energy the device injects
@@ -78,8 +82,8 @@ MAX_FORCE_REVERSALS_RANGE_HZ = (0.5, 50.0)
 class InjectionLimiter:
     """Passivity controller, injected-energy and force-reversal bounds of one device port.
 
-    Pure and per tick: no clocks or threads; a tick allocates no arrays beyond the
-    force it returns.
+    Pure and per tick: no clocks or threads; a tick allocates only the working copy of
+    the force, the one it returns and, on a limited tick, the shortened one (3-vectors).
 
     Args:
         max_power_w: Most net energy per second the device may inject into the hand [W].
@@ -87,6 +91,13 @@ class InjectionLimiter:
         passivity_controller: Keep the contact's cumulative energy balance at or below
             zero (the time-domain passivity controller); False: only the windowed
             bound and the reversal bound act.
+
+    Attributes:
+        energy_limited_ticks: Ticks the windowed bound shortened the force.
+        passivity_limited_ticks: Ticks the passivity controller (alone) shortened it.
+        passivity_removed_j: Predicted work the two energy stages removed [J].
+        credit_forgotten_j: Credit the controller forgot in free space [J].
+        reversal_blocked_ticks, reversal_count: Reversals blocked and let through.
     """
 
     def __init__(self, *, max_power_w: float, max_reversals_hz: float,
