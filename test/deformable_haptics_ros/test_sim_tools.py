@@ -123,6 +123,10 @@ def test_each_tool_is_answered_on_its_own_topics(ros):
         assert s['tools']['right']['device_frame'] == 'right_base'
         assert s['pose_received'] == s['tools']['left']['pose_received'] + \
             s['tools']['right']['pose_received']
+        # One bridge (here the probe) and one simulator on each tool's topics: no warning.
+        assert node.check_peers() == []
+        assert node.peers['left/haptic/pose'] == node.peers['right/haptic/pose'] == 1
+        assert node.peers['right/haptic/feedback'] == 1 and 'haptic/pose' not in node.peers
     finally:
         probe.destroy_node()
 
