@@ -150,3 +150,31 @@ def test_bad_tool_arguments_are_refused(model):
         scene.step(LEFT_IN, None, DT)
     with pytest.raises(ValueError, match="no tool named 'middle'"):
         scene.set_coupling_stiffness(300.0, tool='middle')
+
+
+def test_refinement_keeps_every_tool_pressing(model):
+    scene = _scene(model)
+    _run(scene, (LEFT_IN, RIGHT_IN), steps=5)
+    proxies = [t.contact.proxy.copy() for t in scene.tools]
+    done = scene.refine(0.01, centre=[RADIUS, 0.0, 0.0])
+    assert done.added > 0
+    for tool, proxy in zip(scene.tools, proxies):
+        assert tool.contact.model is scene.model
+        assert tool.control.particle_f.shape == (scene.model.particle_count, 3)
+        np.testing.assert_array_equal(tool.contact.proxy, proxy)    # kept across
+    left, right = _run(scene, (LEFT_IN, RIGHT_IN), steps=2)
+    assert _opposes(left, np.array([1.0, 0.0, 0.0]))
+    assert _opposes(right, np.array([-1.0, 0.0, 0.0]))
+
+
+def test_in_force_mode_each_tool_pushes_its_nearest_node(model):
+    scene = _scene(model, interaction='force')
+    push = np.array([0.2, 0.0, 0.0])
+    left, right = scene.step_tools([(LEFT_OUT, push), (RIGHT_OUT, None)], DT)
+    assert left.answered and not right.answered              # no force: nothing to answer
+    np.testing.assert_array_equal(left.force_device, -push)
+    left, right = scene.step_tools([(LEFT_OUT, push), (RIGHT_OUT, -push)], DT)
+    np.testing.assert_array_equal(right.force_device, push)
+    assert left.proxy_device[0] < 0.0 < right.proxy_device[0]    # the node of its own side
+    pushed = scene.sim.control.active                          # both nodes, at once
+    assert pushed.size == 2 and sorted(np.sign(model.particle_rest_q[pushed, 0])) == [-1, 1]
