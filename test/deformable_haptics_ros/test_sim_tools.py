@@ -177,3 +177,22 @@ def test_bad_tool_parameters_exit_non_zero_naming_them(ros_domain, capsys, overr
     assert code == EXIT_BAD_PARAMETERS
     assert f'"{override.split(":=")[0]}"' in err and words in err, err
     rt.try_shutdown()
+
+
+def test_force_mode_reads_each_tools_wrench_and_answers_it(ros):
+    node = ros(**TWO, interaction='force')
+    sent = {t.spec.name: [] for t in node.tools}
+    for t in node.tools:
+        t.pub_feedback.publish = sent[t.spec.name].append
+    for tool, where, frame, fx in ((node.tools[0], LEFT_IN, 'haptic_base', 0.3),
+                                   (node.tools[1], RIGHT_IN, 'right_base', -0.2)):
+        node._on_pose(_pose(node, where, frame), tool=tool)
+        wrench = WrenchStamped()
+        wrench.header = _pose(node, where, frame).header
+        wrench.wrench.force.x = fx
+        node._on_wrench(wrench, tool=tool)
+    node._step()
+    np.testing.assert_allclose(_force(sent['left'][-1]), [-0.3, 0.0, 0.0])
+    np.testing.assert_allclose(_force(sent['right'][-1]), [0.2, 0.0, 0.0])
+    assert sent['right'][-1].header.frame_id == 'right_base'
+    assert node.summary()['wrench_received'] == 2
