@@ -29,6 +29,9 @@ BENCHMARKS = {
                         'a hand-held device pressing through delayed, jittered replies: '
                         'energy injected, peak force, oscillation, passivity controller '
                         'on/off'),
+    'transparency': ('benchmarks.transparency',
+                     "rendered force at 1 kHz against the tissue's at the device point: "
+                     'error, felt stiffness, 300 Hz staircase, penetration, energy'),
 }
 
 
