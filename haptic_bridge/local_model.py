@@ -24,7 +24,15 @@ When a new reply arrives, the model switches to it without a jump: the differenc
 between the old model's proxy and the new one's at the same device position is
 added to the new proxy and decays as ``exp(-t / blend_time_s)``; the force at the
 switch tick is the old model's force, and it moves to the new one within a few
-blend times.
+blend times. A reply older (by its sequence) than the model rendered, overtaken on the
+wire by a newer one, is not taken (a sequence more than ``REORDER_WINDOW`` below the
+current one is a restarted simulator and is taken).
+
+The force law is the simulator's: the proxy above moves with the coupling ``k_c`` the
+reply was solved with (its ``coupling`` slot), so between replies the model gives the
+force ``k_c (p - x)`` the simulator would answer at x. The servo renders it through its
+own coupling k with the proxy ``x + (k_c / k) (p - x)``; under the contract (the
+simulator solves with the k the bridge announces) ``k_c = k`` and that is p itself.
 """
 
 from __future__ import annotations
@@ -37,7 +45,10 @@ from deformable_haptics_common.validation import check_real
 from deformable_haptics_common.friction import friction_offset
 from haptic_bridge.shared import ProxySlot
 
-__all__ = ['LocalContactModel']
+__all__ = ['LocalContactModel', 'REORDER_WINDOW']
+
+REORDER_WINDOW = 64
+"""Replies a reordered (late) reply may lag the newest one by (0.2 s at 300 Hz)."""
 
 
 class LocalContactModel:
@@ -56,6 +67,7 @@ class LocalContactModel:
         self.proxy = np.zeros(3)
         self.normal = np.zeros(3)
         self.normal_stiffness_n_per_m = 0.0
+        self.coupling_n_per_m = 0.0   # k_c the reply was solved with (0: the servo's k)
         self.friction_static = 0.0
         self.friction_kinetic = 0.0
         self.sticking = False
@@ -71,6 +83,8 @@ class LocalContactModel:
         self._depth0 = 0.0
         self._offset_size = 0.0
         self.switches = 0
+        self.older_ignored = 0        # replies overtaken by a newer one, not taken
+        self._ignored = math.nan
 
     @staticmethod
     def has_model(slots: np.ndarray) -> bool:
@@ -94,6 +108,8 @@ class LocalContactModel:
             self.in_contact = False
             self.normal[:] = 0.0
             self.normal_stiffness_n_per_m = 0.0
+        kc = float(slots[S.COUPLING])
+        self.coupling_n_per_m = kc if math.isfinite(kc) and kc > 0.0 else 0.0
         self.friction_static = max(0.0, float(slots[S.FRICTION_STATIC]))
         self.friction_kinetic = max(0.0, float(slots[S.FRICTION_KINETIC]))
         self.sticking = bool(slots[S.STICKING] > 0.5)
@@ -119,7 +135,8 @@ class LocalContactModel:
         n0, n1, n2 = self._n
         t0, t1, t2 = self._t
         kn = self.normal_stiffness_n_per_m
-        sink = 1.0 if math.isinf(kn) else k / (kn + k)   # a rigid surface does not give
+        kc = self.coupling_n_per_m or k          # the simulator's force law: k_c (p - x)
+        sink = 1.0 if math.isinf(kn) else kc / (kn + kc)   # a rigid surface does not give
         dxn = n0 * (x0 - t0) + n1 * (x1 - t1) + n2 * (x2 - t2)
         depth = self._depth0 + (sink - 1.0) * dxn
         if depth <= 0.0:
@@ -136,15 +153,19 @@ class LocalContactModel:
             bn = n0 * b0 + n1 * b1 + n2 * b2
             tangential = self._u
             tangential[0], tangential[1], tangential[2] = b0 - n0 * bn, b1 - n1 * bn, b2 - n2 * bn
-            offset, sticking = friction_offset(tangential, k * depth, k, self.friction_static,
+            offset, sticking = friction_offset(tangential, kc * depth, kc, self.friction_static,
                                                self.friction_kinetic, self.sticking)
             p0, p1, p2 = p0 + float(offset[0]), p1 + float(offset[1]), p2 + float(offset[2])
-        out[0], out[1], out[2] = p0, p1, p2
         if commit:
             self.touching = True
             self.sticking = sticking
             if self._friction:
-                self.anchor[:] = out
+                a = self.anchor
+                a[0], a[1], a[2] = p0, p1, p2
+        if kc != k:            # the servo's coupling k renders k_c (p - x)
+            scale = kc / k
+            p0, p1, p2 = x0 + scale * (p0 - x0), x1 + scale * (p1 - x1), x2 + scale * (p2 - x2)
+        out[0], out[1], out[2] = p0, p1, p2
         return out
 
     def update(self, slots: np.ndarray, position: np.ndarray, now: float,
@@ -162,7 +183,12 @@ class LocalContactModel:
             (the loop then renders no spring).
         """
         k = float(stiffness_n_per_m)
-        if float(slots[ProxySlot.SEQUENCE]) != self.sequence:
+        sequence = float(slots[ProxySlot.SEQUENCE])
+        if sequence != self.sequence and not self._newer(sequence):
+            if sequence != self._ignored:
+                self._ignored = sequence
+                self.older_ignored += 1
+        elif sequence != self.sequence:
             before = self._model_proxy(position, k, commit=False) + self._blend(now)
             self._take(slots)
             self.offset[:] = before - self._model_proxy(position, k, commit=False)
@@ -175,6 +201,11 @@ class LocalContactModel:
         proxy += self._model_proxy(position, k, commit=True)
         free = not self.touching and weight * self._offset_size <= 1e-9
         return proxy, free
+
+    def _newer(self, sequence: float) -> bool:
+        """Whether a reply numbered ``sequence`` supersedes the model rendered."""
+        current = self.sequence
+        return not (sequence < current) or current - sequence > REORDER_WINDOW
 
     def _weight(self, now: float) -> float:
         """The share of the switch offset left at ``now``: 0 before any switch."""

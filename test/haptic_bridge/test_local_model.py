@@ -187,3 +187,40 @@ def test_local_model_follows_the_tissue_in_series_with_the_coupling():
     x1 = x0 - np.array([0.0, 0.0, 0.001])
     f1 = K * (model.update(slots, x1, 1.001, K)[0] - x1)
     assert (f1 - f0)[2] == pytest.approx(0.001 * K * kt / (K + kt))
+
+
+def test_a_reply_overtaken_on_the_wire_is_not_taken_and_a_restart_is():
+    model = LocalContactModel()
+    x = np.array([0.0, 0.0, -0.004])
+    newer = _model(proxy_z=-0.001, sequence=200)
+    older = _model(proxy_z=-0.003, sequence=198)
+    model.update(newer, x, 0.0, K)
+    settled = model.update(newer, x, 1.0, K)[0].copy()
+    assert settled[2] == pytest.approx(-0.001)
+    # The older reply arrives last (jitter): the newer model stays, counted once.
+    for now in (1.001, 1.002):
+        np.testing.assert_array_equal(model.update(older, x, now, K)[0], settled)
+    assert model.older_ignored == 1 and model.switches == 1
+    # A restarted simulator numbers from 0 again: far below, so taken.
+    restarted = _model(proxy_z=-0.002, sequence=0)
+    model.update(restarted, x, 2.0, K)
+    assert model.switches == 2
+    assert model.update(restarted, x, 3.0, K)[0][2] == pytest.approx(-0.002)
+
+
+def test_force_law_is_the_simulators_coupling_rendered_through_the_servos_k():
+    """A reply solved with k_c = 1000 N/m, rendered with k = 200 N/m: the force is
+    k_c (p - x) with the proxy sinking by k_c / (k_n + k_c), what the simulator answers.
+    """
+    kc, kt = 1000.0, 300.0
+    slots = _model(proxy_z=-0.0035, tool_z=-0.004)
+    slots[ProxySlot.STIFFNESS + 8] = kt
+    slots[ProxySlot.COUPLING] = kc
+    model = LocalContactModel()
+    x0 = np.array([0.0, 0.0, -0.004])
+    model.update(slots, x0, 0.0, K)
+    f0 = K * (model.update(slots, x0, 1.0, K)[0] - x0)
+    assert f0[2] == pytest.approx(kc * 0.0005)
+    x1 = x0 - np.array([0.0, 0.0, 0.0002])
+    f1 = K * (model.update(slots, x1, 1.001, K)[0] - x1)
+    assert (f1 - f0)[2] == pytest.approx(0.0002 * kc * kt / (kc + kt))
