@@ -1,0 +1,459 @@
+"""``transparency``: what the hand feels at 1 kHz against the simulated tissue's force.
+
+Scripted device trajectories (press and hold; slide across the surface; tap; press at
+a sharp tip) on the simulator's default sphere (irregular sphere, 642 nodes, 5 cm) and
+on the real liver (``liver-smooth.obj`` in cm, scaled by 0.01, 2,194 nodes), each
+played through the teleoperation loop (:mod:`benchmarks.teleop_cosim`: the bridge's
+ServoCore at 1 kHz, the simulator's Scene at 300 Hz with its default integrator, poses
+and replies delayed 0.5 ms + U(0, 0.5 ms) each way and 1.5 ms of step time, so a reply
+is 2.5-3.5 ms old when it arrives, as measured between the nodes: median 2.2 ms, p99
+4.4 ms) for each rendering scheme:
+
+- ``today``: ``coupling.local_model`` off: the reply's proxy as it comes, F = k (proxy
+  - x) - b v, a staircase at the simulator's rate;
+- ``local_model``: the default: the reply's contact model rendered every tick and
+  blended to the next reply (:mod:`haptic_bridge.local_model`);
+- ``local_model_stiff_sim``: the local model, with the simulator's proxy solved with a
+  stiff coupling k_c (``STIFF_SIM_COUPLING_N_PER_M``) instead of the bridge's k, the
+  bridge rendering the reply's force law ``k_c (p - x)`` through its own k. Not today's
+  contract (the simulator solves with the k the bridge announces on haptic/coupling):
+  the row says what the done-when needs.
+
+Ground truth: the same device trajectory simulated at 1 kHz with the converged
+reference integrator (PrefactoredImplicitEuler, 4 Newton iterations to a relative
+residual of 1e-10; quick mode 2 to 1e-6) and rendered without any coupling: the tool
+held at the device point (a coupling of ``TRUTH_COUPLING_N_PER_M``, so the proxy sits
+within F / 1e6 of the device) and the force is the tissue's reaction on it, what the
+user should feel: the contact's attachment springs' force on the body at the end of
+each step (:func:`tissue_reaction`). Not the step's reply force ``k_c (p - d)``: the
+proxy is solved against the surface before the body step (``contact.ToolContact``), so
+a moving tool's reply carries, on top of the tissue's force, the penalty stiffness
+times the tool's advance in one step (a numerical damper of about ``k_pen_total h``;
+measured on the sphere pressed at 1 cm/s with the tool at the device: 0.12 N of a
+0.16 N reply at h = 1 ms, 0.48 N of 0.53 N at h = 1/300 s, the end-of-step reaction
+0.045 and 0.057 N, 0.043 N static at both). The reply-force figures are in
+results.json (``vs_reply_truth``). The tool's contact penalty (2000 N/m per touched
+feature) is part of the simulated tissue in both.
+
+Per trajectory, mesh and scheme: the rendered force's RMS and peak error against the
+ground truth (vector norm per tick over the contact window, N and % of the truth's
+peak; also RMS error / RMS truth), the felt stiffness against the tissue's (least-squares
+slope of the normal force against the depth below the rest surface while pressing in;
+press and tip only), the spectral RMS of the rendered normal force at the simulator rate
+(300 +- 20 Hz: the staircase) beside the truth's, the penetration (the device point's
+depth beyond the simulator's proxy, max over the simulator's replies; the truth's is
+that of the tool at the device point), and the energy the device injected (sum of
+F . v dt; > 0: into the hand).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import warnings
+
+import numpy as np
+
+from deformable_sim import load_mesh
+from deformable_sim.model import Material, build_model
+from deformable_sim.scene import BodySpec, Scene, build_body
+from haptic_bridge.servo_core import ServoConfig
+
+from .common import (BenchmarkOutput, finish_axes, finite_or_none, md_table, series_style,
+                     subplots)
+from .teleop_cosim import CosimConfig, DelayConfig, PrescribedDevice, TeleopCosim
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DEFAULT_MESHES = os.path.normpath(os.path.join(REPO, '..', 'shared', 'data', 'meshes'))
+LIVER = 'liver-smooth.obj'
+
+PERIOD_S = 1e-3
+SIM_RATE_HZ = 300.0
+TOOL_RADIUS_M = 0.005
+TRUTH_COUPLING_N_PER_M = 1e6
+STIFF_SIM_COUPLING_N_PER_M = 5000.0
+STAIRCASE_BAND_HZ = (280.0, 320.0)
+STAIRCASE_LIMIT_PCT = 1.0
+"""No staircase: the 300 Hz band RMS of the rendered force below this % of the truth's peak."""
+POSE_DELAY = DelayConfig(latency_s=0.0005, jitter_s=0.0005)
+REPLY_DELAY = DelayConfig(latency_s=0.0005, jitter_s=0.0005)
+SIM_COMPUTE_S = 0.0015
+
+#: (name, what it is, servo settings, simulator coupling [N/m] or None: the servo's k)
+SCHEMES = [
+    ('today', "reply's proxy as it comes (coupling.local_model off)",
+     ServoConfig(local_model=False), None),
+    ('local_model', 'local model at 1 kHz, blended (the default)', ServoConfig(), None),
+    ('local_model_stiff_sim',
+     f'local model, simulator proxy solved with k_c = {STIFF_SIM_COUPLING_N_PER_M:g} N/m',
+     ServoConfig(), STIFF_SIM_COUPLING_N_PER_M),
+]
+
+
+@dataclasses.dataclass
+class Trajectory:
+    """A scripted device path: positions and velocities per tick, the phases' ticks.
+
+    Attributes:
+        name: trajectory name.
+        positions, velocities: (N, 3) [m], [m/s].
+        depth: depth of the device's tool surface below the rest surface along n [m], (N,).
+        pressing: ticks of the press-in phase (stiffness fit), bool (N,).
+        normal: outward rest normal at the press point, (3,).
+    """
+
+    name: str
+    positions: np.ndarray
+    velocities: np.ndarray
+    depth: np.ndarray
+    pressing: np.ndarray
+    normal: np.ndarray
+
+
+def _profile(segments):
+    """Piecewise-linear profile: [(duration [s], end value)], from the first value."""
+    start = segments[0][1]
+    values, rates = [], []
+    for duration, end in segments[1:]:
+        n = max(int(round(duration / PERIOD_S)), 1)
+        values.append(np.linspace(start, end, n, endpoint=False) + (end - start) / n)
+        rates.append(np.full(n, (end - start) / (n * PERIOD_S)))
+        start = end
+    lead = int(round(segments[0][0] / PERIOD_S))
+    return (np.concatenate([np.full(lead, segments[0][1])] + values),
+            np.concatenate([np.zeros(lead)] + rates))
+
+
+def make_trajectory(name: str, point, normal, tangent, *, quick: bool) -> Trajectory:
+    """The device path of ``name`` at a surface point [m] (3,) with outward normal n and a
+    tangent t (unit, (3,)): x = point + n (r_tool - depth) + t s.
+    """
+    lead = 0.25       # the servo ramps in over ramp_time_s = 0.2 s; free space meanwhile
+    scale = 0.5 if quick else 1.0
+    if name in ('press_hold', 'tip'):
+        d, v = _profile([(lead, -0.001), (0.4, 0.003), (0.3 * scale, 0.003)])
+        s, w = np.zeros_like(d), np.zeros_like(d)
+        if name == 'tip':
+            d, v = _profile([(lead, -0.001), (0.3, 0.002), (0.3 * scale, 0.002)])
+            s, w = np.zeros_like(d), np.zeros_like(d)
+    elif name == 'slide':
+        d, v = _profile([(lead, -0.001), (0.3, 0.002), (0.5 * scale + 0.1, 0.002)])
+        s, w = _profile([(lead + 0.3, 0.0), (0.5 * scale, 0.01 * scale), (0.1, 0.01 * scale)])
+    elif name == 'tap':
+        d, v = _profile([(lead, -0.001), (0.05, 0.0015), (0.05, -0.001), (0.1, -0.001)])
+        s, w = np.zeros_like(d), np.zeros_like(d)
+    else:
+        raise ValueError(f'unknown trajectory {name!r}; choose from {TRAJECTORIES}')
+    n, t = np.asarray(normal, float), np.asarray(tangent, float)
+    positions = point[None] + np.outer(TOOL_RADIUS_M - d, n) + np.outer(s, t)
+    velocities = np.outer(-v, n) + np.outer(w, t)
+    pressing = (v > 0.0) & (d > 0.0)
+    return Trajectory(name, positions, velocities, d, pressing, n)
+
+
+TRAJECTORIES = ('press_hold', 'slide', 'tap', 'tip')
+
+
+def vertex_normal(model, node: int) -> np.ndarray:
+    """Area-weighted outward rest normal at ``node``, (3,)."""
+    v, f = model.particle_rest_q, model.tri_indices
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = fn[np.any(f == node, axis=1)].sum(axis=0)
+    return n / np.linalg.norm(n)
+
+
+def sharpest_node(model) -> int:
+    """The surface node with the largest angle deficit (2 pi - its triangles' angles)."""
+    v, f = model.particle_rest_q, model.tri_indices
+    deficit = np.full(len(v), 2.0 * math.pi)
+    for k in range(3):
+        a, b, c = v[f[:, k]], v[f[:, (k + 1) % 3]], v[f[:, (k + 2) % 3]]
+        e1, e2 = b - a, c - a
+        cos = np.einsum('ij,ij->i', e1, e2) / (np.linalg.norm(e1, axis=1)
+                                                 * np.linalg.norm(e2, axis=1))
+        np.subtract.at(deficit, f[:, k], np.arccos(np.clip(cos, -1.0, 1.0)))
+    return int(np.argmax(deficit))
+
+
+def _tangent(n):
+    t = np.cross(n, [0.0, 1.0, 0.0] if abs(n[1]) < 0.9 else [1.0, 0.0, 0.0])
+    return t / np.linalg.norm(t)
+
+
+def bodies(quick: bool, meshes_dir: str):
+    """[(name, model, {trajectory: (point, normal)})] and the skip messages."""
+    material = Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0))
+    out, skipped = [], []
+    sphere = build_body(BodySpec(subdivisions=2 if quick else 3, size_m=0.05), material)
+    top = int(np.argmax(sphere.particle_rest_q[:, 2]))
+    out.append(('sphere', sphere, {'top': top}))
+    if quick:
+        return out, skipped
+    path = os.path.join(meshes_dir, LIVER)
+    if not os.path.exists(path):
+        skipped.append(f'liver: {path} not found, skipped')
+        return out, skipped
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', UserWarning)          # not star-shaped: local centres
+        liver = build_model(load_mesh(path, scale=0.01), material=material)
+    out.append(('liver', liver, {'top': int(np.argmax(liver.particle_rest_q[:, 2])),
+                                 'tip': sharpest_node(liver)}))
+    return out, skipped
+
+
+def _truth_options(quick: bool) -> dict:
+    if quick:
+        return {'dt': PERIOD_S, 'newton_iterations': 2, 'tolerance': 1e-6, 'max_iterations': 100}
+    return {'dt': PERIOD_S, 'newton_iterations': 4, 'tolerance': 1e-10, 'max_iterations': 200}
+
+
+def ground_truth(model, traj: Trajectory, quick: bool) -> dict:
+    """The tissue's force on the tool held at the device point, stepped at 1 kHz."""
+    scene = Scene(model, integrator='prefactored_implicit_euler',
+                  integrator_options=_truth_options(quick), tool_radius_m=TOOL_RADIUS_M,
+                  coupling_stiffness_n_per_m=TRUTH_COUPLING_N_PER_M)
+    n = len(traj.positions)
+    force, reply_force, gap = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
+    control = scene.sim.control
+    for i in range(n):
+        reply = scene.step(traj.positions[i], None, PERIOD_S)
+        reply_force[i] = reply.force_device
+        force[i] = tissue_reaction(control, scene.sim.state.particle_q)
+        gap[i] = float(np.linalg.norm(reply.proxy_device - traj.positions[i])) \
+            if reply.in_contact else 0.0
+    return {'force_n': force, 'reply_force_n': reply_force, 'penetration_m': float(gap.max())}
+
+
+def tissue_reaction(control, q: np.ndarray) -> np.ndarray:
+    """The body's reaction on the tool after a step [N] (3,): minus the contact's
+    attachment-spring forces on the nodes, ``-sum k_i (target_i - q_i)`` (identity
+    device transform).
+    """
+    nodes = control.attach_nodes
+    if nodes.size == 0:
+        return np.zeros(3)
+    return -(control.attach_stiffness[:, None] * (control.attach_target - q[nodes])).sum(0)
+
+
+def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling, seed: int = 0):
+    """The teleoperation loop's record for one scheme."""
+    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M)
+    config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
+                         reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
+    cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
+                        sim_coupling_n_per_m=sim_coupling)
+    return cosim.run(len(traj.positions))
+
+
+def band_rms(signal: np.ndarray, band_hz, rate_hz: float = 1.0 / PERIOD_S) -> float:
+    """RMS of ``signal`` (N,) in ``band_hz`` (lo, hi) [Hz]: Hann window, linear trend out."""
+    x = np.asarray(signal, float)
+    if x.size < 16:
+        return 0.0
+    t = np.arange(x.size)
+    x = x - np.polyval(np.polyfit(t, x, 1), t)
+    w = np.hanning(x.size)
+    spectrum = np.fft.rfft(w * x)
+    freq = np.fft.rfftfreq(x.size, 1.0 / rate_hz)
+    sel = (freq >= band_hz[0]) & (freq <= band_hz[1])
+    power = 2.0 * float(np.sum(np.abs(spectrum[sel]) ** 2)) / (x.size * float(np.sum(w * w)))
+    return math.sqrt(power)
+
+
+def _slope(depth, force):
+    if depth.size < 5 or float(np.ptp(depth)) < 1e-5:
+        return math.nan
+    return float(np.polyfit(depth, force, 1)[0])
+
+
+def measures(traj: Trajectory, force: np.ndarray, truth: np.ndarray,
+             penetration_m: float) -> dict:
+    """The figures of one rendered force (N, 3) against the truth (N, 3)."""
+    touching = (np.linalg.norm(truth, axis=1) > 1e-6) | (np.linalg.norm(force, axis=1) > 1e-6)
+    idx = np.flatnonzero(touching)
+    window = slice(idx[0], idx[-1] + 1) if idx.size else slice(0, 0)
+    err = np.linalg.norm(force[window] - truth[window], axis=1)
+    mag = np.linalg.norm(truth[window], axis=1)
+    peak = float(mag.max()) if mag.size else 0.0
+    rms = float(np.sqrt(np.mean(err ** 2))) if err.size else 0.0
+    rms_truth = float(np.sqrt(np.mean(mag ** 2))) if mag.size else 0.0
+    fn, tn = force @ traj.normal, truth @ traj.normal
+    press = traj.pressing
+    energy = float(np.sum(np.einsum('ij,ij->i', force, traj.velocities)) * PERIOD_S)
+    energy_truth = float(np.sum(np.einsum('ij,ij->i', truth, traj.velocities)) * PERIOD_S)
+    pct = 100.0 / peak if peak > 0.0 else math.nan
+    stair = band_rms(fn[window], STAIRCASE_BAND_HZ)
+    return {k: finite_or_none(v) for k, v in {
+        'truth_peak_n': peak,
+        'rms_error_n': rms, 'rms_error_pct_of_peak': rms * pct,
+        'rms_error_pct_of_rms': 100.0 * rms / rms_truth if rms_truth > 0.0 else math.nan,
+        'peak_error_n': float(err.max()) if err.size else 0.0,
+        'peak_error_pct_of_peak': (float(err.max()) if err.size else 0.0) * pct,
+        'felt_stiffness_n_per_m': _slope(traj.depth[press], fn[press]),
+        'tissue_stiffness_n_per_m': _slope(traj.depth[press], tn[press]),
+        'staircase_rms_n': stair, 'staircase_pct_of_peak': stair * pct,
+        'truth_staircase_rms_n': band_rms(tn[window], STAIRCASE_BAND_HZ),
+        'penetration_mm': 1e3 * penetration_m,
+        'energy_injected_mj': 1e3 * energy, 'truth_energy_mj': 1e3 * energy_truth,
+    }.items()}
+
+
+def _penetration(record) -> float:
+    ok = ~np.isnan(record.sim_tool_m[:, 0])
+    gap = np.linalg.norm(record.sim_proxy_m[ok] - record.sim_tool_m[ok], axis=1)
+    contact = np.linalg.norm(record.sim_force_n[ok], axis=1) > 0.0
+    return float(gap[contact].max()) if contact.any() else 0.0
+
+
+def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=None,
+        schemes=None) -> BenchmarkOutput:
+    bo = BenchmarkOutput('transparency', out, quick=quick)
+    names = list(trajectories or (('press_hold', 'tap') if quick else TRAJECTORIES))
+    chosen = [s for s in SCHEMES if schemes is None or s[0] in schemes]
+    meshes, skipped = bodies(quick, meshes_dir)
+    cases = [(m, t) for m in meshes for t in names if t != 'tip' or 'tip' in m[2]]
+    na = [f'{m[0]}: tip (no sharp tip on a sphere)' for m in meshes for t in names
+          if t == 'tip' and 'tip' not in m[2]]
+    progress = bo.progress(len(cases), cases=len(cases))
+    bo.results.update(
+        meshes_dir=meshes_dir, skipped=skipped, not_applicable=na,
+        servo_period_s=PERIOD_S, sim_rate_hz=SIM_RATE_HZ, tool_radius_m=TOOL_RADIUS_M,
+        pose_delay=dataclasses.asdict(POSE_DELAY), reply_delay=dataclasses.asdict(REPLY_DELAY),
+        sim_compute_s=SIM_COMPUTE_S, truth_integrator='PrefactoredImplicitEuler',
+        truth_options=_truth_options(quick), truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M,
+        staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
+        schemes=[{'name': s[0], 'description': s[1], 'servo': dataclasses.asdict(s[2]),
+                  'sim_coupling_n_per_m': s[3]} for s in chosen],
+        cases=[])
+    traces = {}
+    for (mesh_name, model, points), traj_name in cases:
+        node = points['tip' if traj_name == 'tip' else 'top']
+        normal = vertex_normal(model, node)
+        traj = make_trajectory(traj_name, model.particle_rest_q[node], normal, _tangent(normal),
+                               quick=quick)
+        truth = ground_truth(model, traj, quick)
+        case = {'mesh': mesh_name, 'nodes': int(model.particle_count), 'trajectory': traj_name,
+                'ticks': len(traj.positions), 'truth_penetration_mm':
+                1e3 * truth['penetration_m'], 'schemes': {}}
+        traces[(mesh_name, traj_name)] = {'truth': truth['force_n'] @ traj.normal,
+                                          'reply_truth': truth['reply_force_n'] @ traj.normal,
+                                          'time': np.arange(len(traj.positions)) * PERIOD_S}
+        for name, _, servo, k_sim in chosen:
+            rec = rendered(model, traj, servo, k_sim)
+            m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
+            m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
+            m['vs_reply_truth'] = measures(traj, rec.force_n, truth['reply_force_n'],
+                                           _penetration(rec))
+            case['schemes'][name] = m
+            traces[(mesh_name, traj_name)][name] = rec.force_n @ traj.normal
+        bo.results['cases'].append(case)
+        progress.done(f'{mesh_name} {traj_name}')
+    _report(bo, chosen, skipped, na)
+    _figure(bo, traces, chosen)
+    return bo
+
+
+def _report(bo, chosen, skipped, na):
+    r = bo.results
+    bo.md('Device trajectories played through the teleoperation loop '
+          '(`benchmarks.teleop_cosim`: ServoCore at 1 kHz, Scene at '
+          f'{r["sim_rate_hz"]:g} Hz with its default integrator, poses and replies '
+          f'{1e3 * POSE_DELAY.latency_s:g} ms + U(0, {1e3 * POSE_DELAY.jitter_s:g} ms) each way, '
+          f'{1e3 * SIM_COMPUTE_S:g} ms step time) against the ground truth: the same '
+          'trajectory at 1 kHz with PrefactoredImplicitEuler '
+          f'({r["truth_options"]["newton_iterations"]} Newton, tolerance '
+          f'{r["truth_options"]["tolerance"]:g}) and the tool held at the device point '
+          f"(coupling {TRUTH_COUPLING_N_PER_M:g} N/m): the tissue's force at the device.\n")
+    bo.md('Schemes:\n' + ''.join(
+        f'- `{s[0]}`: {s[1]}; ServoConfig(stiffness_n_per_m={s[2].stiffness_n_per_m:g}, '
+        f'damping_ns_per_m={s[2].damping_ns_per_m:g}, local_model={s[2].local_model}, '
+        f'local_model_blend_s={s[2].local_model_blend_s:g}, slew_rate_n_per_s='
+        f'{s[2].slew_rate_n_per_s:g}, ramp_time_s={s[2].ramp_time_s:g}, '
+        f"max_injected_power_w={s[2].max_injected_power_w:g}); device: the mock's "
+        '(0.88 N continuous, 4 N s/m damping, 400 N/m nominal stiffness)\n' for s in chosen))
+    header = ['mesh', 'trajectory', 'scheme', 'truth peak [N]', 'RMS err [N]',
+              'RMS err [% peak]', 'RMS err [% RMS]', 'peak err [N]', 'peak err [% peak]',
+              'felt k [N/m]', 'tissue k [N/m]', '300 Hz RMS [mN]', 'truth 300 Hz [mN]',
+              'penetration [mm]', 'energy [mJ]', 'truth energy [mJ]']
+    rows = []
+    for case in r['cases']:
+        for name, m in case['schemes'].items():
+            rows.append([case['mesh'], case['trajectory'], name, m['truth_peak_n'],
+                         m['rms_error_n'], m['rms_error_pct_of_peak'],
+                         m['rms_error_pct_of_rms'], m['peak_error_n'],
+                         m['peak_error_pct_of_peak'], m['felt_stiffness_n_per_m'],
+                         m['tissue_stiffness_n_per_m'], 1e3 * m['staircase_rms_n'],
+                         1e3 * m['truth_staircase_rms_n'], m['penetration_mm'],
+                         m['energy_injected_mj'], m['truth_energy_mj']])
+    bo.md(md_table(header, rows))
+    bo.md('Felt and tissue stiffness: slope of the normal force against the depth below '
+          'the rest surface while pressing in (a viscous tissue pressed at 1 cm/s: the '
+          'slope includes its rate-dependent part). Penetration: the device point beyond '
+          "the simulator's proxy (the truth: beyond the tool held at it). Energy: sum of "
+          'F . v dt over the trajectory (> 0: the device pushed energy into the hand).\n')
+    bo.md(_verdict(r))
+    for line in skipped + na:
+        bo.md(f'- {line}')
+
+
+def _yes(value, limit) -> str:
+    return 'n/a' if value is None else ('yes' if value <= limit else 'no')
+
+
+def _verdict(r) -> str:
+    """The issue's done-when on press_hold and slide, per scheme."""
+    lines = ["Done-when (press_hold and slide): RMS error <= 5 % (of the truth's RMS and of "
+             f'its peak), 300 Hz band below {STAIRCASE_LIMIT_PCT:g} % of the peak, penetration '
+             '< 1 mm on the liver.\n']
+    rows = []
+    for case in r['cases']:
+        if case['trajectory'] not in ('press_hold', 'slide'):
+            continue
+        for name, m in case['schemes'].items():
+            liver = case['mesh'] == 'liver'
+            rows.append([case['mesh'], case['trajectory'], name,
+                         _yes(m['rms_error_pct_of_rms'], 5.0),
+                         _yes(m['rms_error_pct_of_peak'], 5.0),
+                         _yes(m['staircase_pct_of_peak'], STAIRCASE_LIMIT_PCT),
+                         _yes(m['penetration_mm'], 1.0) if liver else '-'])
+    return lines[0] + md_table(['mesh', 'trajectory', 'scheme', '<= 5 % of RMS',
+                                '<= 5 % of peak', 'no staircase', 'penetration < 1 mm'], rows)
+
+
+def _figure(bo, traces, chosen):
+    keys = list(traces)
+    if not keys:
+        return
+    cols = min(2, len(keys))
+    rows = int(math.ceil(len(keys) / cols))
+    fig, axes = subplots(rows, cols, figsize=(6.5 * cols, 3.4 * rows), squeeze=False)
+    for ax, key in zip(axes.flat, keys):
+        tr = traces[key]
+        t = tr['time']
+        ax.plot(t, tr['truth'], label='ground truth (tissue reaction, 1 kHz)', color='k',
+                linewidth=3.0)
+        ax.plot(t, tr['reply_truth'], label='reply force k_c (p - d) at 1 kHz, tool at device',
+                color='0.5', linewidth=1.0, linestyle=':')
+        for k, (name, *_rest) in enumerate(chosen):
+            style = series_style(k + 1, points=len(t))
+            ax.plot(t, tr[name], label=name, **style)
+        finish_axes(ax, f'{key[0]}: {key[1]}', 'time [s]', 'normal force [N]')
+    for ax in list(axes.flat)[len(keys):]:
+        ax.set_visible(False)
+    bo.figure(fig, 'transparency.png')
+
+
+def main(argv=None) -> int:
+    import argparse
+    p = argparse.ArgumentParser(prog='python -m benchmarks transparency',
+                                description=__doc__.splitlines()[0])
+    p.add_argument('--out', required=True, help='output directory (created)')
+    p.add_argument('--quick', action='store_true', help='CI-sized run (the small sphere)')
+    p.add_argument('--meshes', default=DEFAULT_MESHES, help='directory holding ' + LIVER)
+    p.add_argument('--trajectories', nargs='*', choices=TRAJECTORIES, default=None)
+    p.add_argument('--schemes', nargs='*', choices=[s[0] for s in SCHEMES], default=None)
+    args = p.parse_args(argv)
+    bo = run(args.out, args.quick, args.meshes, args.trajectories, args.schemes)
+    bo.write()
+    print('\n'.join(bo.report))
+    return 0
