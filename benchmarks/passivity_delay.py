@@ -242,9 +242,12 @@ def _report(bo, runs, skipped) -> None:
 def _figures(bo, runs) -> None:
     if not runs:
         return
-    panels = sorted({(r['body'], r['grip']) for r in runs})
-    fig, axes = subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6))
-    for ax, (body, grip) in zip(axes[0], panels):
+    bodies = list(dict.fromkeys(r['body'] for r in runs))
+    grips = list(dict.fromkeys(r['grip'] for r in runs))
+    fig, axes = subplots(len(bodies), len(grips), figsize=(5.2 * len(grips),
+                                                            3.8 * len(bodies)))
+    for (i, body), (j, grip) in ((b, g) for b in enumerate(bodies) for g in enumerate(grips)):
+        ax = axes[i, j]
         k = 0
         for scheme in SCHEMES:
             for jitter in JITTERS_MS:
