@@ -46,6 +46,8 @@ class NewtonWork(NamedTuple):
         PCG vectors. spring_blocks: (S, 5) per-spring (n, t, a - t).
         diag, dinv: (N, 6) symmetric diagonal blocks and their inverses
         (xx, yy, zz, xy, xz, yz). scratch: (5, SPRING_BLOCK) spring-loop buffer.
+        base: (N,) the isotropic part of each diagonal block (the diagonal without the
+        springs' blocks), written and read by the compiled step only.
     """
 
     f: np.ndarray
@@ -61,6 +63,7 @@ class NewtonWork(NamedTuple):
     diag: np.ndarray
     dinv: np.ndarray
     scratch: np.ndarray
+    base: np.ndarray
 
     def row_vectors(self) -> tuple:
         """The (N, 3) arrays: rows of nodes outside the integrated set must stay zero."""
@@ -71,7 +74,8 @@ def newton_work(particle_count: int, spring_count: int) -> NewtonWork:
     """Zeroed work arrays for N = particle_count nodes and S = spring_count springs."""
     vec = [np.zeros((particle_count, 3)) for _ in range(9)]
     return NewtonWork(*vec, np.zeros((spring_count, 5)), np.zeros((particle_count, 6)),
-                      np.zeros((particle_count, 6)), np.zeros((5, SPRING_BLOCK)))
+                      np.zeros((particle_count, 6)), np.zeros((5, SPRING_BLOCK)),
+                      np.zeros(particle_count))
 
 
 # --- row-list vector operations --------------------------------------------------------
@@ -458,37 +462,78 @@ def add_into(nodes, count, a, z):
 
 
 # --- the whole backward-Euler step in one call ---------------------------------------
-# The force terms below repeat kernels.py's (node_forces_init, spring_forces_add,
-# input_forces_add, volume_forces_add) because a cached kernel may call only kernels of
-# its own file (numba's cache does not see a change in another file);
-# test/deformable_sim/test_compiled_implicit.py checks the fused step against
-# ImplicitEuler's launches, which use kernels.py's, to rounding.
+# Measured on the 2,194-node liver (2 GHz Xeon): a loop over listed rows that only
+# reduces (a dot product) is vectorised by LLVM with AVX-512 gathers, which this machine
+# runs slowly (45 us for one dot product against 13 us unvectorised), so the step
+# accumulates its reductions inside passes that also store (not vectorised); and every
+# spring-row update is a load, an add and a store, so the step writes each spring's
+# contribution as few times as it can: one spring pass per Newton iteration builds
+# forces, spring blocks and diagonal blocks, and each PCG iteration's product applies
+# one block per spring (the Laplacian form below) instead of two.
 
 @nb.njit(**JIT_FAST)
-def _step_forces(qk, qd, f, nodes, count, springs, spring_count, body, inputs, volume):
-    """f <- total force [N] at (qk, qd) on the listed rows (plus the volume term on all rows);
-    returns V(qk) [m^3] (0 without a volume term).
+def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, volume, work, h):
+    """One Newton iteration's system at the iterate qd, in two node passes and one spring pass.
+
+    Writes work.qk = q + h qd, work.f (the total force [N] at (qk, qd)), work.spring_blocks,
+    work.diag and work.dinv (:func:`spring_blocks`, :func:`diagonal_blocks`), work.base
+    (the isotropic part m (1 + h alpha) + (h beta + h^2) K_i + h^2 k_attach of each
+    diagonal block, which the Laplacian-form product reads) and work.rhs = h f - M (qd - v0)
+    (:func:`momentum_residual`). Returns |rhs|.
     """
     springs = SpringArrays(*springs)
     body = NodeArrays(*body)
-    volume = VolumeTerm(*volume)
+    inp = Inputs(*inputs)
+    w = NewtonWork(*work)
+    qk = w.qk
+    f = w.f
+    diag = w.diag
+    base = w.base
+    sb = w.spring_blocks
     anchor = body.anchor
     beta = body.stiffness_damping
+    h2 = h * h
+    mass_coef = 1.0 + h * body.mass_damping
+    stiff_coef = h * beta + h2
+    gx = body.gravity[0]
+    gy = body.gravity[1]
+    gz = body.gravity[2]
     for t in range(count):
         i = nodes[t]
+        x0 = q[i, 0] + h * qd[i, 0]
+        x1 = q[i, 1] + h * qd[i, 1]
+        x2 = q[i, 2] + h * qd[i, 2]
+        qk[i, 0] = x0
+        qk[i, 1] = x1
+        qk[i, 2] = x2
         k = body.inner_stiffness[i]
         c = body.damping[i]
-        fx = -k * (qk[i, 0] - anchor[i, 0]) - c * qd[i, 0]
-        fy = -k * (qk[i, 1] - anchor[i, 1]) - c * qd[i, 1]
-        fz = -k * (qk[i, 2] - anchor[i, 2]) - c * qd[i, 2]
+        m = body.mass[i]
+        fx = -k * (x0 - anchor[i, 0]) - c * qd[i, 0]
+        fy = -k * (x1 - anchor[i, 1]) - c * qd[i, 1]
+        fz = -k * (x2 - anchor[i, 2]) - c * qd[i, 2]
         if body.use_gravity:
-            m = body.mass[i]
-            fx += m * body.gravity[0]
-            fy += m * body.gravity[1]
-            fz += m * body.gravity[2]
+            fx += m * gx
+            fy += m * gy
+            fz += m * gz
         f[i, 0] = fx
         f[i, 1] = fy
         f[i, 2] = fz
+        d = m * mass_coef + stiff_coef * k
+        base[i] = d
+        diag[i, 0] = d
+        diag[i, 1] = d
+        diag[i, 2] = d
+        diag[i, 3] = 0.0
+        diag[i, 4] = 0.0
+        diag[i, 5] = 0.0
+    for a in range(inp.attach_nodes.shape[0]):
+        i = inp.attach_nodes[a]
+        d = h2 * inp.attach_stiffness[a]
+        base[i] += d
+        diag[i, 0] += d
+        diag[i, 1] += d
+        diag[i, 2] += d
     si = springs.si
     sj = springs.sj
     for s in range(spring_count):
@@ -501,31 +546,105 @@ def _step_forces(qk, qd, f, nodes, count, springs, spring_count, body, inputs, v
         k = springs.stiffness[s]
         rel = (qd[j, 0] - qd[i, 0]) * dx + (qd[j, 1] - qd[i, 1]) * dy \
             + (qd[j, 2] - qd[i, 2]) * dz
-        mag = k * (1.0 - springs.rest_length[s] * inv) + beta * k * rel * inv * inv
+        trans = 1.0 - springs.rest_length[s] * inv
+        mag = k * trans + beta * k * rel * inv * inv
         f[i, 0] += mag * dx
         f[i, 1] += mag * dy
         f[i, 2] += mag * dz
         f[j, 0] -= mag * dx
         f[j, 1] -= mag * dy
         f[j, 2] -= mag * dz
+        if trans < 0.0:
+            trans = 0.0             # the transverse stiffness, clamped (spring_blocks)
+        tt = h2 * k * trans
+        c = stiff_coef * k - tt
+        n0 = dx * inv
+        n1 = dy * inv
+        n2 = dz * inv
+        sb[s, 0] = n0
+        sb[s, 1] = n1
+        sb[s, 2] = n2
+        sb[s, 3] = tt
+        sb[s, 4] = c
+        b00 = tt + c * n0 * n0
+        b11 = tt + c * n1 * n1
+        b22 = tt + c * n2 * n2
+        b01 = c * n0 * n1
+        b02 = c * n0 * n2
+        b12 = c * n1 * n2
+        diag[i, 0] += b00
+        diag[i, 1] += b11
+        diag[i, 2] += b22
+        diag[i, 3] += b01
+        diag[i, 4] += b02
+        diag[i, 5] += b12
+        diag[j, 0] += b00
+        diag[j, 1] += b11
+        diag[j, 2] += b22
+        diag[j, 3] += b01
+        diag[j, 4] += b02
+        diag[j, 5] += b12
     input_forces_add(qk, f, inputs)
-    if volume.stiffness <= 0.0:
-        return 0.0                  # no bulk term: the O(F) volume pass is skipped
-    return volume_forces_add(qk, f, volume)
+    if VolumeTerm(*volume).stiffness > 0.0:
+        volume_forces_add(qk, f, volume)       # the O(F) volume pass only with a bulk term
+    return _residual_and_inverse(nodes, count, qd, body.mass, h, w)
+
+
+@nb.njit(**JIT_FAST)
+def _residual_and_inverse(nodes, count, qd, mass, h, w):
+    """w.rhs <- h f - M (qd - v0) and w.dinv <- inverse diagonal blocks; returns |rhs|."""
+    f = w.f
+    v0 = w.v0
+    rhs = w.rhs
+    diag = w.diag
+    dinv = w.dinv
+    bb = 0.0
+    for t in range(count):
+        i = nodes[t]
+        m = mass[i]
+        r0 = h * f[i, 0] - m * (qd[i, 0] - v0[i, 0])
+        r1 = h * f[i, 1] - m * (qd[i, 1] - v0[i, 1])
+        r2 = h * f[i, 2] - m * (qd[i, 2] - v0[i, 2])
+        rhs[i, 0] = r0
+        rhs[i, 1] = r1
+        rhs[i, 2] = r2
+        bb += r0 * r0 + r1 * r1 + r2 * r2
+        a00 = diag[i, 0]
+        a11 = diag[i, 1]
+        a22 = diag[i, 2]
+        a01 = diag[i, 3]
+        a02 = diag[i, 4]
+        a12 = diag[i, 5]
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+        dinv[i, 0] = c00 * inv
+        dinv[i, 1] = (a00 * a22 - a02 * a02) * inv
+        dinv[i, 2] = (a00 * a11 - a01 * a01) * inv
+        dinv[i, 3] = c01 * inv
+        dinv[i, 4] = c02 * inv
+        dinv[i, 5] = (a01 * a02 - a00 * a12) * inv
+    return math.sqrt(bb)
 
 
 @nb.njit(**JIT_FAST)
 def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, beta, p, y):
-    """p <- z + beta p, then y <- A p (sym_matvec), in one pass over the nodes and one over
-    the springs; returns p . A p. Rows of p that are not listed must be zero.
+    """p <- z + beta p, then y <- A p in the Laplacian form; returns p . A p.
+
+    (A p)_i = base_i p_i + sum over springs s at i of B_s (p_i - p_j) + h^2 kappa g_i (g . p):
+    the same product as :func:`sym_matvec` (whose diagonal block is base_i I plus the
+    blocks B_s of the springs at i) with one block per spring. p . A p is summed in the
+    passes (no separate dot product). Rows of p that are not listed must be zero.
     """
     springs = SpringArrays(*springs)
-    work = NewtonWork(*work)
-    diag = work.diag
-    sb = work.spring_blocks
+    w = NewtonWork(*work)
+    base = w.base
+    sb = w.spring_blocks
     si = springs.si
     sj = springs.sj
     gp = 0.0
+    pap = 0.0
     for t in range(count):
         i = nodes[t]
         x0 = z[i, 0] + beta * p[i, 0]
@@ -534,27 +653,33 @@ def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, b
         p[i, 0] = x0
         p[i, 1] = x1
         p[i, 2] = x2
-        y[i, 0] = diag[i, 0] * x0 + diag[i, 3] * x1 + diag[i, 4] * x2
-        y[i, 1] = diag[i, 3] * x0 + diag[i, 1] * x1 + diag[i, 5] * x2
-        y[i, 2] = diag[i, 4] * x0 + diag[i, 5] * x1 + diag[i, 2] * x2
-        if kh2 > 0.0:
-            gp += gvol[i, 0] * x0 + gvol[i, 1] * x1 + gvol[i, 2] * x2
+        d = base[i]
+        y[i, 0] = d * x0
+        y[i, 1] = d * x1
+        y[i, 2] = d * x2
+        pap += d * (x0 * x0 + x1 * x1 + x2 * x2)
+        gp += gvol[i, 0] * x0 + gvol[i, 1] * x1 + gvol[i, 2] * x2
     for s in range(spring_count):
         i = si[s]
         j = sj[s]
+        d0 = p[i, 0] - p[j, 0]
+        d1 = p[i, 1] - p[j, 1]
+        d2 = p[i, 2] - p[j, 2]
         n0 = sb[s, 0]
         n1 = sb[s, 1]
         n2 = sb[s, 2]
         tt = sb[s, 3]
-        c = sb[s, 4]
-        pj = c * (n0 * p[j, 0] + n1 * p[j, 1] + n2 * p[j, 2])
-        pi = c * (n0 * p[i, 0] + n1 * p[i, 1] + n2 * p[i, 2])
-        y[i, 0] -= tt * p[j, 0] + pj * n0
-        y[i, 1] -= tt * p[j, 1] + pj * n1
-        y[i, 2] -= tt * p[j, 2] + pj * n2
-        y[j, 0] -= tt * p[i, 0] + pi * n0
-        y[j, 1] -= tt * p[i, 1] + pi * n1
-        y[j, 2] -= tt * p[i, 2] + pi * n2
+        cn = sb[s, 4] * (n0 * d0 + n1 * d1 + n2 * d2)
+        u0 = tt * d0 + cn * n0
+        u1 = tt * d1 + cn * n1
+        u2 = tt * d2 + cn * n2
+        y[i, 0] += u0
+        y[i, 1] += u1
+        y[i, 2] += u2
+        y[j, 0] -= u0
+        y[j, 1] -= u1
+        y[j, 2] -= u2
+        pap += d0 * u0 + d1 * u1 + d2 * u2
     if kh2 > 0.0:
         gx = kh2 * gp
         for t in range(count):
@@ -562,7 +687,8 @@ def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, b
             y[i, 0] += gx * gvol[i, 0]
             y[i, 1] += gx * gvol[i, 1]
             y[i, 2] += gx * gvol[i, 2]
-    return dot(nodes, count, p, y)
+        pap += gx * gp
+    return pap
 
 
 @nb.njit(**JIT_FAST)
@@ -593,47 +719,91 @@ def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z):
 
 
 @nb.njit(**JIT_FAST)
-def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter, ref_norm):
-    """:func:`sym_pcg` (the same iterates, to rounding) with its vector operations fused:
-    one spring pass and three node passes per iteration instead of six.
-
-    The solve stops at |b - A x| <= tol max(|b|, ref_norm): ref_norm 0 is sym_pcg's
-    relative test; a later Newton iteration passes the first one's |b|, so a small
-    correction is solved to the step's accuracy, not to its own.
-
-    Returns (iterations, |b - A x| / max(|b|, ref_norm)).
+def _start(nodes, count, w, from_zero):
+    """r <- b - A x (x = w.dv, A x in w.ap; from_zero: x <- 0, r <- b), z <- D^-1 r,
+    p <- 0; returns (|r|, r . z).
     """
-    w = NewtonWork(*work)
     b = w.rhs
     x = w.dv
     r = w.r
     z = w.z
     p = w.p
     ap = w.ap
-    bnorm = math.sqrt(dot(nodes, count, b, b))
+    dinv = w.dinv
+    rr = 0.0
+    rz = 0.0
+    for t in range(count):
+        i = nodes[t]
+        if from_zero:
+            x[i, 0] = 0.0
+            x[i, 1] = 0.0
+            x[i, 2] = 0.0
+            r0 = b[i, 0]
+            r1 = b[i, 1]
+            r2 = b[i, 2]
+        else:
+            r0 = b[i, 0] - ap[i, 0]
+            r1 = b[i, 1] - ap[i, 1]
+            r2 = b[i, 2] - ap[i, 2]
+        r[i, 0] = r0
+        r[i, 1] = r1
+        r[i, 2] = r2
+        p[i, 0] = 0.0
+        p[i, 1] = 0.0
+        p[i, 2] = 0.0
+        z0 = dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2
+        z1 = dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2
+        z2 = dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2
+        z[i, 0] = z0
+        z[i, 1] = z1
+        z[i, 2] = z2
+        rr += r0 * r0 + r1 * r1 + r2 * r2
+        rz += r0 * z0 + r1 * z1 + r2 * z2
+    return math.sqrt(rr), rz
+
+
+@nb.njit(**JIT_FAST)
+def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter, ref_norm,
+              bnorm, warm):
+    """:func:`sym_pcg` (the same iterates, to rounding) on the system
+    :func:`_newton_system` built: two node passes and one spring pass per iteration.
+
+    Args:
+        bnorm: |b| (returned by _newton_system).
+        warm: start from work.dv (dropped when it is worse than zero); False: from zero.
+        ref_norm: the solve stops at |b - A x| <= tol max(|b|, ref_norm): 0 is sym_pcg's
+            relative test; a later Newton iteration passes the first one's |b|, so a small
+            correction is solved to the step's accuracy, not to its own.
+
+    Returns (iterations, |b - A x| / max(|b|, ref_norm)).
+    """
+    w = NewtonWork(*work)
     if bnorm == 0.0 or not math.isfinite(bnorm):
-        restart_from_zero(nodes, count, b, x, r)
+        restart_from_zero(nodes, count, w.rhs, w.dv, w.r)
         return 0, 0.0 if bnorm == 0.0 else bnorm
     scale = max(bnorm, ref_norm)
-    sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, x, ap)
-    rnorm = residual(nodes, count, b, ap, r)
-    if not rnorm < bnorm:
-        restart_from_zero(nodes, count, b, x, r)
-        rnorm = bnorm
+    if warm:
+        # A x into ap (p <- x on the way; _start zeroes p again).
+        _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, w.dv, 0.0, w.p,
+                          w.ap)
+        rnorm, rz = _start(nodes, count, w, False)
+        if not rnorm < bnorm:
+            # The warm start is worse than zero (or non-finite): start from zero.
+            rnorm, rz = _start(nodes, count, w, True)
+    else:
+        rnorm, rz = _start(nodes, count, w, True)
     if rnorm <= tol * scale:
         return 0, rnorm / scale
-    block_jacobi(nodes, count, w.dinv, r, z)
-    zero_listed(nodes, count, p)
-    rz = dot(nodes, count, r, z)
     beta = 0.0
     it = 0
     while it < max_iter:
         it += 1
-        pap = _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, beta,
-                                p, ap)
+        pap = _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, w.z, beta,
+                                w.p, w.ap)
         if not (pap > 0.0 and math.isfinite(pap)):
             break
-        rnorm, rz_new = _update_precondition(nodes, count, rz / pap, p, ap, x, r, w.dinv, z)
+        rnorm, rz_new = _update_precondition(nodes, count, rz / pap, w.p, w.ap, w.dv, w.r,
+                                             w.dinv, w.z)
         if rnorm <= tol * scale:
             break
         beta = rz_new / rz
@@ -664,8 +834,6 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
     w = NewtonWork(*work)
     vt = VolumeTerm(*volume)
     kh2 = h * h * vt.stiffness
-    body_n = NodeArrays(*body)
-    inputs_n = Inputs(*inputs)
     copy_rows(nodes, count, qd, w.v0)
     w.qk[:, :] = q
     total_it = 0
@@ -674,18 +842,12 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
     done = 0
     first_norm = 0.0
     for k in range(newton_iterations):
-        predict_positions(nodes, count, q, qd, h, w.qk)
-        _step_forces(w.qk, qd, w.f, nodes, count, springs, spring_count, body, inputs, volume)
-        momentum_residual(nodes, count, w.f, qd, w.v0, body_n.mass, h, w.rhs)
-        spring_blocks(w.qk, springs, spring_count, body_n.stiffness_damping, h, w.spring_blocks)
-        diagonal_blocks(nodes, count, springs, spring_count, body, inputs_n.attach_nodes,
-                        inputs_n.attach_stiffness, h, work)
-        if k > 0:
-            restart_from_zero(nodes, count, w.rhs, w.dv, w.r)
+        bnorm = _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, volume,
+                               work, h)
         if k == 0 and step_relative:
-            first_norm = math.sqrt(dot(nodes, count, w.rhs, w.rhs))
+            first_norm = bnorm
         it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2, tol,
-                            max_iter, first_norm if k > 0 else 0.0)
+                            max_iter, first_norm if k > 0 else 0.0, bnorm, k == 0)
         total_it += it
         if it >= max_iter and res > tol:
             capped += 1
