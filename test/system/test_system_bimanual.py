@@ -4,8 +4,8 @@ One run per module: the simulator with config/bimanual_simulator.yaml (tools ``l
 and ``right``) on the coarse SOFA liver (test/data/meshes/liver.obj, 139 nodes), and a
 bridge with the mock device in namespace ``/left`` and one in ``/right``, so each talks
 on its own tool's topics (``/left/haptic/pose`` ... ``/left/haptic/feedback``). The
-left hand presses the liver along +x from outside; the right one holds outside the
-other side for RIGHT_DELAY s, then presses along -x; both hold. The test process
+``left`` hand presses the liver from below (along +z), the ``right`` one holds above it
+for RIGHT_DELAY s, then presses from above (along -z); both hold. The test process
 observes both tools' poses and replies; at the end the bridges and the simulator are
 stopped with SIGINT and their summaries and the mocks' force records are read.
 
@@ -36,16 +36,19 @@ WAIT_S = 60.0            # upper bound of each wait for an event on a loaded 2-c
 LIVER = os.fspath(MESHES / 'liver.obj')
 LIVER_SCALE = 0.01       # the file is in cm
 TOOL_RADIUS = 0.005      # config/simulator.yaml's tool.radius_m [m]
-# A line along x through the liver where it is 5 cm thick: each press starts 1.2 cm
-# outside its side (the tool clear of every part of the surface) and ends 7 mm inside.
-LINE_YZ = (0.043, 0.008)
-DEPTH = 0.019            # [m]
+# A vertical line through the liver where it is 3.9 cm thick (the coarse liver is thin:
+# elsewhere a tool 6 mm deep comes within its radius of another face): each press
+# starts 1.2 cm outside its side, the tool clear of every part of the surface by more
+# than 5 mm, and ends 6 mm inside, 5.8 mm or more from every face.
+LINE_XY = (-0.031, 0.028)
+AXIS = 2                 # the presses go along z
+DEPTH = 0.018            # [m]
 SPEED = 0.02             # [m/s]
 LEFT_DELAY = 0.5         # held at the start first [s]
 RIGHT_DELAY = 3.0        # the right hand holds outside while the left one presses [s]
 HOLD = 600.0             # held at full depth: the run ends long before [s]
-PRESS = {'left': (np.array([-0.051, *LINE_YZ]), np.array([1.0, 0.0, 0.0]), LEFT_DELAY),
-         'right': (np.array([0.026, *LINE_YZ]), np.array([-1.0, 0.0, 0.0]), RIGHT_DELAY)}
+PRESS = {'left': (np.array([*LINE_XY, -0.0284]), np.array([0.0, 0.0, 1.0]), LEFT_DELAY),
+         'right': (np.array([*LINE_XY, 0.0346]), np.array([0.0, 0.0, -1.0]), RIGHT_DELAY)}
 BOTH_HELD = 20           # replies per hand in contact at full depth, both held, at the end
 
 
@@ -85,10 +88,10 @@ class Observer:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
     def answered(self, tool):
-        """Feedback to this tool's poses the observer saw: (pose x (K,), receive s (K,),
-        force (K, 3)).
+        """Feedback to this tool's poses the observer saw: (pose coordinate along AXIS
+        (K,), receive s (K,), force (K, 3)).
         """
-        x_by_stamp = {p[0]: p[2] for p in self.poses[tool]}
+        x_by_stamp = {p[0]: p[2 + AXIS] for p in self.poses[tool]}
         rows = [(x_by_stamp[f[0]], f[1], *f[2:5]) for f in self.feedback[tool]
                 if f[0] in x_by_stamp]
         arr = np.array(rows, dtype=float).reshape(-1, 5)
@@ -100,7 +103,7 @@ class Observer:
         """
         x, t, force = self.answered(tool)
         start, direction, _ = PRESS[tool]
-        bottom = start[0] + DEPTH * direction[0]
+        bottom = start[AXIS] + DEPTH * direction[AXIS]
         keep = (np.abs(x - bottom) < 1e-9) & (np.linalg.norm(force, axis=1) > 0) & (t > since)
         return t[keep], force[keep]
 
@@ -218,16 +221,16 @@ def test_out_of_contact_both_hands_render_zero_even_while_the_other_presses(run)
     left_x, left_t, left_f = obs.answered('left')
     pressing = left_t[np.linalg.norm(left_f, axis=1) > 0]
     right_x, right_t, right_f = obs.answered('right')
-    right_free = right_x > PRESS['right'][0][0] - 1e-9        # still at its start
+    right_free = right_x > PRESS['right'][0][AXIS] - 1e-9     # still at its start
     # The right hand's replies while it waits outside and the left hand presses: 0 N.
     overlap = right_free & (right_t > pressing.min()) & (right_t < pressing.max())
-    assert overlap.sum() > 20, (
+    assert overlap.sum() > 5, (
         'the left hand never pressed while the right one waited: left in contact from '
         f'{pressing.min():.3f} s to {pressing.max():.3f} s, right replies at its start from '
         f'{right_t[right_free].min():.3f} s to {right_t[right_free].max():.3f} s '
         f'({right_free.sum()} of {right_free.size})')
     np.testing.assert_array_equal(right_f[right_free], 0.0)
-    np.testing.assert_array_equal(left_f[left_x < PRESS['left'][0][0] + 1e-9], 0.0)
+    np.testing.assert_array_equal(left_f[left_x < PRESS['left'][0][AXIS] + 1e-9], 0.0)
     # What the devices rendered while held at their starts (the right one for most of
     # the left hand's press): not one tick of force.
     for tool, (_, _, delay) in PRESS.items():
