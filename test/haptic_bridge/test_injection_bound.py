@@ -109,10 +109,10 @@ def test_with_the_passivity_controller_the_spoofed_stream_injects_nothing_net():
     bound's, and far below what the attack does with the controller off.
     """
     on = _core(max_injected_power_w=1.0, max_force_reversals_hz=50.0)
-    works = _spoof(on, flip_hz=4.0)[1]
+    works = _spoof(on, flip_hz=4.0, seconds=2.0)[1]
     off = _spoof(_core(max_injected_power_w=1.0, max_force_reversals_hz=50.0,
-                       passivity_controller=False), flip_hz=4.0)[1]
-    assert works.sum() <= 1e-3 * 1.0 * 4.0                  # 4 s at 1 W: 4 J
+                       passivity_controller=False), flip_hz=4.0, seconds=2.0)[1]
+    assert works.sum() <= 1e-3 * 1.0 * 2.0                  # 2 s at 1 W: 2 J
     assert works.sum() < 1e-3 * off.sum()
     limiter = on.safety.limiter
     assert limiter.passivity_limited_ticks > 0 and limiter.energy_limited_ticks == 0

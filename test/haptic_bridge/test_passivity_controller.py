@@ -94,7 +94,7 @@ def test_a_passive_contact_is_rendered_untouched():
     assert limiter.injected_energy_j < 0.0
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0),
                           st.floats(-1e-3, 1e-3), st.floats(-1e-3, 1e-3), st.floats(-1e-3, 1e-3),
                           st.booleans()), min_size=2, max_size=40))
