@@ -45,7 +45,7 @@ AXIS = 2                 # the presses go along z
 DEPTH = 0.018            # [m]
 SPEED = 0.02             # [m/s]
 LEFT_DELAY = 0.5         # held at the start first [s]
-RIGHT_DELAY = 3.0        # the right hand holds outside while the left one presses [s]
+RIGHT_DELAY = 4.0        # the right hand holds outside while the left one presses [s]
 HOLD = 600.0             # held at full depth: the run ends long before [s]
 PRESS = {'left': (np.array([*LINE_XY, -0.0284]), np.array([0.0, 0.0, 1.0]), LEFT_DELAY),
          'right': (np.array([*LINE_XY, 0.0346]), np.array([0.0, 0.0, -1.0]), RIGHT_DELAY)}
@@ -155,15 +155,13 @@ def run(tmp_path_factory, domain_id, node_env):
                 return spin_until(observer.node, predicate, timeout_s=WAIT_S, procs=alive())
 
             assert pump(lambda: observer.topology), 'simulator never came up'
-            # The left bridge first; the right one once the left hand's poses arrive, so
-            # the right hand is still held outside while the left one presses.
-            procs['left'] = node_processes.spawn_module(
-                'deformable_haptics_ros.bridge_node', logs['left'], *_bridge_args('left', tmp),
-                env=node_env)
-            assert pump(lambda: observer.poses['left']), 'no left poses'
-            procs['right'] = node_processes.spawn_module(
-                'deformable_haptics_ros.bridge_node', logs['right'],
-                *_bridge_args('right', tmp), env=node_env)
+            # Both bridges at once (a bridge starting beside another's running servo loop
+            # takes several times as long on a loaded machine); the right hand waits
+            # RIGHT_DELAY, long enough for the left one to press meanwhile.
+            for tool in PRESS:
+                procs[tool] = node_processes.spawn_module(
+                    'deformable_haptics_ros.bridge_node', logs[tool], *_bridge_args(tool, tmp),
+                    env=node_env)
             assert pump(lambda: all(len(f) >= BOTH_HELD
                                     for f in observer.both_held().values())), \
                 'both hands never held in contact together: ' + ', '.join(
