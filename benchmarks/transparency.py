@@ -79,14 +79,20 @@ POSE_DELAY = DelayConfig(latency_s=0.0005, jitter_s=0.0005)
 REPLY_DELAY = DelayConfig(latency_s=0.0005, jitter_s=0.0005)
 SIM_COMPUTE_S = 0.0015
 
-#: (name, what it is, servo settings, simulator coupling [N/m] or None: the servo's k)
+#: (name, what it is, servo settings, simulator coupling [N/m] or None: the servo's k,
+#: the simulator's reply: 'scene' (the product's) or 'body_reaction' (BodyReactionReply))
 SCHEMES = [
     ('today', "reply's proxy as it comes (coupling.local_model off)",
-     ServoConfig(local_model=False), None),
-    ('local_model', 'local model at 1 kHz, blended (the default)', ServoConfig(), None),
+     ServoConfig(local_model=False), None, 'scene'),
+    ('local_model', 'local model at 1 kHz, blended (the default)', ServoConfig(), None,
+     'scene'),
     ('local_model_stiff_sim',
      f'local model, simulator proxy solved with k_c = {STIFF_SIM_COUPLING_N_PER_M:g} N/m',
-     ServoConfig(), STIFF_SIM_COUPLING_N_PER_M),
+     ServoConfig(), STIFF_SIM_COUPLING_N_PER_M, 'scene'),
+    ('body_reply_stiff_sim',
+     "as local_model_stiff_sim, with a simulator whose reply is the body's end-of-step "
+     "reaction (BodyReactionReply: an emulation, not the product's Scene)",
+     ServoConfig(), STIFF_SIM_COUPLING_N_PER_M, 'body_reaction'),
 ]
 
 
@@ -235,9 +241,39 @@ def tissue_reaction(control, q: np.ndarray) -> np.ndarray:
     return -(control.attach_stiffness[:, None] * (control.attach_target - q[nodes])).sum(0)
 
 
-def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling, seed: int = 0):
+class BodyReactionReply:
+    """A Scene whose reply force is the contact's reaction on the body after the step.
+
+    An emulation of a simulator change (the product's reply is ``Scene.step``'s): the
+    force is :func:`tissue_reaction` (what the body was pushed with), the proxy the tool
+    point plus that force over the coupling k_c, in the reply and in its contact model.
+    Identity device transform only.
+    """
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+
+    def set_coupling_stiffness(self, stiffness_n_per_m: float) -> None:
+        self.scene.set_coupling_stiffness(stiffness_n_per_m)
+
+    def step(self, tool_position_device, user_force_device, dt: float):
+        reply = self.scene.step(tool_position_device, user_force_device, dt)
+        if reply.answered and reply.in_contact:
+            force = tissue_reaction(self.scene.sim.control, self.scene.sim.state.particle_q)
+            reply.force_device = force
+            reply.proxy_device = (np.asarray(tool_position_device, float)
+                                  + force / self.scene.coupling_stiffness_n_per_m)
+            if reply.contact is not None and reply.contact.in_contact:
+                reply.contact.proxy = reply.proxy_device.copy()
+        return reply
+
+
+def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling, reply: str = 'scene',
+             seed: int = 0):
     """The teleoperation loop's record for one scheme."""
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M)
+    if reply == 'body_reaction':
+        scene = BodyReactionReply(scene)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
                          reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
@@ -323,7 +359,7 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         truth_options=_truth_options(quick), truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M,
         staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
         schemes=[{'name': s[0], 'description': s[1], 'servo': dataclasses.asdict(s[2]),
-                  'sim_coupling_n_per_m': s[3]} for s in chosen],
+                  'sim_coupling_n_per_m': s[3], 'reply': s[4]} for s in chosen],
         cases=[])
     traces = {}
     for (mesh_name, model, points), traj_name in cases:
@@ -338,8 +374,8 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         traces[(mesh_name, traj_name)] = {'truth': truth['force_n'] @ traj.normal,
                                           'reply_truth': truth['reply_force_n'] @ traj.normal,
                                           'time': np.arange(len(traj.positions)) * PERIOD_S}
-        for name, _, servo, k_sim in chosen:
-            rec = rendered(model, traj, servo, k_sim)
+        for name, _, servo, k_sim, reply in chosen:
+            rec = rendered(model, traj, servo, k_sim, reply)
             m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
             m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
             m['vs_reply_truth'] = measures(traj, rec.force_n, truth['reply_force_n'],
