@@ -487,8 +487,10 @@ class CompiledImplicitEuler(ImplicitEuler):
     The equations, the Newton iteration and the block-Jacobi PCG are
     ImplicitEuler's (with the same settings the two agree to rounding); the
     whole step runs in :func:`~deformable_sim.implicit_kernels.backward_euler_step`
-    (no Python between the terms), and each PCG iteration makes one pass over
-    the springs and three over the nodes instead of six. The defaults bound the
+    (no Python between the terms): one spring pass per Newton iteration builds the
+    forces, the spring blocks and the diagonal blocks, and each PCG iteration makes
+    one pass over the springs (one block per spring, the Laplacian form of the
+    product) and two over the nodes. The defaults bound the
     work per step (2 Newton iterations of at most 50 PCG iterations), and the second
     Newton iteration's solve stops at the step's accuracy (``step_relative``). One
     Newton iteration (linearised backward Euler) stays 1.08 % off the converged step
@@ -496,7 +498,12 @@ class CompiledImplicitEuler(ImplicitEuler):
     C); two are 0.33 % off. A tighter budget is cheaper but breaks what the schemes
     promise: with at most 10 PCG iterations the liver's volume under gravity varies
     by 0.016 % (scheme A) and 0.041 % (C_rigid) instead of 1e-4 %, and the step is
-    1.5 % off with A (benchmarks real_meshes).
+    1.5 % off with A (benchmarks real_meshes). Errors below about 0.3 % are not
+    resolved on that liver: its Newton iterates do not converge (measured from the
+    state after 5 steps with exact solves: iterations 4 to 11 alternate between two
+    velocities 0.09 m/s apart, of 0.9 m/s, at light nodes among compressed springs,
+    whose negative transverse stiffness the Hessian here clamps to 0), so 3 and 6 converged
+    Newton iterations are 0.37 % and 0.60 % off the 4-iteration reference.
 
     Args:
         model: the body.
