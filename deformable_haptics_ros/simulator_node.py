@@ -273,17 +273,17 @@ class SimulatorNode(rt.Node):
 
     def _step(self) -> None:
         now = self._now_ns()
-        held = [self.frames.hold(self._fresh(t.pose, now), self._fresh(t.wrench, now))
+        held = [self.frames.hold(self._fresh(t.pose, now), self._fresh(t.wrench, now), t.index)
                 for t in self.tools]
         replies = self.scene.step_tools([(None if pose is None else pose[1],
                                           None if wrench is None else wrench[1])
                                          for pose, wrench in held], self.dt)
-        self.frames.on_step(held[0][0], replies[0])
         problems = list(dict.fromkeys(r.problem for r in replies if r.problem))
         if problems:
             self.get_logger().error('; '.join(problems), throttle_duration_sec=1.0)
         contact = self.scene.interaction is Interaction.CONTACT
         for tool, (pose, wrench), reply in zip(self.tools, held, replies):
+            self.frames.on_step(pose, reply, tool.index)       # /tf and markers, per tool
             if reply.answered:
                 self._publish_reply(tool, (pose if contact else wrench)[2], reply)
 

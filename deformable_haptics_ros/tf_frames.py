@@ -34,6 +34,35 @@ sphere (green in contact) and the feedback force as an arrow from the tool,
 |F| * ``markers.force_scale_m_per_n`` long, F the force the device renders,
 rotated into the scene. The surface marker's displacement colours are
 :func:`deformable_haptics_ros.conversions.marker_to_ros`'s.
+
+Several tools (``tools.names``, docs/ARCHITECTURE.md "Several tools on one body"):
+each tool is shown and placed on its own; one unnamed tool alone is all of the above
+unchanged.
+
+- ``/tf_static``: one ``scene_frame`` -> device frame per device frame in
+  ``tools.device_frames`` (each tool's, '' = ``device_frame``): that tool's
+  transform, ``device_to_scene.*`` with its ``tools.scene_offsets_m`` added to the
+  translation. Tools sharing a frame share its transform; when their offsets
+  differ, TF cannot carry both: the first such tool's is sent and a warning says
+  to give each tool its own frame.
+- ``/tf``: a named tool's frames are ``<name>/<tf.tool_frame>`` and
+  ``<name>/<tf.proxy_frame>`` (``left/haptic_tool``, ``left/haptic_proxy``); the
+  unnamed tool's are ``tf.tool_frame`` and ``tf.proxy_frame``. A released tool's
+  frames are not sent; the other tools' still are.
+- Markers: a named tool's in namespace ``<name>/tool``, the unnamed tool's in
+  ``tool``, ids 0 to 2 each, all in one MarkerArray. A released tool's markers are
+  removed with a DELETE of each of its (namespace, id) (a DELETEALL would clear
+  every tool in viewers that ignore its namespace); one tool alone still gets the
+  DELETEALL.
+- ``tf.device_frame_from_tf``: each tool's device frame is looked up
+  (``scene_frame`` <- that frame, through any static chain) and places that tool,
+  its ``tools.scene_offsets_m`` added to the translation (leave the offsets zero
+  when TF places each device). The scene's own transform is the first tool's. A
+  tool is held released until its own frame has arrived, so one tool can work
+  while another's frame is still awaited; the error after ``tf.wait_s`` names the
+  frames still missing. A later frame of a tool other than the first moves that
+  tool alone; a change of the first tool's frame releases every tool (as
+  ``device_to_scene.*`` does).
 """
 from __future__ import annotations
 
@@ -54,8 +83,9 @@ from deformable_haptics_ros.node_parameters import Param
 from deformable_sim.scene import Interaction
 from deformable_sim.transform import DeviceToScene
 
-__all__ = ['FRAME_PARAMETERS', 'TOPIC_TF', 'TOPIC_TF_STATIC', 'transform_to_ros',
-           'transform_from_ros', 'StaticTransforms', 'NodeFrames']
+__all__ = ['FRAME_PARAMETERS', 'TOPIC_TF', 'TOPIC_TF_STATIC', 'MARKER_IDS', 'transform_to_ros',
+           'transform_from_ros', 'tool_frame_names', 'marker_namespace', 'StaticTransforms',
+           'NodeFrames']
 
 TOPIC_TF = '/tf'
 TOPIC_TF_STATIC = '/tf_static'
@@ -180,25 +210,56 @@ def _deeper(profile, depth: int):
     return deeper
 
 
+# --- names per tool -------------------------------------------------------------------
+
+def tool_frame_names(tool_name: str, tool_frame: str, proxy_frame: str) -> Tuple[str, str]:
+    """(tool, proxy) TF frames of one tool: as given for the unnamed tool ('').
+
+    A named tool's are ``<name>/<tool_frame>`` and ``<name>/<proxy_frame>``.
+    """
+    if not tool_name:
+        return tool_frame, proxy_frame
+    return f'{tool_name}/{_frame(tool_frame)}', f'{tool_name}/{_frame(proxy_frame)}'
+
+
+def marker_namespace(tool_name: str) -> str:
+    """The marker namespace of one tool's markers: ``tool``, or ``<name>/tool``."""
+    return f'{tool_name}/tool' if tool_name else 'tool'
+
+
+MARKER_IDS = (0, 1, 2)
+"""Ids of one tool's markers (tool sphere, proxy sphere, force arrow) in its namespace."""
+
+
 # --- the node's part ------------------------------------------------------------------
 
 class NodeFrames:
     """TF and tool markers of one simulator node (see the module docstring).
 
-    The node calls :meth:`hold` and :meth:`on_step` in its step, :meth:`on_parameters`
-    after a parameter set, and :meth:`describe` for diagnostics; a timer at
-    ``tf.rate_hz`` sends ``/tf`` and the markers.
+    The node calls :meth:`hold` and :meth:`on_step` in its step for each tool (its
+    index in ``node.tools``), :meth:`on_parameters` after a parameter set, and
+    :meth:`describe` for diagnostics; a timer at ``tf.rate_hz`` sends ``/tf`` and the
+    markers.
+
+    Attributes:
+        names, device_frames: each tool's name and device frame, in the node's order.
+        device_in_scene: {device frame: (t [m] (3,), q xyzw (4,))} taken from
+            /tf_static (tf.device_frame_from_tf); empty until one arrives.
+        held_steps: tool steps whose input was held while their frame was awaited.
+        latest: per tool, (tool or None, proxy, force, in_contact) in its device
+            frame, or None while it is released.
     """
 
     def __init__(self, node, p: dict):
         self.node, self._p = node, p
         self.from_tf = bool(p['tf.device_frame_from_tf'])
         self.static = StaticTransforms()
-        self.device_in_scene: Optional[Tuple[np.ndarray, np.ndarray]] = None
-        """(t, q) taken from /tf_static (tf.device_frame_from_tf), None until it arrives."""
-        self.held_steps = 0              # steps whose input was held while waiting for TF
-        self.latest = None               # (tool or None, proxy, force, in_contact), device frame
-        self._shown = False              # tool markers on screen (a release clears them once)
+        self.names = [t.spec.name for t in node.tools]
+        self.device_frames = [_frame(t.spec.device_frame) for t in node.tools]
+        self.device_in_scene: Dict[str, Tuple[np.ndarray, np.ndarray]] = {}
+        self.held_steps = 0
+        self.latest: list = [None] * len(self.names)
+        self._shown = [False] * len(self.names)   # markers on screen (a release clears once)
         self._started_ns = self._now_ns()
         self._waited_reported_ns = None
         pub = node.create_publisher
@@ -211,35 +272,39 @@ class NodeFrames:
                                      _deeper(rt.QOS_LATCHED, STATIC_READER_DEPTH))
             node.get_logger().info(
                 f'tf.device_frame_from_tf: waiting for {self._edge()} on {TOPIC_TF_STATIC}; '
-                'the tool is held released until it arrives')
+                f'the {self._tools_word()} held released until it arrives')
         self.timer = node.create_timer(1.0 / p['tf.rate_hz'], self._tick)
         self.publish_static()
 
     # --- called by the node --------------------------------------------------------
     @property
     def ready(self) -> bool:
-        """Whether the device-to-scene transform is known (always, unless from TF)."""
-        return not self.from_tf or self.device_in_scene is not None
+        """Whether every tool's device-to-scene transform is known (always, unless from TF)."""
+        return all(self.tool_ready(i) for i in range(len(self.names)))
 
-    def hold(self, pose, wrench):
-        """The step's inputs, or (None, None) while the transform from TF is awaited."""
-        if self.ready:
+    def tool_ready(self, tool: int = 0) -> bool:
+        """Whether tool ``tool``'s (index) device-to-scene transform is known."""
+        return not self.from_tf or self.device_frames[tool] in self.device_in_scene
+
+    def hold(self, pose, wrench, tool: int = 0):
+        """Tool ``tool``'s step inputs, or (None, None) while its frame from TF is awaited."""
+        if self.tool_ready(tool):
             return pose, wrench
         if pose is not None or wrench is not None:
             self.held_steps += 1
         return None, None
 
-    def on_step(self, pose, reply) -> None:
-        """Keep what the markers and /tf show: the step's tool, proxy and force."""
+    def on_step(self, pose, reply, tool: int = 0) -> None:
+        """Keep what the markers and /tf show of tool ``tool``: its tool, proxy and force."""
         if not reply.answered:
-            self.latest = None
+            self.latest[tool] = None
             return
         contact = self.node.scene.interaction is Interaction.CONTACT
-        self.latest = (pose[1] if contact and pose is not None else None, reply.proxy_device,
-                       reply.force_device, reply.in_contact)
+        self.latest[tool] = (pose[1] if contact and pose is not None else None,
+                             reply.proxy_device, reply.force_device, reply.in_contact)
 
     def on_parameters(self, p: dict, names: set) -> None:
-        """After a parameter set the scene took: re-apply the TF transform, re-publish."""
+        """After a parameter set the scene took: re-apply the TF transforms, re-publish."""
         self._p = p
         if not names & {'scene_frame', 'device_to_scene.translation',
                         'device_to_scene.rotation_xyzw', 'device_to_scene.scale',
@@ -248,11 +313,11 @@ class NodeFrames:
         if self.from_tf:
             # configure_scene applied the parameters' translation and rotation: TF's win.
             if 'scene_frame' in names:
-                self.device_in_scene = None
+                self.device_in_scene = {}
                 self._started_ns, self._waited_reported_ns = self._now_ns(), None
                 self._apply_lookup()
-            elif self.device_in_scene is not None:
-                self._apply(*self.device_in_scene)
+            elif self.device_in_scene:
+                self._apply(set(self.device_in_scene))
         else:
             self.publish_static()
 
@@ -260,34 +325,49 @@ class NodeFrames:
         """Diagnostics values: where the device transform comes from."""
         if not self.from_tf:
             return {'device_transform_source': 'parameters device_to_scene.*'}
+        missing = [f for f in self._distinct_frames() if f not in self.device_in_scene]
         return {'device_transform_source': (
-            f'{TOPIC_TF_STATIC} ({self._edge()})' if self.ready else
-            f'waiting for {self._edge()} on {TOPIC_TF_STATIC}'),
+            f'{TOPIC_TF_STATIC} ({self._edge()})' if not missing else
+            f'waiting for {self._edge(missing)} on {TOPIC_TF_STATIC}'),
             'tf_held_steps': self.held_steps}
 
     # --- TF out --------------------------------------------------------------------
     def _now_ns(self) -> int:
         return self.node.get_clock().now().nanoseconds
 
-    def _edge(self) -> str:
-        return f'{self._p["scene_frame"]} -> {self._p["device_frame"]}'
+    def _distinct_frames(self) -> list:
+        return list(dict.fromkeys(self.device_frames))
+
+    def _edge(self, frames=None) -> str:
+        frames = self._distinct_frames() if frames is None else frames
+        return ', '.join(f'{self._p["scene_frame"]} -> {f}' for f in frames)
+
+    def _tools_word(self) -> str:
+        return 'tool is' if len(self.names) == 1 else 'tools are'
 
     def static_message(self):
-        """The /tf_static message: scene_frame -> device_frame from the scene's transform."""
-        transform = self.node.scene.transform
-        ts = transform_to_ros(TransformStamped(), self._p['scene_frame'],
-                              self._p['device_frame'], transform.translation,
-                              transform.rotation_xyzw, self.node.get_clock().now().to_msg())
-        msg = TFMessage()
-        msg.transforms = [ts]
+        """The /tf_static message: scene_frame -> each device frame, from its tool's transform.
+
+        One transform per distinct device frame, from the first tool that uses it.
+        """
+        stamp, scene_frame = self.node.get_clock().now().to_msg(), self._p['scene_frame']
+        msg, first = TFMessage(), {}
+        for i, frame in enumerate(self.device_frames):
+            first.setdefault(frame, i)
+        msg.transforms = [
+            transform_to_ros(TransformStamped(), scene_frame, frame,
+                             self.node.scene.tools[i].transform.translation,
+                             self.node.scene.tools[i].transform.rotation_xyzw, stamp)
+            for frame, i in first.items()]
         return msg
 
     def publish_static(self) -> None:
-        """Send scene_frame -> device_frame on /tf_static (latched) when this node owns it."""
+        """Send scene_frame -> the device frames on /tf_static (latched) when this node owns it."""
         if self.pub_static is None:
             return
         self.pub_static.publish(self.static_message())
         self._warn_scale()
+        self._warn_shared_frames()
 
     def _warn_scale(self) -> None:
         scale = self.node.scene.transform.scale
@@ -296,6 +376,18 @@ class NodeFrames:
                 f'device_to_scene.scale = {scale:g}: TF has no scale, so {self._edge()} on '
                 f'{TOPIC_TF_STATIC} carries only the rotation and translation; haptic/* poses '
                 'drawn in the device frame are not scaled (the tool frames and markers are)')
+
+    def _warn_shared_frames(self) -> None:
+        tools, first = self.node.scene.tools, {}
+        for i, frame in enumerate(self.device_frames):
+            j = first.setdefault(frame, i)
+            if j != i and not np.array_equal(tools[i].scene_offset_m, tools[j].scene_offset_m):
+                self.node.get_logger().warning(
+                    f'tools {self.names[j]!r} and {self.names[i]!r} share device frame '
+                    f'{frame} with different tools.scene_offsets_m: {TOPIC_TF_STATIC} carries '
+                    f'the transform of {self.names[j]!r}, so poses of {self.names[i]!r} '
+                    f'drawn in {frame} are not where it presses; give each tool its own '
+                    'frame in tools.device_frames')
 
     def _tick(self) -> None:
         try:
@@ -306,36 +398,63 @@ class NodeFrames:
                                          throttle_duration_sec=5.0)
 
     def _publish_tool(self) -> None:
-        latest, markers_wanted = self.latest, self.pub_markers.get_subscription_count() > 0
+        markers_wanted = self.pub_markers.get_subscription_count() > 0
         header = Header()
         header.frame_id = self._p['scene_frame']
         header.stamp = self.node.get_clock().now().to_msg()
-        if latest is None:
-            if self._shown and markers_wanted:
-                self.pub_markers.publish(conv.clear_markers_to_ros(MarkerArray(), Marker, header))
-            self._shown = False
-            return
-        if self.pub_tf is None and not markers_wanted:
-            return
+        transforms, markers = [], []
+        for i, latest in enumerate(self.latest):
+            if latest is None:
+                if self._shown[i] and markers_wanted:
+                    markers.extend(self._cleared(i, header))
+                self._shown[i] = False
+            elif self.pub_tf is not None or markers_wanted:
+                self._show(i, latest, header, transforms, markers if markers_wanted else None)
+        if self.pub_tf is not None and transforms:
+            msg = TFMessage()
+            msg.transforms = transforms
+            self.pub_tf.publish(msg)
+        if markers:
+            msg = MarkerArray()
+            msg.markers = markers
+            self.pub_markers.publish(msg)
+
+    def _show(self, i: int, latest, header, transforms: list, markers) -> None:
+        """Append tool ``i``'s /tf transforms, and its markers unless ``markers`` is None."""
         tool, proxy, force, in_contact = latest
-        transform = self.node.scene.transform
+        scene_tool = self.node.scene.tools[i]
+        transform = scene_tool.transform
         proxy = transform.point_to_scene(proxy)
         tool = None if tool is None else transform.point_to_scene(tool)
         if self.pub_tf is not None:
-            msg = TFMessage()
-            msg.transforms = [
+            tool_frame, proxy_frame = tool_frame_names(
+                self.names[i], self._p['tf.tool_frame'], self._p['tf.proxy_frame'])
+            transforms.extend(
                 transform_to_ros(TransformStamped(), header.frame_id, child, where,
                                  (0.0, 0.0, 0.0, 1.0), header.stamp)
-                for child, where in ((self._p['tf.tool_frame'], tool),
-                                     (self._p['tf.proxy_frame'], proxy)) if where is not None]
-            self.pub_tf.publish(msg)
-        if markers_wanted:
-            self.pub_markers.publish(conv.tool_markers_to_ros(
+                for child, where in ((tool_frame, tool), (proxy_frame, proxy))
+                if where is not None)
+        if markers is not None:
+            markers.extend(conv.tool_markers_to_ros(
                 MarkerArray(), Marker, Point, header, tool=tool, proxy=proxy,
                 force=transform.rotation @ np.asarray(force, float),
-                radius_m=self.node.scene.tool.radius, in_contact=in_contact,
-                force_scale_m_per_n=self._p['markers.force_scale_m_per_n']))
-            self._shown = True
+                radius_m=scene_tool.contact.radius, in_contact=in_contact,
+                force_scale_m_per_n=self._p['markers.force_scale_m_per_n'],
+                ns=marker_namespace(self.names[i])).markers)
+            self._shown[i] = True
+
+    def _cleared(self, i: int, header) -> list:
+        """Markers removing tool ``i``'s: a DELETEALL for one tool alone, else a DELETE each."""
+        ns = marker_namespace(self.names[i])
+        if len(self.names) == 1:
+            return conv.clear_markers_to_ros(MarkerArray(), Marker, header, ns=ns).markers
+        out = []
+        for marker_id in MARKER_IDS:
+            marker = Marker()
+            marker.header.frame_id, marker.header.stamp = header.frame_id, header.stamp
+            marker.ns, marker.id, marker.action = ns, marker_id, 2          # DELETE
+            out.append(marker)
+        return out
 
     # --- TF in ---------------------------------------------------------------------
     def _on_static(self, msg) -> None:
@@ -347,24 +466,44 @@ class NodeFrames:
                                            throttle_duration_sec=5.0)
 
     def _apply_lookup(self) -> None:
-        found = self.static.lookup(self._p['scene_frame'], self._p['device_frame'])
-        if found is None:
-            return
-        t, q = found
-        if self.device_in_scene is not None and np.allclose(t, self.device_in_scene[0]) \
-                and np.allclose(np.abs(q @ self.device_in_scene[1]), 1.0):
-            return
-        self._apply(t, q)
-        self.device_in_scene = (t, q)
-        self.node.get_logger().info(
-            f'device_to_scene from {TOPIC_TF_STATIC}: {self._edge()} translation '
-            f'{np.round(t, 6).tolist()} m, rotation_xyzw {np.round(q, 6).tolist()} (scale '
-            f'{self._p["device_to_scene.scale"]:g} and force_scale from the parameters)')
+        changed = set()
+        for frame in self._distinct_frames():
+            found = self.static.lookup(self._p['scene_frame'], frame)
+            if found is None:
+                continue
+            t, q = found
+            known = self.device_in_scene.get(frame)
+            if known is not None and np.allclose(t, known[0]) \
+                    and np.allclose(np.abs(q @ known[1]), 1.0):
+                continue
+            self.device_in_scene[frame] = (t, q)
+            changed.add(frame)
+            self.node.get_logger().info(
+                f'device_to_scene from {TOPIC_TF_STATIC}: {self._edge([frame])} translation '
+                f'{np.round(t, 6).tolist()} m, rotation_xyzw {np.round(q, 6).tolist()} (scale '
+                f'{self._p["device_to_scene.scale"]:g} and force_scale from the parameters)')
+        if changed:
+            self._apply(changed)
 
-    def _apply(self, t, q) -> None:
+    def _transform(self, frame: str) -> DeviceToScene:
+        t, q = self.device_in_scene[frame]
         p = self._p
-        self.node.scene.configure(transform=DeviceToScene(
-            t, q, p['device_to_scene.scale'], p['device_to_scene.force_scale']))
+        return DeviceToScene(t, q, p['device_to_scene.scale'], p['device_to_scene.force_scale'])
+
+    def _apply(self, frames: set) -> None:
+        """Place the tools of ``frames`` (device frames in device_in_scene) where TF says.
+
+        The first tool's frame is the scene's transform: setting it places and
+        releases every tool, so the other tools' known frames are applied again.
+        """
+        scene, first = self.node.scene, self.device_frames[0]
+        if first in frames:
+            scene.configure(transform=self._transform(first))
+            frames = set(self.device_in_scene)
+        for i, frame in enumerate(self.device_frames):
+            if frame != first and frame in frames:
+                scene.tools[i].place(self._transform(frame))
+                scene.tools[i].release()
 
     def _check_wait(self) -> None:
         if self.ready:
@@ -376,12 +515,16 @@ class NodeFrames:
         last = self._waited_reported_ns
         if last is not None and (now - last) * 1e-9 < REWARN_S:
             return
+        missing = [f for f in self._distinct_frames() if f not in self.device_in_scene]
+        waiting = [n or '(unnamed)' for n, f in zip(self.names, self.device_frames)
+                   if f in missing]
+        who = 'the tool stays' if len(self.names) == 1 else \
+            f'tools {", ".join(waiting)} stay'
         log = self.node.get_logger()
         (log.error if last is None else log.warning)(
-            f'tf.device_frame_from_tf: no {self._edge()} on {TOPIC_TF_STATIC} after '
-            f'{waited_s:.0f} s; the tool stays released ({self.held_steps} steps held). '
+            f'tf.device_frame_from_tf: no {self._edge(missing)} on {TOPIC_TF_STATIC} after '
+            f'{waited_s:.0f} s; {who} released ({self.held_steps} steps held). '
             f'Publish it (e.g. ros2 run tf2_ros static_transform_publisher --frame-id '
-            f'{self._p["scene_frame"]} --child-frame-id {self._p["device_frame"]}), or set '
+            f'{self._p["scene_frame"]} --child-frame-id {missing[0]}), or set '
             'tf.device_frame_from_tf:=false to use device_to_scene.*')
         self._waited_reported_ns = now
-
