@@ -238,6 +238,7 @@ def test_tool_and_proxy_frames_and_markers(nodes):
                                tool_scene, atol=1e-12)
     tool, proxy, arrow = markers[-1].markers
     assert {m.header.frame_id for m in (tool, proxy, arrow)} == {'world'}
+    assert {m.ns for m in (tool, proxy, arrow)} == {'tool'}          # one unnamed tool
     assert (tool.type, proxy.type, arrow.type) == (2, 2, 0)          # SPHERE, SPHERE, ARROW
     np.testing.assert_allclose(_vector(tool.pose.position), tool_scene, atol=1e-12)
     assert tool.scale.x == pytest.approx(2 * 0.005)                 # the tool's diameter
@@ -256,6 +257,136 @@ def test_tool_and_proxy_frames_and_markers(nodes):
     def cleared():
         return markers[-1].markers and markers[-1].markers[0].action == 3    # DELETEALL
     assert _spin_until(cleared, sim, peer)
+    assert [(m.ns, m.action) for m in markers[-1].markers] == [('tool', 3)]
     count = len(tfs)
     _spin_until(lambda: False, sim, peer, timeout_s=0.5)
     assert len(tfs) == count >= n_tf
+
+
+# --- several tools (tools.*) --------------------------------------------------------------
+
+TWO_TOOLS = ('-p', 'tools.names:=[left, right]', '-p', "tools.device_frames:=['', right_base]",
+             '-p', 'tools.scene_offsets_m:=[0.0, 0.0, 0.0, 0.02, 0.0, 0.0]')
+RIGHT_OFFSET = np.array([0.02, 0.0, 0.0])
+LEFT_DEVICE = np.array([-0.045, 0.0, 0.0])         # 5 mm into the 5 cm sphere's -x side
+RIGHT_DEVICE = np.array([0.025, 0.0, 0.0])         # + the offset: 5 mm into its +x side
+
+
+def _feed(sim, *which):
+    """Give the named tools a fresh pose each (their callbacks, as a bridge's would)."""
+    for tool, where in zip(sim.tools, (LEFT_DEVICE, RIGHT_DEVICE)):
+        if tool.spec.name in which:
+            msg = PoseStamped()
+            msg.header.frame_id = tool.spec.device_frame
+            msg.header.stamp = sim.get_clock().now().to_msg()
+            sim._on_pose(conv.pose_to_ros(msg, where), tool=tool)
+
+
+def test_two_tools_each_have_a_static_frame_tool_frames_and_markers(nodes):
+    sim, peer = nodes(*TWO_TOOLS, '-p', 'tf.publish_tool:=true', '-p', 'tf.rate_hz:=50.0',
+                      '-p', 'device_to_scene.translation:=[0.0, 0.0, 0.001]',
+                      '-p', 'input.timeout_s:=0.2')
+    statics, tfs, markers = [], [], []
+    peer.create_subscription(TFMessage, TOPIC_TF_STATIC, statics.append, STATIC_QOS)
+    peer.create_subscription(TFMessage, TOPIC_TF, tfs.append, rt.QOS_DEFAULT)
+    peer.create_subscription(MarkerArray, contract.TOPIC_TOOL_MARKERS, markers.append,
+                             rt.QOS_DEFAULT)
+    # /tf_static: one transform per tool's device frame, the right one moved by its offset.
+    assert _spin_until(lambda: statics, sim, peer)
+    found = _transforms(statics)
+    assert set(found) == {('world', 'haptic_base'), ('world', 'right_base')}
+    base = np.array([0.0, 0.0, 0.001])
+    np.testing.assert_allclose(_vector(found[('world', 'haptic_base')].transform.translation),
+                               base)
+    np.testing.assert_allclose(_vector(found[('world', 'right_base')].transform.translation),
+                               base + RIGHT_OFFSET)
+    # Both tools pressed: each has its frames on /tf and its markers in its namespace.
+    scene_at = {'left': sim.scene.tools[0].transform.point_to_scene(LEFT_DEVICE),
+                'right': sim.scene.tools[1].transform.point_to_scene(RIGHT_DEVICE)}
+    np.testing.assert_allclose(scene_at['right'], base + RIGHT_DEVICE + RIGHT_OFFSET)
+
+    def both_shown():
+        return (markers and len(markers[-1].markers) == 6 and tfs
+                and len(tfs[-1].transforms) == 4)
+    assert _spin_until(both_shown, sim, peer, each=lambda: _feed(sim, 'left', 'right'))
+    frames = {t.child_frame_id: _vector(t.transform.translation) for t in tfs[-1].transforms}
+    assert set(frames) == {'left/haptic_tool', 'left/haptic_proxy',
+                           'right/haptic_tool', 'right/haptic_proxy'}
+    by_ns = {}
+    for m in markers[-1].markers:
+        by_ns.setdefault(m.ns, {})[m.id] = m
+    assert {ns: sorted(ids) for ns, ids in by_ns.items()} == {'left/tool': [0, 1, 2],
+                                                              'right/tool': [0, 1, 2]}
+    for name in ('left', 'right'):
+        np.testing.assert_allclose(frames[f'{name}/haptic_tool'], scene_at[name], atol=1e-12)
+        np.testing.assert_allclose(_vector(by_ns[f'{name}/tool'][0].pose.position),
+                                   scene_at[name], atol=1e-12)
+        np.testing.assert_allclose(_vector(by_ns[f'{name}/tool'][1].pose.position),
+                                   frames[f'{name}/haptic_proxy'], atol=1e-12)
+    # The right tool is released (no poses for input.timeout_s): its markers alone are
+    # deleted, the left's stay; /tf carries the left's frames only.
+    def right_cleared():
+        return any(m.ns == 'right/tool' and m.action == 2 for m in markers[-1].markers)
+    assert _spin_until(right_cleared, sim, peer, each=lambda: _feed(sim, 'left'))
+    last = markers[-1].markers
+    assert sorted(m.id for m in last if m.ns == 'right/tool' and m.action == 2) == [0, 1, 2]
+    assert all(m.action == 0 for m in last if m.ns == 'left/tool')
+    assert any(m.ns == 'left/tool' for m in last)
+    count = len(tfs)
+    assert _spin_until(lambda: len(tfs) > count + 2, sim, peer, each=lambda: _feed(sim, 'left'))
+    assert {t.child_frame_id for t in tfs[-1].transforms} == {'left/haptic_tool',
+                                                             'left/haptic_proxy'}
+    assert not any(m.action == 2 for m in markers[-1].markers)       # deleted once
+
+
+def test_two_tools_from_tf_each_wait_for_their_own_frame(nodes, capfd):
+    sim, peer = nodes(*TWO_TOOLS, '-p', 'tf.device_frame_from_tf:=true', '-p', 'tf.wait_s:=0.1')
+    frames = sim.frames
+    sent = {t.spec.name: [] for t in sim.tools}
+    for t in sim.tools:
+        t.pub_feedback.publish = sent[t.spec.name].append
+    # Only the left tool's frame has arrived: the left is answered, the right held.
+    q_left = Rotation.from_euler('z', 90, degrees=True).as_quat()
+    frames._on_static(_message(_ts('world', 'haptic_base', (0.0, 0.0, 0.1), q_left)))
+    assert frames.tool_ready(0) and not frames.tool_ready(1) and not frames.ready
+    for _ in range(3):
+        _feed(sim, 'left', 'right')
+        sim._step()
+    assert len(sent['left']) == 3 and not sent['right'] and frames.held_steps == 3
+    assert frames.describe()['device_transform_source'] == \
+        'waiting for world -> right_base on /tf_static'
+    time.sleep(0.15)
+    frames._check_wait()
+    err = capfd.readouterr().err
+    assert 'no world -> right_base on /tf_static' in err and 'tools right stay' in err, err
+    np.testing.assert_allclose(sim.scene.transform.translation, (0.0, 0.0, 0.1), atol=1e-12)
+    left_proxy = sim.scene.tools[0].contact.proxy
+    # The right tool's frame through a chain: it alone is placed (its offset added), the
+    # left keeps its transform and its contact.
+    q_rack = Rotation.from_euler('x', 180, degrees=True).as_quat()
+    frames._on_static(_message(_ts('world', 'rack', (0.3, 0.0, 0.0), q_rack),
+                               _ts('rack', 'right_base', (0.0, 0.1, 0.0), (0, 0, 0, 1))))
+    assert frames.ready
+    right = sim.scene.tools[1].transform
+    np.testing.assert_allclose(right.translation, np.array([0.3, -0.1, 0.0]) + RIGHT_OFFSET,
+                               atol=1e-12)
+    np.testing.assert_allclose(right.rotation, Rotation.from_quat(q_rack).as_matrix(),
+                               atol=1e-12)
+    np.testing.assert_allclose(sim.scene.tools[0].transform.rotation,
+                               Rotation.from_quat(q_left).as_matrix(), atol=1e-12)
+    assert left_proxy is not None and sim.scene.tools[0].contact.proxy is left_proxy
+    _feed(sim, 'left', 'right')
+    sim._step()
+    assert len(sent['left']) == 4 and len(sent['right']) == 1
+    assert frames.describe()['device_transform_source'] == \
+        '/tf_static (world -> haptic_base, world -> right_base)'
+
+
+def test_two_tools_sharing_a_frame_with_different_offsets_are_warned(nodes, capfd):
+    sim, _ = nodes('-p', 'tools.names:=[left, right]',
+                   '-p', 'tools.scene_offsets_m:=[0.0, 0.0, 0.0, 0.02, 0.0, 0.0]')
+    assert [(t.header.frame_id, t.child_frame_id)
+            for t in sim.frames.static_message().transforms] == [('world', 'haptic_base')]
+    err = capfd.readouterr().err
+    assert "tools 'left' and 'right' share device frame haptic_base" in err, err
+    assert 'tools.device_frames' in err
