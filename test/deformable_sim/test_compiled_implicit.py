@@ -70,6 +70,40 @@ def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed):
         assert np.all(sa.particle_q[fixed] == model.particle_rest_q[fixed])
 
 
+def test_laplacian_product_equals_the_block_product(sphere):
+    """The step's product (one block per spring, p . A p summed in its passes) is sym_matvec's
+    on the diagonal blocks of the same Newton system, with fixed nodes, an attachment and the
+    volume term.
+    """
+    from deformable_sim import implicit_kernels as ik
+    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
+                        fixed_nodes=[0, 1, 2])
+    ctl = _press(model)
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
+    integ = CompiledImplicitEuler(model)
+    s = _run(integ, model, 5, 1e-3, ctl)
+    a, w, h = integ.full_set, integ.work, 1e-3
+    inputs = integ._inputs(ctl)
+    bnorm = ik._newton_system(s.particle_q, s.particle_qd, a.nodes, a.node_count, a.springs,
+                              a.spring_count, integ._body, inputs, integ._volume, integ._work, h)
+    assert bnorm == pytest.approx(np.linalg.norm(w.rhs[a.nodes]), rel=1e-12)
+    kh2 = h * h * model.volume_stiffness
+    p = np.zeros_like(w.p)
+    p[a.nodes] = np.random.default_rng(1).standard_normal((a.node_count, 3))
+    expected = np.zeros_like(p)
+    ik.sym_matvec(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
+                  integ._volume_gradient, kh2, p, expected)
+    w.z[:] = p
+    y = np.zeros_like(p)
+    pap = ik._matvec_direction(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
+                               integ._volume_gradient, kh2, w.z, 0.0, w.p, y)
+    rows = a.nodes[:a.node_count]
+    scale = np.abs(expected[rows]).max()
+    assert np.abs(y[rows] - expected[rows]).max() <= 1e-12 * scale
+    assert pap == pytest.approx(float(np.sum(p[rows] * expected[rows])), rel=1e-10)
+
+
 def test_free_fall_is_backward_euler_exactly(sphere):
     mat = Material.paper(surface_modulus_pa=0.0, inner_modulus_pa=0.0, mass_damping_per_s=0.0,
                          stiffness_damping_s=0.0)
