@@ -2,9 +2,9 @@
 
 ``python -m deformable_haptics_ros.view [--host 127.0.0.1] [--port 8080] [--ros-args ...]``
 (or ``make view``: the demo with this view) prints a URL; open it in any browser.
-It shows the deforming surface, the tool, its god-object proxy and the feedback
-force as an arrow, and three live plots: |feedback force| [N], volume variation
-[%] and the simulator's step time [ms].
+It shows the deforming surface, every tool, its god-object proxy and its feedback
+force as an arrow, and three live plots: |feedback force| [N] (one line per tool),
+volume variation [%] and the simulator's step time [ms].
 
 The view is a node of its own that subscribes to the simulator's topics through
 :mod:`ros_runtime` (Cyclone DDS on the venv path, rclpy when ROS 2 is sourced):
@@ -15,8 +15,13 @@ The view is a node of its own that subscribes to the simulator's topics through
   surface (divergence theorem), so its plot moves at the mesh rate;
 - ``mesh/tool_markers`` (visualization_msgs/MarkerArray): tool, proxy and force arrow,
   already in the scene frame (the simulator applies its device-to-scene transform,
-  scale included);
-- ``haptic/feedback`` (geometry_msgs/WrenchStamped): the force plot;
+  scale included); each tool's in its own namespace (``tool``, or ``<name>/tool``
+  with several tools, ``tools.names``): the view shows each tool that has markers,
+  named by a label, and removes it when they are deleted (a released tool);
+- ``haptic/feedback`` (geometry_msgs/WrenchStamped): the force plot; for a named
+  tool ``<name>/haptic/feedback``, subscribed when its markers first appear. The
+  plot has one line per tool (a released tool's reads 0) and the status line each
+  tool's |F|; with the one unnamed tool both are as they always were;
 - ``/diagnostics``: the simulator's step time (median) for the step-time plot.
 
 Why a separate subscriber rather than drawing inside the simulator: the view
@@ -37,11 +42,13 @@ import sys
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass, field as dataclass_field
 
 import numpy as np
 
 __all__ = ['ViewState', 'BrowserView', 'TopicView', 'cloud_positions', 'mesh_arrays',
-           'markers_from_ros', 'surface_volume', 'main', 'DEFAULT_PORT']
+           'markers_from_ros', 'MarkerUpdate', 'ToolMarkers', 'tool_name_of', 'surface_volume',
+           'main', 'DEFAULT_PORT']
 
 DEFAULT_PORT = 8080
 #: Surface colour (RGB 0..255): what the browser test looks for in the screenshot.
@@ -49,6 +56,8 @@ MESH_RGB = (232, 120, 96)
 TOOL_RGB = (70, 110, 230)
 PROXY_RGB = (60, 190, 90)
 FORCE_RGB = (235, 40, 40)
+FORCE_LABEL = '|feedback force| [N]'
+FORCE_PLOT_COLOURS = ('red', 'purple', 'orange', 'brown')   # one per tool, in order
 PLOT_SAMPLES = 600          # points per live plot (at 20 Hz: the last 30 s)
 
 
@@ -100,30 +109,100 @@ def mesh_arrays(msg) -> tuple[np.ndarray, np.ndarray]:
     return vertices.reshape(-1, 3), faces.reshape(-1, 3)
 
 
-def markers_from_ros(msg):
-    """(tool (3,) or None, proxy (3,) or None, arrow (2, 3) or None, radius [m] or None).
-
-    From the simulator's ``mesh/tool_markers`` MarkerArray (see
-    :func:`deformable_haptics_ros.conversions.tool_markers_to_ros`): id 0 SPHERE the
-    tool, id 1 SPHERE the proxy, an ARROW with two points the force; a DELETEALL
-    clears them (the tool was released).
+def tool_name_of(namespace: str) -> str | None:
+    """The tool a marker namespace belongs to: ``tool`` -> '' (the unnamed tool),
+    ``<name>/tool`` -> ``<name>``; None for a namespace that is no tool's.
     """
-    tool = proxy = arrow = radius = None
+    if namespace == 'tool':
+        return ''
+    if namespace.endswith('/tool') and len(namespace) > len('/tool'):
+        return namespace[:-len('/tool')]
+    return None
+
+
+@dataclass
+class ToolMarkers:
+    """One tool's markers, scene frame: centres (3,) [m] and the force arrow (2, 3)
+    start, end [m]; None where not shown (no tool sphere in force mode).
+    """
+
+    tool: np.ndarray | None = None
+    proxy: np.ndarray | None = None
+    arrow: np.ndarray | None = None
+    radius_m: float | None = None
+
+    def empty(self) -> bool:
+        """Nothing of the tool is shown."""
+        return self.tool is None and self.proxy is None and self.arrow is None
+
+    def delete(self, marker_id: int) -> None:
+        """Remove marker ``marker_id`` (0 tool, 1 proxy, 2 arrow)."""
+        attr = {0: 'tool', 1: 'proxy', 2: 'arrow'}.get(marker_id)
+        if attr is not None:
+            setattr(self, attr, None)
+
+
+@dataclass
+class MarkerUpdate:
+    """What one ``mesh/tool_markers`` MarkerArray changes, applied by
+    :meth:`ViewState.set_markers` in this order:
+
+    - ``clear_all``: a DELETEALL came (before ``tools``): every tool shown goes;
+    - ``deleted``: tool name -> marker ids removed by a DELETE (tools not redrawn here);
+    - ``tools``: tool name -> its markers, whole (the simulator sends every shown
+      tool's markers together each time, so a tool drawn here replaces what was shown).
+    """
+
+    clear_all: bool = False
+    deleted: dict[str, set[int]] = dataclass_field(default_factory=dict)
+    tools: dict[str, ToolMarkers] = dataclass_field(default_factory=dict)
+
+
+def markers_from_ros(msg) -> MarkerUpdate:
+    """The :class:`MarkerUpdate` of the simulator's ``mesh/tool_markers`` MarkerArray.
+
+    Each tool's markers are in its namespace (``tool`` the unnamed tool, ``<name>/tool``
+    a named one; see :func:`deformable_haptics_ros.tf_frames.marker_namespace`): id 0
+    SPHERE the tool, id 1 SPHERE the proxy, id 2 an ARROW with two points the force
+    (:func:`deformable_haptics_ros.conversions.tool_markers_to_ros`). A DELETE removes
+    that (namespace, id) only (a released tool among several); a DELETEALL clears every
+    tool (one tool released). Markers are taken in message order; those of other
+    namespaces are not a tool's and are ignored.
+    """
+    update = MarkerUpdate()
     for m in msg.markers:
-        if int(m.action) == 3:                                   # DELETEALL
-            tool = proxy = arrow = None
+        action = int(m.action)
+        if action == 3:                                          # DELETEALL
+            update.clear_all = True
+            update.deleted.clear()
+            update.tools.clear()
             continue
+        name = tool_name_of(str(m.ns))
+        if name is None:
+            continue
+        if action == 2:                                          # DELETE
+            if name in update.tools:
+                update.tools[name].delete(int(m.id))
+            else:
+                update.deleted.setdefault(name, set()).add(int(m.id))
+            continue
+        if action != 0:                                          # ADD / MODIFY only
+            continue
+        tool = update.tools.get(name)
+        if tool is None:                                         # drawn whole from here
+            tool = update.tools[name] = ToolMarkers()
+            update.deleted.pop(name, None)
         p = m.pose.position
         if int(m.type) == 2 and int(m.id) in (0, 1):             # SPHERE: tool, proxy
             centre = np.array([p.x, p.y, p.z], dtype=np.float64)
             if int(m.id) == 0:
-                tool = centre
+                tool.tool = centre
             else:
-                proxy = centre
-            radius = 0.5 * float(m.scale.x)
+                tool.proxy = centre
+            tool.radius_m = 0.5 * float(m.scale.x)
         elif int(m.type) == 0 and len(m.points) == 2:             # ARROW start -> end
-            arrow = np.array([[q.x, q.y, q.z] for q in m.points], dtype=np.float64)
-    return tool, proxy, arrow, radius
+            tool.arrow = np.array([[q.x, q.y, q.z] for q in m.points], dtype=np.float64)
+    return update
 
 
 class ViewState:
@@ -131,6 +210,13 @@ class ViewState:
 
     Writers (the subscription callbacks) and the reader (the browser push) take
     ``lock``; ``version`` counts mesh changes so the push only sends new surfaces.
+    Per tool (name '' the unnamed tool): ``tools`` its shown markers (a tool appears
+    with its markers and goes when they are deleted), ``forces_n`` its latest
+    |feedback force| [N] (0 once its markers are deleted: it was released), and
+    ``seen`` every tool ever shown, in order of appearance (the view subscribes to each
+    one's feedback). The force plot's history is per tool (``history['force_by_tool']``,
+    NaN before a tool's first sample) and summed (``history['force']``: the sum of the
+    tools' |F|, the one tool's |F| alone).
     """
 
     def __init__(self, samples: int = PLOT_SAMPLES):
@@ -141,16 +227,22 @@ class ViewState:
         self.rest_volume = 0.0
         self.volume_variation_pct = 0.0
         self.version = 0
-        self.tool: np.ndarray | None = None        # scene frame [m]
-        self.proxy: np.ndarray | None = None
-        self.arrow: np.ndarray | None = None       # (2, 3) start, end [m]
-        self.tool_radius_m = 0.005
-        self.force_n = 0.0
+        self.tools: dict[str, ToolMarkers] = {}      # scene frame [m]
+        self.tool_radius_m = 0.005                   # the last radius seen, any tool [m]
+        self.forces_n: dict[str, float] = {}
+        self.seen: list[str] = []
         self.step_time_ms = float('nan')
         self.messages = dict.fromkeys(('topology', 'points', 'markers', 'feedback',
                                        'diagnostics'), 0)
         self.history = {k: deque(maxlen=samples) for k in ('t', 'force', 'volume', 'step')}
+        self.history['force_by_tool'] = {}
+        self._samples = samples
         self._t0 = time.monotonic()
+
+    @property
+    def force_n(self) -> float:
+        """The sum of the tools' latest |feedback force| [N]."""
+        return float(sum(self.forces_n.values()))
 
     def set_topology(self, vertices: np.ndarray, faces: np.ndarray) -> None:
         """The rest surface: vertices (N, 3) [m], faces (F, 3)."""
@@ -178,18 +270,41 @@ class ViewState:
                     surface_volume(positions, self.faces) / self.rest_volume - 1.0)
             self.version += 1
 
-    def set_markers(self, tool, proxy, arrow, radius_m=None) -> None:
-        """Tool and proxy centres (3,) [m] (None: not shown), force arrow (2, 3) [m]."""
+    def set_markers(self, update: MarkerUpdate) -> None:
+        """Apply one MarkerArray's :class:`MarkerUpdate` (see :func:`markers_from_ros`)."""
         with self.lock:
-            self.tool, self.proxy, self.arrow = tool, proxy, arrow
-            if radius_m is not None and radius_m > 0:
-                self.tool_radius_m = float(radius_m)
+            gone = set(self.tools) if update.clear_all else set()
+            if update.clear_all:
+                self.tools = {}
+            for name, ids in update.deleted.items():
+                shown = self.tools.get(name)
+                if shown is None:
+                    continue
+                for marker_id in ids:
+                    shown.delete(marker_id)
+                if shown.empty():
+                    del self.tools[name]
+                    gone.add(name)
+            for name, markers in update.tools.items():
+                if markers.empty():
+                    self.tools.pop(name, None)
+                    gone.add(name)
+                    continue
+                self.tools[name] = markers
+                gone.discard(name)
+                if name not in self.seen:
+                    self.seen.append(name)
+                if markers.radius_m is not None and markers.radius_m > 0:
+                    self.tool_radius_m = float(markers.radius_m)
+            for name in gone - set(self.tools):
+                if name in self.forces_n:
+                    self.forces_n[name] = 0.0
             self.messages['markers'] += 1
 
-    def set_force(self, force) -> None:
-        """The simulator's feedback force (3,) [N]."""
+    def set_force(self, force, tool: str = '') -> None:
+        """Tool ``tool``'s feedback force (3,) [N] ('' the unnamed tool)."""
         with self.lock:
-            self.force_n = float(np.linalg.norm(force))
+            self.forces_n[tool] = float(np.linalg.norm(force))
             self.messages['feedback'] += 1
 
     def set_step_time(self, ms: float) -> None:
@@ -199,13 +314,20 @@ class ViewState:
             self.messages['diagnostics'] += 1
 
     def sample(self) -> None:
-        """Append the latest force, volume variation and step time to the plot histories."""
+        """Append the latest forces, volume variation and step time to the plot histories."""
         with self.lock:
             h = self.history
             h['t'].append(time.monotonic() - self._t0)
             h['force'].append(self.force_n)
             h['volume'].append(self.volume_variation_pct)
             h['step'].append(self.step_time_ms)
+            by_tool = h['force_by_tool']
+            for name in self.forces_n:
+                if name not in by_tool:      # NaN before this tool's first sample
+                    by_tool[name] = deque([float('nan')] * (len(h['t']) - 1),
+                                          maxlen=self._samples)
+            for name, values in by_tool.items():
+                values.append(self.forces_n.get(name, float('nan')))
 
 
 class TopicView:
@@ -228,9 +350,17 @@ class TopicView:
         sub(Mesh, 'mesh/topology', self._on_topology, rt.QOS_LATCHED)
         sub(PointCloud2, 'mesh/points', self._on_points, rt.QOS_SENSOR_DATA)
         sub(MarkerArray, contract.TOPIC_TOOL_MARKERS, self._on_markers, rt.QOS_DEFAULT)
-        # The feedback comes at the step rate (300 Hz): a deeper queue between spins.
-        sub(WrenchStamped, contract.TOPIC_FEEDBACK, self._on_feedback, rt.QOS_SENSOR_STREAM)
         sub(DiagnosticArray, '/diagnostics', self._on_diagnostics, rt.QOS_DEFAULT)
+        self._wrench_cls, self._contract = WrenchStamped, contract
+        self._feedback = {}
+        self._subscribe_feedback('')
+
+    def _subscribe_feedback(self, tool: str) -> None:
+        """Subscribe to tool ``tool``'s ``haptic/feedback`` (``<tool>/haptic/feedback``)."""
+        # The feedback comes at the step rate (300 Hz): a deeper queue between spins.
+        self._feedback[tool] = self.node.create_subscription(
+            self._wrench_cls, self._contract.tool_topic(tool, self._contract.TOPIC_FEEDBACK),
+            lambda msg: self._on_feedback(msg, tool), self.rt.QOS_SENSOR_STREAM)
 
     def _warn(self, what: str, exc: Exception) -> None:
         self.node.get_logger().warning(f'view: {what}: {exc}', throttle_duration_sec=5.0)
@@ -248,11 +378,11 @@ class TopicView:
             self._warn('mesh/points ignored', exc)
 
     def _on_markers(self, msg) -> None:
-        self.state.set_markers(*markers_from_ros(msg))
+        self.state.set_markers(markers_from_ros(msg))
 
-    def _on_feedback(self, msg) -> None:
+    def _on_feedback(self, msg, tool: str = '') -> None:
         f = msg.wrench.force
-        self.state.set_force((f.x, f.y, f.z))
+        self.state.set_force((f.x, f.y, f.z), tool)
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
@@ -266,8 +396,18 @@ class TopicView:
                         pass
 
     def spin_once(self, timeout_s: float) -> None:
-        """Handle what has arrived, waiting at most ``timeout_s``."""
+        """Handle what has arrived, waiting at most ``timeout_s``; then subscribe to the
+        feedback of each tool the markers showed for the first time.
+        """
         self.rt.spin_once(self.node, timeout_sec=timeout_s)
+        with self.state.lock:
+            new = [name for name in self.state.seen if name not in self._feedback]
+        for name in new:
+            try:
+                self._subscribe_feedback(name)
+            except Exception as exc:  # noqa: BLE001 - a name no topic can carry: no plot
+                self._feedback[name] = None
+                self._warn(f'no feedback subscription for tool {name!r}', exc)
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -287,7 +427,7 @@ class BrowserView:
                  low_power: bool = False):
         try:
             import viser
-            import viser.uplot as uplot
+            import viser.uplot  # noqa: F401 - the plots (checked here, used by _add_plot)
         except ImportError as exc:
             raise ImportError('the browser view needs viser: pip install -e ".[view]" '
                               f'(or pip install viser) ({exc})') from None
@@ -300,20 +440,38 @@ class BrowserView:
             self.server.scene.add_light_ambient('/ambient', intensity=0.8)
         self._sent_vertices = None
         self.server.gui.configure_theme(control_width='medium', dark_mode=False)
-        self._mesh = self._tool = self._proxy = self._arrow = None
+        self._mesh = None
+        self._tool_handles: dict[str, dict] = {}     # tool name -> its scene handles
         self._version = -1
         self._framed = False
         self._status = self.server.gui.add_markdown("waiting for the simulator's mesh/topology")
         self._plots = {}
-        for key, label, colour in (('force', '|feedback force| [N]', 'red'),
-                                   ('volume', 'volume variation [%]', 'blue'),
-                                   ('step', 'step time [ms]', 'green')):
-            empty = (np.zeros(1), np.zeros(1))
-            self._plots[key] = self.server.gui.add_uplot(
-                data=empty, title=label, aspect=2.0,
-                scales={'x': {'time': False, 'auto': True}},
-                series=(uplot.Series(label='t [s]'),
-                        uplot.Series(label=label, stroke=colour, width=2)))
+        self._force_series: tuple[str, ...] = ('',)
+        for order, (key, label, colour) in enumerate(
+                (('force', FORCE_LABEL, 'red'), ('volume', 'volume variation [%]', 'blue'),
+                 ('step', 'step time [ms]', 'green'))):
+            self._plots[key] = self._add_plot(label, ((label, colour),), order=10.0 + order)
+
+    def _add_plot(self, title: str, series, *, order: float):
+        """A live plot of ``series`` ((label, colour) each) against t [s]."""
+        import viser.uplot as uplot
+        empty = (np.zeros(1),) + tuple(np.zeros(1) for _ in series)
+        return self.server.gui.add_uplot(
+            data=empty, title=title, aspect=2.0, order=order,
+            scales={'x': {'time': False, 'auto': True}},
+            series=(uplot.Series(label='t [s]'),) + tuple(
+                uplot.Series(label=label, stroke=colour, width=2) for label, colour in series))
+
+    def _force_plot_for(self, tools: tuple[str, ...]) -> None:
+        """Remake the force plot with one series per tool when the tools change."""
+        if tools == self._force_series:
+            return
+        order = self._plots['force'].order
+        self._plots['force'].remove()
+        series = [(f'|F| {name or "tool"} [N]', FORCE_PLOT_COLOURS[k % len(FORCE_PLOT_COLOURS)])
+                  for k, name in enumerate(tools)]
+        self._plots['force'] = self._add_plot(FORCE_LABEL, series, order=order)
+        self._force_series = tools
 
     @property
     def port(self) -> int:
@@ -324,17 +482,35 @@ class BrowserView:
         """The address to open."""
         return f'http://{host or "localhost"}:{self.port}/'
 
+    @property
+    def shown_tools(self) -> tuple[str, ...]:
+        """The tools with scene handles now ('' the unnamed tool)."""
+        return tuple(self._tool_handles)
+
+    @property
+    def force_series(self) -> tuple[str, ...]:
+        """The tools the force plot has a line for (('',): the one plot of one tool)."""
+        return self._force_series
+
     def client_count(self) -> int:
         """Browsers connected now."""
         return len(self.server.get_clients())
 
     def push(self, state: ViewState) -> None:
-        """Send what changed since the last push: the surface, tool, proxy, arrow, plots."""
+        """Send what changed since the last push: the surface, each tool's spheres and
+        arrow, the plots.
+        """
         with state.lock:
             version, faces, positions = state.version, state.faces, state.positions
-            tool, proxy, arrow, radius = state.tool, state.proxy, state.arrow, state.tool_radius_m
-            history = {k: np.asarray(v, dtype=np.float64) for k, v in state.history.items()}
-            force, volume, step = state.force_n, state.volume_variation_pct, state.step_time_ms
+            tools = {name: ToolMarkers(t.tool, t.proxy, t.arrow, t.radius_m)
+                     for name, t in state.tools.items()}
+            default_radius = state.tool_radius_m
+            history = {k: np.asarray(v, dtype=np.float64) for k, v in state.history.items()
+                       if k != 'force_by_tool'}
+            force_by_tool = {name: np.asarray(v, dtype=np.float64)
+                             for name, v in state.history['force_by_tool'].items()}
+            forces = dict(state.forces_n)
+            volume, step = state.volume_variation_pct, state.step_time_ms
             counts = dict(state.messages)
         scene = self.server.scene
         if faces is not None and version != self._version:
@@ -351,30 +527,62 @@ class BrowserView:
             self._version = version
             if not self._framed:
                 self._frame(positions)
-        # The tool sinks into the body (translucent); the proxy stays on the surface.
-        self._tool = self._sphere(self._tool, '/tool', tool, radius, TOOL_RGB, opacity=0.45)
-        self._proxy = self._sphere(self._proxy, '/proxy', proxy, radius, PROXY_RGB)
-        if arrow is not None and np.linalg.norm(arrow[1] - arrow[0]) > 1e-6:
-            pts = arrow.reshape(1, 2, 3).astype(np.float32)
-            if self._arrow is None:
-                self._arrow = scene.add_arrows('/force', pts, FORCE_RGB,
-                                               shaft_radius=0.3 * radius,
-                                               head_radius=0.6 * radius,
-                                               head_length=1.2 * radius)
-            else:
-                self._arrow.points = pts
-                self._arrow.visible = True
-        elif self._arrow is not None:
-            self._arrow.visible = False
+        for name in [n for n in self._tool_handles if n not in tools]:   # released
+            for handle in self._tool_handles.pop(name).values():
+                if handle is not None:
+                    handle.remove()
+        for name, markers in tools.items():
+            self._show_tool(name, markers, markers.radius_m or default_radius)
         if history['t'].size >= 2:
             t = history['t']
+            named = tuple(force_by_tool) if set(force_by_tool) - {''} else ('',)
+            self._force_plot_for(named)
             for key, plot in self._plots.items():
-                y = history[key]
-                plot.data = (t, np.where(np.isfinite(y), y, 0.0))
+                ys = ([force_by_tool.get(name, history['force']) for name in named]
+                      if key == 'force' else [history[key]])
+                plot.data = (t,) + tuple(np.where(np.isfinite(y), y, 0.0) for y in ys)
+        if set(forces) - {''}:
+            force_text = ', '.join(f'{name or "tool"} {f:.3f}' for name, f in forces.items())
+            force_text = f'|F| {force_text} N'
+        else:
+            force_text = f'|F| {sum(forces.values()):.3f} N'
         self._status.content = (
             f'**{0 if positions is None else positions.shape[0]} nodes** · '
-            f'|F| {force:.3f} N · volume {volume:+.4f} % · step {step:.2f} ms  \n'
+            f'{force_text} · volume {volume:+.4f} % · step {step:.2f} ms  \n'
+            f'tools: {", ".join(n or "tool" for n in tools) or "none"}  \n'
             f'messages: {", ".join(f"{k} {v}" for k, v in counts.items())}')
+
+    def _show_tool(self, name: str, markers: ToolMarkers, radius: float) -> None:
+        """Create or move tool ``name``'s spheres, arrow and label (its scene nodes are
+        ``/tool``, ``/proxy``, ``/force`` for the unnamed tool, ``/<name>/...`` else).
+        """
+        handles = self._tool_handles.setdefault(
+            name, dict.fromkeys(('tool', 'proxy', 'arrow', 'label')))
+        root = f'/{name}' if name else ''
+        # The tool sinks into the body (translucent); the proxy stays on the surface.
+        handles['tool'] = self._sphere(handles['tool'], f'{root}/tool', markers.tool, radius,
+                                       TOOL_RGB, opacity=0.45)
+        handles['proxy'] = self._sphere(handles['proxy'], f'{root}/proxy', markers.proxy,
+                                        radius, PROXY_RGB)
+        arrow = markers.arrow
+        if arrow is not None and np.linalg.norm(arrow[1] - arrow[0]) > 1e-6:
+            pts = arrow.reshape(1, 2, 3).astype(np.float32)
+            if handles['arrow'] is None:
+                handles['arrow'] = self.server.scene.add_arrows(
+                    f'{root}/force', pts, FORCE_RGB, shaft_radius=0.3 * radius,
+                    head_radius=0.6 * radius, head_length=1.2 * radius)
+            else:
+                handles['arrow'].points = pts
+                handles['arrow'].visible = True
+        elif handles['arrow'] is not None:
+            handles['arrow'].visible = False
+        where = markers.proxy if markers.proxy is not None else markers.tool
+        if name and where is not None:                    # which hand is which
+            at = tuple(float(c) for c in where + np.array([0.0, 0.0, 2.0 * radius]))
+            if handles['label'] is None:
+                handles['label'] = self.server.scene.add_label(f'{root}/label', name,
+                                                               position=at)
+            handles['label'].position = at
 
     def _sphere(self, handle, name, centre, radius, rgb, opacity=None):
         if centre is None:

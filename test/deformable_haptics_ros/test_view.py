@@ -98,20 +98,112 @@ def test_topology_with_bad_indices_is_refused():
         state.set_topology(np.zeros((3, 3)), np.array([[0, 1, 3]]))
 
 
-def test_markers_from_the_simulators_marker_array():
+def tool_markers(name='', *, tool=(0.0, 0.0, 0.04), proxy=(0.0, 0.0, 0.05), force=(0, 0, 2.0),
+                 radius_m=0.005):
+    """One tool's markers as the simulator sends them (tf_frames.NodeFrames): a list."""
+    from deformable_haptics_ros.tf_frames import marker_namespace
     header = msgs.Header()
     header.frame_id = 'world'
-    msg = conv.tool_markers_to_ros(
-        msgs.MarkerArray(), msgs.Marker, msgs.Point, header, tool=np.array([0.0, 0.0, 0.04]),
-        proxy=np.array([0.0, 0.0, 0.05]), force=np.array([0.0, 0.0, 2.0]), radius_m=0.005,
-        in_contact=True, force_scale_m_per_n=0.01)
-    tool, proxy, arrow, radius = view.markers_from_ros(msg)
-    np.testing.assert_allclose(tool, [0, 0, 0.04])
-    np.testing.assert_allclose(proxy, [0, 0, 0.05])
-    np.testing.assert_allclose(arrow, [[0, 0, 0.04], [0, 0, 0.06]])
-    assert radius == pytest.approx(0.005)
-    cleared = conv.clear_markers_to_ros(msgs.MarkerArray(), msgs.Marker, header)
-    assert view.markers_from_ros(cleared) == (None, None, None, None)
+    return conv.tool_markers_to_ros(
+        msgs.MarkerArray(), msgs.Marker, msgs.Point, header,
+        tool=None if tool is None else np.array(tool, float), proxy=np.array(proxy, float),
+        force=np.array(force, float), radius_m=radius_m, in_contact=True,
+        force_scale_m_per_n=0.01, ns=marker_namespace(name)).markers
+
+
+def deleted_markers(name):
+    """What the simulator sends when tool ``name`` of several is released: a DELETE per id."""
+    from deformable_haptics_ros.tf_frames import MARKER_IDS, marker_namespace
+    out = []
+    for marker_id in MARKER_IDS:
+        marker = msgs.Marker()
+        marker.ns, marker.id, marker.action = marker_namespace(name), marker_id, 2
+        out.append(marker)
+    return out
+
+
+def marker_array(*parts):
+    msg = msgs.MarkerArray()
+    msg.markers = [m for part in parts for m in part]
+    return msg
+
+
+def test_markers_from_the_simulators_marker_array():
+    update = view.markers_from_ros(marker_array(tool_markers()))
+    assert not update.clear_all and not update.deleted and list(update.tools) == ['']
+    one = update.tools['']
+    np.testing.assert_allclose(one.tool, [0, 0, 0.04])
+    np.testing.assert_allclose(one.proxy, [0, 0, 0.05])
+    np.testing.assert_allclose(one.arrow, [[0, 0, 0.04], [0, 0, 0.06]])
+    assert one.radius_m == pytest.approx(0.005)
+    state = view.ViewState()
+    state.set_markers(update)
+    assert list(state.tools) == [''] and state.tool_radius_m == pytest.approx(0.005)
+    state.set_force((0.0, 0.0, 2.0))
+    header = msgs.Header()
+    cleared = view.markers_from_ros(
+        conv.clear_markers_to_ros(msgs.MarkerArray(), msgs.Marker, header))
+    assert cleared.clear_all and not cleared.tools
+    state.set_markers(cleared)
+    assert state.tools == {} and state.force_n == 0.0    # released: nothing shown, no force
+    # Force mode: no tool sphere, the arrow from the proxy.
+    state.set_markers(view.markers_from_ros(marker_array(tool_markers(tool=None))))
+    assert state.tools[''].tool is None
+    np.testing.assert_allclose(state.tools[''].arrow[0], [0, 0, 0.05])
+
+
+def test_two_tools_markers_are_two_tools_and_a_delete_removes_one():
+    msg = marker_array(tool_markers('left', proxy=(-0.05, 0, 0.05)),
+                       tool_markers('right', tool=(0.05, 0, 0.04), proxy=(0.05, 0, 0.05),
+                                    radius_m=0.008))
+    update = view.markers_from_ros(msg)
+    assert set(update.tools) == {'left', 'right'}
+    np.testing.assert_allclose(update.tools['left'].proxy, [-0.05, 0, 0.05])
+    np.testing.assert_allclose(update.tools['right'].tool, [0.05, 0, 0.04])
+    assert update.tools['right'].radius_m == pytest.approx(0.008)
+    state = view.ViewState()
+    state.set_markers(update)
+    state.set_force((0.0, 0.0, 1.0), 'left')
+    state.set_force((0.0, 3.0, 4.0), 'right')
+    assert state.seen == ['left', 'right'] and state.force_n == pytest.approx(6.0)
+    # Left released: its DELETEs and right's markers in one array, as NodeFrames sends them.
+    state.set_markers(view.markers_from_ros(
+        marker_array(deleted_markers('left'), tool_markers('right', proxy=(0.05, 0, 0.06)))))
+    assert list(state.tools) == ['right']
+    np.testing.assert_allclose(state.tools['right'].proxy, [0.05, 0, 0.06])
+    assert state.forces_n == {'left': 0.0, 'right': 5.0}
+    # The next arrays carry right only: left stays gone, right stays shown.
+    state.set_markers(view.markers_from_ros(marker_array(tool_markers('right'))))
+    assert list(state.tools) == ['right'] and state.seen == ['left', 'right']
+    # Left back; a DELETEALL clears both.
+    state.set_markers(view.markers_from_ros(marker_array(tool_markers('left'),
+                                                         tool_markers('right'))))
+    assert set(state.tools) == {'left', 'right'}
+    header = msgs.Header()
+    state.set_markers(view.markers_from_ros(
+        conv.clear_markers_to_ros(msgs.MarkerArray(), msgs.Marker, header, ns='left/tool')))
+    assert state.tools == {}
+
+
+def test_marker_order_and_foreign_namespaces():
+    header = msgs.Header()
+    deleteall = conv.clear_markers_to_ros(msgs.MarkerArray(), msgs.Marker, header).markers
+    # Markers after a DELETEALL in the same array are kept; those before it are not.
+    update = view.markers_from_ros(marker_array(tool_markers('left'), deleteall,
+                                                tool_markers('right')))
+    assert update.clear_all and list(update.tools) == ['right']
+    # A DELETE of one id (the proxy) leaves that tool's other markers.
+    state = view.ViewState()
+    state.set_markers(view.markers_from_ros(marker_array(tool_markers('left'))))
+    state.set_markers(view.markers_from_ros(marker_array(deleted_markers('left')[1:2])))
+    assert state.tools['left'].proxy is None and state.tools['left'].tool is not None
+    # A namespace that is no tool's is not a tool.
+    other = tool_markers('left')
+    for m in other:
+        m.ns = 'surface'
+    assert view.markers_from_ros(marker_array(other)).tools == {}
+    assert [view.tool_name_of(ns) for ns in ('tool', 'left/tool', 'a/b/tool', '/tool', 'x')] \
+        == ['', 'left', 'a/b', None, None]
 
 
 def test_plot_history_keeps_the_latest_samples():
@@ -122,6 +214,53 @@ def test_plot_history_keeps_the_latest_samples():
         state.sample()
     assert list(state.history['force']) == [2.0, 3.0, 4.0]
     assert list(state.history['step']) == [1.0, 1.5, 2.0]
+    assert list(state.history['force_by_tool']) == ['']
+
+
+def test_plot_history_per_tool_and_summed():
+    state = view.ViewState(samples=4)
+    state.set_force((0.0, 0.0, 1.0), 'left')
+    state.sample()
+    state.set_force((0.0, 0.0, 2.0), 'right')
+    state.sample()
+    state.set_force((0.0, 0.0, 3.0), 'left')
+    state.sample()
+    by_tool = state.history['force_by_tool']
+    assert list(by_tool['left']) == [1.0, 1.0, 3.0]
+    np.testing.assert_array_equal(by_tool['right'], [np.nan, 2.0, 2.0])   # before: NaN
+    assert list(state.history['force']) == [1.0, 3.0, 5.0]
+    assert len(state.history['t']) == 3
+
+
+def test_scene_has_handles_per_tool_and_drops_a_released_one():
+    """BrowserView.push, no browser: each tool's spheres, arrow and label, and the
+    force plot's line per tool; a released tool's handles go, the other's stay.
+    """
+    pytest.importorskip('viser', reason='no viser: pip install -e ".[view]"')
+    rest, faces, deformed = dented_sphere()
+    state = view.ViewState()
+    state.set_topology(rest, faces)
+    state.set_positions(deformed)
+    server = view.BrowserView('127.0.0.1', free_port(), low_power=True)
+    try:
+        state.set_markers(view.markers_from_ros(marker_array(
+            tool_markers('left'), tool_markers('right', proxy=(0.05, 0, 0.05)))))
+        state.set_force((0.0, 0.0, 1.0), 'left')
+        state.set_force((0.0, 0.0, 2.0), 'right')
+        for _ in range(2):
+            state.sample()
+            server.push(state)
+        assert server.shown_tools == ('left', 'right')
+        assert server.force_series == ('left', 'right')
+        assert server._status.content.count('|F| left 1.000, right 2.000 N') == 1
+        state.set_markers(view.markers_from_ros(
+            marker_array(deleted_markers('left'), tool_markers('right'))))
+        state.sample()
+        server.push(state)
+        assert server.shown_tools == ('right',)
+        assert 'tools: right' in server._status.content
+    finally:
+        server.close()
 
 
 def test_bad_command_line_is_refused(capsys):
