@@ -598,6 +598,9 @@ def default_integrator(model: Model) -> Integrator:
     and 1.08 % (one Newton iteration, tolerance 1e-3) and PrefactoredImplicitEuler's
     7.8 ms and 1.08 % (tolerance 1e-4): the prefactored one's Cholesky solve alone
     (cholespy, 3 right-hand sides) costs 0.2 ms on the liver and 22 ms on a
-    40,962-node icosphere.
+    40,962-node icosphere. Since the step builds each Newton system in one spring pass
+    and applies one block per spring per PCG iteration, the default takes 7.8 ms median
+    (2.6 ms min) per liver step against 11.5 (3.4) before, interleaved in one run (150
+    steps, load 1.4 on 2 cores; 1 x 1 iterations: 0.86 against 1.05 ms median).
     """
     return CompiledImplicitEuler(model)
