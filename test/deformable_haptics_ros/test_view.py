@@ -263,6 +263,41 @@ def test_scene_has_handles_per_tool_and_drops_a_released_one():
         server.close()
 
 
+def test_topic_view_subscribes_to_each_tools_feedback(domain_id):
+    """Over DDS: two tools' markers make the view subscribe to left/ and right/haptic/
+    feedback, and each tool's force lands under its name.
+    """
+    import ros_runtime as rt
+    from ros_graph import joined_domain, spin_until
+
+    from deformable_haptics_ros import contract
+    state = view.ViewState()
+    with joined_domain(domain_id, 'view_tools_test'):
+        node = rt.Node('fake_bimanual_simulator')
+        markers = node.create_publisher(msgs.MarkerArray, contract.TOPIC_TOOL_MARKERS,
+                                        rt.QOS_DEFAULT)
+        feedback = {name: node.create_publisher(
+            msgs.WrenchStamped, contract.tool_topic(name, contract.TOPIC_FEEDBACK),
+            rt.QOS_SENSOR_DATA) for name in ('left', 'right')}
+        topics = view.TopicView(state)
+        try:
+            def send():
+                topics.spin_once(0.01)
+                markers.publish(marker_array(tool_markers('left'), tool_markers('right')))
+                for name, fz in (('left', 1.0), ('right', 2.0)):
+                    wrench = msgs.WrenchStamped()
+                    conv.wrench_to_ros(wrench, (0.0, 0.0, fz))
+                    feedback[name].publish(wrench)
+            both = lambda: {'left', 'right'} <= set(state.forces_n)
+            assert spin_until(node, both, timeout_s=60.0, each=send), \
+                f'forces {state.forces_n}, {state.messages}'
+        finally:
+            topics.close()
+            node.destroy_node()
+    assert state.forces_n['left'] == 1.0 and state.forces_n['right'] == 2.0
+    assert {'left', 'right'} <= set(state.tools)
+
+
 def test_bad_command_line_is_refused(capsys):
     with pytest.raises(SystemExit) as exc:
         view.main(['--port', '0'])
