@@ -134,6 +134,13 @@ def servo_health(
         'injected_energy_last_s_j': f'{out.injected_energy_j:.5f}' if out else '0',
         'energy_limited_ticks': out.energy_limited_count if out else 0,
         'reversal_blocked_ticks': out.reversal_blocked_count if out else 0,
+        # The time-domain passivity observer and controller (haptic_bridge.passivity).
+        'passivity_controller': out.passivity_controller if out else config.passivity_controller,
+        'injected_energy_total_j': f'{out.total_injected_energy_j:.5f}' if out else '0',
+        'contact_energy_j': f'{out.contact_energy_j:.5f}' if out else '0',
+        'credit_forgotten_j': f'{out.credit_forgotten_j:.5f}' if out else '0',
+        'passivity_removed_j': f'{out.passivity_removed_j:.5f}' if out else '0',
+        'passivity_limited_ticks': out.passivity_limited_count if out else 0,
         'max_injected_power_w': config.max_injected_power_w,
         'max_force_reversals_hz': config.max_force_reversals_hz,
         'fault': fault_text or 'none',
@@ -254,8 +261,13 @@ def start_report(
             f'{info["nominal_max_force_n"]:.3g} N, damping '
             f'{info["device_damping_ns_per_m"]:.3g} N s/m; force clamp '
             f'{info["force_clamp_n"]:.3g} N; k = {info["stiffness_n_per_m"]:.4g} N/m, b = '
-            f'{info["damping_ns_per_m"]:.4g} N s/m')
+            f'{info["damping_ns_per_m"]:.4g} N s/m; passivity controller '
+            f'{"on" if info.get("passivity_controller") else "off"}')
     lines = [(HealthLevel.OK, text)]
+    if info.get('passivity_controller') is False:
+        lines.append((HealthLevel.WARN, 'passivity controller off (safety.passivity_controller '
+                      'false): late replies can inject energy into the hand, up to '
+                      'safety.max_injected_power_w'))
     if info['coupling_clamped']:
         lines.append(
             (HealthLevel.WARN, f'coupling gains clamped: {info["coupling_clamp_reason"]}')
@@ -296,6 +308,8 @@ def run_summary(
         'missed_ticks': servo.get('missed_ticks', 0),
         'gaps_over_5ms': servo.get('gaps_over_5ms', 0),
         'peak_force_n': servo.get('peak_force_n', 0.0),
+        'injected_energy_j': servo.get('injected_energy_j', 0.0),
+        'passivity_limited_ticks': servo.get('passivity_limited_ticks', 0),
         'wall_time_s': wall_s,
         'pose_rate_hz': counters.get('poses_published', 0) / wall_s if wall_s > 0 else 0.0,
         **counters,

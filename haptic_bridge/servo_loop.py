@@ -169,6 +169,7 @@ class ServoLoop:
             'requested_damping_ns_per_m': g.requested_damping_ns_per_m,
             'coupling_clamped': g.clamped,
             'coupling_clamp_reason': g.reason,
+            'passivity_controller': self.core.safety.limiter.passivity_controller,
             'realtime': self.realtime_note,
         }
 
@@ -347,6 +348,12 @@ class ServoLoop:
         o[S.INJECTED_ENERGY] = limiter.window_energy_j
         o[S.ENERGY_LIMITED_COUNT] = limiter.energy_limited_ticks
         o[S.REVERSAL_BLOCKED_COUNT] = limiter.reversal_blocked_ticks
+        o[S.TOTAL_INJECTED_ENERGY] = limiter.injected_energy_j
+        o[S.CONTACT_ENERGY] = limiter.contact_energy_j
+        o[S.CREDIT_FORGOTTEN] = limiter.credit_forgotten_j
+        o[S.PASSIVITY_REMOVED] = limiter.passivity_removed_j
+        o[S.PASSIVITY_LIMITED_COUNT] = limiter.passivity_limited_ticks
+        o[S.PASSIVITY_CONTROLLER] = limiter.passivity_controller
         self.shared.output.write(o)
 
     # --- real-time loop ---
@@ -397,13 +404,16 @@ class ServoLoop:
         self.shared.state = ServoState.STOPPED
 
     def summary(self) -> dict:
-        """Counts, rates, interval statistics, peak force and fault (JSON-friendly)."""
+        """Counts, rates, interval statistics, peak force, the passivity observer's and
+        controller's figures (energies [J]) and fault (JSON-friendly).
+        """
         intervals, work, _ = self.shared.recent_ticks()
         stats = interval_stats(intervals, period_s=self.core.period_s if self.core else 1e-3)
         duration = (self._last_tick - self._first_tick) if self._ticks > 1 else 0.0
         st = self.core.safety.status() if self.core else None
         fault = self.fault
         w = work[np.isfinite(work)]
+        limiter = self.core.safety.limiter if self.core else None
         return {
             'ticks': self._ticks,
             'duration_s': duration,
@@ -419,10 +429,15 @@ class ServoLoop:
             'clamp_ticks': st.clamp_count if st else 0,
             'stale_ticks': st.stale_count if st else 0,
             'nonfinite_ticks': st.nonfinite_count if st else 0,
-            'energy_limited_ticks': self.core.safety.limiter.energy_limited_ticks if st else 0,
-            'reversal_blocked_ticks': (
-                self.core.safety.limiter.reversal_blocked_ticks if st else 0
-            ),
+            'energy_limited_ticks': limiter.energy_limited_ticks if limiter else 0,
+            'reversal_blocked_ticks': limiter.reversal_blocked_ticks if limiter else 0,
+            # The time-domain passivity observer and controller (haptic_bridge.passivity).
+            'passivity_controller': limiter.passivity_controller if limiter else False,
+            'injected_energy_j': limiter.injected_energy_j if limiter else 0.0,
+            'contact_energy_j': limiter.contact_energy_j if limiter else 0.0,
+            'credit_forgotten_j': limiter.credit_forgotten_j if limiter else 0.0,
+            'passivity_removed_j': limiter.passivity_removed_j if limiter else 0.0,
+            'passivity_limited_ticks': limiter.passivity_limited_ticks if limiter else 0,
             'fault': str(fault) if fault else '',
             'fault_names': list(fault.error_names) if fault else [],
         }

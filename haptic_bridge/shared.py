@@ -132,7 +132,14 @@ class OutputSlot(enum.IntEnum):
     INJECTED_ENERGY = 41  # net energy the device injected over the last second [J]
     ENERGY_LIMITED_COUNT = 42  # ticks the injected-energy bound shortened the force
     REVERSAL_BLOCKED_COUNT = 43  # ticks the reversal bound kept the force from flipping
-    COUNT = 44
+    # The time-domain passivity observer and controller (haptic_bridge.passivity):
+    TOTAL_INJECTED_ENERGY = 44  # net energy the device injected since the start [J]
+    CONTACT_ENERGY = 45  # the controller's balance since the contact began [J] (<= 0 held)
+    CREDIT_FORGOTTEN = 46  # credit the controller forgot in free space [J]
+    PASSIVITY_REMOVED = 47  # predicted work the energy stages removed [J]
+    PASSIVITY_LIMITED_COUNT = 48  # ticks the passivity controller shortened the force
+    PASSIVITY_CONTROLLER = 49  # 1.0: the passivity controller runs
+    COUNT = 50
 
 
 class SettingSlot(enum.IntEnum):
@@ -179,6 +186,14 @@ class ServoOutput:
         injected_energy_j: Net energy the device injected over the last second [J].
         energy_limited_count: Ticks the injected-energy bound shortened the force.
         reversal_blocked_count: Ticks the reversal bound kept the force from flipping.
+        total_injected_energy_j: Net energy the device injected since the loop started
+            [J], the passivity observer's total (negative: the hand did more work).
+        contact_energy_j: The passivity controller's balance since the current contact
+            began [J] (held at or below zero; positive: a debt being absorbed).
+        credit_forgotten_j: Credit the controller forgot in free space [J].
+        passivity_removed_j: Predicted work the energy stages removed [J].
+        passivity_limited_count: Ticks the passivity controller shortened the force.
+        passivity_controller: The passivity controller runs.
     """
 
     sample: DeviceSample
@@ -204,6 +219,12 @@ class ServoOutput:
     injected_energy_j: float = 0.0
     energy_limited_count: int = 0
     reversal_blocked_count: int = 0
+    total_injected_energy_j: float = 0.0
+    contact_energy_j: float = 0.0
+    credit_forgotten_j: float = 0.0
+    passivity_removed_j: float = 0.0
+    passivity_limited_count: int = 0
+    passivity_controller: bool = False
 
     @classmethod
     def from_slots(cls, v: np.ndarray) -> 'ServoOutput':
@@ -242,6 +263,12 @@ class ServoOutput:
             injected_energy_j=float(v[S.INJECTED_ENERGY]),
             energy_limited_count=int(v[S.ENERGY_LIMITED_COUNT]),
             reversal_blocked_count=int(v[S.REVERSAL_BLOCKED_COUNT]),
+            total_injected_energy_j=float(v[S.TOTAL_INJECTED_ENERGY]),
+            contact_energy_j=float(v[S.CONTACT_ENERGY]),
+            credit_forgotten_j=float(v[S.CREDIT_FORGOTTEN]),
+            passivity_removed_j=float(v[S.PASSIVITY_REMOVED]),
+            passivity_limited_count=int(v[S.PASSIVITY_LIMITED_COUNT]),
+            passivity_controller=bool(v[S.PASSIVITY_CONTROLLER]),
         )
 
 

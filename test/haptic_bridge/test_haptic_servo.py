@@ -10,6 +10,7 @@ from haptic_bridge.device import DeviceFault
 from haptic_bridge.factory import DeviceSpec
 from haptic_bridge.mock import MockDevice, ScenarioConfig
 from haptic_bridge.servo_core import ServoConfig
+from haptic_bridge.servo_health import HealthLevel, run_summary, servo_health, start_report
 from haptic_bridge.servo_loop import ServoLoop, ServoOutput, interval_stats
 from haptic_bridge.servo_runners import ServoProcess, ServoThread
 from haptic_bridge.shared import SeqlockBlock, ServoShared, ServoState
@@ -173,6 +174,78 @@ def test_run_stops_and_reports_on_device_fault():
     assert summary['fault_names'] == ['HD_DEVICE_FAULT'] and summary['ticks'] > 100
 
 
+def _pulled_poke(controller):
+    """A stylus poking 2 mm along z at 2 Hz under a proxy held at z = 3 mm: 3/4 of a
+    cycle, rising first (the spring pulls it along its motion: energy into the hand),
+    ending after the downward swing (the hand's work: a credit); then 5 free-space ticks.
+    The loop, its output at the end of the contact and after the free ticks.
+    """
+    cfg = ServoConfig(stiffness_n_per_m=200.0, damping_ns_per_m=0.0, ramp_time_s=0.01,
+                      slew_rate_n_per_s=1000.0, passivity_controller=controller)
+    scen = ScenarioConfig(kind='poke', direction=(0.0, 0.0, 1.0), amplitude_m=0.002,
+                          frequency_hz=2.0)
+    loop, dev, shared, clock = _loop(cfg, scen)
+    for _ in range(375):
+        _step(loop, shared, clock, proxy=(0.0, 0.0, 0.003))
+    in_contact = ServoLoopOutput(shared)
+    for _ in range(5):
+        clock.t += T
+        shared.proxy.write(np.array([*dev.read().position, clock.t, 1.0]))   # free space
+        loop.tick()
+    return loop, in_contact, ServoLoopOutput(shared)
+
+
+def test_the_passivity_observer_and_controller_reach_output_health_and_summary():
+    """The limiter's figures travel through the output block to the bridge's diagnostics
+    values and into the exit summary: with the controller it acts (limited ticks, work
+    removed), the contact's balance stays at or below zero and its credit is forgotten in
+    free space; without it the same motion injects energy and nothing is limited.
+    """
+    loop, contact, out = _pulled_poke(True)
+    limiter = loop.core.safety.limiter
+    assert out.passivity_controller and contact.passivity_limited_count > 0
+    assert contact.passivity_removed_j > 0.0 and contact.contact_energy_j < 0.0   # a credit
+    assert contact.total_injected_energy_j < 0.0
+    assert out.contact_energy_j == 0.0 and out.credit_forgotten_j > 0.0
+    assert (out.passivity_limited_count, out.total_injected_energy_j, out.credit_forgotten_j,
+            out.passivity_removed_j) == (limiter.passivity_limited_ticks,
+                                         limiter.injected_energy_j, limiter.credit_forgotten_j,
+                                         limiter.passivity_removed_j)
+    values = servo_health(out, *shared_ticks(loop), config=loop.config,
+                          device_info=loop.info()).values
+    assert values['passivity_controller'] == 'True'
+    assert int(values['passivity_limited_ticks']) == limiter.passivity_limited_ticks
+    assert float(values['injected_energy_total_j']) == pytest.approx(
+        limiter.injected_energy_j, abs=1e-5)
+    assert float(values['credit_forgotten_j']) == pytest.approx(
+        limiter.credit_forgotten_j, abs=1e-5)
+    summary = loop.summary()
+    assert summary['passivity_controller'] is True
+    assert summary['passivity_limited_ticks'] == limiter.passivity_limited_ticks > 0
+    assert (summary['injected_energy_j'], summary['contact_energy_j'],
+            summary['credit_forgotten_j']) == (limiter.injected_energy_j, 0.0,
+                                               limiter.credit_forgotten_j)
+    top = run_summary(summary, {}, wall_s=1.0)
+    assert top['injected_energy_j'] == limiter.injected_energy_j
+    assert top['passivity_limited_ticks'] == limiter.passivity_limited_ticks
+    assert 'passivity controller on' in start_report(
+        loop.info(), kind='mock', mode='thread', realtime_requested=False)[0][1]
+
+    off_loop, off_contact, off = _pulled_poke(False)
+    assert not off.passivity_controller and off.passivity_limited_count == 0
+    # The spring handed the rising stylus the energy the controller removed.
+    assert off.passivity_removed_j == 0.0 and off_contact.total_injected_energy_j \
+        - contact.total_injected_energy_j > 0.5 * contact.passivity_removed_j
+    assert off_loop.summary()['passivity_limited_ticks'] == 0
+    report = start_report(off_loop.info(), kind='mock', mode='thread', realtime_requested=False)
+    assert 'passivity controller off' in report[0][1] and report[1][0] is HealthLevel.WARN
+
+
+def shared_ticks(loop):
+    intervals, work, _ = loop.shared.recent_ticks()
+    return intervals, work
+
+
 def test_interval_stats():
     iv = np.array([1e-3] * 98 + [3e-3, 6e-3])
     s = interval_stats(iv)
@@ -248,6 +321,11 @@ def test_servo_thread_with_mock_press():
         summary = runner.stop()
     assert summary['ticks'] > 0 and summary['peak_force_n'] == pytest.approx(0.3, abs=1e-6)
     assert np.all(runner.device.last_force == 0.0)
+    # The hand pressed against the spring: it gave energy, the device none (the observer).
+    out = runner.latest()
+    assert summary['passivity_controller'] is True and out.passivity_controller
+    assert summary['injected_energy_j'] == out.total_injected_energy_j <= 0.0
+    assert summary['contact_energy_j'] == out.contact_energy_j <= 0.0
 
 
 def test_servo_process_with_mock_writes_force_record(tmp_path):
@@ -268,10 +346,12 @@ def test_servo_process_with_mock_writes_force_record(tmp_path):
 
         assert _wait(pulled)
         assert runner.alive and runner.poll_events() == []
+        assert runner.latest().passivity_controller    # the slot crossed the process
     finally:
         summary = runner.stop()
         runner.close()
     assert summary['ticks'] > 0 and summary['fault'] == ''
+    assert summary['passivity_controller'] is True and summary['passivity_limited_ticks'] == 0
     data = np.loadtxt(record, delimiter=',', skiprows=1)
     assert (
         data.shape[1] == 4
