@@ -95,7 +95,12 @@ def _rise(hd, hd_path, **config):
         time.sleep(0.01)
     finally:
         runner.stop()
-    return runner.loop.core.safety.limiter
+    limiter, out, summary = runner.loop.core.safety.limiter, runner.latest(), runner.summary
+    # What the bridge reads (the output block, the exit summary) is the limiter's.
+    assert out.passivity_limited_count == summary['passivity_limited_ticks'] \
+        == limiter.passivity_limited_ticks
+    assert out.total_injected_energy_j == summary['injected_energy_j'] == limiter.injected_energy_j
+    return limiter
 
 
 def test_hd_servo_callback_runs_the_passivity_controller(hd, hd_path):
