@@ -217,6 +217,10 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
         assert status.name == 'haptic_bridge: servo loop'
         assert values['stale'] == 'True' and values['proxy_dropped'] == '3'
         assert float(values['tick_interval_median_ms']) > 0.0
+        # The passivity observer's figures: the stylus held still, so no work either way.
+        assert values['passivity_controller'] == 'True'
+        assert values['passivity_limited_ticks'] == '0'
+        assert float(values['injected_energy_total_j']) == 0.0 == float(values['contact_energy_j'])
         assert node.runner.alive
         node.destroy_node()
         destroyed = True
@@ -230,6 +234,9 @@ def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
     assert summary['proxy_dropped'] == 3 and summary['wrenches_published'] > 0
     assert summary['peak_force_n'] == pytest.approx(0.4, abs=1e-6)
     assert summary['fault'] == '' and summary['servo_mode'] == 'process'
+    assert summary['injected_energy_j'] == 0.0 and summary['passivity_limited_ticks'] == 0
+    assert summary['servo']['passivity_controller'] is True
+    assert summary['device_info']['passivity_controller'] is True
     assert node.summary == summary
 
 
@@ -329,3 +336,4 @@ def test_an_old_parameter_name_is_still_accepted_with_a_warning(ros, capfd):
         node.destroy_node()
     err = capfd.readouterr().err
     assert "'stiffness_n_per_m' is deprecated: use 'coupling.stiffness_n_per_m'" in err, err
+    assert 'passivity controller on' in err, err          # the start report says so
