@@ -443,6 +443,10 @@ def main(argv=None) -> int:
         f'missed {g(b, "missed_ticks", "{}")}, gaps > 5 ms {g(b, "gaps_over_5ms", "{}")}'
     )
     print(
+        f'passivity       device injected {g(b, "injected_energy_j")} J net into the hand; '
+        f'the controller shortened the force on {g(b, "passivity_limited_ticks", "{}")} ticks'
+    )
+    print(
         f'exit codes      simulator {sim_rc}, haptic_bridge {bridge_rc}; logs and summaries in '
         f'{args.out}'
     )
