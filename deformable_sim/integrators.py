@@ -498,12 +498,14 @@ class CompiledImplicitEuler(ImplicitEuler):
     C); two are 0.33 % off. A tighter budget is cheaper but breaks what the schemes
     promise: with at most 10 PCG iterations the liver's volume under gravity varies
     by 0.016 % (scheme A) and 0.041 % (C_rigid) instead of 1e-4 %, and the step is
-    1.5 % off with A (benchmarks real_meshes). Errors below about 0.3 % are not
-    resolved on that liver: its Newton iterates do not converge (measured from the
-    state after 5 steps with exact solves: iterations 4 to 11 alternate between two
-    velocities 0.09 m/s apart, of 0.9 m/s, at light nodes among compressed springs,
-    whose negative transverse stiffness the Hessian here clamps to 0), so 3 and 6 converged
-    Newton iterations are 0.37 % and 0.60 % off the 4-iteration reference.
+    1.5 % off with A (benchmarks real_meshes). The liver's Newton iterates do not
+    converge (measured from the state after 5 steps with exact solves: iterations 4 to
+    11 alternate between two velocities 0.09 m/s apart, of 0.9 m/s, at light nodes among
+    compressed springs, whose negative transverse stiffness the Hessian here clamps to 0;
+    3 and 6 such iterations are 0.37 % and 0.60 % off the 4-iteration reference);
+    damped ones (step 0.7 after the first) converge from that state (residual 1.5e-3 to
+    1.4e-7 in 19 iterations), and the 4-iteration reference is 0.09 % from 30 damped
+    iterations per step: errors below about 0.1 % are not resolved.
 
     Args:
         model: the body.
