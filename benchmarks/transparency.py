@@ -44,6 +44,21 @@ press and tip only), the spectral RMS of the rendered normal force at the simula
 depth beyond the simulator's proxy, max over the simulator's replies; the truth's is
 that of the tool at the device point), and the energy the device injected (sum of
 F . v dt; > 0: into the hand).
+
+Measured (2026-12-16, ``python -m benchmarks transparency --out DIR``, 2-core shared
+machine, 689 s): on the liver's press_hold the rendered force is 95 % (local_model) and
+100 % (today) RMS off the truth (67 / 71 % of its peak), felt 108 / 106 N/m against the
+tissue's 51 N/m; slide 220 / 235 %. The error is the simulator's reply, not the servo:
+the reply force is the proxy's penalty against the surface *before* the body step, a
+damper of about k_pen_total h at 300 Hz on top of the tissue (the reply at 1 kHz with the
+tool at the device is 0.39 N where the body is pushed with 0.15 N). The local model
+takes the 300 Hz band from 0.74 mN (today) to 0.065 mN (truth 0.09 mN). Penetration on
+the liver 1.6 mm (press_hold) and 1.15 mm (slide) at k = 200 N/m; 0.2 / 0.15 mm with the
+simulator's proxy solved at k_c = 5000 N/m (whose pre-step reply is then 3.4x worse,
+342 %). With a reply that is the body's end-of-step reaction (``body_reply_stiff_sim``,
+an emulation) the liver's press_hold is 7.2 % RMS off (5.1 % of peak; 6.7 % with servo
+damping 0), felt 50.0 N/m against 51.1, penetration 0.03 mm; slide 36 % (26 % with b =
+0); the sphere (642 nodes, 0.03 N at 3 mm) 30 % / 99 %.
 """
 from __future__ import annotations
 
@@ -93,6 +108,9 @@ SCHEMES = [
      "as local_model_stiff_sim, with a simulator whose reply is the body's end-of-step "
      "reaction (BodyReactionReply: an emulation, not the product's Scene)",
      ServoConfig(), STIFF_SIM_COUPLING_N_PER_M, 'body_reaction'),
+    ('body_reply_stiff_sim_b0', 'as body_reply_stiff_sim, servo damping b = 0 (the truth has '
+     'no coupling damper)', ServoConfig(damping_ns_per_m=0.0), STIFF_SIM_COUPLING_N_PER_M,
+     'body_reaction'),
 ]
 
 
