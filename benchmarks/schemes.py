@@ -141,7 +141,7 @@ def run(out: str, quick: bool, meshes_dir: str, only=None) -> BenchmarkOutput:
     bo = BenchmarkOutput('schemes', out, quick=quick)
     bo.results['meshes_dir'] = meshes_dir
     forces = (0.5,) if quick else (0.1, 0.5)
-    steps = 60 if quick else 100
+    steps = 30 if quick else 100
     names = only or (QUICK_MESHES if quick else [m[0] for m in MESHES])
     material = Material.tissue()
     runs, skipped = [], []
