@@ -46,7 +46,7 @@ that of the tool at the device point), and the energy the device injected (sum o
 F . v dt; > 0: into the hand).
 
 Measured (2026-12-16, ``python -m benchmarks transparency --out DIR``, 2-core shared
-machine, 689 s): on the liver's press_hold the rendered force is 95 % (local_model) and
+machine, 7.5-11.5 min): on the liver's press_hold the rendered force is 95 % (local_model) and
 100 % (today) RMS off the truth (67 / 71 % of its peak), felt 108 / 106 N/m against the
 tissue's 51 N/m; slide 220 / 235 %. The error is the simulator's reply, not the servo:
 the reply force is the proxy's penalty against the surface *before* the body step, a
