@@ -25,7 +25,10 @@ released: only its springs go.
 In :attr:`Interaction.CONTACT` the tool position drives the proxy and the reply
 is the proxy and the coupling force k (proxy - tool), both in the device frame; in
 :attr:`Interaction.FORCE` the user's force pushes the node nearest the tool and the
-reply is that node and the reaction. :meth:`Scene.refine` rebuilds simulation,
+reply is that node and the reaction. With ``reply_force='body_reaction'``
+(:class:`ReplyForce`) a contact reply's force is instead each tool's springs' reaction
+on the body after the step, and its proxy the tool point + force / k_c.
+:meth:`Scene.refine` rebuilds simulation,
 tools and anchors on a refined mesh keeping the state, within the scene's
 :class:`RefineLimits`; :meth:`Scene.reset` puts the body back at rest;
 :meth:`Scene.configure` and :meth:`Scene.set_coupling_stiffness` are the live settings.
@@ -65,9 +68,9 @@ from .refine import refine_model
 from .simulation import Simulation, SimulationDiverged
 from .transform import DeviceToScene
 
-__all__ = ['Interaction', 'Shape', 'BodySpec', 'build_body', 'StepReply', 'SceneCounters',
-           'Refinement', 'RefineLimits', 'StepWorkExceeded', 'SceneTool', 'merge_attachments',
-           'Scene']
+__all__ = ['Interaction', 'ReplyForce', 'Shape', 'BodySpec', 'build_body', 'StepReply',
+           'SceneCounters', 'Refinement', 'RefineLimits', 'StepWorkExceeded', 'SceneTool',
+           'merge_attachments', 'tool_reaction', 'Scene']
 
 STEP_WINDOW = 10_000
 """Steps the rolling step statistics keep (33 s at 300 Hz): they follow the latest steps."""
@@ -116,6 +119,19 @@ class Interaction(enum.Enum):
     """The device pose drives a sphere tool; the reply is the proxy and the coupling force."""
     FORCE = 'force'
     """The user's force pushes the node nearest the device point."""
+
+
+class ReplyForce(enum.Enum):
+    """What a contact reply's force is (:class:`Scene` ``reply_force``)."""
+
+    PROXY = 'proxy'
+    """k_c (proxy - tool), the god-object proxy solved against the surface before the
+    body step: a moving tool's reply carries, on top of the tissue's force, about the
+    penalty times its advance in one step (a numerical damper of ~k_pen h)."""
+    BODY_REACTION = 'body_reaction'
+    """The tool's contact springs' reaction on the body at the end of the step
+    (:func:`tool_reaction`); the proxy is the tool point + force / k_c, so the reply is
+    still k_c (proxy - tool) and the contact model's proxy is that proxy."""
 
 
 @dataclass
@@ -281,6 +297,18 @@ def merge_attachments(controls, out: Control) -> None:
     out.set_attachments(uniq[keep], target[keep] / k_node[keep, None], k_node[keep])
 
 
+def tool_reaction(control: Control, q: np.ndarray) -> np.ndarray:
+    """The body's reaction on a tool [N] (3,): minus its attachment springs' forces on the
+    nodes, ``-sum k_i (target_i - q_i)``, at positions ``q`` [m] (N, 3) (scene frame).
+
+    ``control`` is one tool's own (:attr:`SceneTool.control`), so only its springs count.
+    """
+    nodes = control.attach_nodes
+    if nodes.size == 0:
+        return np.zeros(3)
+    return -(control.attach_stiffness[:, None] * (control.attach_target - q[nodes])).sum(0)
+
+
 def _friction_copy(friction):
     """A fresh CoulombFriction with ``friction``'s coefficients (None: None)."""
     return None if friction is None else CoulombFriction(friction.static, friction.kinetic)
@@ -306,6 +334,11 @@ class Scene:
             above; :meth:`add_tool` adds others); default one tool named ''.
         tool_offsets_m: per tool, its device origin's offset in the scene from
             ``transform`` [m], (T, 3); default none.
+        reply_force: contact mode, every tool: :class:`ReplyForce` (or its value):
+            'proxy' (default) the god-object's k_c (proxy - tool) solved before the body
+            step; 'body_reaction' the tool's springs' reaction on the body after the step,
+            with the proxy at tool + force / k_c (in the reply and its contact model).
+            Force mode's reply is the reaction to the user's force either way.
 
     Raises:
         ValueError: an argument the core refuses (the message names it).
@@ -318,8 +351,10 @@ class Scene:
                  contact_stiffness_n_per_m: float = 2000.0,
                  coupling_stiffness_n_per_m: float = 200.0,
                  refine_limits: Optional[RefineLimits] = None,
-                 tool_names: Sequence[str] = ('',), tool_offsets_m=None):
+                 tool_names: Sequence[str] = ('',), tool_offsets_m=None,
+                 reply_force: ReplyForce | str = ReplyForce.PROXY):
         self.interaction = check_choice('interaction', interaction, Interaction)
+        self.reply_force = check_choice('reply_force', reply_force, ReplyForce)
         self.integrator_options = dict(integrator_options or {})
         self.sim = Simulation(model, make_integrator(integrator, model,
                                                      **self.integrator_options))
@@ -487,13 +522,24 @@ class Scene:
         if answer is None:
             return StepReply(stats=stats)
         proxy_scene, force_scene, in_contact = answer
+        reaction_proxy = None
+        if (in_contact and tool.contact_input is not None
+                and self.reply_force is ReplyForce.BODY_REACTION):
+            force_scene = tool_reaction(tool.control, self.sim.state.particle_q)
+            proxy_scene = reaction_proxy = (tool.contact_input[1]
+                                            + force_scene / tool.contact.k_coupling)
         proxy = tool.transform.point_to_device(proxy_scene)
         force = tool.transform.force_to_device(force_scene)
         if not (np.all(np.isfinite(proxy)) and np.all(np.isfinite(force))):
             return StepReply(stats=stats, problem='non-finite proxy or force')
-        return StepReply(proxy, force, in_contact, stats, contact=self._contact_model(tool, dt))
+        return StepReply(proxy, force, in_contact, stats,
+                         contact=self._contact_model(tool, dt, reaction_proxy))
 
-    def _contact_model(self, tool: SceneTool, dt: float) -> Optional[ContactModel]:
+    def _contact_model(self, tool: SceneTool, dt: float,
+                       proxy_scene: Optional[np.ndarray] = None) -> Optional[ContactModel]:
+        """The tool's contact model in the device frame; ``proxy_scene`` [m] (3,), if given,
+        replaces the god-object's proxy (plane, normal and stiffness stay the god-object's).
+        """
         if tool.contact_input is None:
             return None
         res, device = tool.contact_input
@@ -501,6 +547,8 @@ class Scene:
             tool.stiffness = LocalStiffness(self.model)
         model = build_contact_model(res, device, self.sim.state.particle_q, tool.control,
                                     tool.contact, tool.stiffness, dt)
+        if proxy_scene is not None and model.in_contact:
+            model.proxy = np.array(proxy_scene, dtype=np.float64)
         return contact_model_to_device(model, tool.transform)
 
     def set_friction(self, static: float, kinetic: float, tool=None) -> None:
@@ -777,6 +825,7 @@ class Scene:
                'tool': {'radius_m': self.tool.radius,
                         'contact_stiffness_n_per_m': self.tool.k_contact},
                'coupling_stiffness_n_per_m': self.tool.k_coupling,
+               'reply_force': self.reply_force.value,
                'device_to_scene': self.transform.as_dict()}
         if len(self.tools) > 1:
             out['tools'] = {t.name: {'radius_m': t.contact.radius,

@@ -1,0 +1,92 @@
+"""Scene reply_force='body_reaction': the reply is the body's reaction after the step."""
+import numpy as np
+import pytest
+
+from deformable_sim.model import Material
+from deformable_sim.scene import BodySpec, ReplyForce, Scene, build_body
+from deformable_sim.transform import DeviceToScene
+
+DT = 1.0 / 300.0
+RADIUS = 0.05
+OPTIONS = {'newton_iterations': 1, 'cg_tolerance': 1e-3}
+LEFT_IN = np.array([-(RADIUS - 0.003), 0.0, 0.0])    # tool centre 8 mm into the -x side (r = 5 mm)
+RIGHT_IN = -LEFT_IN
+
+
+@pytest.fixture(scope='module')
+def model():
+    return build_body(BodySpec(subdivisions=2, size_m=RADIUS),
+                      Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0)))
+
+
+def _springs_reaction(control, q):
+    """-sum k_i (target_i - q_i) over the springs of ``control`` at q, written out."""
+    total = np.zeros(3)
+    for node, target, k in zip(control.attach_nodes, control.attach_target,
+                               control.attach_stiffness):
+        total -= k * (target - q[node])
+    return total
+
+
+def test_the_reply_is_the_springs_reaction_after_the_step_in_the_device_frame(model):
+    # A turned, scaled device: the reply goes through force_to_device / point_to_device.
+    transform = DeviceToScene((0.01, 0.0, 0.0), (0.0, 0.0, np.sin(0.3), np.cos(0.3)),
+                              scale=2.0, force_scale=0.5)
+    scene = Scene(model, integrator='implicit_euler', integrator_options=OPTIONS,
+                  transform=transform, coupling_stiffness_n_per_m=5000.0,
+                  reply_force='body_reaction')
+    assert scene.reply_force is ReplyForce.BODY_REACTION
+    device = transform.point_to_device(np.array([0.0, 0.0, RADIUS - 0.002]))   # 7 mm in
+    for _ in range(10):
+        reply = scene.step(device, None, DT)
+    assert reply.in_contact
+    q = scene.sim.state.particle_q                      # after the step
+    reaction = _springs_reaction(scene.tools[0].control, q)
+    np.testing.assert_allclose(reply.force_device, transform.force_to_device(reaction),
+                               rtol=1e-12, atol=1e-15)
+    assert reaction[2] > 0.5 * np.linalg.norm(reaction)   # out of the (irregular) top
+    # The proxy is the tool point + force / k_c, in the reply and in its contact model.
+    k_device = transform.force_scale * transform.scale * 5000.0
+    np.testing.assert_allclose(reply.proxy_device - device, reply.force_device / k_device,
+                               rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(reply.contact.proxy, reply.proxy_device, rtol=1e-12)
+    assert reply.contact.coupling_stiffness_n_per_m == pytest.approx(k_device)
+    # Not the god-object's pre-step reply.
+    god = scene.tools[0].contact.proxy
+    proxy_force = transform.force_to_device(5000.0 * (god - transform.point_to_scene(device)))
+    assert not np.allclose(proxy_force, reply.force_device, rtol=1e-3)
+    assert scene.describe()['reply_force'] == 'body_reaction'
+
+
+def test_each_tool_gets_its_own_springs_reaction(model):
+    scene = Scene(model, integrator='implicit_euler', integrator_options=OPTIONS,
+                  tool_names=('left', 'right'), reply_force=ReplyForce.BODY_REACTION)
+    for _ in range(12):
+        left, right = scene.step_tools([(LEFT_IN, None), (RIGHT_IN + [0, 0, 0.001], None)], DT)
+    q = scene.sim.state.particle_q
+    for tool, reply, inward in ((scene.tools[0], left, 1.0), (scene.tools[1], right, -1.0)):
+        np.testing.assert_allclose(reply.force_device, _springs_reaction(tool.control, q),
+                                   rtol=1e-12, atol=1e-15)
+        f = reply.force_device
+        assert reply.in_contact and inward * f[0] < -0.9 * np.linalg.norm(f)   # opposes its press
+    # Not the merged springs' total: each tool only its own.
+    total = _springs_reaction(scene.sim.control, q)
+    np.testing.assert_allclose(left.force_device + right.force_device, total, rtol=1e-9,
+                               atol=1e-12)
+    assert abs(total[0]) < 0.5 * abs(left.force_device[0])
+
+
+def test_a_free_tool_keeps_its_point_as_proxy(model):
+    scene = Scene(model, integrator='implicit_euler', integrator_options=OPTIONS,
+                  reply_force='body_reaction')
+    out = np.array([0.0, 0.0, RADIUS + 0.05])
+    reply = scene.step(out, None, DT)
+    assert reply.answered and not reply.in_contact
+    np.testing.assert_array_equal(reply.force_device, 0.0)
+    np.testing.assert_array_equal(reply.proxy_device, out)
+
+
+def test_an_unknown_reply_force_is_refused_naming_the_choices(model):
+    with pytest.raises(ValueError, match=r"reply_force must be one of 'proxy', 'body_reaction'"):
+        Scene(model, reply_force='reaction')
+    assert Scene(model).reply_force is ReplyForce.PROXY
