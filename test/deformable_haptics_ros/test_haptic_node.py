@@ -8,7 +8,6 @@ import time
 
 import numpy as np
 import pytest
-import yaml
 
 import ros_runtime as rt
 from ros_runtime.msgs import (
@@ -23,6 +22,7 @@ from ros_runtime.msgs import (
 from deformable_haptics_ros import bridge_node as bridge
 from deformable_haptics_ros.bridge_node import PARAMETERS, HapticBridgeNode
 from haptic_bridge import ServoMode
+from launch_helpers import config_sections
 from repo_paths import ROOT, HD_DOUBLE
 
 CONFIG = os.path.join(ROOT, 'config', 'haptic_bridge.yaml')
@@ -111,19 +111,8 @@ def _spin_until(nodes, predicate, timeout_s=WAIT_S, each=None):
     return predicate()
 
 
-def _flatten(d, prefix=''):
-    out = {}
-    for key, value in d.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f'{prefix}{key}.'))
-        else:
-            out[f'{prefix}{key}'] = value
-    return out
-
-
 def test_yaml_defaults_match_declared_parameters():
-    with open(CONFIG) as fh:
-        params = _flatten(yaml.safe_load(fh)['haptic_bridge']['ros__parameters'])
+    params = config_sections('haptic_bridge.yaml')['haptic_bridge']
     assert set(params) == set(PARAMETERS)
     for name, value in params.items():
         default = PARAMETERS[name].default

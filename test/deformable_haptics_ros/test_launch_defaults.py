@@ -6,42 +6,20 @@ geometry of that default press without ROS: the mock press path in the device
 frame, taken to the scene by the simulator's device_to_scene transform,
 against the simulator's default body and tool radius.
 """
-import os
-
-import numpy as np
 import pytest
-import trimesh
-import yaml
 
 from deformable_haptics_ros.node_parameters import check_value
 from deformable_haptics_ros.simulator_parameters import PARAMETERS as SIM_PARAMETERS, scene_from
 from deformable_sim.mesh import winding_number
 from haptic_bridge.mock import Scenario, ScenarioConfig
-from repo_paths import CONFIG
-
-CONFIG = os.fspath(CONFIG)
-
-
-def _flatten(d, prefix=''):
-    out = {}
-    for key, value in d.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f'{prefix}{key}.'))
-        else:
-            out[f'{prefix}{key}'] = value
-    return out
-
-
-def _params(file, node):
-    with open(os.path.join(CONFIG, file)) as fh:
-        return _flatten(yaml.safe_load(fh)[node]['ros__parameters'])
+from launch_helpers import config_sections, surface_distance
 
 
 @pytest.fixture(scope='module')
 def scene():
     """Default body (rest mesh), tool radius and device-to-scene transform."""
     p = {name: spec.default for name, spec in SIM_PARAMETERS.items()}
-    p.update(_params('simulator.yaml', 'simulator'))
+    p.update(config_sections('simulator.yaml')['simulator'])
     p = {name: check_value(name, SIM_PARAMETERS[name], value) if name in SIM_PARAMETERS
          else value for name, value in p.items()}
     scene = scene_from(p)
@@ -52,23 +30,17 @@ def scene():
 @pytest.fixture(scope='module')
 def press():
     """Start and end of the default press, device frame [m]."""
-    b = _params('haptic_bridge.yaml', 'haptic_bridge')
+    b = config_sections('haptic_bridge.yaml')['haptic_bridge']
     config = ScenarioConfig(kind=Scenario.PRESS, point=b['mock.point'],
                             direction=b['mock.direction'], depth_m=b['mock.depth_m'])
     return config.point, config.point + config.depth_m * config.direction
-
-
-def _surface_distance(vertices, faces, point):
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    _, distance, _ = trimesh.proximity.closest_point_naive(mesh, np.asarray([point]))
-    return float(distance[0])
 
 
 def test_default_press_starts_with_the_tool_clear_of_the_object(scene, press):
     vertices, faces, tool_radius, transform = scene
     start = transform.point_to_scene(press[0])
     assert winding_number(vertices, faces, start) == pytest.approx(0.0, abs=1e-6)  # outside
-    assert _surface_distance(vertices, faces, start) > tool_radius  # not even touching
+    assert surface_distance(vertices, faces, start) > tool_radius  # not even touching
 
 
 def test_default_press_ends_inside_the_object(scene, press):
@@ -77,4 +49,4 @@ def test_default_press_ends_inside_the_object(scene, press):
     assert winding_number(vertices, faces, end) == pytest.approx(1.0, abs=1e-6)   # inside
     # The tool centre ends deeper than its own radius: the god-object proxy stays on the
     # surface, so the coupling spring is stretched and the feedback force is not zero.
-    assert _surface_distance(vertices, faces, end) > tool_radius
+    assert surface_distance(vertices, faces, end) > tool_radius

@@ -6,11 +6,7 @@ description is built by the ``ros2`` CLI's own Python (which has ``launch`` and
 the rviz2 Node action is checked: present, run only with ``rviz:=true``, with
 ``-d`` naming the installed rviz/teleop.rviz (or ``rviz_config``).
 """
-import json
-import os
 import pathlib
-import shutil
-import subprocess
 import textwrap
 
 import pytest
@@ -19,6 +15,7 @@ from ros_required import require_ros
 
 require_ros(__name__, need_cli=True)
 
+from launch_helpers import run_launch_probe  # noqa: E402
 from repo_paths import ROOT  # noqa: E402
 
 LAUNCH = pathlib.Path(ROOT) / 'launch' / 'teleop.launch.py'
@@ -62,27 +59,10 @@ PROBE = textwrap.dedent("""
 """)
 
 
-def _ros_python() -> str:
-    first = pathlib.Path(shutil.which('ros2')).read_text().splitlines()[0]
-    return first[2:].strip() if first.startswith('#!') else 'python3'
-
-
 @pytest.fixture(scope='module')
 def launch_probe(tmp_path_factory):
     """What the launch description holds, built with a package prefix of this checkout."""
-    prefix = tmp_path_factory.mktemp('prefix')
-    index = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages'
-    index.mkdir(parents=True)
-    (index / 'deformable_haptics').write_text('')
-    share = prefix / 'share' / 'deformable_haptics'
-    shutil.copytree(pathlib.Path(ROOT) / 'rviz', share / 'rviz')
-    env = dict(os.environ)
-    env['AMENT_PREFIX_PATH'] = os.pathsep.join(
-        p for p in (str(prefix), env.get('AMENT_PREFIX_PATH', '')) if p)
-    proc = subprocess.run([_ros_python(), '-c', PROBE, str(LAUNCH)], env=env,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(proc.stdout.strip().splitlines()[-1]), share
+    return run_launch_probe(PROBE, LAUNCH, tmp_path_factory.mktemp('prefix'), ['rviz'])
 
 
 def _rviz(nodes):

@@ -13,35 +13,17 @@ import os
 
 import numpy as np
 import pytest
-import trimesh
-import yaml
 
 from deformable_haptics_ros.bridge_parameters import PARAMETERS as BRIDGE_PARAMETERS
 from deformable_haptics_ros.node_parameters import check_value
 from deformable_haptics_ros.simulator_parameters import PARAMETERS as SIM_PARAMETERS, scene_from
 from deformable_sim.mesh import winding_number
 from haptic_bridge.mock import Scenario, ScenarioConfig
-from repo_paths import CONFIG, ROOT
+from launch_helpers import config_sections, surface_distance
+from repo_paths import ROOT
 from ros_runtime.rosargs import node_selector_matches
 
-CONFIG = os.fspath(CONFIG)
 LAUNCH = os.path.join(ROOT, 'launch', 'bimanual.launch.py')
-
-
-def _flatten(d, prefix=''):
-    out = {}
-    for key, value in d.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f'{prefix}{key}.'))
-        else:
-            out[f'{prefix}{key}'] = value
-    return out
-
-
-def _sections(file):
-    with open(os.path.join(CONFIG, file)) as fh:
-        return {key: _flatten(value['ros__parameters'])
-                for key, value in yaml.safe_load(fh).items()}
 
 
 def _launch_tools():
@@ -56,32 +38,26 @@ def _launch_tools():
 @pytest.fixture(scope='module')
 def scene():
     p = {name: spec.default for name, spec in SIM_PARAMETERS.items()}
-    p.update(_sections('simulator.yaml')['simulator'])
-    p.update(_sections('bimanual_simulator.yaml')['simulator'])
+    p.update(config_sections('simulator.yaml')['simulator'])
+    p.update(config_sections('bimanual_simulator.yaml')['simulator'])
     p = {name: check_value(name, SIM_PARAMETERS[name], value) for name, value in p.items()}
     return scene_from(p)
 
 
 def _press(tool):
     b = {name: spec.default for name, spec in BRIDGE_PARAMETERS.items()}
-    b.update(_sections('bimanual_bridges.yaml')[f'/{tool}/haptic_bridge'])
+    b.update(config_sections('bimanual_bridges.yaml')[f'/{tool}/haptic_bridge'])
     assert Scenario(b['mock.scenario']) is Scenario.PRESS
     config = ScenarioConfig(kind=Scenario.PRESS, point=b['mock.point'],
                             direction=b['mock.direction'], depth_m=b['mock.depth_m'])
     return config.point, config.point + config.depth_m * config.direction
 
 
-def _surface_distance(vertices, faces, point):
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    _, distance, _ = trimesh.proximity.closest_point_naive(mesh, np.asarray([point]))
-    return float(distance[0])
-
-
 def test_the_files_name_declared_parameters_and_the_namespaced_bridges():
     tools = _launch_tools()
-    assert set(_sections('bimanual_simulator.yaml')['simulator']) <= set(SIM_PARAMETERS)
-    assert _sections('bimanual_simulator.yaml')['simulator']['tools.names'] == tools
-    bridges = _sections('bimanual_bridges.yaml')
+    assert set(config_sections('bimanual_simulator.yaml')['simulator']) <= set(SIM_PARAMETERS)
+    assert config_sections('bimanual_simulator.yaml')['simulator']['tools.names'] == tools
+    bridges = config_sections('bimanual_bridges.yaml')
     assert set(bridges) == {f'/{tool}/haptic_bridge' for tool in tools}
     for key, values in bridges.items():
         assert set(values) <= set(BRIDGE_PARAMETERS), key
@@ -99,8 +75,8 @@ def test_each_press_starts_clear_of_the_body_and_ends_inside_on_its_side(scene, 
     transform = scene.tools[index].transform
     start, end = (transform.point_to_scene(p) for p in _press(tool))
     assert winding_number(vertices, faces, start) == pytest.approx(0.0, abs=1e-6)  # outside
-    assert _surface_distance(vertices, faces, start) > radius            # not even touching
+    assert surface_distance(vertices, faces, start) > radius            # not even touching
     assert winding_number(vertices, faces, end) == pytest.approx(1.0, abs=1e-6)    # inside
-    assert _surface_distance(vertices, faces, end) > radius    # the proxy stays behind
+    assert surface_distance(vertices, faces, end) > radius    # the proxy stays behind
     # The two hands press opposite sides and never meet: left ends at x < 0, right x > 0.
     assert np.sign(end[0]) == (-1.0 if tool == 'left' else 1.0)

@@ -9,11 +9,7 @@ namespace, and, resolving each node's parameter files with rcl's node-selector
 rules (ros_runtime.rosargs), each bridge gets its own side's press and the
 simulator the two tools.
 """
-import json
-import os
 import pathlib
-import shutil
-import subprocess
 import textwrap
 
 import pytest
@@ -22,6 +18,7 @@ from ros_required import require_ros
 
 require_ros(__name__, need_cli=True)
 
+from launch_helpers import run_launch_probe  # noqa: E402
 from repo_paths import ROOT  # noqa: E402
 from ros_runtime.rosargs import load_params_sections, node_selector_matches  # noqa: E402
 
@@ -54,27 +51,11 @@ PROBE = textwrap.dedent("""
 """)
 
 
-def _ros_python() -> str:
-    first = pathlib.Path(shutil.which('ros2')).read_text().splitlines()[0]
-    return first[2:].strip() if first.startswith('#!') else 'python3'
-
-
 @pytest.fixture(scope='module')
 def nodes(tmp_path_factory):
     """The launch's nodes: executable, fully qualified name, parameter files in order."""
-    prefix = tmp_path_factory.mktemp('prefix')
-    index = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages'
-    index.mkdir(parents=True)
-    (index / 'deformable_haptics').write_text('')
-    share = prefix / 'share' / 'deformable_haptics'
-    shutil.copytree(pathlib.Path(ROOT) / 'config', share / 'config')
-    env = dict(os.environ)
-    env['AMENT_PREFIX_PATH'] = os.pathsep.join(
-        p for p in (str(prefix), env.get('AMENT_PREFIX_PATH', '')) if p)
-    proc = subprocess.run([_ros_python(), '-c', PROBE, str(LAUNCH)], env=env,
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return json.loads(proc.stdout.strip().splitlines()[-1]), share / 'config'
+    found, share = run_launch_probe(PROBE, LAUNCH, tmp_path_factory.mktemp('prefix'), ['config'])
+    return found, share / 'config'
 
 
 def _parameters(node) -> dict:
