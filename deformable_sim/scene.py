@@ -131,7 +131,9 @@ class ReplyForce(enum.Enum):
     BODY_REACTION = 'body_reaction'
     """The tool's contact springs' reaction on the body at the end of the step
     (:func:`tool_reaction`); the proxy is the tool point + force / k_c, so the reply is
-    still k_c (proxy - tool) and the contact model's proxy is that proxy."""
+    still k_c (proxy - tool) and the contact model's proxy is that proxy. A reaction that
+    pulls the tool into the body (against the god-object's push; the body rebounding
+    after a sudden press) is answered with no force: a contact does not pull."""
 
 
 @dataclass
@@ -525,9 +527,13 @@ class Scene:
         reaction_proxy = None
         if (in_contact and tool.contact_input is not None
                 and self.reply_force is ReplyForce.BODY_REACTION):
+            res, device = tool.contact_input
             force_scene = tool_reaction(tool.control, self.sim.state.particle_q)
-            proxy_scene = reaction_proxy = (tool.contact_input[1]
-                                            + force_scene / tool.contact.k_coupling)
+            if float(force_scene @ (res.proxy - device)) < 0.0:
+                # The springs pull the tool in (the body rebounding from a sudden press):
+                # a contact cannot pull, the reply is no force.
+                force_scene = np.zeros(3)
+            proxy_scene = reaction_proxy = device + force_scene / tool.contact.k_coupling
         proxy = tool.transform.point_to_device(proxy_scene)
         force = tool.transform.force_to_device(force_scene)
         if not (np.all(np.isfinite(proxy)) and np.all(np.isfinite(force))):

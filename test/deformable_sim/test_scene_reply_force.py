@@ -76,6 +76,20 @@ def test_each_tool_gets_its_own_springs_reaction(model):
     assert abs(total[0]) < 0.5 * abs(left.force_device[0])
 
 
+def test_a_sudden_press_never_pulls_the_tool_in(model):
+    # 3 mm in at once: the body rebounds, the springs pull for a step or two; the reply
+    # does not (a contact cannot pull), and it settles where the proxy reply settles.
+    replies = {}
+    for reply_force in ('body_reaction', 'proxy'):
+        scene = Scene(model, coupling_stiffness_n_per_m=5000.0, reply_force=reply_force)
+        replies[reply_force] = [scene.step(np.array([0.0, 0.0, RADIUS + 0.002]), None, DT)
+                                for _ in range(60)]
+    forces = np.array([r.force_device for r in replies['body_reaction']])
+    assert all(r.in_contact for r in replies['body_reaction'])
+    assert np.all(forces[:, 2] >= 0.0) and forces[-1, 2] > 0.0
+    assert forces[-1, 2] == pytest.approx(replies['proxy'][-1].force_device[2], rel=0.1)
+
+
 def test_a_free_tool_keeps_its_point_as_proxy(model):
     scene = Scene(model, integrator='implicit_euler', integrator_options=OPTIONS,
                   reply_force='body_reaction')
