@@ -3,6 +3,8 @@
 # (live): `ros2 param set` takes effect at once; (read-only): restart the node to change it.
 # The coupling stiffness is the bridge's (coupling.stiffness_n_per_m in haptic_bridge.yaml),
 # announced on haptic/coupling; tool.coupling_stiffness_n_per_m is ignored (one release).
+# tool.solve_coupling_n_per_m > 0 has the simulator solve with its own k_c instead (sent on
+# haptic/contact; for a bridge with coupling.local_model on, see docs/ARCHITECTURE.md).
 # Work per step is bounded: with integrator semi_implicit_euler, a material and rate_hz
 # whose stable explicit step needs more than max_substeps substeps per step are refused:
 # at start the node exits 2 naming the parameters, the substeps needed and the rate that
@@ -94,6 +96,10 @@ simulator:
       radius_m: 0.005
       # (live) contact penalty per triangle [N/m] [0.001, 10000000.0]
       contact_stiffness_n_per_m: 2000.0
+      # (read-only) the coupling k_c the simulator solves its proxy with [N/m]: 0 (the contract): the k the bridge announces on haptic/coupling; > 0: this k_c, announcements are not solved with, and haptic/contact carries it as the k_c of the reply (a stiff k_c, e.g. 5000 with tool.reply_force body_reaction, keeps the device within a fraction of a mm of the proxy: benchmarks transparency). The bridge renders it through its local model (coupling.local_model, on by default); a bridge with it off renders k (proxy - device) with its own k, k / k_c of the reply force, nearly none, and reads a proxy within coupling.free_space_tolerance_m as free space [0.0, 1000000.0]
+      solve_coupling_n_per_m: 0.0
+      # (read-only) what a contact reply's force is: proxy: k_c (proxy - tool) with the god-object proxy solved before the body step (a moving tool adds about the penalty x dt of damping); body_reaction: the contact springs' reaction on the body at the end of the step, the proxy at tool + force / k_c: proxy, body_reaction
+      reply_force: proxy
     contact:
       # (read-only) static Coulomb friction mu_s at the proxy (0: frictionless) [0.0, 10.0]
       friction_static: 0.0

@@ -1,7 +1,8 @@
 """The simulator node: parameters, subscriptions, timers and publishing around a Scene.
 
 Callbacks check (InputGate) and store the latest ``haptic/pose`` and, in force mode,
-``haptic/wrench``; ``haptic/coupling`` sets the stiffness the bridge renders. A timer
+``haptic/wrench``; ``haptic/coupling`` sets the stiffness the bridge renders, which the
+proxy is solved with unless ``tool.solve_coupling_n_per_m`` > 0 sets the simulator's own. A timer
 at ``rate_hz`` hands them to :meth:`deformable_sim.scene.Scene.step` and publishes
 the reply on ``haptic/proxy`` and ``haptic/feedback``, stamped with the pose they
 answer. Mesh topics cost nothing while nobody subscribes; ``mesh/topology`` is
@@ -35,6 +36,7 @@ from ros_runtime.msgs import (ColorRGBA, DiagnosticArray, DiagnosticStatus, Floa
                               Mesh, MeshTriangle, Point, PointCloud2, PointField, PoseStamped,
                               WrenchStamped)
 
+from deformable_haptics_common.validation import check_real
 from deformable_haptics_ros import contract
 from deformable_haptics_ros import conversions as conv
 from deformable_haptics_ros.contact_conversions import contact_model_to_ros
@@ -159,6 +161,13 @@ class SimulatorNode(rt.Node):
                                     f'{t.spec.topic("haptic/*")} in {t.spec.device_frame}'
                                     for t in self.tools))
         self.get_logger().info(f'{self.scene}, at {p["rate_hz"]:g} Hz{tools}')
+        if p['tool.solve_coupling_n_per_m'] > 0.0:
+            self.get_logger().info(
+                f'tool.solve_coupling_n_per_m: the proxy is solved with k_c = '
+                f'{p["tool.solve_coupling_n_per_m"]:g} N/m, sent on {contract.TOPIC_CONTACT}; '
+                f'{contract.TOPIC_COUPLING} is not solved with. A bridge renders it with '
+                'coupling.local_model on (its default); with it off it renders k / k_c of '
+                'the reply force')
 
     # --- the first tool's endpoints under their one-tool names ----------------------------
     pose_gate = property(lambda self: self.tools[0].pose_gate)
@@ -250,6 +259,10 @@ class SimulatorNode(rt.Node):
     def _on_coupling(self, msg, tool: ToolEndpoints = None) -> None:
         tool = self.tools[0] if tool is None else tool
         try:   # refuses non-finite, <= 0
+            if self._params['tool.solve_coupling_n_per_m'] > 0.0:   # the simulator's own k_c
+                tool.coupling_announced = check_real(contract.TOPIC_COUPLING, float(msg.data),
+                                                     lo=0.0, lo_open=True)
+                return
             self.scene.set_coupling_stiffness(float(msg.data), tool=tool.index)
             tool.coupling_announced = self.scene.tools[tool.index].contact.k_coupling
         except Exception as exc:  # noqa: BLE001
@@ -374,7 +387,8 @@ class SimulatorNode(rt.Node):
         # From the objects the step uses, so a parameter set shows once applied.
         values.update(self.frames.describe())
         values.update(self.scene.describe(), rate_hz=1.0 / self.dt, coupling_source=(
-            contract.TOPIC_COUPLING if self.coupling_announced is not None
+            'tool.solve_coupling_n_per_m' if self._params['tool.solve_coupling_n_per_m'] > 0.0
+            else contract.TOPIC_COUPLING if self.coupling_announced is not None
             else 'default (nothing announced yet)'))
         return conv.diagnostic_values_to_ros(status, values, KeyValue)
 

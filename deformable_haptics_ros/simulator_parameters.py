@@ -34,7 +34,7 @@ from deformable_haptics_ros.node_parameters import Param
 from deformable_haptics_ros.tf_frames import FRAME_PARAMETERS
 from deformable_sim.mesh import MeshError, Parts, Repair
 from deformable_sim.model import Material, Scheme
-from deformable_sim.scene import (BodySpec, Interaction, RefineLimits, Scene, Shape,
+from deformable_sim.scene import (BodySpec, Interaction, RefineLimits, ReplyForce, Scene, Shape,
                                   StepWorkExceeded, build_body)
 from deformable_sim.transform import DeviceToScene
 
@@ -195,6 +195,21 @@ PARAMETERS = {
     'tool.radius_m': Param(0.005, 'tool sphere radius [m]', live=True, lo=1e-5, hi=1.0),
     'tool.contact_stiffness_n_per_m': Param(2000.0, 'contact penalty per triangle [N/m]',
                                             live=True, lo=1e-3, hi=1e7),
+    'tool.solve_coupling_n_per_m': Param(
+        0.0, 'the coupling k_c the simulator solves its proxy with [N/m]: 0 (the contract): '
+        'the k the bridge announces on haptic/coupling; > 0: this k_c, announcements are '
+        'not solved with, and haptic/contact carries it as the k_c of the reply (a stiff '
+        'k_c, e.g. 5000 with tool.reply_force body_reaction, keeps the device within a '
+        'fraction of a mm of the proxy: benchmarks transparency). The bridge renders it '
+        'through its local model (coupling.local_model, on by default); a bridge with it '
+        'off renders k (proxy - device) with its own k, k / k_c of the reply force, nearly '
+        'none, and reads a proxy within coupling.free_space_tolerance_m as free space',
+        lo=0.0, hi=1e6),
+    'tool.reply_force': Param(
+        'proxy', "what a contact reply's force is: proxy: k_c (proxy - tool) with the "
+        'god-object proxy solved before the body step (a moving tool adds about the '
+        "penalty x dt of damping); body_reaction: the contact springs' reaction on the body "
+        'at the end of the step, the proxy at tool + force / k_c', choices=ReplyForce),
     'contact.friction_static': Param(0.0, 'static Coulomb friction mu_s at the proxy (0: '
                                      'frictionless)', lo=0.0, hi=10.0),
     'contact.friction_kinetic': Param(0.0, 'kinetic Coulomb friction mu_k at the proxy, at '
@@ -342,7 +357,8 @@ def step_work_refusal(exc: StepWorkExceeded, p: dict) -> str:
 
 
 def scene_from(p: dict) -> Scene:
-    """The Scene the parameters describe, with the default coupling until one is announced.
+    """The Scene the parameters describe, with the default coupling until one is announced
+    (or ``tool.solve_coupling_n_per_m`` when > 0: the simulator's own, announcements ignored).
 
     Raises:
         MeshError, ValueError: a mesh or value the core refuses; the message names the
@@ -363,7 +379,9 @@ def scene_from(p: dict) -> Scene:
                      interaction=p['interaction'], floating=p['floating'], transform=transform,
                      tool_radius_m=p['tool.radius_m'],
                      contact_stiffness_n_per_m=p['tool.contact_stiffness_n_per_m'],
-                     coupling_stiffness_n_per_m=contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M,
+                     coupling_stiffness_n_per_m=(p['tool.solve_coupling_n_per_m'] or
+                                                 contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M),
+                     reply_force=p['tool.reply_force'],
                      refine_limits=refine_limits_from(p),
                      tool_names=[t.name for t in tools],
                      tool_offsets_m=[t.scene_offset_m for t in tools])
