@@ -1,7 +1,6 @@
 """The OpenHaptics ctypes binding against the C test double (hd_double/hd_double.c)."""
 
 import ctypes
-import importlib.util
 import math
 import os
 import time
@@ -15,35 +14,9 @@ from haptic_bridge.frames import DEVICE_TO_ROS
 from haptic_bridge.openhaptics import HD, HD_ERROR_NAMES, OpenHapticsDevice, hd_error_name
 from haptic_bridge.servo_core import ServoConfig
 from haptic_bridge.servo_runners import ServoProcess, ServoThread
-from repo_paths import HD_DOUBLE
-
-_spec = importlib.util.spec_from_file_location(
-    'hd_double_build', os.fspath(HD_DOUBLE / 'build.py')
-)
-_build = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_build)
 
 D3 = ctypes.c_double * 3
 D9 = ctypes.c_double * 9
-
-
-@pytest.fixture(scope='module')
-def hd_path(tmp_path_factory):
-    return _build.build_hd_double(tmp_path_factory.mktemp('hd_double'))
-
-
-@pytest.fixture
-def hd(hd_path):
-    lib = ctypes.CDLL(hd_path)
-    lib.hdDoubleMaxForceSet.restype = ctypes.c_double
-    lib.hdDoubleForceSets.restype = ctypes.c_long
-    lib.hdDoubleNonzeroForcesAfterFault.restype = ctypes.c_long
-    lib.hdDoubleTicks.restype = ctypes.c_long
-    lib.hdDoubleInjectFaultAfterTicks.argtypes = [ctypes.c_long]
-    lib.hdDoubleSetNominal.argtypes = [ctypes.c_double] * 4
-    lib.hdDoubleReset()
-    yield lib
-    lib.hdDoubleReset()
 
 
 @pytest.fixture

@@ -9,42 +9,20 @@ servo ticks see each pose step can vary under load: the test moves the stylus on
 scheduler tick and asserts only what holds with motion on most ticks.
 """
 import ctypes
-import importlib.util
-import os
 import time
 
 import numpy as np
-import pytest
 
+from floor_reply import floor_reply
 from haptic_bridge.openhaptics import OpenHapticsDevice
 from haptic_bridge.servo_core import ServoConfig
 from haptic_bridge.servo_runners import ServoThread
-from haptic_bridge.shared import PROXY_SLOTS, pack_contact_model
-from repo_paths import HD_DOUBLE
-
-_spec = importlib.util.spec_from_file_location('hd_double_build',
-                                               os.fspath(HD_DOUBLE / 'build.py'))
-_build = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_build)
 
 D3 = ctypes.c_double * 3
 D9 = ctypes.c_double * 9
 EYE = D9(*np.eye(3).ravel())
 K = 100.0           # coupling [N/m]
 K_TISSUE = 100.0    # tissue along the normal [N/m]
-
-
-@pytest.fixture(scope='module')
-def hd_path(tmp_path_factory):
-    return _build.build_hd_double(tmp_path_factory.mktemp('hd_double'))
-
-
-@pytest.fixture
-def hd(hd_path):
-    lib = ctypes.CDLL(hd_path)
-    lib.hdDoubleReset()
-    yield lib
-    lib.hdDoubleReset()
 
 
 def _force_z(hd):
@@ -55,11 +33,7 @@ def _force_z(hd):
 
 def _model():
     """The reply to the pose at the origin: proxy 3 mm above it, floor normal +z (ROS)."""
-    return pack_contact_model(
-        np.zeros(PROXY_SLOTS), in_contact=True, tool=np.zeros(3),
-        proxy=np.array([0.0, 0.0, 0.003]), normal=np.array([0.0, 0.0, 1.0]),
-        stiffness=np.diag([0.0, 0.0, K_TISSUE]), coupling_n_per_m=K, friction_static=0.0,
-        friction_kinetic=0.0, sticking=False, sequence=1, receipt_time=time.monotonic())
+    return floor_reply(1, coupling_n_per_m=K, tissue_n_per_m=K_TISSUE)
 
 
 def _next_tick(hd, timeout=0.5):
