@@ -176,22 +176,10 @@ class SimulatorNode(rt.Node):
     pub_feedback = property(lambda self: self.tools[0].pub_feedback)
     pub_contact = property(lambda self: self.tools[0].pub_contact)
     coupling_announced = property(lambda self: self.tools[0].coupling_announced)
-
-    @property
-    def _pose(self):
-        return self.tools[0].pose
-
-    @_pose.setter
-    def _pose(self, value):
-        self.tools[0].pose = value
-
-    @property
-    def _wrench(self):
-        return self.tools[0].wrench
-
-    @_wrench.setter
-    def _wrench(self, value):
-        self.tools[0].wrench = value
+    _pose = property(lambda self: self.tools[0].pose,
+                     lambda self, value: setattr(self.tools[0], 'pose', value))
+    _wrench = property(lambda self: self.tools[0].wrench,
+                       lambda self, value: setattr(self.tools[0], 'wrench', value))
 
     def _retime(self, names) -> None:
         for name in names:
