@@ -17,7 +17,14 @@ is 2.5-3.5 ms old when it arrives, as measured between the nodes: median 2.2 ms,
   stiff coupling k_c (``STIFF_SIM_COUPLING_N_PER_M``) instead of the bridge's k, the
   bridge rendering the reply's force law ``k_c (p - x)`` through its own k. Not today's
   contract (the simulator solves with the k the bridge announces on haptic/coupling):
-  the row says what the done-when needs.
+  the row says what the done-when needs;
+- ``body_reaction_stiff_sim``: the product option for it: the simulator's
+  ``Scene(reply_force='body_reaction')`` (the node's ``tool.reply_force``) with the proxy
+  solved at k_c = ``STIFF_SIM_COUPLING_N_PER_M`` (the node's ``tool.solve_coupling_n_per_m``):
+  the reply is the contact springs' reaction on the body at the end of the step, the
+  proxy the tool point + force / k_c, rendered by the local model through the servo's k;
+- ``body_reaction_stiff_sim_b0``: the same with servo damping b = 0 (the truth has no
+  coupling damper).
 
 Ground truth: the same device trajectory simulated at 1 kHz with the converged
 reference integrator (PrefactoredImplicitEuler, 4 Newton iterations to a relative
@@ -25,7 +32,8 @@ residual of 1e-10; quick mode 2 to 1e-6) and rendered without any coupling: the 
 held at the device point (a coupling of ``TRUTH_COUPLING_N_PER_M``, so the proxy sits
 within F / 1e6 of the device) and the force is the tissue's reaction on it, what the
 user should feel: the contact's attachment springs' force on the body at the end of
-each step (:func:`tissue_reaction`). Not the step's reply force ``k_c (p - d)``: the
+each step (:func:`deformable_sim.scene.tool_reaction`, what ``reply_force='body_reaction'``
+answers). Not the step's reply force ``k_c (p - d)``: the
 proxy is solved against the surface before the body step (``contact.ToolContact``), so
 a moving tool's reply carries, on top of the tissue's force, the penalty stiffness
 times the tool's advance in one step (a numerical damper of about ``k_pen_total h``;
@@ -55,10 +63,10 @@ tool at the device is 0.39 N where the body is pushed with 0.15 N). The local mo
 takes the 300 Hz band from 0.74 mN (today) to 0.065 mN (truth 0.09 mN). Penetration on
 the liver 1.6 mm (press_hold) and 1.15 mm (slide) at k = 200 N/m; 0.2 / 0.15 mm with the
 simulator's proxy solved at k_c = 5000 N/m (whose pre-step reply is then 3.4x worse,
-342 %). With a reply that is the body's end-of-step reaction (``body_reply_stiff_sim``,
-an emulation) the liver's press_hold is 7.2 % RMS off (5.1 % of peak; 6.7 % with servo
-damping 0), felt 50.0 N/m against 51.1, penetration 0.03 mm; slide 36 % (26 % with b =
-0); the sphere (642 nodes, 0.03 N at 3 mm) 30 % / 99 %.
+342 %). With a reply that is the body's end-of-step reaction (then an emulation of
+``body_reaction_stiff_sim``) the liver's press_hold is 7.2 % RMS off (5.1 % of peak;
+6.7 % with servo damping 0), felt 50.0 N/m against 51.1, penetration 0.03 mm; slide 36 %
+(26 % with b = 0); the sphere (642 nodes, 0.03 N at 3 mm) 30 % / 99 %.
 """
 from __future__ import annotations
 
@@ -71,7 +79,7 @@ import numpy as np
 
 from deformable_sim import load_mesh
 from deformable_sim.model import Material, build_model
-from deformable_sim.scene import BodySpec, Scene, build_body
+from deformable_sim.scene import BodySpec, ReplyForce, Scene, build_body, tool_reaction
 from haptic_bridge.servo_core import ServoConfig
 
 from .common import (BenchmarkOutput, finish_axes, finite_or_none, md_table, series_style,
@@ -94,23 +102,24 @@ POSE_DELAY = DelayConfig(latency_s=0.0005, jitter_s=0.0005)
 REPLY_DELAY = DelayConfig(latency_s=0.0005, jitter_s=0.0005)
 SIM_COMPUTE_S = 0.0015
 
-#: (name, what it is, servo settings, simulator coupling [N/m] or None: the servo's k,
-#: the simulator's reply: 'scene' (the product's) or 'body_reaction' (BodyReactionReply))
+#: (name, what it is, servo settings, simulator coupling [N/m] or None: the servo's k
+#: (the node's tool.solve_coupling_n_per_m), the Scene's reply_force (tool.reply_force))
 SCHEMES = [
     ('today', "reply's proxy as it comes (coupling.local_model off)",
-     ServoConfig(local_model=False), None, 'scene'),
+     ServoConfig(local_model=False), None, ReplyForce.PROXY),
     ('local_model', 'local model at 1 kHz, blended (the default)', ServoConfig(), None,
-     'scene'),
+     ReplyForce.PROXY),
     ('local_model_stiff_sim',
      f'local model, simulator proxy solved with k_c = {STIFF_SIM_COUPLING_N_PER_M:g} N/m',
-     ServoConfig(), STIFF_SIM_COUPLING_N_PER_M, 'scene'),
-    ('body_reply_stiff_sim',
-     "as local_model_stiff_sim, with a simulator whose reply is the body's end-of-step "
-     "reaction (BodyReactionReply: an emulation, not the product's Scene)",
-     ServoConfig(), STIFF_SIM_COUPLING_N_PER_M, 'body_reaction'),
-    ('body_reply_stiff_sim_b0', 'as body_reply_stiff_sim, servo damping b = 0 (the truth has '
-     'no coupling damper)', ServoConfig(damping_ns_per_m=0.0), STIFF_SIM_COUPLING_N_PER_M,
-     'body_reaction'),
+     ServoConfig(), STIFF_SIM_COUPLING_N_PER_M, ReplyForce.PROXY),
+    ('body_reaction_stiff_sim',
+     "as local_model_stiff_sim, the simulator's reply the body's end-of-step reaction "
+     "(Scene reply_force='body_reaction'; the node's tool.reply_force: body_reaction, "
+     f'tool.solve_coupling_n_per_m: {STIFF_SIM_COUPLING_N_PER_M:g})',
+     ServoConfig(), STIFF_SIM_COUPLING_N_PER_M, ReplyForce.BODY_REACTION),
+    ('body_reaction_stiff_sim_b0', 'as body_reaction_stiff_sim, servo damping b = 0 (the truth '
+     'has no coupling damper)', ServoConfig(damping_ns_per_m=0.0), STIFF_SIM_COUPLING_N_PER_M,
+     ReplyForce.BODY_REACTION),
 ]
 
 
@@ -238,60 +247,19 @@ def ground_truth(model, traj: Trajectory, quick: bool) -> dict:
                   coupling_stiffness_n_per_m=TRUTH_COUPLING_N_PER_M)
     n = len(traj.positions)
     force, reply_force, gap = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
-    control = scene.sim.control
     for i in range(n):
         reply = scene.step(traj.positions[i], None, PERIOD_S)
         reply_force[i] = reply.force_device
-        force[i] = tissue_reaction(control, scene.sim.state.particle_q)
+        force[i] = tool_reaction(scene.tools[0].control, scene.sim.state.particle_q)
         gap[i] = float(np.linalg.norm(reply.proxy_device - traj.positions[i])) \
             if reply.in_contact else 0.0
     return {'force_n': force, 'reply_force_n': reply_force, 'penetration_m': float(gap.max())}
 
 
-def tissue_reaction(control, q: np.ndarray) -> np.ndarray:
-    """The body's reaction on the tool after a step [N] (3,): minus the contact's
-    attachment-spring forces on the nodes, ``-sum k_i (target_i - q_i)`` (identity
-    device transform).
-    """
-    nodes = control.attach_nodes
-    if nodes.size == 0:
-        return np.zeros(3)
-    return -(control.attach_stiffness[:, None] * (control.attach_target - q[nodes])).sum(0)
-
-
-class BodyReactionReply:
-    """A Scene whose reply force is the contact's reaction on the body after the step.
-
-    An emulation of a simulator change (the product's reply is ``Scene.step``'s): the
-    force is :func:`tissue_reaction` (what the body was pushed with), the proxy the tool
-    point plus that force over the coupling k_c, in the reply and in its contact model.
-    Identity device transform only.
-    """
-
-    def __init__(self, scene: Scene):
-        self.scene = scene
-
-    def set_coupling_stiffness(self, stiffness_n_per_m: float) -> None:
-        self.scene.set_coupling_stiffness(stiffness_n_per_m)
-
-    def step(self, tool_position_device, user_force_device, dt: float):
-        reply = self.scene.step(tool_position_device, user_force_device, dt)
-        if reply.answered and reply.in_contact:
-            force = tissue_reaction(self.scene.sim.control, self.scene.sim.state.particle_q)
-            reply.force_device = force
-            reply.proxy_device = (np.asarray(tool_position_device, float)
-                                  + force / self.scene.coupling_stiffness_n_per_m)
-            if reply.contact is not None and reply.contact.in_contact:
-                reply.contact.proxy = reply.proxy_device.copy()
-        return reply
-
-
-def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling, reply: str = 'scene',
-             seed: int = 0):
-    """The teleoperation loop's record for one scheme."""
-    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M)
-    if reply == 'body_reaction':
-        scene = BodyReactionReply(scene)
+def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
+             reply: ReplyForce = ReplyForce.PROXY, seed: int = 0):
+    """The teleoperation loop's record for one scheme (``reply``: the Scene's reply_force)."""
+    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
                          reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
@@ -377,7 +345,8 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         truth_options=_truth_options(quick), truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M,
         staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
         schemes=[{'name': s[0], 'description': s[1], 'servo': dataclasses.asdict(s[2]),
-                  'sim_coupling_n_per_m': s[3], 'reply': s[4]} for s in chosen],
+                  'sim_coupling_n_per_m': s[3], 'reply_force': s[4].value}
+                 for s in chosen],
         cases=[])
     traces = {}
     for (mesh_name, model, points), traj_name in cases:
