@@ -21,7 +21,7 @@ from ros_runtime.msgs import Float64, PoseStamped, WrenchStamped
 
 from deformable_haptics_ros import contract
 from deformable_haptics_ros.node_parameters import EXIT_BAD_PARAMETERS
-from deformable_haptics_ros.simulator_node import PARAMETERS, SimulatorNode
+from deformable_haptics_ros.simulator_node import PARAMETERS
 from deformable_haptics_ros.simulator_parameters import scene_from
 
 HANG_S = 120.0        # start-up (kernels from the cache) on a loaded 2-core machine
@@ -107,30 +107,14 @@ def test_a_rate_that_keeps_within_the_cap_is_named_and_accepted():
 
 # --- in process: live sets, ~/refine, peers ------------------------------------------------
 
-@pytest.fixture
-def ros(ros_domain):
-    """``make(**overrides)``: a SimulatorNode in the module's domain, destroyed afterwards."""
-    rt.init(args=['test'])
-    made = []
-
-    def make(**overrides):
-        made.append(SimulatorNode(parameter_overrides=[
-            rt.Parameter(n, value=v) for n, v in overrides.items()]))
-        return made[-1]
-    yield make
-    for node in made:
-        node.destroy_node()
-    rt.try_shutdown()
-
-
 def _set(node, **values):
     return node.set_parameters_atomically([rt.Parameter(n, value=v) for n, v in values.items()])
 
 
 @pytest.mark.parametrize('values', [{'material.mass_kg': 1e-6}, {'rate_hz': 1.0},
                                     {'material.inner_modulus_pa': 1e9}])
-def test_a_live_set_that_would_break_the_cap_is_refused_with_the_reason(ros, values):
-    node = ros(integrator='semi_implicit_euler', subdivisions=2)
+def test_a_live_set_that_would_break_the_cap_is_refused_with_the_reason(make_simulator, values):
+    node = make_simulator(integrator='semi_implicit_euler', subdivisions=2)
     model, dt = node.scene.model, node.dt
     result = _set(node, **values)
     assert not result.successful
@@ -139,8 +123,8 @@ def test_a_live_set_that_would_break_the_cap_is_refused_with_the_reason(ros, val
     assert _set(node, **{'material.mass_kg': 0.3}).successful        # heavier: fine
 
 
-def test_refine_requests_beyond_the_limits_are_refused_counted_and_in_diagnostics(ros):
-    node = ros(subdivisions=2, **{'refine.min_interval_s': 60.0})
+def test_refine_requests_beyond_the_limits_are_refused_counted_and_in_diagnostics(make_simulator):
+    node = make_simulator(subdivisions=2, **{'refine.min_interval_s': 60.0})
     msg = Float64()
     msg.data = 0.0
     for _ in range(3):                                   # three requests at once
@@ -164,8 +148,8 @@ def _spin_until(nodes, predicate, timeout_s=30.0):
     return predicate()
 
 
-def test_a_second_bridge_is_reported(ros):
-    node = ros(subdivisions=1)
+def test_a_second_bridge_is_reported(make_simulator):
+    node = make_simulator(subdivisions=1)
     bridges = [rt.Node('bridge_a'), rt.Node('bridge_b')]
     try:
         bridges[0].create_publisher(PoseStamped, contract.TOPIC_POSE, rt.QOS_SENSOR_DATA)
@@ -185,8 +169,8 @@ def test_a_second_bridge_is_reported(ros):
             bridge.destroy_node()
 
 
-def test_a_second_simulator_is_reported(ros):
-    node = ros(subdivisions=1)
+def test_a_second_simulator_is_reported(make_simulator):
+    node = make_simulator(subdivisions=1)
     other = rt.Node('other_simulator')          # answers on the same reply topics
     try:
         assert _spin_until([node, other], lambda: not node.check_peers()

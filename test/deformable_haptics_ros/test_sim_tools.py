@@ -18,7 +18,6 @@ from deformable_haptics_ros import contract
 from deformable_haptics_ros import conversions as conv
 from deformable_haptics_ros import simulator_node as sim_node
 from deformable_haptics_ros.node_parameters import EXIT_BAD_PARAMETERS
-from deformable_haptics_ros.simulator_node import SimulatorNode
 
 RADIUS = 0.05                                       # the default body: a 5 cm sphere
 LEFT_IN = (-(RADIUS - 0.003), 0.0, 0.0)             # tool centre 8 mm into the -x side
@@ -26,22 +25,6 @@ RIGHT_IN = (RADIUS - 0.003, 0.0, 0.0)
 RIGHT_OUT = (RADIUS + 0.05, 0.0, 0.0)
 TWO = {'tools.names': ['left', 'right'], 'tools.device_frames': ['', 'right_base'],
        'subdivisions': 2, 'material.gravity': False}
-
-
-@pytest.fixture
-def ros(ros_domain):
-    """``make(**overrides)``: a SimulatorNode in the module's domain, destroyed afterwards."""
-    rt.init(args=['test'])
-    made = []
-
-    def make(**overrides):
-        made.append(SimulatorNode(parameter_overrides=[
-            rt.Parameter(n, value=v) for n, v in overrides.items()]))
-        return made[-1]
-    yield make
-    for node in made:
-        node.destroy_node()
-    rt.try_shutdown()
 
 
 def _pose(node, position, frame='haptic_base'):
@@ -65,16 +48,16 @@ def _force(msg):
     return np.array([f.x, f.y, f.z])
 
 
-def test_default_is_one_unnamed_tool_on_the_one_tool_topics(ros):
-    node = ros(subdivisions=1)
+def test_default_is_one_unnamed_tool_on_the_one_tool_topics(make_simulator):
+    node = make_simulator(subdivisions=1)
     [tool] = node.tools
     assert tool.spec.name == '' and tool.spec.device_frame == contract.DEVICE_FRAME
     assert tool.pose_gate.topic == contract.TOPIC_POSE and node.pose_gate is tool.pose_gate
     assert len(node.scene.tools) == 1 and 'tools' not in node.summary()
 
 
-def test_each_tool_is_answered_on_its_own_topics(ros):
-    node = ros(**TWO)
+def test_each_tool_is_answered_on_its_own_topics(make_simulator):
+    node = make_simulator(**TWO)
     assert [t.spec.topic(contract.TOPIC_POSE) for t in node.tools] == [
         'left/haptic/pose', 'right/haptic/pose']
     probe = rt.Node('probe')
@@ -131,8 +114,8 @@ def test_each_tool_is_answered_on_its_own_topics(ros):
         probe.destroy_node()
 
 
-def test_gates_and_staleness_are_per_tool(ros):
-    node = ros(**TWO)
+def test_gates_and_staleness_are_per_tool(make_simulator):
+    node = make_simulator(**TWO)
     left, right = node.tools
     node._on_pose(_pose(node, RIGHT_IN, frame='haptic_base'), tool=right)   # not right_base
     assert right.pose_gate.accepted == 0 and sum(right.pose_gate.dropped.values()) == 1
@@ -179,8 +162,8 @@ def test_bad_tool_parameters_exit_non_zero_naming_them(ros_domain, capsys, overr
     rt.try_shutdown()
 
 
-def test_force_mode_reads_each_tools_wrench_and_answers_it(ros):
-    node = ros(**TWO, interaction='force')
+def test_force_mode_reads_each_tools_wrench_and_answers_it(make_simulator):
+    node = make_simulator(**TWO, interaction='force')
     sent = {t.spec.name: [] for t in node.tools}
     for t in node.tools:
         t.pub_feedback.publish = sent[t.spec.name].append
