@@ -10,6 +10,7 @@ conftest.py turns these into fixtures (``domain_id``, ``node_env``, ``spawn_node
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -111,3 +112,9 @@ def stop(proc: subprocess.Popen, sig: Optional[int] = signal.SIGINT,
             proc.kill()
             proc.wait(timeout=timeout_s)
     return proc.returncode
+
+
+def read_json(path):
+    """A JSON file a node process wrote (its exit summary, summary_path), parsed."""
+    with open(path) as fh:
+        return json.load(fh)
