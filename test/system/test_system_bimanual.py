@@ -14,7 +14,6 @@ exactly 0 N, also while the other hand presses; with both pressing, each force
 opposes its own hand. Every wait waits for an event with a generous upper bound; no
 assertion is about speed.
 """
-import json
 import os
 
 import numpy as np
@@ -128,11 +127,6 @@ def _bridge_args(tool, tmp):
             '-p', f'summary_path:={tmp / f"{tool}_summary.json"}')
 
 
-def _read_json(path):
-    with open(path) as fh:
-        return json.load(fh)
-
-
 @pytest.fixture(scope='module')
 def run(tmp_path_factory, domain_id, node_env):
     """The bimanual press, once; everything the tests look at."""
@@ -170,10 +164,10 @@ def run(tmp_path_factory, domain_id, node_env):
                 out[f'{tool}_rc'] = node_processes.stop(procs[tool])
             out['simulator_rc'] = node_processes.stop(procs['simulator'])
             for tool in PRESS:
-                out[f'{tool}_summary'] = _read_json(tmp / f'{tool}_summary.json')
+                out[f'{tool}_summary'] = node_processes.read_json(tmp / f'{tool}_summary.json')
                 out[f'{tool}_forces'] = np.loadtxt(tmp / f'{tool}_forces.csv', delimiter=',',
                                                    skiprows=1, ndmin=2)
-            out['simulator_summary'] = _read_json(tmp / 'simulator_summary.json')
+            out['simulator_summary'] = node_processes.read_json(tmp / 'simulator_summary.json')
             out['observer'] = observer
             yield out
     finally:

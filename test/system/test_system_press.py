@@ -13,7 +13,6 @@ and its exit summary and the mock's force record (CSV, scenario time) are read.
 Every wait here waits for an event (a message, a discovery entry, an exit)
 with a generous upper bound; no assertion is about speed.
 """
-import json
 import os
 import signal
 import time
@@ -103,11 +102,6 @@ def _pump(observer, graph, predicate, procs=()):
     return spin_until(observer.node, predicate, timeout_s=WAIT_S, procs=procs, each=graph.poll)
 
 
-def _read_json(path):
-    with open(path) as fh:
-        return json.load(fh)
-
-
 @pytest.fixture(scope='module')
 def press(tmp_path_factory, domain_id, node_env):
     """Run the press once; everything the tests look at."""
@@ -171,7 +165,7 @@ def press(tmp_path_factory, domain_id, node_env):
                 'bridge stopped publishing or never reported the loss'
             out['bridge_alive_after_kill'] = bridge.poll() is None
             out['bridge_rc'] = node_processes.stop(bridge)
-            out['bridge_summary'] = _read_json(bridge_summary) \
+            out['bridge_summary'] = node_processes.read_json(bridge_summary) \
                 if os.path.exists(bridge_summary) else None
             out['forces'] = np.loadtxt(force_csv, delimiter=',', skiprows=1, ndmin=2)
             with open(bridge_log) as fh:
