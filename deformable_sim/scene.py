@@ -133,7 +133,8 @@ class ReplyForce(enum.Enum):
     (:func:`tool_reaction`); the proxy is the tool point + force / k_c, so the reply is
     still k_c (proxy - tool) and the contact model's proxy is that proxy. A reaction that
     pulls the tool into the body (against the god-object's push; the body rebounding
-    after a sudden press) is answered with no force: a contact does not pull."""
+    after a sudden press) is answered with no force: a contact does not pull. With
+    friction the god-object's force across the reaction (friction's hold) is added."""
 
 
 @dataclass
@@ -533,6 +534,13 @@ class Scene:
                 # The springs pull the tool in (the body rebounding from a sudden press):
                 # a contact cannot pull, the reply is no force.
                 force_scene = np.zeros(3)
+            size = float(np.linalg.norm(force_scene))
+            if tool.contact.friction is not None and size > 0.0:
+                # The springs push along the contact normals only: friction's tangential
+                # force is the god-object's (as in the 'proxy' reply), added across n.
+                n = force_scene / size
+                held = res.force_n - float(res.force_n @ n) * n
+                force_scene = force_scene + held
             proxy_scene = reaction_proxy = device + force_scene / tool.contact.k_coupling
         proxy = tool.transform.point_to_device(proxy_scene)
         force = tool.transform.force_to_device(force_scene)

@@ -90,6 +90,23 @@ def test_a_sudden_press_never_pulls_the_tool_in(model):
     assert forces[-1, 2] == pytest.approx(replies['proxy'][-1].force_device[2], rel=0.1)
 
 
+def test_friction_holds_the_reply_as_in_the_proxy_reply(model):
+    # The springs push along the normals only; friction's hold is the god-object's.
+    pulls = {}
+    for mu in (0.0, 0.8):
+        scene = Scene(model, integrator='implicit_euler', integrator_options=OPTIONS,
+                      reply_force='body_reaction')
+        scene.set_friction(mu, 0.5 * mu)
+        x = np.array([0.0, 0.0, RADIUS + 0.001])
+        for _ in range(30):
+            start = scene.step(x, None, DT).force_device
+        for _ in range(5):
+            end = scene.step(x + [0.0005, 0.0, 0.0], None, DT).force_device
+        pulls[mu] = end[0] - start[0]
+    assert -pulls[0.8] == pytest.approx(200.0 * 0.0005, rel=0.25)   # held: k_c x 0.5 mm
+    assert abs(pulls[0.0]) < 0.2 * abs(pulls[0.8])
+
+
 def test_a_free_tool_keeps_its_point_as_proxy(model):
     scene = Scene(model, integrator='implicit_euler', integrator_options=OPTIONS,
                   reply_force='body_reaction')
