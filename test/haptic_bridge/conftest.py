@@ -29,6 +29,8 @@ def hd(hd_path):
     lib.hdDoubleForceSets.restype = ctypes.c_long
     lib.hdDoubleNonzeroForcesAfterFault.restype = ctypes.c_long
     lib.hdDoubleTicks.restype = ctypes.c_long
+    lib.hdDoubleRampTicksLeft.restype = ctypes.c_long
+    lib.hdDoubleSetPoseRamp.argtypes = [ctypes.c_double * 3, ctypes.c_long]
     lib.hdDoubleInjectFaultAfterTicks.argtypes = [ctypes.c_long]
     lib.hdDoubleSetNominal.argtypes = [ctypes.c_double] * 4
     lib.hdDoubleReset()

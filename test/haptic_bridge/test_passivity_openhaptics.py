@@ -4,9 +4,9 @@ The stylus sits 3 mm deep under a contact model it never pressed into (the coupl
 holds no energy the hand gave it), then rises 2 mm along the contact's force: the
 rendered spring would push it out, giving the hand energy it never put in. With the
 controller (the default) the servo callback removes most of that; without it the
-device does that work. The HD double's scheduler runs in its own thread, so how many
-servo ticks see each pose step can vary under load: the test moves the stylus once per
-scheduler tick and asserts only what holds with motion on most ticks.
+device does that work. The HD double's scheduler moves the stylus itself, one step per
+tick before the servo callback (``hdDoubleSetPoseRamp``), so every servo tick sees the
+same motion however loaded the machine is.
 """
 import ctypes
 import time
@@ -36,19 +36,10 @@ def _model():
     return floor_reply(1, coupling_n_per_m=K, tissue_n_per_m=K_TISSUE)
 
 
-def _next_tick(hd, timeout=0.5):
-    """Wait until the double's scheduler has run another tick (a step per tick, as a
-    device moving smoothly would show).
-    """
-    start = hd.hdDoubleTicks()
-    deadline = time.monotonic() + timeout
-    while hd.hdDoubleTicks() == start and time.monotonic() < deadline:
-        time.sleep(0.0001)
-
-
 def _rise(hd, hd_path, **config):
     """Hold the stylus under the model until the force is rendered, then raise it 2 mm in
-    0.02 mm steps, one per scheduler tick; the servo's limiter afterwards.
+    0.02 mm steps, one per scheduler tick (the double's scripted motion); the servo's
+    limiter afterwards.
     """
     hd.hdDoubleSetPose(D3(0.0, 0.0, 0.0), EYE)
     cfg = ServoConfig(stiffness_n_per_m=K, damping_ns_per_m=0.0, ramp_time_s=0.01,
@@ -61,11 +52,12 @@ def _rise(hd, hd_path, **config):
             runner.set_contact_model(_model())
             time.sleep(0.005)
         assert abs(_force_z(hd) - K * 0.003) <= 1e-6, _force_z(hd)
-        for i in range(1, 101):
-            hd.hdDoubleSetPose(D3(0.0, 0.02 * i, 0.0), EYE)
-            if i % 20 == 0:
-                runner.set_contact_model(_model())      # the same reply, kept fresh
-            _next_tick(hd)
+        hd.hdDoubleSetPoseRamp(D3(0.0, 0.02, 0.0), 100)
+        deadline = time.monotonic() + 5.0
+        while hd.hdDoubleRampTicksLeft() > 0 and time.monotonic() < deadline:
+            runner.set_contact_model(_model())          # the same reply, kept fresh
+            time.sleep(0.005)
+        assert hd.hdDoubleRampTicksLeft() == 0
         time.sleep(0.01)
     finally:
         runner.stop()

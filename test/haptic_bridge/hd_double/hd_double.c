@@ -12,6 +12,7 @@
  *   hdDoubleInjectFaultAfterTicks(n)    HD_DEVICE_FAULT pushed after n ticks
  *   hdDoubleSetCalibration(status)      hdCheckCalibration result
  *   forces above HD_NOMINAL_MAX_FORCE   push HD_EXCEEDED_MAX_FORCE
+ *   hdDoubleSetPoseRamp(step, n)        the stylus moves by `step` on each of n ticks
  *
  * Build: gcc -shared -fPIC -pthread -O2 -o libhd_double.so hd_double.c -lm
  */
@@ -171,6 +172,10 @@ static struct {
     /* faults */
     long fault_after_ticks;    /* < 0: never */
     int faulted;
+    /* scripted motion: the scheduler moves the stylus by ramp_step_mm on each of the next
+     * ramp_ticks ticks, before the callbacks run (a step per tick however loaded the host) */
+    double ramp_step_mm[3];
+    long ramp_ticks;
     /* errors */
     HDErrorInfo errors[MAX_ERRORS];
     int error_count;
@@ -263,6 +268,18 @@ EXPORT void hdDoubleSetPose(const double *position_mm, const double *rotation_ro
     g.transform[15] = 1.0;
     unlock();
 }
+
+/* Move the stylus by step_mm [mm] (device frame) on each of the next `ticks` scheduler
+ * ticks, before that tick's callbacks (0 ticks: stop). The rotation is kept. */
+EXPORT void hdDoubleSetPoseRamp(const double *step_mm, long ticks) {
+    lock();
+    memcpy(g.ramp_step_mm, step_mm, sizeof g.ramp_step_mm);
+    g.ramp_ticks = ticks > 0 ? ticks : 0;
+    unlock();
+}
+
+/* Ticks of the scripted motion still to run. */
+EXPORT long hdDoubleRampTicksLeft(void) { return g.ramp_ticks; }
 
 EXPORT void hdDoubleSetVelocity(const double *velocity_mm_s) {
     lock();
@@ -564,6 +581,13 @@ static void *scheduler_main(void *arg) {
         if (g.stop) { unlock(); break; }
         g.ticks++;
         g.timestamp = now_s() - g.start_time;
+        if (g.ramp_ticks > 0) {
+            for (int i = 0; i < 3; i++) {
+                g.position_mm[i] += g.ramp_step_mm[i];
+                g.transform[12 + i] = g.position_mm[i];
+            }
+            g.ramp_ticks--;
+        }
         if (g.fault_after_ticks >= 0 && g.ticks >= g.fault_after_ticks && !g.faulted) {
             g.faulted = 1;
             push_error(HD_DEVICE_FAULT, 7);
