@@ -63,10 +63,12 @@ tool at the device is 0.39 N where the body is pushed with 0.15 N). The local mo
 takes the 300 Hz band from 0.74 mN (today) to 0.065 mN (truth 0.09 mN). Penetration on
 the liver 1.6 mm (press_hold) and 1.15 mm (slide) at k = 200 N/m; 0.2 / 0.15 mm with the
 simulator's proxy solved at k_c = 5000 N/m (whose pre-step reply is then 3.4x worse,
-342 %). With a reply that is the body's end-of-step reaction (then an emulation of
-``body_reaction_stiff_sim``) the liver's press_hold is 7.2 % RMS off (5.1 % of peak;
-6.7 % with servo damping 0), felt 50.0 N/m against 51.1, penetration 0.03 mm; slide 36 %
-(26 % with b = 0); the sphere (642 nodes, 0.03 N at 3 mm) 30 % / 99 %.
+342 %). With the product option, ``body_reaction_stiff_sim`` (``Scene(reply_force=
+'body_reaction')``, k_c = 5000 N/m; ``--trajectories press_hold slide``, 9.9 min beside
+other jobs), the liver's press_hold is 7.2 % RMS off (5.1 % of peak; 6.7 % with servo
+damping 0), felt 50.0 N/m against 51.1, penetration 0.03 mm, 300 Hz band 0.067 mN; slide
+36 % (17 % of peak; 26 % with b = 0), felt 36 against 34 N/m, 0.015 mm; the sphere
+(642 nodes, 0.03 N at 3 mm) press_hold 30 % (15 % with b = 0), slide 99 % (41 %).
 """
 from __future__ import annotations
 
