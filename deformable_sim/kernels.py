@@ -39,9 +39,10 @@ import numpy as np
 
 __all__ = ['SpringArrays', 'NodeArrays', 'Inputs', 'VolumeTerm', 'SPRING_BLOCK', 'JIT_FAST',
            'spring_arrays', 'node_arrays', 'no_inputs', 'inputs_from_control', 'volume_term',
-           'node_forces_init', 'spring_forces_add', 'input_forces_add', 'total_forces',
-           'input_power', 'volume_forces_add', 'symplectic_euler', 'energies',
-           'max_abs_displacement', 'arrays_equal', 'max_speed_and_accel', 'zero_rows']
+           'node_force', 'spring_force_scale', 'node_forces_init', 'spring_forces_add',
+           'input_forces_add', 'total_forces', 'input_power', 'volume_forces_add',
+           'symplectic_euler', 'energies', 'max_abs_displacement', 'arrays_equal',
+           'max_speed_and_accel', 'zero_rows']
 
 #: numba options of every product kernel.
 JIT_FAST = dict(cache=True, nogil=True, error_model='numpy', boundscheck=False,
@@ -189,20 +190,42 @@ def inputs_from_control(control, none: tuple) -> tuple:
 
 
 @nb.njit(**JIT_FAST)
+def node_force(x0, x1, x2, i, qd, anchor, inner_stiffness, damping):
+    """Inner-spring and nodal-damping force [N] on node i at position (x0, x1, x2) [m] and
+    velocity qd[i] [m/s] (the arrays of a :class:`NodeArrays`; gravity is the caller's).
+    Returns (fx, fy, fz).
+
+    The arrays are passed one by one: a bundle passed to a called kernel costs a reference
+    count per array per call (measured: node_forces_init 18 -> 300 us on the liver).
+    """
+    k = inner_stiffness[i]
+    c = damping[i]
+    return (-k * (x0 - anchor[i, 0]) - c * qd[i, 0], -k * (x1 - anchor[i, 1]) - c * qd[i, 1],
+            -k * (x2 - anchor[i, 2]) - c * qd[i, 2])
+
+
+@nb.njit(**JIT_FAST)
+def spring_force_scale(k, trans, rel, inv, beta):
+    """A spring's pull on node i over its length [N/m]: (elastic k (l - l0) + damping
+    beta k (dv . n)) / l, applied to the unnormalised d = x_j - x_i.
+
+    k: stiffness [N/m]; trans: 1 - l0 / l; rel: dv . d [m^2/s]; inv: 1 / l [1/m];
+    beta: stiffness damping [s].
+    """
+    return k * trans + beta * k * rel * inv * inv
+
+
+@nb.njit(**JIT_FAST)
 def node_forces_init(q, qd, f, nodes, node_count, body):
     """f[i] <- inner-spring, nodal-damping and gravity force [N] for the listed nodes."""
     body = NodeArrays(*body)
     gx = body.gravity[0]
     gy = body.gravity[1]
     gz = body.gravity[2]
-    anchor = body.anchor
     for t in range(node_count):
         i = nodes[t]
-        k = body.inner_stiffness[i]
-        c = body.damping[i]
-        fx = -k * (q[i, 0] - anchor[i, 0]) - c * qd[i, 0]
-        fy = -k * (q[i, 1] - anchor[i, 1]) - c * qd[i, 1]
-        fz = -k * (q[i, 2] - anchor[i, 2]) - c * qd[i, 2]
+        fx, fy, fz = node_force(q[i, 0], q[i, 1], q[i, 2], i, qd, body.anchor,
+                                body.inner_stiffness, body.damping)
         if body.use_gravity:
             m = body.mass[i]
             fx += m * gx
@@ -244,9 +267,8 @@ def spring_forces_add(q, qd, f, springs, spring_count, beta, scratch):
             dy = scratch[1, t]
             dz = scratch[2, t]
             inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-            k = k_s[s]
-            # (elastic k (l - l0) + damping beta k (dv . n)) / l, applied to the unnormalised d.
-            scratch[4, t] = k * (1.0 - rest_len[s] * inv) + beta * k * scratch[3, t] * inv * inv
+            scratch[4, t] = spring_force_scale(k_s[s], 1.0 - rest_len[s] * inv, scratch[3, t],
+                                               inv, beta)
         for t in range(m):
             i = si[b0 + t]
             j = sj[b0 + t]
