@@ -27,13 +27,16 @@ import numba as nb
 import numpy as np
 
 from .kernels import (JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, VolumeTerm,
-                      input_forces_add, input_power, volume_forces_add)
+                      input_forces_add, input_power, node_force, spring_force_scale,
+                      volume_forces_add)
 
-__all__ = ['NewtonWork', 'newton_work', 'copy_rows', 'predict_positions', 'momentum_residual',
-           'dot', 'residual', 'restart_from_zero', 'cg_update', 'cg_direction',
-           'apply_correction', 'advance_positions', 'block_jacobi', 'spring_blocks',
-           'diagonal_blocks', 'sym_matvec', 'sym_pcg', 'rank_one_correct', 'jacobi_smooth',
-           'zero_listed', 'difference', 'add_into', 'backward_euler_step']
+__all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 'spring_block',
+           'block_entries', 'block_times', 'sym_add', 'sym_set_isotropic', 'sym_times',
+           'sym_invert', 'attachments_diagonal_add', 'copy_rows', 'predict_positions',
+           'momentum_residual', 'dot', 'residual', 'restart_from_zero', 'cg_update',
+           'cg_direction', 'apply_correction', 'advance_positions', 'block_jacobi',
+           'spring_blocks', 'diagonal_blocks', 'sym_matvec', 'sym_pcg', 'rank_one_correct',
+           'jacobi_smooth', 'zero_listed', 'difference', 'add_into', 'backward_euler_step']
 
 
 class NewtonWork(NamedTuple):
@@ -78,6 +81,115 @@ def newton_work(particle_count: int, spring_count: int) -> NewtonWork:
                       np.zeros(particle_count))
 
 
+# --- one formula each: the per-row and per-spring pieces every kernel below shares ----
+# Small compiled functions returning tuples; LLVM inlines them into each caller (measured:
+# the step's time is unchanged), so the launches ImplicitEuler runs one by one and the
+# fused step compute each piece with the same code.
+
+@nb.njit(**JIT_FAST)
+def predicted_position(q, qd, i, h):
+    """q[i] + h qd[i] [m]: a backward-Euler end position. Returns (x0, x1, x2)."""
+    return q[i, 0] + h * qd[i, 0], q[i, 1] + h * qd[i, 1], q[i, 2] + h * qd[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def momentum_row(f, qd, v0, i, m, h):
+    """h f[i] - m (qd[i] - v0[i]) [N s]: row i of the momentum residual. Returns a 3-tuple."""
+    return (h * f[i, 0] - m * (qd[i, 0] - v0[i, 0]), h * f[i, 1] - m * (qd[i, 1] - v0[i, 1]),
+            h * f[i, 2] - m * (qd[i, 2] - v0[i, 2]))
+
+
+@nb.njit(**JIT_FAST)
+def spring_block(dx, dy, dz, inv, k, trans, stiff_coef, h2):
+    """Spring block (n, t, a - t) of M + h D + h^2 K: the block is t I + (a - t) n n^T.
+
+    d = (dx, dy, dz) = x_j - x_i [m], inv = 1 / |d|, k: stiffness [N/m], trans = 1 - l0 / l,
+    stiff_coef = h beta + h^2 [s^2]: a = stiff_coef k (axial: stiffness and damping),
+    t = h^2 k max(0, trans) (transverse geometric stiffness, clamped at 0 under
+    compression so the matrix stays positive definite). Returns (n0, n1, n2, t, a - t).
+    """
+    if trans < 0.0:
+        trans = 0.0
+    tt = h2 * k * trans
+    return dx * inv, dy * inv, dz * inv, tt, stiff_coef * k - tt
+
+
+@nb.njit(**JIT_FAST)
+def block_entries(n0, n1, n2, tt, c):
+    """The symmetric block tt I + c n n^T as (xx, yy, zz, xy, xz, yz)."""
+    return (tt + c * n0 * n0, tt + c * n1 * n1, tt + c * n2 * n2, c * n0 * n1, c * n0 * n2,
+            c * n1 * n2)
+
+
+@nb.njit(**JIT_FAST)
+def block_times(n0, n1, n2, tt, c, x0, x1, x2):
+    """(tt I + c n n^T) x: a spring block times a 3-vector. Returns a 3-tuple."""
+    cn = c * (n0 * x0 + n1 * x1 + n2 * x2)
+    return tt * x0 + cn * n0, tt * x1 + cn * n1, tt * x2 + cn * n2
+
+
+@nb.njit(**JIT_FAST)
+def sym_add(a, i, b):
+    """a[i] += b for a (N, 6) symmetric block array and b = (xx, yy, zz, xy, xz, yz)."""
+    a[i, 0] += b[0]
+    a[i, 1] += b[1]
+    a[i, 2] += b[2]
+    a[i, 3] += b[3]
+    a[i, 4] += b[4]
+    a[i, 5] += b[5]
+
+
+@nb.njit(**JIT_FAST)
+def sym_set_isotropic(a, i, d):
+    """a[i] <- d I for a (N, 6) symmetric block array."""
+    a[i, 0] = d
+    a[i, 1] = d
+    a[i, 2] = d
+    a[i, 3] = 0.0
+    a[i, 4] = 0.0
+    a[i, 5] = 0.0
+
+
+@nb.njit(**JIT_FAST)
+def sym_times(a, i, x0, x1, x2):
+    """a[i] x for a (N, 6) symmetric block array (xx, yy, zz, xy, xz, yz). Returns a 3-tuple."""
+    return (a[i, 0] * x0 + a[i, 3] * x1 + a[i, 4] * x2, a[i, 3] * x0 + a[i, 1] * x1 + a[i, 5] * x2,
+            a[i, 4] * x0 + a[i, 5] * x1 + a[i, 2] * x2)
+
+
+@nb.njit(**JIT_FAST)
+def sym_invert(a, i, out):
+    """out[i] <- a[i]^-1 for (N, 6) symmetric block arrays (cofactors over the determinant)."""
+    a00 = a[i, 0]
+    a11 = a[i, 1]
+    a22 = a[i, 2]
+    a01 = a[i, 3]
+    a02 = a[i, 4]
+    a12 = a[i, 5]
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    out[i, 0] = c00 * inv
+    out[i, 1] = (a00 * a22 - a02 * a02) * inv
+    out[i, 2] = (a00 * a11 - a01 * a01) * inv
+    out[i, 3] = c01 * inv
+    out[i, 4] = c02 * inv
+    out[i, 5] = (a01 * a02 - a00 * a12) * inv
+
+
+@nb.njit(**JIT_FAST)
+def attachments_diagonal_add(attach_nodes, attach_stiffness, h2, diag, base):
+    """diag[i] += h^2 k I and base[i] += h^2 k for each attachment spring (k [N/m])."""
+    for a in range(attach_nodes.shape[0]):
+        i = attach_nodes[a]
+        d = h2 * attach_stiffness[a]
+        base[i] += d
+        diag[i, 0] += d
+        diag[i, 1] += d
+        diag[i, 2] += d
+
+
 # --- row-list vector operations --------------------------------------------------------
 
 @nb.njit(**JIT_FAST)
@@ -95,9 +207,10 @@ def predict_positions(nodes, count, q, qd, h, qk):
     """qk <- q + h qd [m]: the backward-Euler end positions for the velocity iterate qd."""
     for t in range(count):
         i = nodes[t]
-        qk[i, 0] = q[i, 0] + h * qd[i, 0]
-        qk[i, 1] = q[i, 1] + h * qd[i, 1]
-        qk[i, 2] = q[i, 2] + h * qd[i, 2]
+        x0, x1, x2 = predicted_position(q, qd, i, h)
+        qk[i, 0] = x0
+        qk[i, 1] = x1
+        qk[i, 2] = x2
 
 
 @nb.njit(**JIT_FAST)
@@ -105,10 +218,10 @@ def momentum_residual(nodes, count, f, qd, v0, mass, h, rhs):
     """rhs <- h f - M (qd - v0) [N s]: the backward-Euler momentum residual."""
     for t in range(count):
         i = nodes[t]
-        m = mass[i]
-        rhs[i, 0] = h * f[i, 0] - m * (qd[i, 0] - v0[i, 0])
-        rhs[i, 1] = h * f[i, 1] - m * (qd[i, 1] - v0[i, 1])
-        rhs[i, 2] = h * f[i, 2] - m * (qd[i, 2] - v0[i, 2])
+        r0, r1, r2 = momentum_row(f, qd, v0, i, mass[i], h)
+        rhs[i, 0] = r0
+        rhs[i, 1] = r1
+        rhs[i, 2] = r2
 
 
 @nb.njit(**JIT_FAST)
@@ -201,28 +314,24 @@ def block_jacobi(nodes, count, dinv, r, z):
     """z <- D^-1 r: the block-Jacobi preconditioner (dinv: (N, 6) inverse blocks)."""
     for t in range(count):
         i = nodes[t]
-        r0 = r[i, 0]
-        r1 = r[i, 1]
-        r2 = r[i, 2]
-        z[i, 0] = dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2
-        z[i, 1] = dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2
-        z[i, 2] = dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2
+        z0, z1, z2 = sym_times(dinv, i, r[i, 0], r[i, 1], r[i, 2])
+        z[i, 0] = z0
+        z[i, 1] = z1
+        z[i, 2] = z2
 
 
 # --- the backward-Euler matrix ---------------------------------------------------------
 
 @nb.njit(**JIT_FAST)
 def spring_blocks(q, springs, spring_count, beta, h, sb):
-    """sb[s] <- (n, t, a - t): spring s's Hessian block of M + h D + h^2 K is t I + (a-t) n n^T.
-
-    a = (h beta + h^2) k (axial: stiffness and damping), t = h^2 k max(0, 1 - l0/l)
-    (transverse geometric stiffness, clamped at 0 under compression so the matrix stays
-    positive definite).
+    """sb[s] <- (n, t, a - t): spring s's Hessian block of M + h D + h^2 K is t I + (a-t) n n^T
+    (:func:`spring_block`).
     """
     springs = SpringArrays(*springs)
     si = springs.si
     sj = springs.sj
     h2 = h * h
+    stiff_coef = h * beta + h2
     for s in range(spring_count):
         i = si[s]
         j = sj[s]
@@ -230,87 +339,44 @@ def spring_blocks(q, springs, spring_count, beta, h, sb):
         dy = q[j, 1] - q[i, 1]
         dz = q[j, 2] - q[i, 2]
         inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-        k = springs.stiffness[s]
-        trans = 1.0 - springs.rest_length[s] * inv
-        if trans < 0.0:
-            trans = 0.0
-        a = (h * beta + h2) * k
-        tt = h2 * k * trans
-        sb[s, 0] = dx * inv
-        sb[s, 1] = dy * inv
-        sb[s, 2] = dz * inv
+        n0, n1, n2, tt, c = spring_block(dx, dy, dz, inv, springs.stiffness[s],
+                                         1.0 - springs.rest_length[s] * inv, stiff_coef, h2)
+        sb[s, 0] = n0
+        sb[s, 1] = n1
+        sb[s, 2] = n2
         sb[s, 3] = tt
-        sb[s, 4] = a - tt
+        sb[s, 4] = c
 
 
 @nb.njit(**JIT_FAST)
 def diagonal_blocks(nodes, node_count, springs, spring_count, body, attach_nodes,
                     attach_stiffness, h, work):
     """work.diag[i] <- symmetric 3x3 diagonal block of the listed rows (xx, yy, zz, xy, xz,
-    yz); work.dinv[i] <- its inverse (the block-Jacobi preconditioner). Reads
-    work.spring_blocks (:func:`spring_blocks`).
+    yz); work.dinv[i] <- its inverse (the block-Jacobi preconditioner); work.base[i] <- its
+    isotropic part (the diagonal without the springs' blocks). Reads work.spring_blocks
+    (:func:`spring_blocks`).
     """
     springs = SpringArrays(*springs)
     body = NodeArrays(*body)
     work = NewtonWork(*work)
     diag = work.diag
-    dinv = work.dinv
+    base = work.base
     sb = work.spring_blocks
     h2 = h * h
-    alpha = body.mass_damping
-    beta = body.stiffness_damping
+    mass_coef = 1.0 + h * body.mass_damping
+    stiff_coef = h * body.stiffness_damping + h2
     for t in range(node_count):
         i = nodes[t]
-        d = body.mass[i] * (1.0 + h * alpha) + (h * beta + h2) * body.inner_stiffness[i]
-        diag[i, 0] = d
-        diag[i, 1] = d
-        diag[i, 2] = d
-        diag[i, 3] = 0.0
-        diag[i, 4] = 0.0
-        diag[i, 5] = 0.0
-    for a in range(attach_nodes.shape[0]):
-        i = attach_nodes[a]
-        d = h2 * attach_stiffness[a]
-        diag[i, 0] += d
-        diag[i, 1] += d
-        diag[i, 2] += d
+        d = body.mass[i] * mass_coef + stiff_coef * body.inner_stiffness[i]
+        base[i] = d
+        sym_set_isotropic(diag, i, d)
+    attachments_diagonal_add(attach_nodes, attach_stiffness, h2, diag, base)
     for s in range(spring_count):
-        n0 = sb[s, 0]
-        n1 = sb[s, 1]
-        n2 = sb[s, 2]
-        tt = sb[s, 3]
-        c = sb[s, 4]
-        b00 = tt + c * n0 * n0
-        b11 = tt + c * n1 * n1
-        b22 = tt + c * n2 * n2
-        b01 = c * n0 * n1
-        b02 = c * n0 * n2
-        b12 = c * n1 * n2
-        for i in (springs.si[s], springs.sj[s]):
-            diag[i, 0] += b00
-            diag[i, 1] += b11
-            diag[i, 2] += b22
-            diag[i, 3] += b01
-            diag[i, 4] += b02
-            diag[i, 5] += b12
+        b = block_entries(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3], sb[s, 4])
+        sym_add(diag, springs.si[s], b)
+        sym_add(diag, springs.sj[s], b)
     for t in range(node_count):
-        i = nodes[t]
-        a00 = diag[i, 0]
-        a11 = diag[i, 1]
-        a22 = diag[i, 2]
-        a01 = diag[i, 3]
-        a02 = diag[i, 4]
-        a12 = diag[i, 5]
-        c00 = a11 * a22 - a12 * a12
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-        dinv[i, 0] = c00 * inv
-        dinv[i, 1] = (a00 * a22 - a02 * a02) * inv
-        dinv[i, 2] = (a00 * a11 - a01 * a01) * inv
-        dinv[i, 3] = c01 * inv
-        dinv[i, 4] = c02 * inv
-        dinv[i, 5] = (a01 * a02 - a00 * a12) * inv
+        sym_invert(diag, nodes[t], work.dinv)
 
 
 @nb.njit(**JIT_FAST)
@@ -328,12 +394,10 @@ def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, x, y):
     sj = springs.sj
     for t in range(node_count):
         i = nodes[t]
-        x0 = x[i, 0]
-        x1 = x[i, 1]
-        x2 = x[i, 2]
-        y[i, 0] = diag[i, 0] * x0 + diag[i, 3] * x1 + diag[i, 4] * x2
-        y[i, 1] = diag[i, 3] * x0 + diag[i, 1] * x1 + diag[i, 5] * x2
-        y[i, 2] = diag[i, 4] * x0 + diag[i, 5] * x1 + diag[i, 2] * x2
+        y0, y1, y2 = sym_times(diag, i, x[i, 0], x[i, 1], x[i, 2])
+        y[i, 0] = y0
+        y[i, 1] = y1
+        y[i, 2] = y2
     for s in range(spring_count):
         i = si[s]
         j = sj[s]
@@ -343,14 +407,14 @@ def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, x, y):
         tt = sb[s, 3]
         c = sb[s, 4]
         # Off-diagonal blocks are -B_s: y_i -= B x_j, y_j -= B x_i.
-        pj = c * (n0 * x[j, 0] + n1 * x[j, 1] + n2 * x[j, 2])
-        pi = c * (n0 * x[i, 0] + n1 * x[i, 1] + n2 * x[i, 2])
-        y[i, 0] -= tt * x[j, 0] + pj * n0
-        y[i, 1] -= tt * x[j, 1] + pj * n1
-        y[i, 2] -= tt * x[j, 2] + pj * n2
-        y[j, 0] -= tt * x[i, 0] + pi * n0
-        y[j, 1] -= tt * x[i, 1] + pi * n1
-        y[j, 2] -= tt * x[i, 2] + pi * n2
+        u0, u1, u2 = block_times(n0, n1, n2, tt, c, x[j, 0], x[j, 1], x[j, 2])
+        y[i, 0] -= u0
+        y[i, 1] -= u1
+        y[i, 2] -= u2
+        u0, u1, u2 = block_times(n0, n1, n2, tt, c, x[i, 0], x[i, 1], x[i, 2])
+        y[j, 0] -= u0
+        y[j, 1] -= u1
+        y[j, 2] -= u2
     if kh2 > 0.0:
         gx = kh2 * dot(nodes, node_count, gvol, x)
         for t in range(node_count):
@@ -423,12 +487,11 @@ def jacobi_smooth(nodes, count, dinv, omega, r, ax, z):
     """z += omega D^-1 (r - ax): one damped block-Jacobi sweep (dinv: (N, 6) inverse blocks)."""
     for t in range(count):
         i = nodes[t]
-        r0 = r[i, 0] - ax[i, 0]
-        r1 = r[i, 1] - ax[i, 1]
-        r2 = r[i, 2] - ax[i, 2]
-        z[i, 0] += omega * (dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2)
-        z[i, 1] += omega * (dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2)
-        z[i, 2] += omega * (dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2)
+        d0, d1, d2 = sym_times(dinv, i, r[i, 0] - ax[i, 0], r[i, 1] - ax[i, 1],
+                               r[i, 2] - ax[i, 2])
+        z[i, 0] += omega * d0
+        z[i, 1] += omega * d1
+        z[i, 2] += omega * d2
 
 
 @nb.njit(**JIT_FAST)
@@ -490,7 +553,6 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
     diag = w.diag
     base = w.base
     sb = w.spring_blocks
-    anchor = body.anchor
     beta = body.stiffness_damping
     h2 = h * h
     mass_coef = 1.0 + h * body.mass_damping
@@ -500,18 +562,13 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
     gz = body.gravity[2]
     for t in range(count):
         i = nodes[t]
-        x0 = q[i, 0] + h * qd[i, 0]
-        x1 = q[i, 1] + h * qd[i, 1]
-        x2 = q[i, 2] + h * qd[i, 2]
+        x0, x1, x2 = predicted_position(q, qd, i, h)
         qk[i, 0] = x0
         qk[i, 1] = x1
         qk[i, 2] = x2
-        k = body.inner_stiffness[i]
-        c = body.damping[i]
+        fx, fy, fz = node_force(x0, x1, x2, i, qd, body.anchor, body.inner_stiffness,
+                                body.damping)
         m = body.mass[i]
-        fx = -k * (x0 - anchor[i, 0]) - c * qd[i, 0]
-        fy = -k * (x1 - anchor[i, 1]) - c * qd[i, 1]
-        fz = -k * (x2 - anchor[i, 2]) - c * qd[i, 2]
         if body.use_gravity:
             fx += m * gx
             fy += m * gy
@@ -519,21 +576,10 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
         f[i, 0] = fx
         f[i, 1] = fy
         f[i, 2] = fz
-        d = m * mass_coef + stiff_coef * k
+        d = m * mass_coef + stiff_coef * body.inner_stiffness[i]
         base[i] = d
-        diag[i, 0] = d
-        diag[i, 1] = d
-        diag[i, 2] = d
-        diag[i, 3] = 0.0
-        diag[i, 4] = 0.0
-        diag[i, 5] = 0.0
-    for a in range(inp.attach_nodes.shape[0]):
-        i = inp.attach_nodes[a]
-        d = h2 * inp.attach_stiffness[a]
-        base[i] += d
-        diag[i, 0] += d
-        diag[i, 1] += d
-        diag[i, 2] += d
+        sym_set_isotropic(diag, i, d)
+    attachments_diagonal_add(inp.attach_nodes, inp.attach_stiffness, h2, diag, base)
     si = springs.si
     sj = springs.sj
     for s in range(spring_count):
@@ -547,43 +593,22 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
         rel = (qd[j, 0] - qd[i, 0]) * dx + (qd[j, 1] - qd[i, 1]) * dy \
             + (qd[j, 2] - qd[i, 2]) * dz
         trans = 1.0 - springs.rest_length[s] * inv
-        mag = k * trans + beta * k * rel * inv * inv
+        mag = spring_force_scale(k, trans, rel, inv, beta)
         f[i, 0] += mag * dx
         f[i, 1] += mag * dy
         f[i, 2] += mag * dz
         f[j, 0] -= mag * dx
         f[j, 1] -= mag * dy
         f[j, 2] -= mag * dz
-        if trans < 0.0:
-            trans = 0.0             # the transverse stiffness, clamped (spring_blocks)
-        tt = h2 * k * trans
-        c = stiff_coef * k - tt
-        n0 = dx * inv
-        n1 = dy * inv
-        n2 = dz * inv
+        n0, n1, n2, tt, c = spring_block(dx, dy, dz, inv, k, trans, stiff_coef, h2)
         sb[s, 0] = n0
         sb[s, 1] = n1
         sb[s, 2] = n2
         sb[s, 3] = tt
         sb[s, 4] = c
-        b00 = tt + c * n0 * n0
-        b11 = tt + c * n1 * n1
-        b22 = tt + c * n2 * n2
-        b01 = c * n0 * n1
-        b02 = c * n0 * n2
-        b12 = c * n1 * n2
-        diag[i, 0] += b00
-        diag[i, 1] += b11
-        diag[i, 2] += b22
-        diag[i, 3] += b01
-        diag[i, 4] += b02
-        diag[i, 5] += b12
-        diag[j, 0] += b00
-        diag[j, 1] += b11
-        diag[j, 2] += b22
-        diag[j, 3] += b01
-        diag[j, 4] += b02
-        diag[j, 5] += b12
+        b = block_entries(n0, n1, n2, tt, c)
+        sym_add(diag, i, b)
+        sym_add(diag, j, b)
     input_forces_add(qk, f, inputs)
     if VolumeTerm(*volume).stiffness > 0.0:
         volume_forces_add(qk, f, volume)       # the O(F) volume pass only with a bulk term
@@ -601,30 +626,12 @@ def _residual_and_inverse(nodes, count, qd, mass, h, w):
     bb = 0.0
     for t in range(count):
         i = nodes[t]
-        m = mass[i]
-        r0 = h * f[i, 0] - m * (qd[i, 0] - v0[i, 0])
-        r1 = h * f[i, 1] - m * (qd[i, 1] - v0[i, 1])
-        r2 = h * f[i, 2] - m * (qd[i, 2] - v0[i, 2])
+        r0, r1, r2 = momentum_row(f, qd, v0, i, mass[i], h)
         rhs[i, 0] = r0
         rhs[i, 1] = r1
         rhs[i, 2] = r2
         bb += r0 * r0 + r1 * r1 + r2 * r2
-        a00 = diag[i, 0]
-        a11 = diag[i, 1]
-        a22 = diag[i, 2]
-        a01 = diag[i, 3]
-        a02 = diag[i, 4]
-        a12 = diag[i, 5]
-        c00 = a11 * a22 - a12 * a12
-        c01 = a02 * a12 - a01 * a22
-        c02 = a01 * a12 - a02 * a11
-        inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
-        dinv[i, 0] = c00 * inv
-        dinv[i, 1] = (a00 * a22 - a02 * a02) * inv
-        dinv[i, 2] = (a00 * a11 - a01 * a01) * inv
-        dinv[i, 3] = c01 * inv
-        dinv[i, 4] = c02 * inv
-        dinv[i, 5] = (a01 * a02 - a00 * a12) * inv
+        sym_invert(diag, i, dinv)
     return math.sqrt(bb)
 
 
@@ -665,14 +672,7 @@ def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, b
         d0 = p[i, 0] - p[j, 0]
         d1 = p[i, 1] - p[j, 1]
         d2 = p[i, 2] - p[j, 2]
-        n0 = sb[s, 0]
-        n1 = sb[s, 1]
-        n2 = sb[s, 2]
-        tt = sb[s, 3]
-        cn = sb[s, 4] * (n0 * d0 + n1 * d1 + n2 * d2)
-        u0 = tt * d0 + cn * n0
-        u1 = tt * d1 + cn * n1
-        u2 = tt * d2 + cn * n2
+        u0, u1, u2 = block_times(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3], sb[s, 4], d0, d1, d2)
         y[i, 0] += u0
         y[i, 1] += u1
         y[i, 2] += u2
@@ -707,9 +707,7 @@ def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z):
         r[i, 0] = r0
         r[i, 1] = r1
         r[i, 2] = r2
-        z0 = dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2
-        z1 = dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2
-        z2 = dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2
+        z0, z1, z2 = sym_times(dinv, i, r0, r1, r2)
         z[i, 0] = z0
         z[i, 1] = z1
         z[i, 2] = z2
@@ -751,9 +749,7 @@ def _start(nodes, count, w, from_zero):
         p[i, 0] = 0.0
         p[i, 1] = 0.0
         p[i, 2] = 0.0
-        z0 = dinv[i, 0] * r0 + dinv[i, 3] * r1 + dinv[i, 4] * r2
-        z1 = dinv[i, 3] * r0 + dinv[i, 1] * r1 + dinv[i, 5] * r2
-        z2 = dinv[i, 4] * r0 + dinv[i, 5] * r1 + dinv[i, 2] * r2
+        z0, z1, z2 = sym_times(dinv, i, r0, r1, r2)
         z[i, 0] = z0
         z[i, 1] = z1
         z[i, 2] = z2
