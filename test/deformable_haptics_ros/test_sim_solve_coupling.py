@@ -15,28 +15,11 @@ from ros_runtime.msgs import ContactModel, Float64, PoseStamped, WrenchStamped
 
 from deformable_haptics_ros import contract
 from deformable_haptics_ros import conversions as conv
-from deformable_haptics_ros.simulator_node import SimulatorNode
 from deformable_sim.scene import ReplyForce
 
 RADIUS = 0.05                           # the default generated sphere [m]
 PRESS = (0.0, 0.0, RADIUS + 0.002)      # the 5 mm tool 3 mm into the top [m]
 K_SOLVE = 5000.0
-
-
-@pytest.fixture
-def ros(ros_domain):
-    """``make(**overrides)``: a SimulatorNode in the module's domain, destroyed afterwards."""
-    rt.init(args=['test'])
-    made = []
-
-    def make(**overrides):
-        made.append(SimulatorNode(parameter_overrides=[
-            rt.Parameter(n, value=v) for n, v in overrides.items()]))
-        return made[-1]
-    yield make
-    for node in made:
-        node.destroy_node()
-    rt.try_shutdown()
 
 
 def _xyz(v):
@@ -45,8 +28,8 @@ def _xyz(v):
 
 @pytest.mark.skipif(ContactModel is None, reason='haptic/contact needs the colcon-built '
                     'deformable_haptics_interfaces under rclpy')
-def test_solve_coupling_is_the_contact_models_k_c_whatever_the_bridge_announces(ros):
-    node = ros(**{'subdivisions': 2, 'material.gravity': False,
+def test_solve_coupling_is_the_contact_models_k_c_whatever_the_bridge_announces(make_simulator):
+    node = make_simulator(**{'subdivisions': 2, 'material.gravity': False,
                   'tool.solve_coupling_n_per_m': K_SOLVE, 'tool.reply_force': 'body_reaction'})
     assert node.scene.reply_force is ReplyForce.BODY_REACTION
     assert node.scene.tools[0].contact.k_coupling == K_SOLVE
@@ -105,6 +88,6 @@ def test_solve_coupling_is_the_contact_models_k_c_whatever_the_bridge_announces(
         probe.destroy_node()
 
 
-def test_an_unknown_reply_force_is_refused(ros):
+def test_an_unknown_reply_force_is_refused(make_simulator):
     with pytest.raises(Exception, match='tool.reply_force'):
-        ros(**{'subdivisions': 1, 'tool.reply_force': 'reaction'})
+        make_simulator(**{'subdivisions': 1, 'tool.reply_force': 'reaction'})
