@@ -17,6 +17,14 @@ says so. The Newton loop itself runs in Python, one named launch per term
 here. The row-list vector operations and the smoothing sweeps also serve the
 prefactored preconditioner (:mod:`deformable_sim.prefactored`). Bundles are
 passed as plain tuples (see :mod:`deformable_sim.kernels`).
+
+Each formula (a spring's block, the 3x3 symmetric inverse, a node's force, ...) is
+written once, as a small compiled helper that takes scalars or single arrays and
+returns a tuple; LLVM inlines it. A bundle (a namedtuple of arrays) is never passed to
+a helper: that costs a reference count per array per call (measured 18 -> 300 us for
+one node pass on the liver). The node and spring forces come from
+:mod:`deformable_sim.kernels`; numba's cache keys a kernel on its own file only, so
+clear the cache (``NUMBA_CACHE_DIR``) after changing a kernels.py helper.
 """
 from __future__ import annotations
 
@@ -32,7 +40,8 @@ from .kernels import (JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, 
 
 __all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 'spring_block',
            'block_entries', 'block_times', 'sym_add', 'sym_set_isotropic', 'sym_times',
-           'sym_invert', 'attachments_diagonal_add', 'copy_rows', 'predict_positions',
+           'sym_invert', 'residual_precondition_row', 'attachments_diagonal_add', 'copy_rows',
+           'predict_positions',
            'momentum_residual', 'dot', 'residual', 'restart_from_zero', 'cg_update',
            'cg_direction', 'apply_correction', 'advance_positions', 'block_jacobi',
            'spring_blocks', 'diagonal_blocks', 'sym_matvec', 'sym_pcg', 'rank_one_correct',
@@ -50,7 +59,7 @@ class NewtonWork(NamedTuple):
         diag, dinv: (N, 6) symmetric diagonal blocks and their inverses
         (xx, yy, zz, xy, xz, yz). scratch: (5, SPRING_BLOCK) spring-loop buffer.
         base: (N,) the isotropic part of each diagonal block (the diagonal without the
-        springs' blocks), written and read by the compiled step only.
+        springs' blocks), read by the compiled step's Laplacian-form product.
     """
 
     f: np.ndarray
@@ -176,6 +185,21 @@ def sym_invert(a, i, out):
     out[i, 3] = c01 * inv
     out[i, 4] = c02 * inv
     out[i, 5] = (a01 * a02 - a00 * a12) * inv
+
+
+@nb.njit(**JIT_FAST)
+def residual_precondition_row(i, r0, r1, r2, dinv, r, z):
+    """r[i] <- (r0, r1, r2) and z[i] <- dinv[i] r[i] (block Jacobi); returns
+    (r_i . r_i, r_i . z_i), the row's terms of |r|^2 and r . z.
+    """
+    r[i, 0] = r0
+    r[i, 1] = r1
+    r[i, 2] = r2
+    z0, z1, z2 = sym_times(dinv, i, r0, r1, r2)
+    z[i, 0] = z0
+    z[i, 1] = z1
+    z[i, 2] = z2
+    return r0 * r0 + r1 * r1 + r2 * r2, r0 * z0 + r1 * z1 + r2 * z2
 
 
 @nb.njit(**JIT_FAST)
@@ -704,15 +728,9 @@ def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z):
         r0 = r[i, 0] - alpha * ap[i, 0]
         r1 = r[i, 1] - alpha * ap[i, 1]
         r2 = r[i, 2] - alpha * ap[i, 2]
-        r[i, 0] = r0
-        r[i, 1] = r1
-        r[i, 2] = r2
-        z0, z1, z2 = sym_times(dinv, i, r0, r1, r2)
-        z[i, 0] = z0
-        z[i, 1] = z1
-        z[i, 2] = z2
-        rr += r0 * r0 + r1 * r1 + r2 * r2
-        rz += r0 * z0 + r1 * z1 + r2 * z2
+        ri, zi = residual_precondition_row(i, r0, r1, r2, dinv, r, z)
+        rr += ri
+        rz += zi
     return math.sqrt(rr), rz
 
 
@@ -743,18 +761,12 @@ def _start(nodes, count, w, from_zero):
             r0 = b[i, 0] - ap[i, 0]
             r1 = b[i, 1] - ap[i, 1]
             r2 = b[i, 2] - ap[i, 2]
-        r[i, 0] = r0
-        r[i, 1] = r1
-        r[i, 2] = r2
         p[i, 0] = 0.0
         p[i, 1] = 0.0
         p[i, 2] = 0.0
-        z0, z1, z2 = sym_times(dinv, i, r0, r1, r2)
-        z[i, 0] = z0
-        z[i, 1] = z1
-        z[i, 2] = z2
-        rr += r0 * r0 + r1 * r1 + r2 * r2
-        rz += r0 * z0 + r1 * z1 + r2 * z2
+        ri, zi = residual_precondition_row(i, r0, r1, r2, dinv, r, z)
+        rr += ri
+        rz += zi
     return math.sqrt(rr), rz
 
 
