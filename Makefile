@@ -23,6 +23,7 @@ ROS_TESTS := test/ros_runtime/test_ros_runtime_rclpy.py test/deformable_haptics_
 	test/ros_runtime/test_hang_watchdog.py test/system/test_system_hostile.py \
 	test/ros_runtime/test_contact_model_rclpy.py \
 	test/deformable_haptics_ros/test_sim_tools.py test/deformable_haptics_ros/test_sim_tools_launch_rclpy.py \
+	test/deformable_haptics_ros/test_sim_solve_coupling.py \
 	test/system/test_system_bimanual.py
 # The interface package (ContactModel on haptic/contact), colcon-built for the rclpy suite.
 IFACE := $(OUT)/interfaces
