@@ -4,27 +4,78 @@ numba's default cache sits in ``__pycache__`` next to the source. An install
 (colcon's ``install/.../site-packages``, a system package) may not be
 writable, and a reinstall replaces that folder, so every fresh install would
 compile all kernels again (about a minute on a busy machine). A per-user
-directory survives reinstalls: ``$XDG_CACHE_HOME/deformable_haptics/numba``
-(default ``~/.cache/deformable_haptics/numba``). numba keys each entry on the
-source file's path, modification time and size, and on the CPU, so a changed
-or moved source compiles again and stale entries are never used. A
-``NUMBA_CACHE_DIR`` the user set wins.
+directory survives reinstalls: ``$XDG_CACHE_HOME/deformable_haptics/numba/<stamp>``
+(default ``~/.cache/deformable_haptics/numba/<stamp>``).
+
+numba keys each entry on its own source file's path, modification time and size,
+and on the CPU, but not on the files of the functions it inlined or called: a
+kernel of implicit_kernels.py that calls a helper of kernels.py keeps running the
+old helper after kernels.py changes (measured with numba 0.68.1). So the folder is
+named by :func:`sources_stamp`, a hash of every source file of this package: any
+change to any kernel file starts a fresh folder, and folders of other versions
+unused for :data:`STALE_AFTER_S` are removed. A ``NUMBA_CACHE_DIR`` the user set
+wins (and is then the user's to clear after an edit).
 
 This module must run before numba compiles anything; ``deformable_sim``
 imports it first.
 """
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
 import sys
+import time
 
 ENV_VAR = 'NUMBA_CACHE_DIR'
+PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
+STALE_AFTER_S = 7 * 86400.0
+"""Cache folders of other source versions untouched this long are removed [s]."""
+
+
+def sources_stamp(package_dir: str = PACKAGE_DIR) -> str:
+    """A 16-hex-digit hash of the names and contents of every .py file under package_dir."""
+    digest = hashlib.sha1()
+    for root, dirs, files in os.walk(package_dir):
+        dirs[:] = sorted(d for d in dirs if d != '__pycache__')
+        for name in sorted(f for f in files if f.endswith('.py')):
+            path = os.path.join(root, name)
+            digest.update(os.path.relpath(path, package_dir).encode())
+            with open(path, 'rb') as fh:
+                digest.update(fh.read())
+    return digest.hexdigest()[:16]
+
+
+def cache_root() -> str:
+    """The per-user folder holding one cache folder per source version."""
+    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    return os.path.join(base, 'deformable_haptics', 'numba')
 
 
 def default_cache_dir() -> str:
-    """The per-user numba cache directory of this project (not created here)."""
-    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
-    return os.path.join(base, 'deformable_haptics', 'numba')
+    """The per-user numba cache directory of these sources (not created here)."""
+    return os.path.join(cache_root(), sources_stamp())
+
+
+def prune_stale(keep: str, now_s: float | None = None) -> list:
+    """Remove the sibling cache folders of ``keep`` unused for STALE_AFTER_S; their paths."""
+    root = os.path.dirname(keep)
+    now_s = time.time() if now_s is None else now_s
+    removed = []
+    try:
+        entries = list(os.scandir(root))
+    except OSError:
+        return removed
+    for entry in entries:
+        if entry.path == keep or not entry.is_dir(follow_symlinks=False):
+            continue
+        try:
+            if now_s - entry.stat().st_mtime > STALE_AFTER_S:
+                shutil.rmtree(entry.path)
+                removed.append(entry.path)
+        except OSError:
+            pass                 # in use or gone: another process's business
+    return removed
 
 
 def configure_cache_dir() -> str:
@@ -40,8 +91,10 @@ def configure_cache_dir() -> str:
     path = default_cache_dir()
     try:
         os.makedirs(path, exist_ok=True)
+        os.utime(path)                  # in use: not stale for prune_stale
     except OSError:
         return ''
+    prune_stale(path)
     os.environ[ENV_VAR] = path  # for child processes (the servo process, tests' nodes)
     numba = sys.modules.get('numba')
     if numba is not None:

@@ -23,8 +23,10 @@ written once, as a small compiled helper that takes scalars or single arrays and
 returns a tuple; LLVM inlines it. A bundle (a namedtuple of arrays) is never passed to
 a helper: that costs a reference count per array per call (measured 18 -> 300 us for
 one node pass on the liver). The node and spring forces come from
-:mod:`deformable_sim.kernels`; numba's cache keys a kernel on its own file only, so
-clear the cache (``NUMBA_CACHE_DIR``) after changing a kernels.py helper.
+:mod:`deformable_sim.kernels`. numba's cache keys a kernel on its own file only, so
+the default cache folder is named by a hash of every source file
+(:mod:`deformable_sim._numba_cache`); a ``NUMBA_CACHE_DIR`` of your own must be cleared
+after changing a kernels.py helper.
 """
 from __future__ import annotations
 

@@ -94,10 +94,39 @@ def test_cache_dir_defaults_to_the_user_cache(monkeypatch, tmp_path):
     import numba
     monkeypatch.setattr(numba.config, 'CACHE_DIR', numba.config.CACHE_DIR)
     path = _numba_cache.configure_cache_dir()
-    assert path == os.path.join(str(tmp_path), 'deformable_haptics', 'numba')
+    assert path == os.path.join(str(tmp_path), 'deformable_haptics', 'numba',
+                                _numba_cache.sources_stamp())
     assert os.path.isdir(path)
     assert os.environ['NUMBA_CACHE_DIR'] == path
     assert numba.config.CACHE_DIR == path   # numba was imported already: set there too
+
+
+def test_cache_folder_changes_with_any_kernel_source(tmp_path):
+    """numba keys an entry on its own file only: a helper edited in another file must
+    still give a fresh folder.
+    """
+    pkg = tmp_path / 'pkg'
+    (pkg / 'sub').mkdir(parents=True)
+    (pkg / 'kernels.py').write_text('def helper():\n    return 1\n')
+    (pkg / 'sub' / 'implicit.py').write_text('x = 1\n')
+    first = _numba_cache.sources_stamp(str(pkg))
+    assert _numba_cache.sources_stamp(str(pkg)) == first
+    (pkg / 'kernels.py').write_text('def helper():\n    return 2\n')
+    second = _numba_cache.sources_stamp(str(pkg))
+    assert second != first
+    (pkg / 'sub' / 'implicit.py').write_text('x = 2\n')
+    assert _numba_cache.sources_stamp(str(pkg)) not in (first, second)
+
+
+def test_stale_cache_folders_of_other_versions_are_removed(tmp_path):
+    keep, old, recent = (tmp_path / n for n in ('keep', 'old', 'recent'))
+    for d in (keep, old, recent):
+        d.mkdir()
+    now = 1e9
+    os.utime(old, (now - 2 * _numba_cache.STALE_AFTER_S,) * 2)
+    os.utime(recent, (now - 60.0,) * 2)
+    assert _numba_cache.prune_stale(str(keep), now_s=now) == [str(old)]
+    assert keep.is_dir() and recent.is_dir() and not old.exists()
 
 
 def test_cache_dir_a_user_set_wins(monkeypatch, tmp_path):
