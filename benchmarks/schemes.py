@@ -19,8 +19,8 @@ sampled every step:
 
 Meshes outside the repository are read from ``--meshes`` (default
 ``../shared/data/meshes`` relative to the repository); a missing one is skipped
-with a message. ``--quick``: liver-smooth (from test/data) and the sphere, one
-press force, 60 steps.
+with a message. ``--quick``: the coarse liver (from test/data) and the sphere, one
+press force, 30 steps.
 """
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ MESHES = [
     ('liver-smoothUV', 'liver-smoothUV.obj', 'shared', ('scale', 0.01)),
     ('armadillo', 'armadillo-simplified.obj', 'shared', ('size', 0.15)),
 ]
-QUICK_MESHES = ('irregular-sphere', 'liver-smooth')
+QUICK_MESHES = ('irregular-sphere', 'liver')
 
 DT_S = 0.01
 PRESS_NODES = 10

@@ -20,11 +20,11 @@ def _run(name, tmp_path):
 def test_schemes_quick_reports_every_scheme_and_rigid_gravity(tmp_path):
     out, res = _run('schemes', tmp_path)
     by = {(r['mesh'], r['scheme']): r for r in res['runs']}
-    assert set(by) == {(m, s) for m in ('irregular-sphere', 'liver-smooth')
+    assert set(by) == {(m, s) for m in ('irregular-sphere', 'liver')
                        for s in ('A', 'B', 'C', 'C_rigid')}
     # The new scheme keeps the volume under gravity on the (non-star-shaped) liver.
-    assert by[('liver-smooth', 'C_rigid')]['gravity']['max_abs_volume_variation_pct'] < 0.01
-    assert by[('liver-smooth', 'C_rigid')]['mass_over_stiffness_max_over_min'] < 1 + 1e-9
+    assert by[('liver', 'C_rigid')]['gravity']['max_abs_volume_variation_pct'] < 0.01
+    assert by[('liver', 'C_rigid')]['mass_over_stiffness_max_over_min'] < 1 + 1e-9
     for r in res['runs']:
         assert r['press'] and r['press'][0]['top_displacement_m'] > 0
     with open(os.path.join(out, 'schemes.csv')) as fh:
