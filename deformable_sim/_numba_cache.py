@@ -11,8 +11,9 @@ numba keys each entry on its own source file's path, modification time and size,
 and on the CPU, but not on the files of the functions it inlined or called: a
 kernel of implicit_kernels.py that calls a helper of kernels.py keeps running the
 old helper after kernels.py changes (measured with numba 0.68.1). So the folder is
-named by :func:`sources_stamp`, a hash of every source file of this package: any
-change to any kernel file starts a fresh folder, and folders of other versions
+named by :func:`sources_stamp`, a hash of every source file of this package that
+mentions numba: any change to a kernel file starts a fresh folder (an edit elsewhere,
+e.g. scene.py, compiles nothing), and folders of other versions
 unused for :data:`STALE_AFTER_S` are removed. A ``NUMBA_CACHE_DIR`` the user set
 wins (and is then the user's to clear after an edit).
 
@@ -34,15 +35,19 @@ STALE_AFTER_S = 7 * 86400.0
 
 
 def sources_stamp(package_dir: str = PACKAGE_DIR) -> str:
-    """A 16-hex-digit hash of the names and contents of every .py file under package_dir."""
+    """A 16-hex-digit hash of the names and contents of the .py files under package_dir
+    that mention numba (the kernel files and their helpers).
+    """
     digest = hashlib.sha1()
     for root, dirs, files in os.walk(package_dir):
         dirs[:] = sorted(d for d in dirs if d != '__pycache__')
         for name in sorted(f for f in files if f.endswith('.py')):
             path = os.path.join(root, name)
-            digest.update(os.path.relpath(path, package_dir).encode())
             with open(path, 'rb') as fh:
-                digest.update(fh.read())
+                text = fh.read()
+            if b'numba' in text:
+                digest.update(os.path.relpath(path, package_dir).encode())
+                digest.update(text)
     return digest.hexdigest()[:16]
 
 

@@ -276,7 +276,7 @@ def merge_attachments(controls, out: Control) -> None:
 
     Zero-rest-length springs on one node add up to one spring of stiffness sum k_i
     towards sum k_i t_i / sum k_i (the same force and the same stiffness), so a node
-    two tools press is listed once. One control with springs is copied unchanged.
+    two tools press is listed once. One control with springs is shared unchanged.
 
     Args:
         controls: the tools' controls (their ``attach_*``).
@@ -286,9 +286,13 @@ def merge_attachments(controls, out: Control) -> None:
     if not used:
         out.clear_attachments()
         return
+    # The tools' springs were checked when they were set (Control.set_attachments) and are
+    # only ever replaced, never written in place: they are taken as they are, not checked
+    # and copied again every step.
     if len(used) == 1:
         c = used[0]
-        out.set_attachments(c.attach_nodes, c.attach_target, c.attach_stiffness)
+        out.attach_nodes, out.attach_target, out.attach_stiffness = (
+            c.attach_nodes, c.attach_target, c.attach_stiffness)
         return
     nodes = np.concatenate([c.attach_nodes for c in used])
     k = np.concatenate([c.attach_stiffness for c in used])
@@ -297,7 +301,8 @@ def merge_attachments(controls, out: Control) -> None:
     k_node = np.bincount(inv, weights=k)
     target = np.stack([np.bincount(inv, weights=pull[:, i]) for i in range(3)], axis=1)
     keep = k_node > 0
-    out.set_attachments(uniq[keep], target[keep] / k_node[keep, None], k_node[keep])
+    out.attach_nodes, out.attach_target, out.attach_stiffness = (
+        uniq[keep], np.ascontiguousarray(target[keep] / k_node[keep, None]), k_node[keep])
 
 
 def tool_reaction(control: Control, q: np.ndarray) -> np.ndarray:

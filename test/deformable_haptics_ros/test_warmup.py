@@ -102,19 +102,22 @@ def test_cache_dir_defaults_to_the_user_cache(monkeypatch, tmp_path):
 
 
 def test_cache_folder_changes_with_any_kernel_source(tmp_path):
-    """numba keys an entry on its own file only: a helper edited in another file must
-    still give a fresh folder.
+    """numba keys an entry on its own file only: a helper edited in another kernel file
+    must still give a fresh folder; a file without kernels changes nothing.
     """
     pkg = tmp_path / 'pkg'
     (pkg / 'sub').mkdir(parents=True)
-    (pkg / 'kernels.py').write_text('def helper():\n    return 1\n')
-    (pkg / 'sub' / 'implicit.py').write_text('x = 1\n')
+    (pkg / 'kernels.py').write_text('import numba\ndef helper():\n    return 1\n')
+    (pkg / 'sub' / 'implicit.py').write_text('import numba\nx = 1\n')
+    (pkg / 'scene.py').write_text('y = 1\n')
     first = _numba_cache.sources_stamp(str(pkg))
     assert _numba_cache.sources_stamp(str(pkg)) == first
-    (pkg / 'kernels.py').write_text('def helper():\n    return 2\n')
+    (pkg / 'scene.py').write_text('y = 2\n')
+    assert _numba_cache.sources_stamp(str(pkg)) == first
+    (pkg / 'kernels.py').write_text('import numba\ndef helper():\n    return 2\n')
     second = _numba_cache.sources_stamp(str(pkg))
     assert second != first
-    (pkg / 'sub' / 'implicit.py').write_text('x = 2\n')
+    (pkg / 'sub' / 'implicit.py').write_text('import numba\nx = 2\n')
     assert _numba_cache.sources_stamp(str(pkg)) not in (first, second)
 
 
