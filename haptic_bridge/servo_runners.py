@@ -70,6 +70,7 @@ class ServoRunner(abc.ABC):
         self._proxy_buf = np.zeros(PROXY_SLOTS)
         self._feedback_buf = np.zeros(FEEDBACK_SLOTS)
         self._out_buf = np.zeros(OutputSlot.COUNT)
+        self._last_output: Optional[ServoOutput] = None   # the last complete read
         self.info: dict = {}
         self._summary: Optional[dict] = None
 
@@ -189,10 +190,14 @@ class ServoRunner(abc.ABC):
         return gains
 
     def latest(self) -> Optional[ServoOutput]:
-        """The latest tick's sample and status, or None before the first tick."""
-        if not self.shared.output.read(self._out_buf):
-            return None
-        return ServoOutput.from_slots(self._out_buf)
+        """The latest tick's sample and status, or None before the first tick.
+
+        A read the writer tore every try (a busy loop on a loaded machine) answers the
+        last complete one, not None: only "no tick yet" is None.
+        """
+        if self.shared.output.read(self._out_buf):
+            self._last_output = ServoOutput.from_slots(self._out_buf)
+        return self._last_output
 
     def recent_ticks(self, count: Optional[int] = None, *, since: Optional[int] = None):
         """See :meth:`ServoShared.recent_ticks`."""
