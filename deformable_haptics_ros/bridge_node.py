@@ -30,7 +30,7 @@ from deformable_haptics_ros.node_parameters import (
 from haptic_bridge import DeviceFault, make_runner
 from haptic_bridge.device import ButtonReport
 from haptic_bridge.frames import quaternion_from_rotation
-from haptic_bridge.replies import (NOT_OUR_POSE, ReplyKind, ReplyMatcher, ReplySources,
+from haptic_bridge.replies import (NOT_OUR_POSE, OVERTAKEN, ReplyKind, ReplyMatcher, ReplySources,
                                    input_counters)
 from haptic_bridge.servo_health import (ServoWatch, log_lines, run_summary, servo_health,
                                         start_report, summary_lines)
@@ -151,10 +151,13 @@ class HapticBridgeNode(rt.Node):
         now = self.get_clock().now().nanoseconds
         reason, kind = self.proxy_gate.check_pose(msg, now), None
         if reason is None:
+            key = conv.stamp_to_ns(msg.header.stamp)
             position = conv.point_from_ros(msg.pose.position)
-            kind = self.replies.classify(conv.stamp_to_ns(msg.header.stamp), position)
-            reason = NOT_OUR_POSE if kind is ReplyKind.NOT_OURS else None
+            kind = self.replies.classify(key, position)
+            reason = NOT_OUR_POSE if kind is ReplyKind.NOT_OURS else (
+                OVERTAKEN if self.replies.overtaken('proxy', key) else None)
         if self._admitted(self.proxy_gate, reason, now):
+            self.replies.rendered('proxy', key)
             free = kind is ReplyKind.FREE_SPACE
             self.runner.set_proxy(position, free_space=free)
             self._counts['free_space'] += free
@@ -173,10 +176,13 @@ class HapticBridgeNode(rt.Node):
     @never_raises('haptic/feedback callback')
     def _on_feedback(self, msg) -> None:
         now = self.get_clock().now().nanoseconds
-        reason = self.feedback_gate.check_wrench(msg, now)
-        if reason is None and not self.replies.ours(conv.stamp_to_ns(msg.header.stamp)):
+        reason, key = self.feedback_gate.check_wrench(msg, now), conv.stamp_to_ns(msg.header.stamp)
+        if reason is None and not self.replies.ours(key):
             reason = NOT_OUR_POSE
+        elif reason is None and self.replies.overtaken('feedback', key):
+            reason = OVERTAKEN
         if self._admitted(self.feedback_gate, reason, now):
+            self.replies.rendered('feedback', key)
             self.runner.set_feedback(conv.wrench_from_ros(msg)[0])
 
     # --- outputs ---

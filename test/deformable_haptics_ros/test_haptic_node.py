@@ -121,6 +121,59 @@ def test_yaml_defaults_match_declared_parameters():
         assert PARAMETERS[name].description, name
 
 
+def test_a_reply_overtaken_on_the_wire_is_dropped_and_the_newer_one_stays(ros):
+    """Replies can arrive out of order (two DDS paths, a simulator answering from a
+    queue): a proxy or feedback answering an older pose than one already rendered on
+    its topic is dropped and counted, so the device never steps back to an older proxy.
+    """
+    ros('--params-file', CONFIG, '-p', 'servo.mode:=thread', '-p', 'servo.realtime_priority:=0',
+        '-p', 'mock.point:=[0.01, 0.02, 0.03]')
+    node = HapticBridgeNode()
+    try:
+        peer = Peer()
+        nodes = [node, peer.node]
+        assert _spin_until(nodes, lambda: len(peer.poses) > 20)
+
+        def pushing():   # 2 mm proxy: k * 2 mm = 0.4 N up (default k = 200 N/m)
+            out = node.runner.latest()
+            return out is not None and abs(out.force[2] - 0.4) < 1e-6
+
+        assert _spin_until(nodes, pushing, each=lambda: peer.answer((0.0, 0.0, 0.002)))
+        # Answer one pose on both topics, then two older poses.
+        i = len(peer.poses) - 1
+        newest, older = peer.poses[i].header.stamp, peer.poses[i - 10].header.stamp
+        counts = node.counters()
+        wrench = WrenchStamped()
+        wrench.header.frame_id = 'haptic_base'
+        for topic, stamp in (('proxy', newest), ('feedback', newest)):
+            if topic == 'proxy':
+                peer.proxy((0.01, 0.02, 0.032), stamp=stamp)
+            else:
+                wrench.header.stamp.sec, wrench.header.stamp.nanosec = stamp.sec, stamp.nanosec
+                peer.feedback_pub.publish(wrench)
+            assert _spin_until(nodes, lambda: node.counters()[f'{topic}_received']
+                               > counts[f'{topic}_received'])
+        # The older pose answered 4 mm up (0.8 N) after the newer one: dropped on both.
+        peer.proxy((0.01, 0.02, 0.034), stamp=older)
+        wrench.header.stamp.sec, wrench.header.stamp.nanosec = older.sec, older.nanosec
+        peer.feedback_pub.publish(wrench)
+        assert _spin_until(nodes, lambda: node.counters()['proxy_overtaken'] == 1
+                           and node.counters()['feedback_overtaken'] == 1), node.counters()
+        # Answered as before, the device never renders the older pose's 0.8 N.
+        peak = [0.0]
+
+        def watch():
+            peer.answer((0.0, 0.0, 0.002))
+            peak[0] = max(peak[0], float(node.runner.latest().force[2]))
+
+        _spin_until(nodes, lambda: False, timeout_s=0.3, each=watch)
+        assert pushing() and peak[0] < 0.4 + 1e-6, (node.runner.latest().force, peak)
+        c = node.counters()
+        assert c['proxy_not_our_pose'] == 0 and c['proxy_dropped'] >= 1, c
+    finally:
+        node.destroy_node()
+
+
 def test_bridge_node_end_to_end_with_mock_in_servo_process(ros, tmp_path):
     summary_path = tmp_path / 'summary.json'
     ros(
