@@ -225,16 +225,22 @@ PROXY_RGBA = {False: (0.2, 0.45, 0.95, 0.9), True: (0.15, 0.85, 0.3, 0.95)}
 """The proxy sphere, out of contact (blue) and in contact (green)."""
 FORCE_RGBA = (0.95, 0.2, 0.15, 1.0)
 """The feedback force arrow (red)."""
+TOOL_FORCE_RGBA = (FORCE_RGBA, (1.0, 0.6, 0.0, 1.0), (0.85, 0.2, 0.85, 1.0),
+                   (0.95, 0.9, 0.1, 1.0))
+"""The force arrow of tool 0, 1, 2, 3 (then again): red, orange, magenta, yellow, so two
+hands on one body are told apart in RViz (one tool: red, as ever)."""
 
 
 def tool_markers_to_ros(msg, marker_cls, point_cls, header, *, tool, proxy, force,
-                        radius_m, in_contact, force_scale_m_per_n, ns='tool'):
+                        radius_m, in_contact, force_scale_m_per_n, ns='tool',
+                        force_rgba=FORCE_RGBA):
     """Fill a visualization_msgs/MarkerArray with the tool, its proxy and the feedback force.
 
     All in the scene frame (``header``: frame and stamp of every marker): id 0 the tool
     sphere at ``tool`` (left out when None: force mode), id 1 the proxy sphere, id 2
     an arrow from the tool (the proxy without a tool) along ``force`` with length
-    |force| * ``force_scale_m_per_n``. Positions [m] (3,), force [N] (3,), both
+    |force| * ``force_scale_m_per_n``, coloured ``force_rgba`` (r, g, b, a in 0..1; a
+    tool's own: :data:`TOOL_FORCE_RGBA`). Positions [m] (3,), force [N] (3,), both
     already in the scene frame; radius_m is the tool's [m].
     """
     markers = []
@@ -252,7 +258,7 @@ def tool_markers_to_ros(msg, marker_cls, point_cls, header, *, tool, proxy, forc
     arrow.points = [fill_point(point_cls(), start), fill_point(point_cls(), end)]
     # Shaft and head diameters, head length [m]: a fraction of the tool size.
     arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.3 * diameter, 0.6 * diameter, 0.6 * diameter
-    arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = FORCE_RGBA
+    arrow.color.r, arrow.color.g, arrow.color.b, arrow.color.a = (float(c) for c in force_rgba)
     markers.append(arrow)
     msg.markers = markers
     return msg

@@ -440,7 +440,8 @@ class NodeFrames:
                 force=transform.rotation @ np.asarray(force, float),
                 radius_m=scene_tool.contact.radius, in_contact=in_contact,
                 force_scale_m_per_n=self._p['markers.force_scale_m_per_n'],
-                ns=marker_namespace(self.names[i])).markers)
+                ns=marker_namespace(self.names[i]),
+                force_rgba=conv.TOOL_FORCE_RGBA[i % len(conv.TOOL_FORCE_RGBA)]).markers)
             self._shown[i] = True
 
     def _cleared(self, i: int, header) -> list:

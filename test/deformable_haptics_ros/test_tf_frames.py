@@ -317,6 +317,11 @@ def test_two_tools_each_have_a_static_frame_tool_frames_and_markers(nodes):
         by_ns.setdefault(m.ns, {})[m.id] = m
     assert {ns: sorted(ids) for ns, ids in by_ns.items()} == {'left/tool': [0, 1, 2],
                                                               'right/tool': [0, 1, 2]}
+    # Each hand's force arrow has its own colour: the first tool's is the one-tool red.
+    colours = {ns: tuple(round(getattr(m[2].color, c), 6) for c in 'rgba')
+               for ns, m in by_ns.items()}
+    assert colours['left/tool'] == pytest.approx(conv.FORCE_RGBA)
+    assert colours['right/tool'] != colours['left/tool']
     for name in ('left', 'right'):
         np.testing.assert_allclose(frames[f'{name}/haptic_tool'], scene_at[name], atol=1e-12)
         np.testing.assert_allclose(_vector(by_ns[f'{name}/tool'][0].pose.position),
