@@ -21,6 +21,13 @@ substeps per millisecond on these meshes. The error is therefore the solver
 error of each setting at its dt (RMS node error over the samples, relative
 to the peak displacement), not backward Euler's time-discretisation error.
 
+Build time is the second of two builds in the process (the first, with numba's
+JIT and cache load, is the "first build" column). The build case
+``liver-smooth-x64`` (full runs or ``--mesh``) times what the issue's 268k-triangle
+model needs, without stepping: the smooth liver midpoint-subdivided three times
+(280,576 triangles, 140,290 nodes, not star-shaped), written to an OBJ and read
+back (``load_mesh``: parse, weld, validate) and built per scheme.
+
 Meshes are read from ``--meshes`` (default ``../shared/data/meshes``
 relative to the repository); missing files are skipped with a message.
 """
@@ -28,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import tempfile
 import time
 import warnings
 
@@ -52,6 +60,13 @@ MESHES = [
     ('icosphere-40962', None, None, 100.0, 1e-2),
 ]
 
+
+#: Build-only cases: (name, file, scale, midpoint subdivisions); 3 on the smooth liver gives
+#: 280,576 triangles (the issue's target: a 268k-triangle model built in under 20 s).
+BUILD_CASES = [('liver-smooth-x64', 'liver-smooth.obj', 0.01, 3)]
+
+#: Build-case budget [s]: load (validation) plus build.
+BUILD_BUDGET_S = 20.0
 
 #: Above this many nodes a run takes fewer steps and skips the slowest settings.
 LARGE = 20000
@@ -120,14 +135,17 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
     bo = BenchmarkOutput('real_meshes', out, quick=quick)
     bo.results['meshes_dir'] = meshes_dir
     selected = [m for m in MESHES if m[0] == 'liver-smooth'] if quick else MESHES
+    build_cases = [] if quick else BUILD_CASES
     if only:
         selected = [m for m in MESHES if m[0] in only]
+        build_cases = [c for c in BUILD_CASES if c[0] in only]
     if schemes:
         schemes = [Scheme.parse(x) for x in schemes]
     else:
         schemes = [Scheme.C] if quick else list(Scheme)
     rows, results, skipped = [], [], []
-    progress = Progress(bo.name, len(selected) * len(schemes), cases=len(selected) * len(schemes))
+    cases = (len(selected) + len(build_cases)) * len(schemes)
+    progress = Progress(bo.name, cases, cases=cases)
     for name, filename, sizing, rate, dt in selected:
         with warnings.catch_warnings():
             warnings.simplefilter('ignore', UserWarning)      # not star-shaped: local centres
@@ -141,11 +159,7 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
         steps = steps_override or steps
         sample_every = 10
         for scheme in schemes:
-            t0 = time.perf_counter()
-            with warnings.catch_warnings():
-                warnings.simplefilter('ignore', UserWarning)
-                model = build_model(mesh, scheme=scheme, material=Material.tissue())
-            build_s = time.perf_counter() - t0
+            first_build_s, build_s, model = _timed_builds(mesh, scheme)
             press = _press_control(model)
             ref = PrefactoredImplicitEuler(model, dt, newton_iterations=4, tolerance=1e-10,
                                            max_iterations=5000)
@@ -154,7 +168,8 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
                 _, q_ref, v_press_ref, ref_capped = _run(model, ref, dt, steps, press,
                                                          sample_every)
             entry = {'mesh': name, 'scheme': scheme.value, 'nodes': model.particle_count,
-                     'build_s': build_s, 'dt_s': dt, 'rate_hz': rate, 'steps': steps,
+                     'build_s': build_s, 'first_build_s': first_build_s, 'dt_s': dt,
+                     'rate_hz': rate, 'steps': steps,
                      'reference_volume_press_pct': v_press_ref,
                      'reference_capped_solves': int(ref_capped), 'integrators': []}
             for label, integ in _integrators(model, dt):
@@ -172,7 +187,8 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
                      'error_rel_peak': _error(model, q, q_ref), 'volume_gravity_pct': v_grav,
                      'volume_press_pct': v_press, 'capped_solves': int(capped)}
                 entry['integrators'].append(r)
-                rows.append([name, scheme.value, model.particle_count, build_s, f'{rate:g}',
+                rows.append([name, scheme.value, model.particle_count, build_s, first_build_s,
+                             f'{rate:g}',
                              label, factor_s * 1e3, r['step_min_s'] * 1e3,
                              r['step_median_s'] * 1e3, r['step_p99_s'] * 1e3,
                              100 * r['error_rel_peak'], v_grav, v_press, int(capped)])
@@ -180,17 +196,103 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
             progress.done(f'{name} {scheme.value}')
             bo.results['runs'] = results
             _json_partial(bo)
+    builds = []
+    for case in build_cases:
+        builds += _build_case(meshes_dir, case, schemes, skipped, progress)
+        bo.results['builds'] = builds
+        _json_partial(bo)
     bo.results['runs'] = results
+    bo.results['builds'] = builds
     bo.results['skipped'] = skipped
     bo.md(__doc__.split('\n\n', 1)[1])
     if skipped:
         bo.md('Skipped: ' + '; '.join(skipped) + '\n')
-    bo.md(md_table(['mesh', 'scheme', 'nodes', 'build [s]', 'rate [Hz]', 'integrator',
+    bo.md(md_table(['mesh', 'scheme', 'nodes', 'build [s]', 'first build [s]', 'rate [Hz]',
+                    'integrator',
                     'factor [ms]', 'step min [ms]', 'step median [ms]', 'step p99 [ms]',
                     'error [% of peak]', 'max |dV| gravity [%]', 'max |dV| press [%]',
                     'capped solves'], rows))
+    if builds:
+        bo.md('## Build case (load = read, weld and validate the OBJ; no stepping)\n')
+        bo.md(md_table(['case', 'triangles', 'nodes', 'scheme', 'load [s]', 'build [s]',
+                        'load + build [s]', f'under {BUILD_BUDGET_S:g} s'],
+                       [[b['case'], b['triangles'], b['nodes'], b['scheme'], b['load_s'],
+                         b['build_s'], b['load_s'] + b['build_s'],
+                         'yes' if b['load_s'] + b['build_s'] < BUILD_BUDGET_S else 'no']
+                        for b in builds]))
     bo.md(_targets(results))
+    bo.md(_rigid_gravity(results))
     return bo
+
+
+def _timed_builds(mesh, scheme):
+    """(first build [s], second build [s], model): the first includes numba's JIT and cache
+    load, the second is the build itself.
+    """
+    times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore', UserWarning)      # not star-shaped: local centres
+            model = build_model(mesh, scheme=scheme, material=Material.tissue())
+        times.append(time.perf_counter() - t0)
+    return times[0], times[1], model
+
+
+def _build_case(meshes_dir, case, schemes, skipped, progress) -> list[dict]:
+    """One build-only case per scheme: load (parse, weld, validate) and build times [s]."""
+    import trimesh
+    name, filename, scale, levels = case
+    path = os.path.join(meshes_dir, filename)
+    if not os.path.exists(path):
+        skipped.append(f'{name}: {path} not found, skipped')
+        for _ in schemes:
+            progress.done(f'{name}: skipped')
+        return []
+    base = load_mesh(path, scale=scale)
+    v, f = base.vertices, base.faces
+    for _ in range(levels):
+        v, f = trimesh.remesh.subdivide(v, f)
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', UserWarning)
+        build_model(base, scheme=Scheme.C, material=Material.tissue())   # JIT, untimed
+    out = []
+    with tempfile.TemporaryDirectory() as tmp:
+        obj = os.path.join(tmp, f'{name}.obj')
+        with open(obj, 'w') as fh:
+            fh.write(''.join(f'v {a:.9g} {b:.9g} {c:.9g}\n' for a, b, c in v))
+            fh.write(''.join(f'f {a + 1} {b + 1} {c + 1}\n' for a, b, c in f))
+        for scheme in schemes:
+            t0 = time.perf_counter()
+            mesh = load_mesh(obj)
+            load_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', UserWarning)
+                model = build_model(mesh, scheme=scheme, material=Material.tissue())
+            out.append({'case': name, 'triangles': int(mesh.face_count),
+                        'nodes': model.particle_count, 'scheme': scheme.value,
+                        'load_s': load_s, 'build_s': time.perf_counter() - t0})
+            progress.done(f'{name} {scheme.value} (build only)')
+            del model, mesh
+    return out
+
+
+#: Meshes whose volume under gravity scheme C_rigid must keep within RIGID_GRAVITY_PCT.
+RIGID_MESHES = ('liver', 'liver-smooth', 'liver-smoothUV', 'armadillo')
+RIGID_GRAVITY_PCT = 0.01
+
+
+def _rigid_gravity(results: list) -> str:
+    """Per real mesh, scheme C_rigid: max |volume variation| under gravity per integrator."""
+    rows = [[e['mesh'], e['nodes'], r['integrator'], r['volume_gravity_pct'],
+             'yes' if r['volume_gravity_pct'] <= RIGID_GRAVITY_PCT else 'no']
+            for e in results if e['mesh'] in RIGID_MESHES and e['scheme'] == Scheme.C_RIGID.value
+            for r in e['integrators']]
+    if not rows:
+        return ''
+    return (f'## Gravity with C_rigid (target: max |dV| <= {RIGID_GRAVITY_PCT:g} %)\n\n'
+            + md_table(['mesh', 'nodes', 'integrator', 'max |dV| gravity [%]', 'met'], rows))
 
 
 #: The issue's targets: mesh -> step time budget [s] at its rate, error bound (of peak).
@@ -236,7 +338,8 @@ def main(argv=None) -> int:
     p.add_argument('--quick', action='store_true', help='liver-smooth, scheme C, 30 steps')
     p.add_argument('--meshes', default=DEFAULT_MESHES,
                    help=f'folder with the real meshes (default {DEFAULT_MESHES})')
-    p.add_argument('--mesh', action='append', choices=[m[0] for m in MESHES],
+    p.add_argument('--mesh', action='append',
+                   choices=[m[0] for m in MESHES] + [c[0] for c in BUILD_CASES],
                    help='run only this mesh (repeatable)')
     p.add_argument('--scheme', action='append', choices=[s.value for s in Scheme],
                    help='run only this scheme (repeatable)')

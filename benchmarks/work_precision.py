@@ -108,7 +108,8 @@ def _settings(quick: bool):
         for tol in tols:
             for nw in newtons:
                 out.append(('implicit_euler', {'cg_tolerance': tol, 'newton_iterations': nw}, dt))
-    budgets = [(2, 50)] if quick else [(1, 50), (2, 10), (2, 20), (2, 50), (3, 50)]
+    budgets = [(2, 50)] if quick else [(1, 5), (1, 10), (1, 50), (2, 5), (2, 10), (2, 20),
+                                       (2, 50), (3, 50)]
     for dt in dts:
         for nw, cap in budgets:
             out.append(('compiled_implicit_euler', {'newton_iterations': nw, 'cg_tolerance': 1e-3,
