@@ -15,7 +15,10 @@ from deformable_sim.model import estimate_properties, tetra_volumes
 from deformable_sim.prefactored import PrefactoredImplicitEuler
 
 LIVER = os.path.join(os.path.dirname(__file__), '..', 'data', 'meshes', 'liver-smooth.obj')
-DT = 0.01
+# The gravity runs: 0.6 s of backward Euler in 12 steps, after which liver-smooth hangs at
+# its static sag (mean displacement g M / sum K_i to 1e-4; the test allows 1 %). The rigid
+# translation and the kept volume hold at any dt: C_RIGID's uniform m/K is the property.
+DT, STEPS = 0.05, 12
 
 
 @pytest.fixture(scope='module')
@@ -23,10 +26,15 @@ def liver():
     return load_mesh(LIVER, scale=0.01)
 
 
-def _models(mesh, schemes, material):
+@pytest.fixture(scope='module')
+def liver_models(liver):
+    """Schemes C and C_RIGID on liver-smooth with the tissue material (built once: the
+    per-triangle centres of 4384 triangles take seconds).
+    """
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', UserWarning)       # not star-shaped: local centres
-        return {s: build_model(mesh, scheme=s, material=material) for s in schemes}
+        return {s: build_model(liver, scheme=s, material=Material.tissue())
+                for s in (Scheme.C, Scheme.C_RIGID)}
 
 
 def _gravity_run(model, steps):
@@ -44,11 +52,11 @@ def _gravity_run(model, steps):
     return vmax, spread, s0.particle_q - model.particle_rest_q
 
 
-def test_gravity_translates_the_liver_rigidly_and_keeps_its_volume(liver):
-    models = _models(liver, (Scheme.C, Scheme.C_RIGID), Material.tissue())
+def test_gravity_translates_the_liver_rigidly_and_keeps_its_volume(liver_models):
+    models = liver_models
     rigid = models[Scheme.C_RIGID]
     assert rigid.negative_tetra_count > 0          # not star-shaped: per-triangle centres
-    vmax, spread, u = _gravity_run(rigid, 60)
+    vmax, spread, u = _gravity_run(rigid, STEPS)
     assert vmax <= 0.01                            # the issue's bound [%]
     assert vmax < 1e-6                             # in fact exact up to the solver's residual
     # Every node moves by the same vector, straight down, by g M / sum K_i at rest.
@@ -56,14 +64,13 @@ def test_gravity_translates_the_liver_rigidly_and_keeps_its_volume(liver):
     assert spread < 1e-6 * sag
     np.testing.assert_allclose(u.mean(axis=0), [0.0, 0.0, -sag], rtol=0, atol=0.01 * sag)
     # Scheme C on the same mesh does not translate rigidly (what C_RIGID fixes).
-    vmax_c, spread_c, _ = _gravity_run(models[Scheme.C], 60)
+    vmax_c, spread_c, _ = _gravity_run(models[Scheme.C], STEPS)
     assert vmax_c > 1e3 * vmax and vmax_c > 0.01
     assert spread_c > 0.1 * sag
 
 
-def test_rigid_scheme_keeps_eq12_masses_and_eq3_total_with_uniform_ratio(liver):
-    models = _models(liver, (Scheme.C, Scheme.C_RIGID), Material.tissue())
-    c, rigid = models[Scheme.C], models[Scheme.C_RIGID]
+def test_rigid_scheme_keeps_eq12_masses_and_eq3_total_with_uniform_ratio(liver_models):
+    c, rigid = liver_models[Scheme.C], liver_models[Scheme.C_RIGID]
     np.testing.assert_array_equal(rigid.particle_mass, c.particle_mass)
     assert rigid.inner_stiffness.sum() == pytest.approx(c.inner_stiffness.sum(), rel=1e-12)
     ratio = rigid.particle_mass / rigid.inner_stiffness
