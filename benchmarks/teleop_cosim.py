@@ -241,6 +241,7 @@ class CosimRecord:
         sim_force_n: force in that step's reply [N] (NaN without), (S, 3).
         sim_proxy_m: proxy in that step's reply [m] (NaN without), (S, 3).
         sim_tool_m: the pose that step answered [m] (NaN without), (S, 3).
+        sim_pose_time_s: when that pose was sent, its stamp [s] (NaN without), (S,).
         replies_reordered, replies_dropped_older: replies that overtook an earlier one;
             replies dropped as older than one written (``keep_newest_reply``).
         stiffness_n_per_m, damping_ns_per_m: the gains the servo rendered.
@@ -262,6 +263,7 @@ class CosimRecord:
     sim_force_n: np.ndarray
     sim_proxy_m: np.ndarray
     sim_tool_m: np.ndarray
+    sim_pose_time_s: np.ndarray
     replies_reordered: int = 0
     replies_dropped_older: int = 0
     stiffness_n_per_m: float = 0.0
@@ -317,12 +319,14 @@ class TeleopCosim:
         sim = dict(sim_time_s=np.zeros(sim_steps), sim_answered=np.zeros(sim_steps, dtype=bool),
                    sim_force_n=np.full((sim_steps, 3), np.nan),
                    sim_proxy_m=np.full((sim_steps, 3), np.nan),
-                   sim_tool_m=np.full((sim_steps, 3), np.nan))
+                   sim_tool_m=np.full((sim_steps, 3), np.nan),
+                   sim_pose_time_s=np.full(sim_steps, np.nan))
         arrivals, sent_times = [], []
         block = np.zeros(PROXY_SLOTS)
         have_block = False
         latest_pose: Optional[np.ndarray] = None
-        latest_pose_time = -math.inf
+        latest_pose_time = -math.inf      # when it was delivered [s]
+        latest_pose_stamp = math.nan      # when it was sent [s]
         next_pose_time = 0.0
         sim_step = 0
         written_sequence = -1
@@ -333,13 +337,13 @@ class TeleopCosim:
             now = i * period
             # Bridge: publish the device position at the pose rate.
             if now + 1e-12 >= next_pose_time:
-                self.poses.send(now, sample.position.copy())
+                self.poses.send(now, (now, sample.position.copy()))
                 next_pose_time += c.pose_period_s
             # Simulator: its steps due by now, each with the newest pose delivered by then.
             while sim_step < sim_steps and sim_step * sim_dt <= now + 1e-12:
                 t_step = sim_step * sim_dt
-                for position in self.poses.deliver(t_step):
-                    latest_pose, latest_pose_time = position, t_step
+                for stamp, position in self.poses.deliver(t_step):
+                    latest_pose, latest_pose_time, latest_pose_stamp = position, t_step, stamp
                 fresh = latest_pose if t_step - latest_pose_time <= c.sim_input_timeout_s \
                     else None
                 reply = scene.step(fresh, None, sim_dt)
@@ -349,6 +353,7 @@ class TeleopCosim:
                     sim['sim_force_n'][sim_step] = reply.force_device
                     sim['sim_proxy_m'][sim_step] = reply.proxy_device
                     sim['sim_tool_m'][sim_step] = fresh
+                    sim['sim_pose_time_s'][sim_step] = latest_pose_stamp
                     self.replies.send(t_step + c.sim_compute_s,
                                       (sim_step, t_step + c.sim_compute_s, fresh.copy(), reply))
                 sim_step += 1

@@ -76,6 +76,7 @@ import dataclasses
 import math
 import os
 import warnings
+from typing import Optional
 
 import numpy as np
 
@@ -236,21 +237,35 @@ def bodies(quick: bool, meshes_dir: str):
     return out, skipped
 
 
-def _truth_options(quick: bool) -> dict:
+def _truth_options(quick: bool, substeps: int = 1) -> dict:
+    h = PERIOD_S / substeps
     if quick:
-        return {'dt': PERIOD_S, 'newton_iterations': 2, 'tolerance': 1e-6, 'max_iterations': 100}
-    return {'dt': PERIOD_S, 'newton_iterations': 4, 'tolerance': 1e-10, 'max_iterations': 200}
+        return {'dt': h, 'newton_iterations': 2, 'tolerance': 1e-6, 'max_iterations': 100}
+    return {'dt': h, 'newton_iterations': 4, 'tolerance': 1e-10, 'max_iterations': 200}
 
 
-def ground_truth(model, traj: Trajectory, quick: bool) -> dict:
-    """The tissue's force on the tool held at the device point, stepped at 1 kHz."""
+def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1) -> dict:
+    """The tissue's force on the tool held at the device point, stepped at 1 kHz.
+
+    ``substeps`` > 1 steps the body ``substeps`` times per tick (the device point
+    interpolated linearly between ticks) and reads the force at each tick: the truth's
+    own time-step convergence (the benchmark's truth is 1 kHz, ``substeps`` = 1).
+    """
+    substeps = int(substeps)
+    if substeps < 1:
+        raise ValueError(f'substeps must be an integer >= 1, got {substeps}')
+    h = PERIOD_S / substeps
     scene = Scene(model, integrator='prefactored_implicit_euler',
-                  integrator_options=_truth_options(quick), tool_radius_m=TOOL_RADIUS_M,
+                  integrator_options=_truth_options(quick, substeps), tool_radius_m=TOOL_RADIUS_M,
                   coupling_stiffness_n_per_m=TRUTH_COUPLING_N_PER_M)
     n = len(traj.positions)
     force, reply_force, gap = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
     for i in range(n):
-        reply = scene.step(traj.positions[i], None, PERIOD_S)
+        for k in range(1, substeps + 1):
+            a = k / substeps
+            x = traj.positions[i] if i == 0 or k == substeps else \
+                (1.0 - a) * traj.positions[i - 1] + a * traj.positions[i]
+            reply = scene.step(x, None, h)
         reply_force[i] = reply.force_device
         force[i] = tool_reaction(scene.tools[0].control, scene.sim.state.particle_q)
         gap[i] = float(np.linalg.norm(reply.proxy_device - traj.positions[i])) \
@@ -290,27 +305,66 @@ def _slope(depth, force):
     return float(np.polyfit(depth, force, 1)[0])
 
 
+PHASES = ('press', 'hold', 'slide')
+"""The phases the error is split by: pressing in, held still in contact, sliding."""
+
+
+def phases(traj: Trajectory) -> np.ndarray:
+    """Per tick: 'free' (above the rest surface), 'press' (pressing in), 'slide' (moving
+    along the surface) or 'hold' (still, in contact), (N,) str.
+    """
+    vn = traj.velocities @ traj.normal
+    vt = np.linalg.norm(traj.velocities - np.outer(vn, traj.normal), axis=1)
+    out = np.full(len(traj.depth), 'free', dtype=object)
+    inside = traj.depth > 0.0
+    out[inside & (vn < 0.0)] = 'press'
+    out[inside & (vn == 0.0) & (vt == 0.0)] = 'hold'
+    out[inside & (vt > 0.0)] = 'slide'
+    return out
+
+
+def _window(force, truth):
+    touching = (np.linalg.norm(truth, axis=1) > 1e-6) | (np.linalg.norm(force, axis=1) > 1e-6)
+    idx = np.flatnonzero(touching)
+    mask = np.zeros(len(force), dtype=bool)
+    if idx.size:
+        mask[idx[0]:idx[-1] + 1] = True
+    return mask
+
+
 def measures(traj: Trajectory, force: np.ndarray, truth: np.ndarray,
              penetration_m: float) -> dict:
     """The figures of one rendered force (N, 3) against the truth (N, 3)."""
-    touching = (np.linalg.norm(truth, axis=1) > 1e-6) | (np.linalg.norm(force, axis=1) > 1e-6)
-    idx = np.flatnonzero(touching)
-    window = slice(idx[0], idx[-1] + 1) if idx.size else slice(0, 0)
+    inside = _window(force, truth)
+    window = np.flatnonzero(inside)
+    window = slice(window[0], window[-1] + 1) if window.size else slice(0, 0)
     err = np.linalg.norm(force[window] - truth[window], axis=1)
     mag = np.linalg.norm(truth[window], axis=1)
     peak = float(mag.max()) if mag.size else 0.0
     rms = float(np.sqrt(np.mean(err ** 2))) if err.size else 0.0
     rms_truth = float(np.sqrt(np.mean(mag ** 2))) if mag.size else 0.0
+    of_rms = 100.0 / rms_truth if rms_truth > 0.0 else math.nan
     fn, tn = force @ traj.normal, truth @ traj.normal
+    # The error split along the rest normal and across it, and by phase (each phase's
+    # RMS error in % of the whole window's RMS truth).
+    en = (force - truth)[window] @ traj.normal
+    et = np.sqrt(np.maximum(err ** 2 - en ** 2, 0.0))
+    phase = phases(traj)[window]
+    by_phase = {p: float(np.sqrt(np.mean(err[phase == p] ** 2))) * of_rms
+                for p in PHASES if np.any(phase == p)}
     press = traj.pressing
     energy = float(np.sum(np.einsum('ij,ij->i', force, traj.velocities)) * PERIOD_S)
     energy_truth = float(np.sum(np.einsum('ij,ij->i', truth, traj.velocities)) * PERIOD_S)
     pct = 100.0 / peak if peak > 0.0 else math.nan
     stair = band_rms(fn[window], STAIRCASE_BAND_HZ)
-    return {k: finite_or_none(v) for k, v in {
+    out = {k: finite_or_none(v) for k, v in {
         'truth_peak_n': peak,
         'rms_error_n': rms, 'rms_error_pct_of_peak': rms * pct,
-        'rms_error_pct_of_rms': 100.0 * rms / rms_truth if rms_truth > 0.0 else math.nan,
+        'rms_error_pct_of_rms': rms * of_rms,
+        'normal_rms_error_pct_of_rms': float(np.sqrt(np.mean(en ** 2))) * of_rms
+        if en.size else 0.0,
+        'tangential_rms_error_pct_of_rms': float(np.sqrt(np.mean(et ** 2))) * of_rms
+        if et.size else 0.0,
         'peak_error_n': float(err.max()) if err.size else 0.0,
         'peak_error_pct_of_peak': (float(err.max()) if err.size else 0.0) * pct,
         'felt_stiffness_n_per_m': _slope(traj.depth[press], fn[press]),
@@ -320,6 +374,25 @@ def measures(traj: Trajectory, force: np.ndarray, truth: np.ndarray,
         'penetration_mm': 1e3 * penetration_m,
         'energy_injected_mj': 1e3 * energy, 'truth_energy_mj': 1e3 * energy_truth,
     }.items()}
+    out['rms_error_pct_of_rms_by_phase'] = {p: finite_or_none(v) for p, v in by_phase.items()}
+    return out
+
+
+def reply_error_pct(traj: Trajectory, record, truth: np.ndarray) -> Optional[float]:
+    """The simulator's replies against the truth at the stamps of the poses they answer
+    (time-aligned: no reply age, no servo): RMS of |F_reply - F_truth(stamp)| in % of the
+    truth's RMS over the contact window; None without a reply in it.
+    """
+    ok = record.sim_answered & np.isfinite(record.sim_pose_time_s)
+    tick = np.clip(np.rint(record.sim_pose_time_s[ok] / PERIOD_S).astype(int), 0,
+                   len(truth) - 1)
+    inside = _window(truth, truth)
+    keep = inside[tick]
+    if not keep.any():
+        return None
+    err = np.linalg.norm(record.sim_force_n[ok][keep] - truth[tick[keep]], axis=1)
+    rms_truth = float(np.sqrt(np.mean(np.sum(truth[inside] ** 2, axis=1))))
+    return finite_or_none(100.0 * float(np.sqrt(np.mean(err ** 2))) / rms_truth)
 
 
 def _penetration(record) -> float:
@@ -330,7 +403,7 @@ def _penetration(record) -> float:
 
 
 def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=None,
-        schemes=None) -> BenchmarkOutput:
+        schemes=None, truth_substeps: int = 1) -> BenchmarkOutput:
     bo = BenchmarkOutput('transparency', out, quick=quick)
     names = list(trajectories or (('press_hold', 'tap') if quick else TRAJECTORIES))
     chosen = [s for s in SCHEMES if schemes is None or s[0] in schemes]
@@ -344,7 +417,8 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         servo_period_s=PERIOD_S, sim_rate_hz=SIM_RATE_HZ, tool_radius_m=TOOL_RADIUS_M,
         pose_delay=dataclasses.asdict(POSE_DELAY), reply_delay=dataclasses.asdict(REPLY_DELAY),
         sim_compute_s=SIM_COMPUTE_S, truth_integrator='PrefactoredImplicitEuler',
-        truth_options=_truth_options(quick), truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M,
+        truth_options=_truth_options(quick, truth_substeps), truth_substeps=truth_substeps,
+        truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M,
         staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
         schemes=[{'name': s[0], 'description': s[1], 'servo': dataclasses.asdict(s[2]),
                   'sim_coupling_n_per_m': s[3], 'reply_force': s[4].value}
@@ -356,7 +430,7 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         normal = vertex_normal(model, node)
         traj = make_trajectory(traj_name, model.particle_rest_q[node], normal, _tangent(normal),
                                quick=quick)
-        truth = ground_truth(model, traj, quick)
+        truth = ground_truth(model, traj, quick, truth_substeps)
         case = {'mesh': mesh_name, 'nodes': int(model.particle_count), 'trajectory': traj_name,
                 'ticks': len(traj.positions), 'truth_penetration_mm':
                 1e3 * truth['penetration_m'], 'schemes': {}}
@@ -367,6 +441,7 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
             rec = rendered(model, traj, servo, k_sim, reply)
             m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
             m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
+            m['reply_error_pct_of_rms'] = reply_error_pct(traj, rec, truth['force_n'])
             m['vs_reply_truth'] = measures(traj, rec.force_n, truth['reply_force_n'],
                                            _penetration(rec))
             case['schemes'][name] = m
@@ -416,9 +491,33 @@ def _report(bo, chosen, skipped, na):
           'slope includes its rate-dependent part). Penetration: the device point beyond '
           "the simulator's proxy (the truth: beyond the tool held at it). Energy: sum of "
           'F . v dt over the trajectory (> 0: the device pushed energy into the hand).\n')
+    bo.md(_decomposition(r))
     bo.md(_verdict(r))
     for line in skipped + na:
         bo.md(f'- {line}')
+
+
+def _pct(value) -> str:
+    return '-' if value is None else f'{value:.2f}'
+
+
+def _decomposition(r) -> str:
+    """Where the error is: by phase, along / across the normal, and in the replies."""
+    rows = []
+    for case in r['cases']:
+        for name, m in case['schemes'].items():
+            ph = m['rms_error_pct_of_rms_by_phase']
+            rows.append([case['mesh'], case['trajectory'], name, _pct(m['rms_error_pct_of_rms']),
+                         *(_pct(ph.get(p)) for p in PHASES),
+                         _pct(m['normal_rms_error_pct_of_rms']),
+                         _pct(m['tangential_rms_error_pct_of_rms']),
+                         _pct(m['reply_error_pct_of_rms'])])
+    return ("Error decomposition, each in % of the truth's RMS over the contact window: "
+            'the RMS error within each phase (press-in, hold, slide), its part along the '
+            "rest normal and across it, and the simulator's replies against the truth at "
+            'the stamps of the poses they answer (time-aligned: no reply age, no servo).\n'
+            + md_table(['mesh', 'trajectory', 'scheme', 'RMS err [% RMS]', 'press', 'hold',
+                        'slide', 'normal', 'tangential', 'replies'], rows))
 
 
 def _yes(value, limit) -> str:
@@ -477,8 +576,14 @@ def main(argv=None) -> int:
     p.add_argument('--meshes', default=DEFAULT_MESHES, help='directory holding ' + LIVER)
     p.add_argument('--trajectories', nargs='*', choices=TRAJECTORIES, default=None)
     p.add_argument('--schemes', nargs='*', choices=[s[0] for s in SCHEMES], default=None)
+    p.add_argument('--truth-substeps', type=int, default=1,
+                   help="body steps per 1 ms tick in the ground truth (default 1: the issue's "
+                        '1 kHz truth; 2, 4: its own time-step convergence)')
     args = p.parse_args(argv)
-    bo = run(args.out, args.quick, args.meshes, args.trajectories, args.schemes)
+    if args.truth_substeps < 1:
+        p.error(f'--truth-substeps must be >= 1, got {args.truth_substeps}')
+    bo = run(args.out, args.quick, args.meshes, args.trajectories, args.schemes,
+             args.truth_substeps)
     bo.write()
     print('\n'.join(bo.report))
     return 0

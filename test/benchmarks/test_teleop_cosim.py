@@ -147,3 +147,21 @@ def test_device_side_is_pluggable_and_gets_the_rendered_force(model):
     assert record.force_n[-1, 2] > 0.0
     with pytest.raises(ValueError, match='positions'):
         PrescribedDevice(np.zeros((4, 2)))
+
+
+def test_each_step_records_the_stamp_of_the_pose_it_answered(model):
+    # Free space far above the body: cheap steps. Poses 2 ms late, no jitter: a step at t
+    # answers a pose sent within a pose period before t - 2 ms (the last one delivered,
+    # round-off deciding a pose due exactly at t), and records its stamp and position.
+    ticks = 40
+    positions = np.stack([np.arange(ticks) * 1e-4, np.zeros(ticks),
+                          np.full(ticks, _top(model) + 0.05)], axis=1)
+    config = CosimConfig(servo=_servo(), pose_delay=DelayConfig(latency_s=0.002))
+    record = TeleopCosim(_scene(model), PrescribedDevice(positions), config).run(ticks)
+    answered = record.sim_answered
+    assert answered.sum() >= 10 and np.all(np.isnan(record.sim_pose_time_s[~answered]))
+    stamps = record.sim_pose_time_s[answered]
+    latest = record.sim_time_s[answered] - 0.002
+    assert np.all(stamps <= latest + 1e-9) and np.all(stamps > latest - PERIOD - 1e-9)
+    ticks_answered = np.rint(stamps / PERIOD).astype(int)
+    np.testing.assert_array_equal(record.sim_tool_m[answered], positions[ticks_answered])

@@ -53,3 +53,59 @@ def test_band_rms_of_a_sinusoid_is_its_rms_in_band_and_zero_outside():
     x = 0.01 * np.sin(2 * np.pi * 300.0 * t) + 0.5 * t
     assert band_rms(x, (280.0, 320.0)) == pytest.approx(0.01 / math.sqrt(2), rel=0.02)
     assert band_rms(x, (100.0, 200.0)) < 1e-4
+
+
+def test_phases_split_a_slide_into_press_slide_and_hold():
+    from benchmarks.transparency import make_trajectory, phases
+    traj = make_trajectory('slide', np.zeros(3), np.array([0.0, 0.0, 1.0]),
+                           np.array([1.0, 0.0, 0.0]), quick=True)
+    ph = phases(traj)
+    assert ph[0] == 'free'
+    # Pressed in, then slid along the tangent, then held: in that order, each present.
+    order = [p for i, p in enumerate(ph) if p != 'free' and (i == 0 or ph[i - 1] != p)]
+    assert order == ['press', 'slide', 'hold']
+    assert np.all(traj.velocities[ph == 'slide'] @ [1.0, 0.0, 0.0] > 0.0)
+    assert np.all(traj.depth[ph == 'hold'] > 0.0)
+
+
+def test_measures_split_the_error_along_and_across_the_normal_and_by_phase():
+    from benchmarks.transparency import make_trajectory, measures
+    traj = make_trajectory('press_hold', np.zeros(3), np.array([0.0, 0.0, 1.0]),
+                           np.array([1.0, 0.0, 0.0]), quick=True)
+    n = len(traj.positions)
+    truth = np.zeros((n, 3))
+    truth[:, 2] = 0.1 * np.clip(traj.depth, 0.0, None) / 0.003
+    force = truth + [0.003, 0.0, 0.004]          # 3 mN across, 4 mN along the normal
+    force[truth[:, 2] == 0.0] = 0.0
+    m = measures(traj, force, truth, 0.0)
+    split = np.hypot(m['normal_rms_error_pct_of_rms'], m['tangential_rms_error_pct_of_rms'])
+    assert split == pytest.approx(m['rms_error_pct_of_rms'], rel=1e-9)
+    assert m['normal_rms_error_pct_of_rms'] / m['tangential_rms_error_pct_of_rms'] == \
+        pytest.approx(4.0 / 3.0, rel=1e-6)
+    assert set(m['rms_error_pct_of_rms_by_phase']) == {'press', 'hold'}
+    # Hold: the truth is largest there, the error the same: a smaller share of it.
+    by = m['rms_error_pct_of_rms_by_phase']
+    assert by['hold'] == pytest.approx(by['press'], rel=0.05)
+
+
+def test_a_substepped_truth_reads_one_force_per_tick(tmp_path):
+    from benchmarks.transparency import (Trajectory, bodies, ground_truth, make_trajectory,
+                                         vertex_normal)
+    (_, model, points), = bodies(True, str(tmp_path))[0]
+    node = points['top']
+    normal = vertex_normal(model, node)
+    tangent = np.cross(normal, [0.0, 1.0, 0.0])
+    tap = make_trajectory('tap', model.particle_rest_q[node], normal,
+                          tangent / np.linalg.norm(tangent), quick=True)
+    end = int(np.argmax(tap.depth)) + 1            # up to the deepest point: a lean test
+    traj = Trajectory('tap', tap.positions[:end], tap.velocities[:end], tap.depth[:end],
+                      tap.pressing[:end], tap.normal)
+    one = ground_truth(model, traj, True, 1)
+    two = ground_truth(model, traj, True, 2)
+    assert one['force_n'].shape == two['force_n'].shape == traj.positions.shape
+    # Both press back along the normal at the deepest point, and not identically.
+    deepest = int(np.argmax(traj.depth))
+    assert one['force_n'][deepest] @ normal > 0.0 and two['force_n'][deepest] @ normal > 0.0
+    assert not np.allclose(one['force_n'], two['force_n'])
+    with pytest.raises(ValueError, match='substeps must be an integer >= 1'):
+        ground_truth(model, traj, True, 0)
