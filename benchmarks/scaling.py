@@ -156,6 +156,7 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
             r['newton'] = r['mujoco'] = {'ok': False, 'error': 'skipped above '
                                          f'{peer_nodes_cap} nodes (build time)'}
         res[str(n)] = r
+        _json_partial(bo, sizes, res)
         o = r['ours']['explicit_ms_per_substep']
         def ratio(peer):
             return r[peer]['ms_per_substep'] / o if r[peer].get('ok') else None
@@ -196,6 +197,14 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     finish_axes(ax, 'Step time vs nodes (tissue, icospheres)', 'nodes', 'ms')
     bo.figure(fig, 'scaling.png')
     return bo
+
+
+def _json_partial(bo: BenchmarkOutput, sizes, res) -> None:
+    """results.partial.json after every size: a stopped long run keeps its rows."""
+    import json
+    from .common import _json_default
+    with open(os.path.join(bo.out, 'results.partial.json'), 'w') as fh:
+        json.dump({'sizes': sizes, 'results': res}, fh, indent=1, default=_json_default)
 
 
 def main(argv=None) -> int:
