@@ -12,7 +12,8 @@ f on its free nodes with the displacement ``A^-1 f``, where
         + sum_springs [(1 + beta/h) k n n^T + k max(0, 1 - l0/l) (I - n n^T)]
 
 is the backward-Euler Newton matrix (:mod:`deformable_sim.implicit_kernels`) divided by
-h^2, without the contact's attachment springs and without the volume term (a rank-one
+h^2 (h = ``math.inf``: the quasi-static stiffness, springs only: what a servo loop needs
+to predict the force along a slow path over a reply's age, ``Scene`` ``contact_stiffness_horizon_s``), without the contact's attachment springs and without the volume term (a rank-one
 global term that barely changes a local stiffness). The contact point is the
 attachment-weighted mean of the attached nodes (J: (3, 3R), weights w_i = k_i / sum k),
 so its compliance is ``C = J A^-1 J^T`` and, in series with the contact penalty along
@@ -280,7 +281,8 @@ class LocalStiffness:
             nodes: attached nodes, (R,); node_stiffness: their attachment k [N/m], (R,).
             normal: outward unit contact normal, (3,).
             penalty_n_per_m: the normal penalty stiffness between proxy and surface [N/m].
-            dt: the simulator step h [s].
+            dt: the simulator step h [s] (the horizon the stiffness acts over; ``math.inf``:
+                quasi-static, the springs alone).
         """
         total = float(node_stiffness.sum())
         if nodes.size == 0 or total <= 0.0:
@@ -304,7 +306,8 @@ def build_contact_model(result, device_point: np.ndarray, q: np.ndarray, control
         tool: the :class:`~deformable_sim.contact.ToolContact` (radius, penalty, k_c,
             friction).
         estimator: the body's :class:`LocalStiffness`.
-        dt: the simulator step [s].
+        dt: the simulator step [s], the horizon of K_local (``math.inf``: quasi-static;
+            :class:`~deformable_sim.scene.Scene` ``contact_stiffness_horizon_s``).
     """
     friction = tool.friction
     out = ContactModel(tool_position=np.array(device_point, float),

@@ -49,6 +49,7 @@ import collections
 import dataclasses
 from dataclasses import dataclass, field
 import enum
+import math
 import time
 from typing import Optional, Sequence
 
@@ -317,6 +318,17 @@ def tool_reaction(control: Control, q: np.ndarray) -> np.ndarray:
     return -(control.attach_stiffness[:, None] * (control.attach_target - q[nodes])).sum(0)
 
 
+def _horizon(value) -> Optional[float]:
+    """``contact_stiffness_horizon_s`` checked: None, math.inf or a finite time > 0 [s]."""
+    if value is None:
+        return None
+    if isinstance(value, (int, float, np.floating)) and not isinstance(value, bool) \
+            and float(value) == math.inf:
+        return math.inf
+    return check_real('contact_stiffness_horizon_s (None: one step, math.inf: quasi-static)',
+                      value, lo=0.0, lo_open=True)
+
+
 def _friction_copy(friction):
     """A fresh CoulombFriction with ``friction``'s coefficients (None: None)."""
     return None if friction is None else CoulombFriction(friction.static, friction.kinetic)
@@ -347,6 +359,14 @@ class Scene:
             step; 'body_reaction' the tool's springs' reaction on the body after the step,
             with the proxy at tool + force / k_c (in the reply and its contact model).
             Force mode's reply is the reaction to the user's force either way.
+        contact_stiffness_horizon_s: the time [s] over which the contact model's tissue
+            stiffness K_local acts (:class:`~deformable_sim.contact_model.LocalStiffness`):
+            None (default) one simulator step, the backward-Euler matrix over ``dt``
+            (mass / h^2 and damping / h included: the answer to a displacement within
+            one step); ``math.inf`` the quasi-static stiffness (springs only), what the
+            bridge's local model needs to predict the force along a hand's path over a
+            reply's age of several ms (``benchmarks transparency``: the one-step K
+            over-predicts it, most at a high step rate).
 
     Raises:
         ValueError: an argument the core refuses (the message names it).
@@ -360,9 +380,11 @@ class Scene:
                  coupling_stiffness_n_per_m: float = 200.0,
                  refine_limits: Optional[RefineLimits] = None,
                  tool_names: Sequence[str] = ('',), tool_offsets_m=None,
-                 reply_force: ReplyForce | str = ReplyForce.PROXY):
+                 reply_force: ReplyForce | str = ReplyForce.PROXY,
+                 contact_stiffness_horizon_s: Optional[float] = None):
         self.interaction = check_choice('interaction', interaction, Interaction)
         self.reply_force = check_choice('reply_force', reply_force, ReplyForce)
+        self.contact_stiffness_horizon_s = _horizon(contact_stiffness_horizon_s)
         self.integrator_options = dict(integrator_options or {})
         self.sim = Simulation(model, make_integrator(integrator, model,
                                                      **self.integrator_options))
@@ -564,8 +586,10 @@ class Scene:
         res, device = tool.contact_input
         if tool.stiffness is None or tool.stiffness.model is not self.model:
             tool.stiffness = LocalStiffness(self.model)
+        horizon = dt if self.contact_stiffness_horizon_s is None \
+            else self.contact_stiffness_horizon_s
         model = build_contact_model(res, device, self.sim.state.particle_q, tool.control,
-                                    tool.contact, tool.stiffness, dt)
+                                    tool.contact, tool.stiffness, horizon)
         if proxy_scene is not None and model.in_contact:
             model.proxy = np.array(proxy_scene, dtype=np.float64)
         return contact_model_to_device(model, tool.transform)

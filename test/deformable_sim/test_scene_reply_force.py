@@ -121,3 +121,25 @@ def test_an_unknown_reply_force_is_refused_naming_the_choices(model):
     with pytest.raises(ValueError, match=r"reply_force must be one of 'proxy', 'body_reaction'"):
         Scene(model, reply_force='reaction')
     assert Scene(model).reply_force is ReplyForce.PROXY
+
+
+def test_a_quasi_static_horizon_gives_the_springs_stiffness_below_the_one_step_one(model):
+    import math
+    device = np.array([0.0, 0.0, RADIUS + 0.002])
+    stiffness = {}
+    for horizon in (None, DT, math.inf):
+        scene = Scene(model, integrator='implicit_euler', integrator_options=OPTIONS,
+                      reply_force='body_reaction', contact_stiffness_horizon_s=horizon)
+        for _ in range(10):
+            reply = scene.step(device, None, DT)
+        stiffness[horizon] = reply.contact.tissue_stiffness_n_per_m
+    # None is one step: the same as a horizon of dt.
+    np.testing.assert_array_equal(stiffness[None], stiffness[DT])
+    # No inertia (M / h^2) and no damping (beta / h): softer than over one step, still
+    # positive definite.
+    n = reply.contact.normal
+    assert 0.0 < float(n @ stiffness[math.inf] @ n) < float(n @ stiffness[None] @ n)
+    assert np.all(np.linalg.eigvalsh(stiffness[math.inf]) > 0.0)
+    with pytest.raises(ValueError, match='contact_stiffness_horizon_s'):
+        Scene(model, contact_stiffness_horizon_s=0.0)
+    assert Scene(model).contact_stiffness_horizon_s is None
