@@ -69,6 +69,52 @@ other jobs), the liver's press_hold is 7.2 % RMS off (5.1 % of peak; 6.7 % with 
 damping 0), felt 50.0 N/m against 51.1, penetration 0.03 mm, 300 Hz band 0.067 mN; slide
 36 % (17 % of peak; 26 % with b = 0), felt 36 against 34 N/m, 0.015 mm; the sphere
 (642 nodes, 0.03 N at 3 mm) press_hold 30 % (15 % with b = 0), slide 99 % (41 %).
+
+Where the rest of the error comes from (2026-12-16 evening, liver, the best scheme
+``body_reaction_stiff_sim_b0``: 6.69 % of RMS on press_hold, 25.7 % on slide; one thing
+switched at a time in the co-simulation, each against the same 1 kHz truth; % of the
+truth's RMS):
+
+- *The servo's damping b v*: b = 0.5 (the default) 7.18 / 35.8 %, b = 0: 6.69 / 25.7 %.
+- *Reply age and jitter* (2.5-3.5 ms): zero delays 6.81 / 21.5 %; *the blend*: 0.1 ms
+  instead of 10 ms 7.86 / 29.3 % (the blend helps); *the rendered side's integrator*
+  (the reference instead of the compiled one) 6.73 %; passivity controller off, slew
+  1000 N/s: no change. None of these is the bulk.
+- *The simulator's 300 Hz step*, measured without any loop (the Scene alone, the tool held
+  at the device point at each step, k_c = 1e6, the same integrator, against the truth
+  at the same tick): 12.5 % on press_hold (2.3 % along the normal, 12.3 % across it) and
+  54.5 % on slide (19 % / 51 %); at 1 kHz with k_c 1e6 it is the truth (0.01 %: the
+  compiled integrator is converged), with k_c = 5000 7.4 / 15.4 % (the soft simulator
+  coupling). The replies against the truth at their poses' stamps: 13.5 / 49 %. The local
+  model renders the reply along the god-object's normal only, which drops most of the
+  reply's tangential part: that is why the rendered force (6.7 %) is closer than the
+  replies (13.5 %).
+- *Why the step matters: the contact springs glue the touched nodes across the normal.*
+  The attachment springs are zero-rest-length, isotropic and re-targeted every step at
+  the start-of-step positions pushed out of the proxy, so across the normal each resists
+  its node's motion within the step: a tangential damper of about k_p h per touched
+  node (2 N s/m per contact at 1 ms, 6.7 at 300 Hz; the mass damping alpha m of a liver
+  node is 5e-4 N s/m). It is in the body's dynamics and in its reaction, and it scales with h.
+  So the ground truth is itself not converged in its step: the same truth at 2 and 4 kHz
+  (``--truth-substeps 2``, ``4``) on the liver's press_hold: 1 kHz is 16.4 % RMS off
+  the 4 kHz truth, 2 kHz 8.7 % (first order in h); the hold force is 0.147 N at 1 kHz,
+  0.131 N at 4 kHz; on slide 1 kHz is 17.3 % off the 2 kHz truth. A prototype that
+  advances each spring's target by h v_t (its node's velocity across its push direction)
+  brings 1 kHz within 2.5 % of 4 kHz (300 Hz: 11.3 %,
+  3.4 % along the normal). The 5 % goal against the 1 kHz truth is below that truth's own
+  step error: the fix is in the contact springs (normal-only attachment springs, in the
+  kernels), not in the rendering.
+- *The local model's stiffness*: n^T K_local n over one step (mass / h^2 and damping /
+  h included) over-predicts the force along the hand's path over a reply's age: with the
+  simulator at 1 kHz the rendered error grows to 24 / 42 % (the replies themselves 7.4 /
+  15 %); with the quasi-static K (``Scene(contact_stiffness_horizon_s=math.inf)``) and
+  k_c = 1e5 (``body_reaction_static_k_b0``): 6.34 / 23.6 % at 300 Hz (normal error 1.8 %
+  on press_hold, the rest across the normal); with the simulator at 1 kHz 7.7 / 20.4 %
+  (its replies 0.16 / 19.6 % off: on slide even k_c 1e5 against the truth's 1e6 moves
+  the sliding contact's switching).
+- *The full 3x3 and the reply's tangential part*: not taken. The reply's part across the
+  normal is the springs' glue at 300 Hz (3.3 times the truth's at 1 kHz); rendering it
+  gives the replies' 13.5 / 49 %.
 """
 from __future__ import annotations
 
@@ -98,6 +144,7 @@ SIM_RATE_HZ = 300.0
 TOOL_RADIUS_M = 0.005
 TRUTH_COUPLING_N_PER_M = 1e6
 STIFF_SIM_COUPLING_N_PER_M = 5000.0
+STIFFER_SIM_COUPLING_N_PER_M = 1e5
 STAIRCASE_BAND_HZ = (280.0, 320.0)
 STAIRCASE_LIMIT_PCT = 1.0
 """No staircase: the 300 Hz band RMS of the rendered force below this % of the truth's peak."""
@@ -106,7 +153,8 @@ REPLY_DELAY = DelayConfig(latency_s=0.0005, jitter_s=0.0005)
 SIM_COMPUTE_S = 0.0015
 
 #: (name, what it is, servo settings, simulator coupling [N/m] or None: the servo's k
-#: (the node's tool.solve_coupling_n_per_m), the Scene's reply_force (tool.reply_force))
+#: (the node's tool.solve_coupling_n_per_m), the Scene's reply_force (tool.reply_force)[,
+#: the Scene's contact_stiffness_horizon_s, default None: one step])
 SCHEMES = [
     ('today', "reply's proxy as it comes (coupling.local_model off)",
      ServoConfig(local_model=False), None, ReplyForce.PROXY),
@@ -123,6 +171,12 @@ SCHEMES = [
     ('body_reaction_stiff_sim_b0', 'as body_reaction_stiff_sim, servo damping b = 0 (the truth '
      'has no coupling damper)', ServoConfig(damping_ns_per_m=0.0), STIFF_SIM_COUPLING_N_PER_M,
      ReplyForce.BODY_REACTION),
+    ('body_reaction_static_k_b0',
+     'as body_reaction_stiff_sim_b0 with the simulator solving at k_c = '
+     f'{STIFFER_SIM_COUPLING_N_PER_M:g} N/m and its contact model carrying the quasi-static '
+     "tissue stiffness (Scene contact_stiffness_horizon_s=inf): the local model's prediction "
+     "over a reply's age", ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
+     ReplyForce.BODY_REACTION, math.inf),
 ]
 
 
@@ -274,14 +328,22 @@ def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1) -> dic
 
 
 def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
-             reply: ReplyForce = ReplyForce.PROXY, seed: int = 0):
-    """The teleoperation loop's record for one scheme (``reply``: the Scene's reply_force)."""
-    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply)
+             reply: ReplyForce = ReplyForce.PROXY, seed: int = 0, horizon_s=None):
+    """The teleoperation loop's record for one scheme (``reply``: the Scene's reply_force,
+    ``horizon_s``: its contact_stiffness_horizon_s).
+    """
+    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply,
+                  contact_stiffness_horizon_s=horizon_s)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
                          reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
                         sim_coupling_n_per_m=sim_coupling)
     return cosim.run(len(traj.positions))
+
+
+def _horizon(scheme):
+    """A scheme's contact_stiffness_horizon_s (None: one step)."""
+    return scheme[5] if len(scheme) > 5 else None
 
 
 def band_rms(signal: np.ndarray, band_hz, rate_hz: float = 1.0 / PERIOD_S) -> float:
@@ -421,7 +483,9 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M,
         staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
         schemes=[{'name': s[0], 'description': s[1], 'servo': dataclasses.asdict(s[2]),
-                  'sim_coupling_n_per_m': s[3], 'reply_force': s[4].value}
+                  'sim_coupling_n_per_m': s[3], 'reply_force': s[4].value,
+                  'contact_stiffness_horizon_s': (
+                      'inf (quasi-static)' if _horizon(s) == math.inf else _horizon(s))}
                  for s in chosen],
         cases=[])
     traces = {}
@@ -437,8 +501,9 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         traces[(mesh_name, traj_name)] = {'truth': truth['force_n'] @ traj.normal,
                                           'reply_truth': truth['reply_force_n'] @ traj.normal,
                                           'time': np.arange(len(traj.positions)) * PERIOD_S}
-        for name, _, servo, k_sim, reply in chosen:
-            rec = rendered(model, traj, servo, k_sim, reply)
+        for scheme in chosen:
+            name, _, servo, k_sim, reply = scheme[:5]
+            rec = rendered(model, traj, servo, k_sim, reply, horizon_s=_horizon(scheme))
             m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
             m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
             m['reply_error_pct_of_rms'] = reply_error_pct(traj, rec, truth['force_n'])
