@@ -196,13 +196,14 @@ def _wait_ready(proc, log_path):
     return False
 
 
-def _send_poses(node, pub, seconds):
+def _send_poses(node, pub, seconds, until=None):
+    """Poses at ~300 Hz, lowering 2e-5 m each, for ``seconds`` or until ``until()``."""
     deadline = time.monotonic() + seconds
     msg = PoseStamped()
     msg.header.frame_id = contract.DEVICE_FRAME
     msg.pose.orientation.w = 1.0
     k = 0
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not (until and until()):
         msg.header.stamp = node.get_clock().now().to_msg()
         msg.pose.position.z = 0.056 - 0.00002 * k
         pub.publish(msg)
@@ -233,8 +234,9 @@ def test_accepted_extremes_answer_and_end_on_sigint(ros_domain, node_env, spawn_
         pub = node.create_publisher(PoseStamped, contract.TOPIC_POSE, rt.QOS_SENSOR_DATA)
         node.create_subscription(WrenchStamped, contract.TOPIC_FEEDBACK, replies.append,
                                  rt.QOS_SENSOR_DATA)
-        _send_poses(node, pub, 3.0)
-        assert _spin_until([node], lambda: bool(replies)), log.read_text()[-2000:]
+        # Poses until the first reply (discovery on a loaded machine: seconds), then 1 s more.
+        _send_poses(node, pub, HANG_S, until=lambda: bool(replies))
+        assert replies, log.read_text()[-2000:]
         _send_poses(node, pub, 1.0)
     finally:
         node.destroy_node()
