@@ -475,17 +475,18 @@ def test_page_shows_the_deformed_mesh_tool_and_plots(browser, tmp_path, domain_i
                 time.sleep(0.1)
             browser.call('Page.enable')
             browser.call('Page.navigate', url=server.url('127.0.0.1'))
-            shot, share, text = b'', 0.0, ''
+            shot, share, green, text = b'', 0.0, 0, ''
             deadline = time.monotonic() + PAGE_WAIT_S
             while time.monotonic() < deadline:
-                time.sleep(2.0)
+                time.sleep(0.5)
                 shot = browser.screenshot()
                 share, _ = colour_share(shot, view.MESH_RGB)
+                _, green = colour_share(shot, view.PROXY_RGB, hue_tol_deg=15.0)
                 text = browser.text()
-                if share > 0.02 and '642 nodes' in text and server.client_count() > 0:
-                    time.sleep(3.0)          # the panel's plots draw after the scene
-                    shot = browser.screenshot()
-                    share, _ = colour_share(shot, view.MESH_RGB)
+                # The scene first, the panel's plots after it: until both are on the page.
+                if share > 0.02 and green > 30 and '642 nodes' in text \
+                        and 'volume variation [%]' in text and 'step time [ms]' in text \
+                        and server.client_count() > 0:
                     break
             path = tmp_path / 'view_screenshot.png'
             path.write_bytes(shot)
@@ -502,6 +503,5 @@ def test_page_shows_the_deformed_mesh_tool_and_plots(browser, tmp_path, domain_i
     # The surface (lit: same hue, varying brightness) fills a good part of the canvas...
     assert share > 0.02, f'mesh colour on {100 * share:.2f} % of the canvas; see {path}'
     # ...and the proxy sphere (green) sits on it.
-    _, green = colour_share(shot, view.PROXY_RGB, hue_tol_deg=15.0)
     assert green > 30, f'{green} proxy-green pixels; see {path}'
     assert state.volume_variation_pct < -1.0
