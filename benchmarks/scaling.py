@@ -12,8 +12,10 @@ A peer that does not install or run is reported with the reason instead.
 """
 from __future__ import annotations
 
+import argparse
 import os
 import tempfile
+import time
 import traceback
 
 
@@ -21,7 +23,7 @@ from deformable_haptics_common.plot_style import finish_axes, series_style, subp
 from deformable_haptics_common.progress import Progress
 from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler, SemiImplicitEuler
 
-from .common import BenchmarkOutput, md_table, parse_args, time_call
+from .common import BenchmarkOutput, md_table, time_call
 from .scenes import icosphere_model, press_node
 
 
@@ -69,6 +71,7 @@ def newton_peer(model, repeats: int) -> dict:
     import newton
     wp.config.quiet = True
     wp.init()
+    t_build = time.perf_counter()
     builder = newton.ModelBuilder()
     q = model.particle_rest_q
     for i in range(model.particle_count):
@@ -79,6 +82,7 @@ def newton_peer(model, repeats: int) -> dict:
         builder.add_spring(int(i), int(j), float(k), float(beta * k), 0.0)
     nm = builder.finalize(device='cpu')
     solver = newton.solvers.SolverSemiImplicit(nm)
+    build_s = time.perf_counter() - t_build
     s0, s1 = nm.state(), nm.state()
     ctl = nm.control()
     h = 0.9 * model.stable_dt_explicit()
@@ -93,7 +97,7 @@ def newton_peer(model, repeats: int) -> dict:
         wp.synchronize()
     t = time_call(run, repeats=repeats, warmup=2)
     return {'ms_per_substep': 1e3 * t['median_s'] / sub,
-            'ms_per_substep_min': 1e3 * t['min_s'] / sub,
+            'ms_per_substep_min': 1e3 * t['min_s'] / sub, 'build_s': build_s,
             'versions': {'warp': wp.__version__, 'newton': getattr(newton, '__version__', '?')}}
 
 
@@ -105,6 +109,7 @@ def mujoco_peer(model, repeats: int) -> dict:
     """
     import mujoco
     h = 0.9 * model.stable_dt_explicit()
+    t_build = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, 'body.obj')
         with open(path, 'w') as fh:
@@ -120,6 +125,7 @@ def mujoco_peer(model, repeats: int) -> dict:
 <contact selfcollide="none"/></flexcomp></worldbody></mujoco>"""
         m = mujoco.MjModel.from_xml_string(xml)
     d = mujoco.MjData(m)
+    build_s = time.perf_counter() - t_build
     sub = 10
 
     def run():
@@ -127,8 +133,8 @@ def mujoco_peer(model, repeats: int) -> dict:
             mujoco.mj_step(m, d)
     t = time_call(run, repeats=repeats, warmup=1)
     return {'ms_per_substep': 1e3 * t['median_s'] / sub,
-            'ms_per_substep_min': 1e3 * t['min_s'] / sub, 'versions': {'mujoco':
-                                                                         mujoco.__version__}}
+            'ms_per_substep_min': 1e3 * t['min_s'] / sub, 'build_s': build_s,
+            'versions': {'mujoco': mujoco.__version__}}
 
 
 def _try(fn, *args) -> dict:
@@ -139,7 +145,11 @@ def _try(fn, *args) -> dict:
                 'trace_tail': traceback.format_exc().splitlines()[-3:]}
 
 
-def run(out: str, quick: bool) -> BenchmarkOutput:
+#: Largest size the peers run at (full mode); their model builds grow faster than linearly.
+PEER_MAX_NODES = 40962
+
+
+def run(out: str, quick: bool, peer_max_nodes: int | None = None) -> BenchmarkOutput:
     bo = BenchmarkOutput('scaling', out, quick=quick)
     sizes = [642, 2562] if quick else [642, 2562, 10242, 40962, 163842]
     repeats = 3 if quick else 7
@@ -148,7 +158,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     for n in sizes:
         model = icosphere_model(n, material='tissue', gravity=True)
         r = {'ours': ours(model, repeats)}
-        peer_nodes_cap = 2562 if quick else 40962      # peers' Python-side build is slow
+        peer_nodes_cap = 2562 if quick else (PEER_MAX_NODES if peer_max_nodes is None
+                                             else peer_max_nodes)
         if n <= peer_nodes_cap:
             r['newton'] = _try(newton_peer, model, repeats)
             r['mujoco'] = _try(mujoco_peer, model, repeats)
@@ -169,6 +180,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                      r['mujoco'].get('ms_per_substep') if r['mujoco'].get('ok') else
                      r['mujoco']['error'][:60], ratio('mujoco')])
     bo.results.update(sizes=sizes, results=res)
+    builds = [[n] + [f"{res[str(n)][p]['build_s']:.3g}" if res[str(n)][p].get('ok') else ''
+                     for p in ('newton', 'mujoco')] for n in sizes]
     bo.md('## Step time vs nodes (tissue); peer ratio = peer ms / our explicit ms per substep\n')
     bo.md(md_table(['nodes', 'ours explicit ms/substep', 'ours compiled implicit ms/step (2x50)',
                     'ours implicit ms/step (tol 1e-3)',
@@ -178,6 +191,9 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
           'models the membrane its own way (a 2-D elasticity membrane, Young modulus '
           'E_surface / 1 mm on a 1 mm sheet): '
           'the ratios compare cost per step on the same mesh, not identical physics.\n')
+    bo.md('Peer model build time [s] (Newton: ModelBuilder to solver; MuJoCo: the flexcomp XML '
+          'compiled to MjModel and MjData):\n')
+    bo.md(md_table(['nodes', 'Newton build [s]', 'MuJoCo build [s]'], builds))
     fig, axes = subplots(figsize=(6.5, 4.2))
     ax = axes[0, 0]
     series = [('ours explicit / substep', [res[str(n)]['ours']['explicit_ms_per_substep']
@@ -208,8 +224,16 @@ def _json_partial(bo: BenchmarkOutput, sizes, res) -> None:
 
 
 def main(argv=None) -> int:
-    args = parse_args('scaling', argv, __doc__.splitlines()[0])
-    bo = run(args.out, args.quick)
+    p = argparse.ArgumentParser(prog='python -m benchmarks scaling',
+                                description=__doc__.splitlines()[0])
+    p.add_argument('--out', required=True, help='output directory (created)')
+    p.add_argument('--quick', action='store_true', help='CI-sized run (a few seconds)')
+    p.add_argument('--peer-max-nodes', type=int, default=PEER_MAX_NODES,
+                   help=f'largest size the peers run at (default {PEER_MAX_NODES})')
+    args = p.parse_args(argv)
+    if args.peer_max_nodes < 0:
+        p.error(f'--peer-max-nodes must be >= 0, got {args.peer_max_nodes}')
+    bo = run(args.out, args.quick, args.peer_max_nodes)
     bo.write()
     print('\n'.join(bo.report))
     return 0
