@@ -112,6 +112,11 @@ truth's RMS):
   on press_hold, the rest across the normal); with the simulator at 1 kHz 7.7 / 20.4 %
   (its replies 0.16 / 19.6 % off: on slide even k_c 1e5 against the truth's 1e6 moves
   the sliding contact's switching).
+  Measured in the benchmark (``--trajectories press_hold slide --schemes
+  body_reaction_static_k_b0``, 8.7 min beside other jobs): liver press_hold 6.34 % of RMS,
+  4.88 % of peak (the 5 %-of-peak goal met), felt 51.0 N/m against 51.1, penetration
+  0.0015 mm, 300 Hz band 0.013 mN; slide 23.5 % (11.8 % of peak), 0.0008 mm; the sphere
+  press_hold 9.0 % (14.7 % for ``body_reaction_stiff_sim_b0``), slide 30.3 % (41.0 %).
 - *The full 3x3 and the reply's tangential part*: not taken. The reply's part across the
   normal is the springs' glue at 300 Hz (3.3 times the truth's at 1 kHz); rendering it
   gives the replies' 13.5 / 49 %.
