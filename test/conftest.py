@@ -115,8 +115,9 @@ class _Prewarm:
         self._log = tempfile.TemporaryFile(mode='w+')
         self.proc = subprocess.Popen(
             [sys.executable, os.fspath(TEST_DIR / 'kernel_prewarm.py')], cwd=ROOT, env=env,
-            stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True,
-            preexec_fn=lambda: os.nice(10))
+            stdout=self._log, stderr=subprocess.STDOUT, preexec_fn=lambda: os.nice(10))
+        # In pytest's session, not a new one: with the kernel's autogroup scheduling a
+        # new session is its own group, which shares the CPU equally whatever its nice.
         self.started = time.monotonic()
         # A kernel compiled here before the prewarm ends waits for it first.
         from numba.core import dispatcher
