@@ -117,6 +117,9 @@ truth's RMS):
   4.88 % of peak (the 5 %-of-peak goal met), felt 51.0 N/m against 51.1, penetration
   0.0015 mm, 300 Hz band 0.013 mN; slide 23.5 % (11.8 % of peak), 0.0008 mm; the sphere
   press_hold 9.0 % (14.7 % for ``body_reaction_stiff_sim_b0``), slide 30.3 % (41.0 %).
+  The full run (all four trajectories, six schemes, 10.4 min): the liver's tap 65.2 %
+  (76.0 %), tip 45.7 % (83.1 %), the sphere's tap 91.3 % (118.5 %): the best scheme on
+  every case.
 - *The full 3x3 and the reply's tangential part*: not taken. The reply's part across the
   normal is the springs' glue at 300 Hz (3.3 times the truth's at 1 kHz); rendering it
   gives the replies' 13.5 / 49 %.
