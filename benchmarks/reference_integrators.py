@@ -9,8 +9,12 @@ product's kernels against these; ``test/benchmarks`` checks both agree.
 
 External forces and attachment springs use the product's kernels
 (:func:`deformable_sim.kernels.input_forces_add`, ``input_power``). These
-kernels call kernels of another file, which numba's cache would not see
-change, so they are not cached (compiled once per benchmark run, untimed).
+kernels call kernels of another file, whose change numba's own cache key would
+not see; they are cached all the same, because the cache folder is named by a
+hash of deformable_sim's kernel sources (:mod:`deformable_sim._numba_cache`), so
+a change there starts a fresh folder (a ``NUMBA_CACHE_DIR`` the user set is, as
+for the product's kernels, the user's to clear). Cached, they no longer cost
+10-25 s of compile in every benchmark and test run.
 """
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ from deformable_sim.integrators import Integrator, IntegratorKind, StepStats, ch
 
 __all__ = ['ReferenceSemiImplicitEuler', 'ReferenceImplicitEuler', 'block_sparsity']
 
-_JIT = dict(cache=False, nogil=True, fastmath=False, error_model='numpy')
+_JIT = dict(cache=True, nogil=True, fastmath=False, error_model='numpy')
 
 
 @nb.njit(**_JIT)

@@ -13,7 +13,9 @@ f on its free nodes with the displacement ``A^-1 f``, where
 
 is the backward-Euler Newton matrix (:mod:`deformable_sim.implicit_kernels`) divided by
 h^2 (h = ``math.inf``: the quasi-static stiffness, springs only: what a servo loop needs
-to predict the force along a slow path over a reply's age, ``Scene`` ``contact_stiffness_horizon_s``), without the contact's attachment springs and without the volume term (a rank-one
+to predict the force along a slow path over a reply's age, ``Scene``
+``contact_stiffness_horizon_s``), without the contact's attachment springs and without
+the volume term (a rank-one
 global term that barely changes a local stiffness). The contact point is the
 attachment-weighted mean of the attached nodes (J: (3, 3R), weights w_i = k_i / sum k),
 so its compliance is ``C = J A^-1 J^T`` and, in series with the contact penalty along

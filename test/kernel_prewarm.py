@@ -8,8 +8,8 @@ and the kernels only the benchmarks and tests use: the active-region integrators
 the prefactored implicit Euler (fixed nodes, volume term, attachments), and the
 contact query's closest-point kernel test_contact calls alone. numba
 specialises on types, not sizes: tiny bodies give the signatures the tests use. On a
-warm cache it loads them and ends in seconds. The benchmarks' reference integrators
-(``cache=False``) cannot be cached and are not compiled here.
+warm cache it loads them and ends in seconds. The step benchmark's reference
+integrators (``benchmarks/reference_integrators.py``) are compiled here too.
 
 Each part is independent: one that fails (an API changed) is reported on stderr and
 the others still run; the tests then compile what is missing themselves. The exit
@@ -71,6 +71,23 @@ def _prefactored():
                 s0, s1 = s1, s0
 
 
+def _reference():
+    import numpy as np
+    from benchmarks.reference_integrators import (ReferenceImplicitEuler,
+                                                  ReferenceSemiImplicitEuler)
+    from deformable_sim import Material, build_model, shapes
+    model = build_model(shapes.icosphere(1, 0.05), material=Material.tissue(),
+                        centre=(0.0, 0.0, 0.0))
+    node = int(np.argmax(model.particle_rest_q[:, 2]))
+    for integ in (ReferenceSemiImplicitEuler(model), ReferenceImplicitEuler(model)):
+        ctl = model.control()
+        ctl.set_force(node, (0.0, 0.0, -0.05))
+        s0, s1 = model.state(), model.state()
+        for control in (ctl, None):
+            integ.step(s0, s1, 1e-4, control)
+            s0, s1 = s1, s0
+
+
 def _closest_point():
     import numpy as np
     from deformable_sim import contact
@@ -80,7 +97,8 @@ def _closest_point():
 PARTS = (('simulator paths (warmup.compile_kernels)', _warmup),
          ('active-region integrators', _active_region),
          ('prefactored implicit Euler', _prefactored),
-         ('closest point on a triangle (test_contact)', _closest_point))
+         ('closest point on a triangle (test_contact)', _closest_point),
+         ('reference integrators (benchmarks step)', _reference))
 
 
 def main() -> int:
