@@ -158,10 +158,20 @@ def press(tmp_path_factory, domain_id, node_env):
                            and 'stale' in message
                            for t, name, _, message, _ in observer.diagnostics)
 
-            # The bridge says so on /diagnostics and keeps publishing poses well past the
-            # deadline.
+            def stale_logged():
+                # A stale line after a steady fresh spell is logged at once; if the input
+                # flapped just before the kill (a loaded host), the line is throttled to
+                # one per ServoWatch.warn_interval_s (2 s): it comes within that.
+                with open(bridge_log) as fh:
+                    return any(line.startswith('[WARN]') and 'proxy/feedback stale' in line
+                               and float(line.split('] [', 2)[1]) > out['kill_wall']
+                               for line in fh)
+
+            # The bridge says so on /diagnostics and in its log, and keeps publishing poses
+            # well past the deadline.
             assert _pump(observer, graph, lambda: stale_reported() and observer.poses
-                         and observer.poses[-1][0] * 1e-9 > zero_by + 0.5, procs), \
+                         and observer.poses[-1][0] * 1e-9 > zero_by + 0.5
+                         and stale_logged(), procs), \
                 'bridge stopped publishing or never reported the loss'
             out['bridge_alive_after_kill'] = bridge.poll() is None
             out['bridge_rc'] = node_processes.stop(bridge)
