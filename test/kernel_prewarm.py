@@ -33,14 +33,21 @@ def _warmup():
     return warmup.compile_kernels()
 
 
-def _active_region():
+def _small_sphere(material):
+    """A 42-node icosphere of ``material`` and its top node (the signatures, not the size,
+    are what numba compiles).
+    """
     import numpy as np
-    from deformable_sim import Material, build_model, shapes
+    from deformable_sim import build_model, shapes
+    model = build_model(shapes.icosphere(1, 0.05), material=material, centre=(0.0, 0.0, 0.0))
+    return model, int(np.argmax(model.particle_rest_q[:, 2]))
+
+
+def _active_region():
+    from deformable_sim import Material
     from deformable_sim.active_region import (ActiveRegionImplicitEuler,
                                               ActiveRegionSemiImplicitEuler)
-    model = build_model(shapes.icosphere(1, 0.05), material=Material.tissue().with_gravity(False),
-                        centre=(0.0, 0.0, 0.0))
-    node = int(np.argmax(model.particle_rest_q[:, 2]))
+    model, node = _small_sphere(Material.tissue().with_gravity(False))
     for integ in (ActiveRegionImplicitEuler(model), ActiveRegionSemiImplicitEuler(model)):
         ctl = model.control()
         ctl.set_force(node, (0.0, 0.0, -0.05))
@@ -72,13 +79,10 @@ def _prefactored():
 
 
 def _reference():
-    import numpy as np
     from benchmarks.reference_integrators import (ReferenceImplicitEuler,
                                                   ReferenceSemiImplicitEuler)
-    from deformable_sim import Material, build_model, shapes
-    model = build_model(shapes.icosphere(1, 0.05), material=Material.tissue(),
-                        centre=(0.0, 0.0, 0.0))
-    node = int(np.argmax(model.particle_rest_q[:, 2]))
+    from deformable_sim import Material
+    model, node = _small_sphere(Material.tissue())
     for integ in (ReferenceSemiImplicitEuler(model), ReferenceImplicitEuler(model)):
         ctl = model.control()
         ctl.set_force(node, (0.0, 0.0, -0.05))
