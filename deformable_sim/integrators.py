@@ -54,6 +54,7 @@ class IntegratorKind(enum.StrEnum):
     IMPLICIT_EULER = 'implicit_euler'
     PREFACTORED_IMPLICIT_EULER = 'prefactored_implicit_euler'
     COMPILED_IMPLICIT_EULER = 'compiled_implicit_euler'
+    COMPILED_BDF2 = 'compiled_bdf2'
     ACTIVE_REGION_SEMI_IMPLICIT_EULER = 'active_region_semi_implicit_euler'
     ACTIVE_REGION_IMPLICIT_EULER = 'active_region_implicit_euler'
 
@@ -582,6 +583,9 @@ def make_integrator(kind: IntegratorKind | str, model: Model, **options) -> Inte
     if kind is IntegratorKind.PREFACTORED_IMPLICIT_EULER:
         from .prefactored import PrefactoredImplicitEuler   # imports this module
         return PrefactoredImplicitEuler(model, **options)
+    if kind is IntegratorKind.COMPILED_BDF2:
+        from .bdf2 import CompiledBDF2                      # imports this module
+        return CompiledBDF2(model, **options)
     from . import active_region                                # imports this module
     if kind is IntegratorKind.ACTIVE_REGION_SEMI_IMPLICIT_EULER:
         return active_region.ActiveRegionSemiImplicitEuler(model, **options)
