@@ -19,10 +19,12 @@ from .mesh import MeshError, SurfaceMesh, load_mesh, validate_surface
 from .model import CentreMode, Control, Material, Model, Scheme, State, build_model, \
     estimate_properties
 from .integrators import ImplicitEuler, IntegratorKind, SemiImplicitEuler, make_integrator
+from .bdf2 import CompiledBDF2
 from .volume import mesh_volume
 
 __all__ = [
     'MeshError', 'SurfaceMesh', 'load_mesh', 'validate_surface', 'CentreMode', 'Control',
     'Material', 'Model', 'Scheme', 'State', 'build_model', 'estimate_properties',
     'ImplicitEuler', 'IntegratorKind', 'SemiImplicitEuler', 'make_integrator', 'mesh_volume',
+    'CompiledBDF2',
 ]
