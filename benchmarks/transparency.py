@@ -136,7 +136,8 @@ import numpy as np
 
 from deformable_sim import load_mesh
 from deformable_sim.model import Material, build_model
-from deformable_sim.scene import BodySpec, ReplyForce, Scene, build_body, tool_reaction
+from deformable_sim.scene import (BodySpec, ContactSprings, ReplyForce, Scene, build_body,
+                                  tool_reaction)
 from haptic_bridge.servo_core import ServoConfig
 
 from .common import (BenchmarkOutput, finish_axes, finite_or_none, md_table, series_style,
@@ -306,12 +307,14 @@ def _truth_options(quick: bool, substeps: int = 1) -> dict:
     return {'dt': h, 'newton_iterations': 4, 'tolerance': 1e-10, 'max_iterations': 200}
 
 
-def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1) -> dict:
+def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1,
+                 springs: ContactSprings = ContactSprings.ISOTROPIC) -> dict:
     """The tissue's force on the tool held at the device point, stepped at 1 kHz.
 
     ``substeps`` > 1 steps the body ``substeps`` times per tick (the device point
     interpolated linearly between ticks) and reads the force at each tick: the truth's
     own time-step convergence (the benchmark's truth is 1 kHz, ``substeps`` = 1).
+    ``springs``: the Scene's contact_springs.
     """
     substeps = int(substeps)
     if substeps < 1:
@@ -319,7 +322,7 @@ def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1) -> dic
     h = PERIOD_S / substeps
     scene = Scene(model, integrator='prefactored_implicit_euler',
                   integrator_options=_truth_options(quick, substeps), tool_radius_m=TOOL_RADIUS_M,
-                  coupling_stiffness_n_per_m=TRUTH_COUPLING_N_PER_M)
+                  coupling_stiffness_n_per_m=TRUTH_COUPLING_N_PER_M, contact_springs=springs)
     n = len(traj.positions)
     force, reply_force, gap = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
     for i in range(n):
@@ -336,12 +339,13 @@ def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1) -> dic
 
 
 def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
-             reply: ReplyForce = ReplyForce.PROXY, seed: int = 0, horizon_s=None):
+             reply: ReplyForce = ReplyForce.PROXY, seed: int = 0, horizon_s=None,
+             springs: ContactSprings = ContactSprings.ISOTROPIC):
     """The teleoperation loop's record for one scheme (``reply``: the Scene's reply_force,
-    ``horizon_s``: its contact_stiffness_horizon_s).
+    ``horizon_s``: its contact_stiffness_horizon_s, ``springs``: its contact_springs).
     """
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply,
-                  contact_stiffness_horizon_s=horizon_s)
+                  contact_stiffness_horizon_s=horizon_s, contact_springs=springs)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
                          reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
@@ -473,7 +477,9 @@ def _penetration(record) -> float:
 
 
 def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=None,
-        schemes=None, truth_substeps: int = 1) -> BenchmarkOutput:
+        schemes=None, truth_substeps: int = 1,
+        springs: ContactSprings | str = ContactSprings.ISOTROPIC) -> BenchmarkOutput:
+    springs = ContactSprings(springs)
     bo = BenchmarkOutput('transparency', out, quick=quick)
     names = list(trajectories or (('press_hold', 'tap') if quick else TRAJECTORIES))
     chosen = [s for s in SCHEMES if schemes is None or s[0] in schemes]
@@ -488,7 +494,7 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         pose_delay=dataclasses.asdict(POSE_DELAY), reply_delay=dataclasses.asdict(REPLY_DELAY),
         sim_compute_s=SIM_COMPUTE_S, truth_integrator='PrefactoredImplicitEuler',
         truth_options=_truth_options(quick, truth_substeps), truth_substeps=truth_substeps,
-        truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M,
+        truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M, contact_springs=springs.value,
         staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
         schemes=[{'name': s[0], 'description': s[1], 'servo': dataclasses.asdict(s[2]),
                   'sim_coupling_n_per_m': s[3], 'reply_force': s[4].value,
@@ -502,7 +508,7 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         normal = vertex_normal(model, node)
         traj = make_trajectory(traj_name, model.particle_rest_q[node], normal, _tangent(normal),
                                quick=quick)
-        truth = ground_truth(model, traj, quick, truth_substeps)
+        truth = ground_truth(model, traj, quick, truth_substeps, springs)
         case = {'mesh': mesh_name, 'nodes': int(model.particle_count), 'trajectory': traj_name,
                 'ticks': len(traj.positions), 'truth_penetration_mm':
                 1e3 * truth['penetration_m'], 'schemes': {}}
@@ -511,7 +517,8 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
                                           'time': np.arange(len(traj.positions)) * PERIOD_S}
         for scheme in chosen:
             name, _, servo, k_sim, reply = scheme[:5]
-            rec = rendered(model, traj, servo, k_sim, reply, horizon_s=_horizon(scheme))
+            rec = rendered(model, traj, servo, k_sim, reply, horizon_s=_horizon(scheme),
+                           springs=springs)
             m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
             m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
             m['reply_error_pct_of_rms'] = reply_error_pct(traj, rec, truth['force_n'])
@@ -652,11 +659,15 @@ def main(argv=None) -> int:
     p.add_argument('--truth-substeps', type=int, default=1,
                    help="body steps per 1 ms tick in the ground truth (default 1: the issue's "
                         '1 kHz truth; 2, 4: its own time-step convergence)')
+    p.add_argument('--contact-springs', choices=[c.value for c in ContactSprings],
+                   default=ContactSprings.ISOTROPIC.value,
+                   help="the Scene's contact_springs, in the truth and every scheme "
+                        '(default isotropic)')
     args = p.parse_args(argv)
     if args.truth_substeps < 1:
         p.error(f'--truth-substeps must be >= 1, got {args.truth_substeps}')
     bo = run(args.out, args.quick, args.meshes, args.trajectories, args.schemes,
-             args.truth_substeps)
+             args.truth_substeps, args.contact_springs)
     bo.write()
     print('\n'.join(bo.report))
     return 0

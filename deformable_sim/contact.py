@@ -339,6 +339,21 @@ class ContactResult:
     nearest_node: int
 
 
+def _follow_across_normal(targets, push, velocity, dt: float) -> None:
+    """Move each target across its push direction by ``dt`` times the velocity across it.
+
+    targets [m] (A, 3), changed in place; push: each node's summed push into the body
+    (A, 3), whose direction is the node's contact normal; velocity [m/s] (A, 3); dt [s].
+    With the target moved by the node's predicted motion across the normal, the
+    spring's force on the node at the end of the step (x = q + dt v) is along the
+    normal: ``k (target - x) = k (push - dt (v . u) u)``, u the unit push.
+    """
+    size = np.sqrt(np.einsum('ij,ij->i', push, push))
+    unit = push / np.where(size > 0.0, size, 1.0)[:, None]
+    across = velocity - np.einsum('ij,ij->i', velocity, unit)[:, None] * unit
+    targets += dt * across
+
+
 class ToolContact:
     """Sphere tool with a god-object proxy (see module docstring).
 
@@ -454,13 +469,22 @@ class ToolContact:
                 break
         return p, count
 
-    def update(self, device_point, q: np.ndarray, control: Control) -> ContactResult:
+    def update(self, device_point, q: np.ndarray, control: Control,
+               qd: np.ndarray | None = None, dt: float = 0.0) -> ContactResult:
         """Move the proxy towards the device point and set the contact springs.
 
         Args:
             device_point: tool centre as the device holds it, scene frame [m], (3,).
             q: current body positions [m], (N, 3).
             control: receives the attachment springs (replaced every update).
+            qd: current body velocities [m/s], (N, 3), with ``dt`` > 0: each target
+                moves across its contact normal by the node's predicted motion over the
+                coming step (``dt`` times its velocity across the normal), so a node
+                sliding steadily under a frictionless tool is not held back. None (or
+                ``dt`` 0): targets fixed for the step, which also hold each touched node
+                back across the normal, like a damper of about ``k_p b dt`` per node
+                (:class:`~deformable_sim.scene.ContactSprings` compares the two).
+            dt: the coming step [s] (with ``qd``).
 
         Returns:
             The contact result (proxy, reaction force, ...).
@@ -494,6 +518,8 @@ class ToolContact:
         keep = k_node > 0
         uniq, k_node, disp = uniq[keep], k_node[keep], disp[keep]
         targets = q[uniq] + disp / k_node[:, None]
+        if qd is not None and dt > 0.0:
+            _follow_across_normal(targets, disp, qd[uniq], dt)
         control.set_attachments(uniq, targets, k_node)
         force = self.k_coupling * (p - d)
         return ContactResult(p.copy(), force, True, float(np.linalg.norm(p - d)),

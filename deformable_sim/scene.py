@@ -69,9 +69,9 @@ from .refine import refine_model
 from .simulation import Simulation, SimulationDiverged
 from .transform import DeviceToScene
 
-__all__ = ['Interaction', 'ReplyForce', 'Shape', 'BodySpec', 'build_body', 'StepReply',
-           'SceneCounters', 'Refinement', 'RefineLimits', 'StepWorkExceeded', 'SceneTool',
-           'merge_attachments', 'tool_reaction', 'Scene']
+__all__ = ['Interaction', 'ReplyForce', 'ContactSprings', 'Shape', 'BodySpec', 'build_body',
+           'StepReply', 'SceneCounters', 'Refinement', 'RefineLimits', 'StepWorkExceeded',
+           'SceneTool', 'merge_attachments', 'tool_reaction', 'Scene']
 
 STEP_WINDOW = 10_000
 """Steps the rolling step statistics keep (33 s at 300 Hz): they follow the latest steps."""
@@ -120,6 +120,27 @@ class Interaction(enum.Enum):
     """The device pose drives a sphere tool; the reply is the proxy and the coupling force."""
     FORCE = 'force'
     """The user's force pushes the node nearest the device point."""
+
+
+class ContactSprings(enum.Enum):
+    """How a tool's contact springs pull the touched nodes (:class:`Scene` ``contact_springs``)."""
+
+    ISOTROPIC = 'isotropic'
+    """Zero-rest-length springs to targets fixed for the step (the default): across the
+    normal they hold each touched node where the step began, a damper of about
+    k_p b dt per node (k_p the penalty, b the barycentric weight) that grows with the
+    step: the liver's press-and-hold force at 1 kHz is 16 % off the same at 4 kHz
+    (``benchmarks transparency --truth-substeps``). The damper also steadies a pressed
+    tip (an on-axis cone apex stays within 5 degrees, ``test_contact_tip``)."""
+    NORMAL = 'normal'
+    """Each spring's target moves across the contact normal by the node's predicted
+    motion over the step (its start-of-step velocity across the normal times dt), so a
+    node sliding steadily under a frictionless tool is not held back and the force at
+    the end of the step is along the normal. What is left is the node's change of
+    velocity across the normal over the step, resisted as by an added mass of
+    k_p b dt^2 across the normal (undamped): an on-axis cone apex pressed at 300 Hz
+    then bends 16 degrees off the axis. The integrators' springs stay isotropic; a
+    normal-only spring (k n n^T in the step's matrix) would remove both artefacts."""
 
 
 class ReplyForce(enum.Enum):
@@ -367,6 +388,10 @@ class Scene:
             bridge's local model needs to predict the force along a hand's path over a
             reply's age of several ms (``benchmarks transparency``: the one-step K
             over-predicts it, most at a high step rate).
+        contact_springs: how the contact springs pull the touched nodes, every tool:
+            :class:`ContactSprings` (or its value): 'isotropic' (default) springs to
+            targets fixed for the step, which also drag the nodes across the normal;
+            'normal' targets that follow each node's predicted motion across it.
 
     Raises:
         ValueError: an argument the core refuses (the message names it).
@@ -381,10 +406,12 @@ class Scene:
                  refine_limits: Optional[RefineLimits] = None,
                  tool_names: Sequence[str] = ('',), tool_offsets_m=None,
                  reply_force: ReplyForce | str = ReplyForce.PROXY,
-                 contact_stiffness_horizon_s: Optional[float] = None):
+                 contact_stiffness_horizon_s: Optional[float] = None,
+                 contact_springs: ContactSprings | str = ContactSprings.ISOTROPIC):
         self.interaction = check_choice('interaction', interaction, Interaction)
         self.reply_force = check_choice('reply_force', reply_force, ReplyForce)
         self.contact_stiffness_horizon_s = _horizon(contact_stiffness_horizon_s)
+        self.contact_springs = check_choice('contact_springs', contact_springs, ContactSprings)
         self.integrator_options = dict(integrator_options or {})
         self.sim = Simulation(model, make_integrator(integrator, model,
                                                      **self.integrator_options))
@@ -536,7 +563,7 @@ class Scene:
         return replies
 
     def _answer(self, inputs, dt: float) -> list:
-        answers = self._apply_inputs(inputs)
+        answers = self._apply_inputs(inputs, dt)
         if self.anchors is not None:
             self.anchors.update(self.sim.state.particle_q, self.sim.state.particle_qd, dt)
         try:
@@ -604,10 +631,14 @@ class Scene:
             t.contact.friction = (CoulombFriction(static, kinetic) if static or kinetic
                                   else None)
 
-    def _apply_inputs(self, inputs) -> list:
-        """Set the control for this step; per tool (proxy, force, in_contact), scene, or None."""
+    def _apply_inputs(self, inputs, dt: float) -> list:
+        """Set the control for the step of ``dt`` [s]; per tool (proxy, force, in_contact),
+        scene, or None.
+        """
         control = self.sim.control
         q = self.sim.state.particle_q
+        qd = self.sim.state.particle_qd if self.contact_springs is ContactSprings.NORMAL \
+            else None
         answers = []
         if self.interaction is Interaction.CONTACT:
             for tool, (position_device, _) in zip(self.tools, inputs):
@@ -617,7 +648,7 @@ class Scene:
                     answers.append(None)
                     continue
                 device = tool.transform.point_to_scene(position_device)
-                res = tool.contact.update(device, q, tool.control)
+                res = tool.contact.update(device, q, tool.control, qd, dt)
                 self.last_proxy = res.proxy
                 tool.contact_input = (res, device)
                 answers.append((res.proxy, res.force_n, res.in_contact))
@@ -869,6 +900,7 @@ class Scene:
                         'contact_stiffness_n_per_m': self.tool.k_contact},
                'coupling_stiffness_n_per_m': self.tool.k_coupling,
                'reply_force': self.reply_force.value,
+               'contact_springs': self.contact_springs.value,
                'device_to_scene': self.transform.as_dict()}
         if len(self.tools) > 1:
             out['tools'] = {t.name: {'radius_m': t.contact.radius,

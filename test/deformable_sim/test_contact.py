@@ -113,3 +113,33 @@ def test_coupling_stiffness_sets_the_reaction_force(model):
     tool.set_coupling_stiffness(800.0)
     res = tool.update(device, sim.state.particle_q, sim.control)
     np.testing.assert_allclose(res.force_n, 800.0 * (res.proxy - device))
+
+
+def test_targets_follow_the_nodes_motion_across_the_normal_only_when_given_velocities(model):
+    """With velocities and dt, each spring's target moves by dt times the node's velocity
+    across its push direction: at the predicted end-of-step position q + dt v the spring
+    pulls along the push only. Without them, the targets are the fixed ones.
+    """
+    q = model.particle_rest_q.copy()
+    device = np.array([0.002, -0.001, 0.048])           # 7 mm into the top, off the pole
+    fixed, moving = model.control(), model.control()
+    ToolContact(model, radius_m=0.005).update(device, q, fixed)
+    rng = np.random.default_rng(3)
+    qd = rng.normal(scale=0.05, size=q.shape)            # [m/s]
+    dt = 1.0 / 300.0
+    ToolContact(model, radius_m=0.005).update(device, q, moving, qd, dt)
+    nodes = fixed.attach_nodes
+    assert nodes.size >= 3
+    np.testing.assert_array_equal(moving.attach_nodes, nodes)
+    np.testing.assert_array_equal(moving.attach_stiffness, fixed.attach_stiffness)
+    push = fixed.attach_target - q[nodes]                # along each node's contact normal
+    unit = push / np.linalg.norm(push, axis=1)[:, None]
+    pull = moving.attach_target - (q[nodes] + dt * qd[nodes])
+    across = pull - np.einsum('ij,ij->i', pull, unit)[:, None] * unit
+    assert np.abs(across).max() < 1e-12 * np.abs(pull).max() + 1e-18
+    moved = moving.attach_target - fixed.attach_target
+    np.testing.assert_allclose(np.einsum('ij,ij->i', moved, unit), 0.0, atol=1e-15)
+    assert np.linalg.norm(moved, axis=1).min() > 0.0     # every target did move across
+    still = model.control()                              # no motion: the fixed targets
+    ToolContact(model, radius_m=0.005).update(device, q, still, np.zeros_like(q), dt)
+    np.testing.assert_array_equal(still.attach_target, fixed.attach_target)

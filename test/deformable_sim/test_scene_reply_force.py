@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from deformable_sim.model import Material
-from deformable_sim.scene import BodySpec, ReplyForce, Scene, build_body
+from deformable_sim.scene import BodySpec, ReplyForce, Scene, build_body, tool_reaction
 from deformable_sim.transform import DeviceToScene
 
 DT = 1.0 / 300.0
@@ -143,3 +143,40 @@ def test_a_quasi_static_horizon_gives_the_springs_stiffness_below_the_one_step_o
     with pytest.raises(ValueError, match='contact_stiffness_horizon_s'):
         Scene(model, contact_stiffness_horizon_s=0.0)
     assert Scene(model).contact_stiffness_horizon_s is None
+
+
+def _slide_drag(model, springs):
+    """Mean tool reaction [N] (3,) over the last 2/3 of a 0.3 s, 2 cm/s slide along +x,
+    2 mm into the top, at 300 Hz, with the Scene's ``contact_springs``.
+    """
+    scene = Scene(model, integrator='implicit_euler',
+                  integrator_options={'newton_iterations': 2, 'cg_tolerance': 1e-6},
+                  contact_springs=springs)
+    assert scene.describe()['contact_springs'] == springs
+    device = np.array([0.0, 0.0, RADIUS - 0.002])
+    for _ in range(60):
+        scene.step(device, None, DT)
+    forces = []
+    for _ in range(90):
+        device = device + np.array([0.02 * DT, 0.0, 0.0])
+        scene.step(device, None, DT)
+        forces.append(tool_reaction(scene.tools[0].control, scene.sim.state.particle_q))
+    return np.mean(forces[30:], axis=0)
+
+
+def test_normal_contact_springs_drag_a_sliding_tool_less_and_press_the_same(model):
+    """Isotropic springs re-targeted each step hold the touched nodes back across the
+    normal (a damper of ~k_p dt): the sliding tool feels a drag against its motion.
+    Targets that follow the nodes' motion across the normal ('normal') cut it, and
+    leave the press (the force along z) as it was.
+    """
+    fixed = _slide_drag(model, 'isotropic')
+    follow = _slide_drag(model, 'normal')
+    assert fixed[0] < 0.0                                  # the drag opposes the slide
+    assert abs(follow[0] / follow[2]) < 0.5 * abs(fixed[0] / fixed[2])
+    assert follow[2] == pytest.approx(fixed[2], rel=0.05)
+
+
+def test_contact_springs_refuses_an_unknown_mode(model):
+    with pytest.raises(ValueError, match='contact_springs'):
+        Scene(model, contact_springs='sideways')
