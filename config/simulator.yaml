@@ -100,6 +100,10 @@ simulator:
       solve_coupling_n_per_m: 0.0
       # (read-only) what a contact reply's force is: proxy: k_c (proxy - tool) with the god-object proxy solved before the body step (a moving tool adds about the penalty x dt of damping); body_reaction: the contact springs' reaction on the body at the end of the step, the proxy at tool + force / k_c: proxy, body_reaction
       reply_force: proxy
+      # (read-only) how the contact springs pull the touched nodes: isotropic: to targets fixed for the step, which also holds the nodes back across the contact normal (a drag of about penalty x dt that grows with the step); normal: the targets follow each node's predicted motion across the normal (a frictionless slide is not held back: benchmarks transparency --contact-springs): isotropic, normal
+      contact_springs: isotropic
+      # (read-only) the tissue stiffness K_local in each reply's contact model (haptic/contact): one_step: the backward-Euler matrix over one step (mass and damping included); quasi_static: the springs only, what the bridge's local model needs to predict the force along the hand's path over a reply's age of several ms (benchmarks transparency): one_step, quasi_static
+      contact_model_stiffness: one_step
     contact:
       # (read-only) static Coulomb friction mu_s at the proxy (0: frictionless) [0.0, 10.0]
       friction_static: 0.0

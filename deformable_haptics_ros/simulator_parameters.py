@@ -24,6 +24,7 @@ unnamed tool, is the one-tool contract exactly.
 from __future__ import annotations
 
 import enum
+import math
 
 from dataclasses import dataclass
 
@@ -34,8 +35,8 @@ from deformable_haptics_ros.node_parameters import Param
 from deformable_haptics_ros.tf_frames import FRAME_PARAMETERS
 from deformable_sim.mesh import MeshError, Parts, Repair
 from deformable_sim.model import Material, Scheme
-from deformable_sim.scene import (BodySpec, Interaction, RefineLimits, ReplyForce, Scene, Shape,
-                                  StepWorkExceeded, build_body)
+from deformable_sim.scene import (BodySpec, ContactSprings, Interaction, RefineLimits,
+                                  ReplyForce, Scene, Shape, StepWorkExceeded, build_body)
 from deformable_sim.transform import DeviceToScene
 
 __all__ = ['NodeIntegrator', 'PARAMETERS', 'LIVE_PARAMETERS', 'IGNORED_PARAMETERS',
@@ -109,6 +110,22 @@ def tools_from(p: dict) -> list:
     return [ToolSpec(name, frame or p['device_frame'],
                      tuple(float(x) for x in offsets[3 * i:3 * i + 3]))
             for i, (name, frame) in enumerate(zip(names, frames))]
+
+
+class ContactModelStiffness(enum.Enum):
+    """The tissue stiffness a reply's contact model carries (Scene
+    ``contact_stiffness_horizon_s``).
+    """
+
+    ONE_STEP = 'one_step'
+    """The backward-Euler matrix over one simulator step (horizon None)."""
+    QUASI_STATIC = 'quasi_static'
+    """The springs only (horizon math.inf)."""
+
+    @property
+    def horizon_s(self):
+        """The Scene's ``contact_stiffness_horizon_s``: None or math.inf."""
+        return None if self is ContactModelStiffness.ONE_STEP else math.inf
 
 
 class NodeIntegrator(enum.Enum):
@@ -210,6 +227,18 @@ PARAMETERS = {
         'god-object proxy solved before the body step (a moving tool adds about the '
         "penalty x dt of damping); body_reaction: the contact springs' reaction on the body "
         'at the end of the step, the proxy at tool + force / k_c', choices=ReplyForce),
+    'tool.contact_springs': Param(
+        'isotropic', 'how the contact springs pull the touched nodes: isotropic: to targets '
+        'fixed for the step, which also holds the nodes back across the contact normal '
+        '(a drag of about penalty x dt that grows with the step); normal: the targets follow '
+        "each node's predicted motion across the normal (a frictionless slide is not held "
+        'back: benchmarks transparency --contact-springs)', choices=ContactSprings),
+    'tool.contact_model_stiffness': Param(
+        'one_step', "the tissue stiffness K_local in each reply's contact model "
+        '(haptic/contact): one_step: the backward-Euler matrix over one step (mass and '
+        "damping included); quasi_static: the springs only, what the bridge's local model "
+        "needs to predict the force along the hand's path over a reply's age of several ms "
+        '(benchmarks transparency)', choices=ContactModelStiffness),
     'contact.friction_static': Param(0.0, 'static Coulomb friction mu_s at the proxy (0: '
                                      'frictionless)', lo=0.0, hi=10.0),
     'contact.friction_kinetic': Param(0.0, 'kinetic Coulomb friction mu_k at the proxy, at '
@@ -382,6 +411,9 @@ def scene_from(p: dict) -> Scene:
                      coupling_stiffness_n_per_m=(p['tool.solve_coupling_n_per_m'] or
                                                  contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M),
                      reply_force=p['tool.reply_force'],
+                     contact_springs=p['tool.contact_springs'],
+                     contact_stiffness_horizon_s=ContactModelStiffness(
+                         p['tool.contact_model_stiffness']).horizon_s,
                      refine_limits=refine_limits_from(p),
                      tool_names=[t.name for t in tools],
                      tool_offsets_m=[t.scene_offset_m for t in tools])

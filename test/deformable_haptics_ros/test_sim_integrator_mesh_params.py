@@ -1,4 +1,5 @@
 """The simulator's integrator and mesh-repair parameters: defaults, validation, what they build."""
+import math
 import os
 
 import numpy as np
@@ -9,6 +10,7 @@ from deformable_haptics_ros.simulator_parameters import (PARAMETERS, NodeIntegra
                                                          integrator_options_from, scene_from)
 from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler
 from deformable_sim.mesh import MeshError, Parts, Repair
+from deformable_sim.scene import ContactSprings
 from repo_paths import MESHES
 
 
@@ -39,8 +41,22 @@ def test_integrator_options_per_kind():
     assert type(scene.sim.integrator) is ImplicitEuler
 
 
+def test_contact_springs_and_contact_model_stiffness_reach_the_scene():
+    scene = scene_from(_params(subdivisions=1))
+    assert scene.contact_springs is ContactSprings.ISOTROPIC
+    assert scene.contact_stiffness_horizon_s is None             # one step
+    scene = scene_from(_params(subdivisions=1, **{'tool.contact_springs': 'normal',
+                                                  'tool.contact_model_stiffness': 'quasi_static'}))
+    assert scene.contact_springs is ContactSprings.NORMAL
+    assert scene.contact_stiffness_horizon_s == math.inf
+    reply = scene.step(np.array([0.0, 0.0, 0.05]), None, 1.0 / 300.0)   # 5 mm into the top
+    assert reply.in_contact and reply.contact is not None
+
+
 @pytest.mark.parametrize('name, bad', [('mesh_repair', 'fix_everything'), ('mesh_parts', 'all'),
-                                       ('integrator', 'prefactored')])
+                                       ('integrator', 'prefactored'),
+                                       ('tool.contact_springs', 'sideways'),
+                                       ('tool.contact_model_stiffness', 'soft')])
 def test_bad_choices_name_the_parameter(name, bad):
     with pytest.raises(ValueError, match=name):
         check_value(name, PARAMETERS[name], bad)
