@@ -47,7 +47,13 @@ __all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 's
            'momentum_residual', 'dot', 'residual', 'restart_from_zero', 'cg_update',
            'cg_direction', 'apply_correction', 'advance_positions', 'block_jacobi',
            'spring_blocks', 'diagonal_blocks', 'sym_matvec', 'sym_pcg', 'rank_one_correct',
-           'jacobi_smooth', 'zero_listed', 'difference', 'add_into', 'backward_euler_step']
+           'jacobi_smooth', 'zero_listed', 'difference', 'add_into', 'spring_rows',
+           'WARM_CORRECTION', 'WARM_VELOCITY_CHANGE', 'backward_euler_step']
+
+
+#: backward_euler_step's first-solve starts (its ``warm_mode``).
+WARM_CORRECTION = 0
+WARM_VELOCITY_CHANGE = 1
 
 
 class NewtonWork(NamedTuple):
@@ -560,9 +566,52 @@ def add_into(nodes, count, a, z):
 # forces, spring blocks and diagonal blocks, and each PCG iteration's product applies
 # one block per spring (the Laplacian form below) instead of two.
 
+def spring_rows(si: np.ndarray, particle_count: int) -> np.ndarray:
+    """(N + 1,) int64 row pointer of springs sorted by their first node si: the springs of
+    node i are [rows[i], rows[i + 1]). ValueError if si is not sorted.
+    """
+    si = np.asarray(si, dtype=np.int64)
+    if si.shape[0] > 1 and np.any(np.diff(si) < 0):
+        raise ValueError('spring_rows needs springs sorted by their first node (si); sort '
+                         'them as kernels.spring_arrays does')
+    return np.searchsorted(si, np.arange(particle_count + 1), side='left').astype(np.int64)
+
+
 @nb.njit(**JIT_FAST)
-def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, volume, work, h):
+def _spring_terms(qk, qd, i, j, rest_length, k, beta, stiff_coef, h2):
+    """Spring (i, j)'s pull on node i [N] and its block (n, t, a - t) at (qk, qd).
+
+    Returns (fx, fy, fz, n0, n1, n2, t, a - t) (:func:`spring_force_scale`,
+    :func:`spring_block`); node j gets -(fx, fy, fz).
+    """
+    dx = qk[j, 0] - qk[i, 0]
+    dy = qk[j, 1] - qk[i, 1]
+    dz = qk[j, 2] - qk[i, 2]
+    inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+    rel = (qd[j, 0] - qd[i, 0]) * dx + (qd[j, 1] - qd[i, 1]) * dy + (qd[j, 2] - qd[i, 2]) * dz
+    trans = 1.0 - rest_length * inv
+    mag = spring_force_scale(k, trans, rel, inv, beta)
+    n0, n1, n2, tt, c = spring_block(dx, dy, dz, inv, k, trans, stiff_coef, h2)
+    return mag * dx, mag * dy, mag * dz, n0, n1, n2, tt, c
+
+
+@nb.njit(**JIT_FAST)
+def _spring_store(sb, s, n0, n1, n2, tt, c):
+    """sb[s] <- (n0, n1, n2, tt, c)."""
+    sb[s, 0] = n0
+    sb[s, 1] = n1
+    sb[s, 2] = n2
+    sb[s, 3] = tt
+    sb[s, 4] = c
+
+
+@nb.njit(**JIT_FAST)
+def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, volume, work, h,
+                   rows):
     """One Newton iteration's system at the iterate qd, in two node passes and one spring pass.
+
+    rows: (N + 1,) int64 :func:`spring_rows` of the springs (all ``spring_count`` of them),
+    or empty: one flat loop over the springs (any order). The two agree to rounding.
 
     Writes work.qk = q + h qd, work.f (the total force [N] at (qk, qd)), work.spring_blocks,
     work.diag and work.dinv (:func:`spring_blocks`, :func:`diagonal_blocks`), work.base
@@ -608,33 +657,61 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
     attachments_diagonal_add(inp.attach_nodes, inp.attach_stiffness, h2, diag, base)
     si = springs.si
     sj = springs.sj
-    for s in range(spring_count):
-        i = si[s]
-        j = sj[s]
-        dx = qk[j, 0] - qk[i, 0]
-        dy = qk[j, 1] - qk[i, 1]
-        dz = qk[j, 2] - qk[i, 2]
-        inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
-        k = springs.stiffness[s]
-        rel = (qd[j, 0] - qd[i, 0]) * dx + (qd[j, 1] - qd[i, 1]) * dy \
-            + (qd[j, 2] - qd[i, 2]) * dz
-        trans = 1.0 - springs.rest_length[s] * inv
-        mag = spring_force_scale(k, trans, rel, inv, beta)
-        f[i, 0] += mag * dx
-        f[i, 1] += mag * dy
-        f[i, 2] += mag * dz
-        f[j, 0] -= mag * dx
-        f[j, 1] -= mag * dy
-        f[j, 2] -= mag * dz
-        n0, n1, n2, tt, c = spring_block(dx, dy, dz, inv, k, trans, stiff_coef, h2)
-        sb[s, 0] = n0
-        sb[s, 1] = n1
-        sb[s, 2] = n2
-        sb[s, 3] = tt
-        sb[s, 4] = c
-        b = block_entries(n0, n1, n2, tt, c)
-        sym_add(diag, i, b)
-        sym_add(diag, j, b)
+    rl = springs.rest_length
+    ks = springs.stiffness
+    if rows.shape[0] == 0:
+        for s in range(spring_count):
+            i = si[s]
+            j = sj[s]
+            fx, fy, fz, n0, n1, n2, tt, c = _spring_terms(qk, qd, i, j, rl[s], ks[s], beta,
+                                                          stiff_coef, h2)
+            f[i, 0] += fx
+            f[i, 1] += fy
+            f[i, 2] += fz
+            f[j, 0] -= fx
+            f[j, 1] -= fy
+            f[j, 2] -= fz
+            _spring_store(sb, s, n0, n1, n2, tt, c)
+            b = block_entries(n0, n1, n2, tt, c)
+            sym_add(diag, i, b)
+            sym_add(diag, j, b)
+    else:
+        # Springs grouped by si: node i's sums stay in registers over its row (one load
+        # and store of f[i] and diag[i] per row instead of per spring).
+        for i in range(rows.shape[0] - 1):
+            fx = 0.0
+            fy = 0.0
+            fz = 0.0
+            b0 = 0.0
+            b1 = 0.0
+            b2 = 0.0
+            b3 = 0.0
+            b4 = 0.0
+            b5 = 0.0
+            for s in range(rows[i], rows[i + 1]):
+                j = sj[s]
+                gx_, gy_, gz_, n0, n1, n2, tt, c = _spring_terms(qk, qd, i, j, rl[s], ks[s],
+                                                                 beta, stiff_coef, h2)
+                fx += gx_
+                fy += gy_
+                fz += gz_
+                f[j, 0] -= gx_
+                f[j, 1] -= gy_
+                f[j, 2] -= gz_
+                _spring_store(sb, s, n0, n1, n2, tt, c)
+                b = block_entries(n0, n1, n2, tt, c)
+                b0 += b[0]
+                b1 += b[1]
+                b2 += b[2]
+                b3 += b[3]
+                b4 += b[4]
+                b5 += b[5]
+                sym_add(diag, j, b)
+            if rows[i + 1] > rows[i]:
+                f[i, 0] += fx
+                f[i, 1] += fy
+                f[i, 2] += fz
+                sym_add(diag, i, (b0, b1, b2, b3, b4, b5))
     input_forces_add(qk, f, inputs)
     if VolumeTerm(*volume).stiffness > 0.0:
         volume_forces_add(qk, f, volume)       # the O(F) volume pass only with a bulk term
@@ -691,7 +768,8 @@ def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, b
         y[i, 1] = d * x1
         y[i, 2] = d * x2
         pap += d * (x0 * x0 + x1 * x1 + x2 * x2)
-        gp += gvol[i, 0] * x0 + gvol[i, 1] * x1 + gvol[i, 2] * x2
+        if kh2 > 0.0:
+            gp += gvol[i, 0] * x0 + gvol[i, 1] * x1 + gvol[i, 2] * x2
     for s in range(spring_count):
         i = si[s]
         j = sj[s]
@@ -823,7 +901,8 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_ite
 
 @nb.njit(**JIT_FAST)
 def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs, volume, work,
-                        h, newton_iterations, tol, max_iter, step_relative, stats):
+                        h, newton_iterations, tol, max_iter, step_relative, stats, rows,
+                        warm_mode):
     """One backward-Euler step of h [s] in place on (q, qd): ImplicitEuler's Newton loop,
     block-Jacobi PCG, all in one call (no Python between the terms).
 
@@ -840,10 +919,17 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
             (False: ImplicitEuler's test).
         stats: (5,) float64 out: Newton iterations, PCG iterations, last relative
             residual, capped solves, input work [J].
+        rows: :func:`spring_rows` of the springs, or empty (:func:`_newton_system`).
+        warm_mode: the first Newton solve's start: WARM_CORRECTION (work.dv as the last
+            step left it: its last Newton correction) or WARM_VELOCITY_CHANGE (the last
+            step's whole velocity change qd - work.v0, when qd is that step's end
+            velocity); either is dropped when it is worse than zero.
     """
     w = NewtonWork(*work)
     vt = VolumeTerm(*volume)
     kh2 = h * h * vt.stiffness
+    if warm_mode == WARM_VELOCITY_CHANGE:
+        difference(nodes, count, qd, w.v0, w.dv)
     copy_rows(nodes, count, qd, w.v0)
     w.qk[:, :] = q
     total_it = 0
@@ -853,7 +939,7 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
     first_norm = 0.0
     for k in range(newton_iterations):
         bnorm = _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, volume,
-                               work, h)
+                               work, h, rows)
         if k == 0 and step_relative:
             first_norm = bnorm
         it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2, tol,

@@ -520,27 +520,54 @@ class CompiledImplicitEuler(ImplicitEuler):
             times the first iteration's residual (the step's), not its own, so a
             small correction costs few iterations (False: ImplicitEuler's test,
             with which the two agree to rounding).
+        warm_start: the first Newton solve's start: 'correction' (the last step's last
+            Newton correction, as ImplicitEuler) or 'velocity_change' (the last step's
+            whole velocity change, a prediction of this one's when the state passed in
+            is the last step's output); a start worse than zero is dropped. Measured
+            2026-12-16 on the liver (setting above, load 3-4 on 2 shared cores): at 2
+            Newton x 8 PCG the step is 0.73 % off instead of 0.93 %, and 2 x 7 is 0.97 %
+            off (14 PCG iterations per step instead of 16; benchmarks/real_meshes).
     """
 
     kind = IntegratorKind.COMPILED_IMPLICIT_EULER
 
+    #: ``warm_start`` values and the kernel's codes.
+    WARM_STARTS = {'correction': ik.WARM_CORRECTION,
+                   'velocity_change': ik.WARM_VELOCITY_CHANGE}
+
     def _configure(self, *, newton_iterations, cg_tolerance, cg_max_iterations,
-                   step_relative=None) -> None:
+                   step_relative=None, warm_start=None) -> None:
         super()._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                            cg_max_iterations=cg_max_iterations)
         if step_relative is not None:
             self.step_relative = bool(step_relative)
+        if warm_start is not None:
+            self._set_warm_start(warm_start)
+
+    def _set_warm_start(self, warm_start) -> None:
+        if warm_start not in self.WARM_STARTS:
+            raise ValueError(f'warm_start must be one of {sorted(self.WARM_STARTS)}, got '
+                             f'{warm_start!r}')
+        self.warm_start = warm_start
+        self._warm_mode = self.WARM_STARTS[warm_start]
 
     def options(self) -> dict:
-        return {**super().options(), 'step_relative': self.step_relative}
+        return {**super().options(), 'step_relative': self.step_relative,
+                'warm_start': self.warm_start}
 
     def __init__(self, model: Model, *, newton_iterations: int = 2, cg_tolerance: float = 1e-3,
-                 cg_max_iterations: int = 50, step_relative: bool = True):
+                 cg_max_iterations: int = 50, step_relative: bool = True,
+                 warm_start: str = 'correction'):
         self.step_relative = bool(step_relative)
+        self._set_warm_start(warm_start)
         super().__init__(model, newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                          cg_max_iterations=cg_max_iterations)
         self._step_stats = np.zeros(5)
         self._warned_cap = True      # the cap is the budget (see the class docstring)
+        # The full set's springs grouped by first node (the build's row loop); a narrower
+        # active set (a subclass's) takes the flat loop.
+        self._spring_rows = ik.spring_rows(self.springs.si, model.particle_count)
+        self._no_rows = np.zeros(0, dtype=np.int64)
 
     def step(self, state_in, state_out, dt, control=None) -> StepStats:
         """One backward-Euler step of dt [s] from state_in into state_out."""
@@ -553,7 +580,9 @@ class CompiledImplicitEuler(ImplicitEuler):
                                a.node_count, a.springs, a.spring_count, self._body, inputs,
                                self._volume, self._work, h, self._newton_count(),
                                self.cg_tolerance, self.cg_max_iterations,
-                               self.step_relative, out)
+                               self.step_relative, out,
+                               self._spring_rows if a is self.full_set else self._no_rows,
+                               self._warm_mode)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         stats = self.stats

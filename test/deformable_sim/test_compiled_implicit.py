@@ -86,7 +86,8 @@ def test_laplacian_product_equals_the_block_product(sphere):
     a, w, h = integ.full_set, integ.work, 1e-3
     inputs = integ._inputs(ctl)
     bnorm = ik._newton_system(s.particle_q, s.particle_qd, a.nodes, a.node_count, a.springs,
-                              a.spring_count, integ._body, inputs, integ._volume, integ._work, h)
+                              a.spring_count, integ._body, inputs, integ._volume, integ._work, h,
+                              integ._spring_rows)
     assert bnorm == pytest.approx(np.linalg.norm(w.rhs[a.nodes]), rel=1e-12)
     kh2 = h * h * model.volume_stiffness
     p = np.zeros_like(w.p)
@@ -144,9 +145,10 @@ def test_work_per_step_is_bounded_and_counted(sphere):
     assert integ.stats.cg_capped >= 1 and integ.capped_steps >= 1
 
 
-def test_no_allocation_per_step(sphere):
+@pytest.mark.parametrize('warm_start', ['correction', 'velocity_change'])
+def test_no_allocation_per_step(sphere, warm_start):
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=1e4))
-    integ = CompiledImplicitEuler(model)
+    integ = CompiledImplicitEuler(model, warm_start=warm_start)
     ctl = _press(model)
     s0, s1 = model.state(), model.state()
     for _ in range(3):                          # compile, warm start
@@ -221,3 +223,58 @@ def test_step_relative_stops_later_solves_sooner_at_the_same_solution(sphere):
     disp = np.abs(runs[False][0] - model.particle_rest_q).max()
     assert runs[True][1] < runs[False][1]
     assert np.abs(runs[True][0] - runs[False][0]).max() < 1e-3 * disp
+
+
+def test_grouped_spring_rows_build_the_flat_loops_system(sphere):
+    """The build's row loop (springs grouped by first node) gives the flat loop's system to
+    rounding, with fixed nodes, an attachment and the volume term.
+    """
+    from deformable_sim import implicit_kernels as ik
+    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
+                        fixed_nodes=[0, 1, 2])
+    ctl = _press(model)
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
+    integ = CompiledImplicitEuler(model)
+    s = _run(integ, model, 5, 1e-3, ctl)
+    a, w, h = integ.full_set, integ.work, 1e-3
+    inputs = integ._inputs(ctl)
+    built = {}
+    for label, rows in (('rows', integ._spring_rows), ('flat', np.zeros(0, dtype=np.int64))):
+        bnorm = ik._newton_system(s.particle_q, s.particle_qd, a.nodes, a.node_count,
+                                  a.springs, a.spring_count, integ._body, inputs,
+                                  integ._volume, integ._work, h, rows)
+        built[label] = (bnorm, w.f.copy(), w.rhs.copy(), w.diag.copy(), w.dinv.copy(),
+                        w.spring_blocks.copy(), w.base.copy())
+    rows = a.nodes[:a.node_count]
+    assert built['rows'][0] == pytest.approx(built['flat'][0], rel=1e-12)
+    for got, want in zip(built['rows'][1:], built['flat'][1:]):
+        if want.ndim == 2 and want.shape[0] == model.particle_count:
+            got, want = got[rows], want[rows]
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
+    with pytest.raises(ValueError, match='sorted'):
+        ik.spring_rows(np.array([2, 1, 0]), 3)
+
+
+def test_velocity_change_warm_start_reaches_the_same_solution_in_fewer_iterations(sphere):
+    model = build_model(sphere, material=Material.tissue())
+    ctl = _press(model)
+    runs = {}
+    for warm in ('correction', 'velocity_change'):
+        tight = CompiledImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-10,
+                                      cg_max_iterations=1000, warm_start=warm)
+        loose = CompiledImplicitEuler(model, warm_start=warm)
+        its = 0
+        s0, s1 = model.state(), model.state()
+        for _ in range(20):
+            its += loose.step(s0, s1, 1e-3, ctl).cg_iterations
+            s0, s1 = s1, s0
+        runs[warm] = (_run(tight, model, 20, 1e-3, ctl).particle_q, its)
+    disp = np.abs(runs['correction'][0] - model.particle_rest_q).max()
+    assert disp > 1e-5
+    assert np.abs(runs['velocity_change'][0] - runs['correction'][0]).max() < 1e-6 * disp
+    assert runs['velocity_change'][1] < runs['correction'][1]
+    integ = CompiledImplicitEuler(model, warm_start='velocity_change')
+    assert integ.with_model(model).options()['warm_start'] == 'velocity_change'
+    with pytest.raises(ValueError, match='warm_start'):
+        CompiledImplicitEuler(model, warm_start='previous')
