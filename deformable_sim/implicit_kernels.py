@@ -48,7 +48,8 @@ __all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 's
            'cg_direction', 'apply_correction', 'advance_positions', 'block_jacobi',
            'spring_blocks', 'diagonal_blocks', 'sym_matvec', 'sym_pcg', 'rank_one_correct',
            'jacobi_smooth', 'zero_listed', 'difference', 'add_into', 'spring_rows',
-           'WARM_CORRECTION', 'WARM_VELOCITY_CHANGE', 'backward_euler_step']
+           'gather_rows', 'scatter_rows', 'renumber_listed', 'WARM_CORRECTION',
+           'WARM_VELOCITY_CHANGE', 'backward_euler_step']
 
 
 #: backward_euler_step's first-solve starts (its ``warm_mode``).
@@ -350,6 +351,41 @@ def block_jacobi(nodes, count, dinv, r, z):
         z[i, 0] = z0
         z[i, 1] = z1
         z[i, 2] = z2
+
+
+@nb.njit(**JIT_FAST)
+def gather_rows(order, src, dst):
+    """dst[k] <- src[order[k]] for k < len(order): (N, 3) rows into another node order."""
+    for k in range(order.shape[0]):
+        i = order[k]
+        dst[k, 0] = src[i, 0]
+        dst[k, 1] = src[i, 1]
+        dst[k, 2] = src[i, 2]
+
+
+@nb.njit(**JIT_FAST)
+def scatter_rows(order, src, dst):
+    """dst[order[k]] <- src[k] for k < len(order): the inverse of :func:`gather_rows`."""
+    for k in range(order.shape[0]):
+        i = order[k]
+        dst[i, 0] = src[k, 0]
+        dst[i, 1] = src[k, 1]
+        dst[i, 2] = src[k, 2]
+
+
+@nb.njit(**JIT_FAST)
+def renumber_listed(new_index, rows, src, out_rows, dst):
+    """out_rows[t] <- new_index[rows[t]]; when src has rows also dst[out_rows[t]] <- src[rows[t]]
+    (listed (N, 3) rows of src moved to their new node numbers in dst).
+    """
+    for t in range(rows.shape[0]):
+        i = rows[t]
+        k = new_index[i]
+        out_rows[t] = k
+        if src.shape[0] > 0:
+            dst[k, 0] = src[i, 0]
+            dst[k, 1] = src[i, 1]
+            dst[k, 2] = src[i, 2]
 
 
 # --- the backward-Euler matrix ---------------------------------------------------------

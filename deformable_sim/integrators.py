@@ -535,14 +535,24 @@ class CompiledImplicitEuler(ImplicitEuler):
     WARM_STARTS = {'correction': ik.WARM_CORRECTION,
                    'velocity_change': ik.WARM_VELOCITY_CHANGE}
 
+    #: ``node_order`` values.
+    NODE_ORDERS = ('rcm', 'model')
+
     def _configure(self, *, newton_iterations, cg_tolerance, cg_max_iterations,
-                   step_relative=None, warm_start=None) -> None:
+                   step_relative=None, warm_start=None, node_order=None) -> None:
         super()._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                            cg_max_iterations=cg_max_iterations)
         if step_relative is not None:
             self.step_relative = bool(step_relative)
         if warm_start is not None:
             self._set_warm_start(warm_start)
+        if node_order is not None and node_order != getattr(self, 'node_order', None):
+            if node_order not in self.NODE_ORDERS:
+                raise ValueError(f'node_order must be one of {list(self.NODE_ORDERS)}, got '
+                                 f'{node_order!r}')
+            self.node_order = node_order
+            if hasattr(self, '_step_stats'):          # after __init__: renumber now
+                self._renumber()
 
     def _set_warm_start(self, warm_start) -> None:
         if warm_start not in self.WARM_STARTS:
@@ -553,21 +563,94 @@ class CompiledImplicitEuler(ImplicitEuler):
 
     def options(self) -> dict:
         return {**super().options(), 'step_relative': self.step_relative,
-                'warm_start': self.warm_start}
+                'warm_start': self.warm_start, 'node_order': self.node_order}
 
     def __init__(self, model: Model, *, newton_iterations: int = 2, cg_tolerance: float = 1e-3,
                  cg_max_iterations: int = 50, step_relative: bool = True,
-                 warm_start: str = 'correction'):
+                 warm_start: str = 'correction', node_order: str = 'rcm'):
         self.step_relative = bool(step_relative)
         self._set_warm_start(warm_start)
         super().__init__(model, newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                          cg_max_iterations=cg_max_iterations)
-        self._step_stats = np.zeros(5)
+        self._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
+                        cg_max_iterations=cg_max_iterations, node_order=node_order)
         self._warned_cap = True      # the cap is the budget (see the class docstring)
         # The full set's springs grouped by first node (the build's row loop); a narrower
         # active set (a subclass's) takes the flat loop.
         self._spring_rows = ik.spring_rows(self.springs.si, model.particle_count)
         self._no_rows = np.zeros(0, dtype=np.int64)
+        self._step_stats = np.zeros(5)
+        self._renumber()
+
+    def _renumber(self) -> None:
+        """The step's own node numbering (``node_order``): the model's, or reverse
+        Cuthill-McKee on the spring graph, with every per-node array, the springs (sorted
+        again), the triangles and the work arrays in that order. The full set's steps run
+        there (the state and the control are moved in and out: 4 (N, 3) copies).
+        """
+        model = self.model
+        n = model.particle_count
+        if self.node_order == 'model' or n < 2:
+            self._order = None
+            return
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+        sp = np.asarray(model.spring_indices, dtype=np.int64)
+        graph = coo_matrix((np.ones(sp.shape[0]), (sp[:, 0], sp[:, 1])), shape=(n, n)).tocsr()
+        order = np.asarray(reverse_cuthill_mckee(graph + graph.T, symmetric_mode=True),
+                           dtype=np.int64)
+        new_index = np.empty(n, dtype=np.int64)
+        new_index[order] = np.arange(n)
+        si, sj = new_index[self.springs.si], new_index[self.springs.sj]
+        lo, hi = np.minimum(si, sj), np.maximum(si, sj)
+        srt = np.lexsort((hi, lo))
+        idx_type = self.springs.si.dtype
+        springs = kernels.SpringArrays(np.ascontiguousarray(lo[srt], dtype=idx_type),
+                                       np.ascontiguousarray(hi[srt], dtype=idx_type),
+                                       np.ascontiguousarray(self.springs.rest_length[srt]),
+                                       np.ascontiguousarray(self.springs.stiffness[srt]))
+        b = self.nodes
+        body = kernels.NodeArrays(*(np.ascontiguousarray(x[order]) for x in (
+            b.mass, b.inv_mass, b.damping, b.anchor, b.inner_stiffness)), b.gravity,
+            b.use_gravity, b.mass_damping, b.stiffness_damping)
+        v = kernels.VolumeTerm(*self._volume)
+        volume = (np.ascontiguousarray(new_index[v.tri]), v.stiffness, v.rest_volume,
+                  np.zeros((n, 3)))
+        free = np.sort(new_index[self.full_set.nodes[:self.full_set.node_count]])
+        self._order = order
+        self._new_index = new_index
+        self._r_set = ActiveSet(np.ascontiguousarray(free, dtype=idx_type), int(free.shape[0]),
+                                tuple(springs), int(springs.si.shape[0]))
+        self._r_body = tuple(body)
+        self._r_volume = volume
+        self._r_work = tuple(ik.newton_work(n, int(springs.si.shape[0])))
+        self._r_rows = ik.spring_rows(springs.si, n)
+        self._r_q = np.zeros((n, 3))
+        self._r_qd = np.zeros((n, 3))
+        self._r_force = np.zeros((n, 3))
+        self._r_force_rows = np.zeros(n, dtype=np.int64)
+        self._r_attach = np.zeros(0, dtype=np.int64)
+        self._r_no_force = np.zeros((0, 3))
+
+    def _renumbered_inputs(self, inputs: tuple) -> tuple:
+        """The step's inputs in the step's node numbering (no allocation unless a control
+        has more attachments than any before).
+        """
+        if inputs is self._no_inputs:
+            return inputs
+        force, rows, force_all, attach, target, stiffness = inputs
+        new_index = self._new_index
+        if force_all:
+            ik.gather_rows(self._order, force, self._r_force)
+            r_rows = rows
+        else:
+            r_rows = self._r_force_rows[:rows.shape[0]]
+            ik.renumber_listed(new_index, rows, force, r_rows, self._r_force)
+        if self._r_attach.shape[0] < attach.shape[0]:
+            self._r_attach = np.zeros(attach.shape[0], dtype=np.int64)
+        r_attach = self._r_attach[:attach.shape[0]]
+        ik.renumber_listed(new_index, attach, self._r_no_force, r_attach, self._r_force)
+        return (self._r_force, r_rows, force_all, r_attach, target, stiffness)
 
     def step(self, state_in, state_out, dt, control=None) -> StepStats:
         """One backward-Euler step of dt [s] from state_in into state_out."""
@@ -576,13 +659,26 @@ class CompiledImplicitEuler(ImplicitEuler):
         self._copy_in(state_in, state_out)
         a = self._active_set(state_out, inputs)
         out = self._step_stats
-        ik.backward_euler_step(state_out.particle_q, state_out.particle_qd, a.nodes,
-                               a.node_count, a.springs, a.spring_count, self._body, inputs,
-                               self._volume, self._work, h, self._newton_count(),
-                               self.cg_tolerance, self.cg_max_iterations,
-                               self.step_relative, out,
-                               self._spring_rows if a is self.full_set else self._no_rows,
-                               self._warm_mode)
+        if a is self.full_set and self._order is not None:
+            q, qd = self._r_q, self._r_qd
+            ik.gather_rows(self._order, state_out.particle_q, q)
+            ik.gather_rows(self._order, state_out.particle_qd, qd)
+            a = self._r_set
+            ik.backward_euler_step(q, qd, a.nodes, a.node_count, a.springs, a.spring_count,
+                                   self._r_body, self._renumbered_inputs(inputs),
+                                   self._r_volume, self._r_work, h, self._newton_count(),
+                                   self.cg_tolerance, self.cg_max_iterations,
+                                   self.step_relative, out, self._r_rows, self._warm_mode)
+            ik.scatter_rows(self._order, q, state_out.particle_q)
+            ik.scatter_rows(self._order, qd, state_out.particle_qd)
+        else:
+            ik.backward_euler_step(state_out.particle_q, state_out.particle_qd, a.nodes,
+                                   a.node_count, a.springs, a.spring_count, self._body,
+                                   inputs, self._volume, self._work, h, self._newton_count(),
+                                   self.cg_tolerance, self.cg_max_iterations,
+                                   self.step_relative, out,
+                                   self._spring_rows if a is self.full_set else self._no_rows,
+                                   self._warm_mode)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         stats = self.stats

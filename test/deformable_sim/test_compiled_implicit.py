@@ -278,3 +278,34 @@ def test_velocity_change_warm_start_reaches_the_same_solution_in_fewer_iteration
     assert integ.with_model(model).options()['warm_start'] == 'velocity_change'
     with pytest.raises(ValueError, match='warm_start'):
         CompiledImplicitEuler(model, warm_start='previous')
+
+
+@pytest.mark.parametrize('force_all', [False, True])
+def test_rcm_node_order_steps_the_model_order_to_rounding(sphere, force_all):
+    """The step in its own (reverse Cuthill-McKee) node numbering gives the model-order step:
+    fixed nodes, a press (listed rows or every row), two attachments and the volume term.
+    """
+    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
+                        fixed_nodes=[0, 1, 2])
+    ctl = _press(model)
+    if force_all:
+        ctl.set_force(np.arange(model.particle_count), (0.0, 0.0, -0.01))
+    order = np.argsort(model.particle_rest_q[:, 2])
+    ctl.set_attachments(order[-2:], model.particle_rest_q[order[-2:]] - [0.0, 0.0, 0.002],
+                        500.0)
+    opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40)
+    rcm = CompiledImplicitEuler(model, **opts)
+    plain = CompiledImplicitEuler(model, node_order='model', **opts)
+    assert rcm.options()['node_order'] == 'rcm' and rcm._order is not None
+    assert sorted(rcm._order.tolist()) == list(range(model.particle_count))
+    sa, sb = _run(rcm, model, 20, 1e-3, ctl), _run(plain, model, 20, 1e-3, ctl)
+    disp = np.abs(sb.particle_q - model.particle_rest_q).max()
+    assert disp > 1e-5
+    assert np.abs(sa.particle_q - sb.particle_q).max() <= 1e-9 * disp
+    assert np.abs(sa.particle_qd - sb.particle_qd).max() <= 1e-7 * np.abs(sb.particle_qd).max()
+    assert np.all(sa.particle_q[[0, 1, 2]] == model.particle_rest_q[[0, 1, 2]])
+    assert rcm.stats.external_work_j == pytest.approx(plain.stats.external_work_j, rel=1e-6)
+    plain.set_options(node_order='rcm')
+    assert plain._order is not None
+    with pytest.raises(ValueError, match='node_order'):
+        CompiledImplicitEuler(model, node_order='random')
