@@ -3,7 +3,14 @@
 Ours: the explicit substep (semi-implicit Euler, FAST kernels), the implicit
 step (dt 1 ms, tissue, CG tolerance 1e-3 and 1e-6) and the library default
 CompiledImplicitEuler (dt 1 ms, 2 Newton x at most 50 PCG iterations, one
-compiled call per step). Peers, installed only for
+compiled call per step), PrefactoredImplicitEuler (the same backward Euler, PCG on
+a prefactored sparse Cholesky of the constant part; its factorization time beside)
+and CompiledBDF2 (second order, the compiled step from a shifted start). Each
+implicit integrator's error: after ``ERROR_STEPS`` steps of the same 0.5 N press
+from rest, the largest node distance from a converged run of its own time scheme
+(backward Euler or BDF2: 4 Newton iterations, PCG to 1e-9), in % of the largest
+displacement; up to ``--error-max-nodes`` nodes (the converged runs are the cost).
+Peers, installed only for
 benchmarks (``pip install .[peers]``), on the same icosphere meshes in the same
 run: NVIDIA Newton's SolverSemiImplicit on warp's CPU device (surface springs
 and gravity; Newton has no zero-rest-length anchor spring, its spring kernel
@@ -21,13 +28,73 @@ import traceback
 
 from deformable_haptics_common.plot_style import finish_axes, series_style, subplots
 from deformable_haptics_common.progress import Progress
+import numpy as np
+
+from deformable_sim.bdf2 import CompiledBDF2
 from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler, SemiImplicitEuler
+from deformable_sim.prefactored import PrefactoredImplicitEuler
 
 from .common import BenchmarkOutput, md_table, time_call
 from .scenes import icosphere_model, press_node
 
 
-def ours(model, repeats: int) -> dict:
+ERROR_STEPS = 20
+"""Steps of the press (dt 1 ms) after which each implicit integrator's error is taken."""
+ERROR_MAX_NODES = 40962
+"""Default largest body whose errors are computed (the converged runs' cost)."""
+CONVERGED = {'newton_iterations': 4, 'cg_tolerance': 1e-9, 'cg_max_iterations': 2000,
+             'step_relative': False}
+"""CompiledImplicitEuler / CompiledBDF2 options of the converged runs."""
+
+
+def _press_run(model, integ, steps: int) -> np.ndarray:
+    """Positions [m] (N, 3) after ``steps`` steps of 1 ms of the 0.5 N press from rest."""
+    ctl = model.control()
+    ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
+    states = [model.state(), model.state()]
+    for _ in range(steps):
+        integ.step(states[0], states[1], 1e-3, ctl)
+        states.reverse()
+    return states[0].particle_q.copy()
+
+
+def errors_pct(model, steps: int = ERROR_STEPS) -> dict:
+    """Each implicit integrator's error after ``steps`` press steps [% of the largest
+    displacement] against a converged run of its own time scheme.
+    """
+    q0 = model.particle_rest_q
+    runs = {'implicit_tol0.001': ImplicitEuler(model, cg_tolerance=1e-3),
+            'implicit_tol1e-06': ImplicitEuler(model, cg_tolerance=1e-6),
+            'compiled': CompiledImplicitEuler(model),
+            'prefactored': PrefactoredImplicitEuler(model, 1e-3),
+            'bdf2': CompiledBDF2(model)}
+    refs = {'backward_euler': _press_run(model, CompiledImplicitEuler(model, **CONVERGED), steps),
+            'bdf2': _press_run(model, CompiledBDF2(model, **CONVERGED), steps)}
+    out = {}
+    for name, integ in runs.items():
+        ref = refs['bdf2' if name == 'bdf2' else 'backward_euler']
+        scale = float(np.linalg.norm(ref - q0, axis=1).max())
+        q = _press_run(model, integ, steps)
+        out[name] = 100.0 * float(np.linalg.norm(q - ref, axis=1).max()) / scale
+    return out
+
+
+def _timed(integ, model, repeats: int) -> dict:
+    """ms per step (median, min) of ``integ`` stepping the press on, and its PCG count."""
+    ctl = model.control()
+    ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
+    states = [model.state(), model.state()]
+    integ.step(states[0], states[1], 1e-3, ctl)
+
+    def one():
+        integ.step(states[0], states[1], 1e-3, ctl)
+        states.reverse()
+    t = time_call(one, repeats=repeats, warmup=1)
+    return {'ms': 1e3 * t['median_s'], 'ms_min': 1e3 * t['min_s'],
+            'cg_iterations': integ.stats.cg_iterations}
+
+
+def ours(model, repeats: int, with_errors: bool = True) -> dict:
     h = 0.9 * model.stable_dt_explicit()
     sub = 10
     integ = SemiImplicitEuler(model, substeps=sub)
@@ -62,6 +129,14 @@ def ours(model, repeats: int) -> dict:
     out['compiled_ms_per_step'] = 1e3 * tf['median_s']
     out['compiled_ms_per_step_min'] = 1e3 * tf['min_s']
     out['compiled_cg_iterations'] = fast.stats.cg_iterations
+    pre = PrefactoredImplicitEuler(model)
+    out['prefactored_factor_s'] = pre.prepare(1e-3).factor_time_s
+    t = _timed(pre, model, repeats)
+    out['prefactored_ms_per_step'], out['prefactored_ms_per_step_min'] = t['ms'], t['ms_min']
+    out['prefactored_cg_iterations'] = t['cg_iterations']
+    t = _timed(CompiledBDF2(model), model, repeats)
+    out['bdf2_ms_per_step'], out['bdf2_ms_per_step_min'] = t['ms'], t['ms_min']
+    out['error_pct'] = errors_pct(model) if with_errors else None
     return out
 
 
@@ -149,7 +224,8 @@ def _try(fn, *args) -> dict:
 PEER_MAX_NODES = 40962
 
 
-def run(out: str, quick: bool, peer_max_nodes: int | None = None) -> BenchmarkOutput:
+def run(out: str, quick: bool, peer_max_nodes: int | None = None,
+        error_max_nodes: int = ERROR_MAX_NODES) -> BenchmarkOutput:
     bo = BenchmarkOutput('scaling', out, quick=quick)
     sizes = [642, 2562] if quick else [642, 2562, 10242, 40962, 163842]
     repeats = 3 if quick else 7
@@ -157,7 +233,7 @@ def run(out: str, quick: bool, peer_max_nodes: int | None = None) -> BenchmarkOu
     progress = Progress(bo.name, sum(sizes), cases=len(sizes))
     for n in sizes:
         model = icosphere_model(n, material='tissue', gravity=True)
-        r = {'ours': ours(model, repeats)}
+        r = {'ours': ours(model, repeats, with_errors=n <= error_max_nodes)}
         peer_nodes_cap = 2562 if quick else (PEER_MAX_NODES if peer_max_nodes is None
                                              else peer_max_nodes)
         if n <= peer_nodes_cap:
@@ -172,18 +248,31 @@ def run(out: str, quick: bool, peer_max_nodes: int | None = None) -> BenchmarkOu
         def ratio(peer):
             return r[peer]['ms_per_substep'] / o if r[peer].get('ok') else None
         progress.done(f'{n} nodes', work=n)
-        rows.append([n, o, r['ours']['compiled_ms_per_step'],
-                     r['ours']['implicit_ms_per_step_tol0.001'],
-                     r['ours']['implicit_ms_per_step_tol1e-06'],
+        err = r['ours']['error_pct'] or {}
+
+        def cell(key, name):
+            e = err.get(name)
+            return f"{r['ours'][key]:.3g}" + (f' ({e:.2g} %)' if e is not None else '')
+        rows.append([n, o, cell('compiled_ms_per_step', 'compiled'),
+                     cell('prefactored_ms_per_step', 'prefactored'),
+                     f"{r['ours']['prefactored_factor_s']:.3g}",
+                     cell('bdf2_ms_per_step', 'bdf2'),
+                     cell('implicit_ms_per_step_tol0.001', 'implicit_tol0.001'),
+                     cell('implicit_ms_per_step_tol1e-06', 'implicit_tol1e-06'),
                      r['newton'].get('ms_per_substep') if r['newton'].get('ok') else
                      r['newton']['error'][:60], ratio('newton'),
                      r['mujoco'].get('ms_per_substep') if r['mujoco'].get('ok') else
                      r['mujoco']['error'][:60], ratio('mujoco')])
-    bo.results.update(sizes=sizes, results=res)
+    bo.results.update(sizes=sizes, results=res, error_steps=ERROR_STEPS,
+                      error_max_nodes=error_max_nodes, converged_options=CONVERGED)
     builds = [[n] + [f"{res[str(n)][p]['build_s']:.3g}" if res[str(n)][p].get('ok') else ''
                      for p in ('newton', 'mujoco')] for n in sizes]
     bo.md('## Step time vs nodes (tissue); peer ratio = peer ms / our explicit ms per substep\n')
+    bo.md(f'Implicit cells: ms per step (median), in brackets the error after {ERROR_STEPS} '
+          'press steps against a converged run of the same time scheme, % of the largest '
+          f'displacement (not computed above {error_max_nodes} nodes).\n')
     bo.md(md_table(['nodes', 'ours explicit ms/substep', 'ours compiled implicit ms/step (2x50)',
+                    'ours prefactored ms/step', 'prefactor [s]', 'ours compiled BDF2 ms/step',
                     'ours implicit ms/step (tol 1e-3)',
                     'ours implicit ms/step (tol 1e-6)', 'Newton CPU ms/substep',
                     'Newton / ours', 'MuJoCo flex ms/step', 'MuJoCo / ours'], rows))
@@ -200,6 +289,8 @@ def run(out: str, quick: bool, peer_max_nodes: int | None = None) -> BenchmarkOu
                                            for n in sizes]),
               ('ours compiled implicit / step (2x50, default)',
                [res[str(n)]['ours']['compiled_ms_per_step'] for n in sizes]),
+              ('ours prefactored implicit / step',
+               [res[str(n)]['ours']['prefactored_ms_per_step'] for n in sizes]),
               ('ours implicit / step (tol 1e-3)',
                [res[str(n)]['ours']['implicit_ms_per_step_tol0.001'] for n in sizes])]
     for peer in ('newton', 'mujoco'):
@@ -230,10 +321,15 @@ def main(argv=None) -> int:
     p.add_argument('--quick', action='store_true', help='CI-sized run (a few seconds)')
     p.add_argument('--peer-max-nodes', type=int, default=PEER_MAX_NODES,
                    help=f'largest size the peers run at (default {PEER_MAX_NODES})')
+    p.add_argument('--error-max-nodes', type=int, default=ERROR_MAX_NODES,
+                   help='largest size whose errors against converged runs are computed '
+                        f'(default {ERROR_MAX_NODES})')
     args = p.parse_args(argv)
     if args.peer_max_nodes < 0:
         p.error(f'--peer-max-nodes must be >= 0, got {args.peer_max_nodes}')
-    bo = run(args.out, args.quick, args.peer_max_nodes)
+    if args.error_max_nodes < 0:
+        p.error(f'--error-max-nodes must be >= 0, got {args.error_max_nodes}')
+    bo = run(args.out, args.quick, args.peer_max_nodes, args.error_max_nodes)
     bo.write()
     print('\n'.join(bo.report))
     return 0
