@@ -24,10 +24,35 @@ step reports time t_n + h, step_count + 1 and the input work
 ``h P(x_{n+1}, v_{n+1})`` (the kernel reports h' P: it is rescaled by h / h'),
 the same end-point rule as backward Euler's ``external_work_j``.
 
-Measured (2026-12-16, see the report of benchmarks work_precision and the test):
-on a 162-node tissue sphere pressed by 0.5 N, the error at 20 ms against a dt/16
-reference falls 3.9-4.0x per halving of dt (order 2.0) where backward Euler's falls
-about 2x (order 1.0) (test/deformable_sim/test_bdf2.py).
+Measured 2026-12-16 (2 shared cores, load 3-5; commands in the session report):
+
+* Order (test_bdf2, 162-node tissue sphere, gravity and a 0.5 N press, positions at
+  20 ms against BDF2 at 31 us, converged Newton): BDF2's error falls 3.7-3.9x per
+  halving of dt (1.03e-2, 2.80e-3, 7.66e-4, 1.98e-4 of the peak at 2, 1, 0.5 and
+  0.25 ms), backward Euler's 1.7-1.9x (2.37e-2 ... 4.31e-3).
+* ``benchmarks work_precision`` (642-node bodies, 2 Newton x 50 PCG at dt = 1 ms,
+  error against the explicit reference): BDF2 / backward Euler 0.08 / 0.52 % on
+  sphere/paper/gravity, 0.80 / 9.6 % sphere/tissue/gravity, 0.05 / 0.82 %
+  phantom/paper/press, 1.2 / 2.2 % phantom/tissue/press; below 1 % in 7 of the 9
+  scenarios (backward Euler in 3). Not on the tissue press (2.0 / 2.3 %; converged,
+  BDF2 is 1.9, 1.6 and 0.13 % off at 1, 0.25 and 0.1 ms, backward Euler 2.3, 4.3 and
+  2.0 %: fast motion that only a step under 0.25 ms resolves) nor on the moving tool
+  (3.1 / 3.1 %: the contact's error, not the scheme's).
+  The explicit integrator stays on every scenario's front: no implicit setting is
+  both as fast and as accurate.
+* The 2,194-node liver (tissue, gravity and a 0.5 N press, 150 steps; reference
+  BDF2 at dt/16 with converged Newton, 0.28 % from dt/8 and 0.31 % from the explicit
+  integrator at 1 ms, 0.78 % from dt/8 at 1/300 s): at 1 ms BDF2 1.05 % (default
+  budget) and 0.84 % (converged) off against backward Euler's 2.04 and 2.03 %; at
+  1/300 s 2.49 and 2.06 % against 3.61 and 3.46 %. The same time per step as
+  backward Euler (interleaved, 1 ms: min 2.60 against 2.71 ms, median 7.8 against
+  9.1 ms); the shift, the two comparisons and the copies cost about 50 us.
+* A stiff tool contact at 300 Hz (Scene on the 642-node tissue sphere, coupling 1e5
+  and 1e6 N/m, penalty 2e3 and 1e5 N/m; the tool pressed 10 mm below the top, held,
+  released): no recovery, no divergence; peak kinetic energy 1.3-1.4x backward
+  Euler's and below the explicit integrator's (which needed 10 recoveries with the
+  1e5 N/m penalty); kinetic energy 0.1 s after the release 1-3e-7 J, explicit
+  1.6-5.8e-7 J, backward Euler 3-9e-10 J (its numerical damping).
 
 History rule: a step is BDF2 when the integrator holds the previous state
 (q_{n-1}, v_{n-1}) of the state handed in, i.e. when all of these hold, else it is a
@@ -41,7 +66,7 @@ backward-Euler step that starts a new history:
 * ``state_in``'s positions and velocities equal, exactly, those it produced last
   (a caller who set the state, a Simulation that recovered a step with another
   integrator or reset the body, restarts). This is two O(N) comparisons, no
-  allocation (5 us each on the 2,194-node liver against a ~3 ms step).
+  allocation (8 us each on the 2,194-node liver, whose step takes 2.6 ms or more).
 
 A new model (refinement, :meth:`with_model`) gets a new integrator, so an empty
 history. :meth:`reset_history` drops it by hand. ``last_scheme`` says what the last
