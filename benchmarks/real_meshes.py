@@ -7,7 +7,9 @@ rate, error against a converged reference, and max |volume variation| under
 gravity and under a press. Tissue material, gravity on. The press: 0.5 N down,
 spread over the 10 nodes nearest the top node, from rest with gravity.
 Integrators: the library and node default ``CompiledImplicitEuler`` (2 Newton x
-at most 50 PCG iterations, one compiled call per step) and a 2 x 10 budget, the
+at most 50 PCG iterations, one compiled call per step), a 2 x 10 budget and the
+cheapest budget measured within 1 % on the smooth liver at dt 1 ms (2 x 7 with the
+last step's velocity change as the first solve's start, ``warm_start``), the
 previous node setting (ImplicitEuler, 1 Newton, tolerance 1e-3) and the previous
 library default (PrefactoredImplicitEuler, tolerance 1e-4). Step times on a
 shared machine are noisy: the min is what a quiet core gives, the median what
@@ -76,6 +78,8 @@ def _integrators(model, dt):
     """(label, integrator) per setting; the prefactored one is factored here (untimed)."""
     out = [('Compiled 2x50 (default)', CompiledImplicitEuler(model)),
            ('Compiled 2x10', CompiledImplicitEuler(model, cg_max_iterations=10)),
+           ('Compiled 2x7 velocity-change warm start',
+            CompiledImplicitEuler(model, cg_max_iterations=7, warm_start='velocity_change')),
            ('ImplicitEuler 1x tol 1e-3 (old node)', ImplicitEuler(model, cg_tolerance=1e-3))]
     if model.particle_count <= LARGE:
         out.append(('Prefactored 1x tol 1e-4 (old library default)',

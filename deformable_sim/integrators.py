@@ -508,6 +508,15 @@ class CompiledImplicitEuler(ImplicitEuler):
     1.4e-7 in 19 iterations), and the 4-iteration reference is 0.09 % from 30 damped
     iterations per step: errors below about 0.1 % are not resolved.
 
+    Step time on the liver (measured 2026-12-16, out/w_s20/final_time.py: 5 rounds of
+    150 steps interleaved, one-minute load average 3.9-4.1 on the 2 shared cores of a
+    2.0 GHz Xeon; min / median per step): 2 x 8 PCG (0.93 % off, the cheapest budget
+    within 1 % with the default start) 2.28 / 3.17 ms, 2.44 / 3.10 ms before the
+    build's row loop; 2 x 7 (0.99 % off) 2.09 / 2.99 ms; the default 2 x 50 (0.33 %)
+    1.91 / 7.14 ms, with ``warm_start='velocity_change'`` 1.84 / 6.20 ms (44 PCG
+    iterations per step instead of 53, same error). A step of 2 x 8 is about 2 builds
+    of 0.27 ms and 16 PCG iterations of 0.10 ms (0.07 ms product, 0.02 ms node pass).
+
     Args:
         model: the body.
         newton_iterations: Newton iterations per step at most (more with a volume
@@ -527,6 +536,17 @@ class CompiledImplicitEuler(ImplicitEuler):
             2026-12-16 on the liver (setting above, load 3-4 on 2 shared cores): at 2
             Newton x 8 PCG the step is 0.73 % off instead of 0.93 %, and 2 x 7 is 0.97 %
             off (14 PCG iterations per step instead of 16; benchmarks/real_meshes).
+            Not the default: on the 642-node irregular sphere with a bulk modulus of
+            20 kPa the default budget is 0.017 % off with it against 0.0095 % without.
+        node_order: the node numbering the step runs in: 'rcm' (reverse Cuthill-McKee
+            on the spring graph, so a spring's two nodes are near in memory) or
+            'model'; results agree to rounding, and states, controls and the other
+            attributes keep the model's numbering. Measured 2026-12-16 (2 x 8, load
+            3-4): the 12,602-node armadillo steps in 14.2 / 15.6 ms (min / median)
+            instead of 16.5 / 18.7 ms, the 40,962-node icosphere in 58.6 / 76.9
+            instead of 59.5 / 82.9 ms; the 2,194-node liver's arrays fit the L2 cache
+            and its step time does not change measurably (2.28 / 3.17 against
+            2.29 / 3.05 ms).
     """
 
     kind = IntegratorKind.COMPILED_IMPLICIT_EULER
