@@ -11,8 +11,21 @@ dt <= 1 ms. Errors at common sample times: node
 position RMS error relative to the peak displacement, volume error (points
 of percent), pressed-node displacement error relative to its peak.
 Settings: semi-implicit Euler, ImplicitEuler over dt x CG tolerance x Newton
-iterations, and CompiledImplicitEuler (the library default) over dt x Newton
-iterations x PCG cap per Newton iteration, in the same run.
+iterations, and CompiledImplicitEuler (the library default) and CompiledBDF2 (the
+same step from BDF2's shifted start: second order) over dt x Newton iterations x
+PCG cap per Newton iteration, in the same run. The report's front table says per
+scenario which kinds are on the Pareto front and whether an implicit setting
+dominates the explicit one (as fast or faster and as accurate or more).
+
+Full run 2026-12-16 (out/b_wp, load ~3-4 on 2 cores): the explicit integrator stays
+on every front and no implicit setting dominates it; at dt = 1 ms with 2 x 50
+iterations CompiledBDF2 is 0.05-1.2 % off where CompiledImplicitEuler is 0.52-9.6 %
+in the gravity and press scenarios other than sphere/tissue/press (2.0 against
+2.3 %), below 1 % in 7 of the 9 scenarios (backward Euler in 3), and more accurate
+than the explicit integrator in the four paper scenarios at 2-5x its cost; on the
+tissue gravity and phantom press it is under 1 % at 0.45-0.50 wall s per simulated s,
+a third to a sixth of the explicit integrator's cost at ten times its error. The
+moving tool is 3.1 % off with either.
 """
 from __future__ import annotations
 
@@ -110,11 +123,58 @@ def _settings(quick: bool):
                 out.append(('implicit_euler', {'cg_tolerance': tol, 'newton_iterations': nw}, dt))
     budgets = [(2, 50)] if quick else [(1, 5), (1, 10), (1, 50), (2, 5), (2, 10), (2, 20),
                                        (2, 50), (3, 50)]
-    for dt in dts:
-        for nw, cap in budgets:
-            out.append(('compiled_implicit_euler', {'newton_iterations': nw, 'cg_tolerance': 1e-3,
-                                                    'cg_max_iterations': cap}, dt))
+    for kind in ('compiled_implicit_euler', 'compiled_bdf2'):
+        for dt in dts:
+            for nw, cap in budgets:
+                out.append((kind, {'newton_iterations': nw, 'cg_tolerance': 1e-3,
+                                   'cg_max_iterations': cap}, dt))
     return out
+
+
+IMPLICIT_KINDS = ('implicit_euler', 'compiled_implicit_euler', 'compiled_bdf2')
+"""The implicit integrators of the sweep (the explicit one is semi_implicit_euler)."""
+
+
+def front_summary(runs: list[dict]) -> dict:
+    """Per scenario: the kinds on the front, the explicit run, and the implicit runs that
+    dominate it (wall time and RMS error both at most the explicit one's).
+    """
+    ok = [r for r in runs if r['rms_error_rel_peak'] is not None]
+    explicit = [r for r in ok if r['integrator'] == 'semi_implicit_euler']
+    sie = min(explicit, key=lambda r: r['rms_error_rel_peak']) if explicit else None
+    out = {'front_kinds': sorted({r['integrator'] for r in ok if r['pareto']}),
+           'explicit_on_front': bool(sie and sie['pareto'])}
+    if sie is not None:
+        dom = [r for r in ok if r['integrator'] in IMPLICIT_KINDS
+               and r['wall_s_per_sim_s'] <= sie['wall_s_per_sim_s']
+               and r['rms_error_rel_peak'] <= sie['rms_error_rel_peak']]
+        out['explicit'] = {'wall_s_per_sim_s': sie['wall_s_per_sim_s'],
+                           'rms_error_rel_peak': sie['rms_error_rel_peak']}
+        out['dominating_explicit'] = [_label(r) for r in
+                                      sorted(dom, key=lambda r: r['wall_s_per_sim_s'])]
+    for kind in IMPLICIT_KINDS:
+        mine = [r for r in ok if r['integrator'] == kind]
+        if mine:
+            best = min(mine, key=lambda r: r['rms_error_rel_peak'])
+            out[f'best_{kind}'] = {'setting': _label(best),
+                                   'rms_error_rel_peak': best['rms_error_rel_peak'],
+                                   'wall_s_per_sim_s': best['wall_s_per_sim_s']}
+    return out
+
+
+def _label(r: dict) -> str:
+    """Short name of a run: kind, dt, and its Newton x PCG budget or CG tolerance."""
+    short = {'semi_implicit_euler': 'SIE', 'implicit_euler': 'IE',
+             'compiled_implicit_euler': 'CIE', 'compiled_bdf2': 'BDF2'}[r['integrator']]
+    o = r['options']
+    if 'cg_max_iterations' in o:
+        budget = f' {o["newton_iterations"]}x{o["cg_max_iterations"]}'
+    elif 'cg_tolerance' in o:
+        budget = f' {o["newton_iterations"]}x tol{o["cg_tolerance"]:g}'
+    else:
+        budget = ''
+    return f'{short}{budget} dt{r["dt_s"] * 1e3:g}'
+
 
 
 def pareto(points: list[tuple[float, float]]) -> list[int]:
@@ -169,7 +229,7 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                         'reference': {'integrator': 'semi_implicit_euler',
                                       'substep_s': 0.1 * model.stable_dt_explicit(),
                                       'dt_s': ref_dt, 'convergence_vs_2dt': conv},
-                        'runs': runs})
+                        'runs': runs, 'front': front_summary(runs)})
         for r in runs:
             rows.append([sc['name'], r['integrator'], r['dt_s'],
                          r['options'].get('cg_tolerance', ''),
@@ -205,6 +265,21 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     bo.md(md_table(['scenario', 'integrator', 'dt', 'CG tol', 'Newton', 'PCG cap',
                     'wall s / sim s',
                     'RMS err / peak', 'node err / peak', 'volume err [pct-pt]', 'front'], rows))
+    bo.md('## Fronts (implicit settings that dominate the explicit one: as fast or faster '
+          'and as accurate or more)\n')
+    front_rows = []
+    for r in results:
+        f = r['front']
+        bests = [f[f'best_{k}'] for k in IMPLICIT_KINDS if f'best_{k}' in f]
+        best = [f'{b["setting"]}: {b["rms_error_rel_peak"]:.3g}' for b in bests]
+        front_rows.append([r['scenario'], ', '.join(f['front_kinds']),
+                           'yes' if f['explicit_on_front'] else 'no',
+                           f.get('explicit', {}).get('rms_error_rel_peak', ''),
+                           ', '.join(f.get('dominating_explicit', [])[:4]) or 'none',
+                           '; '.join(best)])
+    bo.md(md_table(['scenario', 'kinds on the front', 'SIE on the front', 'SIE RMS err',
+                    'implicit dominating SIE (cheapest 4)', 'most accurate per implicit kind'],
+                   front_rows))
     bo.md(f'## Recommendation\n\n{rec["text"]}\n')
     return bo
 
@@ -236,7 +311,7 @@ def _recommend(results: list[dict]) -> dict:
                         f'summed cost {cost:.3g} wall s per simulated s.'}
     good = sorted((cost, key, worst) for key, (worst, cost) in keyed.items() if worst < 0.01)
     implicit = sorted((worst, cost, key) for key, (worst, cost) in keyed.items()
-                      if key[0] in ('implicit_euler', 'compiled_implicit_euler'))
+                      if key[0] in IMPLICIT_KINDS)
     out = {'best_under_1pct': describe(good[0][1], good[0][2], good[0][0]) if good else None,
            'most_accurate_implicit': describe(implicit[0][2], implicit[0][0], implicit[0][1])
            if implicit else None}
@@ -249,7 +324,7 @@ def _recommend(results: list[dict]) -> dict:
     if out['most_accurate_implicit']:
         parts.append('Most accurate implicit setting: ' + out['most_accurate_implicit']['text']
                      + ' Backward Euler is first order and damps the transient, so its error '
-                     'is set by dt, not by the CG tolerance.')
+                     'is set by dt, not by the CG tolerance; BDF2 is second order.')
     out['text'] = ' '.join(parts)
     return out
 
