@@ -10,7 +10,8 @@ import pytest
 from deformable_sim import Material, build_model, shapes
 from deformable_sim.bdf2 import CompiledBDF2
 from deformable_sim.integrators import CompiledImplicitEuler, IntegratorKind, make_integrator
-from deformable_sim.simulation import Simulation
+from deformable_sim.scene import Scene
+from deformable_sim.simulation import SleepPolicy, Simulation
 
 #: Newton and PCG converged far below the time error, so only the scheme's error is seen.
 TIGHT = dict(newton_iterations=8, cg_tolerance=1e-11, cg_max_iterations=1000,
@@ -250,3 +251,32 @@ def test_no_allocation_per_step(tissue):
     # One (N, 3) array per step would be 50 * 162 * 24 bytes; Python's float churn < 1 kB.
     assert grown < 1024
 
+
+def test_scene_selects_it_by_name_and_keeps_the_history(sphere):
+    """Scene's ping-pong states and floating anchors leave the history valid: every
+    step after the first is BDF2.
+    """
+    model = build_model(sphere, material=Material.tissue())    # floating anchors move
+    scene = Scene(model, integrator='compiled_bdf2', floating=True)
+    top = model.particle_rest_q[:, 2].max()
+    for k in range(60):
+        reply = scene.step(np.array([0.0, 0.0, top + 0.003 - 0.0002 * k]), None, 1.0 / 300.0)
+    integ = scene.sim.integrator
+    assert isinstance(integ, CompiledBDF2) and reply.in_contact
+    assert integ.bdf2_steps == 59 and integ.history_starts == 1
+    assert scene.sim.health.recoveries == 0
+
+
+def test_a_slept_clock_restarts_the_history(weightless):
+    """While a Simulation sleeps its clock advances without the integrator: the step
+    after waking is backward Euler.
+    """
+    sim = Simulation(weightless, CompiledBDF2(weightless), sleep=SleepPolicy(after_steps=5))
+    for _ in range(20):
+        sim.step(1e-3)
+    assert sim.health.slept_steps > 0 and sim.integrator.last_scheme == 'bdf2'
+    sim.control.set_force(_top(weightless), (0.0, 0.0, -0.1))
+    sim.step(1e-3)
+    assert sim.integrator.last_scheme == 'backward_euler'
+    sim.step(1e-3)
+    assert sim.integrator.last_scheme == 'bdf2'
