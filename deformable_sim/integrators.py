@@ -539,14 +539,14 @@ class CompiledImplicitEuler(ImplicitEuler):
             Not the default: on the 642-node irregular sphere with a bulk modulus of
             20 kPa the default budget is 0.017 % off with it against 0.0095 % without.
         node_order: the node numbering the step runs in: 'rcm' (reverse Cuthill-McKee
-            on the spring graph, so a spring's two nodes are near in memory) or
-            'model'; results agree to rounding, and states, controls and the other
-            attributes keep the model's numbering. Measured 2026-12-16 (2 x 8, load
-            3-4): the 12,602-node armadillo steps in 14.2 / 15.6 ms (min / median)
-            instead of 16.5 / 18.7 ms, the 40,962-node icosphere in 58.6 / 76.9
-            instead of 59.5 / 82.9 ms; the 2,194-node liver's arrays fit the L2 cache
-            and its step time does not change measurably (2.28 / 3.17 against
-            2.29 / 3.05 ms).
+            on the spring graph, so a spring's two nodes are near in memory), 'model',
+            or 'auto' (rcm from ``RCM_MIN_NODES`` nodes); results agree to rounding,
+            and states, controls and the other attributes keep the model's numbering.
+            Measured 2026-12-16 (2 x 8, load 3-4): the 12,602-node armadillo steps in
+            14.2 / 15.6 ms (min / median) instead of 16.5 / 18.7 ms, the 40,962-node
+            icosphere in 58.6 / 76.9 instead of 59.5 / 82.9 ms; the 2,194-node liver's
+            arrays fit the L2 cache, its kernels do not get faster, and moving the
+            state and control in and out adds 0.03 / 0.05 ms a step.
     """
 
     kind = IntegratorKind.COMPILED_IMPLICIT_EULER
@@ -556,7 +556,10 @@ class CompiledImplicitEuler(ImplicitEuler):
                    'velocity_change': ik.WARM_VELOCITY_CHANGE}
 
     #: ``node_order`` values.
-    NODE_ORDERS = ('rcm', 'model')
+    NODE_ORDERS = ('auto', 'rcm', 'model')
+
+    #: node_order='auto' renumbers (RCM) models with at least this many nodes.
+    RCM_MIN_NODES = 4096
 
     def _configure(self, *, newton_iterations, cg_tolerance, cg_max_iterations,
                    step_relative=None, warm_start=None, node_order=None) -> None:
@@ -587,7 +590,7 @@ class CompiledImplicitEuler(ImplicitEuler):
 
     def __init__(self, model: Model, *, newton_iterations: int = 2, cg_tolerance: float = 1e-3,
                  cg_max_iterations: int = 50, step_relative: bool = True,
-                 warm_start: str = 'correction', node_order: str = 'rcm'):
+                 warm_start: str = 'correction', node_order: str = 'auto'):
         self.step_relative = bool(step_relative)
         self._set_warm_start(warm_start)
         super().__init__(model, newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
@@ -610,7 +613,9 @@ class CompiledImplicitEuler(ImplicitEuler):
         """
         model = self.model
         n = model.particle_count
-        if self.node_order == 'model' or n < 2:
+        rcm = self.node_order == 'rcm' or (self.node_order == 'auto'
+                                           and n >= self.RCM_MIN_NODES)
+        if not rcm or n < 2:
             self._order = None
             return
         from scipy.sparse import coo_matrix

@@ -145,10 +145,11 @@ def test_work_per_step_is_bounded_and_counted(sphere):
     assert integ.stats.cg_capped >= 1 and integ.capped_steps >= 1
 
 
-@pytest.mark.parametrize('warm_start', ['correction', 'velocity_change'])
-def test_no_allocation_per_step(sphere, warm_start):
+@pytest.mark.parametrize('warm_start, node_order', [('correction', 'auto'),
+                                                     ('velocity_change', 'rcm')])
+def test_no_allocation_per_step(sphere, warm_start, node_order):
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=1e4))
-    integ = CompiledImplicitEuler(model, warm_start=warm_start)
+    integ = CompiledImplicitEuler(model, warm_start=warm_start, node_order=node_order)
     ctl = _press(model)
     s0, s1 = model.state(), model.state()
     for _ in range(3):                          # compile, warm start
@@ -294,9 +295,10 @@ def test_rcm_node_order_steps_the_model_order_to_rounding(sphere, force_all):
     ctl.set_attachments(order[-2:], model.particle_rest_q[order[-2:]] - [0.0, 0.0, 0.002],
                         500.0)
     opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40)
-    rcm = CompiledImplicitEuler(model, **opts)
+    rcm = CompiledImplicitEuler(model, node_order='rcm', **opts)
     plain = CompiledImplicitEuler(model, node_order='model', **opts)
-    assert rcm.options()['node_order'] == 'rcm' and rcm._order is not None
+    assert rcm._order is not None and plain._order is None
+    assert CompiledImplicitEuler(model)._order is None      # 'auto': too few nodes to pay
     assert sorted(rcm._order.tolist()) == list(range(model.particle_count))
     sa, sb = _run(rcm, model, 20, 1e-3, ctl), _run(plain, model, 20, 1e-3, ctl)
     disp = np.abs(sb.particle_q - model.particle_rest_q).max()
