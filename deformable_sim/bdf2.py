@@ -41,12 +41,16 @@ Measured 2026-12-16 (2 shared cores, load 3-5; commands in the session report):
   The explicit integrator stays on every scenario's front: no implicit setting is
   both as fast and as accurate.
 * The 2,194-node liver (tissue, gravity and a 0.5 N press, 150 steps; reference
-  BDF2 at dt/16 with converged Newton, 0.28 % from dt/8 and 0.31 % from the explicit
-  integrator at 1 ms, 0.78 % from dt/8 at 1/300 s): at 1 ms BDF2 1.05 % (default
-  budget) and 0.84 % (converged) off against backward Euler's 2.04 and 2.03 %; at
-  1/300 s 2.49 and 2.06 % against 3.61 and 3.46 %. The same time per step as
-  backward Euler (interleaved, 1 ms: min 2.60 against 2.71 ms, median 7.8 against
-  9.1 ms); the shift, the two comparisons and the copies cost about 50 us.
+  BDF2 with converged Newton at dt/16, 0.28 % from dt/8 and 0.31 % from the explicit
+  integrator at 1 ms; at dt/32 for 1/300 s, 0.60 % from dt/16): at 1 ms BDF2 is
+  1.05 % (default budget) and 0.84 % (converged) off against backward Euler's 2.04
+  and 2.03 %; at 1/300 s 2.50 and 2.07 % against 3.62 and 3.46 %. The liver's
+  converged BDF2 converges slowly in dt (2.07, 1.14, 1.00 and 0.60 % off at dt,
+  dt/2, dt/4 and dt/16 of 1/300 s): most of its error there is not the smooth
+  O(h^2) term. The same time per step as backward Euler (interleaved, 1 ms: min
+  2.60 against 2.71 ms, median 7.8 against 9.1 ms; 1/300 s: 1.83 against 1.74 ms,
+  10.6 against 9.4 ms); the shift, the two comparisons and the copies cost about
+  50 us.
 * A stiff tool contact at 300 Hz (Scene on the 642-node tissue sphere, coupling 1e5
   and 1e6 N/m, penalty 2e3 and 1e5 N/m; the tool pressed 10 mm below the top, held,
   released): no recovery, no divergence; peak kinetic energy 1.3-1.4x backward
