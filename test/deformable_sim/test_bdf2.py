@@ -280,3 +280,24 @@ def test_a_slept_clock_restarts_the_history(weightless):
     assert sim.integrator.last_scheme == 'backward_euler'
     sim.step(1e-3)
     assert sim.integrator.last_scheme == 'bdf2'
+
+
+def test_refinement_starts_a_new_history(sphere):
+    """Refinement rebuilds the model (more nodes): the new integrator's first step is
+    backward Euler, the next BDF2.
+    """
+    model = build_model(sphere, material=Material.tissue())
+    scene = Scene(model, integrator='compiled_bdf2')
+    top = model.particle_rest_q[:, 2].max()
+    for k in range(10):
+        scene.step(np.array([0.0, 0.0, top + 0.003 - 0.0004 * k]), None, 1.0 / 300.0)
+    old = scene.sim.integrator
+    scene.refine(0.02, centre=(0.0, 0.0, top))
+    new = scene.sim.integrator
+    assert isinstance(new, CompiledBDF2) and new is not old
+    assert new.model.particle_count > old.model.particle_count
+    schemes = []
+    for z in (top - 0.001, top - 0.0012):
+        scene.step(np.array([0.0, 0.0, z]), None, 1.0 / 300.0)
+        schemes.append(new.last_scheme)
+    assert schemes == ['backward_euler', 'bdf2']
