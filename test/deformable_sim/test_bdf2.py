@@ -256,13 +256,16 @@ def test_scene_selects_it_by_name_and_keeps_the_history(sphere):
     """Scene's ping-pong states and floating anchors leave the history valid: every
     step after the first is BDF2.
     """
-    model = build_model(sphere, material=Material.tissue())    # floating anchors move
+    # A fresh model (floating anchors move its anchors), weightless (a floating body falls).
+    model = build_model(sphere, material=Material.tissue().with_gravity(False))
     scene = Scene(model, integrator='compiled_bdf2', floating=True)
     top = model.particle_rest_q[:, 2].max()
+    contacts = 0
     for k in range(60):
         reply = scene.step(np.array([0.0, 0.0, top + 0.003 - 0.0002 * k]), None, 1.0 / 300.0)
+        contacts += reply.in_contact
     integ = scene.sim.integrator
-    assert isinstance(integ, CompiledBDF2) and reply.in_contact
+    assert isinstance(integ, CompiledBDF2) and contacts > 30
     assert integ.bdf2_steps == 59 and integ.history_starts == 1
     assert scene.sim.health.recoveries == 0
 
