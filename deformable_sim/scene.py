@@ -63,7 +63,8 @@ from .contact import ToolContact
 from .contact_model import (ContactModel, LocalStiffness, build_contact_model,
                             contact_model_to_device)
 from .friction import CoulombFriction
-from .integrators import SemiImplicitEuler, StepStats, explicit_substeps, make_integrator
+from .integrators import (IntegratorKind, SemiImplicitEuler, StepStats, explicit_substeps,
+                          make_integrator)
 from .model import Control, Material, Model, build_model
 from .refine import refine_model
 from .simulation import Simulation, SimulationDiverged
@@ -72,6 +73,9 @@ from .transform import DeviceToScene
 __all__ = ['Interaction', 'ReplyForce', 'ContactSprings', 'Shape', 'BodySpec', 'build_body',
            'StepReply', 'SceneCounters', 'Refinement', 'RefineLimits', 'StepWorkExceeded',
            'SceneTool', 'merge_attachments', 'tool_reaction', 'Scene']
+
+MAX_CONTACT_ITERATIONS = 32
+"""Most extra passes per step :class:`Scene` ``contact_iterations`` takes."""
 
 STEP_WINDOW = 10_000
 """Steps the rolling step statistics keep (33 s at 300 Hz): they follow the latest steps."""
@@ -388,6 +392,19 @@ class Scene:
             bridge's local model needs to predict the force along a hand's path over a
             reply's age of several ms (``benchmarks transparency``: the one-step K
             over-predicts it, most at a high step rate).
+        contact_iterations: extra passes per step that make the contact implicit
+            (default 0: none). Each pass steps the body from the same start into a
+            scratch state and re-solves every tool's proxy and springs against that
+            end configuration; the real step then runs with the last springs. The
+            springs are otherwise set from the start-of-step surface, which, for a
+            contact inside a triangle, holds every vertex of the triangle to the
+            contact's full penetration (the penalty's per-vertex linearisation, not its
+            rank-one Jacobian): at a coarse step the touched patch is driven too hard.
+            Measured (2026-12-16, ``benchmarks transparency``'s liver press_hold at
+            300 Hz against the same at 4 kHz, RMS of the tool reaction): 27.7 % with
+            0 passes, 17.0 % with 2, 12.3 % with 4, 3.9 % with 8 (1 kHz with 0: 16.4 %).
+            Each pass costs one more body step (not with ``compiled_bdf2``, whose
+            history a trial step would move on).
         contact_springs: how the contact springs pull the touched nodes, every tool:
             :class:`ContactSprings` (or its value): 'isotropic' (default) springs to
             targets fixed for the step, which also drag the nodes across the normal;
@@ -407,14 +424,22 @@ class Scene:
                  tool_names: Sequence[str] = ('',), tool_offsets_m=None,
                  reply_force: ReplyForce | str = ReplyForce.PROXY,
                  contact_stiffness_horizon_s: Optional[float] = None,
-                 contact_springs: ContactSprings | str = ContactSprings.ISOTROPIC):
+                 contact_springs: ContactSprings | str = ContactSprings.ISOTROPIC,
+                 contact_iterations: int = 0):
         self.interaction = check_choice('interaction', interaction, Interaction)
         self.reply_force = check_choice('reply_force', reply_force, ReplyForce)
         self.contact_stiffness_horizon_s = _horizon(contact_stiffness_horizon_s)
         self.contact_springs = check_choice('contact_springs', contact_springs, ContactSprings)
+        self.contact_iterations = check_int('contact_iterations', contact_iterations, lo=0,
+                                            hi=MAX_CONTACT_ITERATIONS)
+        self._trial = None                       # scratch State of the contact passes
         self.integrator_options = dict(integrator_options or {})
         self.sim = Simulation(model, make_integrator(integrator, model,
                                                      **self.integrator_options))
+        if self.contact_iterations and self.sim.integrator.kind is IntegratorKind.COMPILED_BDF2:
+            raise ValueError('contact_iterations > 0 needs a one-step integrator: '
+                             "compiled_bdf2's history would move on with every trial step; "
+                             'use compiled_implicit_euler, or contact_iterations 0')
         if floating and integrator == 'semi_implicit_euler':
             raise ValueError('floating anchors need integrator implicit_euler (the explicit '
                              'integrator would need them refitted at every substep)')
@@ -563,9 +588,14 @@ class Scene:
         return replies
 
     def _answer(self, inputs, dt: float) -> list:
+        held = self._contact_history() if (
+            self.contact_iterations
+            and self.sim.integrator.kind is not IntegratorKind.COMPILED_BDF2) else None
         answers = self._apply_inputs(inputs, dt)
         if self.anchors is not None:
             self.anchors.update(self.sim.state.particle_q, self.sim.state.particle_qd, dt)
+        if held is not None and any(a is not None and a[2] for a in answers):
+            answers = self._implicit_contact(inputs, answers, held, dt)
         try:
             stats = self.sim.step(dt)
         except SimulationDiverged as exc:
@@ -631,14 +661,44 @@ class Scene:
             t.contact.friction = (CoulombFriction(static, kinetic) if static or kinetic
                                   else None)
 
-    def _apply_inputs(self, inputs, dt: float) -> list:
+    def _contact_history(self) -> Optional[list]:
+        """Each tool's proxy and friction state before this step's update (contact mode)."""
+        if self.interaction is not Interaction.CONTACT:
+            return None
+        return [(None if t.contact.proxy is None else t.contact.proxy.copy(),
+                 None if t.contact.friction is None else t.contact.friction.sticking)
+                for t in self.tools]
+
+    def _implicit_contact(self, inputs, answers, held, dt: float) -> list:
+        """``contact_iterations`` passes: step into a scratch state, re-solve the contact
+        against its end configuration (from the proxies and friction states ``held``).
+        """
+        if self._trial is None or self._trial.particle_q.shape != self.sim.state.particle_q.shape:
+            self._trial = self.sim.state.copy()
+        trial = self._trial
+        for _ in range(self.contact_iterations):
+            try:
+                self.sim.integrator.step(self.sim.state, trial, dt, self.sim.control)
+            except (ArithmeticError, RuntimeError):
+                break                   # keep the last springs; the real step reports it
+            if not math.isfinite(float(trial.particle_q.sum())):
+                break
+            for tool, (proxy, sticking) in zip(self.tools, held):
+                tool.contact.proxy = None if proxy is None else proxy.copy()
+                if tool.contact.friction is not None and sticking is not None:
+                    tool.contact.friction.sticking = sticking
+            answers = self._apply_inputs(inputs, dt, trial.particle_q)
+        return answers
+
+    def _apply_inputs(self, inputs, dt: float, geometry: Optional[np.ndarray] = None) -> list:
         """Set the control for the step of ``dt`` [s]; per tool (proxy, force, in_contact),
-        scene, or None.
+        scene, or None. ``geometry``: the body positions [m] (N, 3) the contact is solved
+        against (default: the current state's; a contact pass's end configuration).
         """
         control = self.sim.control
-        q = self.sim.state.particle_q
-        qd = self.sim.state.particle_qd if self.contact_springs is ContactSprings.NORMAL \
-            else None
+        q = self.sim.state.particle_q if geometry is None else geometry
+        qd = self.sim.state.particle_qd if (self.contact_springs is ContactSprings.NORMAL
+                                            and geometry is None) else None
         answers = []
         if self.interaction is Interaction.CONTACT:
             for tool, (position_device, _) in zip(self.tools, inputs):
@@ -901,6 +961,7 @@ class Scene:
                'coupling_stiffness_n_per_m': self.tool.k_coupling,
                'reply_force': self.reply_force.value,
                'contact_springs': self.contact_springs.value,
+               'contact_iterations': self.contact_iterations,
                'device_to_scene': self.transform.as_dict()}
         if len(self.tools) > 1:
             out['tools'] = {t.name: {'radius_m': t.contact.radius,

@@ -135,9 +135,14 @@ def test_configure_sets_the_refine_limits():
 def test_step_statistics_follow_the_latest_steps():
     scene = Scene(_body(1))
     counters = scene.counters
-    counters.step_time_s.append(5.0)              # one very slow step, long ago
+    slow = 123.456                                # one very slow step, long ago [s]
+    counters.step_time_s.append(slow)
+    assert counters.step_time_ms()['step_time_ms_max'] == slow * 1e3
     for _ in range(STEP_WINDOW):
         scene.step(None, None, DT)                # at rest: asleep after a few steps
     assert counters.steps == STEP_WINDOW and len(counters.step_time_s) == STEP_WINDOW
-    assert counters.step_time_ms()['step_time_ms_max'] < 5e3
+    # It left the window (compared by value, not by a time: a first step that loads
+    # compiled kernels on a busy machine may take seconds).
+    assert slow not in counters.step_time_s
+    assert counters.step_time_ms()['step_time_ms_max'] != slow * 1e3
     assert counters.recent_step_rate_hz() > 0.0

@@ -180,3 +180,59 @@ def test_normal_contact_springs_drag_a_sliding_tool_less_and_press_the_same(mode
 def test_contact_springs_refuses_an_unknown_mode(model):
     with pytest.raises(ValueError, match='contact_springs'):
         Scene(model, contact_springs='sideways')
+
+
+def _press_forces(model, rate_hz, iterations, times):
+    """Tool reaction [N] (T, 3) at ``times`` [s] of a 2 cm/s press into the top (3 mm, then
+    held), stepped at ``rate_hz`` with ``contact_iterations`` passes.
+    """
+    dt = 1.0 / rate_hz
+    scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_iterations=iterations)
+    assert scene.describe()['contact_iterations'] == iterations
+    stamps, forces = [], []
+    for k in range(int(round(times[-1] / dt))):
+        t = (k + 1) * dt
+        scene.step(np.array([0.0, 0.0, RADIUS + 0.005 - 0.02 * min(t, 0.15)]), None, dt)
+        stamps.append(t)
+        forces.append(tool_reaction(scene.tools[0].control, scene.sim.state.particle_q))
+    forces = np.array(forces)
+    return np.stack([np.interp(times, stamps, forces[:, c]) for c in range(3)], axis=1)
+
+
+def test_contact_iterations_bring_a_coarse_step_press_close_to_a_fine_one(model):
+    """At 300 Hz the springs set from the start-of-step surface drive the touched patch
+    too hard (a press 40 % RMS off the same at 4 kHz on this sphere); passes that
+    re-solve the contact against the step's end configuration remove most of it.
+    """
+    times = np.linspace(0.01, 0.2, 40)
+    fine = _press_forces(model, 4000.0, 0, times)
+    scale = np.sqrt((fine ** 2).sum(1).mean())
+
+    def error(forces):
+        return np.sqrt(((forces - fine) ** 2).sum(1).mean()) / scale
+    explicit = error(_press_forces(model, 300.0, 0, times))
+    implicit = error(_press_forces(model, 300.0, 4, times))
+    assert implicit < 0.3 * explicit
+
+
+def test_contact_iterations_change_nothing_in_free_space(model):
+    """No contact: no pass runs, the step is the same to the bit."""
+    runs = []
+    for iterations in (0, 4):
+        scene = Scene(model, contact_iterations=iterations)
+        for _ in range(5):
+            reply = scene.step(np.array([0.0, 0.0, RADIUS + 0.02]), None, DT)
+        assert not reply.in_contact
+        runs.append(scene.sim.state.particle_q.copy())
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize('bad', [-1, 33, 1.5])
+def test_contact_iterations_refuses_what_it_cannot_take(model, bad):
+    with pytest.raises(ValueError, match='contact_iterations'):
+        Scene(model, contact_iterations=bad)
+
+
+def test_contact_iterations_refuse_a_two_step_integrator(model):
+    with pytest.raises(ValueError, match='contact_iterations.*compiled_bdf2'):
+        Scene(model, integrator='compiled_bdf2', contact_iterations=2)
