@@ -21,11 +21,12 @@ Full run 2026-12-16 (out/b_wp, load ~3-4 on 2 cores): the explicit integrator st
 on every front and no implicit setting dominates it; at dt = 1 ms with 2 x 50
 iterations CompiledBDF2 is 0.05-1.2 % off where CompiledImplicitEuler is 0.52-9.6 %
 in the gravity and press scenarios other than sphere/tissue/press (2.0 against
-2.3 %), below 1 % in 7 of the 9 scenarios (backward Euler in 3), and more accurate
+2.3 %); some BDF2 setting is below 1 % in 7 of the 9 scenarios (a backward-Euler
+one in 3), and BDF2 at dt = 1 ms is more accurate
 than the explicit integrator in the four paper scenarios at 2-5x its cost; on the
-tissue gravity and phantom press it is under 1 % at 0.45-0.50 wall s per simulated s,
-a third to a sixth of the explicit integrator's cost at ten times its error. The
-moving tool is 3.1 % off with either.
+two tissue gravity scenarios and phantom/tissue/press it is under 1 % at 0.45-0.50
+wall s per simulated s, a third to a sixth of the explicit integrator's cost at 7-10x
+its error. The moving tool is 3.1 % off with either.
 """
 from __future__ import annotations
 

@@ -33,13 +33,13 @@ Measured 2026-12-16 (2 shared cores, load 3-5; commands in the session report):
 * ``benchmarks work_precision`` (642-node bodies, 2 Newton x 50 PCG at dt = 1 ms,
   error against the explicit reference): BDF2 / backward Euler 0.08 / 0.52 % on
   sphere/paper/gravity, 0.80 / 9.6 % sphere/tissue/gravity, 0.05 / 0.82 %
-  phantom/paper/press, 1.2 / 2.2 % phantom/tissue/press; below 1 % in 7 of the 9
-  scenarios (backward Euler in 3). Not on the tissue press (2.0 / 2.3 %; converged,
-  BDF2 is 1.9, 1.6 and 0.13 % off at 1, 0.25 and 0.1 ms, backward Euler 2.3, 4.3 and
-  2.0 %: fast motion that only a step under 0.25 ms resolves) nor on the moving tool
-  (3.1 / 3.1 %: the contact's error, not the scheme's).
-  The explicit integrator stays on every scenario's front: no implicit setting is
-  both as fast and as accurate.
+  phantom/paper/press, 1.2 / 2.2 % phantom/tissue/press; below 1 % in 6 of the 9
+  scenarios (backward Euler in 3; some BDF2 budget or dt in 7, backward Euler 3).
+  Not on the tissue press (2.0 / 2.3 %; converged, BDF2 is 1.9, 1.6 and 0.13 % off
+  at 1, 0.25 and 0.1 ms, backward Euler 2.3, 4.3 and 2.0 %: fast motion that only a
+  step under 0.25 ms resolves) nor on the moving tool (3.1 / 3.1 %: the contact's
+  error, not the scheme's). The explicit integrator stays on every scenario's front:
+  no implicit setting is both as fast and as accurate.
 * The 2,194-node liver (tissue, gravity and a 0.5 N press, 150 steps; reference
   BDF2 with converged Newton at dt/16, 0.28 % from dt/8 and 0.31 % from the explicit
   integrator at 1 ms; at dt/32 for 1/300 s, 0.60 % from dt/16): at 1 ms BDF2 is
