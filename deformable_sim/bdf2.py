@@ -37,9 +37,10 @@ Measured 2026-12-16 (2 shared cores, load 3-5; commands in the session report):
   scenarios (backward Euler in 3; some BDF2 budget or dt in 7, backward Euler 3).
   Not on the tissue press (2.0 / 2.3 %; converged, BDF2 is 1.9, 1.6 and 0.13 % off
   at 1, 0.25 and 0.1 ms, backward Euler 2.3, 4.3 and 2.0 %: fast motion that only a
-  step under 0.25 ms resolves) nor on the moving tool (3.1 / 3.1 %: the contact's
-  error, not the scheme's). The explicit integrator stays on every scenario's front:
-  no implicit setting is both as fast and as accurate.
+  step under 0.25 ms resolves) nor on the moving tool (3.1 / 3.1 %, whose explicit
+  reference is itself 1.3 % from its run at twice the substep). The explicit
+  integrator stays on every scenario's front: no implicit setting is both as fast and
+  as accurate.
 * The 2,194-node liver (tissue, gravity and a 0.5 N press, 150 steps; reference
   BDF2 with converged Newton at dt/16, 0.28 % from dt/8 and 0.31 % from the explicit
   integrator at 1 ms; at dt/32 for 1/300 s, 0.60 % from dt/16): at 1 ms BDF2 is
