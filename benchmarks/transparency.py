@@ -154,6 +154,8 @@ TOOL_RADIUS_M = 0.005
 TRUTH_COUPLING_N_PER_M = 1e6
 STIFF_SIM_COUPLING_N_PER_M = 5000.0
 STIFFER_SIM_COUPLING_N_PER_M = 1e5
+IMPLICIT_CONTACT_ITERATIONS = 8
+"""Scene contact_iterations of the implicit-contact scheme."""
 STAIRCASE_BAND_HZ = (280.0, 320.0)
 STAIRCASE_LIMIT_PCT = 1.0
 """No staircase: the 300 Hz band RMS of the rendered force below this % of the truth's peak."""
@@ -163,7 +165,8 @@ SIM_COMPUTE_S = 0.0015
 
 #: (name, what it is, servo settings, simulator coupling [N/m] or None: the servo's k
 #: (the node's tool.solve_coupling_n_per_m), the Scene's reply_force (tool.reply_force)[,
-#: the Scene's contact_stiffness_horizon_s, default None: one step])
+#: further Scene options of the simulator: contact_stiffness_horizon_s (default None:
+#: one step), integrator (default the Scene's), contact_iterations (default 0)])
 SCHEMES = [
     ('today', "reply's proxy as it comes (coupling.local_model off)",
      ServoConfig(local_model=False), None, ReplyForce.PROXY),
@@ -185,7 +188,20 @@ SCHEMES = [
      f'{STIFFER_SIM_COUPLING_N_PER_M:g} N/m and its contact model carrying the quasi-static '
      "tissue stiffness (Scene contact_stiffness_horizon_s=inf): the local model's prediction "
      "over a reply's age", ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
-     ReplyForce.BODY_REACTION, math.inf),
+     ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf}),
+    ('static_k_b0_implicit_contact',
+     'as body_reaction_static_k_b0 with the simulator re-solving the contact against each '
+     f"step's end configuration (Scene contact_iterations={IMPLICIT_CONTACT_ITERATIONS}: "
+     f'{IMPLICIT_CONTACT_ITERATIONS + 1} body steps per step, not real time on the liver)',
+     ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
+     ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
+                                'contact_iterations': IMPLICIT_CONTACT_ITERATIONS}),
+    ('static_k_b0_bdf2',
+     'as body_reaction_static_k_b0 with the simulator stepping BDF2 (integrator '
+     'compiled_bdf2, second order in time) instead of backward Euler',
+     ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
+     ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
+                                'integrator': 'compiled_bdf2'}),
 ]
 
 
@@ -308,13 +324,14 @@ def _truth_options(quick: bool, substeps: int = 1) -> dict:
 
 
 def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1,
-                 springs: ContactSprings = ContactSprings.ISOTROPIC) -> dict:
+                 springs: ContactSprings = ContactSprings.ISOTROPIC,
+                 contact_iterations: int = 0) -> dict:
     """The tissue's force on the tool held at the device point, stepped at 1 kHz.
 
     ``substeps`` > 1 steps the body ``substeps`` times per tick (the device point
     interpolated linearly between ticks) and reads the force at each tick: the truth's
     own time-step convergence (the benchmark's truth is 1 kHz, ``substeps`` = 1).
-    ``springs``: the Scene's contact_springs.
+    ``springs``, ``contact_iterations``: the Scene's contact_springs and contact_iterations.
     """
     substeps = int(substeps)
     if substeps < 1:
@@ -322,7 +339,8 @@ def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1,
     h = PERIOD_S / substeps
     scene = Scene(model, integrator='prefactored_implicit_euler',
                   integrator_options=_truth_options(quick, substeps), tool_radius_m=TOOL_RADIUS_M,
-                  coupling_stiffness_n_per_m=TRUTH_COUPLING_N_PER_M, contact_springs=springs)
+                  coupling_stiffness_n_per_m=TRUTH_COUPLING_N_PER_M, contact_springs=springs,
+                  contact_iterations=contact_iterations)
     n = len(traj.positions)
     force, reply_force, gap = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)
     for i in range(n):
@@ -340,12 +358,14 @@ def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1,
 
 def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
              reply: ReplyForce = ReplyForce.PROXY, seed: int = 0, horizon_s=None,
-             springs: ContactSprings = ContactSprings.ISOTROPIC):
+             springs: ContactSprings = ContactSprings.ISOTROPIC, **scene_options):
     """The teleoperation loop's record for one scheme (``reply``: the Scene's reply_force,
-    ``horizon_s``: its contact_stiffness_horizon_s, ``springs``: its contact_springs).
+    ``horizon_s``: its contact_stiffness_horizon_s, ``springs``: its contact_springs,
+    ``scene_options``: further Scene options, e.g. integrator, contact_iterations).
     """
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply,
-                  contact_stiffness_horizon_s=horizon_s, contact_springs=springs)
+                  contact_stiffness_horizon_s=horizon_s, contact_springs=springs,
+                  **scene_options)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
                          reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
@@ -353,9 +373,14 @@ def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
     return cosim.run(len(traj.positions))
 
 
+def _options(scheme) -> dict:
+    """A scheme's further Scene options (contact_stiffness_horizon_s, integrator, ...)."""
+    return dict(scheme[5]) if len(scheme) > 5 else {}
+
+
 def _horizon(scheme):
     """A scheme's contact_stiffness_horizon_s (None: one step)."""
-    return scheme[5] if len(scheme) > 5 else None
+    return _options(scheme).get('contact_stiffness_horizon_s')
 
 
 def band_rms(signal: np.ndarray, band_hz, rate_hz: float = 1.0 / PERIOD_S) -> float:
@@ -478,7 +503,8 @@ def _penetration(record) -> float:
 
 def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=None,
         schemes=None, truth_substeps: int = 1,
-        springs: ContactSprings | str = ContactSprings.ISOTROPIC) -> BenchmarkOutput:
+        springs: ContactSprings | str = ContactSprings.ISOTROPIC,
+        truth_contact_iterations: int = 0) -> BenchmarkOutput:
     springs = ContactSprings(springs)
     bo = BenchmarkOutput('transparency', out, quick=quick)
     names = list(trajectories or (('press_hold', 'tap') if quick else TRAJECTORIES))
@@ -495,11 +521,14 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         sim_compute_s=SIM_COMPUTE_S, truth_integrator='PrefactoredImplicitEuler',
         truth_options=_truth_options(quick, truth_substeps), truth_substeps=truth_substeps,
         truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M, contact_springs=springs.value,
+        truth_contact_iterations=truth_contact_iterations,
         staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
         schemes=[{'name': s[0], 'description': s[1], 'servo': dataclasses.asdict(s[2]),
                   'sim_coupling_n_per_m': s[3], 'reply_force': s[4].value,
                   'contact_stiffness_horizon_s': (
-                      'inf (quasi-static)' if _horizon(s) == math.inf else _horizon(s))}
+                      'inf (quasi-static)' if _horizon(s) == math.inf else _horizon(s)),
+                  'integrator': _options(s).get('integrator', 'compiled_implicit_euler'),
+                  'contact_iterations': _options(s).get('contact_iterations', 0)}
                  for s in chosen],
         cases=[])
     traces = {}
@@ -508,7 +537,8 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         normal = vertex_normal(model, node)
         traj = make_trajectory(traj_name, model.particle_rest_q[node], normal, _tangent(normal),
                                quick=quick)
-        truth = ground_truth(model, traj, quick, truth_substeps, springs)
+        truth = ground_truth(model, traj, quick, truth_substeps, springs,
+                             truth_contact_iterations)
         case = {'mesh': mesh_name, 'nodes': int(model.particle_count), 'trajectory': traj_name,
                 'ticks': len(traj.positions), 'truth_penetration_mm':
                 1e3 * truth['penetration_m'], 'schemes': {}}
@@ -517,8 +547,10 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
                                           'time': np.arange(len(traj.positions)) * PERIOD_S}
         for scheme in chosen:
             name, _, servo, k_sim, reply = scheme[:5]
-            rec = rendered(model, traj, servo, k_sim, reply, horizon_s=_horizon(scheme),
-                           springs=springs)
+            options = _options(scheme)
+            rec = rendered(model, traj, servo, k_sim, reply,
+                           horizon_s=options.pop('contact_stiffness_horizon_s', None),
+                           springs=springs, **options)
             m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
             m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
             m['reply_error_pct_of_rms'] = reply_error_pct(traj, rec, truth['force_n'])
@@ -663,11 +695,16 @@ def main(argv=None) -> int:
                    default=ContactSprings.ISOTROPIC.value,
                    help="the Scene's contact_springs, in the truth and every scheme "
                         '(default isotropic)')
+    p.add_argument('--truth-contact-iterations', type=int, default=0,
+                   help="the truth Scene's contact_iterations (default 0: the issue's truth; "
+                        "8: its contact solved against each step's end configuration)")
     args = p.parse_args(argv)
+    if args.truth_contact_iterations < 0:
+        p.error(f'--truth-contact-iterations must be >= 0, got {args.truth_contact_iterations}')
     if args.truth_substeps < 1:
         p.error(f'--truth-substeps must be >= 1, got {args.truth_substeps}')
     bo = run(args.out, args.quick, args.meshes, args.trajectories, args.schemes,
-             args.truth_substeps, args.contact_springs)
+             args.truth_substeps, args.contact_springs, args.truth_contact_iterations)
     bo.write()
     print('\n'.join(bo.report))
     return 0
