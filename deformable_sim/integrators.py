@@ -508,14 +508,16 @@ class CompiledImplicitEuler(ImplicitEuler):
     1.4e-7 in 19 iterations), and the 4-iteration reference is 0.09 % from 30 damped
     iterations per step: errors below about 0.1 % are not resolved.
 
-    Step time on the liver (measured 2026-12-16, out/w_s20/final_time.py: 5 rounds of
-    150 steps interleaved, one-minute load average 3.9-4.1 on the 2 shared cores of a
-    2.0 GHz Xeon; min / median per step): 2 x 8 PCG (0.93 % off, the cheapest budget
-    within 1 % with the default start) 2.28 / 3.17 ms, 2.44 / 3.10 ms before the
-    build's row loop; 2 x 7 (0.99 % off) 2.09 / 2.99 ms; the default 2 x 50 (0.33 %)
-    1.91 / 7.14 ms, with ``warm_start='velocity_change'`` 1.84 / 6.20 ms (44 PCG
-    iterations per step instead of 53, same error). A step of 2 x 8 is about 2 builds
-    of 0.27 ms and 16 PCG iterations of 0.10 ms (0.07 ms product, 0.02 ms node pass).
+    Step time on the liver (measured 2026-12-16, out/w_s20/final_time.py: 8 rounds of
+    150 steps interleaved, one-minute load average 1.9-2.2 on the 2 shared cores of a
+    2.0 GHz Xeon; min / median per step): 2 x 7 PCG, the cheapest budget within 1 %
+    (0.99 % off), 1.97 / 2.23 ms (2.06 / 2.33 ms before the build's row loop), with
+    ``warm_start='velocity_change'`` 1.81 / 2.22 ms (0.97 % off); 2 x 8 (0.93 %)
+    2.23 / 2.43 ms (before: 2.41 / 2.55); the default 2 x 50 (0.33 %) 1.73 / 6.42 ms,
+    with ``warm_start='velocity_change'`` 1.76 / 5.47 ms (44 PCG iterations per step
+    instead of 52, same error). A 2 x 7 step is about 0.05 ms of call and copies, 2
+    builds of 0.27 ms and 14 PCG iterations of 0.095 ms (0.07 ms the product, 0.022
+    ms the node pass).
 
     Args:
         model: the body.
