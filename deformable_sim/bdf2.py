@@ -30,7 +30,7 @@ Measured 2026-12-16 (2 shared cores, load 3-5; commands in the session report):
   20 ms against BDF2 at 31 us, converged Newton): BDF2's error falls 3.7-3.9x per
   halving of dt (1.03e-2, 2.80e-3, 7.66e-4, 1.98e-4 of the peak at 2, 1, 0.5 and
   0.25 ms), backward Euler's 1.7-1.9x (2.37e-2 ... 4.31e-3); with a 20 kPa volume
-  term 3.7-3.9x against 1.7-1.9x (out/b_logs/conv.py).
+  term (bulk_modulus_pa 2e4, the same set-up) 3.7-3.9x against 1.7-1.9x.
 * ``benchmarks work_precision`` (642-node bodies, 2 Newton x 50 PCG at dt = 1 ms,
   error against the explicit reference): BDF2 / backward Euler 0.08 / 0.52 % on
   sphere/paper/gravity, 0.80 / 9.6 % sphere/tissue/gravity, 0.05 / 0.82 %
