@@ -104,6 +104,8 @@ simulator:
       contact_springs: isotropic
       # (read-only) the tissue stiffness K_local in each reply's contact model (haptic/contact): one_step: the backward-Euler matrix over one step (mass and damping included); quasi_static: the springs only, what the bridge's local model needs to predict the force along the hand's path over a reply's age of several ms (benchmarks transparency): one_step, quasi_static
       contact_model_stiffness: one_step
+      # (read-only) extra body steps per step that re-solve the contact against the end configuration (implicit contact: at 300 Hz the liver press is 27.7 % RMS off the same at 4 kHz with 0, 3.9 % with 8); each costs one more body step, so the rate must allow it (0: none) [0, 32]
+      contact_iterations: 0
     contact:
       # (read-only) static Coulomb friction mu_s at the proxy (0: frictionless) [0.0, 10.0]
       friction_static: 0.0

@@ -239,6 +239,11 @@ PARAMETERS = {
         "damping included); quasi_static: the springs only, what the bridge's local model "
         "needs to predict the force along the hand's path over a reply's age of several ms "
         '(benchmarks transparency)', choices=ContactModelStiffness),
+    'tool.contact_iterations': Param(
+        0, 'extra body steps per step that re-solve the contact against the end '
+        'configuration (implicit contact: at 300 Hz the liver press is 27.7 % RMS off the '
+        'same at 4 kHz with 0, 3.9 % with 8); each costs one more body step, so the rate '
+        'must allow it (0: none)', lo=0, hi=32),
     'contact.friction_static': Param(0.0, 'static Coulomb friction mu_s at the proxy (0: '
                                      'frictionless)', lo=0.0, hi=10.0),
     'contact.friction_kinetic': Param(0.0, 'kinetic Coulomb friction mu_k at the proxy, at '
@@ -412,6 +417,7 @@ def scene_from(p: dict) -> Scene:
                                                  contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M),
                      reply_force=p['tool.reply_force'],
                      contact_springs=p['tool.contact_springs'],
+                     contact_iterations=p['tool.contact_iterations'],
                      contact_stiffness_horizon_s=ContactModelStiffness(
                          p['tool.contact_model_stiffness']).horizon_s,
                      refine_limits=refine_limits_from(p),

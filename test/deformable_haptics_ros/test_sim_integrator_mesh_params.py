@@ -49,6 +49,9 @@ def test_contact_springs_and_contact_model_stiffness_reach_the_scene():
                                                   'tool.contact_model_stiffness': 'quasi_static'}))
     assert scene.contact_springs is ContactSprings.NORMAL
     assert scene.contact_stiffness_horizon_s == math.inf
+    assert scene.contact_iterations == 0
+    assert scene_from(_params(subdivisions=1, **{'tool.contact_iterations': 3})
+                      ).contact_iterations == 3
     reply = scene.step(np.array([0.0, 0.0, 0.05]), None, 1.0 / 300.0)   # 5 mm into the top
     assert reply.in_contact and reply.contact is not None
 
