@@ -304,3 +304,17 @@ def test_refinement_starts_a_new_history(sphere):
         scene.step(np.array([0.0, 0.0, z]), None, 1.0 / 300.0)
         schemes.append(new.last_scheme)
     assert schemes == ['backward_euler', 'bdf2']
+
+
+def test_node_renumbering_of_the_base_step_changes_nothing(sphere):
+    """The base step may run in its own node numbering (node_order='rcm'): the shift works
+    on the state in the model's numbering, so both orders agree to rounding (fixed nodes,
+    press, gravity).
+    """
+    fixed = np.arange(0, 162, 9)
+    model = build_model(sphere, material=Material.tissue(), fixed_nodes=fixed)
+    ctl = _press(model)
+    out = [_run(CompiledBDF2(model, node_order=order, **TIGHT), model, 10, 1.0 / 300.0, ctl)
+           for order in ('model', 'rcm')]
+    np.testing.assert_allclose(out[0].particle_q, out[1].particle_q, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(out[1].particle_q[fixed], model.particle_rest_q[fixed])
