@@ -49,10 +49,12 @@ Measured 2026-12-16 (2 shared cores, load 3-5; commands in the session report):
   and 2.03 %; at 1/300 s 2.50 and 2.07 % against 3.62 and 3.46 %. The liver's
   converged BDF2 converges slowly in dt (2.07, 1.14, 1.00 and 0.60 % off at dt,
   dt/2, dt/4 and dt/16 of 1/300 s): most of its error there is not the smooth
-  O(h^2) term. The same time per step as backward Euler (interleaved, 1 ms: min
-  2.60 against 2.71 ms, median 7.8 against 9.1 ms; 1/300 s: 1.83 against 1.74 ms,
-  10.6 against 9.4 ms); the shift, the two comparisons and the copies cost about
-  50 us.
+  O(h^2) term. Time per step (interleaved, two rounds, the kernels of 2026-12-16
+  22:25 UTC, load 2.5): at 1 ms as backward Euler's (min 2.09 / 1.97 ms against
+  2.03 / 1.93, median 7.5 / 8.8 against 8.5 / 9.9; 43 PCG iterations per step
+  against 52), at 1/300 s 12-24 % more at the min (1.69 / 1.84 ms against 1.51 /
+  1.49; 48.5 PCG iterations against 42.9). The shift, the two comparisons and the
+  copies cost about 50 us.
 * A stiff tool contact at 300 Hz (Scene on the 642-node tissue sphere, coupling 1e5
   and 1e6 N/m, penalty 2e3 and 1e5 N/m; the tool pressed 10 mm below the top, held,
   released): no recovery, no divergence; peak kinetic energy 1.3-1.4x backward
