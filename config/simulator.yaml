@@ -47,7 +47,7 @@ simulator:
       gravity: false
       # (live) volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is nearly incompressible [0.0, 1000000000.0]
       bulk_modulus_pa: 0.0
-    # (read-only) integrator (compiled_implicit_euler: backward Euler in one compiled call per step, faster than implicit_euler at equal settings: benchmarks real_meshes): compiled_implicit_euler, implicit_euler, semi_implicit_euler
+    # (read-only) integrator (compiled_implicit_euler: backward Euler in one compiled call per step, faster than implicit_euler at equal settings: benchmarks real_meshes; compiled_bdf2: second-order BDF2 on the same step, about half backward Euler's error on the liver at 1 ms at the same cost, its first step and any step after a state or rate change backward Euler; not with tool.contact_iterations > 0): compiled_implicit_euler, compiled_bdf2, implicit_euler, semi_implicit_euler
     integrator: compiled_implicit_euler
     # (read-only) semi_implicit_euler: most substeps per step, a bound on its work (a material and rate_hz that need more are refused; 642 nodes: about 45 us a substep) [1, 10000]
     max_substeps: 100

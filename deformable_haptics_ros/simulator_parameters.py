@@ -132,6 +132,7 @@ class NodeIntegrator(enum.Enum):
     """The integrators the node offers (values: names :func:`make_integrator` takes)."""
 
     COMPILED_IMPLICIT_EULER = 'compiled_implicit_euler'
+    COMPILED_BDF2 = 'compiled_bdf2'
     IMPLICIT_EULER = 'implicit_euler'
     SEMI_IMPLICIT_EULER = 'semi_implicit_euler'
 
@@ -165,7 +166,11 @@ PARAMETERS = {
         'nearly incompressible', live=True, lo=0.0, hi=1e9),
     'integrator': Param('compiled_implicit_euler', 'integrator (compiled_implicit_euler: '
                         'backward Euler in one compiled call per step, faster than '
-                        'implicit_euler at equal settings: benchmarks real_meshes)',
+                        'implicit_euler at equal settings: benchmarks real_meshes; '
+                        'compiled_bdf2: second-order BDF2 on the same step, about half '
+                        "backward Euler's error on the liver at 1 ms at the same cost, its "
+                        'first step and any step after a state or rate change backward '
+                        'Euler; not with tool.contact_iterations > 0)',
                         choices=NodeIntegrator),
     'max_substeps': Param(100, 'semi_implicit_euler: most substeps per step, a bound on its '
                           'work (a material and rate_hz that need more are refused; 642 nodes: '
@@ -363,7 +368,7 @@ def transform_from(p: dict) -> DeviceToScene:
 def integrator_options_from(p: dict) -> dict:
     """The integrator's options (the implicit one's Newton iterations and CG tolerance)."""
     kind = NodeIntegrator(p['integrator'])
-    if kind is NodeIntegrator.COMPILED_IMPLICIT_EULER:
+    if kind in (NodeIntegrator.COMPILED_IMPLICIT_EULER, NodeIntegrator.COMPILED_BDF2):
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance'],
                 'cg_max_iterations': p['cg_max_iterations']}
     if kind is NodeIntegrator.IMPLICIT_EULER:

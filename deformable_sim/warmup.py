@@ -76,11 +76,12 @@ def _signature_count() -> int:
 
 
 _OPTIONS = {'compiled_implicit_euler': {'newton_iterations': 2, 'cg_tolerance': 1e-3},
+            'compiled_bdf2': {'newton_iterations': 2, 'cg_tolerance': 1e-3},
             'implicit_euler': {'newton_iterations': 1, 'cg_tolerance': 1e-3},
             'semi_implicit_euler': {}}
 """The node's integrators with the options its defaults give them."""
 
-IMPLICIT_KINDS = ('compiled_implicit_euler', 'implicit_euler')
+IMPLICIT_KINDS = ('compiled_implicit_euler', 'compiled_bdf2', 'implicit_euler')
 """The node's implicit integrators (floating anchors and refinement are warmed on each)."""
 
 
@@ -156,6 +157,10 @@ def compile_kernels() -> WarmupReport:
             for kind in IMPLICIT_KINDS:
                 Scene(model, integrator=kind, integrator_options=_OPTIONS[kind],
                       floating=True).step(None, None, dt)
+    # A large mesh's renumbered step (node_order 'auto' renumbers from RCM_MIN_NODES).
+    _press(Scene(model, integrator='compiled_implicit_euler',
+                 integrator_options={**_OPTIONS['compiled_implicit_euler'], 'node_order': 'rcm'}),
+           dt, top, 6)
     # Run-time refinement (the node's ~/refine): rebuild, carry the state, step on.
     for kind in IMPLICIT_KINDS:
         scene = Scene(model, integrator=kind, integrator_options=_OPTIONS[kind])

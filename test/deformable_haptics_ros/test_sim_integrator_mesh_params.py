@@ -8,6 +8,7 @@ import pytest
 from deformable_haptics_ros.node_parameters import check_value
 from deformable_haptics_ros.simulator_parameters import (PARAMETERS, NodeIntegrator,
                                                          integrator_options_from, scene_from)
+from deformable_sim.bdf2 import CompiledBDF2
 from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler
 from deformable_sim.mesh import MeshError, Parts, Repair
 from deformable_sim.scene import ContactSprings
@@ -39,6 +40,20 @@ def test_integrator_options_per_kind():
     assert integrator_options_from(p) == {'newton_iterations': 3, 'cg_tolerance': 1e-4}
     scene = scene_from(_params(integrator='implicit_euler', subdivisions=1))
     assert type(scene.sim.integrator) is ImplicitEuler
+
+
+def test_compiled_bdf2_is_offered_with_the_compiled_options():
+    p = _params(integrator='compiled_bdf2', subdivisions=1, cg_max_iterations=9)
+    assert integrator_options_from(p) == {'newton_iterations': 2, 'cg_tolerance': 1e-3,
+                                          'cg_max_iterations': 9}
+    scene = scene_from(p)
+    assert type(scene.sim.integrator) is CompiledBDF2
+    assert scene.sim.integrator.cg_max_iterations == 9
+    for _ in range(3):
+        scene.step(np.zeros(3), None, 1.0 / 300.0)
+    assert scene.sim.integrator.last_scheme == 'bdf2'
+    with pytest.raises(ValueError, match='contact_iterations'):
+        scene_from({**p, 'tool.contact_iterations': 2})
 
 
 def test_contact_springs_and_contact_model_stiffness_reach_the_scene():
