@@ -104,31 +104,12 @@ def ours(model, repeats: int, with_errors: bool = True) -> dict:
     out = {'explicit_ms_per_substep': 1e3 * t['median_s'] / sub,
            'explicit_ms_per_substep_min': 1e3 * t['min_s'] / sub}
     for tol in (1e-3, 1e-6):
-        ctl = model.control()
-        ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
-        imp = ImplicitEuler(model, cg_tolerance=tol)
-        states = [model.state(), model.state()]
-        imp.step(states[0], states[1], 1e-3, ctl)
-
-        def one():
-            imp.step(states[0], states[1], 1e-3, ctl)
-            states.reverse()
-        ti = time_call(one, repeats=max(2, repeats // 2), warmup=1)
-        out[f'implicit_ms_per_step_tol{tol:g}'] = 1e3 * ti['median_s']
-        out[f'implicit_cg_iterations_tol{tol:g}'] = imp.stats.cg_iterations
-    ctl = model.control()
-    ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
-    fast = CompiledImplicitEuler(model)
-    states = [model.state(), model.state()]
-    fast.step(states[0], states[1], 1e-3, ctl)
-
-    def one_fast():
-        fast.step(states[0], states[1], 1e-3, ctl)
-        states.reverse()
-    tf = time_call(one_fast, repeats=repeats, warmup=1)
-    out['compiled_ms_per_step'] = 1e3 * tf['median_s']
-    out['compiled_ms_per_step_min'] = 1e3 * tf['min_s']
-    out['compiled_cg_iterations'] = fast.stats.cg_iterations
+        t = _timed(ImplicitEuler(model, cg_tolerance=tol), model, max(2, repeats // 2))
+        out[f'implicit_ms_per_step_tol{tol:g}'] = t['ms']
+        out[f'implicit_cg_iterations_tol{tol:g}'] = t['cg_iterations']
+    t = _timed(CompiledImplicitEuler(model), model, repeats)
+    out['compiled_ms_per_step'], out['compiled_ms_per_step_min'] = t['ms'], t['ms_min']
+    out['compiled_cg_iterations'] = t['cg_iterations']
     pre = PrefactoredImplicitEuler(model)
     out['prefactored_factor_s'] = pre.prepare(1e-3).factor_time_s
     t = _timed(pre, model, repeats)
