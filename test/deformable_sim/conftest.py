@@ -23,3 +23,31 @@ def _traced_peak(fn, reps: int) -> int:
 def traced_peak():
     """``traced_peak(fn, reps)``: what the hot path allocates at its peak [bytes]."""
     return _traced_peak
+
+
+def _grown_bytes(integ, model, control, steps: int = 50) -> int:
+    """Bytes that stay allocated [bytes] after ``steps`` steps of ``integ`` (dt 1 ms,
+    ``control``), measured after three warm-up steps (JIT, warm start); tracemalloc's
+    own bookkeeping excluded.
+    """
+    s0, s1 = model.state(), model.state()
+    for _ in range(3):
+        integ.step(s0, s1, 1e-3, control)
+        s0, s1 = s1, s0
+    tracemalloc.start()
+    try:
+        before = tracemalloc.take_snapshot()
+        for _ in range(steps):
+            integ.step(s0, s1, 1e-3, control)
+            s0, s1 = s1, s0
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    return sum(d.size_diff for d in after.compare_to(before, 'filename') if d.size_diff > 0
+               and 'tracemalloc' not in str(d.traceback))
+
+
+@pytest.fixture
+def grown_bytes():
+    """``grown_bytes(integ, model, control, steps=50)``: what stepping leaves allocated."""
+    return _grown_bytes

@@ -2,7 +2,6 @@
 every history restart equal a backward-Euler step, fixed nodes, rest, a stiff contact at
 a large step, no allocation per step. No timing thresholds.
 """
-import tracemalloc
 
 import numpy as np
 import pytest
@@ -229,25 +228,10 @@ def test_stiff_contact_at_large_step_is_stable(weightless):
     assert kinetic[-1] < 1e-2 * max(kinetic)
 
 
-def test_no_allocation_per_step(tissue):
+def test_no_allocation_per_step(tissue, grown_bytes):
     integ = CompiledBDF2(tissue)
-    ctl = _press(tissue)
-    s0, s1 = tissue.state(), tissue.state()
-    for _ in range(3):                          # compile, warm start
-        integ.step(s0, s1, 1e-3, ctl)
-        s0, s1 = s1, s0
-    tracemalloc.start()
-    try:
-        before = tracemalloc.take_snapshot()
-        for _ in range(50):
-            integ.step(s0, s1, 1e-3, ctl)
-            s0, s1 = s1, s0
-        after = tracemalloc.take_snapshot()
-    finally:
-        tracemalloc.stop()
+    grown = grown_bytes(integ, tissue, _press(tissue))
     assert integ.bdf2_steps == 52
-    grown = sum(d.size_diff for d in after.compare_to(before, 'filename') if d.size_diff > 0
-                and 'tracemalloc' not in str(d.traceback))
     # One (N, 3) array per step would be 50 * 162 * 24 bytes; Python's float churn < 1 kB.
     assert grown < 1024
 

@@ -3,7 +3,6 @@ ImplicitEuler's launches and a converged reference; contact attachments in the
 prefactored integrator without refactoring; no allocation per step. No timing thresholds.
 """
 import os
-import tracemalloc
 import warnings
 
 import numpy as np
@@ -147,25 +146,10 @@ def test_work_per_step_is_bounded_and_counted(sphere):
 
 @pytest.mark.parametrize('warm_start, node_order', [('correction', 'auto'),
                                                      ('velocity_change', 'rcm')])
-def test_no_allocation_per_step(sphere, warm_start, node_order):
+def test_no_allocation_per_step(sphere, warm_start, node_order, grown_bytes):
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=1e4))
     integ = CompiledImplicitEuler(model, warm_start=warm_start, node_order=node_order)
-    ctl = _press(model)
-    s0, s1 = model.state(), model.state()
-    for _ in range(3):                          # compile, warm start
-        integ.step(s0, s1, 1e-3, ctl)
-        s0, s1 = s1, s0
-    tracemalloc.start()
-    try:
-        before = tracemalloc.take_snapshot()
-        for _ in range(50):
-            integ.step(s0, s1, 1e-3, ctl)
-            s0, s1 = s1, s0
-        after = tracemalloc.take_snapshot()
-    finally:
-        tracemalloc.stop()
-    grown = sum(d.size_diff for d in after.compare_to(before, 'filename') if d.size_diff > 0
-                and 'tracemalloc' not in str(d.traceback))
+    grown = grown_bytes(integ, model, _press(model))
     # Python's own small-object churn (floats, the stats) stays under a kilobyte; one (N, 3)
     # array per step would be 50 * 642 * 24 bytes.
     assert grown < 1024
