@@ -69,19 +69,26 @@ def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed):
         assert np.all(sa.particle_q[fixed] == model.particle_rest_q[fixed])
 
 
-def test_laplacian_product_equals_the_block_product(sphere):
-    """The step's product (one block per spring, p . A p summed in its passes) is sym_matvec's
-    on the diagonal blocks of the same Newton system, with fixed nodes, an attachment and the
-    volume term.
+def _pressed_case(sphere):
+    """(model, control, integrator, state) after 5 pressed steps of 1 ms: fixed nodes, an
+    attachment and the volume term, the cases the kernel's product and build must cover.
     """
-    from deformable_sim import implicit_kernels as ik
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
                         fixed_nodes=[0, 1, 2])
     ctl = _press(model)
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
     integ = CompiledImplicitEuler(model)
-    s = _run(integ, model, 5, 1e-3, ctl)
+    return model, ctl, integ, _run(integ, model, 5, 1e-3, ctl)
+
+
+def test_laplacian_product_equals_the_block_product(sphere):
+    """The step's product (one block per spring, p . A p summed in its passes) is sym_matvec's
+    on the diagonal blocks of the same Newton system, with fixed nodes, an attachment and the
+    volume term.
+    """
+    from deformable_sim import implicit_kernels as ik
+    model, ctl, integ, s = _pressed_case(sphere)
     a, w, h = integ.full_set, integ.work, 1e-3
     inputs = integ._inputs(ctl)
     bnorm = ik._newton_system(s.particle_q, s.particle_qd, a.nodes, a.node_count, a.springs,
@@ -215,13 +222,7 @@ def test_grouped_spring_rows_build_the_flat_loops_system(sphere):
     rounding, with fixed nodes, an attachment and the volume term.
     """
     from deformable_sim import implicit_kernels as ik
-    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
-                        fixed_nodes=[0, 1, 2])
-    ctl = _press(model)
-    top = int(np.argmax(model.particle_rest_q[:, 2]))
-    ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
-    integ = CompiledImplicitEuler(model)
-    s = _run(integ, model, 5, 1e-3, ctl)
+    model, ctl, integ, s = _pressed_case(sphere)
     a, w, h = integ.full_set, integ.work, 1e-3
     inputs = integ._inputs(ctl)
     built = {}
