@@ -123,6 +123,19 @@ truth's RMS):
 - *The full 3x3 and the reply's tangential part*: not taken. The reply's part across the
   normal is the springs' glue at 300 Hz (3.3 times the truth's at 1 kHz); rendering it
   gives the replies' 13.5 / 49 %.
+- *The contact's linearisation* (2026-12-16, second pass): the springs are set from the
+  start-of-step surface, every vertex of a touched triangle pulled to the contact's full
+  penetration (a per-vertex stand-in for the penalty's rank-one Jacobian). Normal-only
+  springs (``--contact-springs normal``, or exactly, by fixed point) cut the slide's drag
+  but not the press's step error; solving the contact against the step's end
+  configuration (``Scene(contact_iterations=8)``) does: the scheme
+  ``static_k_b0_implicit_contact`` against the 4 kHz truth (``--truth-substeps 4``;
+  ``--trajectories press_hold slide --schemes body_reaction_static_k_b0
+  static_k_b0_implicit_contact``, 13 min at load 1-2): liver press_hold 5.77 % of RMS
+  (4.2 % of peak; ``body_reaction_static_k_b0`` 15.4 %), its replies 3.86 % (27.6 %);
+  slide 14.5 % (22.8 %); the sphere 3.54 % (9.78 %) and 12.5 % (24.6 %). Nine body steps
+  per simulator step: not real time on the liver (102 ms against 13 ms median a step at
+  300 Hz); the rank-one Jacobian in the integrators would reach it in one.
 """
 from __future__ import annotations
 
