@@ -47,10 +47,16 @@ CONVERGED = {'newton_iterations': 4, 'cg_tolerance': 1e-9, 'cg_max_iterations': 
 """CompiledImplicitEuler / CompiledBDF2 options of the converged runs."""
 
 
-def _press_run(model, integ, steps: int) -> np.ndarray:
-    """Positions [m] (N, 3) after ``steps`` steps of 1 ms of the 0.5 N press from rest."""
+def _press_control(model):
+    """The Control of the 0.5 N press on the top node that every implicit row steps."""
     ctl = model.control()
     ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
+    return ctl
+
+
+def _press_run(model, integ, steps: int) -> np.ndarray:
+    """Positions [m] (N, 3) after ``steps`` steps of 1 ms of the 0.5 N press from rest."""
+    ctl = _press_control(model)
     states = [model.state(), model.state()]
     for _ in range(steps):
         integ.step(states[0], states[1], 1e-3, ctl)
@@ -81,8 +87,7 @@ def errors_pct(model, steps: int = ERROR_STEPS) -> dict:
 
 def _timed(integ, model, repeats: int) -> dict:
     """ms per step (median, min) of ``integ`` stepping the press on, and its PCG count."""
-    ctl = model.control()
-    ctl.set_force(press_node(model), (0.0, 0.0, -0.5))
+    ctl = _press_control(model)
     states = [model.state(), model.state()]
     integ.step(states[0], states[1], 1e-3, ctl)
 

@@ -370,15 +370,14 @@ def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1,
 
 
 def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
-             reply: ReplyForce = ReplyForce.PROXY, seed: int = 0, horizon_s=None,
+             reply: ReplyForce = ReplyForce.PROXY, seed: int = 0,
              springs: ContactSprings = ContactSprings.ISOTROPIC, **scene_options):
     """The teleoperation loop's record for one scheme (``reply``: the Scene's reply_force,
-    ``horizon_s``: its contact_stiffness_horizon_s, ``springs``: its contact_springs,
-    ``scene_options``: further Scene options, e.g. integrator, contact_iterations).
+    ``springs``: its contact_springs, ``scene_options``: further Scene options, e.g.
+    contact_stiffness_horizon_s, integrator, contact_iterations).
     """
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply,
-                  contact_stiffness_horizon_s=horizon_s, contact_springs=springs,
-                  **scene_options)
+                  contact_springs=springs, **scene_options)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
                          reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
@@ -560,10 +559,8 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
                                           'time': np.arange(len(traj.positions)) * PERIOD_S}
         for scheme in chosen:
             name, _, servo, k_sim, reply = scheme[:5]
-            options = _options(scheme)
-            rec = rendered(model, traj, servo, k_sim, reply,
-                           horizon_s=options.pop('contact_stiffness_horizon_s', None),
-                           springs=springs, **options)
+            rec = rendered(model, traj, servo, k_sim, reply, springs=springs,
+                           **_options(scheme))
             m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
             m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
             m['reply_error_pct_of_rms'] = reply_error_pct(traj, rec, truth['force_n'])

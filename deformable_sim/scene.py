@@ -588,9 +588,7 @@ class Scene:
         return replies
 
     def _answer(self, inputs, dt: float) -> list:
-        held = self._contact_history() if (
-            self.contact_iterations
-            and self.sim.integrator.kind is not IntegratorKind.COMPILED_BDF2) else None
+        held = self._contact_history() if self.contact_iterations else None
         answers = self._apply_inputs(inputs, dt)
         if self.anchors is not None:
             self.anchors.update(self.sim.state.particle_q, self.sim.state.particle_qd, dt)
