@@ -469,8 +469,24 @@ class ToolContact:
                 break
         return p, count
 
+    def _set_normal_contacts(self, tri, q, device, proxy, count: int, control: Control) -> None:
+        """The update's contacts as normal contacts of ``control`` (see :meth:`update`)."""
+        bary = self._hit_bary[:count]
+        normal = self._hit_normal[:count]
+        pen = np.maximum(self._hit_pen[:count], 0.0)
+        point = np.einsum('ck,ckd->cd', bary, q[tri])
+        offset = pen - np.einsum('cd,cd->c', normal, point)       # pen = offset + n . x_c
+        # The body's force at q is k_c (device - proxy); the penalty gives -k_p pen n of it.
+        rest = self.k_coupling * (device - proxy) + self.k_contact * (pen @ normal)
+        total = float(pen.sum())
+        share = pen / total if total > 0.0 else np.full(count, 1.0 / count)
+        control.clear_attachments()
+        control.set_contacts(tri, bary, normal, self.k_contact, offset,
+                             share[:, None] * rest[None, :])
+
     def update(self, device_point, q: np.ndarray, control: Control,
-               qd: np.ndarray | None = None, dt: float = 0.0) -> ContactResult:
+               qd: np.ndarray | None = None, dt: float = 0.0, *,
+               normal_contacts: bool = False) -> ContactResult:
         """Move the proxy towards the device point and set the contact springs.
 
         Args:
@@ -485,6 +501,13 @@ class ToolContact:
                 back across the normal, like a damper of about ``k_p b dt`` per node
                 (:class:`~deformable_sim.scene.ContactSprings` compares the two).
             dt: the coming step [s] (with ``qd``).
+            normal_contacts: instead of springs, give the body each contact itself
+                (:meth:`Control.set_contacts`): its penalty k_p pen(x) n on the touched
+                triangle at the configuration the step solves for, stiff only along the
+                normal (rank one, k_p b b^T (x) n n^T), plus a force fixed for the step
+                (the hold) that makes the body's total force at ``q`` equal the
+                coupling's k_c (device - proxy): friction's hold across the normal, and
+                whatever of the proxy's pull the penalty does not carry.
 
         Returns:
             The contact result (proxy, reaction force, ...).
@@ -507,6 +530,11 @@ class ToolContact:
             return ContactResult(p.copy(), np.zeros(3), False, float(np.linalg.norm(p - d)),
                                  np.zeros(0, dtype=np.int64), nearest)
         tri = self.model.tri_indices[self._hit_tri[:count]]              # (C, 3)
+        force = self.k_coupling * (p - d)
+        if normal_contacts:
+            self._set_normal_contacts(tri, q, d, p, count, control)
+            return ContactResult(p.copy(), force, True, float(np.linalg.norm(p - d)),
+                                 self._hit_tri[:count].copy(), nearest)
         weight = self.k_contact * self._hit_bary[:count]                 # (C, 3)
         push = -(self._hit_pen[:count, None] * self._hit_normal[:count])  # (C, 3) into the body
         nodes = tri.reshape(-1)
@@ -521,6 +549,5 @@ class ToolContact:
         if qd is not None and dt > 0.0:
             _follow_across_normal(targets, disp, qd[uniq], dt)
         control.set_attachments(uniq, targets, k_node)
-        force = self.k_coupling * (p - d)
         return ContactResult(p.copy(), force, True, float(np.linalg.norm(p - d)),
                              self._hit_tri[:count].copy(), nearest)

@@ -296,6 +296,20 @@ class LocalStiffness:
         return 0.5 * (k + k.T)
 
 
+def contact_node_stiffness(control) -> tuple[np.ndarray, np.ndarray]:
+    """The nodes a tool's control holds and each one's contact stiffness [N/m]: its
+    attachment springs (R,), (R,), or, with normal contacts instead, their nodes and
+    sum_c k_c w_c,i (the springs 'isotropic' would have set).
+    """
+    if control.attach_nodes.size or control.contact_nodes.shape[0] == 0:
+        return control.attach_nodes, control.attach_stiffness
+    nodes, inverse = np.unique(control.contact_nodes.reshape(-1), return_inverse=True)
+    k = np.bincount(inverse, weights=(control.contact_stiffness[:, None]
+                                      * control.contact_weight).reshape(-1))
+    keep = k > 0
+    return nodes[keep], k[keep]
+
+
 def build_contact_model(result, device_point: np.ndarray, q: np.ndarray, control,
                         tool, estimator: LocalStiffness, dt: float) -> ContactModel:
     """The contact model of one tool update, in the scene frame.
@@ -317,17 +331,19 @@ def build_contact_model(result, device_point: np.ndarray, q: np.ndarray, control
                        coupling_stiffness_n_per_m=float(tool.k_coupling),
                        friction_static=friction.static if friction is not None else 0.0,
                        friction_kinetic=friction.kinetic if friction is not None else 0.0)
-    nodes = control.attach_nodes
+    nodes, k_node = contact_node_stiffness(control)
     if not result.in_contact or nodes.size == 0:
         out.proxy = out.tool_position.copy()
         return out
-    k_node = control.attach_stiffness
     pull = result.proxy - out.tool_position
     size = float(np.linalg.norm(pull))
     if size > 1e-12:
         normal = pull / size     # at the god-object's rest the coupling force is normal
     else:
-        push = ((control.attach_target - q[nodes]) * k_node[:, None]).sum(0)
+        if control.attach_nodes.size:
+            push = ((control.attach_target - q[nodes]) * k_node[:, None]).sum(0)
+        else:
+            push = control.contact_forces(q).sum(0)
         normal = -push / max(float(np.linalg.norm(push)), 1e-300)
     out.in_contact = True
     out.normal = normal

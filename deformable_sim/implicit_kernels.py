@@ -8,7 +8,9 @@ Newton on the velocity; each Newton system
 is solved by conjugate gradients. K is the positive semi-definite spring
 Hessian: every spring contributes the symmetric block t I + (a - t) n n^T
 (:func:`spring_blocks`), nodes a symmetric 3x3 diagonal block
-(:func:`diagonal_blocks`), and the volume term the rank-one h^2 kappa g g^T.
+(:func:`diagonal_blocks`), the volume term the rank-one h^2 kappa g g^T, and each
+normal contact of the control the rank-one h^2 k_c (w w^T) (x) (n n^T) on its triangle's
+nodes (:func:`contacts_diagonal_add`, :func:`contacts_times`).
 :class:`NewtonWork` bundles the work arrays of one step (allocated once per
 model). Every kernel works on the rows ``nodes[:count]`` of (N, 3) arrays;
 rows that are not listed are neither read nor written unless a docstring
@@ -42,7 +44,8 @@ from .kernels import (JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, 
 
 __all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 'spring_block',
            'block_entries', 'block_times', 'sym_add', 'sym_set_isotropic', 'sym_times',
-           'sym_invert', 'residual_precondition_row', 'attachments_diagonal_add', 'copy_rows',
+           'sym_invert', 'residual_precondition_row', 'attachments_diagonal_add',
+           'contacts_diagonal_add', 'contacts_times', 'copy_rows',
            'predict_positions',
            'momentum_residual', 'dot', 'residual', 'restart_from_zero', 'cg_update',
            'cg_direction', 'apply_correction', 'advance_positions', 'block_jacobi',
@@ -221,6 +224,50 @@ def attachments_diagonal_add(attach_nodes, attach_stiffness, h2, diag, base):
         diag[i, 0] += d
         diag[i, 1] += d
         diag[i, 2] += d
+
+
+@nb.njit(**JIT_FAST)
+def contacts_diagonal_add(cn, cw, cnorm, ck, h2, diag):
+    """diag[i] += h^2 k_c w_k^2 n n^T for each normal contact c and each of its nodes
+    i = cn[c, k] (cn, cw, cnorm, ck: the contacts' nodes, weights, normals, stiffness).
+    """
+    for c in range(cn.shape[0]):
+        n0 = cnorm[c, 0]
+        n1 = cnorm[c, 1]
+        n2 = cnorm[c, 2]
+        for k in range(3):
+            d = h2 * ck[c] * cw[c, k] * cw[c, k]
+            sym_add(diag, cn[c, k], (d * n0 * n0, d * n1 * n1, d * n2 * n2, d * n0 * n1,
+                                     d * n0 * n2, d * n1 * n2))
+
+
+@nb.njit(**JIT_FAST)
+def contacts_times(cn, cw, cnorm, ck, h2, x, y, off_diagonal):
+    """y += h^2 sum_c k_c (w w^T) (x) (n n^T) x over the normal contacts (off_diagonal:
+    without the node's own block, which :func:`contacts_diagonal_add` put in the diagonal).
+    Returns x . (the added product) (0 with off_diagonal).
+    """
+    xax = 0.0
+    for c in range(cn.shape[0]):
+        n0 = cnorm[c, 0]
+        n1 = cnorm[c, 1]
+        n2 = cnorm[c, 2]
+        s = 0.0
+        for k in range(3):
+            i = cn[c, k]
+            s += cw[c, k] * (n0 * x[i, 0] + n1 * x[i, 1] + n2 * x[i, 2])
+        g = h2 * ck[c]
+        xax += g * s * s
+        for k in range(3):
+            i = cn[c, k]
+            sk = s
+            if off_diagonal:
+                sk -= cw[c, k] * (n0 * x[i, 0] + n1 * x[i, 1] + n2 * x[i, 2])
+            u = g * cw[c, k] * sk
+            y[i, 0] += u * n0
+            y[i, 1] += u * n1
+            y[i, 2] += u * n2
+    return 0.0 if off_diagonal else xax
 
 
 # --- row-list vector operations --------------------------------------------------------
@@ -417,13 +464,14 @@ def spring_blocks(q, springs, spring_count, beta, h, sb):
 
 
 @nb.njit(**JIT_FAST)
-def diagonal_blocks(nodes, node_count, springs, spring_count, body, attach_nodes,
-                    attach_stiffness, h, work):
+def diagonal_blocks(nodes, node_count, springs, spring_count, body, inputs, h, work):
     """work.diag[i] <- symmetric 3x3 diagonal block of the listed rows (xx, yy, zz, xy, xz,
     yz); work.dinv[i] <- its inverse (the block-Jacobi preconditioner); work.base[i] <- its
-    isotropic part (the diagonal without the springs' blocks). Reads work.spring_blocks
-    (:func:`spring_blocks`).
+    isotropic part (the diagonal without the springs' and the normal contacts' blocks).
+    Reads work.spring_blocks (:func:`spring_blocks`) and the step's Inputs' attachments
+    and contacts.
     """
+    inp = Inputs(*inputs)
     springs = SpringArrays(*springs)
     body = NodeArrays(*body)
     work = NewtonWork(*work)
@@ -438,7 +486,9 @@ def diagonal_blocks(nodes, node_count, springs, spring_count, body, attach_nodes
         d = body.mass[i] * mass_coef + stiff_coef * body.inner_stiffness[i]
         base[i] = d
         sym_set_isotropic(diag, i, d)
-    attachments_diagonal_add(attach_nodes, attach_stiffness, h2, diag, base)
+    attachments_diagonal_add(inp.attach_nodes, inp.attach_stiffness, h2, diag, base)
+    contacts_diagonal_add(inp.contact_nodes, inp.contact_weight, inp.contact_normal,
+                          inp.contact_stiffness, h2, diag)
     for s in range(spring_count):
         b = block_entries(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3], sb[s, 4])
         sym_add(diag, springs.si[s], b)
@@ -448,11 +498,13 @@ def diagonal_blocks(nodes, node_count, springs, spring_count, body, attach_nodes
 
 
 @nb.njit(**JIT_FAST)
-def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, x, y):
+def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck,
+               h2, x, y):
     """y <- A x on the listed rows. Rows of x that are not listed must be zero.
 
     A is read from work.diag and work.spring_blocks; kh2 > 0 adds the rank-one volume
-    term h^2 kappa g g^T (g = gvol = dV/dx).
+    term h^2 kappa g g^T (g = gvol = dV/dx); cn, cw, cnorm, ck (the normal contacts'
+    nodes, weights, normals, stiffness) the contacts' off-diagonal blocks.
     """
     springs = SpringArrays(*springs)
     work = NewtonWork(*work)
@@ -483,6 +535,8 @@ def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, x, y):
         y[j, 0] -= u0
         y[j, 1] -= u1
         y[j, 2] -= u2
+    if cn.shape[0]:
+        contacts_times(cn, cw, cnorm, ck, h2, x, y, True)
     if kh2 > 0.0:
         gx = kh2 * dot(nodes, node_count, gvol, x)
         for t in range(node_count):
@@ -493,8 +547,10 @@ def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, x, y):
 
 
 @nb.njit(**JIT_FAST)
-def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter):
-    """Block-Jacobi PCG for A work.dv = work.rhs on the listed rows (dv: the warm start).
+def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, h2, tol,
+            max_iter):
+    """Block-Jacobi PCG for A work.dv = work.rhs on the listed rows (dv: the warm start;
+    A: :func:`sym_matvec`'s).
 
     Returns (iterations, relative residual |b - A x| / |b|).
     """
@@ -509,7 +565,8 @@ def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter)
     if bnorm == 0.0 or not math.isfinite(bnorm):
         restart_from_zero(nodes, count, b, x, r)
         return 0, 0.0 if bnorm == 0.0 else bnorm
-    sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, x, ap)
+    sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, h2, x,
+               ap)
     rnorm = residual(nodes, count, b, ap, r)
     if not rnorm < bnorm:
         # The warm start is worse than zero (or non-finite): start from zero.
@@ -523,7 +580,8 @@ def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter)
     it = 0
     while it < max_iter:
         it += 1
-        sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, p, ap)
+        sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, h2,
+                   p, ap)
         pap = dot(nodes, count, p, ap)
         if not (pap > 0.0 and math.isfinite(pap)):
             break
@@ -652,7 +710,8 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
     Writes work.qk = q + h qd, work.f (the total force [N] at (qk, qd)), work.spring_blocks,
     work.diag and work.dinv (:func:`spring_blocks`, :func:`diagonal_blocks`), work.base
     (the isotropic part m (1 + h alpha) + (h beta + h^2) K_i + h^2 k_attach of each
-    diagonal block, which the Laplacian-form product reads) and work.rhs = h f - M (qd - v0)
+    diagonal block, which the Laplacian-form product reads; the normal contacts' blocks are
+    in diag, not in base) and work.rhs = h f - M (qd - v0)
     (:func:`momentum_residual`). Returns |rhs|.
     """
     springs = SpringArrays(*springs)
@@ -691,6 +750,8 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
         base[i] = d
         sym_set_isotropic(diag, i, d)
     attachments_diagonal_add(inp.attach_nodes, inp.attach_stiffness, h2, diag, base)
+    contacts_diagonal_add(inp.contact_nodes, inp.contact_weight, inp.contact_normal,
+                          inp.contact_stiffness, h2, diag)
     si = springs.si
     sj = springs.sj
     rl = springs.rest_length
@@ -775,12 +836,14 @@ def _residual_and_inverse(nodes, count, qd, mass, h, w):
 
 
 @nb.njit(**JIT_FAST)
-def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, beta, p, y):
+def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck,
+                      h2, z, beta, p, y):
     """p <- z + beta p, then y <- A p in the Laplacian form; returns p . A p.
 
-    (A p)_i = base_i p_i + sum over springs s at i of B_s (p_i - p_j) + h^2 kappa g_i (g . p):
-    the same product as :func:`sym_matvec` (whose diagonal block is base_i I plus the
-    blocks B_s of the springs at i) with one block per spring. p . A p is summed in the
+    (A p)_i = base_i p_i + sum over springs s at i of B_s (p_i - p_j) + h^2 kappa g_i (g . p)
+    + the normal contacts' rank-one terms (:func:`contacts_times`): the same product as
+    :func:`sym_matvec` (whose diagonal block is base_i I plus the blocks B_s of the springs
+    at i and the contacts' own blocks) with one block per spring. p . A p is summed in the
     passes (no separate dot product). Rows of p that are not listed must be zero.
     """
     springs = SpringArrays(*springs)
@@ -820,6 +883,8 @@ def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, z, b
         y[j, 1] -= u1
         y[j, 2] -= u2
         pap += d0 * u0 + d1 * u1 + d2 * u2
+    if cn.shape[0]:
+        pap += contacts_times(cn, cw, cnorm, ck, h2, p, y, False)
     if kh2 > 0.0:
         gx = kh2 * gp
         for t in range(count):
@@ -887,8 +952,8 @@ def _start(nodes, count, w, from_zero):
 
 
 @nb.njit(**JIT_FAST)
-def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_iter, ref_norm,
-              bnorm, warm):
+def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, h2, tol,
+              max_iter, ref_norm, bnorm, warm):
     """:func:`sym_pcg` (the same iterates, to rounding) on the system
     :func:`_newton_system` built: two node passes and one spring pass per iteration.
 
@@ -908,8 +973,8 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_ite
     scale = max(bnorm, ref_norm)
     if warm:
         # A x into ap (p <- x on the way; _start zeroes p again).
-        _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, w.dv, 0.0, w.p,
-                          w.ap)
+        _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm,
+                          ck, h2, w.dv, 0.0, w.p, w.ap)
         rnorm, rz = _start(nodes, count, w, False)
         if not rnorm < bnorm:
             # The warm start is worse than zero (or non-finite): start from zero.
@@ -922,8 +987,8 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, tol, max_ite
     it = 0
     while it < max_iter:
         it += 1
-        pap = _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, w.z, beta,
-                                w.p, w.ap)
+        pap = _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw,
+                                cnorm, ck, h2, w.z, beta, w.p, w.ap)
         if not (pap > 0.0 and math.isfinite(pap)):
             break
         rnorm, rz_new = _update_precondition(nodes, count, rz / pap, w.p, w.ap, w.dv, w.r,
@@ -963,6 +1028,7 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
     """
     w = NewtonWork(*work)
     vt = VolumeTerm(*volume)
+    inp = Inputs(*inputs)
     kh2 = h * h * vt.stiffness
     if warm_mode == WARM_VELOCITY_CHANGE:
         difference(nodes, count, qd, w.v0, w.dv)
@@ -978,8 +1044,10 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
                                work, h, rows)
         if k == 0 and step_relative:
             first_norm = bnorm
-        it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2, tol,
-                            max_iter, first_norm if k > 0 else 0.0, bnorm, k == 0)
+        it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2,
+                            inp.contact_nodes, inp.contact_weight, inp.contact_normal,
+                            inp.contact_stiffness, h * h, tol, max_iter,
+                            first_norm if k > 0 else 0.0, bnorm, k == 0)
         total_it += it
         if it >= max_iter and res > tol:
             capped += 1

@@ -147,6 +147,11 @@ class Integrator:
 
     kind: IntegratorKind
 
+    #: Whether this integrator takes a control's normal contacts (``Control.contact_*``):
+    #: their force in its residual and their stiffness in its matrix (or, explicit,
+    #: in its substep bound). One that does not refuses such a control.
+    normal_contacts = False
+
     def __init__(self, model: Model):
         if not isinstance(model, Model):
             raise TypeError(f'model must be a Model, got {type(model).__name__}')
@@ -160,6 +165,9 @@ class Integrator:
         self._volume = tuple(kernels.volume_term(model))
         self._volume_gradient = self._volume[3]
         self._no_inputs = kernels.no_inputs(n)
+        # The normal contacts' terms of an implicit step's product (nodes, weights,
+        # normals, k, h^2), set at each step.
+        self._contacts = self._no_inputs[6:10] + (0.0,)
         free = np.flatnonzero(~model.particle_fixed).astype(self.springs.si.dtype)
         self.full_set = ActiveSet(np.ascontiguousarray(free), int(free.shape[0]),
                                   tuple(self.springs), int(self.springs.si.shape[0]))
@@ -199,6 +207,12 @@ class Integrator:
         return self.full_set
 
     def _inputs(self, control: Control | None) -> tuple:
+        if (control is not None and control.contact_nodes.shape[0]
+                and not self.normal_contacts):
+            raise ValueError(
+                f'{self.name} does not take normal contacts (Control.contact_*): use '
+                f'{", ".join(sorted(k.value for k in NORMAL_CONTACT_KINDS))}, or contact '
+                "springs 'isotropic' (Scene contact_springs)")
         return kernels.inputs_from_control(control, self._no_inputs)
 
     def _copy_in(self, state_in: State, state_out: State) -> None:
@@ -234,6 +248,21 @@ def _max_attachment_rate(att_nodes, att_k, inv_mass):
     return w
 
 
+@nb.njit(cache=True, nogil=True)
+def _max_contact_rate(nodes, weight, stiffness, inv_mass):
+    """A bound on the normal contacts' k / m [1/s^2]: max over contacts c and their nodes i
+    of k_c w_i (sum_j w_j) / m_i (Gershgorin on the rank-one block row).
+    """
+    w = 0.0
+    for c in range(nodes.shape[0]):
+        total = abs(weight[c, 0]) + abs(weight[c, 1]) + abs(weight[c, 2])
+        for k in range(3):
+            v = stiffness[c] * abs(weight[c, k]) * total * inv_mass[nodes[c, k]]
+            if v > w:
+                w = v
+    return w
+
+
 class SemiImplicitEuler(Integrator):
     """Symplectic (semi-implicit) Euler: v += h f/m; x += h v.
 
@@ -251,6 +280,7 @@ class SemiImplicitEuler(Integrator):
     """
 
     kind = IntegratorKind.SEMI_IMPLICIT_EULER
+    normal_contacts = True
 
     #: Default cap on substeps per step: a bound, not a budget (10,000 substeps of the
     #: 2,194-node liver take a fraction of a second); stiff generated bodies at dt = 30 ms
@@ -282,10 +312,14 @@ class SemiImplicitEuler(Integrator):
         if self.substeps != 'auto':
             return int(self.substeps)
         stable = self._stable_dt
-        if control is not None and control.attach_nodes.shape[0]:
+        if control is not None and (control.attach_nodes.shape[0]
+                                    or control.contact_nodes.shape[0]):
             w_model = 2.0 / stable if math.isfinite(stable) else 0.0
+            inv_mass = self.model.particle_inv_mass
             w_att2 = _max_attachment_rate(control.attach_nodes, control.attach_stiffness,
-                                          self.model.particle_inv_mass)
+                                          inv_mass) \
+                + _max_contact_rate(control.contact_nodes, control.contact_weight,
+                                    control.contact_stiffness, inv_mass)
             stable = 2.0 / math.sqrt(w_model * w_model + w_att2) if w_att2 > 0 else stable
         return explicit_substeps(dt, stable, self.safety)
 
@@ -331,6 +365,7 @@ class ImplicitEuler(Integrator):
     """
 
     kind = IntegratorKind.IMPLICIT_EULER
+    normal_contacts = True
 
     #: Newton iterations at least taken when the model has a volume term: its
     #: Gauss-Newton linearisation (the indefinite second derivative of V is left
@@ -408,16 +443,16 @@ class ImplicitEuler(Integrator):
         ik.spring_blocks(w.qk, a.springs, a.spring_count, self.nodes.stiffness_damping, h,
                          w.spring_blocks)
         ik.diagonal_blocks(a.nodes, a.node_count, a.springs, a.spring_count, self._body,
-                           inputs[3], inputs[5], h, self._work)
+                           inputs, h, self._work)
 
     def _matvec(self, a: ActiveSet, kh2, x, y) -> None:
         ik.sym_matvec(a.nodes, a.node_count, a.springs, a.spring_count, self._work,
-                      self._volume_gradient, kh2, x, y)
+                      self._volume_gradient, kh2, *self._contacts, x, y)
 
     def _linear_solve(self, a: ActiveSet, kh2: float) -> tuple[int, float]:
         """work.dv <- A^-1 work.rhs (warm start in dv); returns (iterations, residual)."""
         return ik.sym_pcg(a.nodes, a.node_count, a.springs, a.spring_count, self._work,
-                          self._volume_gradient, kh2, self.cg_tolerance,
+                          self._volume_gradient, kh2, *self._contacts, self.cg_tolerance,
                           self.cg_max_iterations)
 
     # --- the step ----------------------------------------------------------------------
@@ -430,6 +465,8 @@ class ImplicitEuler(Integrator):
         a = self._active_set(state_out, inputs)
         q, qd, w = state_out.particle_q, state_out.particle_qd, self.work
         kh2 = h * h * self.model.volume_stiffness
+        # The normal contacts' terms of the product (nodes, weights, normals, k, h^2).
+        self._contacts = inputs[6:10] + (h * h,)
         ik.copy_rows(a.nodes, a.node_count, qd, w.v0)
         np.copyto(w.qk, q)      # nodes that do not move are read at their positions
         total_it, capped, res, done = 0, 0, 0.0, 0
@@ -552,6 +589,7 @@ class CompiledImplicitEuler(ImplicitEuler):
     """
 
     kind = IntegratorKind.COMPILED_IMPLICIT_EULER
+    normal_contacts = True
 
     #: ``warm_start`` values and the kernel's codes.
     WARM_STARTS = {'correction': ik.WARM_CORRECTION,
@@ -657,6 +695,7 @@ class CompiledImplicitEuler(ImplicitEuler):
         self._r_force = np.zeros((n, 3))
         self._r_force_rows = np.zeros(n, dtype=np.int64)
         self._r_attach = np.zeros(0, dtype=np.int64)
+        self._r_contact = np.zeros((0, 3), dtype=np.int64)
         self._r_no_force = np.zeros((0, 3))
 
     def _renumbered_inputs(self, inputs: tuple) -> tuple:
@@ -665,7 +704,8 @@ class CompiledImplicitEuler(ImplicitEuler):
         """
         if inputs is self._no_inputs:
             return inputs
-        force, rows, force_all, attach, target, stiffness = inputs
+        force, rows, force_all, attach, target, stiffness = inputs[:6]
+        contact = inputs[6]
         new_index = self._new_index
         if force_all:
             ik.gather_rows(self._order, force, self._r_force)
@@ -677,7 +717,14 @@ class CompiledImplicitEuler(ImplicitEuler):
             self._r_attach = np.zeros(attach.shape[0], dtype=np.int64)
         r_attach = self._r_attach[:attach.shape[0]]
         ik.renumber_listed(new_index, attach, self._r_no_force, r_attach, self._r_force)
-        return (self._r_force, r_rows, force_all, r_attach, target, stiffness)
+        if contact.shape[0]:
+            if self._r_contact.shape[0] < contact.shape[0]:
+                self._r_contact = np.zeros((contact.shape[0], 3), dtype=np.int64)
+            r_contact = self._r_contact[:contact.shape[0]]
+            np.take(new_index, contact, out=r_contact)
+            return (self._r_force, r_rows, force_all, r_attach, target, stiffness,
+                    r_contact) + inputs[7:]
+        return (self._r_force, r_rows, force_all, r_attach, target, stiffness) + inputs[6:]
 
     def step(self, state_in, state_out, dt, control=None) -> StepStats:
         """One backward-Euler step of dt [s] from state_in into state_out."""
@@ -718,6 +765,13 @@ class CompiledImplicitEuler(ImplicitEuler):
         if stats.cg_capped:
             self._report_cap(stats.cg_capped, stats.cg_residual)
         return stats
+
+
+#: The kinds that take a control's normal contacts (``Integrator.normal_contacts``).
+NORMAL_CONTACT_KINDS = frozenset({IntegratorKind.SEMI_IMPLICIT_EULER,
+                                  IntegratorKind.IMPLICIT_EULER,
+                                  IntegratorKind.COMPILED_IMPLICIT_EULER,
+                                  IntegratorKind.COMPILED_BDF2})
 
 
 def make_integrator(kind: IntegratorKind | str, model: Model, **options) -> Integrator:

@@ -40,7 +40,8 @@ import numpy as np
 __all__ = ['SpringArrays', 'NodeArrays', 'Inputs', 'VolumeTerm', 'SPRING_BLOCK', 'JIT_FAST',
            'spring_arrays', 'node_arrays', 'no_inputs', 'inputs_from_control', 'volume_term',
            'node_force', 'spring_force_scale', 'node_forces_init', 'spring_forces_add',
-           'input_forces_add', 'total_forces', 'input_power', 'volume_forces_add',
+           'input_forces_add', 'contact_force', 'contact_forces_add', 'total_forces',
+           'input_power', 'volume_forces_add',
            'symplectic_euler', 'energies', 'max_abs_displacement', 'arrays_equal',
            'max_speed_and_accel', 'zero_rows']
 
@@ -101,6 +102,9 @@ class Inputs(NamedTuple):
         attach_nodes: nodes tied to targets by zero-rest-length springs, (A,) int64.
         attach_target: targets [m], (A, 3).
         attach_stiffness: stiffness [N/m], (A,).
+        contact_nodes, contact_weight, contact_normal, contact_stiffness, contact_offset,
+        contact_hold: the normal (penalty) contacts, (C, 3), (C, 3), (C, 3), (C,), (C,),
+            (C, 3) (:class:`~deformable_sim.model.Control`).
     """
 
     force: np.ndarray
@@ -109,6 +113,12 @@ class Inputs(NamedTuple):
     attach_nodes: np.ndarray
     attach_target: np.ndarray
     attach_stiffness: np.ndarray
+    contact_nodes: np.ndarray
+    contact_weight: np.ndarray
+    contact_normal: np.ndarray
+    contact_stiffness: np.ndarray
+    contact_offset: np.ndarray
+    contact_hold: np.ndarray
 
 
 class VolumeTerm(NamedTuple):
@@ -160,7 +170,13 @@ def no_inputs(particle_count: int) -> tuple:
     """Inputs with no external force and no attachment, as a launch's plain tuple."""
     empty = np.zeros(0, dtype=np.int64)
     return tuple(Inputs(np.zeros((particle_count, 3)), empty, False, empty, np.zeros((0, 3)),
-                        np.zeros(0)))
+                        np.zeros(0), np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3)),
+                        np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3))))
+
+
+def _contacts_of(control) -> tuple:
+    return (control.contact_nodes, control.contact_weight, control.contact_normal,
+            control.contact_stiffness, control.contact_offset, control.contact_hold)
 
 
 def inputs_from_control(control, none: tuple) -> tuple:
@@ -176,17 +192,19 @@ def inputs_from_control(control, none: tuple) -> tuple:
     if control is None:
         return none
     no_force = control.active is not None and control.active.shape[0] == 0
-    if no_force and control.attach_nodes.shape[0] == 0:
+    no_contact = control.contact_nodes.shape[0] == 0
+    if no_force and control.attach_nodes.shape[0] == 0 and no_contact:
         return none
+    contacts = none[6:] if no_contact else _contacts_of(control)
     if no_force:
         return (none[0], none[1], False, control.attach_nodes, control.attach_target,
-                control.attach_stiffness)
+                control.attach_stiffness) + contacts
     if control.particle_f.shape != none[0].shape:
         raise ValueError(f'control.particle_f must have shape {none[0].shape}, '
                          f'got {control.particle_f.shape}')
     force_all = control.active is None
     return (control.particle_f, none[1] if force_all else control.active, force_all,
-            control.attach_nodes, control.attach_target, control.attach_stiffness)
+            control.attach_nodes, control.attach_target, control.attach_stiffness) + contacts
 
 
 @nb.njit(**JIT_FAST)
@@ -307,6 +325,36 @@ def input_forces_add(q, f, inputs):
         f[i, 0] += k * (target[a, 0] - q[i, 0])
         f[i, 1] += k * (target[a, 1] - q[i, 1])
         f[i, 2] += k * (target[a, 2] - q[i, 2])
+    contact_forces_add(q, f, inputs.contact_nodes, inputs.contact_weight, inputs.contact_normal,
+                       inputs.contact_stiffness, inputs.contact_offset, inputs.contact_hold)
+
+
+@nb.njit(**JIT_FAST)
+def contact_force(q, c, nodes, weight, normal, stiffness, offset, hold):
+    """Normal contact c's force on its contact point [N]: hold_c - k_c pen_c n_c
+    (:class:`~deformable_sim.model.Control`). Returns (fx, fy, fz).
+    """
+    pen = offset[c]
+    for k in range(3):
+        i = nodes[c, k]
+        pen += weight[c, k] * (normal[c, 0] * q[i, 0] + normal[c, 1] * q[i, 1]
+                               + normal[c, 2] * q[i, 2])
+    s = stiffness[c] * pen
+    return (hold[c, 0] - s * normal[c, 0], hold[c, 1] - s * normal[c, 1],
+            hold[c, 2] - s * normal[c, 2])
+
+
+@nb.njit(**JIT_FAST)
+def contact_forces_add(q, f, nodes, weight, normal, stiffness, offset, hold):
+    """f += the normal contacts' forces [N], each spread over its triangle by its weights."""
+    for c in range(nodes.shape[0]):
+        fx, fy, fz = contact_force(q, c, nodes, weight, normal, stiffness, offset, hold)
+        for k in range(3):
+            i = nodes[c, k]
+            w = weight[c, k]
+            f[i, 0] += w * fx
+            f[i, 1] += w * fy
+            f[i, 2] += w * fz
 
 
 @nb.njit(**JIT_FAST)
@@ -337,6 +385,14 @@ def input_power(q, qd, inputs):
         k = inputs.attach_stiffness[a]
         p += k * ((target[a, 0] - q[i, 0]) * qd[i, 0] + (target[a, 1] - q[i, 1]) * qd[i, 1]
                   + (target[a, 2] - q[i, 2]) * qd[i, 2])
+    cn = inputs.contact_nodes
+    cw = inputs.contact_weight
+    for c in range(cn.shape[0]):
+        fx, fy, fz = contact_force(q, c, cn, cw, inputs.contact_normal, inputs.contact_stiffness,
+                                   inputs.contact_offset, inputs.contact_hold)
+        for k in range(3):
+            i = cn[c, k]
+            p += cw[c, k] * (fx * qd[i, 0] + fy * qd[i, 1] + fz * qd[i, 2])
     return p
 
 
@@ -400,7 +456,7 @@ def symplectic_euler(q, qd, f, nodes, node_count, springs, spring_count, body, i
     inputs = Inputs(*inputs)
     volume = VolumeTerm(*volume)
     has_input = inputs.force_all or inputs.force_rows.shape[0] > 0 \
-        or inputs.attach_nodes.shape[0] > 0
+        or inputs.attach_nodes.shape[0] > 0 or inputs.contact_nodes.shape[0] > 0
     inv_mass = body.inv_mass
     work = 0.0
     for _ in range(substeps):

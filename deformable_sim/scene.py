@@ -63,8 +63,8 @@ from .contact import ToolContact
 from .contact_model import (ContactModel, LocalStiffness, build_contact_model,
                             contact_model_to_device)
 from .friction import CoulombFriction
-from .integrators import (IntegratorKind, SemiImplicitEuler, StepStats, explicit_substeps,
-                          make_integrator)
+from .integrators import (NORMAL_CONTACT_KINDS, IntegratorKind, SemiImplicitEuler, StepStats,
+                          explicit_substeps, make_integrator)
 from .model import Control, Material, Model, build_model
 from .refine import refine_model
 from .simulation import Simulation, SimulationDiverged
@@ -145,6 +145,15 @@ class ContactSprings(enum.Enum):
     k_p b dt^2 across the normal (undamped): an on-axis cone apex pressed at 300 Hz
     then bends 16 degrees off the axis. The integrators' springs stay isotropic; a
     normal-only spring (k n n^T in the step's matrix) would remove both artefacts."""
+    PENALTY = 'penalty'
+    """No springs: each contact itself (:meth:`ToolContact.update` ``normal_contacts``).
+    Its penalty k_p pen(x) n pushes the touched triangle's nodes (by their barycentric
+    weights b) at the configuration the step solves for, so the contact is implicit in
+    one step, and its stiffness in the step's matrix is the penalty's own rank-one
+    k_p b b^T (x) n n^T: along the normal only, and a far vertex of the triangle is not
+    held to the contact's full penetration. Friction's hold across the normal is a force
+    fixed for the step. Needs an integrator that takes normal contacts
+    (:data:`~deformable_sim.integrators.NORMAL_CONTACT_KINDS`)."""
 
 
 class ReplyForce(enum.Enum):
@@ -292,7 +301,8 @@ class SceneTool:
 
     def release(self) -> None:
         """No input this step: its springs go, its proxy history is forgotten."""
-        if self.control.attach_nodes.size or self.contact.proxy is not None:
+        if (self.control.attach_nodes.size or self.control.contact_nodes.shape[0]
+                or self.contact.proxy is not None):
             self.control.clear_attachments()
             self.contact.reset()
 
@@ -308,9 +318,13 @@ def merge_attachments(controls, out: Control) -> None:
         controls: the tools' controls (their ``attach_*``).
         out: the simulation's control; its attachments are replaced (cleared if none).
     """
+    _merge_contacts(controls, out)
     used = [c for c in controls if c.attach_nodes.size]
     if not used:
-        out.clear_attachments()
+        if out.attach_nodes.shape[0]:
+            out.attach_nodes = np.zeros(0, dtype=np.int64)
+            out.attach_target = np.zeros((0, 3))
+            out.attach_stiffness = np.zeros(0)
         return
     # The tools' springs were checked when they were set (Control.set_attachments) and are
     # only ever replaced, never written in place: they are taken as they are, not checked
@@ -331,16 +345,35 @@ def merge_attachments(controls, out: Control) -> None:
         uniq[keep], np.ascontiguousarray(target[keep] / k_node[keep, None]), k_node[keep])
 
 
-def tool_reaction(control: Control, q: np.ndarray) -> np.ndarray:
-    """The body's reaction on a tool [N] (3,): minus its attachment springs' forces on the
-    nodes, ``-sum k_i (target_i - q_i)``, at positions ``q`` [m] (N, 3) (scene frame).
+_CONTACT_FIELDS = ('contact_nodes', 'contact_weight', 'contact_normal', 'contact_stiffness',
+                   'contact_offset', 'contact_hold')
 
-    ``control`` is one tool's own (:attr:`SceneTool.control`), so only its springs count.
+
+def _merge_contacts(controls, out: Control) -> None:
+    """Set ``out``'s normal contacts to all of ``controls``' (one list; they just add up)."""
+    used = [c for c in controls if c.contact_nodes.shape[0]]
+    if not used:
+        out.clear_contacts()
+        return
+    for name in _CONTACT_FIELDS:
+        setattr(out, name, getattr(used[0], name) if len(used) == 1
+                else np.concatenate([getattr(c, name) for c in used]))
+
+
+def tool_reaction(control: Control, q: np.ndarray) -> np.ndarray:
+    """The body's reaction on a tool [N] (3,): minus the forces its attachment springs
+    (``sum k_i (target_i - q_i)``) and normal contacts (:meth:`Control.contact_forces`) put
+    on the body at positions ``q`` [m] (N, 3) (scene frame).
+
+    ``control`` is one tool's own (:attr:`SceneTool.control`), so only its own count.
     """
+    reaction = np.zeros(3)
     nodes = control.attach_nodes
-    if nodes.size == 0:
-        return np.zeros(3)
-    return -(control.attach_stiffness[:, None] * (control.attach_target - q[nodes])).sum(0)
+    if nodes.size:
+        reaction -= (control.attach_stiffness[:, None] * (control.attach_target - q[nodes])).sum(0)
+    if control.contact_nodes.shape[0]:
+        reaction -= control.contact_forces(q).sum(0)
+    return reaction
 
 
 def _horizon(value) -> Optional[float]:
@@ -408,7 +441,9 @@ class Scene:
         contact_springs: how the contact springs pull the touched nodes, every tool:
             :class:`ContactSprings` (or its value): 'isotropic' (default) springs to
             targets fixed for the step, which also drag the nodes across the normal;
-            'normal' targets that follow each node's predicted motion across it.
+            'normal' targets that follow each node's predicted motion across it;
+            'penalty' no springs, each contact's own penalty, implicit and along the
+            normal only (needs an integrator of ``NORMAL_CONTACT_KINDS``).
 
     Raises:
         ValueError: an argument the core refuses (the message names it).
@@ -436,6 +471,12 @@ class Scene:
         self.integrator_options = dict(integrator_options or {})
         self.sim = Simulation(model, make_integrator(integrator, model,
                                                      **self.integrator_options))
+        if (self.contact_springs is ContactSprings.PENALTY
+                and not self.sim.integrator.normal_contacts):
+            raise ValueError(
+                f"contact_springs 'penalty' needs an integrator that takes normal contacts "
+                f'({", ".join(sorted(k.value for k in NORMAL_CONTACT_KINDS))}), got '
+                f"{self.sim.integrator.name}; or use contact_springs 'isotropic'")
         if self.contact_iterations and self.sim.integrator.kind is IntegratorKind.COMPILED_BDF2:
             raise ValueError('contact_iterations > 0 needs a one-step integrator: '
                              "compiled_bdf2's history would move on with every trial step; "
@@ -617,7 +658,8 @@ class Scene:
                 # a contact cannot pull, the reply is no force.
                 force_scene = np.zeros(3)
             size = float(np.linalg.norm(force_scene))
-            if tool.contact.friction is not None and size > 0.0:
+            if (tool.contact.friction is not None and size > 0.0
+                    and self.contact_springs is not ContactSprings.PENALTY):
                 # The springs push along the contact normals only: friction's tangential
                 # force is the god-object's (as in the 'proxy' reply), added across n.
                 n = force_scene / size
@@ -706,7 +748,9 @@ class Scene:
                     answers.append(None)
                     continue
                 device = tool.transform.point_to_scene(position_device)
-                res = tool.contact.update(device, q, tool.control, qd, dt)
+                res = tool.contact.update(
+                    device, q, tool.control, qd, dt,
+                    normal_contacts=self.contact_springs is ContactSprings.PENALTY)
                 self.last_proxy = res.proxy
                 tool.contact_input = (res, device)
                 answers.append((res.proxy, res.force_n, res.in_contact))

@@ -2,6 +2,7 @@
 ImplicitEuler's launches and a converged reference; contact attachments in the
 prefactored integrator without refactoring; no allocation per step. No timing thresholds.
 """
+import dataclasses
 import os
 import warnings
 
@@ -84,12 +85,15 @@ def _pressed_case(sphere):
 
 def test_laplacian_product_equals_the_block_product(sphere):
     """The step's product (one block per spring, p . A p summed in its passes) is sym_matvec's
-    on the diagonal blocks of the same Newton system, with fixed nodes, an attachment and the
-    volume term.
+    on the diagonal blocks of the same Newton system, with fixed nodes, an attachment, a
+    normal contact and the volume term.
     """
     from deformable_sim import implicit_kernels as ik
     model, ctl, integ, s = _pressed_case(sphere)
     a, w, h = integ.full_set, integ.work, 1e-3
+    tri = model.tri_indices[:1]
+    ctl = dataclasses.replace(ctl)
+    ctl.set_contacts(tri, [[0.2, 0.3, 0.5]], [[0.0, 0.6, 0.8]], 800.0, [1e-3])
     inputs = integ._inputs(ctl)
     bnorm = ik._newton_system(s.particle_q, s.particle_qd, a.nodes, a.node_count, a.springs,
                               a.spring_count, integ._body, inputs, integ._volume, integ._work, h,
@@ -99,12 +103,13 @@ def test_laplacian_product_equals_the_block_product(sphere):
     p = np.zeros_like(w.p)
     p[a.nodes] = np.random.default_rng(1).standard_normal((a.node_count, 3))
     expected = np.zeros_like(p)
+    contacts = inputs[6:10] + (h * h,)
     ik.sym_matvec(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
-                  integ._volume_gradient, kh2, p, expected)
+                  integ._volume_gradient, kh2, *contacts, p, expected)
     w.z[:] = p
     y = np.zeros_like(p)
     pap = ik._matvec_direction(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
-                               integ._volume_gradient, kh2, w.z, 0.0, w.p, y)
+                               integ._volume_gradient, kh2, *contacts, w.z, 0.0, w.p, y)
     rows = a.nodes[:a.node_count]
     scale = np.abs(expected[rows]).max()
     assert np.abs(y[rows] - expected[rows]).max() <= 1e-12 * scale

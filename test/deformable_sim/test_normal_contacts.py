@@ -1,0 +1,271 @@
+"""Normal (penalty) contacts: Control.contact_*, their force and rank-one stiffness in the
+integrators, and Scene contact_springs='penalty'. No timing thresholds.
+"""
+import numpy as np
+import pytest
+
+from deformable_sim import kernels
+from deformable_sim import implicit_kernels as ik
+from deformable_sim.integrators import (NORMAL_CONTACT_KINDS, CompiledImplicitEuler,
+                                        ImplicitEuler, SemiImplicitEuler, make_integrator)
+from deformable_sim.model import Control, Material, State
+from deformable_sim.scene import BodySpec, ContactSprings, Scene, build_body, tool_reaction
+
+RADIUS = 0.05
+DT = 1.0 / 300.0
+
+
+@pytest.fixture(scope='module')
+def model():
+    return build_body(BodySpec(subdivisions=2, size_m=RADIUS),
+                      Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0)))
+
+
+def _top_contact(model, k=2000.0, depth=0.002, hold=(0.0, 0.0, 0.0)):
+    """A control with one normal contact inside the topmost triangle, ``depth`` [m] deep."""
+    q = model.particle_rest_q
+    t = int(np.argmax(q[model.tri_indices].mean(axis=1)[:, 2]))
+    tri = model.tri_indices[t:t + 1]
+    w = np.array([[0.2, 0.3, 0.5]])
+    n = np.array([[0.0, 0.0, 1.0]])
+    offset = depth - (w[0] @ q[tri[0]])[2] * np.ones(1)       # pen(rest) = depth
+    control = Control(np.zeros((model.particle_count, 3)))
+    control.set_contacts(tri, w, n, k, offset, np.array([hold], dtype=float))
+    return control
+
+
+def test_the_contact_force_is_the_penalty_on_the_contact_point(model):
+    control = _top_contact(model, k=1500.0, depth=0.002, hold=(0.01, -0.02, 0.0))
+    q = model.particle_rest_q.copy()
+    f = np.zeros_like(q)
+    kernels.input_forces_add(q, f, kernels.inputs_from_control(
+        control, kernels.no_inputs(model.particle_count)))
+    tri, w = control.contact_nodes[0], control.contact_weight[0]
+    on_point = np.array([0.01, -0.02, -1500.0 * 0.002])       # hold - k pen n
+    np.testing.assert_allclose(f[tri], w[:, None] * on_point[None, :], rtol=1e-12, atol=1e-15)
+    assert np.count_nonzero(np.abs(f).sum(1)) == 3
+    np.testing.assert_allclose(control.contact_forces(q), on_point[None, :], rtol=1e-12)
+    # The force is minus the gradient of 1/2 k pen^2 - hold . x_c: linear in x.
+    moved = q.copy()
+    moved[tri[2], 2] += 1e-4
+    np.testing.assert_allclose(control.contact_forces(moved)[0, 2],
+                               -1500.0 * (0.002 + 0.5 * 1e-4), rtol=1e-12)
+
+
+def test_the_step_matrix_carries_the_contacts_rank_one_stiffness(model):
+    """The Newton matrix with a contact is the one without it plus h^2 k (w w^T) x (n n^T),
+    in the block product (sym_matvec), the diagonal blocks and the Laplacian-form product.
+    """
+    integ = CompiledImplicitEuler(model)
+    a, w, h = integ.full_set, integ.work, DT
+    state = State(model.particle_rest_q.copy(), np.zeros((model.particle_count, 3)))
+    normal = np.array([0.0, 0.6, 0.8])
+    control = _top_contact(model, k=3000.0)
+    control.contact_normal = normal[None, :].copy()
+    rng = np.random.default_rng(3)
+    x = np.zeros((model.particle_count, 3))
+    x[a.nodes] = rng.standard_normal((a.node_count, 3))
+    products = []
+    for ctl in (None, control):
+        inputs = integ._inputs(ctl)
+        ik._newton_system(state.particle_q, state.particle_qd, a.nodes, a.node_count,
+                          a.springs, a.spring_count, integ._body, inputs, integ._volume,
+                          integ._work, h, integ._spring_rows)
+        contacts = inputs[6:10] + (h * h,)
+        y = np.zeros_like(x)
+        ik.sym_matvec(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
+                      integ._volume_gradient, 0.0, *contacts, x, y)
+        w.z[:] = x
+        y2 = np.zeros_like(x)
+        ik._matvec_direction(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
+                             integ._volume_gradient, 0.0, *contacts, w.z, 0.0, w.p, y2)
+        np.testing.assert_allclose(y2, y, rtol=0, atol=1e-12 * np.abs(y).max())
+        products.append((y, w.diag.copy()))
+    tri, wt = control.contact_nodes[0], control.contact_weight[0]
+    s = float(wt @ (x[tri] @ normal))
+    extra = np.zeros_like(x)
+    extra[tri] = (h * h * 3000.0 * s) * wt[:, None] * normal[None, :]
+    np.testing.assert_allclose(products[1][0] - products[0][0], extra, rtol=0,
+                               atol=1e-12 * np.abs(products[0][0]).max())
+    nn = np.outer(normal, normal)
+    for k, node in enumerate(tri):
+        d = h * h * 3000.0 * wt[k] ** 2 * nn
+        got = products[1][1][node] - products[0][1][node]
+        np.testing.assert_allclose(got, [d[0, 0], d[1, 1], d[2, 2], d[0, 1], d[0, 2], d[1, 2]],
+                                   rtol=1e-9, atol=1e-18)
+
+
+@pytest.mark.parametrize('integrator', [
+    lambda m: CompiledImplicitEuler(m, newton_iterations=8, cg_tolerance=1e-12,
+                                    cg_max_iterations=2000, node_order='model'),
+    lambda m: CompiledImplicitEuler(m, newton_iterations=8, cg_tolerance=1e-12,
+                                    cg_max_iterations=2000, node_order='rcm'),
+    lambda m: ImplicitEuler(m, newton_iterations=8, cg_tolerance=1e-12,
+                            cg_max_iterations=2000),
+], ids=['compiled', 'compiled_rcm', 'implicit_euler'])
+def test_one_step_solves_the_contact_at_its_end_configuration(model, integrator):
+    """A stiff contact (10 kN/m on light nodes, 3 mm deep: the step moves the top by
+    3.5 mm): the step's velocities satisfy backward Euler with the contact's force at the
+    end positions (the springs' nonlinearity takes Newton iterations: 1.2e-3 of the push
+    left after 2, 5e-6 after 6).
+    """
+    integ = integrator(model)
+    control = _top_contact(model, k=1e4, depth=0.003)
+    start = State(model.particle_rest_q.copy(), np.zeros((model.particle_count, 3)))
+    end = State(start.particle_q.copy(), start.particle_qd.copy())
+    integ.step(start, end, DT, control)
+    f = np.zeros_like(end.particle_q)
+    kernels.total_forces(end.particle_q, end.particle_qd, f, integ.full_set.nodes,
+                         integ.full_set.node_count, integ.full_set.springs,
+                         integ.full_set.spring_count, integ._body,
+                         integ._inputs(control), integ._scratch)
+    m = model.particle_mass[:, None]
+    residual = m * (end.particle_qd - start.particle_qd) - DT * f
+    push = DT * np.abs(control.contact_forces(start.particle_q)).max()
+    assert np.abs(end.particle_q - start.particle_q).max() > 1e-5      # it moved
+    assert np.abs(residual).max() < 1e-5 * push
+
+
+def test_compiled_and_launch_integrators_agree_with_a_contact(model):
+    control = _top_contact(model, k=2000.0, depth=0.002, hold=(0.05, 0.0, 0.0))
+    runs = []
+    for integ in (CompiledImplicitEuler(model, step_relative=False, node_order='rcm'),
+                  ImplicitEuler(model, newton_iterations=2, cg_tolerance=1e-3,
+                                cg_max_iterations=50)):
+        s = State(model.particle_rest_q.copy(), np.zeros((model.particle_count, 3)))
+        for _ in range(5):
+            integ.step(s, s, DT, control)
+        runs.append((s.particle_q.copy(), integ.stats.external_work_j))
+    disp = np.abs(runs[1][0] - model.particle_rest_q).max()
+    assert disp > 1e-5
+    assert np.abs(runs[0][0] - runs[1][0]).max() <= 1e-9 * disp
+    assert runs[0][1] == pytest.approx(runs[1][1], rel=1e-6)
+
+
+def test_integrators_without_contact_stiffness_refuse_a_contact(model):
+    control = _top_contact(model)
+    s = State(model.particle_rest_q.copy(), np.zeros((model.particle_count, 3)))
+    for kind in ('prefactored_implicit_euler', 'active_region_implicit_euler',
+                 'active_region_semi_implicit_euler'):
+        integ = make_integrator(kind, model)
+        assert not integ.normal_contacts
+        with pytest.raises(ValueError, match=f'{kind} does not take normal contacts.*'
+                                             'compiled_implicit_euler'):
+            integ.step(s, State(s.particle_q.copy(), s.particle_qd.copy()), DT, control)
+    assert {k.value for k in NORMAL_CONTACT_KINDS} >= {'compiled_implicit_euler',
+                                                       'implicit_euler', 'semi_implicit_euler',
+                                                       'compiled_bdf2'}
+
+
+def test_the_explicit_substep_bound_counts_the_contact(model):
+    integ = SemiImplicitEuler(model, max_substeps=None)
+    free = integ.substeps_for(DT, Control(np.zeros((model.particle_count, 3))))
+    stiff = integ.substeps_for(DT, _top_contact(model, k=1e5))
+    assert stiff > free
+
+
+@pytest.mark.parametrize('change, message', [
+    (dict(weights=np.zeros((2, 3))), 'weights must have shape'),
+    (dict(normals=[[0.0, 0.0, 2.0]]), 'unit vectors'),
+    (dict(nodes=[[0, 1, 10 ** 6]]), 'out of range'),
+    (dict(offset=[np.nan]), 'offset must be finite'),
+    (dict(stiffness=-1.0), 'stiffness must be finite and >= 0'),
+])
+def test_set_contacts_refuses_bad_input_and_keeps_what_it_had(model, change, message):
+    control = _top_contact(model)
+    before = control.contact_offset.copy()
+    args = dict(nodes=control.contact_nodes, weights=control.contact_weight,
+                normals=control.contact_normal, stiffness=1.0, offset=[0.0])
+    args.update(change)
+    with pytest.raises(ValueError, match=message):
+        control.set_contacts(**args)
+    np.testing.assert_array_equal(control.contact_offset, before)
+
+
+# --- Scene contact_springs='penalty' -------------------------------------------------------
+
+def _press(model, rate_hz, springs, times, iterations=0):
+    """Tool reaction [N] (T, 3) at ``times`` of a 2 cm/s press 3 mm into the top, then held."""
+    dt = 1.0 / rate_hz
+    scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_springs=springs,
+                  contact_iterations=iterations)
+    stamps, forces = [], []
+    for k in range(int(round(times[-1] / dt))):
+        t = (k + 1) * dt
+        scene.step(np.array([0.0, 0.0, RADIUS + 0.005 - 0.02 * min(t, 0.15)]), None, dt)
+        stamps.append(t)
+        forces.append(tool_reaction(scene.tools[0].control, scene.sim.state.particle_q))
+    forces = np.array(forces)
+    return np.stack([np.interp(times, stamps, forces[:, c]) for c in range(3)], axis=1)
+
+
+def test_a_penalty_contact_brings_a_coarse_step_press_close_to_a_fine_one(model):
+    """Measured on this sphere: the isotropic springs at 300 Hz are 45 % RMS off the same
+    press at 4 kHz, the implicit penalty 12 %; both converge to the same force.
+    """
+    times = np.linspace(0.01, 0.2, 40)
+    fine = _press(model, 4000.0, 'penalty', times)
+    fine_springs = _press(model, 4000.0, 'isotropic', times)
+    scale = np.sqrt((fine ** 2).sum(1).mean())
+
+    def error(forces):
+        return np.sqrt(((forces - fine) ** 2).sum(1).mean()) / scale
+    assert error(fine_springs) < 0.1
+    springs, penalty = (error(_press(model, 300.0, s, times)) for s in ('isotropic', 'penalty'))
+    assert penalty < 0.4 * springs
+
+
+def test_a_penalty_contact_is_the_coupling_force_where_it_was_set(model):
+    """The body's total force at the positions the contact was solved on is the
+    coupling's k_c (device - proxy), also while friction holds the proxy off the normal;
+    the tool's reaction is its opposite, and the contacts are along their normals.
+    """
+    scene = Scene(model, coupling_stiffness_n_per_m=2000.0, contact_springs='penalty')
+    scene.set_friction(0.8, 0.6)
+    device = np.array([0.0, 0.0, RADIUS + 0.002])
+    for k in range(23):
+        device = device + (np.array([0.0, 0.0, -1e-4]) if k < 20 else np.array([5e-5, 0, 0]))
+        q = scene.sim.state.particle_q.copy()
+        reply = scene.step(device, None, DT)
+        tool = scene.tools[0]
+        assert tool.control.attach_nodes.size == 0
+    assert reply.in_contact and tool.contact.friction.sticking
+    np.testing.assert_allclose(tool.control.contact_forces(q).sum(0), -reply.force_device,
+                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(tool_reaction(tool.control, q), reply.force_device, rtol=1e-9,
+                               atol=1e-12)
+    across = reply.force_device - (reply.force_device @ tool.control.contact_normal[0]) \
+        * tool.control.contact_normal[0]
+    assert np.linalg.norm(across) > 0.05 * np.linalg.norm(reply.force_device)   # the hold
+    assert scene.describe()['contact_springs'] == 'penalty'
+
+
+def test_a_penalty_scene_in_free_space_steps_as_the_default(model):
+    runs = []
+    for springs in ('isotropic', 'penalty'):
+        scene = Scene(model, contact_springs=springs)
+        for _ in range(5):
+            reply = scene.step(np.array([0.0, 0.0, RADIUS + 0.02]), None, DT)
+        assert not reply.in_contact
+        runs.append(scene.sim.state.particle_q.copy())
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_a_penalty_scene_refuses_an_integrator_without_contact_stiffness(model):
+    with pytest.raises(ValueError, match="contact_springs 'penalty' needs.*prefactored"):
+        Scene(model, integrator='prefactored_implicit_euler', contact_springs='penalty')
+    assert ContactSprings('penalty') is ContactSprings.PENALTY
+
+
+def test_two_tools_penalty_contacts_add_up_and_each_feels_its_own(model):
+    scene = Scene(model, tool_names=('a', 'b'), coupling_stiffness_n_per_m=1e4,
+                  contact_springs='penalty')
+    left = np.array([-(RADIUS + 0.003), 0.0, 0.0])
+    for _ in range(20):
+        replies = scene.step_tools([(left, None), (-left, None)], DT)
+    a, b = scene.tools
+    assert a.control.contact_nodes.shape[0] and b.control.contact_nodes.shape[0]
+    merged = scene.sim.control
+    assert merged.contact_nodes.shape[0] == (a.control.contact_nodes.shape[0]
+                                             + b.control.contact_nodes.shape[0])
+    assert replies[0].force_device[0] < 0.0 < replies[1].force_device[0]
