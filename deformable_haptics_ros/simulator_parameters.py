@@ -237,7 +237,10 @@ PARAMETERS = {
         'fixed for the step, which also holds the nodes back across the contact normal '
         '(a drag of about penalty x dt that grows with the step); normal: the targets follow '
         "each node's predicted motion across the normal (a frictionless slide is not held "
-        'back: benchmarks transparency --contact-springs)', choices=ContactSprings),
+        'back: benchmarks transparency --contact-springs); penalty: no springs, each '
+        "contact's own penalty, implicit in the step and along the normal only (at 300 Hz "
+        'a press on the sphere 12 % RMS off the same at 4 kHz, against 45 % isotropic)',
+        choices=ContactSprings),
     'tool.contact_model_stiffness': Param(
         'one_step', "the tissue stiffness K_local in each reply's contact model "
         '(haptic/contact): one_step: the backward-Euler matrix over one step (mass and '

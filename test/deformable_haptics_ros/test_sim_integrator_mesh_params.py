@@ -71,6 +71,21 @@ def test_contact_springs_and_contact_model_stiffness_reach_the_scene():
     assert reply.in_contact and reply.contact is not None
 
 
+@pytest.mark.parametrize('integrator', ['compiled_implicit_euler', 'compiled_bdf2',
+                                        'implicit_euler', 'semi_implicit_euler'])
+def test_penalty_contacts_reach_the_scene_with_every_node_integrator(integrator):
+    scene = scene_from(_params(subdivisions=1, integrator=integrator,
+                               **{'tool.contact_springs': 'penalty'}))
+    assert scene.contact_springs is ContactSprings.PENALTY
+    for _ in range(3):
+        reply = scene.step(np.array([0.0, 0.0, 0.05]), None, 1.0 / 300.0)
+    assert reply.in_contact and reply.contact is not None
+    assert reply.contact.tissue_stiffness_n_per_m[2, 2] > 0.0
+    control = scene.tools[0].control
+    assert control.contact_nodes.shape[0] and control.attach_nodes.size == 0
+    assert reply.force_device[2] > 0.0                      # pushed out of the top
+
+
 @pytest.mark.parametrize('name, bad', [('mesh_repair', 'fix_everything'), ('mesh_parts', 'all'),
                                        ('integrator', 'prefactored'),
                                        ('tool.contact_springs', 'sideways'),
