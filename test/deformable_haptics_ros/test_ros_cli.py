@@ -6,7 +6,11 @@ temporary workspace; then for each backend (the installed executables under
 rclpy, and the same executables forced onto Cyclone DDS with
 ``DEFORMABLE_HAPTICS_BACKEND=cyclonedds``) the simulator and the bridge are
 started with ``ros2 run`` and inspected with ``ros2 node/topic/service/param``
-in their own ROS domain.
+in their own ROS domain. The tests that start nodes of their own (the SIGTERM/SIGINT
+exits, the launch) each get a domain of their own as well: the module's ``nodes``
+(the last backend's) still run in the module's domain until the module ends. Every
+process group a test starts is gone when the test ends, passed or failed
+(:func:`launch_helpers.stop_process_group`).
 """
 import os
 import pathlib
@@ -21,6 +25,7 @@ import pytest
 import yaml
 
 import node_processes
+from launch_helpers import stop_process_group
 from ros_required import require_ros
 from repo_paths import REPO
 
@@ -94,8 +99,13 @@ def install(tmp_path_factory):
     return prefix
 
 
-def _env(backend: str) -> dict:
-    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+def _own_domain(key: str) -> str:
+    """A domain (in DOMAIN's range, apart from it and every other key's) for one test."""
+    return str(node_processes.domain_for(f'{__name__}::{key}', base=10, span=80))
+
+
+def _env(backend: str, domain: str = DOMAIN) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
     env.pop('ROS_LOCALHOST_ONLY', None)
     if backend == 'cyclonedds':
@@ -105,18 +115,31 @@ def _env(backend: str) -> dict:
     return env
 
 
-def _sh(install, cmd: str, backend: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
-    """Run ``cmd`` in bash with the workspace sourced on top of the underlay."""
-    return subprocess.run(['bash', '-c', f'source "{install}/setup.bash" && {cmd}'],
-                          env=_env(backend), capture_output=True, text=True, timeout=timeout)
+def _sh(install, cmd: str, backend: str, timeout: float = 60.0,
+        domain: str = DOMAIN) -> subprocess.CompletedProcess:
+    """Run ``cmd`` in bash with the workspace sourced on top of the underlay.
+
+    In a session of its own: on a timeout (subprocess.TimeoutExpired, raised) or any
+    other exit the whole group goes, not just bash (a ``ros2`` CLI left behind).
+    """
+    proc = subprocess.Popen(['bash', '-c', f'source "{install}/setup.bash" && {cmd}'],
+                            env=_env(backend, domain), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except BaseException:
+        stop_process_group(proc, signal.SIGKILL, timeout_s=5.0)
+        proc.communicate()
+        raise
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 class Running:
     """The two nodes started with ``ros2 run``, each in its own session."""
 
-    def __init__(self, install, backend: str, logdir: pathlib.Path):
+    def __init__(self, install, backend: str, logdir: pathlib.Path, domain: str = DOMAIN):
         share = install / 'deformable_haptics' / 'share' / 'deformable_haptics' / 'config'
-        self.install, self.backend = install, backend
+        self.install, self.backend, self.domain = install, backend, domain
         self.summaries = {'simulator': logdir / f'{backend}_simulator.json',
                           'haptic_bridge': logdir / f'{backend}_bridge.json'}
         self.logs = {k: logdir / f'{backend}_{k}.log' for k in self.summaries}
@@ -132,7 +155,7 @@ class Running:
             self.procs[name] = subprocess.Popen(
                 ['bash', '-c', f'source "{install}/setup.bash" && exec ros2 run '
                  f'deformable_haptics {name} --ros-args {extra}'],
-                env=_env(backend), stdout=log, stderr=subprocess.STDOUT,
+                env=_env(backend, domain), stdout=log, stderr=subprocess.STDOUT,
                 start_new_session=True)
 
     def log(self, name: str) -> str:
@@ -157,7 +180,8 @@ class Running:
         while time.monotonic() < deadline:
             for name, proc in self.procs.items():
                 assert proc.poll() is None, f'{name} exited early:\n{self.log(name)[-3000:]}'
-            out = _sh(self.install, 'ros2 node list --no-daemon', self.backend).stdout.split()
+            out = _sh(self.install, 'ros2 node list --no-daemon', self.backend,
+                      domain=self.domain).stdout.split()
             if '/simulator' in out and '/haptic_bridge' in out and 'ready' in self.log(
                     'simulator'):
                 return
@@ -166,17 +190,14 @@ class Running:
                              + self.log('simulator')[-2000:])
 
     def stop(self, sig=signal.SIGINT) -> dict:
-        codes = {}
-        for name, proc in self.procs.items():
-            if proc.poll() is None:
-                os.killpg(proc.pid, sig)
-        for name, proc in self.procs.items():
+        """Signal both groups, then end each (SIGKILL after 30 s); the exit codes."""
+        for proc in self.procs.values():
             try:
-                codes[name] = proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                codes[name] = proc.wait()
-        return codes
+                os.killpg(proc.pid, sig)        # what is left of the group, if anything
+            except ProcessLookupError:
+                pass
+        return {name: stop_process_group(proc, None, timeout_s=30.0)
+                for name, proc in self.procs.items()}
 
 
 def _declared(config: str, node: str) -> set:
@@ -253,12 +274,16 @@ def test_param_get_describe_dump(nodes):
     assert 'ros__parameters' in data['/simulator']
 
 
-def _bridge_diag(nodes, key: str) -> str:
-    """One value of the bridge's servo-loop status on /diagnostics (the next one published)."""
+def _bridge_diag(nodes, key: str, *, domain: str = DOMAIN, timeout: float = 60.0) -> str:
+    """One value of the bridge's servo-loop status on /diagnostics (the next one published).
+
+    ``nodes``: anything with ``install`` and ``backend`` (a Running). Raises
+    subprocess.TimeoutExpired when none comes within ``timeout``.
+    """
     out = _sh(nodes.install, 'ros2 topic echo --once --no-daemon /diagnostics '
               'diagnostic_msgs/msg/DiagnosticArray --field status --full-length '
               '--filter "any(\'servo loop\' in s.name for s in m)"',
-              nodes.backend, timeout=60)
+              nodes.backend, timeout=timeout, domain=domain)
     for match in re.finditer(r"key='([^']*)', value='([^']*)'", out.stdout):
         if match.group(1) == key:
             return match.group(2)
@@ -297,7 +322,7 @@ def test_param_set_live_changes_behaviour_and_read_only_is_refused(nodes):
 
 @pytest.mark.parametrize('backend', ['rclpy', 'cyclonedds'])
 def test_sigterm_and_sigint_are_normal_exits(install, backend, tmp_path):
-    running = Running(install, backend, tmp_path)
+    running = Running(install, backend, tmp_path, _own_domain(f'sigterm_{backend}'))
     try:
         running.wait_ready()
         time.sleep(2.0)          # timers, replies and mesh publishing are all running
@@ -314,30 +339,60 @@ def test_sigterm_and_sigint_are_normal_exits(install, backend, tmp_path):
         assert running.summaries[name].exists(), f'{name} wrote no summary'
 
 
+class Launched:
+    """``ros2 launch deformable_haptics teleop.launch.py`` in a session (group) of its own."""
+
+    def __init__(self, install, backend: str, domain: str, log: pathlib.Path, *launch_args):
+        self.install, self.backend, self.log_path = install, backend, log
+        with open(log, 'w') as out:          # the launch holds its own descriptor
+            self.proc = subprocess.Popen(
+                ['bash', '-c', f'source "{install}/setup.bash" && exec ros2 launch '
+                 f'deformable_haptics teleop.launch.py {" ".join(launch_args)}'],
+                env=_env(backend, domain), stdout=out, stderr=subprocess.STDOUT,
+                start_new_session=True)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors='replace')
+
+
+def _bridge_params_starting_on_reply(install, path: pathlib.Path) -> pathlib.Path:
+    """The installed haptic_bridge.yaml with ``mock.start_on_reply: true``, written to path.
+
+    The mock press is a few seconds of scripted motion from the bridge's start; the
+    simulator answers only once its kernels are compiled (seconds to minutes), so
+    with the default (false) the press is over before the first reply and no force
+    ever comes. Held at its start until the first reply, it presses a running simulator.
+    """
+    share = install / 'deformable_haptics' / 'share' / 'deformable_haptics' / 'config'
+    data = yaml.safe_load((share / 'haptic_bridge.yaml').read_text())
+    data['haptic_bridge']['ros__parameters']['mock']['start_on_reply'] = True
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 @pytest.mark.parametrize('backend', ['rclpy', 'cyclonedds'])
 def test_launch_press_gives_a_contact_force(install, backend, tmp_path):
-    summary = tmp_path / 'bridge.json'
-    proc = subprocess.Popen(
-        ['bash', '-c', f'source "{install}/setup.bash" && exec ros2 launch deformable_haptics '
-         f'teleop.launch.py scenario:=press bridge_summary_path:={summary}'],
-        env=_env(backend), stdout=open(tmp_path / 'launch.log', 'w'), stderr=subprocess.STDOUT,
-        start_new_session=True)
+    domain = _own_domain(f'launch_{backend}')
+    params = _bridge_params_starting_on_reply(install, tmp_path / 'haptic_bridge.yaml')
+    launched = Launched(install, backend, domain, tmp_path / 'launch.log', 'scenario:=press',
+                        f'bridge_params:={params}')
+    proc, peak = launched.proc, 0.0
     try:
         deadline = time.monotonic() + READY_TIMEOUT_S
-        peak = 0.0
         while time.monotonic() < deadline and proc.poll() is None:
-            text = _sh(install, 'ros2 topic echo --once --no-daemon /diagnostics '
-                       'diagnostic_msgs/msg/DiagnosticArray --field status --full-length',
-                       backend, timeout=30).stdout
-            m = re.search(r"key='peak_force_n', value='([^']*)'", text)
-            if m and float(m.group(1)) > 0.0:
-                peak = float(m.group(1))
+            # The bridge's own status (the simulator publishes on /diagnostics too); none
+            # within the timeout (both nodes still starting) is asked again, not a failure.
+            try:
+                value = _bridge_diag(launched, 'peak_force_n', domain=domain, timeout=30)
+            except subprocess.TimeoutExpired:
+                continue
+            if value and float(value) > 0.0:
+                peak = float(value)
                 break
             time.sleep(1.0)
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-        code = proc.wait(timeout=60)
-    log = (tmp_path / 'launch.log').read_text(errors='replace')
+        # SIGINT to the group (as Ctrl-C), then SIGKILL to whatever is left of it.
+        code = stop_process_group(proc, signal.SIGINT, timeout_s=60.0)
+    log = launched.log()
     assert peak > 0.0, f'no contact force from the default press:\n{log[-3000:]}'
     assert code == 0, f'ros2 launch exit {code}:\n{log[-3000:]}'
