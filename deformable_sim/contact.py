@@ -470,19 +470,21 @@ class ToolContact:
         return p, count
 
     def _set_normal_contacts(self, tri, q, device, proxy, count: int, control: Control) -> None:
-        """The update's contacts as normal contacts of ``control`` (see :meth:`update`)."""
+        """The update's contacts as point contacts of ``control`` (see :meth:`update`)."""
         bary = self._hit_bary[:count]
         normal = self._hit_normal[:count]
         pen = np.maximum(self._hit_pen[:count], 0.0)
         point = np.einsum('ck,ckd->cd', bary, q[tri])
-        offset = pen - np.einsum('cd,cd->c', normal, point)       # pen = offset + n . x_c
+        target = point - pen[:, None] * normal            # out of the tool, into the body
         # The body's force at q is k_c (device - proxy); the penalty gives -k_p pen n of it.
         rest = self.k_coupling * (device - proxy) + self.k_contact * (pen @ normal)
         total = float(pen.sum())
         share = pen / total if total > 0.0 else np.full(count, 1.0 / count)
+        sticking = self.friction is not None and self.friction.sticking
         control.clear_attachments()
-        control.set_contacts(tri, bary, normal, self.k_contact, offset,
-                             share[:, None] * rest[None, :])
+        control.set_contacts(tri, bary, normal, self.k_contact, target,
+                             share[:, None] * rest[None, :],
+                             tangential_stiffness=self.k_contact if sticking else 0.0)
 
     def update(self, device_point, q: np.ndarray, control: Control,
                qd: np.ndarray | None = None, dt: float = 0.0, *,
@@ -504,10 +506,12 @@ class ToolContact:
             normal_contacts: instead of springs, give the body each contact itself
                 (:meth:`Control.set_contacts`): its penalty k_p pen(x) n on the touched
                 triangle at the configuration the step solves for, stiff only along the
-                normal (rank one, k_p b b^T (x) n n^T), plus a force fixed for the step
-                (the hold) that makes the body's total force at ``q`` equal the
-                coupling's k_c (device - proxy): friction's hold across the normal, and
-                whatever of the proxy's pull the penalty does not carry.
+                normal (rank one, k_p b b^T (x) n n^T) while the tool slides, also
+                across it (k_p b b^T (x) I: the contact point held where it is) while
+                friction sticks; plus a force fixed for the step (the hold) that makes
+                the body's total force at ``q`` equal the coupling's k_c (device -
+                proxy): friction's force across the normal, and whatever of the proxy's
+                pull the penalty does not carry.
 
         Returns:
             The contact result (proxy, reaction force, ...).

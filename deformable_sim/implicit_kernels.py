@@ -227,46 +227,61 @@ def attachments_diagonal_add(attach_nodes, attach_stiffness, h2, diag, base):
 
 
 @nb.njit(**JIT_FAST)
-def contacts_diagonal_add(cn, cw, cnorm, ck, h2, diag):
-    """diag[i] += h^2 k_c w_k^2 n n^T for each normal contact c and each of its nodes
-    i = cn[c, k] (cn, cw, cnorm, ck: the contacts' nodes, weights, normals, stiffness).
+def contacts_diagonal_add(cn, cw, cnorm, ck, ckt, h2, diag):
+    """diag[i] += h^2 w_k^2 (k_t I + (k_n - k_t) n n^T) for each point contact c and each of
+    its nodes i = cn[c, k] (cn, cw, cnorm, ck, ckt: the contacts' nodes, weights, normals,
+    k_n and k_t).
     """
     for c in range(cn.shape[0]):
         n0 = cnorm[c, 0]
         n1 = cnorm[c, 1]
         n2 = cnorm[c, 2]
         for k in range(3):
-            d = h2 * ck[c] * cw[c, k] * cw[c, k]
-            sym_add(diag, cn[c, k], (d * n0 * n0, d * n1 * n1, d * n2 * n2, d * n0 * n1,
-                                     d * n0 * n2, d * n1 * n2))
+            s = h2 * cw[c, k] * cw[c, k]
+            t = s * ckt[c]
+            a = s * (ck[c] - ckt[c])
+            sym_add(diag, cn[c, k], (t + a * n0 * n0, t + a * n1 * n1, t + a * n2 * n2,
+                                     a * n0 * n1, a * n0 * n2, a * n1 * n2))
 
 
 @nb.njit(**JIT_FAST)
-def contacts_times(cn, cw, cnorm, ck, h2, x, y, off_diagonal):
-    """y += h^2 sum_c k_c (w w^T) (x) (n n^T) x over the normal contacts (off_diagonal:
-    without the node's own block, which :func:`contacts_diagonal_add` put in the diagonal).
-    Returns x . (the added product) (0 with off_diagonal).
+def contacts_times(cn, cw, cnorm, ck, ckt, h2, x, y, off_diagonal):
+    """y += h^2 sum_c (w w^T) (x) (k_t I + (k_n - k_t) n n^T) x over the point contacts
+    (off_diagonal: without each node's own block, which :func:`contacts_diagonal_add` put
+    in the diagonal). Returns x . (the added product) (0 with off_diagonal).
     """
     xax = 0.0
     for c in range(cn.shape[0]):
         n0 = cnorm[c, 0]
         n1 = cnorm[c, 1]
         n2 = cnorm[c, 2]
-        s = 0.0
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
         for k in range(3):
             i = cn[c, k]
-            s += cw[c, k] * (n0 * x[i, 0] + n1 * x[i, 1] + n2 * x[i, 2])
-        g = h2 * ck[c]
-        xax += g * s * s
+            w = cw[c, k]
+            s0 += w * x[i, 0]
+            s1 += w * x[i, 1]
+            s2 += w * x[i, 2]
+        t = h2 * ckt[c]
+        a = h2 * (ck[c] - ckt[c])
         for k in range(3):
             i = cn[c, k]
-            sk = s
+            w = cw[c, k]
+            u0 = s0
+            u1 = s1
+            u2 = s2
             if off_diagonal:
-                sk -= cw[c, k] * (n0 * x[i, 0] + n1 * x[i, 1] + n2 * x[i, 2])
-            u = g * cw[c, k] * sk
-            y[i, 0] += u * n0
-            y[i, 1] += u * n1
-            y[i, 2] += u * n2
+                u0 -= w * x[i, 0]
+                u1 -= w * x[i, 1]
+                u2 -= w * x[i, 2]
+            an = a * (n0 * u0 + n1 * u1 + n2 * u2)
+            y[i, 0] += w * (t * u0 + an * n0)
+            y[i, 1] += w * (t * u1 + an * n1)
+            y[i, 2] += w * (t * u2 + an * n2)
+        sn = n0 * s0 + n1 * s1 + n2 * s2
+        xax += t * (s0 * s0 + s1 * s1 + s2 * s2) + a * sn * sn
     return 0.0 if off_diagonal else xax
 
 
@@ -488,7 +503,7 @@ def diagonal_blocks(nodes, node_count, springs, spring_count, body, inputs, h, w
         sym_set_isotropic(diag, i, d)
     attachments_diagonal_add(inp.attach_nodes, inp.attach_stiffness, h2, diag, base)
     contacts_diagonal_add(inp.contact_nodes, inp.contact_weight, inp.contact_normal,
-                          inp.contact_stiffness, h2, diag)
+                          inp.contact_stiffness, inp.contact_tangential_stiffness, h2, diag)
     for s in range(spring_count):
         b = block_entries(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3], sb[s, 4])
         sym_add(diag, springs.si[s], b)
@@ -499,12 +514,12 @@ def diagonal_blocks(nodes, node_count, springs, spring_count, body, inputs, h, w
 
 @nb.njit(**JIT_FAST)
 def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck,
-               h2, x, y):
+               ckt, h2, x, y):
     """y <- A x on the listed rows. Rows of x that are not listed must be zero.
 
     A is read from work.diag and work.spring_blocks; kh2 > 0 adds the rank-one volume
-    term h^2 kappa g g^T (g = gvol = dV/dx); cn, cw, cnorm, ck (the normal contacts'
-    nodes, weights, normals, stiffness) the contacts' off-diagonal blocks.
+    term h^2 kappa g g^T (g = gvol = dV/dx); cn, cw, cnorm, ck, ckt (the point contacts'
+    nodes, weights, normals, k_n, k_t) the contacts' off-diagonal blocks.
     """
     springs = SpringArrays(*springs)
     work = NewtonWork(*work)
@@ -536,7 +551,7 @@ def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, cn, cw
         y[j, 1] -= u1
         y[j, 2] -= u2
     if cn.shape[0]:
-        contacts_times(cn, cw, cnorm, ck, h2, x, y, True)
+        contacts_times(cn, cw, cnorm, ck, ckt, h2, x, y, True)
     if kh2 > 0.0:
         gx = kh2 * dot(nodes, node_count, gvol, x)
         for t in range(node_count):
@@ -547,8 +562,8 @@ def sym_matvec(nodes, node_count, springs, spring_count, work, gvol, kh2, cn, cw
 
 
 @nb.njit(**JIT_FAST)
-def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, h2, tol,
-            max_iter):
+def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, ckt, h2,
+            tol, max_iter):
     """Block-Jacobi PCG for A work.dv = work.rhs on the listed rows (dv: the warm start;
     A: :func:`sym_matvec`'s).
 
@@ -565,8 +580,8 @@ def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm,
     if bnorm == 0.0 or not math.isfinite(bnorm):
         restart_from_zero(nodes, count, b, x, r)
         return 0, 0.0 if bnorm == 0.0 else bnorm
-    sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, h2, x,
-               ap)
+    sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, ckt,
+               h2, x, ap)
     rnorm = residual(nodes, count, b, ap, r)
     if not rnorm < bnorm:
         # The warm start is worse than zero (or non-finite): start from zero.
@@ -580,8 +595,8 @@ def sym_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm,
     it = 0
     while it < max_iter:
         it += 1
-        sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, h2,
-                   p, ap)
+        sym_matvec(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck,
+                   ckt, h2, p, ap)
         pap = dot(nodes, count, p, ap)
         if not (pap > 0.0 and math.isfinite(pap)):
             break
@@ -710,7 +725,7 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
     Writes work.qk = q + h qd, work.f (the total force [N] at (qk, qd)), work.spring_blocks,
     work.diag and work.dinv (:func:`spring_blocks`, :func:`diagonal_blocks`), work.base
     (the isotropic part m (1 + h alpha) + (h beta + h^2) K_i + h^2 k_attach of each
-    diagonal block, which the Laplacian-form product reads; the normal contacts' blocks are
+    diagonal block, which the Laplacian-form product reads; the point contacts' blocks are
     in diag, not in base) and work.rhs = h f - M (qd - v0)
     (:func:`momentum_residual`). Returns |rhs|.
     """
@@ -751,7 +766,7 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
         sym_set_isotropic(diag, i, d)
     attachments_diagonal_add(inp.attach_nodes, inp.attach_stiffness, h2, diag, base)
     contacts_diagonal_add(inp.contact_nodes, inp.contact_weight, inp.contact_normal,
-                          inp.contact_stiffness, h2, diag)
+                          inp.contact_stiffness, inp.contact_tangential_stiffness, h2, diag)
     si = springs.si
     sj = springs.sj
     rl = springs.rest_length
@@ -837,11 +852,11 @@ def _residual_and_inverse(nodes, count, qd, mass, h, w):
 
 @nb.njit(**JIT_FAST)
 def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck,
-                      h2, z, beta, p, y):
+                      ckt, h2, z, beta, p, y):
     """p <- z + beta p, then y <- A p in the Laplacian form; returns p . A p.
 
     (A p)_i = base_i p_i + sum over springs s at i of B_s (p_i - p_j) + h^2 kappa g_i (g . p)
-    + the normal contacts' rank-one terms (:func:`contacts_times`): the same product as
+    + the point contacts' rank-one terms (:func:`contacts_times`): the same product as
     :func:`sym_matvec` (whose diagonal block is base_i I plus the blocks B_s of the springs
     at i and the contacts' own blocks) with one block per spring. p . A p is summed in the
     passes (no separate dot product). Rows of p that are not listed must be zero.
@@ -884,7 +899,7 @@ def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, 
         y[j, 2] -= u2
         pap += d0 * u0 + d1 * u1 + d2 * u2
     if cn.shape[0]:
-        pap += contacts_times(cn, cw, cnorm, ck, h2, p, y, False)
+        pap += contacts_times(cn, cw, cnorm, ck, ckt, h2, p, y, False)
     if kh2 > 0.0:
         gx = kh2 * gp
         for t in range(count):
@@ -952,8 +967,8 @@ def _start(nodes, count, w, from_zero):
 
 
 @nb.njit(**JIT_FAST)
-def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, h2, tol,
-              max_iter, ref_norm, bnorm, warm):
+def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, ckt, h2,
+              tol, max_iter, ref_norm, bnorm, warm):
     """:func:`sym_pcg` (the same iterates, to rounding) on the system
     :func:`_newton_system` built: two node passes and one spring pass per iteration.
 
@@ -974,7 +989,7 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnor
     if warm:
         # A x into ap (p <- x on the way; _start zeroes p again).
         _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm,
-                          ck, h2, w.dv, 0.0, w.p, w.ap)
+                          ck, ckt, h2, w.dv, 0.0, w.p, w.ap)
         rnorm, rz = _start(nodes, count, w, False)
         if not rnorm < bnorm:
             # The warm start is worse than zero (or non-finite): start from zero.
@@ -988,7 +1003,7 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnor
     while it < max_iter:
         it += 1
         pap = _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw,
-                                cnorm, ck, h2, w.z, beta, w.p, w.ap)
+                                cnorm, ck, ckt, h2, w.z, beta, w.p, w.ap)
         if not (pap > 0.0 and math.isfinite(pap)):
             break
         rnorm, rz_new = _update_precondition(nodes, count, rz / pap, w.p, w.ap, w.dv, w.r,
@@ -1046,7 +1061,8 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
             first_norm = bnorm
         it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2,
                             inp.contact_nodes, inp.contact_weight, inp.contact_normal,
-                            inp.contact_stiffness, h * h, tol, max_iter,
+                            inp.contact_stiffness, inp.contact_tangential_stiffness, h * h,
+                            tol, max_iter,
                             first_norm if k > 0 else 0.0, bnorm, k == 0)
         total_it += it
         if it >= max_iter and res > tol:

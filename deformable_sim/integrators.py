@@ -165,9 +165,9 @@ class Integrator:
         self._volume = tuple(kernels.volume_term(model))
         self._volume_gradient = self._volume[3]
         self._no_inputs = kernels.no_inputs(n)
-        # The normal contacts' terms of an implicit step's product (nodes, weights,
-        # normals, k, h^2), set at each step.
-        self._contacts = self._no_inputs[6:10] + (0.0,)
+        # The point contacts' terms of an implicit step's product (nodes, weights,
+        # normals, k_n, k_t, h^2), set at each step.
+        self._contacts = self._no_inputs[6:11] + (0.0,)
         free = np.flatnonzero(~model.particle_fixed).astype(self.springs.si.dtype)
         self.full_set = ActiveSet(np.ascontiguousarray(free), int(free.shape[0]),
                                   tuple(self.springs), int(self.springs.si.shape[0]))
@@ -250,8 +250,9 @@ def _max_attachment_rate(att_nodes, att_k, inv_mass):
 
 @nb.njit(cache=True, nogil=True)
 def _max_contact_rate(nodes, weight, stiffness, inv_mass):
-    """A bound on the normal contacts' k / m [1/s^2]: max over contacts c and their nodes i
-    of k_c w_i (sum_j w_j) / m_i (Gershgorin on the rank-one block row).
+    """A bound on the point contacts' k / m [1/s^2]: max over contacts c and their nodes i
+    of k_c w_i (sum_j w_j) / m_i (Gershgorin on the rank-one block row; k_c the larger of
+    k_n and k_t).
     """
     w = 0.0
     for c in range(nodes.shape[0]):
@@ -319,7 +320,8 @@ class SemiImplicitEuler(Integrator):
             w_att2 = _max_attachment_rate(control.attach_nodes, control.attach_stiffness,
                                           inv_mass) \
                 + _max_contact_rate(control.contact_nodes, control.contact_weight,
-                                    control.contact_stiffness, inv_mass)
+                                    np.maximum(control.contact_stiffness,
+                                               control.contact_tangential_stiffness), inv_mass)
             stable = 2.0 / math.sqrt(w_model * w_model + w_att2) if w_att2 > 0 else stable
         return explicit_substeps(dt, stable, self.safety)
 
@@ -465,8 +467,8 @@ class ImplicitEuler(Integrator):
         a = self._active_set(state_out, inputs)
         q, qd, w = state_out.particle_q, state_out.particle_qd, self.work
         kh2 = h * h * self.model.volume_stiffness
-        # The normal contacts' terms of the product (nodes, weights, normals, k, h^2).
-        self._contacts = inputs[6:10] + (h * h,)
+        # The point contacts' terms of the product (nodes, weights, normals, k_n, k_t, h^2).
+        self._contacts = inputs[6:11] + (h * h,)
         ik.copy_rows(a.nodes, a.node_count, qd, w.v0)
         np.copyto(w.qk, q)      # nodes that do not move are read at their positions
         total_it, capped, res, done = 0, 0, 0.0, 0

@@ -102,9 +102,10 @@ class Inputs(NamedTuple):
         attach_nodes: nodes tied to targets by zero-rest-length springs, (A,) int64.
         attach_target: targets [m], (A, 3).
         attach_stiffness: stiffness [N/m], (A,).
-        contact_nodes, contact_weight, contact_normal, contact_stiffness, contact_offset,
-        contact_hold: the normal (penalty) contacts, (C, 3), (C, 3), (C, 3), (C,), (C,),
-            (C, 3) (:class:`~deformable_sim.model.Control`).
+        contact_nodes, contact_weight, contact_normal, contact_stiffness,
+        contact_tangential_stiffness, contact_target, contact_hold: the point (penalty)
+            contacts, (C, 3), (C, 3), (C, 3), (C,), (C,), (C, 3), (C, 3)
+            (:class:`~deformable_sim.model.Control`).
     """
 
     force: np.ndarray
@@ -117,7 +118,8 @@ class Inputs(NamedTuple):
     contact_weight: np.ndarray
     contact_normal: np.ndarray
     contact_stiffness: np.ndarray
-    contact_offset: np.ndarray
+    contact_tangential_stiffness: np.ndarray
+    contact_target: np.ndarray
     contact_hold: np.ndarray
 
 
@@ -171,12 +173,14 @@ def no_inputs(particle_count: int) -> tuple:
     empty = np.zeros(0, dtype=np.int64)
     return tuple(Inputs(np.zeros((particle_count, 3)), empty, False, empty, np.zeros((0, 3)),
                         np.zeros(0), np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3)),
-                        np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3))))
+                        np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3)),
+                        np.zeros((0, 3))))
 
 
 def _contacts_of(control) -> tuple:
     return (control.contact_nodes, control.contact_weight, control.contact_normal,
-            control.contact_stiffness, control.contact_offset, control.contact_hold)
+            control.contact_stiffness, control.contact_tangential_stiffness,
+            control.contact_target, control.contact_hold)
 
 
 def inputs_from_control(control, none: tuple) -> tuple:
@@ -326,29 +330,39 @@ def input_forces_add(q, f, inputs):
         f[i, 1] += k * (target[a, 1] - q[i, 1])
         f[i, 2] += k * (target[a, 2] - q[i, 2])
     contact_forces_add(q, f, inputs.contact_nodes, inputs.contact_weight, inputs.contact_normal,
-                       inputs.contact_stiffness, inputs.contact_offset, inputs.contact_hold)
+                       inputs.contact_stiffness, inputs.contact_tangential_stiffness,
+                       inputs.contact_target, inputs.contact_hold)
 
 
 @nb.njit(**JIT_FAST)
-def contact_force(q, c, nodes, weight, normal, stiffness, offset, hold):
-    """Normal contact c's force on its contact point [N]: hold_c - k_c pen_c n_c
-    (:class:`~deformable_sim.model.Control`). Returns (fx, fy, fz).
+def contact_force(q, c, nodes, weight, normal, k_n, k_t, target, hold):
+    """Point contact c's force on its contact point [N]: hold + k_t (t - x_c)
+    + (k_n - k_t) n n . (t - x_c) (:class:`~deformable_sim.model.Control`).
+    Returns (fx, fy, fz).
     """
-    pen = offset[c]
+    g0 = target[c, 0]
+    g1 = target[c, 1]
+    g2 = target[c, 2]
     for k in range(3):
         i = nodes[c, k]
-        pen += weight[c, k] * (normal[c, 0] * q[i, 0] + normal[c, 1] * q[i, 1]
-                               + normal[c, 2] * q[i, 2])
-    s = stiffness[c] * pen
-    return (hold[c, 0] - s * normal[c, 0], hold[c, 1] - s * normal[c, 1],
-            hold[c, 2] - s * normal[c, 2])
+        w = weight[c, k]
+        g0 -= w * q[i, 0]
+        g1 -= w * q[i, 1]
+        g2 -= w * q[i, 2]
+    n0 = normal[c, 0]
+    n1 = normal[c, 1]
+    n2 = normal[c, 2]
+    kt = k_t[c]
+    a = (k_n[c] - kt) * (n0 * g0 + n1 * g1 + n2 * g2)
+    return (hold[c, 0] + kt * g0 + a * n0, hold[c, 1] + kt * g1 + a * n1,
+            hold[c, 2] + kt * g2 + a * n2)
 
 
 @nb.njit(**JIT_FAST)
-def contact_forces_add(q, f, nodes, weight, normal, stiffness, offset, hold):
-    """f += the normal contacts' forces [N], each spread over its triangle by its weights."""
+def contact_forces_add(q, f, nodes, weight, normal, k_n, k_t, target, hold):
+    """f += the point contacts' forces [N], each spread over its triangle by its weights."""
     for c in range(nodes.shape[0]):
-        fx, fy, fz = contact_force(q, c, nodes, weight, normal, stiffness, offset, hold)
+        fx, fy, fz = contact_force(q, c, nodes, weight, normal, k_n, k_t, target, hold)
         for k in range(3):
             i = nodes[c, k]
             w = weight[c, k]
@@ -389,7 +403,8 @@ def input_power(q, qd, inputs):
     cw = inputs.contact_weight
     for c in range(cn.shape[0]):
         fx, fy, fz = contact_force(q, c, cn, cw, inputs.contact_normal, inputs.contact_stiffness,
-                                   inputs.contact_offset, inputs.contact_hold)
+                                   inputs.contact_tangential_stiffness, inputs.contact_target,
+                                   inputs.contact_hold)
         for k in range(3):
             i = cn[c, k]
             p += cw[c, k] * (fx * qd[i, 0] + fy * qd[i, 1] + fz * qd[i, 2])

@@ -463,21 +463,23 @@ class Control:
             substep bound in SemiImplicitEuler).
         attach_target: target positions [m], (A, 3).
         attach_stiffness: spring stiffness [N/m], (A,).
-        contact_nodes: the triangle of each normal contact (penalty contact), (C, 3)
-            int64. Contact c pushes its triangle's nodes along its normal n_c with the
-            penalty at the configuration it is evaluated at: node ``contact_nodes[c, k]``
-            feels ``w_k (hold_c - k_c pen_c n_c)``, ``pen_c = offset_c + n_c . sum_j w_j
-            x_j`` (w = ``contact_weight[c]``, the barycentric weights of the contact
-            point). The force is linear in the positions; its stiffness
-            ``k_c w w^T (x) n n^T`` (rank one per contact, only along the normal) is in
-            the implicit integrators' matrix, and only those that list it
-            (``Integrator.normal_contacts``) take such a control.
+        contact_nodes: the triangle of each point contact (penalty contact), (C, 3)
+            int64. Contact c ties its contact point ``x_c = sum_k w_k x_k`` (w =
+            ``contact_weight[c]``, barycentric) to a target t_c by a zero-rest-length
+            spring of stiffness k_n along its normal n_c and k_t across it: node
+            ``contact_nodes[c, k]`` feels ``w_k F_c``, ``F_c = hold_c + k_t (t_c - x_c)
+            + (k_n - k_t) n_c n_c . (t_c - x_c)``, at the configuration the step solves
+            for. The force is linear in the positions; its stiffness
+            ``(w w^T) (x) (k_t I + (k_n - k_t) n n^T)`` (rank one in the nodes per
+            contact; only along the normal with k_t = 0) is in the implicit integrators'
+            matrix, and only those that list it (``Integrator.normal_contacts``) take such
+            a control.
         contact_weight: barycentric weights w, (C, 3).
         contact_normal: unit outward normals n [1], (C, 3).
-        contact_stiffness: penalty k_c [N/m], (C,).
-        contact_offset: offset_c [m], (C,): the penetration at x = 0 along n_c.
-        contact_hold: a force [N] on each contact point fixed for the step (friction's
-            hold across the normal), (C, 3).
+        contact_stiffness: k_n, the penalty along the normal [N/m], (C,).
+        contact_tangential_stiffness: k_t, across the normal [N/m], (C,) (0: frictionless).
+        contact_target: t_c [m], (C, 3): the contact point pushed out of the tool.
+        contact_hold: a force [N] on each contact point fixed for the step, (C, 3).
     """
 
     particle_f: np.ndarray
@@ -489,7 +491,8 @@ class Control:
     contact_weight: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_normal: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_stiffness: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    contact_offset: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_tangential_stiffness: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_target: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_hold: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def set_attachments(self, nodes, targets, stiffness) -> None:
@@ -516,55 +519,63 @@ class Control:
             self.attach_stiffness = np.zeros(0)
         self.clear_contacts()
 
-    def set_contacts(self, nodes, weights, normals, stiffness, offset, hold=None) -> None:
-        """Replace the normal contacts (see the class docstring): nodes (C, 3) int,
-        weights (C, 3), unit normals (C, 3), stiffness [N/m] (C,) or a scalar, offset [m]
-        (C,), hold [N] (C, 3) or None (no hold).
+    def set_contacts(self, nodes, weights, normals, stiffness, targets, hold=None,
+                     tangential_stiffness=0.0) -> None:
+        """Replace the point contacts (see the class docstring): nodes (C, 3) int, weights
+        (C, 3), unit normals (C, 3), stiffness k_n [N/m] (C,) or a scalar, targets [m]
+        (C, 3), hold [N] (C, 3) or None (none), tangential_stiffness k_t [N/m] (C,) or a
+        scalar. A bad argument raises ValueError and leaves the contacts as they were.
         """
         nodes = np.ascontiguousarray(np.asarray(nodes, dtype=np.int64).reshape(-1, 3))
         c = nodes.shape[0]
 
         def rows(name, value, shape):
-            a = np.ascontiguousarray(np.asarray(value, dtype=np.float64))
+            a = np.array(np.broadcast_to(np.asarray(value, dtype=np.float64), shape)) \
+                if np.ndim(value) == 0 else np.array(value, dtype=np.float64)
             if a.shape != shape:
                 raise ValueError(f'contact {name} must have shape {shape}, got {a.shape}')
             if not np.all(np.isfinite(a)):
                 raise ValueError(f'contact {name} must be finite')
-            return a.copy() if a is value else a
+            return a
 
         weights = rows('weights', weights, (c, 3))
         normals = rows('normals', normals, (c, 3))
-        k = np.array(np.broadcast_to(np.asarray(stiffness, dtype=np.float64), (c,)))
-        offset = rows('offset', offset, (c,))
+        k = rows('stiffness', stiffness, (c,))
+        k_t = rows('tangential_stiffness', tangential_stiffness, (c,))
+        targets = rows('targets', targets, (c, 3))
         hold = np.zeros((c, 3)) if hold is None else rows('hold', hold, (c, 3))
-        if not (np.all(np.isfinite(k)) and np.all(k >= 0)):
-            raise ValueError('contact stiffness must be finite and >= 0')
+        if np.any(k < 0) or np.any(k_t < 0):
+            raise ValueError('contact stiffness must be >= 0')
         if nodes.size and (nodes.min() < 0 or nodes.max() >= self.particle_f.shape[0]):
             raise ValueError('contact node index out of range '
                              f'[0, {self.particle_f.shape[0] - 1}]')
         if c and not np.allclose(np.einsum('ij,ij->i', normals, normals), 1.0, atol=1e-9):
             raise ValueError('contact normals must be unit vectors')
         self.contact_nodes, self.contact_weight, self.contact_normal = nodes, weights, normals
-        self.contact_stiffness, self.contact_offset, self.contact_hold = k, offset, hold
+        self.contact_stiffness, self.contact_tangential_stiffness = k, k_t
+        self.contact_target, self.contact_hold = targets, hold
 
     def clear_contacts(self) -> None:
-        """Remove every normal contact."""
+        """Remove every point contact."""
         if self.contact_nodes.shape[0]:
             self.contact_nodes = np.zeros((0, 3), dtype=np.int64)
             self.contact_weight = np.zeros((0, 3))
             self.contact_normal = np.zeros((0, 3))
             self.contact_stiffness = np.zeros(0)
-            self.contact_offset = np.zeros(0)
+            self.contact_tangential_stiffness = np.zeros(0)
+            self.contact_target = np.zeros((0, 3))
             self.contact_hold = np.zeros((0, 3))
 
     def contact_forces(self, q: np.ndarray) -> np.ndarray:
-        """Each normal contact's total force on the body [N], (C, 3), at positions q [m]
-        (N, 3): ``hold_c - k_c pen_c(q) n_c``.
+        """Each point contact's total force on the body [N], (C, 3), at positions q [m]
+        (N, 3): ``hold + k_t (t - x_c) + (k_n - k_t) n n . (t - x_c)``.
         """
-        w, n = self.contact_weight, self.contact_normal
-        point = np.einsum('ck,ckd->cd', w, q[self.contact_nodes])
-        pen = self.contact_offset + np.einsum('cd,cd->c', n, point)
-        return self.contact_hold - (self.contact_stiffness * pen)[:, None] * n
+        n = self.contact_normal
+        gap = self.contact_target - np.einsum('ck,ckd->cd', self.contact_weight,
+                                              q[self.contact_nodes])
+        k_t = self.contact_tangential_stiffness[:, None]
+        along = np.einsum('cd,cd->c', n, gap)[:, None] * n
+        return self.contact_hold + k_t * gap + (self.contact_stiffness[:, None] - k_t) * along
 
     def set_force(self, node: int | Sequence[int] | np.ndarray, force_n) -> None:
         """Set the external force [N] on one node or several (replaces earlier forces)."""

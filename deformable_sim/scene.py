@@ -150,9 +150,11 @@ class ContactSprings(enum.Enum):
     Its penalty k_p pen(x) n pushes the touched triangle's nodes (by their barycentric
     weights b) at the configuration the step solves for, so the contact is implicit in
     one step, and its stiffness in the step's matrix is the penalty's own rank-one
-    k_p b b^T (x) n n^T: along the normal only, and a far vertex of the triangle is not
-    held to the contact's full penetration. Friction's hold across the normal is a force
-    fixed for the step. Needs an integrator that takes normal contacts
+    k_p b b^T (x) n n^T: along the normal only (also across it while friction sticks),
+    and a far vertex of the triangle is not held to the contact's full penetration.
+    Friction's force across the normal is a force fixed for the step. Frictionless, a
+    pressed cone apex is free to bend off the tool's axis (31 degrees at 300 Hz, against
+    4 with 'isotropic', whose springs glue it). Needs an integrator that takes normal contacts
     (:data:`~deformable_sim.integrators.NORMAL_CONTACT_KINDS`)."""
 
 
@@ -346,7 +348,7 @@ def merge_attachments(controls, out: Control) -> None:
 
 
 _CONTACT_FIELDS = ('contact_nodes', 'contact_weight', 'contact_normal', 'contact_stiffness',
-                   'contact_offset', 'contact_hold')
+                   'contact_tangential_stiffness', 'contact_target', 'contact_hold')
 
 
 def _merge_contacts(controls, out: Control) -> None:

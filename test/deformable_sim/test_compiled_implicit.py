@@ -93,7 +93,8 @@ def test_laplacian_product_equals_the_block_product(sphere):
     a, w, h = integ.full_set, integ.work, 1e-3
     tri = model.tri_indices[:1]
     ctl = dataclasses.replace(ctl)
-    ctl.set_contacts(tri, [[0.2, 0.3, 0.5]], [[0.0, 0.6, 0.8]], 800.0, [1e-3])
+    ctl.set_contacts(tri, [[0.2, 0.3, 0.5]], [[0.0, 0.6, 0.8]], 800.0, [[0.0, 0.0, 0.049]],
+                     tangential_stiffness=300.0)
     inputs = integ._inputs(ctl)
     bnorm = ik._newton_system(s.particle_q, s.particle_qd, a.nodes, a.node_count, a.springs,
                               a.spring_count, integ._body, inputs, integ._volume, integ._work, h,
@@ -103,7 +104,7 @@ def test_laplacian_product_equals_the_block_product(sphere):
     p = np.zeros_like(w.p)
     p[a.nodes] = np.random.default_rng(1).standard_normal((a.node_count, 3))
     expected = np.zeros_like(p)
-    contacts = inputs[6:10] + (h * h,)
+    contacts = inputs[6:11] + (h * h,)
     ik.sym_matvec(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
                   integ._volume_gradient, kh2, *contacts, p, expected)
     w.z[:] = p

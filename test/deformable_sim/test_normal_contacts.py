@@ -1,4 +1,4 @@
-"""Normal (penalty) contacts: Control.contact_*, their force and rank-one stiffness in the
+"""Point (penalty) contacts: Control.contact_*, their force and rank-one stiffness in the
 integrators, and Scene contact_springs='penalty'. No timing thresholds.
 """
 import numpy as np
@@ -21,16 +21,17 @@ def model():
                       Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0)))
 
 
-def _top_contact(model, k=2000.0, depth=0.002, hold=(0.0, 0.0, 0.0)):
-    """A control with one normal contact inside the topmost triangle, ``depth`` [m] deep."""
+def _top_contact(model, k=2000.0, depth=0.002, hold=(0.0, 0.0, 0.0), k_t=0.0):
+    """A control with one point contact inside the topmost triangle, ``depth`` [m] deep."""
     q = model.particle_rest_q
     t = int(np.argmax(q[model.tri_indices].mean(axis=1)[:, 2]))
     tri = model.tri_indices[t:t + 1]
     w = np.array([[0.2, 0.3, 0.5]])
     n = np.array([[0.0, 0.0, 1.0]])
-    offset = depth - (w[0] @ q[tri[0]])[2] * np.ones(1)       # pen(rest) = depth
+    target = (w[0] @ q[tri[0]])[None, :] - depth * n          # pen(rest) = depth
     control = Control(np.zeros((model.particle_count, 3)))
-    control.set_contacts(tri, w, n, k, offset, np.array([hold], dtype=float))
+    control.set_contacts(tri, w, n, k, target, np.array([hold], dtype=float),
+                         tangential_stiffness=k_t)
     return control
 
 
@@ -50,17 +51,25 @@ def test_the_contact_force_is_the_penalty_on_the_contact_point(model):
     moved[tri[2], 2] += 1e-4
     np.testing.assert_allclose(control.contact_forces(moved)[0, 2],
                                -1500.0 * (0.002 + 0.5 * 1e-4), rtol=1e-12)
+    # Across the normal only with k_t: a sideways move of the contact point is held back.
+    sideways = q.copy()
+    sideways[tri, 0] += 1e-4
+    np.testing.assert_allclose(control.contact_forces(sideways)[0], on_point, rtol=1e-12)
+    held = _top_contact(model, k=1500.0, depth=0.002, k_t=700.0)
+    np.testing.assert_allclose(held.contact_forces(sideways)[0],
+                               [-700.0 * 1e-4, 0.0, -1500.0 * 0.002], rtol=1e-12, atol=1e-15)
 
 
 def test_the_step_matrix_carries_the_contacts_rank_one_stiffness(model):
-    """The Newton matrix with a contact is the one without it plus h^2 k (w w^T) x (n n^T),
-    in the block product (sym_matvec), the diagonal blocks and the Laplacian-form product.
+    """The Newton matrix with a contact is the one without it plus
+    h^2 (w w^T) x (k_t I + (k_n - k_t) n n^T), in the block product (sym_matvec), the
+    diagonal blocks and the Laplacian-form product.
     """
     integ = CompiledImplicitEuler(model)
     a, w, h = integ.full_set, integ.work, DT
     state = State(model.particle_rest_q.copy(), np.zeros((model.particle_count, 3)))
     normal = np.array([0.0, 0.6, 0.8])
-    control = _top_contact(model, k=3000.0)
+    control = _top_contact(model, k=3000.0, k_t=400.0)
     control.contact_normal = normal[None, :].copy()
     rng = np.random.default_rng(3)
     x = np.zeros((model.particle_count, 3))
@@ -71,7 +80,7 @@ def test_the_step_matrix_carries_the_contacts_rank_one_stiffness(model):
         ik._newton_system(state.particle_q, state.particle_qd, a.nodes, a.node_count,
                           a.springs, a.spring_count, integ._body, inputs, integ._volume,
                           integ._work, h, integ._spring_rows)
-        contacts = inputs[6:10] + (h * h,)
+        contacts = inputs[6:11] + (h * h,)
         y = np.zeros_like(x)
         ik.sym_matvec(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
                       integ._volume_gradient, 0.0, *contacts, x, y)
@@ -82,14 +91,13 @@ def test_the_step_matrix_carries_the_contacts_rank_one_stiffness(model):
         np.testing.assert_allclose(y2, y, rtol=0, atol=1e-12 * np.abs(y).max())
         products.append((y, w.diag.copy()))
     tri, wt = control.contact_nodes[0], control.contact_weight[0]
-    s = float(wt @ (x[tri] @ normal))
+    block = 400.0 * np.eye(3) + (3000.0 - 400.0) * np.outer(normal, normal)
     extra = np.zeros_like(x)
-    extra[tri] = (h * h * 3000.0 * s) * wt[:, None] * normal[None, :]
+    extra[tri] = h * h * wt[:, None] * (block @ (wt @ x[tri]))[None, :]
     np.testing.assert_allclose(products[1][0] - products[0][0], extra, rtol=0,
                                atol=1e-12 * np.abs(products[0][0]).max())
-    nn = np.outer(normal, normal)
     for k, node in enumerate(tri):
-        d = h * h * 3000.0 * wt[k] ** 2 * nn
+        d = h * h * wt[k] ** 2 * block
         got = products[1][1][node] - products[0][1][node]
         np.testing.assert_allclose(got, [d[0, 0], d[1, 1], d[2, 2], d[0, 1], d[0, 2], d[1, 2]],
                                    rtol=1e-9, atol=1e-18)
@@ -127,7 +135,7 @@ def test_one_step_solves_the_contact_at_its_end_configuration(model, integrator)
 
 
 def test_compiled_and_launch_integrators_agree_with_a_contact(model):
-    control = _top_contact(model, k=2000.0, depth=0.002, hold=(0.05, 0.0, 0.0))
+    control = _top_contact(model, k=2000.0, depth=0.002, hold=(0.05, 0.0, 0.0), k_t=500.0)
     runs = []
     for integ in (CompiledImplicitEuler(model, step_relative=False, node_order='rcm'),
                   ImplicitEuler(model, newton_iterations=2, cg_tolerance=1e-3,
@@ -168,18 +176,19 @@ def test_the_explicit_substep_bound_counts_the_contact(model):
     (dict(weights=np.zeros((2, 3))), 'weights must have shape'),
     (dict(normals=[[0.0, 0.0, 2.0]]), 'unit vectors'),
     (dict(nodes=[[0, 1, 10 ** 6]]), 'out of range'),
-    (dict(offset=[np.nan]), 'offset must be finite'),
-    (dict(stiffness=-1.0), 'stiffness must be finite and >= 0'),
+    (dict(targets=[[0.0, np.nan, 0.0]]), 'targets must be finite'),
+    (dict(stiffness=-1.0), 'stiffness must be >= 0'),
+    (dict(tangential_stiffness=[1.0, 2.0]), 'tangential_stiffness must have shape'),
 ])
 def test_set_contacts_refuses_bad_input_and_keeps_what_it_had(model, change, message):
     control = _top_contact(model)
-    before = control.contact_offset.copy()
+    before = control.contact_target.copy()
     args = dict(nodes=control.contact_nodes, weights=control.contact_weight,
-                normals=control.contact_normal, stiffness=1.0, offset=[0.0])
+                normals=control.contact_normal, stiffness=1.0, targets=[[0.0, 0.0, 0.0]])
     args.update(change)
     with pytest.raises(ValueError, match=message):
         control.set_contacts(**args)
-    np.testing.assert_array_equal(control.contact_offset, before)
+    np.testing.assert_array_equal(control.contact_target, before)
 
 
 # --- Scene contact_springs='penalty' -------------------------------------------------------
@@ -230,6 +239,9 @@ def test_a_penalty_contact_is_the_coupling_force_where_it_was_set(model):
         tool = scene.tools[0]
         assert tool.control.attach_nodes.size == 0
     assert reply.in_contact and tool.contact.friction.sticking
+    # Sticking: the contact points are held across the normal too.
+    np.testing.assert_array_equal(tool.control.contact_tangential_stiffness,
+                                  tool.control.contact_stiffness)
     np.testing.assert_allclose(tool.control.contact_forces(q).sum(0), -reply.force_device,
                                rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(tool_reaction(tool.control, q), reply.force_device, rtol=1e-9,
@@ -269,3 +281,4 @@ def test_two_tools_penalty_contacts_add_up_and_each_feels_its_own(model):
     assert merged.contact_nodes.shape[0] == (a.control.contact_nodes.shape[0]
                                              + b.control.contact_nodes.shape[0])
     assert replies[0].force_device[0] < 0.0 < replies[1].force_device[0]
+    assert not merged.contact_tangential_stiffness.any()         # frictionless: normal only
