@@ -209,6 +209,13 @@ SCHEMES = [
      ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
      ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
                                 'contact_iterations': IMPLICIT_CONTACT_ITERATIONS}),
+    ('static_k_b0_penalty',
+     'as body_reaction_static_k_b0 with the contact implicit in the step itself (Scene '
+     "contact_springs='penalty': each contact's own penalty, its rank-one stiffness along "
+     "the normal in the step's matrix; one body step per step)",
+     ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
+     ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
+                                'contact_springs': ContactSprings.PENALTY}),
     ('static_k_b0_bdf2',
      'as body_reaction_static_k_b0 with the simulator stepping BDF2 (integrator '
      'compiled_bdf2, second order in time) instead of backward Euler',
@@ -336,6 +343,19 @@ def _truth_options(quick: bool, substeps: int = 1) -> dict:
     return {'dt': h, 'newton_iterations': 4, 'tolerance': 1e-10, 'max_iterations': 200}
 
 
+def _truth_integrator(quick: bool, substeps: int, springs: ContactSprings) -> tuple:
+    """The truth's (integrator, options): the prefactored one, or, for point contacts
+    (which it does not take), the compiled backward Euler solved to the same tolerance.
+    """
+    options = _truth_options(quick, substeps)
+    if springs is not ContactSprings.PENALTY:
+        return 'prefactored_implicit_euler', options
+    return 'compiled_implicit_euler', {
+        'newton_iterations': options['newton_iterations'],
+        'cg_tolerance': options['tolerance'], 'cg_max_iterations': 10 * options['max_iterations'],
+        'step_relative': False}
+
+
 def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1,
                  springs: ContactSprings = ContactSprings.ISOTROPIC,
                  contact_iterations: int = 0) -> dict:
@@ -350,8 +370,9 @@ def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1,
     if substeps < 1:
         raise ValueError(f'substeps must be an integer >= 1, got {substeps}')
     h = PERIOD_S / substeps
-    scene = Scene(model, integrator='prefactored_implicit_euler',
-                  integrator_options=_truth_options(quick, substeps), tool_radius_m=TOOL_RADIUS_M,
+    integrator, options = _truth_integrator(quick, substeps, ContactSprings(springs))
+    scene = Scene(model, integrator=integrator, integrator_options=options,
+                  tool_radius_m=TOOL_RADIUS_M,
                   coupling_stiffness_n_per_m=TRUTH_COUPLING_N_PER_M, contact_springs=springs,
                   contact_iterations=contact_iterations)
     n = len(traj.positions)
@@ -376,8 +397,8 @@ def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
     ``springs``: its contact_springs, ``scene_options``: further Scene options, e.g.
     contact_stiffness_horizon_s, integrator, contact_iterations).
     """
-    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply,
-                  contact_springs=springs, **scene_options)
+    scene_options.setdefault('contact_springs', springs)   # a scheme's own wins
+    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply, **scene_options)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
                          reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
@@ -530,8 +551,10 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         meshes_dir=meshes_dir, skipped=skipped, not_applicable=na,
         servo_period_s=PERIOD_S, sim_rate_hz=SIM_RATE_HZ, tool_radius_m=TOOL_RADIUS_M,
         pose_delay=dataclasses.asdict(POSE_DELAY), reply_delay=dataclasses.asdict(REPLY_DELAY),
-        sim_compute_s=SIM_COMPUTE_S, truth_integrator='PrefactoredImplicitEuler',
-        truth_options=_truth_options(quick, truth_substeps), truth_substeps=truth_substeps,
+        sim_compute_s=SIM_COMPUTE_S,
+        truth_integrator=_truth_integrator(quick, truth_substeps, springs)[0],
+        truth_options=_truth_integrator(quick, truth_substeps, springs)[1],
+        truth_substeps=truth_substeps,
         truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M, contact_springs=springs.value,
         truth_contact_iterations=truth_contact_iterations,
         staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
@@ -540,7 +563,9 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
                   'contact_stiffness_horizon_s': (
                       'inf (quasi-static)' if _horizon(s) == math.inf else _horizon(s)),
                   'integrator': _options(s).get('integrator', 'compiled_implicit_euler'),
-                  'contact_iterations': _options(s).get('contact_iterations', 0)}
+                  'contact_iterations': _options(s).get('contact_iterations', 0),
+                  'contact_springs': ContactSprings(
+                      _options(s).get('contact_springs', springs)).value}
                  for s in chosen],
         cases=[])
     traces = {}
@@ -582,9 +607,11 @@ def _report(bo, chosen, skipped, na):
           f'{r["sim_rate_hz"]:g} Hz with its default integrator, poses and replies '
           f'{1e3 * POSE_DELAY.latency_s:g} ms + U(0, {1e3 * POSE_DELAY.jitter_s:g} ms) each way, '
           f'{1e3 * SIM_COMPUTE_S:g} ms step time) against the ground truth: the same '
-          'trajectory at 1 kHz with PrefactoredImplicitEuler '
-          f'({r["truth_options"]["newton_iterations"]} Newton, tolerance '
-          f'{r["truth_options"]["tolerance"]:g}) and the tool held at the device point '
+          f'trajectory at {1e-3 * r["truth_substeps"] / PERIOD_S:g} kHz with '
+          f'{r["truth_integrator"]} ({r["truth_options"]["newton_iterations"]} Newton, '
+          'tolerance '
+          f'{r["truth_options"].get("tolerance", r["truth_options"].get("cg_tolerance")):g}, '
+          f'contact springs {r["contact_springs"]}) and the tool held at the device point '
           f"(coupling {TRUTH_COUPLING_N_PER_M:g} N/m): the tissue's force at the device.\n")
     bo.md('Schemes:\n' + ''.join(
         f'- `{s[0]}`: {s[1]}; ServoConfig(stiffness_n_per_m={s[2].stiffness_n_per_m:g}, '
@@ -703,8 +730,10 @@ def main(argv=None) -> int:
                         '1 kHz truth; 2, 4: its own time-step convergence)')
     p.add_argument('--contact-springs', choices=[c.value for c in ContactSprings],
                    default=ContactSprings.ISOTROPIC.value,
-                   help="the Scene's contact_springs, in the truth and every scheme "
-                        '(default isotropic)')
+                   help="the Scene's contact_springs, in the truth and every scheme but one "
+                        'that sets its own (default isotropic; with penalty the truth steps '
+                        'compiled_implicit_euler at the same tolerance, as the prefactored '
+                        'integrator does not take point contacts)')
     p.add_argument('--truth-contact-iterations', type=int, default=0,
                    help="the truth Scene's contact_iterations (default 0: the issue's truth; "
                         "8: its contact solved against each step's end configuration)")
