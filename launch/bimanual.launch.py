@@ -10,7 +10,9 @@ config/bimanual_bridges.yaml), so each talks to its own tool's topics only.
 
 Arguments: ``simulator_params``, ``tools_params``, ``bridge_params`` (parameter files),
 ``device`` (mock | openhaptics, both bridges), ``left_scenario`` and ``right_scenario``
-(each bridge's ``mock.scenario``: press by default, or hold, poke, circle, replay).
+(each bridge's ``mock.scenario``: press by default, or hold, poke, circle, replay),
+``start_on_reply`` (true by default: each mock holds its start pose until the simulator's
+first reply, so a press is not over before a cold simulator has compiled its kernels).
 
 With the defaults both mocks press the default body (a 5 cm sphere at the device
 origin, device_to_scene the identity): the left one from -x, the right one from +x two
@@ -38,7 +40,8 @@ def generate_launch_description():
                     name='haptic_bridge', namespace=tool, output='screen',
                     parameters=[bridge_params, {
                         'device': LaunchConfiguration('device'),
-                        'mock.scenario': LaunchConfiguration(f'{tool}_scenario')}])
+                        'mock.scenario': LaunchConfiguration(f'{tool}_scenario'),
+                        'mock.start_on_reply': LaunchConfiguration('start_on_reply')}])
                for tool in TOOLS]
     return LaunchDescription([
         DeclareLaunchArgument('simulator_params',
@@ -53,6 +56,10 @@ def generate_launch_description():
         DeclareLaunchArgument('device', default_value='mock'),
         DeclareLaunchArgument('left_scenario', default_value='press'),
         DeclareLaunchArgument('right_scenario', default_value='press'),
+        DeclareLaunchArgument('start_on_reply', default_value='true', choices=['true', 'false'],
+                              description="the mock bridge's mock.start_on_reply: hold the "
+                                          "scenario's start pose until the simulator's first "
+                                          'reply (a cold simulator compiles its kernels first)'),
         Node(package='deformable_haptics', executable='simulator', name='simulator',
              parameters=[LaunchConfiguration('simulator_params'),
                          LaunchConfiguration('tools_params')], output='screen'),

@@ -3,6 +3,9 @@
 Arguments: ``device`` (mock | openhaptics), ``scenario`` (the bridge's
 ``mock.scenario``: hold, press, poke, circle, replay), ``simulator_params`` and
 ``bridge_params`` (parameter files; default the installed config/*.yaml),
+``start_on_reply`` (true by default: the mock holds the scenario's start pose until the
+simulator's first reply, so a press is not over before a cold simulator has compiled its
+kernels; false: move at once),
 ``rviz`` (true: also open RViz2 with ``rviz_config``, default the installed
 rviz/teleop.rviz: the surface coloured by displacement, the nodes, tool, proxy,
 feedback force and TF, fixed frame ``world``; needs the rviz2 package).
@@ -33,6 +36,10 @@ def generate_launch_description():
                               default_value=os.path.join(share, 'config', 'haptic_bridge.yaml')),
         DeclareLaunchArgument('device', default_value='mock'),
         DeclareLaunchArgument('scenario', default_value='hold'),
+        DeclareLaunchArgument('start_on_reply', default_value='true', choices=['true', 'false'],
+                              description="the mock bridge's mock.start_on_reply: hold the "
+                                          "scenario's start pose until the simulator's first "
+                                          'reply (a cold simulator compiles its kernels first)'),
         DeclareLaunchArgument('rviz', default_value='false', choices=['true', 'false'],
                               description='also open RViz2 with rviz_config'),
         DeclareLaunchArgument('rviz_config',
@@ -41,7 +48,9 @@ def generate_launch_description():
              parameters=[sim_params], output='screen'),
         Node(package='deformable_haptics', executable='haptic_bridge', name='haptic_bridge',
              parameters=[bridge_params, {'device': LaunchConfiguration('device'),
-                                         'mock.scenario': LaunchConfiguration('scenario')}],
+                                         'mock.scenario': LaunchConfiguration('scenario'),
+                                         'mock.start_on_reply': LaunchConfiguration(
+                                             'start_on_reply')}],
              output='screen'),
         Node(package='rviz2', executable='rviz2', name='rviz2', output='screen',
              arguments=['-d', LaunchConfiguration('rviz_config')],

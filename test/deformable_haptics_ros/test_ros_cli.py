@@ -355,27 +355,14 @@ class Launched:
         return self.log_path.read_text(errors='replace')
 
 
-def _bridge_params_starting_on_reply(install, path: pathlib.Path) -> pathlib.Path:
-    """The installed haptic_bridge.yaml with ``mock.start_on_reply: true``, written to path.
-
-    The mock press is a few seconds of scripted motion from the bridge's start; the
-    simulator answers only once its kernels are compiled (seconds to minutes), so
-    with the default (false) the press is over before the first reply and no force
-    ever comes. Held at its start until the first reply, it presses a running simulator.
-    """
-    share = install / 'deformable_haptics' / 'share' / 'deformable_haptics' / 'config'
-    data = yaml.safe_load((share / 'haptic_bridge.yaml').read_text())
-    data['haptic_bridge']['ros__parameters']['mock']['start_on_reply'] = True
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
 @pytest.mark.parametrize('backend', ['rclpy', 'cyclonedds'])
 def test_launch_press_gives_a_contact_force(install, backend, tmp_path):
+    """The press as a user launches it: the mock holds its start pose until the first
+    reply (the launch's start_on_reply, true by default), since the scripted press lasts
+    a few seconds and a cold simulator answers only once its kernels are compiled.
+    """
     domain = _own_domain(f'launch_{backend}')
-    params = _bridge_params_starting_on_reply(install, tmp_path / 'haptic_bridge.yaml')
-    launched = Launched(install, backend, domain, tmp_path / 'launch.log', 'scenario:=press',
-                        f'bridge_params:={params}')
+    launched = Launched(install, backend, domain, tmp_path / 'launch.log', 'scenario:=press')
     proc, peak = launched.proc, 0.0
     try:
         deadline = time.monotonic() + READY_TIMEOUT_S
