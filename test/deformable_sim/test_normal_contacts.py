@@ -193,37 +193,6 @@ def test_set_contacts_refuses_bad_input_and_keeps_what_it_had(model, change, mes
 
 # --- Scene contact_springs='penalty' -------------------------------------------------------
 
-def _press(model, rate_hz, springs, times, iterations=0):
-    """Tool reaction [N] (T, 3) at ``times`` of a 2 cm/s press 3 mm into the top, then held."""
-    dt = 1.0 / rate_hz
-    scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_springs=springs,
-                  contact_iterations=iterations)
-    stamps, forces = [], []
-    for k in range(int(round(times[-1] / dt))):
-        t = (k + 1) * dt
-        scene.step(np.array([0.0, 0.0, RADIUS + 0.005 - 0.02 * min(t, 0.15)]), None, dt)
-        stamps.append(t)
-        forces.append(tool_reaction(scene.tools[0].control, scene.sim.state.particle_q))
-    forces = np.array(forces)
-    return np.stack([np.interp(times, stamps, forces[:, c]) for c in range(3)], axis=1)
-
-
-def test_a_penalty_contact_brings_a_coarse_step_press_close_to_a_fine_one(model):
-    """Measured on this sphere: the isotropic springs at 300 Hz are 45 % RMS off the same
-    press at 4 kHz, the implicit penalty 12 %; both converge to the same force.
-    """
-    times = np.linspace(0.01, 0.2, 40)
-    fine = _press(model, 4000.0, 'penalty', times)
-    fine_springs = _press(model, 4000.0, 'isotropic', times)
-    scale = np.sqrt((fine ** 2).sum(1).mean())
-
-    def error(forces):
-        return np.sqrt(((forces - fine) ** 2).sum(1).mean()) / scale
-    assert error(fine_springs) < 0.1
-    springs, penalty = (error(_press(model, 300.0, s, times)) for s in ('isotropic', 'penalty'))
-    assert penalty < 0.4 * springs
-
-
 def test_a_penalty_contact_is_the_coupling_force_where_it_was_set(model):
     """The body's total force at the positions the contact was solved on is the
     coupling's k_c (device - proxy), also while friction holds the proxy off the normal;

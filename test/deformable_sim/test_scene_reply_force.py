@@ -182,12 +182,13 @@ def test_contact_springs_refuses_an_unknown_mode(model):
         Scene(model, contact_springs='sideways')
 
 
-def _press_forces(model, rate_hz, iterations, times):
+def _press_forces(model, rate_hz, iterations, times, springs='isotropic'):
     """Tool reaction [N] (T, 3) at ``times`` [s] of a 2 cm/s press into the top (3 mm, then
-    held), stepped at ``rate_hz`` with ``contact_iterations`` passes.
+    held), stepped at ``rate_hz`` with ``contact_iterations`` passes and ``springs``.
     """
     dt = 1.0 / rate_hz
-    scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_iterations=iterations)
+    scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_iterations=iterations,
+                  contact_springs=springs)
     assert scene.describe()['contact_iterations'] == iterations
     stamps, forces = [], []
     for k in range(int(round(times[-1] / dt))):
@@ -213,6 +214,23 @@ def test_contact_iterations_bring_a_coarse_step_press_close_to_a_fine_one(model)
     explicit = error(_press_forces(model, 300.0, 0, times))
     implicit = error(_press_forces(model, 300.0, 4, times))
     assert implicit < 0.3 * explicit
+
+
+def test_a_penalty_contact_brings_a_coarse_step_press_close_to_a_fine_one(model):
+    """Point contacts (contact_springs='penalty') solve the contact within the step: measured
+    on this sphere, the isotropic springs at 300 Hz are 45 % RMS off the same press at 4 kHz,
+    the penalty 12 %; at 4 kHz the two agree within 4 %.
+    """
+    times = np.linspace(0.01, 0.2, 40)
+    fine = _press_forces(model, 4000.0, 0, times, 'penalty')
+    scale = np.sqrt((fine ** 2).sum(1).mean())
+
+    def error(forces):
+        return np.sqrt(((forces - fine) ** 2).sum(1).mean()) / scale
+    assert error(_press_forces(model, 4000.0, 0, times)) < 0.1
+    springs, penalty = (error(_press_forces(model, 300.0, 0, times, s))
+                        for s in ('isotropic', 'penalty'))
+    assert penalty < 0.4 * springs
 
 
 def test_contact_iterations_change_nothing_in_free_space(model):
