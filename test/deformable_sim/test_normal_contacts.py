@@ -221,17 +221,6 @@ def test_a_penalty_contact_is_the_coupling_force_where_it_was_set(model):
     assert scene.describe()['contact_springs'] == 'penalty'
 
 
-def test_a_penalty_scene_in_free_space_steps_as_the_default(model):
-    runs = []
-    for springs in ('isotropic', 'penalty'):
-        scene = Scene(model, contact_springs=springs)
-        for _ in range(5):
-            reply = scene.step(np.array([0.0, 0.0, RADIUS + 0.02]), None, DT)
-        assert not reply.in_contact
-        runs.append(scene.sim.state.particle_q.copy())
-    np.testing.assert_array_equal(runs[0], runs[1])
-
-
 def test_a_penalty_scene_refuses_an_integrator_without_contact_stiffness(model):
     with pytest.raises(ValueError, match="contact_springs 'penalty' needs.*prefactored"):
         Scene(model, integrator='prefactored_implicit_euler', contact_springs='penalty')

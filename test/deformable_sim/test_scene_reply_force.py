@@ -233,16 +233,17 @@ def test_a_penalty_contact_brings_a_coarse_step_press_close_to_a_fine_one(model)
     assert penalty < 0.4 * springs
 
 
-def test_contact_iterations_change_nothing_in_free_space(model):
-    """No contact: no pass runs, the step is the same to the bit."""
+def test_contact_iterations_and_penalty_change_nothing_in_free_space(model):
+    """No contact: no pass runs, no contact is set, the step is the same to the bit."""
     runs = []
-    for iterations in (0, 4):
-        scene = Scene(model, contact_iterations=iterations)
+    for options in ({}, {'contact_iterations': 4}, {'contact_springs': 'penalty'}):
+        scene = Scene(model, **options)
         for _ in range(5):
             reply = scene.step(np.array([0.0, 0.0, RADIUS + 0.02]), None, DT)
         assert not reply.in_contact
         runs.append(scene.sim.state.particle_q.copy())
     np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
 
 
 @pytest.mark.parametrize('bad', [-1, 33, 1.5])
