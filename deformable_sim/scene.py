@@ -277,8 +277,8 @@ class SceneTool:
     Attributes:
         name: the tool's name (unique in its scene; the node's topic namespace).
         contact: its :class:`~deformable_sim.contact.ToolContact`.
-        control: its own attachment springs (only ``attach_*`` used), merged into the
-            simulation's Control before each step.
+        control: its own attachment springs or point contacts (only ``attach_*`` and
+            ``contact_*`` used), merged into the simulation's Control before each step.
         scene_offset_m: where this tool's device origin sits relative to the scene's
             device-to-scene transform, in the scene [m], (3,).
         transform: the scene's transform moved by ``scene_offset_m``.
@@ -317,8 +317,9 @@ def merge_attachments(controls, out: Control) -> None:
     two tools press is listed once. One control with springs is shared unchanged.
 
     Args:
-        controls: the tools' controls (their ``attach_*``).
-        out: the simulation's control; its attachments are replaced (cleared if none).
+        controls: the tools' controls (their ``attach_*`` and ``contact_*``).
+        out: the simulation's control; its attachments and point contacts are replaced
+            (cleared if none; point contacts are listed one after another).
     """
     _merge_contacts(controls, out)
     used = [c for c in controls if c.attach_nodes.size]
@@ -352,7 +353,7 @@ _CONTACT_FIELDS = ('contact_nodes', 'contact_weight', 'contact_normal', 'contact
 
 
 def _merge_contacts(controls, out: Control) -> None:
-    """Set ``out``'s normal contacts to all of ``controls``' (one list; they just add up)."""
+    """Set ``out``'s point contacts to all of ``controls``' (one list; they just add up)."""
     used = [c for c in controls if c.contact_nodes.shape[0]]
     if not used:
         out.clear_contacts()
@@ -364,7 +365,7 @@ def _merge_contacts(controls, out: Control) -> None:
 
 def tool_reaction(control: Control, q: np.ndarray) -> np.ndarray:
     """The body's reaction on a tool [N] (3,): minus the forces its attachment springs
-    (``sum k_i (target_i - q_i)``) and normal contacts (:meth:`Control.contact_forces`) put
+    (``sum k_i (target_i - q_i)``) and point contacts (:meth:`Control.contact_forces`) put
     on the body at positions ``q`` [m] (N, 3) (scene frame).
 
     ``control`` is one tool's own (:attr:`SceneTool.control`), so only its own count.
