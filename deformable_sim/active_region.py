@@ -257,7 +257,7 @@ class ActiveRegionSemiImplicitEuler(_RegionMixin, SemiImplicitEuler):
     """
 
     kind = IntegratorKind.ACTIVE_REGION_SEMI_IMPLICIT_EULER
-    normal_contacts = False
+    point_contacts = False
 
     def __init__(self, model: Model, *, policy: RegionPolicy | None = None, substeps='auto',
                  safety: float = 0.9, max_substeps: int | None = SemiImplicitEuler.MAX_SUBSTEPS):
@@ -284,7 +284,7 @@ class ActiveRegionImplicitEuler(_RegionMixin, ImplicitEuler):
     """
 
     kind = IntegratorKind.ACTIVE_REGION_IMPLICIT_EULER
-    normal_contacts = False
+    point_contacts = False
 
     def __init__(self, model: Model, *, policy: RegionPolicy | None = None,
                  newton_iterations: int = 1, cg_tolerance: float = 1e-6,

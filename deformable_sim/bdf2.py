@@ -141,7 +141,7 @@ class CompiledBDF2(CompiledImplicitEuler):
     """
 
     kind = IntegratorKind.COMPILED_BDF2
-    normal_contacts = True       # the backward-Euler step's, like any force
+    point_contacts = True       # the backward-Euler step's, like any force
 
     def __init__(self, model: Model, **options):
         super().__init__(model, **options)

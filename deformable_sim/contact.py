@@ -469,7 +469,7 @@ class ToolContact:
                 break
         return p, count
 
-    def _set_normal_contacts(self, tri, q, device, proxy, count: int, control: Control) -> None:
+    def _set_point_contacts(self, tri, q, device, proxy, count: int, control: Control) -> None:
         """The update's contacts as point contacts of ``control`` (see :meth:`update`)."""
         bary = self._hit_bary[:count]
         normal = self._hit_normal[:count]
@@ -488,7 +488,7 @@ class ToolContact:
 
     def update(self, device_point, q: np.ndarray, control: Control,
                qd: np.ndarray | None = None, dt: float = 0.0, *,
-               normal_contacts: bool = False) -> ContactResult:
+               point_contacts: bool = False) -> ContactResult:
         """Move the proxy towards the device point and set the contact springs.
 
         Args:
@@ -503,7 +503,7 @@ class ToolContact:
                 back across the normal, like a damper of about ``k_p b dt`` per node
                 (:class:`~deformable_sim.scene.ContactSprings` compares the two).
             dt: the coming step [s] (with ``qd``).
-            normal_contacts: instead of springs, give the body each contact itself
+            point_contacts: instead of springs, give the body each contact itself
                 (:meth:`Control.set_contacts`): its penalty k_p pen(x) n on the touched
                 triangle at the configuration the step solves for, stiff only along the
                 normal (rank one, k_p b b^T (x) n n^T) while the tool slides, also
@@ -535,8 +535,8 @@ class ToolContact:
                                  np.zeros(0, dtype=np.int64), nearest)
         tri = self.model.tri_indices[self._hit_tri[:count]]              # (C, 3)
         force = self.k_coupling * (p - d)
-        if normal_contacts:
-            self._set_normal_contacts(tri, q, d, p, count, control)
+        if point_contacts:
+            self._set_point_contacts(tri, q, d, p, count, control)
             return ContactResult(p.copy(), force, True, float(np.linalg.norm(p - d)),
                                  self._hit_tri[:count].copy(), nearest)
         weight = self.k_contact * self._hit_bary[:count]                 # (C, 3)

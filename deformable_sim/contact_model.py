@@ -298,7 +298,7 @@ class LocalStiffness:
 
 def contact_node_stiffness(control) -> tuple[np.ndarray, np.ndarray]:
     """The nodes a tool's control holds and each one's contact stiffness [N/m]: its
-    attachment springs (R,), (R,), or, with normal contacts instead, their nodes and
+    attachment springs (R,), (R,), or, with point contacts instead, their nodes and
     sum_c k_c w_c,i (the springs 'isotropic' would have set).
     """
     if control.attach_nodes.size or control.contact_nodes.shape[0] == 0:

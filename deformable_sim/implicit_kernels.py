@@ -9,7 +9,7 @@ is solved by conjugate gradients. K is the positive semi-definite spring
 Hessian: every spring contributes the symmetric block t I + (a - t) n n^T
 (:func:`spring_blocks`), nodes a symmetric 3x3 diagonal block
 (:func:`diagonal_blocks`), the volume term the rank-one h^2 kappa g g^T, and each
-normal contact of the control the rank-one h^2 k_c (w w^T) (x) (n n^T) on its triangle's
+point contact of the control the rank-one h^2 k_c (w w^T) (x) (n n^T) on its triangle's
 nodes (:func:`contacts_diagonal_add`, :func:`contacts_times`).
 :class:`NewtonWork` bundles the work arrays of one step (allocated once per
 model). Every kernel works on the rows ``nodes[:count]`` of (N, 3) arrays;
@@ -482,7 +482,7 @@ def spring_blocks(q, springs, spring_count, beta, h, sb):
 def diagonal_blocks(nodes, node_count, springs, spring_count, body, inputs, h, work):
     """work.diag[i] <- symmetric 3x3 diagonal block of the listed rows (xx, yy, zz, xy, xz,
     yz); work.dinv[i] <- its inverse (the block-Jacobi preconditioner); work.base[i] <- its
-    isotropic part (the diagonal without the springs' and the normal contacts' blocks).
+    isotropic part (the diagonal without the springs' and the point contacts' blocks).
     Reads work.spring_blocks (:func:`spring_blocks`) and the step's Inputs' attachments
     and contacts.
     """

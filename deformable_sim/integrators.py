@@ -147,10 +147,10 @@ class Integrator:
 
     kind: IntegratorKind
 
-    #: Whether this integrator takes a control's normal contacts (``Control.contact_*``):
+    #: Whether this integrator takes a control's point contacts (``Control.contact_*``):
     #: their force in its residual and their stiffness in its matrix (or, explicit,
     #: in its substep bound). One that does not refuses such a control.
-    normal_contacts = False
+    point_contacts = False
 
     def __init__(self, model: Model):
         if not isinstance(model, Model):
@@ -208,10 +208,10 @@ class Integrator:
 
     def _inputs(self, control: Control | None) -> tuple:
         if (control is not None and control.contact_nodes.shape[0]
-                and not self.normal_contacts):
+                and not self.point_contacts):
             raise ValueError(
-                f'{self.name} does not take normal contacts (Control.contact_*): use '
-                f'{", ".join(sorted(k.value for k in NORMAL_CONTACT_KINDS))}, or contact '
+                f'{self.name} does not take point contacts (Control.contact_*): use '
+                f'{", ".join(sorted(k.value for k in POINT_CONTACT_KINDS))}, or contact '
                 "springs 'isotropic' (Scene contact_springs)")
         return kernels.inputs_from_control(control, self._no_inputs)
 
@@ -281,7 +281,7 @@ class SemiImplicitEuler(Integrator):
     """
 
     kind = IntegratorKind.SEMI_IMPLICIT_EULER
-    normal_contacts = True
+    point_contacts = True
 
     #: Default cap on substeps per step: a bound, not a budget (10,000 substeps of the
     #: 2,194-node liver take a fraction of a second); stiff generated bodies at dt = 30 ms
@@ -367,7 +367,7 @@ class ImplicitEuler(Integrator):
     """
 
     kind = IntegratorKind.IMPLICIT_EULER
-    normal_contacts = True
+    point_contacts = True
 
     #: Newton iterations at least taken when the model has a volume term: its
     #: Gauss-Newton linearisation (the indefinite second derivative of V is left
@@ -591,7 +591,7 @@ class CompiledImplicitEuler(ImplicitEuler):
     """
 
     kind = IntegratorKind.COMPILED_IMPLICIT_EULER
-    normal_contacts = True
+    point_contacts = True
 
     #: ``warm_start`` values and the kernel's codes.
     WARM_STARTS = {'correction': ik.WARM_CORRECTION,
@@ -769,8 +769,8 @@ class CompiledImplicitEuler(ImplicitEuler):
         return stats
 
 
-#: The kinds that take a control's normal contacts (``Integrator.normal_contacts``).
-NORMAL_CONTACT_KINDS = frozenset({IntegratorKind.SEMI_IMPLICIT_EULER,
+#: The kinds that take a control's point contacts (``Integrator.point_contacts``).
+POINT_CONTACT_KINDS = frozenset({IntegratorKind.SEMI_IMPLICIT_EULER,
                                   IntegratorKind.IMPLICIT_EULER,
                                   IntegratorKind.COMPILED_IMPLICIT_EULER,
                                   IntegratorKind.COMPILED_BDF2})

@@ -472,7 +472,7 @@ class Control:
             for. The force is linear in the positions; its stiffness
             ``(w w^T) (x) (k_t I + (k_n - k_t) n n^T)`` (rank one in the nodes per
             contact; only along the normal with k_t = 0) is in the implicit integrators'
-            matrix, and only those that list it (``Integrator.normal_contacts``) take such
+            matrix, and only those that list it (``Integrator.point_contacts``) take such
             a control.
         contact_weight: barycentric weights w, (C, 3).
         contact_normal: unit outward normals n [1], (C, 3).
@@ -512,7 +512,7 @@ class Control:
         self.attach_nodes, self.attach_target, self.attach_stiffness = nodes, targets, k
 
     def clear_attachments(self) -> None:
-        """Remove every attachment spring and every normal contact (all a tool attaches)."""
+        """Remove every attachment spring and every point contact (all a tool attaches)."""
         if self.attach_nodes.shape[0]:
             self.attach_nodes = np.zeros(0, dtype=np.int64)
             self.attach_target = np.zeros((0, 3))

@@ -241,7 +241,7 @@ class PrefactoredImplicitEuler(ImplicitEuler):
     """
 
     kind = IntegratorKind.PREFACTORED_IMPLICIT_EULER
-    normal_contacts = False
+    point_contacts = False
     _TOLERANCE_OPTION = 'tolerance'
     _CAP_OPTION = 'max_iterations'
 

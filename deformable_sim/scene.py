@@ -63,7 +63,7 @@ from .contact import ToolContact
 from .contact_model import (ContactModel, LocalStiffness, build_contact_model,
                             contact_model_to_device)
 from .friction import CoulombFriction
-from .integrators import (NORMAL_CONTACT_KINDS, IntegratorKind, SemiImplicitEuler, StepStats,
+from .integrators import (POINT_CONTACT_KINDS, IntegratorKind, SemiImplicitEuler, StepStats,
                           explicit_substeps, make_integrator)
 from .model import Control, Material, Model, build_model
 from .refine import refine_model
@@ -146,7 +146,7 @@ class ContactSprings(enum.Enum):
     then bends 16 degrees off the axis. The integrators' springs stay isotropic; a
     normal-only spring (k n n^T in the step's matrix) would remove both artefacts."""
     PENALTY = 'penalty'
-    """No springs: each contact itself (:meth:`ToolContact.update` ``normal_contacts``).
+    """No springs: each contact itself (:meth:`ToolContact.update` ``point_contacts``).
     Its penalty k_p pen(x) n pushes the touched triangle's nodes (by their barycentric
     weights b) at the configuration the step solves for, so the contact is implicit in
     one step, and its stiffness in the step's matrix is the penalty's own rank-one
@@ -154,8 +154,8 @@ class ContactSprings(enum.Enum):
     and a far vertex of the triangle is not held to the contact's full penetration.
     Friction's force across the normal is a force fixed for the step. Frictionless, a
     pressed cone apex is free to bend off the tool's axis (31 degrees at 300 Hz, against
-    4 with 'isotropic', whose springs glue it). Needs an integrator that takes normal contacts
-    (:data:`~deformable_sim.integrators.NORMAL_CONTACT_KINDS`)."""
+    4 with 'isotropic', whose springs glue it). Needs an integrator that takes point contacts
+    (:data:`~deformable_sim.integrators.POINT_CONTACT_KINDS`)."""
 
 
 class ReplyForce(enum.Enum):
@@ -446,7 +446,7 @@ class Scene:
             targets fixed for the step, which also drag the nodes across the normal;
             'normal' targets that follow each node's predicted motion across it;
             'penalty' no springs, each contact's own penalty, implicit and along the
-            normal only (needs an integrator of ``NORMAL_CONTACT_KINDS``).
+            normal only (needs an integrator of ``POINT_CONTACT_KINDS``).
 
     Raises:
         ValueError: an argument the core refuses (the message names it).
@@ -475,10 +475,10 @@ class Scene:
         self.sim = Simulation(model, make_integrator(integrator, model,
                                                      **self.integrator_options))
         if (self.contact_springs is ContactSprings.PENALTY
-                and not self.sim.integrator.normal_contacts):
+                and not self.sim.integrator.point_contacts):
             raise ValueError(
-                f"contact_springs 'penalty' needs an integrator that takes normal contacts "
-                f'({", ".join(sorted(k.value for k in NORMAL_CONTACT_KINDS))}), got '
+                f"contact_springs 'penalty' needs an integrator that takes point contacts "
+                f'({", ".join(sorted(k.value for k in POINT_CONTACT_KINDS))}), got '
                 f"{self.sim.integrator.name}; or use contact_springs 'isotropic'")
         if self.contact_iterations and self.sim.integrator.kind is IntegratorKind.COMPILED_BDF2:
             raise ValueError('contact_iterations > 0 needs a one-step integrator: '
@@ -753,7 +753,7 @@ class Scene:
                 device = tool.transform.point_to_scene(position_device)
                 res = tool.contact.update(
                     device, q, tool.control, qd, dt,
-                    normal_contacts=self.contact_springs is ContactSprings.PENALTY)
+                    point_contacts=self.contact_springs is ContactSprings.PENALTY)
                 self.last_proxy = res.proxy
                 tool.contact_input = (res, device)
                 answers.append((res.proxy, res.force_n, res.in_contact))

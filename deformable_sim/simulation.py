@@ -269,7 +269,7 @@ class _ControlSnapshot:
                     or not _rows_equal(c.particle_f, c.active, self.rows):
                 return False
         if c.contact_nodes.shape[0] or c.attach_nodes.shape != self.att_nodes.shape:
-            return False            # normal contacts are set anew every step
+            return False            # point contacts are set anew every step
         if c.attach_nodes.shape[0] == 0:
             return True
         return (np.array_equal(c.attach_nodes, self.att_nodes)

@@ -86,7 +86,7 @@ def _pressed_case(sphere):
 def test_laplacian_product_equals_the_block_product(sphere):
     """The step's product (one block per spring, p . A p summed in its passes) is sym_matvec's
     on the diagonal blocks of the same Newton system, with fixed nodes, an attachment, a
-    normal contact and the volume term.
+    point contact and the volume term.
     """
     from deformable_sim import implicit_kernels as ik
     model, ctl, integ, s = _pressed_case(sphere)

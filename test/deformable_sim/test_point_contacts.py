@@ -6,7 +6,7 @@ import pytest
 
 from deformable_sim import kernels
 from deformable_sim import implicit_kernels as ik
-from deformable_sim.integrators import (NORMAL_CONTACT_KINDS, CompiledImplicitEuler,
+from deformable_sim.integrators import (POINT_CONTACT_KINDS, CompiledImplicitEuler,
                                         ImplicitEuler, SemiImplicitEuler, make_integrator)
 from deformable_sim.model import Control, Material, State
 from deformable_sim.scene import BodySpec, ContactSprings, Scene, build_body, tool_reaction
@@ -156,11 +156,11 @@ def test_integrators_without_contact_stiffness_refuse_a_contact(model):
     for kind in ('prefactored_implicit_euler', 'active_region_implicit_euler',
                  'active_region_semi_implicit_euler'):
         integ = make_integrator(kind, model)
-        assert not integ.normal_contacts
-        with pytest.raises(ValueError, match=f'{kind} does not take normal contacts.*'
+        assert not integ.point_contacts
+        with pytest.raises(ValueError, match=f'{kind} does not take point contacts.*'
                                              'compiled_implicit_euler'):
             integ.step(s, State(s.particle_q.copy(), s.particle_qd.copy()), DT, control)
-    assert {k.value for k in NORMAL_CONTACT_KINDS} >= {'compiled_implicit_euler',
+    assert {k.value for k in POINT_CONTACT_KINDS} >= {'compiled_implicit_euler',
                                                        'implicit_euler', 'semi_implicit_euler',
                                                        'compiled_bdf2'}
 
