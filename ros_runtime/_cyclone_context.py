@@ -13,6 +13,7 @@ import os
 import signal
 import socket
 import threading
+import time
 from typing import Dict, List, Optional, Sequence, Tuple
 
 from cyclonedds.core import GuardCondition, Policy, Qos
@@ -22,7 +23,7 @@ from cyclonedds.sub import Subscriber as DdsSubscriber
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
-from ros_runtime import dds_config, rosargs, security
+from ros_runtime import _stop_signals, dds_config, rosargs, security
 from ros_runtime._cyclone_graph import EndpointGraph
 from ros_runtime._idl_msgs import Gid, NodeEntitiesInfo, ParticipantEntitiesInfo
 from ros_runtime._logging import get_logger, set_logger_levels
@@ -272,6 +273,7 @@ class SignalWaker:
         self._reader.setblocking(True)
         self._writer.setblocking(False)
         self._old_handlers = {}
+        self._first_signal_s = None              # time.monotonic() of the stopping signal
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._old_handlers[sig] = signal.signal(sig, self._handle)
         self._old_fd = signal.set_wakeup_fd(self._writer.fileno(), warn_on_full_buffer=False)
@@ -280,8 +282,12 @@ class SignalWaker:
         self._thread.start()
 
     def _handle(self, signum, frame) -> None:
+        if self._first_signal_s is not None and _stop_signals.is_duplicate(self._first_signal_s):
+            return                   # the stopping signal's copy (ros2 launch forwards Ctrl-C)
         if signum == signal.SIGINT and self.context.is_shutdown:
-            raise KeyboardInterrupt  # a second Ctrl-C interrupts a hanging clean-up
+            raise KeyboardInterrupt  # a later Ctrl-C interrupts a hanging clean-up
+        if self._first_signal_s is None:
+            self._first_signal_s = time.monotonic()
         self.context.request_shutdown()
 
     def _pump(self) -> None:
@@ -297,8 +303,11 @@ class SignalWaker:
     def close(self) -> None:
         """Restore the previous handlers and wake-up fd; stop the helper thread."""
         signal.set_wakeup_fd(self._old_fd)
-        for sig, handler in self._old_handlers.items():
-            signal.signal(sig, handler)
+        if self._first_signal_s is not None:      # stopped on a signal: drop its copies
+            _stop_signals.keep_duplicates_out(self._first_signal_s, self._old_handlers)
+        else:
+            for sig, handler in self._old_handlers.items():
+                signal.signal(sig, handler)
         try:
             self._writer.send(b'\xff')
         except OSError:

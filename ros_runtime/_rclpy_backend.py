@@ -6,6 +6,7 @@ the project that import rclpy.
 import os
 import signal
 import threading
+import time
 import weakref
 
 import rclpy
@@ -26,7 +27,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor as _ParameterDescriptorMsg
 from rcl_interfaces.msg import SetParametersResult  # noqa: F401 - re-exported
 
-from ros_runtime import security
+from ros_runtime import _stop_signals, security
 from ros_runtime._rclpy_executor import LeanExecutor
 from ros_runtime.hang_watchdog import HangWatchdog, timeout_from_env
 
@@ -49,6 +50,8 @@ QOS_LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 
 
 _stop_requested = threading.Event()
+_signal_received = threading.Event()     # a real SIGINT/SIGTERM, not request_stop()
+_first_signal_s = [None]                  # its time.monotonic()
 _executors: 'weakref.WeakSet' = weakref.WeakSet()
 _spin_executors: 'weakref.WeakKeyDictionary' = weakref.WeakKeyDictionary()
 _previous_handlers: dict = {}
@@ -71,16 +74,31 @@ def _on_signal(signum, frame) -> None:
             pass
 
 
+def _handle_signal(signum, frame) -> None:
+    if _signal_received.is_set():
+        if signum == signal.SIGINT and not _stop_signals.is_duplicate(_first_signal_s[0]):
+            raise KeyboardInterrupt  # a later Ctrl-C interrupts a hanging clean-up
+        return                       # the stopping signal's forwarded copy
+    _first_signal_s[0] = time.monotonic()
+    _signal_received.set()
+    _on_signal(signum, frame)
+
+
 def _install_signal_handlers() -> None:
     if threading.current_thread() is not threading.main_thread():
         return
     for signum in (signal.SIGINT, signal.SIGTERM):
-        previous = signal.signal(signum, _on_signal)
+        previous = signal.signal(signum, _handle_signal)
         _previous_handlers.setdefault(signum, previous)
 
 
 def _restore_signal_handlers() -> None:
     if threading.current_thread() is not threading.main_thread():
+        return
+    if _signal_received.is_set():
+        # Stopped on a signal: its forwarded copy must not kill the exiting process.
+        _stop_signals.keep_duplicates_out(_first_signal_s[0], dict(_previous_handlers))
+        _previous_handlers.clear()
         return
     for signum, previous in list(_previous_handlers.items()):
         signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
@@ -103,6 +121,8 @@ def init(args=None, **kwargs) -> None:
     if ours:
         kwargs['signal_handler_options'] = SignalHandlerOptions.NO
     _stop_requested.clear()
+    _signal_received.clear()
+    _first_signal_s[0] = None
     request = security.SecurityRequest.from_environ(os.environ, _enclave_of(args))
     security.check_request(request, backend='rclpy', warn=get_logger('ros_runtime').warning)
     try:

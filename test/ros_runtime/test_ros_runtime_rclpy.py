@@ -93,3 +93,30 @@ def test_rclpy_publisher_reaches_cyclone_backend_subscriber(tmp_path, ros_domain
             proc.kill()
     out, err = proc.communicate()
     assert 'GOT' in out, err
+
+
+@pytest.mark.parametrize('backend', ['rclpy', 'cyclonedds'])
+def test_a_second_sigint_after_a_clean_stop_does_not_kill_the_node(tmp_path, ros_domain,
+                                                                   backend):
+    """``ros2 launch`` forwards Ctrl-C to nodes that got it from the terminal's group too:
+    the second SIGINT, after spin() has returned and the context is shut down, must not
+    kill the process (exit -2) before it finishes its exit.
+    """
+    script = tmp_path / 'twice.py'
+    script.write_text(textwrap.dedent("""
+        import os, signal, sys
+        import ros_runtime as rt
+        rt.init(sys.argv)
+        node = rt.Node('twice')
+        node.create_timer(0.01, lambda: os.kill(os.getpid(), signal.SIGINT))
+        rt.spin(node)                        # the first SIGINT makes it return
+        node.destroy_node()
+        rt.try_shutdown()
+        os.kill(os.getpid(), signal.SIGINT)  # the forwarded copy
+        print('FINISHED', rt.backend(), flush=True)
+    """))
+    env = child_env(ros_domain, inherit_pythonpath=True, DEFORMABLE_HAPTICS_BACKEND=backend)
+    proc = subprocess.run([sys.executable, str(script)], env=env, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f'FINISHED {backend}' in proc.stdout
