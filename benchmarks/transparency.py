@@ -136,6 +136,16 @@ truth's RMS):
   slide 14.5 % (22.8 %); the sphere 3.54 % (9.78 %) and 12.5 % (24.6 %). Nine body steps
   per simulator step: not real time on the liver (102 ms against 13 ms median a step at
   300 Hz); the rank-one Jacobian in the integrators would reach it in one.
+- *Point contacts* (2026-12-17): ``Scene(contact_springs='penalty')`` puts each contact's
+  penalty and its rank-one stiffness in the step itself (one body step), and, frictionless
+  with the body reaction, the reply's contact model lies along the reaction, so the local
+  model renders the tissue's force across the god-object's normal too. Scheme
+  ``static_k_b0_penalty`` against a point-contact truth at 4 kHz (``--contact-springs
+  penalty --truth-substeps 4``, 5.6 min): liver press_hold 3.19 % of RMS (2.50 % of peak),
+  slide 6.12 % (3.29 %), sphere 4.59 % and 13.47 %; its replies 2.54 % and 14.5 % on the
+  liver. Before the contact model followed the reaction, the same run gave 13.3 % and
+  10.8 % on the liver (the tangential part, dropped by the normal-only model, 13 points of
+  it). ``static_k_b0_penalty_bdf2`` steps BDF2 instead.
 """
 from __future__ import annotations
 
@@ -216,6 +226,12 @@ SCHEMES = [
      ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
      ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
                                 'contact_springs': ContactSprings.PENALTY}),
+    ('static_k_b0_penalty_bdf2',
+     'as static_k_b0_penalty with the simulator stepping BDF2 (integrator compiled_bdf2)',
+     ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
+     ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
+                                'contact_springs': ContactSprings.PENALTY,
+                                'integrator': 'compiled_bdf2'}),
     ('static_k_b0_bdf2',
      'as body_reaction_static_k_b0 with the simulator stepping BDF2 (integrator '
      'compiled_bdf2, second order in time) instead of backward Euler',

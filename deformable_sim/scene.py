@@ -154,8 +154,14 @@ class ContactSprings(enum.Enum):
     and a far vertex of the triangle is not held to the contact's full penetration.
     Friction's force across the normal is a force fixed for the step. Frictionless, a
     pressed cone apex is free to bend off the tool's axis (31 degrees at 300 Hz, against
-    4 with 'isotropic', whose springs glue it). Needs an integrator that takes point contacts
-    (:data:`~deformable_sim.integrators.POINT_CONTACT_KINDS`)."""
+    4 with 'isotropic', whose springs glue it). With ``reply_force='body_reaction'`` and no
+    friction the contact model's plane lies across the reaction (its normal the reaction's
+    direction), so the bridge's local model renders the tissue's force across the
+    god-object's normal too. Measured (2026-12-17, ``benchmarks transparency
+    --contact-springs penalty --truth-substeps 4``, scheme ``static_k_b0_penalty``, one
+    body step per step): the liver's press-and-hold 3.2 % RMS off the 4 kHz truth, its
+    slide 6.1 %, the sphere's 4.6 % and 13.5 %. Needs an integrator that takes point
+    contacts (:data:`~deformable_sim.integrators.POINT_CONTACT_KINDS`)."""
 
 
 class ReplyForce(enum.Enum):
@@ -679,7 +685,10 @@ class Scene:
     def _contact_model(self, tool: SceneTool, dt: float,
                        proxy_scene: Optional[np.ndarray] = None) -> Optional[ContactModel]:
         """The tool's contact model in the device frame; ``proxy_scene`` [m] (3,), if given,
-        replaces the god-object's proxy (plane, normal and stiffness stay the god-object's).
+        replaces the god-object's proxy (plane, normal and stiffness stay the god-object's;
+        with point contacts and no friction the normal is the reaction's direction, so the
+        model renders the reply's force at the reply's device point, its part across the
+        god-object's normal included: the tissue's, with no springs' drag in it).
         """
         if tool.contact_input is None:
             return None
@@ -692,6 +701,12 @@ class Scene:
                                     tool.contact, tool.stiffness, horizon)
         if proxy_scene is not None and model.in_contact:
             model.proxy = np.array(proxy_scene, dtype=np.float64)
+            pull = model.proxy - model.tool_position
+            size = float(np.linalg.norm(pull))
+            if (self.contact_springs is ContactSprings.PENALTY and tool.contact.friction is None
+                    and size > 0.0):
+                model.normal = pull / size
+                model.contact_point = model.proxy - tool.contact.radius * model.normal
         return contact_model_to_device(model, tool.transform)
 
     def set_friction(self, static: float, kinetic: float, tool=None) -> None:

@@ -240,3 +240,32 @@ def test_two_tools_penalty_contacts_add_up_and_each_feels_its_own(model):
                                              + b.control.contact_nodes.shape[0])
     assert replies[0].force_device[0] < 0.0 < replies[1].force_device[0]
     assert not merged.contact_tangential_stiffness.any()         # frictionless: normal only
+
+
+def test_a_penalty_body_reaction_models_the_contact_along_the_reaction(model):
+    """With point contacts (no springs' drag in the reaction) and no friction, the reply's
+    contact model lies along the reaction: the local model's force at the answered device
+    point, k_c depth n, is the reply's whole force, its part across the god-object's normal
+    included. With friction the plane stays the god-object's (the friction cone's).
+    """
+    device = np.array([0.012, 0.0, RADIUS + 0.001])           # off the pole: a slanted press
+    replies = {}
+    for friction in (False, True):
+        scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_springs='penalty',
+                      reply_force='body_reaction')
+        if friction:
+            scene.set_friction(0.5, 0.4)
+        for _ in range(30):
+            reply = scene.step(device, None, DT)
+        replies[friction] = reply
+    reply = replies[False]
+    assert reply.in_contact
+    force = reply.force_device
+    cm = reply.contact
+    np.testing.assert_allclose(cm.normal, force / np.linalg.norm(force), rtol=1e-9)
+    depth = float(cm.normal @ (cm.proxy - cm.tool_position))
+    np.testing.assert_allclose(cm.coupling_stiffness_n_per_m * depth * cm.normal, force,
+                               rtol=1e-9)
+    held = replies[True]
+    along = held.force_device / np.linalg.norm(held.force_device)
+    assert not np.allclose(held.contact.normal, along, atol=1e-6)
