@@ -141,7 +141,7 @@ truth's RMS):
   with the body reaction, the reply's contact model lies along the reaction, so the local
   model renders the tissue's force across the god-object's normal too. Scheme
   ``static_k_b0_penalty`` against a point-contact truth at 4 kHz (``--contact-springs
-  penalty --truth-substeps 4``, 5.6 min): liver press_hold 3.19 % of RMS (2.50 % of peak),
+  penalty --truth-substeps 4``, 4.1 min): liver press_hold 3.19 % of RMS (2.50 % of peak),
   slide 6.12 % (3.29 %), sphere 4.59 % and 13.47 %; its replies 2.54 % and 14.5 % on the
   liver. Before the contact model followed the reaction, the same run gave 13.3 % and
   10.8 % on the liver (the tangential part, dropped by the normal-only model, 13 points of
