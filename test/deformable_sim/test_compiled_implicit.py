@@ -157,12 +157,20 @@ def test_work_per_step_is_bounded_and_counted(sphere):
     assert integ.stats.cg_capped >= 1 and integ.capped_steps >= 1
 
 
-@pytest.mark.parametrize('warm_start, node_order', [('correction', 'auto'),
-                                                     ('velocity_change', 'rcm')])
-def test_no_allocation_per_step(sphere, warm_start, node_order, grown_bytes):
+@pytest.mark.parametrize('warm_start, node_order, contact', [
+    ('correction', 'auto', False), ('velocity_change', 'rcm', False), ('correction', 'rcm', True),
+    ('correction', 'model', True)])
+def test_no_allocation_per_step(sphere, warm_start, node_order, contact, grown_bytes):
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=1e4))
     integ = CompiledImplicitEuler(model, warm_start=warm_start, node_order=node_order)
-    grown = grown_bytes(integ, model, _press(model))
+    control = _press(model)
+    if contact:                          # a point contact on top of the attachment
+        q = model.particle_rest_q
+        tri = model.tri_indices[:1]
+        control.set_contacts(tri, [[0.2, 0.3, 0.5]], [[0.0, 0.0, 1.0]], 800.0,
+                             [[0.2, 0.3, 0.5]] @ q[tri[0]] - [0.0, 0.0, 1e-3],
+                             tangential_stiffness=200.0)
+    grown = grown_bytes(integ, model, control)
     # Python's own small-object churn (floats, the stats) stays under a kilobyte; one (N, 3)
     # array per step would be 50 * 642 * 24 bytes.
     assert grown < 1024
