@@ -122,6 +122,10 @@ def _bridge_args(tool, tmp):
             '-p', f'mock.point:={vector(start)}', '-p', f'mock.direction:={vector(direction)}',
             '-p', f'mock.depth_m:={DEPTH}', '-p', f'mock.speed_m_per_s:={SPEED}',
             '-p', f'mock.start_delay_s:={delay}', '-p', f'mock.hold_time_s:={HOLD}',
+            # Each delay counts from the bridge's first reply, not from its start: two
+            # bridges started at once on a loaded machine can come up seconds apart (a CI
+            # run saw the left one press only 0.3 s before the right one left its start).
+            '-p', 'mock.start_on_reply:=true',
             '-p', 'publish_wrench:=false',
             '-p', f'servo.force_record_path:={tmp / f"{tool}_forces.csv"}',
             '-p', f'summary_path:={tmp / f"{tool}_summary.json"}')
