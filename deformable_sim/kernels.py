@@ -40,7 +40,8 @@ import numpy as np
 __all__ = ['SpringArrays', 'NodeArrays', 'Inputs', 'VolumeTerm', 'SPRING_BLOCK', 'JIT_FAST',
            'spring_arrays', 'node_arrays', 'no_inputs', 'inputs_from_control', 'volume_term',
            'node_force', 'spring_force_scale', 'node_forces_init', 'spring_forces_add',
-           'input_forces_add', 'contact_force', 'contact_forces_add', 'total_forces',
+           'input_forces_add', 'contact_force', 'contact_point_forces', 'contact_forces_add',
+           'total_forces',
            'input_power', 'volume_forces_add',
            'symplectic_euler', 'energies', 'max_abs_displacement', 'arrays_equal',
            'max_speed_and_accel', 'zero_rows']
@@ -356,6 +357,14 @@ def contact_force(q, c, nodes, weight, normal, k_n, k_t, target, hold):
     a = (k_n[c] - kt) * (n0 * g0 + n1 * g1 + n2 * g2)
     return (hold[c, 0] + kt * g0 + a * n0, hold[c, 1] + kt * g1 + a * n1,
             hold[c, 2] + kt * g2 + a * n2)
+
+
+@nb.njit(**JIT_FAST)
+def contact_point_forces(q, nodes, weight, normal, k_n, k_t, target, hold, out):
+    """out[c] <- point contact c's force on its contact point [N], (C, 3)."""
+    for c in range(nodes.shape[0]):
+        out[c, 0], out[c, 1], out[c, 2] = contact_force(q, c, nodes, weight, normal, k_n, k_t,
+                                                        target, hold)
 
 
 @nb.njit(**JIT_FAST)

@@ -17,6 +17,7 @@ import numpy as np
 
 from deformable_haptics_common.validation import check_real
 
+from .kernels import contact_point_forces
 from .mesh import MeshError, SurfaceMesh, check_centre, unique_edges
 from .volume import mesh_volume
 
@@ -513,11 +514,15 @@ class Control:
 
     def clear_attachments(self) -> None:
         """Remove every attachment spring and every point contact (all a tool attaches)."""
+        self.clear_springs()
+        self.clear_contacts()
+
+    def clear_springs(self) -> None:
+        """Remove every attachment spring (the point contacts stay)."""
         if self.attach_nodes.shape[0]:
             self.attach_nodes = np.zeros(0, dtype=np.int64)
             self.attach_target = np.zeros((0, 3))
             self.attach_stiffness = np.zeros(0)
-        self.clear_contacts()
 
     def set_contacts(self, nodes, weights, normals, stiffness, targets, hold=None,
                      tangential_stiffness=0.0) -> None:
@@ -568,14 +573,15 @@ class Control:
 
     def contact_forces(self, q: np.ndarray) -> np.ndarray:
         """Each point contact's total force on the body [N], (C, 3), at positions q [m]
-        (N, 3): ``hold + k_t (t - x_c) + (k_n - k_t) n n . (t - x_c)``.
+        (N, 3): ``hold + k_t (t - x_c) + (k_n - k_t) n n . (t - x_c)``, the integrators'
+        own formula (:func:`~deformable_sim.kernels.contact_force`).
         """
-        n = self.contact_normal
-        gap = self.contact_target - np.einsum('ck,ckd->cd', self.contact_weight,
-                                              q[self.contact_nodes])
-        k_t = self.contact_tangential_stiffness[:, None]
-        along = np.einsum('cd,cd->c', n, gap)[:, None] * n
-        return self.contact_hold + k_t * gap + (self.contact_stiffness[:, None] - k_t) * along
+        out = np.zeros((self.contact_nodes.shape[0], 3))
+        contact_point_forces(np.ascontiguousarray(q, dtype=np.float64), self.contact_nodes,
+                             self.contact_weight, self.contact_normal, self.contact_stiffness,
+                             self.contact_tangential_stiffness, self.contact_target,
+                             self.contact_hold, out)
+        return out
 
     def set_force(self, node: int | Sequence[int] | np.ndarray, force_n) -> None:
         """Set the external force [N] on one node or several (replaces earlier forces)."""

@@ -330,10 +330,7 @@ def merge_attachments(controls, out: Control) -> None:
     _merge_contacts(controls, out)
     used = [c for c in controls if c.attach_nodes.size]
     if not used:
-        if out.attach_nodes.shape[0]:
-            out.attach_nodes = np.zeros(0, dtype=np.int64)
-            out.attach_target = np.zeros((0, 3))
-            out.attach_stiffness = np.zeros(0)
+        out.clear_springs()
         return
     # The tools' springs were checked when they were set (Control.set_attachments) and are
     # only ever replaced, never written in place: they are taken as they are, not checked
