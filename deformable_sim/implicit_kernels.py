@@ -9,8 +9,9 @@ is solved by conjugate gradients. K is the positive semi-definite spring
 Hessian: every spring contributes the symmetric block t I + (a - t) n n^T
 (:func:`spring_blocks`), nodes a symmetric 3x3 diagonal block
 (:func:`diagonal_blocks`), the volume term the rank-one h^2 kappa g g^T, and each
-point contact of the control the rank-one h^2 k_c (w w^T) (x) (n n^T) on its triangle's
-nodes (:func:`contacts_diagonal_add`, :func:`contacts_times`).
+point contact of the control h^2 (w w^T) (x) (k_t I + (k_n - k_t) n n^T) on its
+triangle's nodes, rank one in the nodes (:func:`contacts_diagonal_add`,
+:func:`contacts_times`).
 :class:`NewtonWork` bundles the work arrays of one step (allocated once per
 model). Every kernel works on the rows ``nodes[:count]`` of (N, 3) arrays;
 rows that are not listed are neither read nor written unless a docstring
