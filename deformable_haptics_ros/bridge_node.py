@@ -238,7 +238,8 @@ class HapticBridgeNode(rt.Node):
         intervals, work, self._diag_ring_count = self.runner.recent_ticks(
             since=self._diag_ring_count)
         health = servo_health(self.runner.latest(), intervals, work, config=self.servo_config,
-                              device_info=self.device_info, fault_text=self.watch.fault_text,
+                              device_info=self.device_info,
+                              fault_text=self.watch.fault_text or self.watch.stopped_text,
                               had_input=self.watch.had_input,
                               wire_problems=[self.reply_sources.problem])
         values = {**health.values, **self.counters(), 'servo_mode': self.servo_mode.value}

@@ -170,6 +170,7 @@ class ServoWatch:
 
     def __init__(self, *, warn_interval_s: float = 2.0, steady_s: float = 0.5) -> None:
         self.fault_text = ''
+        self.stopped_text = ''      # the loop ended cleanly on a signal (not a fault)
         self.had_input = False
         self.warn_interval_s = float(warn_interval_s)
         self.steady_s = float(steady_s)
@@ -190,6 +191,7 @@ class ServoWatch:
         """
         now = time.monotonic() if now is None else now
         lines = []
+        alive = runner.alive       # before the events: a loop seen ended has sent them all
         for event in runner.poll_events():
             if event['type'] in ('fault', 'error'):
                 self.fault_text = event['message']
@@ -199,15 +201,23 @@ class ServoWatch:
                         f'servo loop stopped, force output off: {event["message"]}',
                     )
                 )
-        if not runner.alive and not self._lost:
+        if not alive and not self._lost:
             self._lost = True
-            self.fault_text = self.fault_text or 'servo loop exited'
-            lines.append(
-                (
-                    HealthLevel.ERROR,
-                    f'servo loop is not running ({self.fault_text}); no force, no pose',
+            stop_signal = (runner.summary or {}).get('stop_signal', '')
+            if stop_signal and not self.fault_text:
+                # Ctrl-C or a signal to the process group: the loop ran its own stop path
+                # (force zeroed, device closed, summary sent); the bridge got the same
+                # signal and is stopping too. Not a fault; still no force from here on.
+                self.stopped_text = f'servo process stopped on {stop_signal}'
+                lines.append((HealthLevel.WARN, f'{self.stopped_text}: no force, no pose'))
+            else:
+                self.fault_text = self.fault_text or 'servo loop exited'
+                lines.append(
+                    (
+                        HealthLevel.ERROR,
+                        f'servo loop is not running ({self.fault_text}); no force, no pose',
+                    )
                 )
-            )
         out = runner.latest()
         if out is None:
             return lines

@@ -303,10 +303,10 @@ def _servo_process_main(
     # Ctrl-C in a terminal and `ros2 launch` signal the whole process group: the loop
     # must still end through its own stop path (zero force, device closed, summary sent),
     # never by the default handlers, which end the process without running `finally`.
-    signalled = [False]
+    signalled = [0]                  # the signal number that asked the loop to stop
 
-    def on_signal(_signum, _frame) -> None:
-        signalled[0] = True
+    def on_signal(signum, _frame) -> None:
+        signalled[0] = signalled[0] or signum
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
@@ -342,7 +342,7 @@ def _servo_process_main(
                 loop.cut_inputs()
                 sys.stderr.write('haptic_servo: the bridge process is gone; ramping the '
                                  'force to zero and exiting\n')
-            return signalled[0] or (orphaned and loop.ramped_out())
+            return bool(signalled[0]) or (orphaned and loop.ramped_out())
 
         try:
             loop.run(should_stop=should_stop)
@@ -357,7 +357,12 @@ def _servo_process_main(
                 try:
                     loop.close()
                 finally:
-                    _send(conn, {'type': 'summary', 'summary': loop.summary()})
+                    summary = loop.summary()
+                    # The bridge tells a stop on a signal (its own stop path ran: not a
+                    # fault) from a loop that died.
+                    summary['stop_signal'] = (signal.Signals(signalled[0]).name
+                                              if signalled[0] else '')
+                    _send(conn, {'type': 'summary', 'summary': summary})
         finally:
             orphaned = orphaned or os.getppid() != parent_pid
             shared.close(unlink=orphaned)   # the bridge cannot unlink it any more

@@ -360,6 +360,59 @@ def test_servo_process_with_mock_writes_force_record(tmp_path):
     )
 
 
+def test_a_servo_process_stopped_by_a_signal_is_a_clean_stop_not_a_fault():
+    """Ctrl-C reaches the servo process with its bridge (the process group): the loop ends
+    through its stop path and says which signal, and the watch does not call it a fault
+    (the bridge, stopping on the same signal, may see the loop gone first).
+    """
+    import os
+    import signal
+
+    from haptic_bridge.servo_health import ServoWatch
+    runner = ServoProcess(DeviceSpec(scenario=ScenarioConfig(kind='hold', point=(0.0, 0.0, 0.0))),
+                          ServoConfig())
+    watch = ServoWatch()
+    try:
+        info = runner.start()
+        assert _wait(lambda: runner.latest() is not None)
+        os.kill(info['pid'], signal.SIGINT)
+        assert _wait(lambda: not runner.alive)
+        lines = watch.poll(runner)
+    finally:
+        summary = runner.stop()
+        runner.close()
+    assert watch.fault_text == '' and watch.stopped_text == 'servo process stopped on SIGINT'
+    assert [(level, text.split(':')[0]) for level, text in lines] == [
+        (HealthLevel.WARN, 'servo process stopped on SIGINT')]
+    assert summary['stop_signal'] == 'SIGINT' and summary['fault'] == ''
+    assert summary['ticks'] > 0
+
+
+class _DeadRunner:
+    """A loop that is gone, with or without the summary its stop path sends."""
+
+    alive = False
+
+    def __init__(self, summary):
+        self.summary = summary
+
+    def poll_events(self):
+        return []
+
+    def latest(self):
+        return None
+
+
+@pytest.mark.parametrize('summary', [None, {'stop_signal': ''}], ids=['no summary', 'no signal'])
+def test_a_servo_loop_that_ended_without_a_signal_is_a_fault(summary):
+    from haptic_bridge.servo_health import ServoWatch
+    watch = ServoWatch()
+    lines = watch.poll(_DeadRunner(summary))
+    assert watch.fault_text == 'servo loop exited' and watch.stopped_text == ''
+    assert lines == [(HealthLevel.ERROR,
+                      'servo loop is not running (servo loop exited); no force, no pose')]
+
+
 def test_servo_process_reports_why_the_device_did_not_open(tmp_path):
     spec = DeviceSpec(
         scenario=ScenarioConfig(kind='replay', replay_path=str(tmp_path / 'missing.csv'))
