@@ -146,6 +146,31 @@ truth's RMS):
   liver. Before the contact model followed the reaction, the same run gave 13.3 % and
   10.8 % on the liver (the tangential part, dropped by the normal-only model, 13 points of
   it). ``static_k_b0_penalty_bdf2`` steps BDF2 instead.
+- *Which truth* (2026-12-17, the same run with ``--trajectories press_hold --schemes
+  static_k_b0_penalty``, liver): the point-contact truth is converged in time at 4 kHz
+  (peak 0.1313 N at 4 and at 16 kHz, ``--truth-substeps 16``, 4.4 min; the scheme 3.19
+  and 3.18 % RMS against them); the springs' truth goes to the same force, slowly (peak
+  0.144 N at 4 kHz, 0.1367 N at 16 kHz, 7.7 min; the scheme 9.74 and 3.35 % against
+  them). The two truths are one penalty, the springs' linearisation converging as about
+  h^0.6.
+- *Sliding with point contacts* (same day): with the tool held at the device (coupling
+  1e6 N/m, no servo) and the body stepped at 300 Hz, the sphere's slide is 55 % RMS off
+  the 4 kHz point-contact truth in its sliding phase (1 kHz: 22 %; the press phase 2.5
+  and 1.1 %), the liver's 16.7 % (1 kHz: 16.5 %). The force chatters: the contact is
+  lost every second or third step. The step's implicit penalty leaves the touched
+  triangle F / k_n deep in the tool (11.6 mN / 2,000 N/m = 5.8 um); a contact is set
+  from what the tool overlaps at the start of the step, and on the sphere's flank the
+  tool moves out along the normal by 2.5 to 5.7 um a step at 300 Hz (that depth less
+  the next start's overlap; a quarter of it at 4 kHz). The next start then finds no
+  overlap, the body is free for a step and rises 130-170 um
+  into the tool, and is pushed back. ``contact_iterations`` 1, 2 or 4 leave it (8 of
+  36 steps of 0.78-0.9 s without a contact either way); detecting against the
+  predicted surface q + h v makes it a two-step cycle. The springs do not chatter
+  (their targets hold the nodes). What would fix it: one-sided point contacts in the
+  solve (the force k_n max(0, n . (t - x_c)) and its stiffness switched per Newton
+  iterate) over the triangles within a margin of the tool (at least its motion in a
+  step), not only those it overlaps at the start. That
+  is the next step for the slides (liver 6.12 %, sphere 13.5 % rendered).
 """
 from __future__ import annotations
 
@@ -716,12 +741,13 @@ def _figure(bo, traces, chosen):
     cols = min(2, len(keys))
     rows = int(math.ceil(len(keys) / cols))
     fig, axes = subplots(rows, cols, figsize=(6.5 * cols, 3.4 * rows), squeeze=False)
+    rate = f'{1e-3 * bo.results["truth_substeps"] / PERIOD_S:g} kHz'   # the truth's steps
     for ax, key in zip(axes.flat, keys):
         tr = traces[key]
         t = tr['time']
-        ax.plot(t, tr['truth'], label='ground truth (tissue reaction, 1 kHz)', color='k',
+        ax.plot(t, tr['truth'], label=f'ground truth (tissue reaction, {rate})', color='k',
                 linewidth=3.0)
-        ax.plot(t, tr['reply_truth'], label='reply force k_c (p - d) at 1 kHz, tool at device',
+        ax.plot(t, tr['reply_truth'], label=f'reply force k_c (p - d) at {rate}, tool at device',
                 color='0.5', linewidth=1.0, linestyle=':')
         for k, (name, *_rest) in enumerate(chosen):
             style = series_style(k + 1, points=len(t))
