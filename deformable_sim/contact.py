@@ -354,6 +354,11 @@ def _follow_across_normal(targets, push, velocity, dt: float) -> None:
     targets += dt * across
 
 
+CONTACT_MARGIN_OF_RADIUS = 0.1
+"""The point contacts' margin (:attr:`ToolContact.contact_margin_m`) in tool radii: 0.5 mm
+for the 5 mm default tool, the surface's travel in a 300 Hz step at 0.15 m/s."""
+
+
 class ToolContact:
     """Sphere tool with a god-object proxy (see module docstring).
 
@@ -382,6 +387,12 @@ class ToolContact:
         self.k_contact = float(contact_stiffness_n_per_m)
         self.k_coupling = float(coupling_stiffness_n_per_m)
         self.max_iterations = int(max_iterations)
+        self.contact_margin_m = CONTACT_MARGIN_OF_RADIUS * self.radius
+        """Point contacts (``update(..., point_contacts=True)``) are set on the surface
+        within this of the tool [m], not only where it overlaps: one-sided, they push
+        once the step brings them in, so a surface that rises into the tool within a step
+        meets it (a contact set from overlaps alone is lost whenever the tool leaves
+        faster than its depth F / k_p per step, and the body is free for that step)."""
         self.proxy: np.ndarray | None = None
         self.friction = None
         """A :class:`~deformable_sim.friction.CoulombFriction`, or None: frictionless."""
@@ -414,12 +425,15 @@ class ToolContact:
         self.k_coupling = check_real('coupling_stiffness_n_per_m', stiffness_n_per_m, lo=0.0,
                                      lo_open=True)
 
-    def _query(self, q, p):
-        """(contacts, clearance [m]) of a proxy at p (3,) on positions q (N, 3)."""
-        reach = self._reach_base + self.radius + 1e-9
+    def _query(self, q, p, margin: float = 0.0):
+        """(contacts, clearance [m]) of a proxy at p (3,) on positions q (N, 3); with
+        ``margin`` [m], of a tool that much larger (the hits' depths include it).
+        """
+        radius = self.radius + margin
+        reach = self._reach_base + radius + 1e-9
         self._queries += 1
         return _contacts(q, self.model.tri_indices, self._neighbour, self._vt_ptr, self._vt_idx,
-                         p, self.radius, reach, self._inside_band, self._stamp, self._slot,
+                         p, radius, reach, self._inside_band, self._stamp, self._slot,
                          self._queries,
                          self._cand_tri, self._cand_dist, self._cand_bary, self._cand_feature,
                          self._hit_tri, self._hit_pen, self._hit_normal, self._hit_bary)
@@ -469,13 +483,24 @@ class ToolContact:
                 break
         return p, count
 
-    def _set_point_contacts(self, tri, q, device, proxy, count: int, control: Control) -> None:
-        """The update's contacts as point contacts of ``control`` (see :meth:`update`)."""
+    def _set_point_contacts(self, q, device, proxy, control: Control) -> bool:
+        """The update's contacts as point contacts of ``control`` (see :meth:`update`):
+        every contact of the proxy within ``radius + contact_margin_m`` of the surface,
+        each one-sided (it pushes once the step brings its point into the tool). Returns
+        whether there is one.
+        """
+        margin = self.contact_margin_m
+        count, _ = self._query(q, proxy, margin)
+        if count == 0:
+            control.clear_attachments()
+            return False
+        tri = self.model.tri_indices[self._hit_tri[:count]]              # (C, 3)
         bary = self._hit_bary[:count]
         normal = self._hit_normal[:count]
-        pen = np.maximum(self._hit_pen[:count], 0.0)
+        depth = self._hit_pen[:count] - margin        # < 0: not touching at the start
+        pen = np.maximum(depth, 0.0)
         point = np.einsum('ck,ckd->cd', bary, q[tri])
-        target = point - pen[:, None] * normal            # out of the tool, into the body
+        target = point - depth[:, None] * normal   # the tool's surface point, into the body
         # The body's force at q is k_c (device - proxy); the penalty gives -k_p pen n of it.
         rest = self.k_coupling * (device - proxy) + self.k_contact * (pen @ normal)
         total = float(pen.sum())
@@ -485,6 +510,10 @@ class ToolContact:
         control.set_contacts(tri, bary, normal, self.k_contact, target,
                              share[:, None] * rest[None, :],
                              tangential_stiffness=self.k_contact if sticking else 0.0)
+        # Those within the margin only count once a step brings them in.
+        control.contact_active_stiffness[depth <= 0.0] = 0.0
+        control.contact_active_tangential_stiffness[depth <= 0.0] = 0.0
+        return True
 
     def update(self, device_point, q: np.ndarray, control: Control,
                qd: np.ndarray | None = None, dt: float = 0.0, *,
@@ -529,16 +558,19 @@ class ToolContact:
                 count, _ = self._query(q, p)       # the hit buffers for the free proxy
         self.proxy = p
         nearest = int(np.argmin(np.sum((q - d) ** 2, axis=1)))
+        if point_contacts:
+            # The proxy's own hits; the body's contacts include those within the margin.
+            touched = self._hit_tri[:count].copy()
+            self._set_point_contacts(q, d, p, control)
+            force = self.k_coupling * (p - d) if count else np.zeros(3)
+            return ContactResult(p.copy(), force, count > 0,
+                                 float(np.linalg.norm(p - d)), touched, nearest)
         if count == 0:
             control.clear_attachments()
             return ContactResult(p.copy(), np.zeros(3), False, float(np.linalg.norm(p - d)),
                                  np.zeros(0, dtype=np.int64), nearest)
         tri = self.model.tri_indices[self._hit_tri[:count]]              # (C, 3)
         force = self.k_coupling * (p - d)
-        if point_contacts:
-            self._set_point_contacts(tri, q, d, p, count, control)
-            return ContactResult(p.copy(), force, True, float(np.linalg.norm(p - d)),
-                                 self._hit_tri[:count].copy(), nearest)
         weight = self.k_contact * self._hit_bary[:count]                 # (C, 3)
         push = -(self._hit_pen[:count, None] * self._hit_normal[:count])  # (C, 3) into the body
         nodes = tri.reshape(-1)

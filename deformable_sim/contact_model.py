@@ -299,13 +299,16 @@ class LocalStiffness:
 def contact_node_stiffness(control) -> tuple[np.ndarray, np.ndarray]:
     """The nodes a tool's control holds and each one's contact stiffness [N/m]: its
     attachment springs (R,), (R,), or, with point contacts instead, their nodes and
-    sum_c k_c w_c,i (the springs 'isotropic' would have set).
+    sum_c k_c w_c,i (the springs 'isotropic' would have set) over the contacts that
+    counted in the last step (one-sided contacts; all of them when none did).
     """
     if control.attach_nodes.size or control.contact_nodes.shape[0] == 0:
         return control.attach_nodes, control.attach_stiffness
+    k_c = control.contact_active_stiffness
+    if not np.any(k_c > 0.0):
+        k_c = control.contact_stiffness
     nodes, inverse = np.unique(control.contact_nodes.reshape(-1), return_inverse=True)
-    k = np.bincount(inverse, weights=(control.contact_stiffness[:, None]
-                                      * control.contact_weight).reshape(-1))
+    k = np.bincount(inverse, weights=(k_c[:, None] * control.contact_weight).reshape(-1))
     keep = k > 0
     return nodes[keep], k[keep]
 

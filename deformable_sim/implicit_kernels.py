@@ -11,7 +11,9 @@ Hessian: every spring contributes the symmetric block t I + (a - t) n n^T
 (:func:`diagonal_blocks`), the volume term the rank-one h^2 kappa g g^T, and each
 point contact of the control h^2 (w w^T) (x) (k_t I + (k_n - k_t) n n^T) on its
 triangle's nodes, rank one in the nodes (:func:`contacts_diagonal_add`,
-:func:`contacts_times`).
+:func:`contacts_times`), with the k_n and k_t of the contacts that count
+(:func:`~deformable_sim.kernels.contacts_activate`: those that press at the step's start,
+and each one a Newton iterate brings into the tool from then on).
 :class:`NewtonWork` bundles the work arrays of one step (allocated once per
 model). Every kernel works on the rows ``nodes[:count]`` of (N, 3) arrays;
 rows that are not listed are neither read nor written unless a docstring
@@ -40,8 +42,8 @@ import numba as nb
 import numpy as np
 
 from .kernels import (JIT_FAST, SPRING_BLOCK, Inputs, NodeArrays, SpringArrays, VolumeTerm,
-                      input_forces_add, input_power, node_force, spring_force_scale,
-                      volume_forces_add)
+                      contacts_activate, input_forces_add, input_power, node_force,
+                      spring_force_scale, volume_forces_add)
 
 __all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 'spring_block',
            'block_entries', 'block_times', 'sym_add', 'sym_set_isotropic', 'sym_times',
@@ -504,7 +506,8 @@ def diagonal_blocks(nodes, node_count, springs, spring_count, body, inputs, h, w
         sym_set_isotropic(diag, i, d)
     attachments_diagonal_add(inp.attach_nodes, inp.attach_stiffness, h2, diag, base)
     contacts_diagonal_add(inp.contact_nodes, inp.contact_weight, inp.contact_normal,
-                          inp.contact_stiffness, inp.contact_tangential_stiffness, h2, diag)
+                          inp.contact_active_stiffness, inp.contact_active_tangential_stiffness,
+                          h2, diag)
     for s in range(spring_count):
         b = block_entries(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3], sb[s, 4])
         sym_add(diag, springs.si[s], b)
@@ -766,8 +769,13 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
         base[i] = d
         sym_set_isotropic(diag, i, d)
     attachments_diagonal_add(inp.attach_nodes, inp.attach_stiffness, h2, diag, base)
+    contacts_activate(qk, inp.contact_nodes, inp.contact_weight, inp.contact_normal,
+                      inp.contact_stiffness, inp.contact_tangential_stiffness,
+                      inp.contact_target, inp.contact_active_stiffness,
+                      inp.contact_active_tangential_stiffness, False)
     contacts_diagonal_add(inp.contact_nodes, inp.contact_weight, inp.contact_normal,
-                          inp.contact_stiffness, inp.contact_tangential_stiffness, h2, diag)
+                          inp.contact_active_stiffness, inp.contact_active_tangential_stiffness,
+                          h2, diag)
     si = springs.si
     sj = springs.sj
     rl = springs.rest_length
@@ -1046,6 +1054,12 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
     vt = VolumeTerm(*volume)
     inp = Inputs(*inputs)
     kh2 = h * h * vt.stiffness
+    # The contacts that count: those that press at the start; the builds add the others
+    # as the iterates bring them in.
+    contacts_activate(q, inp.contact_nodes, inp.contact_weight, inp.contact_normal,
+                      inp.contact_stiffness, inp.contact_tangential_stiffness,
+                      inp.contact_target, inp.contact_active_stiffness,
+                      inp.contact_active_tangential_stiffness, True)
     if warm_mode == WARM_VELOCITY_CHANGE:
         difference(nodes, count, qd, w.v0, w.dv)
     copy_rows(nodes, count, qd, w.v0)
@@ -1062,7 +1076,8 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
             first_norm = bnorm
         it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2,
                             inp.contact_nodes, inp.contact_weight, inp.contact_normal,
-                            inp.contact_stiffness, inp.contact_tangential_stiffness, h * h,
+                            inp.contact_active_stiffness,
+                            inp.contact_active_tangential_stiffness, h * h,
                             tol, max_iter,
                             first_norm if k > 0 else 0.0, bnorm, k == 0)
         total_it += it

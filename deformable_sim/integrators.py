@@ -167,7 +167,7 @@ class Integrator:
         self._no_inputs = kernels.no_inputs(n)
         # The point contacts' terms of an implicit step's product (nodes, weights,
         # normals, k_n, k_t, h^2), set at each step.
-        self._contacts = self._no_inputs[6:11] + (0.0,)
+        self._contacts = self._no_inputs[6:9] + self._no_inputs[13:15] + (0.0,)
         free = np.flatnonzero(~model.particle_fixed).astype(self.springs.si.dtype)
         self.full_set = ActiveSet(np.ascontiguousarray(free), int(free.shape[0]),
                                   tuple(self.springs), int(self.springs.si.shape[0]))
@@ -467,13 +467,19 @@ class ImplicitEuler(Integrator):
         a = self._active_set(state_out, inputs)
         q, qd, w = state_out.particle_q, state_out.particle_qd, self.work
         kh2 = h * h * self.model.volume_stiffness
-        # The point contacts' terms of the product (nodes, weights, normals, k_n, k_t, h^2).
-        self._contacts = inputs[6:11] + (h * h,)
+        # The point contacts' terms of the product (nodes, weights, normals, and the k_n,
+        # k_t of those that press, set at each Newton build; h^2).
+        self._contacts = inputs[6:9] + inputs[13:15] + (h * h,)
+        # The contacts that count: those that press at the start (each Newton build adds
+        # those its iterate brings in).
+        kernels.contacts_activate(q, *inputs[6:12], *inputs[13:15], True)
         ik.copy_rows(a.nodes, a.node_count, qd, w.v0)
         np.copyto(w.qk, q)      # nodes that do not move are read at their positions
         total_it, capped, res, done = 0, 0, 0.0, 0
         for k in range(self._newton_count()):
             self._predict_positions(a, q, qd, h)
+            # Contacts this iterate brings into the tool count from here on.
+            kernels.contacts_activate(w.qk, *inputs[6:12], *inputs[13:15], False)
             self._elastic_damping_gravity_forces(a, qd)
             self._input_forces(inputs)
             if kh2 > 0.0:

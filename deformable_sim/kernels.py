@@ -40,7 +40,8 @@ import numpy as np
 __all__ = ['SpringArrays', 'NodeArrays', 'Inputs', 'VolumeTerm', 'SPRING_BLOCK', 'JIT_FAST',
            'spring_arrays', 'node_arrays', 'no_inputs', 'inputs_from_control', 'volume_term',
            'node_force', 'spring_force_scale', 'node_forces_init', 'spring_forces_add',
-           'input_forces_add', 'contact_force', 'contact_point_forces', 'contact_forces_add',
+           'input_forces_add', 'contact_force', 'contacts_activate', 'contact_point_forces',
+           'contact_forces_add',
            'total_forces',
            'input_power', 'volume_forces_add',
            'symplectic_euler', 'energies', 'max_abs_displacement', 'arrays_equal',
@@ -107,6 +108,9 @@ class Inputs(NamedTuple):
         contact_tangential_stiffness, contact_target, contact_hold: the point (penalty)
             contacts, (C, 3), (C, 3), (C, 3), (C,), (C,), (C, 3), (C, 3)
             (:class:`~deformable_sim.model.Control`).
+        contact_active_stiffness, contact_active_tangential_stiffness: the k_n and k_t
+            of the contacts that count (one-sided contact), 0 for the others,
+            (C,), (C,) (written by :func:`contacts_activate`; the forces read them).
     """
 
     force: np.ndarray
@@ -122,6 +126,8 @@ class Inputs(NamedTuple):
     contact_tangential_stiffness: np.ndarray
     contact_target: np.ndarray
     contact_hold: np.ndarray
+    contact_active_stiffness: np.ndarray
+    contact_active_tangential_stiffness: np.ndarray
 
 
 class VolumeTerm(NamedTuple):
@@ -175,13 +181,14 @@ def no_inputs(particle_count: int) -> tuple:
     return tuple(Inputs(np.zeros((particle_count, 3)), empty, False, empty, np.zeros((0, 3)),
                         np.zeros(0), np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3)),
                         np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros((0, 3)),
-                        np.zeros((0, 3))))
+                        np.zeros((0, 3)), np.zeros(0), np.zeros(0)))
 
 
 def _contacts_of(control) -> tuple:
     return (control.contact_nodes, control.contact_weight, control.contact_normal,
             control.contact_stiffness, control.contact_tangential_stiffness,
-            control.contact_target, control.contact_hold)
+            control.contact_target, control.contact_hold, control.contact_active_stiffness,
+            control.contact_active_tangential_stiffness)
 
 
 def inputs_from_control(control, none: tuple) -> tuple:
@@ -331,14 +338,16 @@ def input_forces_add(q, f, inputs):
         f[i, 1] += k * (target[a, 1] - q[i, 1])
         f[i, 2] += k * (target[a, 2] - q[i, 2])
     contact_forces_add(q, f, inputs.contact_nodes, inputs.contact_weight, inputs.contact_normal,
-                       inputs.contact_stiffness, inputs.contact_tangential_stiffness,
+                       inputs.contact_active_stiffness,
+                       inputs.contact_active_tangential_stiffness,
                        inputs.contact_target, inputs.contact_hold)
 
 
 @nb.njit(**JIT_FAST)
 def contact_force(q, c, nodes, weight, normal, k_n, k_t, target, hold):
     """Point contact c's force on its contact point [N]: hold + k_t (t - x_c)
-    + (k_n - k_t) n n . (t - x_c) (:class:`~deformable_sim.model.Control`).
+    + (k_n - k_t) n n . (t - x_c) (:class:`~deformable_sim.model.Control`; the integrators
+    pass the k_n, k_t of the contacts that count, :func:`contacts_activate`).
     Returns (fx, fy, fz).
     """
     g0 = target[c, 0]
@@ -357,6 +366,33 @@ def contact_force(q, c, nodes, weight, normal, k_n, k_t, target, hold):
     a = (k_n[c] - kt) * (n0 * g0 + n1 * g1 + n2 * g2)
     return (hold[c, 0] + kt * g0 + a * n0, hold[c, 1] + kt * g1 + a * n1,
             hold[c, 2] + kt * g2 + a * n2)
+
+
+@nb.njit(**JIT_FAST)
+def contacts_activate(q, cn, cw, cnorm, ck, ckt, ct, ak, akt, reset):
+    """The point contacts that count (one-sided contact): ak[c], akt[c] <- k_n, k_t of
+    contact c where it presses at positions q [m] (n . (t - x_c) < 0); where it does not,
+    0 with ``reset`` (a step's or an explicit substep's start), unchanged without (a
+    Newton iterate: within an implicit step the set only grows, so Newton cannot flip a
+    contact on and off). cn, cw, cnorm, ck, ckt, ct: the contacts' nodes, weights,
+    normals, k_n, k_t and targets.
+    """
+    for c in range(cn.shape[0]):
+        g0 = ct[c, 0]
+        g1 = ct[c, 1]
+        g2 = ct[c, 2]
+        for k in range(3):
+            i = cn[c, k]
+            w = cw[c, k]
+            g0 -= w * q[i, 0]
+            g1 -= w * q[i, 1]
+            g2 -= w * q[i, 2]
+        if cnorm[c, 0] * g0 + cnorm[c, 1] * g1 + cnorm[c, 2] * g2 < 0.0:
+            ak[c] = ck[c]
+            akt[c] = ckt[c]
+        elif reset:
+            ak[c] = 0.0
+            akt[c] = 0.0
 
 
 @nb.njit(**JIT_FAST)
@@ -411,8 +447,10 @@ def input_power(q, qd, inputs):
     cn = inputs.contact_nodes
     cw = inputs.contact_weight
     for c in range(cn.shape[0]):
-        fx, fy, fz = contact_force(q, c, cn, cw, inputs.contact_normal, inputs.contact_stiffness,
-                                   inputs.contact_tangential_stiffness, inputs.contact_target,
+        fx, fy, fz = contact_force(q, c, cn, cw, inputs.contact_normal,
+                                   inputs.contact_active_stiffness,
+                                   inputs.contact_active_tangential_stiffness,
+                                   inputs.contact_target,
                                    inputs.contact_hold)
         for k in range(3):
             i = cn[c, k]
@@ -484,6 +522,11 @@ def symplectic_euler(q, qd, f, nodes, node_count, springs, spring_count, body, i
     inv_mass = body.inv_mass
     work = 0.0
     for _ in range(substeps):
+        # One-sided contacts: each substep counts those that press at its start.
+        contacts_activate(q, inputs.contact_nodes, inputs.contact_weight, inputs.contact_normal,
+                          inputs.contact_stiffness, inputs.contact_tangential_stiffness,
+                          inputs.contact_target, inputs.contact_active_stiffness,
+                          inputs.contact_active_tangential_stiffness, True)
         total_forces(q, qd, f, nodes, node_count, springs, spring_count, body, inputs, scratch)
         if volume.stiffness > 0.0:
             volume_forces_add(q, f, volume)

@@ -481,6 +481,17 @@ class Control:
         contact_tangential_stiffness: k_t, across the normal [N/m], (C,) (0: frictionless).
         contact_target: t_c [m], (C, 3): the contact point pushed out of the tool.
         contact_hold: a force [N] on each contact point fixed for the step, (C, 3).
+        contact_active_stiffness, contact_active_tangential_stiffness: k_n and k_t of the
+            contacts that count, 0 for the others, (C,), (C,): the force and the matrix
+            read them; the integrators write them
+            (:func:`~deformable_sim.kernels.contacts_activate`), k_n and k_t until then.
+
+    A point contact is one-sided: it counts from the step's start (each explicit
+    substep's) only where it presses, n . (t_c - x_c) < 0; within an implicit step, one
+    that a Newton iterate brings into the tool counts from then on (the set only grows
+    within a step). A contact that does not count gives the hold alone. So a contact set
+    on a triangle near the tool, not yet touching, holds nothing back until the step
+    brings it in, and a contact the tool leaves is not pulled after it.
     """
 
     particle_f: np.ndarray
@@ -495,6 +506,9 @@ class Control:
     contact_tangential_stiffness: np.ndarray = field(default_factory=lambda: np.zeros(0))
     contact_target: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     contact_hold: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_active_stiffness: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_active_tangential_stiffness: np.ndarray = field(
+        default_factory=lambda: np.zeros(0))
 
     def set_attachments(self, nodes, targets, stiffness) -> None:
         """Replace the attachment springs: nodes (A,), targets [m] (A, 3), stiffness [N/m] (A,)."""
@@ -559,6 +573,8 @@ class Control:
         self.contact_nodes, self.contact_weight, self.contact_normal = nodes, weights, normals
         self.contact_stiffness, self.contact_tangential_stiffness = k, k_t
         self.contact_target, self.contact_hold = targets, hold
+        self.contact_active_stiffness = k.copy()
+        self.contact_active_tangential_stiffness = k_t.copy()
 
     def clear_contacts(self) -> None:
         """Remove every point contact."""
@@ -570,16 +586,20 @@ class Control:
             self.contact_tangential_stiffness = np.zeros(0)
             self.contact_target = np.zeros((0, 3))
             self.contact_hold = np.zeros((0, 3))
+            self.contact_active_stiffness = np.zeros(0)
+            self.contact_active_tangential_stiffness = np.zeros(0)
 
     def contact_forces(self, q: np.ndarray) -> np.ndarray:
         """Each point contact's total force on the body [N], (C, 3), at positions q [m]
-        (N, 3): ``hold + k_t (t - x_c) + (k_n - k_t) n n . (t - x_c)``, the integrators'
-        own formula (:func:`~deformable_sim.kernels.contact_force`).
+        (N, 3): ``hold + k_t (t - x_c) + (k_n - k_t) n n . (t - x_c)`` with the k_n, k_t
+        of the contacts that count (the last step's; ``hold`` alone for the others): the
+        integrators' own formula (:func:`~deformable_sim.kernels.contact_force`).
         """
         out = np.zeros((self.contact_nodes.shape[0], 3))
         contact_point_forces(np.ascontiguousarray(q, dtype=np.float64), self.contact_nodes,
-                             self.contact_weight, self.contact_normal, self.contact_stiffness,
-                             self.contact_tangential_stiffness, self.contact_target,
+                             self.contact_weight, self.contact_normal,
+                             self.contact_active_stiffness,
+                             self.contact_active_tangential_stiffness, self.contact_target,
                              self.contact_hold, out)
         return out
 

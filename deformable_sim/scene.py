@@ -352,7 +352,8 @@ def merge_attachments(controls, out: Control) -> None:
 
 
 _CONTACT_FIELDS = ('contact_nodes', 'contact_weight', 'contact_normal', 'contact_stiffness',
-                   'contact_tangential_stiffness', 'contact_target', 'contact_hold')
+                   'contact_tangential_stiffness', 'contact_target', 'contact_hold',
+                   'contact_active_stiffness', 'contact_active_tangential_stiffness')
 
 
 def _merge_contacts(controls, out: Control) -> None:
@@ -364,6 +365,23 @@ def _merge_contacts(controls, out: Control) -> None:
     for name in _CONTACT_FIELDS:
         setattr(out, name, getattr(used[0], name) if len(used) == 1
                 else np.concatenate([getattr(c, name) for c in used]))
+
+
+def _return_contacts_counted(controls, out: Control) -> None:
+    """Copy which of ``out``'s point contacts counted in the step (their active k_n, k_t,
+    :class:`~deformable_sim.model.Control`) back to the tools' controls they were merged
+    from (one control is shared, not copied: nothing to do).
+    """
+    used = [c for c in controls if c.contact_nodes.shape[0]]
+    if len(used) < 2:
+        return
+    start = 0
+    for c in used:
+        end = start + c.contact_nodes.shape[0]
+        c.contact_active_stiffness[:] = out.contact_active_stiffness[start:end]
+        c.contact_active_tangential_stiffness[:] = \
+            out.contact_active_tangential_stiffness[start:end]
+        start = end
 
 
 def tool_reaction(control: Control, q: np.ndarray) -> np.ndarray:
@@ -647,6 +665,8 @@ class Scene:
             self.reset()
             problem = f'{exc}; the body was reset to rest'
             return [StepReply(problem=problem, diverged=True) for _ in self.tools]
+        if self.interaction is Interaction.CONTACT and len(self.tools) > 1:
+            _return_contacts_counted([t.control for t in self.tools], self.sim.control)
         return [self._reply(tool, answer, stats, dt)
                 for tool, answer in zip(self.tools, answers)]
 

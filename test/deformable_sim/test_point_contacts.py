@@ -269,3 +269,111 @@ def test_a_penalty_body_reaction_models_the_contact_along_the_reaction(model):
     held = replies[True]
     along = held.force_device / np.linalg.norm(held.force_device)
     assert not np.allclose(held.contact.normal, along, atol=1e-6)
+
+
+# --- one-sided contacts -----------------------------------------------------------------
+
+@pytest.mark.parametrize('kind', POINT_CONTACT_KINDS)
+def test_a_contact_outside_the_tool_does_not_pull_the_body(model, kind):
+    """A contact whose point is outside the tool (its target 1 mm out of the body) counts
+    for nothing: no force, the body stays at rest, where a two-sided spring would pull it
+    out by about a millimetre.
+    """
+    control = _top_contact(model, k=2000.0, depth=-0.001, k_t=500.0)
+    integ = make_integrator(kind, model)
+    s = State(model.particle_rest_q.copy(), np.zeros((model.particle_count, 3)))
+    for _ in range(3):
+        integ.step(s, s, DT, control)
+    assert np.abs(s.particle_q - model.particle_rest_q).max() < 1e-12
+    np.testing.assert_array_equal(control.contact_active_stiffness, [0.0])
+    np.testing.assert_array_equal(control.contact_forces(s.particle_q), [[0.0, 0.0, 0.0]])
+
+
+@pytest.mark.parametrize('kind', ['implicit_euler', 'compiled_implicit_euler'])
+def test_a_contact_the_step_brings_in_counts_from_its_newton_iterate_on(model, kind):
+    """The body moves up at 0.3 m/s into a contact 0.2 mm above it: outside at the start,
+    inside at the first iterate (1 mm up in the step), so the step counts it and the
+    contact point ends within the contact's own depth F / k_n of the tool, not 0.8 mm in.
+    """
+    control = _top_contact(model, k=2000.0, depth=-0.0002)
+    tri, w = control.contact_nodes[0], control.contact_weight[0]
+    integ = make_integrator(kind, model)
+    qd = np.zeros((model.particle_count, 3))
+    qd[:, 2] = 0.3
+    s = State(model.particle_rest_q.copy(), qd)
+    integ.step(s, s, DT, control)
+    np.testing.assert_array_equal(control.contact_active_stiffness, [2000.0])
+    inside = float(w @ s.particle_q[tri, 2] - control.contact_target[0, 2])
+    force = -control.contact_forces(s.particle_q)[0, 2]
+    assert force > 0.0 and inside == pytest.approx(force / 2000.0, rel=1e-9)
+    assert inside < 0.2e-3
+
+
+def test_a_contact_that_pressed_at_the_start_counts_through_the_step(model):
+    """Within a step the counted set only grows: a contact pressed at the start and left
+    within the step still holds its spring (Newton cannot flip it off and on), and the
+    next step's start, outside, drops it.
+    """
+    control = _top_contact(model, k=2000.0, depth=1e-5)
+    integ = CompiledImplicitEuler(model)
+    qd = np.zeros((model.particle_count, 3))
+    qd[:, 2] = -0.3                                 # away from the tool, 1 mm a step
+    s = State(model.particle_rest_q.copy(), qd)
+    integ.step(s, s, DT, control)
+    np.testing.assert_array_equal(control.contact_active_stiffness, [2000.0])
+    tri, w = control.contact_nodes[0], control.contact_weight[0]
+    assert float(w @ s.particle_q[tri, 2]) < control.contact_target[0, 2]   # now outside
+    integ.step(s, s, DT, control)
+    np.testing.assert_array_equal(control.contact_active_stiffness, [0.0])
+
+
+def test_point_contacts_include_the_surface_within_the_margin(model):
+    """A tool 0.1 mm above the surface touches nothing (no god-object contact, no force
+    in the reply), but the body gets a contact there that does not count yet.
+    """
+    scene = Scene(model, coupling_stiffness_n_per_m=2000.0, contact_springs='penalty')
+    tool = scene.tools[0]
+    top = model.particle_rest_q[:, 2].max()
+    reply = scene.step(np.array([0.0, 0.0, top + tool.contact.radius + 1e-4]), None, DT)
+    assert not reply.in_contact
+    assert tool.contact.contact_margin_m == pytest.approx(0.1 * tool.contact.radius)
+    assert tool.control.contact_nodes.shape[0] >= 1
+    np.testing.assert_array_equal(tool.control.contact_active_stiffness, 0.0)
+    assert np.abs(scene.sim.state.particle_q - model.particle_rest_q).max() < 1e-12
+
+
+def _slide_reactions(springs):
+    """Normal tool reactions [N] of a 300 Hz slide on the 642-node 5 cm sphere: the tool
+    (5 mm, held at the device, coupling 1e6 N/m) pressed 2 mm into the top over 0.3 s,
+    then moved 10 mm along a tangent at 1 cm/s, the surface falling away under it.
+    """
+    body = build_body(BodySpec(subdivisions=3, size_m=0.05),
+                      Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0)))
+    top = int(np.argmax(body.particle_rest_q[:, 2]))
+    point = body.particle_rest_q[top]
+    scene = Scene(body, tool_radius_m=0.005, coupling_stiffness_n_per_m=1e6,
+                  contact_springs=springs, integrator_options={
+                      'newton_iterations': 4, 'cg_tolerance': 1e-10,
+                      'cg_max_iterations': 2000, 'step_relative': False})
+    out = []
+    for k in range(1, int(1.05 * 300) + 1):
+        t = k / 300.0
+        depth = -0.001 + 0.003 * min(t / 0.3, 1.0)
+        along = 0.01 * min(max(t - 0.55, 0.0) / 0.5, 1.0)
+        scene.step(point + np.array([along, 0.0, 0.005 - depth]), None, 1.0 / 300.0)
+        if 0.6 < t < 1.0:
+            out.append(tool_reaction(scene.tools[0].control, scene.sim.state.particle_q)[2])
+    return np.array(out)
+
+
+def test_a_slide_at_300_hz_keeps_its_point_contact():
+    """The slide on the sphere's flank: the tool leaves along the normal faster per step
+    than the contact's depth F / k_n. Contacts set only where the tool overlaps at the
+    start were lost every second or third step (the force 0, then the body free and
+    pushed back from 0.15 mm inside: measured, up to 27 mN against 12 mN around it); with
+    the margin and one-sided contacts the force stays within 20 % of its running mean.
+    """
+    force = _slide_reactions('penalty')
+    assert force.min() > 0.0
+    smooth = np.convolve(force, np.ones(9) / 9.0, mode='valid')
+    assert np.abs(force[4:-4] - smooth).max() < 0.2 * smooth.min()
