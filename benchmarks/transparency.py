@@ -166,11 +166,24 @@ truth's RMS):
   into the tool, and is pushed back. ``contact_iterations`` 1, 2 or 4 leave it (8 of
   36 steps of 0.78-0.9 s without a contact either way); detecting against the
   predicted surface q + h v makes it a two-step cycle. The springs do not chatter
-  (their targets hold the nodes). What would fix it: one-sided point contacts in the
-  solve (the force k_n max(0, n . (t - x_c)) and its stiffness switched per Newton
-  iterate) over the triangles within a margin of the tool (at least its motion in a
-  step), not only those it overlaps at the start. That
-  is the next step for the slides (liver 6.12 %, sphere 13.5 % rendered).
+  (their targets hold the nodes).
+  Fixed the same day: point contacts are one-sided (a contact counts from a step's start
+  where it presses, and from the Newton iterate that brings it in) and include the
+  surface within 0.1 tool radii of the tool, so a surface rising into the leaving tool
+  meets it within the step; where only those count, the body-reaction reply is in
+  contact. With the tool held at the device, 300 Hz against the 4 kHz truth: sphere
+  slide 3.89 % RMS (sliding phase 4.52 %; 1 kHz 1.75 %), liver 2.20 % (2.33 %; 1 kHz
+  0.98 %). The benchmark (``--trajectories press_hold slide --schemes
+  static_k_b0_penalty --truth-substeps 4 --contact-springs penalty``, 4.4 min): liver
+  press_hold 3.28 % of RMS (2.57 % of peak), slide 3.24 % (1.75 %; replies 3.57 %,
+  before 6.12 and 13.5 %), the sphere 4.59 % and 14.6 % (replies 12.2 %; before 13.5
+  and 44.7 %). The sphere's slide error is now mostly its press-in (13.5 % within that
+  phase, as before) and the end of its slide. Tried and dropped: only the nearest
+  feature within the margin, and only when the god-object touches nothing (liver slide
+  5.78 %, at the device 11.8 %: a lost feature beside one still touching stays lost;
+  the sphere 8.67 %). The cost: a cone apex pressed with one-Newton ``implicit_euler``
+  (``benchmarks contact_tip``'s settings) and point contacts takes 30 energy recoveries
+  (1 with the nearest feature only); with two Newton iterations 4 either way.
 """
 from __future__ import annotations
 

@@ -157,11 +157,19 @@ class ContactSprings(enum.Enum):
     4 with 'isotropic', whose springs glue it). With ``reply_force='body_reaction'`` and no
     friction the contact model's plane lies across the reaction (its normal the reaction's
     direction), so the bridge's local model renders the tissue's force across the
-    god-object's normal too. Measured (2026-12-17, ``benchmarks transparency
-    --contact-springs penalty --truth-substeps 4``, scheme ``static_k_b0_penalty``, one
-    body step per step): the liver's press-and-hold 3.2 % RMS off the 4 kHz truth, its
-    slide 6.1 %, the sphere's 4.6 % and 13.5 %. Needs an integrator that takes point
-    contacts (:data:`~deformable_sim.integrators.POINT_CONTACT_KINDS`)."""
+    god-object's normal too. The contacts are one-sided
+    (:class:`~deformable_sim.model.Control`) and include the surface within
+    :attr:`ToolContact.contact_margin_m` of the tool, counting once the step brings it
+    in; where only those count, the body-reaction reply is in contact. Without them, a
+    tool leaving a surface faster per step than the contact's depth F / k_p lost the
+    contact every second or third step (a slide at 300 Hz). Measured (2026-12-17,
+    ``benchmarks transparency --contact-springs penalty --truth-substeps 4``, scheme
+    ``static_k_b0_penalty``, one body step per step): the liver's press-and-hold 3.3 %
+    RMS off the 4 kHz truth, its slide 3.2 % (6.1 % before the contacts were one-sided
+    with a margin), the sphere's 4.6 % and 14.6 % (13.5 %); a cone apex pressed with
+    one-Newton ``implicit_euler`` takes 30 energy recoveries (4 with two iterations).
+    Needs an integrator that takes point contacts
+    (:data:`~deformable_sim.integrators.POINT_CONTACT_KINDS`)."""
 
 
 class ReplyForce(enum.Enum):
@@ -675,11 +683,24 @@ class Scene:
             return StepReply(stats=stats)
         proxy_scene, force_scene, in_contact = answer
         reaction_proxy = None
+        if (not in_contact and self.reply_force is ReplyForce.BODY_REACTION
+                and self.contact_springs is ContactSprings.PENALTY
+                and tool.contact_input is not None
+                and np.any(tool.control.contact_active_stiffness > 0.0)):
+            # The god-object found no overlap at the start, but a point contact within the
+            # margin counted in the step (the surface rose into the tool as it left): the
+            # body pushes on the tool, and the reply says so.
+            res, device = tool.contact_input
+            tool.contact_input = (dataclasses.replace(res, in_contact=True), device)
+            in_contact = True
         if (in_contact and tool.contact_input is not None
                 and self.reply_force is ReplyForce.BODY_REACTION):
             res, device = tool.contact_input
             force_scene = tool_reaction(tool.control, self.sim.state.particle_q)
-            if float(force_scene @ (res.proxy - device)) < 0.0:
+            # (A proxy at the device, touching only through the margin: no direction to
+            # check; one-sided point contacts do not pull.)
+            if float(force_scene @ (res.proxy - device)) < 0.0 \
+                    and float(np.linalg.norm(res.proxy - device)) > 1e-12:
                 # The springs pull the tool in (the body rebounding from a sudden press):
                 # a contact cannot pull, the reply is no force.
                 force_scene = np.zeros(3)

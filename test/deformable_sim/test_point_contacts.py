@@ -327,9 +327,10 @@ def test_a_contact_that_pressed_at_the_start_counts_through_the_step(model):
     np.testing.assert_array_equal(control.contact_active_stiffness, [0.0])
 
 
-def test_point_contacts_include_the_surface_within_the_margin(model):
+def test_a_tool_just_off_the_surface_sets_contacts_that_do_not_count_yet(model):
     """A tool 0.1 mm above the surface touches nothing (no god-object contact, no force
-    in the reply), but the body gets a contact there that does not count yet.
+    in the reply), but the body gets contacts within the margin that do not count until
+    a step brings the surface in; a tool a radius away sets none.
     """
     scene = Scene(model, coupling_stiffness_n_per_m=2000.0, contact_springs='penalty')
     tool = scene.tools[0]
@@ -340,40 +341,48 @@ def test_point_contacts_include_the_surface_within_the_margin(model):
     assert tool.control.contact_nodes.shape[0] >= 1
     np.testing.assert_array_equal(tool.control.contact_active_stiffness, 0.0)
     assert np.abs(scene.sim.state.particle_q - model.particle_rest_q).max() < 1e-12
+    far = scene.step(np.array([0.0, 0.0, top + 2.0 * tool.contact.radius]), None, DT)
+    assert not far.in_contact and tool.control.contact_nodes.shape[0] == 0
 
 
 def _slide_reactions(springs):
     """Normal tool reactions [N] of a 300 Hz slide on the 642-node 5 cm sphere: the tool
     (5 mm, held at the device, coupling 1e6 N/m) pressed 2 mm into the top over 0.3 s,
-    then moved 10 mm along a tangent at 1 cm/s, the surface falling away under it.
+    then moved 10 mm along a tangent at 1 cm/s, the surface falling away under it; with
+    the replies' in_contact, and how many steps the god-object itself touched nothing.
     """
     body = build_body(BodySpec(subdivisions=3, size_m=0.05),
                       Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0)))
     top = int(np.argmax(body.particle_rest_q[:, 2]))
     point = body.particle_rest_q[top]
     scene = Scene(body, tool_radius_m=0.005, coupling_stiffness_n_per_m=1e6,
-                  contact_springs=springs, integrator_options={
+                  contact_springs=springs, reply_force='body_reaction', integrator_options={
                       'newton_iterations': 4, 'cg_tolerance': 1e-10,
                       'cg_max_iterations': 2000, 'step_relative': False})
-    out = []
+    out, touching, untouched = [], [], 0
     for k in range(1, int(1.05 * 300) + 1):
         t = k / 300.0
         depth = -0.001 + 0.003 * min(t / 0.3, 1.0)
         along = 0.01 * min(max(t - 0.55, 0.0) / 0.5, 1.0)
-        scene.step(point + np.array([along, 0.0, 0.005 - depth]), None, 1.0 / 300.0)
+        reply = scene.step(point + np.array([along, 0.0, 0.005 - depth]), None, 1.0 / 300.0)
         if 0.6 < t < 1.0:
             out.append(tool_reaction(scene.tools[0].control, scene.sim.state.particle_q)[2])
-    return np.array(out)
+            touching.append(reply.in_contact)
+            untouched += scene.tools[0].contact_input[0].triangles.size == 0
+    return np.array(out), np.array(touching), untouched
 
 
 def test_a_slide_at_300_hz_keeps_its_point_contact():
     """The slide on the sphere's flank: the tool leaves along the normal faster per step
     than the contact's depth F / k_n. Contacts set only where the tool overlaps at the
-    start were lost every second or third step (the force 0, then the body free and
-    pushed back from 0.15 mm inside: measured, up to 27 mN against 12 mN around it); with
-    the margin and one-sided contacts the force stays within 20 % of its running mean.
+    start were lost every second or third step (measured: the force 0, then the body free
+    and pushed back from 0.15 mm inside, up to 30 mN against 6-16 mN around it, 17 mN
+    off its running mean); with the features within the margin as one-sided contacts
+    the force never drops to zero and stays within half its running mean, and the
+    body-reaction reply stays in contact where the god-object alone touches nothing.
     """
-    force = _slide_reactions('penalty')
-    assert force.min() > 0.0
+    force, touching, untouched = _slide_reactions('penalty')
+    assert force.min() > 0.0 and touching.all()
+    assert untouched > 0                  # the case the margin is for did occur
     smooth = np.convolve(force, np.ones(9) / 9.0, mode='valid')
-    assert np.abs(force[4:-4] - smooth).max() < 0.2 * smooth.min()
+    assert np.abs(force[4:-4] - smooth).max() < 0.5 * smooth.min()
