@@ -344,11 +344,9 @@ def input_forces_add(q, f, inputs):
 
 
 @nb.njit(**JIT_FAST)
-def contact_force(q, c, nodes, weight, normal, k_n, k_t, target, hold):
-    """Point contact c's force on its contact point [N]: hold + k_t (t - x_c)
-    + (k_n - k_t) n n . (t - x_c) (:class:`~deformable_sim.model.Control`; the integrators
-    pass the k_n, k_t of the contacts that count, :func:`contacts_activate`).
-    Returns (fx, fy, fz).
+def contact_gap(q, c, nodes, weight, target):
+    """t - x_c of point contact c at positions q [m]: its target less its contact point
+    sum_k w_k q[nodes[c, k]]. Returns (g0, g1, g2).
     """
     g0 = target[c, 0]
     g1 = target[c, 1]
@@ -359,6 +357,17 @@ def contact_force(q, c, nodes, weight, normal, k_n, k_t, target, hold):
         g0 -= w * q[i, 0]
         g1 -= w * q[i, 1]
         g2 -= w * q[i, 2]
+    return g0, g1, g2
+
+
+@nb.njit(**JIT_FAST)
+def contact_force(q, c, nodes, weight, normal, k_n, k_t, target, hold):
+    """Point contact c's force on its contact point [N]: hold + k_t (t - x_c)
+    + (k_n - k_t) n n . (t - x_c) (:class:`~deformable_sim.model.Control`; the integrators
+    pass the k_n, k_t of the contacts that count, :func:`contacts_activate`).
+    Returns (fx, fy, fz).
+    """
+    g0, g1, g2 = contact_gap(q, c, nodes, weight, target)
     n0 = normal[c, 0]
     n1 = normal[c, 1]
     n2 = normal[c, 2]
@@ -378,15 +387,7 @@ def contacts_activate(q, cn, cw, cnorm, ck, ckt, ct, ak, akt, reset):
     normals, k_n, k_t and targets.
     """
     for c in range(cn.shape[0]):
-        g0 = ct[c, 0]
-        g1 = ct[c, 1]
-        g2 = ct[c, 2]
-        for k in range(3):
-            i = cn[c, k]
-            w = cw[c, k]
-            g0 -= w * q[i, 0]
-            g1 -= w * q[i, 1]
-            g2 -= w * q[i, 2]
+        g0, g1, g2 = contact_gap(q, c, cn, cw, ct)
         if cnorm[c, 0] * g0 + cnorm[c, 1] * g1 + cnorm[c, 2] * g2 < 0.0:
             ak[c] = ck[c]
             akt[c] = ckt[c]
