@@ -471,15 +471,17 @@ class ImplicitEuler(Integrator):
         # k_t of those that press, set at each Newton build; h^2).
         self._contacts = inputs[6:9] + inputs[13:15] + (h * h,)
         # The contacts that count: those that press at the start (each Newton build adds
-        # those its iterate brings in).
-        kernels.contacts_activate(q, *inputs[6:12], *inputs[13:15], True)
+        # those its iterate brings in). No launch when there is none.
+        counted = inputs[6:12] + inputs[13:15] if inputs[6].shape[0] else None
+        if counted is not None:
+            kernels.contacts_activate(q, *counted, True)
         ik.copy_rows(a.nodes, a.node_count, qd, w.v0)
         np.copyto(w.qk, q)      # nodes that do not move are read at their positions
         total_it, capped, res, done = 0, 0, 0.0, 0
         for k in range(self._newton_count()):
             self._predict_positions(a, q, qd, h)
-            # Contacts this iterate brings into the tool count from here on.
-            kernels.contacts_activate(w.qk, *inputs[6:12], *inputs[13:15], False)
+            if counted is not None:      # contacts this iterate brings in count from here
+                kernels.contacts_activate(w.qk, *counted, False)
             self._elastic_damping_gravity_forces(a, qd)
             self._input_forces(inputs)
             if kh2 > 0.0:
