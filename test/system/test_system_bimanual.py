@@ -5,7 +5,8 @@ and ``right``) on the coarse SOFA liver (test/data/meshes/liver.obj, 139 nodes),
 bridge with the mock device in namespace ``/left`` and one in ``/right``, so each talks
 on its own tool's topics (``/left/haptic/pose`` ... ``/left/haptic/feedback``). The
 ``left`` hand presses the liver from below (along +z), the ``right`` one holds above it
-for RIGHT_DELAY s, then presses from above (along -z); both hold. The test process
+for RIGHT_DELAY s, then presses from above (along -z); both hold. The right bridge
+starts only once the left hand is in contact. The test process
 observes both tools' poses and replies; at the end the bridges and the simulator are
 stopped with SIGINT and their summaries and the mocks' force records are read.
 
@@ -44,7 +45,7 @@ AXIS = 2                 # the presses go along z
 DEPTH = 0.018            # [m]
 SPEED = 0.02             # [m/s]
 LEFT_DELAY = 0.5         # held at the start first [s]
-RIGHT_DELAY = 4.0        # the right hand holds outside while the left one presses [s]
+RIGHT_DELAY = 2.0        # the right hand holds outside while the left one presses [s]
 HOLD = 600.0             # held at full depth: the run ends long before [s]
 PRESS = {'left': (np.array([*LINE_XY, -0.0284]), np.array([0.0, 0.0, 1.0]), LEFT_DELAY),
          'right': (np.array([*LINE_XY, 0.0346]), np.array([0.0, 0.0, -1.0]), RIGHT_DELAY)}
@@ -95,6 +96,11 @@ class Observer:
                 if f[0] in x_by_stamp]
         arr = np.array(rows, dtype=float).reshape(-1, 5)
         return arr[:, 0], arr[:, 1], arr[:, 2:]
+
+    def pressing(self, tool):
+        """True once this tool got a reply with a force to one of its poses."""
+        _, _, force = self.answered(tool)
+        return bool(np.any(np.linalg.norm(force, axis=1) > 0))
 
     def held(self, tool, since=-np.inf):
         """Feedback in contact with the hand at full depth, received after ``since`` [s]:
@@ -153,13 +159,19 @@ def run(tmp_path_factory, domain_id, node_env):
                 return spin_until(observer.node, predicate, timeout_s=WAIT_S, procs=alive())
 
             assert pump(lambda: observer.topology), 'simulator never came up'
-            # Both bridges at once (a bridge starting beside another's running servo loop
-            # takes several times as long on a loaded machine); the right hand waits
-            # RIGHT_DELAY, long enough for the left one to press meanwhile.
-            for tool in PRESS:
-                procs[tool] = node_processes.spawn_module(
-                    'deformable_haptics_ros.bridge_node', logs[tool], *_bridge_args(tool, tmp),
-                    env=node_env)
+            # The left bridge first, and the right one only once the left hand presses:
+            # started together, two bridges on a loaded machine can come up seconds apart
+            # (a CI run saw the left one's first reply 3.3 s after the right one's, so
+            # the right hand left its start before the left one touched). The right hand
+            # then waits RIGHT_DELAY from its first reply, outside, while the left holds.
+            procs['left'] = node_processes.spawn_module(
+                'deformable_haptics_ros.bridge_node', logs['left'], *_bridge_args('left', tmp),
+                env=node_env)
+            assert pump(lambda: observer.pressing('left')), \
+                'the left hand never pressed the liver'
+            procs['right'] = node_processes.spawn_module(
+                'deformable_haptics_ros.bridge_node', logs['right'], *_bridge_args('right', tmp),
+                env=node_env)
             assert pump(lambda: all(len(f) >= BOTH_HELD
                                     for f in observer.both_held().values())), \
                 'both hands never held in contact together: ' + ', '.join(
