@@ -18,7 +18,10 @@ side does is what the nodes do:
 - the simulator side steps every ``1 / sim_rate_hz`` with the newest pose delivered by
   then (none for ``sim_input_timeout_s``: the tool is released, as
   ``simulator_node``'s ``input.timeout_s``), and sends each answer (proxy, force,
-  contact model, its sequence number) back ``sim_compute_s`` after the step time.
+  contact model, its sequence number) back ``sim_compute_s`` after the step time;
+  each step is ``1 / sim_rate_hz`` long, or, with ``step_time`` 'pose_stamps', the time
+  between the stamps of the poses it answers (:class:`deformable_sim.step_clock.StepClock`,
+  as ``simulator_node``'s ``step_time``).
 
 The device is pluggable (:class:`CosimDevice`): :class:`PrescribedDevice` plays a
 position and velocity per tick whatever the force; a hand model (device dynamics
@@ -42,6 +45,7 @@ from typing import Optional, Protocol
 import numpy as np
 
 from deformable_haptics_common.validation import check_int, check_real
+from deformable_sim.step_clock import StepClock, StepTime, check_step_time
 from haptic_bridge.device import DeviceSample
 from haptic_bridge.servo_core import ServoConfig, ServoCore
 from haptic_bridge.shared import PROXY_SLOTS, pack_contact_model
@@ -191,6 +195,7 @@ class CosimConfig:
         free_space_tolerance_m: a reply's proxy this close to the pose it answers means
             free space (the bridge's ``coupling.free_space_tolerance_m``) [m].
         seed: seeds the jitter.
+        step_time: :class:`~deformable_sim.step_clock.StepTime` of the simulator's steps.
     """
 
     servo: ServoConfig = dataclasses.field(default_factory=ServoConfig)
@@ -207,8 +212,10 @@ class CosimConfig:
     max_stiffness_n_per_m: Optional[float] = 400.0
     free_space_tolerance_m: float = 1e-4
     seed: int = 0
+    step_time: StepTime | str = StepTime.FIXED
 
     def __post_init__(self):
+        object.__setattr__(self, 'step_time', check_step_time(self.step_time))
         check_real('servo_period_s', self.servo_period_s, lo=1e-5, hi=0.1)
         check_real('sim_rate_hz', self.sim_rate_hz, lo=1.0, hi=1e5)
         check_real('pose_period_s', self.pose_period_s, lo=1e-5, hi=1.0)
@@ -332,6 +339,7 @@ class TeleopCosim:
         written_sequence = -1
         dropped_older = 0
         current = (-1, np.full(3, np.nan), np.full(3, np.nan), False)
+        clock = StepClock(sim_dt, check_step_time(c.step_time, scene.sim.integrator.kind.value))
         sample = self.device.reset(period)
         for i in range(ticks):
             now = i * period
@@ -346,7 +354,8 @@ class TeleopCosim:
                     latest_pose, latest_pose_time, latest_pose_stamp = position, t_step, stamp
                 fresh = latest_pose if t_step - latest_pose_time <= c.sim_input_timeout_s \
                     else None
-                reply = scene.step(fresh, None, sim_dt)
+                h = clock.advance(None if fresh is None else latest_pose_stamp)
+                reply = scene.step(fresh, None, h)
                 sim['sim_time_s'][sim_step] = t_step
                 if reply.answered:
                     sim['sim_answered'][sim_step] = True

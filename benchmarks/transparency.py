@@ -199,6 +199,7 @@ from deformable_sim import load_mesh
 from deformable_sim.model import Material, build_model
 from deformable_sim.scene import (BodySpec, ContactSprings, ReplyForce, Scene, build_body,
                                   tool_reaction)
+from deformable_sim.step_clock import StepTime
 from haptic_bridge.servo_core import ServoConfig
 
 from .common import (BenchmarkOutput, finish_axes, finite_or_none, md_table, series_style,
@@ -264,6 +265,13 @@ SCHEMES = [
      ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
      ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
                                 'contact_springs': ContactSprings.PENALTY}),
+    ('static_k_b0_penalty_stamps',
+     'as static_k_b0_penalty with each body step as long as the time between the stamps '
+     "of the poses it answers (the node's step_time: pose_stamps), not 1 / 300 s",
+     ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
+     ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
+                                'contact_springs': ContactSprings.PENALTY,
+                                'step_time': StepTime.POSE_STAMPS}),
     ('static_k_b0_penalty_bdf2',
      'as static_k_b0_penalty with the simulator stepping BDF2 (integrator compiled_bdf2)',
      ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
@@ -449,12 +457,15 @@ def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
              springs: ContactSprings = ContactSprings.ISOTROPIC, **scene_options):
     """The teleoperation loop's record for one scheme (``reply``: the Scene's reply_force,
     ``springs``: its contact_springs, ``scene_options``: further Scene options, e.g.
-    contact_stiffness_horizon_s, integrator, contact_iterations).
+    contact_stiffness_horizon_s, integrator, contact_iterations; ``step_time``
+    goes to the co-simulation's :class:`CosimConfig`).
     """
     scene_options.setdefault('contact_springs', springs)   # a scheme's own wins
+    step_time = scene_options.pop('step_time', StepTime.FIXED)
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply, **scene_options)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
-                         reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed)
+                         reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed,
+                         step_time=step_time)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
                         sim_coupling_n_per_m=sim_coupling)
     return cosim.run(len(traj.positions))
@@ -618,6 +629,7 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
                       'inf (quasi-static)' if _horizon(s) == math.inf else _horizon(s)),
                   'integrator': _options(s).get('integrator', 'compiled_implicit_euler'),
                   'contact_iterations': _options(s).get('contact_iterations', 0),
+                  'step_time': StepTime(_options(s).get('step_time', StepTime.FIXED)).value,
                   'contact_springs': ContactSprings(
                       _options(s).get('contact_springs', springs)).value}
                  for s in chosen],

@@ -59,6 +59,8 @@ simulator:
     cg_tolerance: 0.001
     # (live) simulation steps per second (dt = 1 / rate_hz) [1.0, 5000.0]
     rate_hz: 300.0
+    # (read-only) how long each body step is (fixed: 1 / rate_hz; pose_stamps: the time between the stamps of the first tool's poses the steps answer, within [0.25, 2] / rate_hz, so the body keeps the device's time when poses arrive with jitter: on the 300 Hz liver slide the replies are 2.1 % RMS off a 4 kHz truth, 3.6 % with fixed (benchmarks transparency); backward-Euler integrators only; auto: pose_stamps with those, fixed with the others): fixed, pose_stamps, auto
+    step_time: auto
     # (live) mesh-state publishing rate when subscribed [Hz] [0.1, 1000.0]
     mesh_rate_hz: 20.0
     # (live) diagnostics rate [Hz] [0.01, 100.0]

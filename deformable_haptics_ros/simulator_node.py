@@ -48,11 +48,12 @@ from deformable_haptics_ros.simulator_parameters import (LIVE_PARAMETERS, PARAME
                                                          ToolSpec, configure_scene,
                                                          declare_ignored, peer_topics,
                                                          peer_warnings, scene_from,
-                                                         tools_from)
+                                                         step_time_from, tools_from)
 from deformable_haptics_ros.tf_frames import NodeFrames
 from deformable_sim import _numba_cache
 from deformable_sim.mesh import MeshError
 from deformable_sim.scene import Interaction
+from deformable_sim.step_clock import StepClock
 from deformable_sim.warmup import compile_kernels
 
 __all__ = ['SimulatorNode', 'ToolEndpoints', 'main', 'PARAMETERS', 'LIVE_PARAMETERS']
@@ -128,6 +129,7 @@ class SimulatorNode(rt.Node):
         declare_ignored(self)
         self.scene = scene_from(p)
         self.dt, self.device_frame = 1.0 / p['rate_hz'], p['device_frame']
+        self.step_clock = StepClock(self.dt, step_time_from(p))
         self.scene_frame = p['scene_frame']
         self.started, self.peers = time.time(), {}
         self.tools = [ToolEndpoints(self, spec, i, p) for i, spec in enumerate(tools_from(p))]
@@ -209,6 +211,7 @@ class SimulatorNode(rt.Node):
                 gate.configure(max_age_s=p['input.max_age_s'],
                                max_rate_hz=p['input.max_rate_hz'])
         self.dt, self.scene_frame = 1.0 / p['rate_hz'], p['scene_frame']
+        self.step_clock.dt_s = self.dt
         self._retime(t for t, (rate, _) in TIMERS.items() if rate in changes)
         if changes:
             self.get_logger().info('parameters set: ' +
@@ -276,9 +279,12 @@ class SimulatorNode(rt.Node):
         now = self._now_ns()
         held = [self.frames.hold(self._fresh(t.pose, now), self._fresh(t.wrench, now), t.index)
                 for t in self.tools]
+        first = held[0][0]
+        h = self.step_clock.advance(
+            None if first is None else conv.stamp_to_ns(first[2]) * 1e-9)
         replies = self.scene.step_tools([(None if pose is None else pose[1],
                                           None if wrench is None else wrench[1])
-                                         for pose, wrench in held], self.dt)
+                                         for pose, wrench in held], h)
         problems = list(dict.fromkeys(r.problem for r in replies if r.problem))
         if problems:
             self.get_logger().error('; '.join(problems), throttle_duration_sec=1.0)
@@ -347,7 +353,8 @@ class SimulatorNode(rt.Node):
         if 'tools' in s:           # several tools: each one's counts beside the sums
             for tool, count in zip(self.tools, counts):
                 s['tools'][tool.spec.name].update(count, device_frame=tool.spec.device_frame)
-        return {'node': 'simulator', **s, 'step_rate_hz': s['steps'] / elapsed,
+        return {'node': 'simulator', **s, **self.step_clock.summary(),
+                'step_rate_hz': s['steps'] / elapsed,
                 **_sum_counts(counts), 'publishers': dict(self.peers),
                 'reader_dropped': rt.drop_counts(self), 'elapsed_s': elapsed}
 

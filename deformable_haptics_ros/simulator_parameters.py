@@ -37,6 +37,7 @@ from deformable_sim.mesh import MeshError, Parts, Repair
 from deformable_sim.model import Material, Scheme
 from deformable_sim.scene import (BodySpec, ContactSprings, Interaction, RefineLimits,
                                   ReplyForce, Scene, Shape, StepWorkExceeded, build_body)
+from deformable_sim.step_clock import StepTime, check_step_time
 from deformable_sim.transform import DeviceToScene
 
 __all__ = ['NodeIntegrator', 'PARAMETERS', 'LIVE_PARAMETERS', 'IGNORED_PARAMETERS',
@@ -185,6 +186,13 @@ PARAMETERS = {
                           'accuracy: benchmarks work_precision)', live=True, lo=1e-12, hi=0.1),
     'rate_hz': Param(300.0, 'simulation steps per second (dt = 1 / rate_hz)', live=True,
                      lo=1.0, hi=5000.0),
+    'step_time': Param('auto', 'how long each body step is (fixed: 1 / rate_hz; '
+                       'pose_stamps: the time between the stamps of the first tool\'s poses '
+                       'the steps answer, within [0.25, 2] / rate_hz, so the body keeps the '
+                       "device's time when poses arrive with jitter: on the 300 Hz liver "
+                       'slide 2.1 % RMS off a 4 kHz truth against 3.6 % fixed, benchmarks '
+                       'transparency; backward-Euler integrators only; auto: pose_stamps '
+                       'with those, fixed with the others)', choices=StepTime),
     'mesh_rate_hz': Param(20.0, 'mesh-state publishing rate when subscribed [Hz]', live=True,
                           lo=0.1, hi=1000.0),
     'diagnostics_rate_hz': Param(1.0, 'diagnostics rate [Hz]', live=True, lo=0.01, hi=100.0),
@@ -398,6 +406,12 @@ def step_work_refusal(exc: StepWorkExceeded, p: dict) -> str:
             'a heavier or softer material, or a larger max_substeps')
 
 
+def step_time_from(p: dict) -> StepTime:
+    """The node's step_time for its integrator (auto resolved; pose_stamps refused with an
+    integrator that keeps a fixed dt)."""
+    return check_step_time(p['step_time'], NodeIntegrator(p['integrator']).value)
+
+
 def scene_from(p: dict) -> Scene:
     """The Scene the parameters describe, with the default coupling until one is announced
     (or ``tool.solve_coupling_n_per_m`` when > 0: the simulator's own, announcements ignored).
@@ -415,6 +429,10 @@ def scene_from(p: dict) -> Scene:
     except MeshError as exc:
         raise MeshError(f'parameter "mesh": {exc}') from None
     kind = NodeIntegrator(p['integrator']).value
+    try:
+        step_time_from(p)
+    except ValueError as exc:
+        raise ValueError(f'parameter "step_time": {exc}') from None
     transform = transform_from(p)
     try:
         scene = Scene(model, integrator=kind, integrator_options=integrator_options_from(p),

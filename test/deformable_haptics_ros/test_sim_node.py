@@ -398,3 +398,44 @@ def test_old_coupling_parameter_is_declared_and_ignored(make_node):
     node = make_node('-p', 'tool.coupling_stiffness_n_per_m:=900.0', '-p', 'subdivisions:=2')
     assert node.get_parameter('tool.coupling_stiffness_n_per_m').value == 900.0
     assert node.scene.coupling_stiffness_n_per_m == contract.DEFAULT_COUPLING_STIFFNESS_N_PER_M
+
+
+# --- step_time: the body steps by the time between the poses it answers ----------------
+
+def _pose_at(node, stamp_ns, z=0.2):
+    msg = PoseStamped()
+    msg.header.frame_id = 'haptic_base'
+    conv.ns_to_stamp(stamp_ns, msg.header.stamp)
+    conv.pose_to_ros(msg, (0.0, 0.0, z))
+    node._on_pose(msg)
+
+
+@pytest.mark.parametrize('mode', ['fixed', 'pose_stamps', 'auto'])
+def test_step_time_pose_stamps_steps_the_body_by_the_poses_stamps(make_node, mode):
+    node = make_node('-p', 'subdivisions:=2', '-p', f'step_time:={mode}')
+    start = node.get_clock().now().nanoseconds - 100 * MS
+    offsets_ms = [0, 2, 6, 9, 14]
+    for offset in offsets_ms:
+        _pose_at(node, start + offset * MS)
+        node._step()
+    summary = node.summary()
+    if mode == 'auto':           # the default integrator, compiled backward Euler
+        mode = 'pose_stamps'
+    assert summary['step_time'] == mode and summary['steps'] == len(offsets_ms)
+    elapsed = node.scene.sim.state.time
+    if mode == 'fixed':
+        assert elapsed == pytest.approx(len(offsets_ms) / 300.0)
+    else:   # the first step is 1 / rate_hz, then the stamps' gaps (to the 0.2 us that a
+        #     stamp near 1.8e9 s keeps in a float64 of seconds)
+        assert elapsed == pytest.approx(1 / 300.0 + offsets_ms[-1] * 1e-3, abs=1e-6)
+        assert node.step_clock.body_time_s == pytest.approx((start + 14 * MS) * 1e-9, abs=1e-6)
+        assert summary['steps_clamped'] == 0 and summary['step_clock_resyncs'] == 1
+
+
+def test_step_time_pose_stamps_is_refused_with_bdf2_naming_the_parameter(make_node):
+    with pytest.raises(ValueError, match='parameter "step_time".*compiled_bdf2'):
+        make_node('-p', 'subdivisions:=2', '-p', 'step_time:=pose_stamps',
+                  '-p', 'integrator:=compiled_bdf2')
+    rt.try_shutdown()
+    node = make_node('-p', 'subdivisions:=2', '-p', 'integrator:=compiled_bdf2')  # auto
+    assert node.step_clock.mode.value == 'fixed'

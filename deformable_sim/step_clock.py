@@ -1,0 +1,136 @@
+"""The body's step length: a fixed dt, or the time between the poses a step answers.
+
+A simulator stepping at 300 Hz takes the newest device pose at each step. With poses
+at 1 kHz and a delivery delay that jitters, the pose a step answers is 2 to 5 ms newer
+than the previous step's, while the body advances a fixed 3.33 ms: the tool then moves
+a third more or less per step than the body's time, and the body's velocity (and so a
+viscous tissue's force) jitters with it. :class:`StepClock` with
+``StepTime.POSE_STAMPS`` advances the body by the time between the stamps of the poses
+it answers instead, so the body's time is the device's: a reply stamped with a pose is
+the body's state at that pose's time.
+
+Measured (``benchmarks transparency``, the 642-node sphere's slide at 300 Hz against
+its 4 kHz point-contact truth, poses at 1 kHz delivered 0.5-1 ms late, 2026-12-17):
+the body's force on the tool 14.2 % RMS off with a fixed dt and 3.8 % with pose
+stamps; with the exact device position at each step time, 2.9 %.
+
+Bounded: each step is clamped to [``min_ratio``, ``max_ratio``] x dt; a body time that
+falls more than ``resync_ratio`` x dt away from the poses' (a pause, a restarted
+bridge, another clock) is set to the pose's time with one step of dt. Without a new
+pose (none yet, stale, or the previous step's again: poses slower than the steps) the
+step is dt, and the next new pose's step is what is left to its stamp.
+
+Only with the backward-Euler integrators that take a different dt each step at no
+cost (:data:`VARIABLE_DT_INTEGRATORS`): BDF2 restarts at every dt change, the
+prefactored integrator factors per dt, and the explicit one's substep count (checked
+against its cap for dt) would grow with a longer step.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+from deformable_haptics_common.validation import check_choice, check_real
+
+__all__ = ['StepTime', 'StepClock', 'VARIABLE_DT_INTEGRATORS', 'check_step_time']
+
+
+class StepTime(enum.Enum):
+    """How long each body step is."""
+
+    FIXED = 'fixed'
+    """Every step is dt."""
+    POSE_STAMPS = 'pose_stamps'
+    """Each step is the time between the stamps of the poses it answers (bounded)."""
+    AUTO = 'auto'
+    """POSE_STAMPS with an integrator of :data:`VARIABLE_DT_INTEGRATORS`, else FIXED."""
+
+
+#: Integrators (IntegratorKind values) that take a different dt each step at no cost.
+VARIABLE_DT_INTEGRATORS = ('compiled_implicit_euler', 'implicit_euler',
+                           'active_region_implicit_euler')
+
+
+def check_step_time(step_time, integrator: Optional[str] = None) -> StepTime:
+    """``step_time`` as FIXED or POSE_STAMPS for ``integrator`` (an IntegratorKind value;
+    None: not checked, AUTO is FIXED); refuses POSE_STAMPS with an integrator outside
+    :data:`VARIABLE_DT_INTEGRATORS`.
+    """
+    mode = check_choice('step_time', step_time, StepTime)
+    if mode is StepTime.AUTO:
+        return StepTime.POSE_STAMPS if str(integrator) in VARIABLE_DT_INTEGRATORS \
+            else StepTime.FIXED
+    if (mode is StepTime.POSE_STAMPS and integrator is not None
+            and str(integrator) not in VARIABLE_DT_INTEGRATORS):
+        raise ValueError(
+            f"step_time 'pose_stamps' gives each step its own dt, which the integrator "
+            f"{str(integrator)!r} does not take at no cost (BDF2 restarts at a dt change, "
+            "the prefactored integrator factors per dt, the explicit one's substeps are "
+            "capped for dt): choose step_time 'fixed', or one of the integrators "
+            f"{', '.join(VARIABLE_DT_INTEGRATORS)}")
+    return mode
+
+
+@dataclass
+class StepClock:
+    """The length of each body step (:class:`StepTime`).
+
+    Attributes:
+        dt_s: the nominal step [s] (the simulator's 1 / rate).
+        mode: :class:`StepTime`.
+        min_ratio, max_ratio: a pose-stamped step is clamped to [min_ratio, max_ratio] dt.
+        resync_ratio: a body time more than this many dt from a pose's is reset to it.
+        body_time_s: the body's time on the poses' clock [s] (nan until the first pose).
+        steps_clamped, resyncs: counters (a clamped step; a reset, the first one included).
+    """
+
+    dt_s: float
+    mode: StepTime = StepTime.FIXED
+    min_ratio: float = 0.25
+    max_ratio: float = 2.0
+    resync_ratio: float = 4.0
+    body_time_s: float = math.nan
+    steps_clamped: int = 0
+    resyncs: int = 0
+    _last_pose_time_s: float = math.nan
+
+    def __post_init__(self):
+        self.dt_s = check_real('dt_s', self.dt_s, lo=0.0, lo_open=True)
+        self.mode = check_choice('mode', self.mode, StepTime)
+        if self.mode is StepTime.AUTO:
+            raise ValueError("StepClock mode 'auto' is resolved by check_step_time(mode, "
+                             "integrator) first: pass its result")
+        self.min_ratio = check_real('min_ratio', self.min_ratio, lo=0.0, lo_open=True, hi=1.0)
+        self.max_ratio = check_real('max_ratio', self.max_ratio, lo=1.0)
+        self.resync_ratio = check_real('resync_ratio', self.resync_ratio, lo=self.max_ratio)
+
+    def advance(self, pose_time_s: Optional[float]) -> float:
+        """The next step's length [s], given the stamp [s] of the pose it answers (None:
+        no fresh pose); moves the body time on by it.
+        """
+        dt = self.dt_s
+        if self.mode is StepTime.FIXED:
+            return dt
+        if (pose_time_s is None or not math.isfinite(pose_time_s)
+                or pose_time_s == self._last_pose_time_s):
+            if math.isfinite(self.body_time_s):
+                self.body_time_s += dt
+            return dt
+        self._last_pose_time_s = pose_time_s
+        lead = pose_time_s - self.body_time_s
+        if not math.isfinite(lead) or abs(lead) > self.resync_ratio * dt:
+            self.resyncs += 1
+            self.body_time_s = pose_time_s
+            return dt
+        h = min(max(lead, self.min_ratio * dt), self.max_ratio * dt)
+        if h != lead:
+            self.steps_clamped += 1
+        self.body_time_s += h
+        return h
+
+    def summary(self) -> dict:
+        """The mode and its counters, for a node's summary and diagnostics."""
+        return {'step_time': self.mode.value, 'steps_clamped': self.steps_clamped,
+                'step_clock_resyncs': self.resyncs}
