@@ -184,6 +184,19 @@ truth's RMS):
   the sphere 8.67 %). The cost: a cone apex pressed with one-Newton ``implicit_euler``
   (``benchmarks contact_tip``'s settings) and point contacts takes 30 energy recoveries
   (1 with the nearest feature only); with two Newton iterations 4 either way.
+- *Step time* (2026-12-17): most of the sphere slide's reply error was the pose timing,
+  not the contact. Poses at 1 kHz reach the 300 Hz simulator 0.5-1 ms late, so the pose
+  a step answers is 2-5 ms newer than the previous step's while the body advanced a
+  fixed 3.33 ms. Stepped with the device position at each step's own time the sphere
+  slide is 2.9 % RMS off the 4 kHz truth; with jittered poses and a fixed dt, 14.2 %;
+  stepped by the poses' stamps (:mod:`deformable_sim.step_clock`), 3.8 %. Scheme
+  ``static_k_b0_penalty_stamps`` (the node's default ``step_time``; same command with
+  it beside ``static_k_b0_penalty``, 2.2 min): sphere slide 14.6 -> 8.50 % of RMS
+  (replies 12.2 -> 3.63 %; press-in 13.0 %, hold 4.58, slide 6.66), sphere press_hold
+  4.59 -> 4.49 %, liver press_hold 3.28 -> 3.15 %, liver slide 3.24 -> 2.76 % (replies
+  3.57 -> 2.12 %). What is left of the sphere slide is its press-in: the rendered force
+  overshoots the replies (up to 4.9 mN against a 2.6 mN truth at 0.75 mm) while the
+  first features come into contact; the replies there are within 1 mN.
 """
 from __future__ import annotations
 
