@@ -191,7 +191,7 @@ truth's RMS):
   slide is 2.9 % RMS off the 4 kHz truth; with jittered poses and a fixed dt, 14.2 %;
   stepped by the poses' stamps (:mod:`deformable_sim.step_clock`), 3.8 %. Scheme
   ``static_k_b0_penalty_stamps`` (the node's default ``step_time``; same command with
-  it beside ``static_k_b0_penalty``, 2.2 min): sphere slide 14.6 -> 8.50 % of RMS
+  it beside ``static_k_b0_penalty``, 1.8 min): sphere slide 14.6 -> 8.50 % of RMS
   (replies 12.2 -> 3.63 %; press-in 13.0 %, hold 4.58, slide 6.66), sphere press_hold
   4.59 -> 4.49 %, liver press_hold 3.28 -> 3.15 %, liver slide 3.24 -> 2.76 % (replies
   3.57 -> 2.12 %). What is left of the sphere slide is its press-in: the rendered force
