@@ -280,8 +280,7 @@ class SimulatorNode(rt.Node):
         held = [self.frames.hold(self._fresh(t.pose, now), self._fresh(t.wrench, now), t.index)
                 for t in self.tools]
         first = held[0][0]
-        h = self.step_clock.advance(
-            None if first is None else conv.stamp_to_ns(first[2]) * 1e-9)
+        h = self.step_clock.advance_ns(None if first is None else conv.stamp_to_ns(first[2]))
         replies = self.scene.step_tools([(None if pose is None else pose[1],
                                           None if wrench is None else wrench[1])
                                          for pose, wrench in held], h)

@@ -187,7 +187,7 @@ PARAMETERS = {
     'rate_hz': Param(300.0, 'simulation steps per second (dt = 1 / rate_hz)', live=True,
                      lo=1.0, hi=5000.0),
     'step_time': Param('auto', 'how long each body step is (fixed: 1 / rate_hz; '
-                       'pose_stamps: the time between the stamps of the first tool\'s poses '
+                       "pose_stamps: the time between the stamps of the first tool's poses "
                        'the steps answer, within [0.25, 2] / rate_hz, so the body keeps the '
                        "device's time when poses arrive with jitter: on the 300 Hz liver "
                        'slide 2.1 % RMS off a 4 kHz truth against 3.6 % fixed, benchmarks '
@@ -408,7 +408,8 @@ def step_work_refusal(exc: StepWorkExceeded, p: dict) -> str:
 
 def step_time_from(p: dict) -> StepTime:
     """The node's step_time for its integrator (auto resolved; pose_stamps refused with an
-    integrator that keeps a fixed dt)."""
+    integrator that keeps a fixed dt).
+    """
     return check_step_time(p['step_time'], NodeIntegrator(p['integrator']).value)
 
 

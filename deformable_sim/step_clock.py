@@ -82,7 +82,8 @@ class StepClock:
         mode: :class:`StepTime`.
         min_ratio, max_ratio: a pose-stamped step is clamped to [min_ratio, max_ratio] dt.
         resync_ratio: a body time more than this many dt from a pose's is reset to it.
-        body_time_s: the body's time on the poses' clock [s] (nan until the first pose).
+        body_time_s: the body's time on the poses' clock [s] (nan until the first pose;
+            from the first stamp with :meth:`advance_ns`).
         steps_clamped, resyncs: counters (a clamped step; a reset, the first one included).
     """
 
@@ -95,6 +96,7 @@ class StepClock:
     steps_clamped: int = 0
     resyncs: int = 0
     _last_pose_time_s: float = math.nan
+    _origin_ns: Optional[int] = None
 
     def __post_init__(self):
         self.dt_s = check_real('dt_s', self.dt_s, lo=0.0, lo_open=True)
@@ -129,6 +131,17 @@ class StepClock:
             self.steps_clamped += 1
         self.body_time_s += h
         return h
+
+    def advance_ns(self, stamp_ns: Optional[int]) -> float:
+        """:meth:`advance` for an integer stamp [ns] (a ROS stamp): the time is taken from
+        the first stamp, so a float of seconds keeps sub-nanosecond steps (a float of
+        seconds since the epoch keeps only 0.24 us).
+        """
+        if stamp_ns is None:
+            return self.advance(None)
+        if self._origin_ns is None:
+            self._origin_ns = int(stamp_ns)
+        return self.advance((int(stamp_ns) - self._origin_ns) * 1e-9)
 
     def summary(self) -> dict:
         """The mode and its counters, for a node's summary and diagnostics."""

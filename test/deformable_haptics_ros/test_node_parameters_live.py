@@ -25,7 +25,9 @@ from haptic_bridge.shared import ServoShared
 from fake_clock import FakeClock
 
 WAIT_S = 15.0   # generous bound for the servo process to start on a loaded 2-core machine
-SMALL = ('-p', 'subdivisions:=2')   # 162 nodes: the same physics, quicker steps
+# 162 nodes: the same physics, quicker steps; every step 1 / rate_hz, so that two nodes
+# given the same poses step alike whatever the stamps (step_time auto follows them).
+SMALL = ('-p', 'subdivisions:=2', '-p', 'step_time:=fixed')
 
 
 @pytest.fixture

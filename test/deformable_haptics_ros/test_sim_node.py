@@ -425,10 +425,9 @@ def test_step_time_pose_stamps_steps_the_body_by_the_poses_stamps(make_node, mod
     elapsed = node.scene.sim.state.time
     if mode == 'fixed':
         assert elapsed == pytest.approx(len(offsets_ms) / 300.0)
-    else:   # the first step is 1 / rate_hz, then the stamps' gaps (to the 0.2 us that a
-        #     stamp near 1.8e9 s keeps in a float64 of seconds)
-        assert elapsed == pytest.approx(1 / 300.0 + offsets_ms[-1] * 1e-3, abs=1e-6)
-        assert node.step_clock.body_time_s == pytest.approx((start + 14 * MS) * 1e-9, abs=1e-6)
+    else:                        # the first step is 1 / rate_hz, then the stamps' gaps
+        assert elapsed == pytest.approx(1 / 300.0 + offsets_ms[-1] * 1e-3, abs=1e-12)
+        assert node.step_clock.body_time_s == pytest.approx(14e-3, abs=1e-12)
         assert summary['steps_clamped'] == 0 and summary['step_clock_resyncs'] == 1
 
 

@@ -49,6 +49,14 @@ def test_poses_slower_than_the_steps_give_dt_then_what_is_left_to_the_next_stamp
     assert clock.body_time_s == pytest.approx(1.01) and clock.steps_clamped == 0
 
 
+def test_integer_stamps_keep_nanoseconds_far_from_their_epoch():
+    clock = StepClock(DT, StepTime.POSE_STAMPS)
+    start = 1_797_490_948_287_000_001                 # 2026 in ns since 1970
+    clock.advance_ns(start)
+    assert clock.advance_ns(start + 3_000_001) == pytest.approx(3.000001e-3, abs=1e-15)
+    assert clock.advance_ns(None) == DT
+
+
 def test_no_pose_steps_dt_and_a_far_pose_resets_the_body_time():
     clock = StepClock(DT, StepTime.POSE_STAMPS)
     assert clock.advance(None) == DT and math.isnan(clock.body_time_s)
@@ -73,7 +81,8 @@ def test_pose_stamps_are_refused_with_an_integrator_that_keeps_a_fixed_dt(integr
 
 
 @pytest.mark.parametrize('bad', [dict(dt_s=0.0), dict(dt_s=DT, min_ratio=1.5),
-                                 dict(dt_s=DT, max_ratio=0.5), dict(dt_s=DT, mode='stamps'), dict(dt_s=DT, mode='auto')])
+                                 dict(dt_s=DT, max_ratio=0.5), dict(dt_s=DT, mode='stamps'),
+                                 dict(dt_s=DT, mode='auto')])
 def test_bad_settings_are_refused(bad):
     with pytest.raises((ValueError, TypeError)):
         StepClock(**bad)
