@@ -194,9 +194,16 @@ truth's RMS):
   it beside ``static_k_b0_penalty``, 1.8 min): sphere slide 14.6 -> 8.50 % of RMS
   (replies 12.2 -> 3.63 %; press-in 13.0 %, hold 4.58, slide 6.66), sphere press_hold
   4.59 -> 4.49 %, liver press_hold 3.28 -> 3.15 %, liver slide 3.24 -> 2.76 % (replies
-  3.57 -> 2.12 %). What is left of the sphere slide is its press-in: the rendered force
-  overshoots the replies (up to 4.9 mN against a 2.6 mN truth at 0.75 mm) while the
-  first features come into contact; the replies there are within 1 mN.
+  3.57 -> 2.12 %). What was left of the sphere slide was its press-in: the rendered
+  force overshot the replies (up to 4.9 mN against a 2.6 mN truth at 0.75 mm) while the
+  first features came into contact. The reply's model turns its normal to the reaction's
+  direction (17 degrees off the surface there) and the local model's stiffness was
+  n^T K n along it, which took in the membrane's in-plane stiffness (250-500 N/m against
+  a 2-10 N/m normal one): 36 N/m. With the tissue's normal answer along n instead
+  (:func:`deformable_sim.contact_model.turned_stiffness`; same command, 2.7 min):
+  ``static_k_b0_penalty_stamps`` sphere press_hold 3.45 % of RMS (2.44 % of peak), slide
+  6.38 % (4.13 %; press-in 6.39, hold 4.58, slide 6.67), liver press_hold 3.13 % (2.45 %),
+  slide 2.77 % (1.49 %); ``static_k_b0_penalty`` 3.44, 12.56, 3.29 and 3.27 %.
 """
 from __future__ import annotations
 

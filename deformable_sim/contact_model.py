@@ -36,7 +36,8 @@ import numpy as np
 
 from .model import Model
 
-__all__ = ['ContactModel', 'LocalStiffness', 'build_contact_model', 'contact_model_to_device']
+__all__ = ['ContactModel', 'LocalStiffness', 'build_contact_model', 'contact_model_to_device',
+           'turned_stiffness']
 
 
 @dataclass
@@ -355,6 +356,35 @@ def build_contact_model(result, device_point: np.ndarray, q: np.ndarray, control
     penalty = tool.k_contact * max(1, int(result.triangles.size))
     out.tissue_stiffness_n_per_m = estimator.stiffness(q, nodes, k_node, normal, penalty, dt)
     return out
+
+
+def turned_stiffness(stiffness_n_per_m: np.ndarray, surface_normal: np.ndarray,
+                     normal: np.ndarray) -> np.ndarray:
+    """K_local for a contact plane turned from the surface normal n_s to n (unit, (3,)):
+    along n the tissue's answer along n to a press along n_s, n^T K n_s / (n . n_s) (n . n_s
+    taken as at least 0.5; n_s^T K n_s where that is not positive): K + (k_n - n^T K n) n n^T,
+    so that across n and between n and the plane K is as it is.
+
+    A frictionless contact does not drag the surface along itself, so the surface's
+    in-plane (membrane) stiffness, tens of times its normal one on tissue, is not felt
+    along a normal tilted into it, as n^T K n would have it: on the 642-node sphere's slide
+    n^T K n reached 36 N/m against a 7 N/m press, and the 1 kHz local model rendered 2-3x
+    the replies while the contact came in (``benchmarks transparency``).
+
+    Args:
+        stiffness_n_per_m: K [N/m], (3, 3), symmetric.
+        surface_normal, normal: n_s and n, unit, (3,).
+
+    Returns:
+        The turned K [N/m], (3, 3), symmetric.
+    """
+    k = np.asarray(stiffness_n_per_m, dtype=np.float64)
+    n_s = np.asarray(surface_normal, dtype=np.float64)
+    n = np.asarray(normal, dtype=np.float64)
+    k_n = float(n @ k @ n_s) / max(float(n @ n_s), 0.5)
+    if not k_n > 0.0:
+        k_n = float(n_s @ k @ n_s)
+    return k + (k_n - float(n @ k @ n)) * np.outer(n, n)
 
 
 def contact_model_to_device(model: ContactModel, transform) -> ContactModel:

@@ -61,7 +61,7 @@ from .anchors import FloatingAnchors
 from .body import BodySpec, Shape, build_body
 from .contact import ToolContact
 from .contact_model import (ContactModel, LocalStiffness, build_contact_model,
-                            contact_model_to_device)
+                            contact_model_to_device, turned_stiffness)
 from .friction import CoulombFriction
 from .integrators import (POINT_CONTACT_KINDS, IntegratorKind, SemiImplicitEuler, StepStats,
                           explicit_substeps, make_integrator)
@@ -743,7 +743,12 @@ class Scene:
             size = float(np.linalg.norm(pull))
             if (self.contact_springs is ContactSprings.PENALTY and tool.contact.friction is None
                     and size > 0.0):
-                model.normal = pull / size
+                # Along the reaction's direction: its stiffness the tissue's normal one
+                # (turned_stiffness), not the membrane's that a tilt would take in.
+                n = pull / size
+                model.tissue_stiffness_n_per_m = turned_stiffness(
+                    model.tissue_stiffness_n_per_m, model.normal, n)
+                model.normal = n
                 model.contact_point = model.proxy - tool.contact.radius * model.normal
         return contact_model_to_device(model, tool.transform)
 

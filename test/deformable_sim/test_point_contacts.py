@@ -1,11 +1,14 @@
 """Point (penalty) contacts: Control.contact_*, their force and rank-one stiffness in the
 integrators, and Scene contact_springs='penalty'. No timing thresholds.
 """
+import math
+
 import numpy as np
 import pytest
 
 from deformable_sim import kernels
 from deformable_sim import implicit_kernels as ik
+from deformable_sim.contact_model import turned_stiffness
 from deformable_sim.integrators import (POINT_CONTACT_KINDS, CompiledImplicitEuler,
                                         ImplicitEuler, SemiImplicitEuler, make_integrator)
 from deformable_sim.model import Control, Material, State
@@ -269,6 +272,48 @@ def test_a_penalty_body_reaction_models_the_contact_along_the_reaction(model):
     held = replies[True]
     along = held.force_device / np.linalg.norm(held.force_device)
     assert not np.allclose(held.contact.normal, along, atol=1e-6)
+
+
+def test_a_turned_contact_plane_keeps_the_tissues_normal_stiffness_not_its_membranes():
+    """Turned from the surface normal n_s to the reaction's n, the stiffness along n is the
+    tissue's answer along n to a press along n_s (n^T K n_s / n . n_s), not n^T K n, which
+    takes in the membrane's in-plane stiffness a frictionless contact does not feel; the
+    rest of K is kept.
+    """
+    n_s = np.array([0.0, 0.0, 1.0])
+    k = np.diag([300.0, 250.0, 7.0])                  # in-plane stiff, soft along n_s
+    k[0, 2] = k[2, 0] = 2.0
+    tilt = math.radians(17.0)
+    n = np.array([math.sin(tilt), 0.0, math.cos(tilt)])
+    turned = turned_stiffness(k, n_s, n)
+    assert float(n @ k @ n) > 30.0                     # what the tilt would render
+    assert float(n @ turned @ n) == pytest.approx(float(n @ k @ n_s) / math.cos(tilt),
+                                                  rel=1e-12)
+    assert float(n @ turned @ n) == pytest.approx(7.0 + math.tan(tilt) * 2.0, rel=1e-12)
+    across = np.eye(3) - np.outer(n, n)
+    np.testing.assert_allclose(across @ turned @ across, across @ k @ across, atol=1e-12)
+    np.testing.assert_allclose(across @ turned @ n, across @ k @ n, atol=1e-12)
+    np.testing.assert_allclose(turned, turned.T, atol=1e-12)
+    np.testing.assert_allclose(turned_stiffness(k, n_s, n_s), k, atol=1e-12)   # not turned
+    # A negative answer (a strongly coupled K) falls back to the surface's normal one.
+    k[0, 2] = k[2, 0] = -100.0
+    assert float(n @ turned_stiffness(k, n_s, n) @ n) == pytest.approx(7.0, rel=1e-12)
+
+
+def test_the_penalty_reaction_model_carries_the_turned_stiffness(model):
+    """The body-reaction reply with point contacts and no friction: its model's K is the
+    god-object's turned to the reaction's direction.
+    """
+    device = np.array([0.012, 0.0, RADIUS + 0.001])
+    scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_springs='penalty',
+                  reply_force='body_reaction')
+    for _ in range(30):
+        reply = scene.step(device, None, DT)
+    god = scene._contact_model(scene.tools[0], DT)   # the god-object's plane and stiffness
+    np.testing.assert_allclose(
+        reply.contact.tissue_stiffness_n_per_m,
+        turned_stiffness(god.tissue_stiffness_n_per_m, god.normal, reply.contact.normal),
+        rtol=1e-9, atol=1e-9)
 
 
 # --- one-sided contacts -----------------------------------------------------------------
