@@ -203,7 +203,15 @@ truth's RMS):
   (:func:`deformable_sim.contact_model.turned_stiffness`; same command, 2.7 min):
   ``static_k_b0_penalty_stamps`` sphere press_hold 3.45 % of RMS (2.44 % of peak), slide
   6.38 % (4.13 %; press-in 6.39, hold 4.58, slide 6.67), liver press_hold 3.13 % (2.45 %),
-  slide 2.77 % (1.49 %); ``static_k_b0_penalty`` 3.44, 12.56, 3.29 and 3.27 %.
+  slide 2.77 % (1.49 %); ``static_k_b0_penalty`` 3.44, 12.56, 3.29 and 3.27 %. The
+  servo's blend (``coupling.local_model_blend_s``, 10 ms) is the next part of it: with
+  5 / 3 / 2 ms the sphere slide is 5.83 / 5.56 / 5.40 % of RMS (3.78 / 3.60 / 3.50 % of
+  peak), the sphere press 3.08 / 2.93 / 2.86, the liver press 2.75 / 2.63 / 2.59 and
+  slide 2.38 / 2.27 / 2.25 %, the 300 Hz band 0.02-0.045 % of peak (10 ms: 0.006-0.013;
+  the limit 1 %). Not taken as the default: a shorter blend passes a late or jittered
+  reply's jump on to the hand sooner, and the passivity harness (``benchmarks
+  passivity_delay``) has not been run with it. The sphere slide's replies alone are
+  3.63 % off (300 Hz backward Euler with the device's position at each step: 2.9 %).
 """
 from __future__ import annotations
 
