@@ -50,6 +50,7 @@ from deformable_sim.mesh import load_mesh
 from deformable_sim.model import Material, build_model
 from deformable_sim.scene import Scene
 from deformable_sim import shapes
+from deformable_sim.step_clock import StepTime
 from haptic_bridge.servo_core import ServoConfig
 
 from .common import BenchmarkOutput, md_table, parse_args, series_style, subplots, finish_axes
@@ -60,6 +61,8 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LIVER = os.path.normpath(os.path.join(REPO, '..', 'shared', 'data', 'meshes', 'liver.obj'))
 PERIOD_S = 1e-3
 TOOL_RADIUS_M = 0.005
+STEP_TIME = StepTime.AUTO
+"""The simulator's step_time: the node's default (pose stamps with backward Euler)."""
 
 SCHEMES = {
     'off': dict(passivity_controller=False, max_injected_power_w=1.0),
@@ -139,7 +142,8 @@ def run_case(model, case: PressCase) -> dict:
     hand = HandDevice(reference, GRIPS[case.grip])
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M)
     config = CosimConfig(servo=ServoConfig(**SCHEMES[case.scheme]),
-                         reply_delay=DelayConfig(latency_s=case.delay_s, jitter_s=case.jitter_s))
+                         reply_delay=DelayConfig(latency_s=case.delay_s, jitter_s=case.jitter_s),
+                         step_time=STEP_TIME)
     cosim = TeleopCosim(scene, hand, config)
     ticks = int(round((reference.duration_s + case.rest_s) / PERIOD_S))
     record = cosim.run(ticks)

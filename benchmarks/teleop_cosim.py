@@ -44,7 +44,7 @@ from typing import Optional, Protocol
 
 import numpy as np
 
-from deformable_haptics_common.validation import check_int, check_real
+from deformable_haptics_common.validation import check_choice, check_int, check_real
 from deformable_sim.step_clock import StepClock, StepTime, check_step_time
 from haptic_bridge.device import DeviceSample
 from haptic_bridge.servo_core import ServoConfig, ServoCore
@@ -195,7 +195,8 @@ class CosimConfig:
         free_space_tolerance_m: a reply's proxy this close to the pose it answers means
             free space (the bridge's ``coupling.free_space_tolerance_m``) [m].
         seed: seeds the jitter.
-        step_time: :class:`~deformable_sim.step_clock.StepTime` of the simulator's steps.
+        step_time: :class:`~deformable_sim.step_clock.StepTime` of the simulator's steps
+            (AUTO: as ``simulator_node``'s default, resolved for the scene's integrator).
     """
 
     servo: ServoConfig = dataclasses.field(default_factory=ServoConfig)
@@ -215,7 +216,8 @@ class CosimConfig:
     step_time: StepTime | str = StepTime.FIXED
 
     def __post_init__(self):
-        object.__setattr__(self, 'step_time', check_step_time(self.step_time))
+        object.__setattr__(self, 'step_time', check_choice('step_time', self.step_time,
+                                                           StepTime))
         check_real('servo_period_s', self.servo_period_s, lo=1e-5, hi=0.1)
         check_real('sim_rate_hz', self.sim_rate_hz, lo=1.0, hi=1e5)
         check_real('pose_period_s', self.pose_period_s, lo=1e-5, hi=1.0)

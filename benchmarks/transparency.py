@@ -698,7 +698,10 @@ def _report(bo, chosen, skipped, na):
     r = bo.results
     bo.md('Device trajectories played through the teleoperation loop '
           '(`benchmarks.teleop_cosim`: ServoCore at 1 kHz, Scene at '
-          f'{r["sim_rate_hz"]:g} Hz with its default integrator, poses and replies '
+          f'{r["sim_rate_hz"]:g} Hz with its default integrator, each step 1 / '
+          f'{r["sim_rate_hz"]:g} s long unless the scheme says otherwise (step_time fixed; '
+          "the node's default is pose_stamps, scheme static_k_b0_penalty_stamps), "
+          'poses and replies '
           f'{1e3 * POSE_DELAY.latency_s:g} ms + U(0, {1e3 * POSE_DELAY.jitter_s:g} ms) each way, '
           f'{1e3 * SIM_COMPUTE_S:g} ms step time) against the ground truth: the same '
           f'trajectory at {1e-3 * r["truth_substeps"] / PERIOD_S:g} kHz with '

@@ -134,3 +134,25 @@ def test_pose_stamped_steps_track_a_fine_truth_closer_than_fixed_ones_under_jitt
         errors[mode] = float(np.sqrt(np.mean(np.sum(diff ** 2, axis=1))))
         assert inside.sum() > 50
     assert errors[StepTime.POSE_STAMPS] < 0.6 * errors[StepTime.FIXED], errors
+
+
+def test_the_cosimulation_resolves_auto_for_its_scenes_integrator():
+    model = build_body(BodySpec(subdivisions=1, size_m=0.05),
+                       Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0)))
+    positions = np.tile([0.0, 0.0, 0.2], (20, 1))
+    assert CosimConfig(step_time='auto').step_time is StepTime.AUTO
+    for integrator in ('compiled_implicit_euler', 'compiled_bdf2'):
+        scene = Scene(model, integrator=integrator)
+        record = TeleopCosim(scene, PrescribedDevice(positions),
+                             CosimConfig(step_time='auto')).run(20)
+        steps = record.sim_time_s.size
+        stamps = record.sim_pose_time_s[record.sim_answered]
+        elapsed = scene.sim.state.time
+        if integrator == 'compiled_bdf2':             # fixed: BDF2 keeps its dt
+            assert elapsed == pytest.approx(steps * DT, abs=1e-12)
+        else:                                         # the first step dt, then the stamps
+            assert elapsed == pytest.approx(DT + stamps[-1] - stamps[0], abs=1e-12)
+            assert elapsed != pytest.approx(steps * DT, abs=1e-6)
+    with pytest.raises(ValueError, match="step_time 'pose_stamps'.*compiled_bdf2"):
+        TeleopCosim(Scene(model, integrator='compiled_bdf2'), PrescribedDevice(positions),
+                    CosimConfig(step_time='pose_stamps')).run(20)
