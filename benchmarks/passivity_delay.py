@@ -35,6 +35,13 @@ is there, the liver (181 nodes) for the 0, 50 +- 20 and 100 +- 20 ms cases.
 
 ``--quick``: the 162-node sphere, the loose grip, 50 +- 20 ms, schemes ``off`` and
 ``tdpa``, a shorter press (10 mm at 5 cm/s, 0.4 s hold).
+
+The simulator steps as the node does by default (``STEP_TIME``: step_time auto, each
+step the time between the stamps of the poses it answers). Measured 2026-12-17, the
+full run (3.6 min) beside the same with a fixed dt: ``tdpa`` injects at most -0.237 mJ
+over a press in any case (fixed dt: -0.238), its running energy never above 0 in
+either; ``off`` at most 75.2 mJ (fixed: 84.6 mJ), the loose grip at 50 +- 20 ms on the
+sphere.
 """
 from __future__ import annotations
 
