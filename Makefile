@@ -56,8 +56,10 @@ test-ros: $(STAMP)
 	  DEFORMABLE_HAPTICS_INTERFACES_INSTALL=$(abspath $(IFACE))/install DEFORMABLE_HAPTICS_REQUIRE_ROS=1 \
 	  $(PY) -m pytest -q -p no:cacheprovider $(ROS_TESTS)'
 
+# PROFILE=transparent: the nodes also load config/transparent_*.yaml (see launch/teleop.launch.py).
+PROFILE ?= default
 demo: $(STAMP)
-	$(PY) -m deformable_haptics_ros.demo --out $(OUT)/demo
+	$(PY) -m deformable_haptics_ros.demo --out $(OUT)/demo --profile $(PROFILE)
 
 # The demo with the browser view: open the URL it prints (VIEW_PORT, default 8080).
 VIEW_PORT ?= 8080

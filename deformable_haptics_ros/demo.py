@@ -235,6 +235,16 @@ def _read_json(path: str) -> dict:
         return {}
 
 
+PROFILES = ('default', 'transparent')
+"""As launch/teleop.launch.py's ``profile``: the overlays config/<profile>_<node>.yaml."""
+
+
+def _overlay(config: str, profile: str, node: str) -> list:
+    """``--params-file`` of the profile's overlay for ``node`` (none for the default)."""
+    return [] if profile == 'default' else [
+        '--params-file', os.path.join(config, f'{profile}_{node}.yaml')]
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog='python -m deformable_haptics_ros.demo', description=__doc__
@@ -263,6 +273,14 @@ def main(argv=None) -> int:
         'print its URL; `make view`',
     )
     parser.add_argument('--view-port', type=int, default=8080, help='the browser view port')
+    parser.add_argument(
+        '--profile',
+        choices=PROFILES,
+        default='default',
+        help='transparent: the nodes also load config/transparent_simulator.yaml and '
+        "config/transparent_bridge.yaml (the transparency benchmark's best scheme); "
+        '`make demo PROFILE=transparent`',
+    )
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     sim_summary = os.path.join(args.out, 'simulator_summary.json')
@@ -279,6 +297,7 @@ def main(argv=None) -> int:
         [
             '--params-file',
             os.path.join(config, 'simulator.yaml'),
+            *_overlay(config, args.profile, 'simulator'),
             '-p',
             f'summary_path:={sim_summary}',
         ]
@@ -294,6 +313,7 @@ def main(argv=None) -> int:
         [
             '--params-file',
             os.path.join(config, 'haptic_bridge.yaml'),
+            *_overlay(config, args.profile, 'bridge'),
             '-p',
             'mock.scenario:=press',
             '-p',

@@ -1,4 +1,5 @@
-"""teleop.launch.py's ``rviz`` argument (needs a sourced ROS 2 with ``launch``; make test-ros).
+"""teleop.launch.py's ``rviz`` and ``profile`` arguments (needs a sourced ROS 2 with
+``launch``; make test-ros).
 
 rviz2 is not part of the Jazzy build here, so the launch is not run: the launch
 description is built by the ``ros2`` CLI's own Python (which has ``launch`` and
@@ -26,6 +27,7 @@ PROBE = textwrap.dedent("""
     from launch.actions import DeclareLaunchArgument
     from launch.utilities import perform_substitutions
     from launch_ros.actions import Node
+    from launch_ros.parameter_descriptions import ParameterFile
 
     def resolve(context, part):
         try:
@@ -43,7 +45,8 @@ PROBE = textwrap.dedent("""
     out = {'arguments': arguments, 'cases': {}}
     for case, given in (('default', {}), ('true', {'rviz': 'true'}),
                         ('false', {'rviz': 'false'}),
-                        ('other', {'rviz': 'true', 'rviz_config': '/tmp/x.rviz'})):
+                        ('other', {'rviz': 'true', 'rviz_config': '/tmp/x.rviz'}),
+                        ('transparent', {'profile': 'transparent'})):
         context = LaunchContext()
         context.launch_configurations.update(given)
         for e in description.entities:
@@ -53,7 +56,11 @@ PROBE = textwrap.dedent("""
         out['cases'][case] = [
             {'package': n.node_package, 'executable': n.node_executable,
              'runs': n.condition is None or n.condition.evaluate(context),
-             'args': [resolve(context, part) for part in n.cmd[1:]]}
+             'args': [resolve(context, part) for part in n.cmd[1:]],
+             # The parameter files in order (launch_ros keeps them in a private field).
+             'files': [perform_substitutions(context, p.param_file)
+                       for p in getattr(n, '_Node__parameters', None) or []
+                       if isinstance(p, ParameterFile)]}
             for n in nodes]
     print(json.dumps(out))
 """)
@@ -62,7 +69,7 @@ PROBE = textwrap.dedent("""
 @pytest.fixture(scope='module')
 def launch_probe(tmp_path_factory):
     """What the launch description holds, built with a package prefix of this checkout."""
-    return run_launch_probe(PROBE, LAUNCH, tmp_path_factory.mktemp('prefix'), ['rviz'])
+    return run_launch_probe(PROBE, LAUNCH, tmp_path_factory.mktemp('prefix'), ['rviz', 'config'])
 
 
 def _rviz(nodes):
@@ -91,3 +98,19 @@ def test_rviz2_runs_only_with_rviz_true_and_opens_the_installed_config(launch_pr
     # The simulator and the bridge run in every case.
     for case in cases.values():
         assert {n['executable'] for n in case if n['runs']} >= {'simulator', 'haptic_bridge'}
+
+
+def test_profile_transparent_loads_the_overlays_after_each_nodes_file(launch_probe):
+    probe, share = launch_probe
+    assert probe['arguments']['profile'] == 'default'
+    config = share / 'config'
+    for case, overlay in (('default', None), ('transparent', 'transparent')):
+        running = {n['executable']: n['files'] for n in probe['cases'][case] if n['runs']}
+        assert set(running) == {'simulator', 'haptic_bridge'}, case     # one pair runs
+        for executable, file in (('simulator', 'simulator'), ('haptic_bridge', 'haptic_bridge')):
+            expected = [str(config / f'{file}.yaml')]
+            if overlay:
+                short = 'bridge' if executable == 'haptic_bridge' else 'simulator'
+                expected.append(str(config / f'{overlay}_{short}.yaml'))
+            assert running[executable] == expected, (case, running)
+            assert all(pathlib.Path(f).is_file() for f in expected)

@@ -1,0 +1,27 @@
+# Overlay on config/simulator.yaml: the simulator's side of the transparent profile, the
+# scheme static_k_b0_penalty_stamps of `python -m benchmarks transparency` (measured
+# 2026-12-17 against a 4 kHz truth: liver press-and-hold 3.13 % RMS, slide 2.77 %; the
+# defaults' scheme, local_model, is further off: see the benchmark's report). Load it
+# after simulator.yaml (a later file wins):
+#   ros2 launch deformable_haptics teleop.launch.py profile:=transparent
+#   ros2 run deformable_haptics simulator --ros-args --params-file simulator.yaml \
+#     --params-file transparent_simulator.yaml
+# Pair it with transparent_bridge.yaml: the bridge must keep coupling.local_model on (its
+# default) to render the stiff k_c below through its own coupling.
+simulator:
+  ros__parameters:
+    tool:
+      # The simulator solves its proxy with its own stiff coupling k_c (sent with each
+      # reply on haptic/contact), not the bridge's announced 200 N/m: the device does not
+      # sink millimetres into the tissue.
+      solve_coupling_n_per_m: 100000.0
+      # Each reply is the body's reaction on the tool at the end of the step.
+      reply_force: body_reaction
+      # Point contacts: each contact's penalty and its stiffness along the normal are in
+      # the step itself (one body step), one-sided.
+      contact_springs: penalty
+      # The local model's K_local is the tissue's quasi-static stiffness.
+      contact_model_stiffness: quasi_static
+    # Each body step is the time between the stamps of the poses it answers (the default,
+    # auto, with the default backward-Euler integrator; written out here).
+    step_time: auto
