@@ -377,7 +377,8 @@ class SimulatorNode(rt.Node):
             if s['step_time_ms_p99'] > 1e3 * self.dt else (DiagnosticStatus.OK, 'running'))
         values = {k: s[k] for k in ('step_time_ms_median', 'step_time_ms_p99', 'pose_received',
                                     'pose_dropped', 'wrench_dropped', 'contact_replies',
-                                    'recent_step_rate_hz', 'publishers', 'reader_dropped')}
+                                    'recent_step_rate_hz', 'publishers', 'reader_dropped',
+                                    'step_time', 'steps_clamped', 'step_clock_resyncs')}
         # From the objects the step uses, so a parameter set shows once applied.
         values.update(self.frames.describe())
         values.update(self.scene.describe(), rate_hz=1.0 / self.dt, coupling_source=(

@@ -429,6 +429,8 @@ def test_step_time_pose_stamps_steps_the_body_by_the_poses_stamps(make_node, mod
         assert elapsed == pytest.approx(1 / 300.0 + offsets_ms[-1] * 1e-3, abs=1e-12)
         assert node.step_clock.body_time_s == pytest.approx(14e-3, abs=1e-12)
         assert summary['steps_clamped'] == 0 and summary['step_clock_resyncs'] == 1
+    values = {kv.key: kv.value for kv in node.diagnostics_status().values}
+    assert values['step_time'] == mode
 
 
 def test_step_time_pose_stamps_is_refused_with_bdf2_naming_the_parameter(make_node):
