@@ -12,14 +12,18 @@ replies delayed by 0, 10, 25, 50 or 100 ms plus a uniform jitter of 0 or 20 ms
 bridge). The press: the reference starts 3 mm above the contact, goes 15 mm in at
 3 cm/s, holds 1 s, comes back out and rests 0.5 s.
 
-Three servo schemes, everything else equal:
+Four schemes, everything else equal (the first three differ in the servo only):
 
 - ``off``: no passivity controller and the windowed injection bound at the widest
   its fixed range allows (1 W): the passivity layer as far off as the bridge can set it;
 - ``window``: the windowed bound alone at its default 0.05 W (the scheme before the
   passivity controller);
 - ``tdpa``: the default: the time-domain passivity controller
-  (:mod:`haptic_bridge.passivity`, Hannaford and Ryu 2002) on top of the 0.05 W window.
+  (:mod:`haptic_bridge.passivity`, Hannaford and Ryu 2002) on top of the 0.05 W window;
+- ``transparent``: the transparent profile (config/transparent_*.yaml, the scheme
+  ``static_k_b0_penalty_stamps`` of :mod:`benchmarks.transparency`): no virtual-coupling
+  damper, the simulator solving with its own k_c = 1e5 N/m and answering with the
+  body's reaction, point contacts, pose-stamped steps; controller and window as ``tdpa``.
 
 Two grips: ``relaxed`` (300 N/m, 2 N s/m, the hand model's default) and ``loose``
 (100 N/m, 0.5 N s/m: a hand barely holding the stylus, the hard case).
@@ -33,15 +37,21 @@ force reversals the limiter counted, and the ticks the controller acted on. The
 bodies: the sphere (642 nodes; quick: 162) and, when ``../shared/data/meshes/liver.obj``
 is there, the liver (181 nodes) for the 0, 50 +- 20 and 100 +- 20 ms cases.
 
-``--quick``: the 162-node sphere, the loose grip, 50 +- 20 ms, schemes ``off`` and
-``tdpa``, a shorter press (10 mm at 5 cm/s, 0.4 s hold).
+``--quick``: the 162-node sphere, the loose grip, 50 +- 20 ms, schemes ``off``,
+``tdpa`` and ``transparent``, a shorter press (10 mm at 5 cm/s, 0.4 s hold).
 
 The simulator steps as the node does by default (``STEP_TIME``: step_time auto, each
 step the time between the stamps of the poses it answers). Measured 2026-12-17, the
 full run (3.6 min) beside the same with a fixed dt: ``tdpa`` injects at most -0.237 mJ
 over a press in any case (fixed dt: -0.238), its running energy never above 0 in
 either; ``off`` at most 75.2 mJ (fixed: 84.6 mJ), the loose grip at 50 +- 20 ms on the
-sphere.
+sphere. The ``transparent`` profile (same day, the full run 4.5 min): at most +0.006 mJ
+net over a press and +0.023 mJ running (the liver, loose grip, 100 and 50 +- 20 ms), force at
+the device's clamp, so the controller keeps it to about zero. Held with the relaxed grip
+it does not settle on the sphere with 50 ms of reply delay: 37.7 / 42.4 mm/s RMS in the
+hold (jitter 0 / 20 ms), 8.8 / 2.8 mm/s at 100 ms, where ``tdpa`` with the default
+damper holds 0.9-2.6 mm/s; on the liver 1.7 and 1.2 mm/s (``tdpa`` 3.8 and 0.5). With the
+loose grip both oscillate from 50 ms (45-73 mm/s). The profile is for a low-latency link.
 """
 from __future__ import annotations
 
@@ -75,8 +85,24 @@ SCHEMES = {
     'off': dict(passivity_controller=False, max_injected_power_w=1.0),
     'window': dict(passivity_controller=False),
     'tdpa': dict(),
+    'transparent': None,
 }
-"""Scheme name -> ServoConfig fields that differ from the defaults."""
+"""Scheme name -> ServoConfig fields that differ from the defaults; None: the transparent
+profile (config/transparent_*.yaml), both nodes' settings as
+:data:`benchmarks.transparency.SCHEMES`' ``static_k_b0_penalty_stamps``."""
+
+PROFILE_SCHEME = 'static_k_b0_penalty_stamps'
+"""The transparency scheme the ``transparent`` profile is (test_profiles.py ties them)."""
+
+
+def _profile():
+    """(ServoConfig, simulator coupling [N/m], Scene options, step_time) of the profile."""
+    from benchmarks.transparency import SCHEMES as TRANSPARENCY_SCHEMES
+    _, _, servo, k_sim, reply, options = next(s for s in TRANSPARENCY_SCHEMES
+                                              if s[0] == PROFILE_SCHEME)
+    options = dict(options)
+    step_time = options.pop('step_time')
+    return servo, k_sim, dict(options, reply_force=reply), step_time
 
 GRIPS = {
     'relaxed': HandParameters(),
@@ -147,11 +173,16 @@ def run_case(model, case: PressCase) -> dict:
                                 depth_m=case.approach_m + case.depth_m,
                                 speed_m_per_s=case.speed_m_per_s, hold_s=case.hold_s)
     hand = HandDevice(reference, GRIPS[case.grip])
-    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M)
-    config = CosimConfig(servo=ServoConfig(**SCHEMES[case.scheme]),
+    if SCHEMES[case.scheme] is None:
+        servo, k_sim, options, step_time = _profile()
+    else:
+        servo, k_sim, options, step_time = (ServoConfig(**SCHEMES[case.scheme]), None, {},
+                                            STEP_TIME)
+    scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, **options)
+    config = CosimConfig(servo=servo,
                          reply_delay=DelayConfig(latency_s=case.delay_s, jitter_s=case.jitter_s),
-                         step_time=STEP_TIME)
-    cosim = TeleopCosim(scene, hand, config)
+                         step_time=step_time)
+    cosim = TeleopCosim(scene, hand, config, sim_coupling_n_per_m=k_sim)
     ticks = int(round((reference.duration_s + case.rest_s) / PERIOD_S))
     record = cosim.run(ticks)
     force, position = record.force_n, record.position_m
@@ -188,7 +219,7 @@ def _plan(quick: bool) -> list:
     if quick:
         shape = dict(depth_m=0.01, speed_m_per_s=0.05, hold_s=0.4, rest_s=0.2)
         cases = [PressCase(d, j, s, 'loose', **shape)
-                 for d, j in ((0.05, 0.02),) for s in ('off', 'tdpa')]
+                 for d, j in ((0.05, 0.02),) for s in ('off', 'tdpa', 'transparent')]
         return [('sphere-162', cases)]
     sphere = [PressCase(d / 1e3, j / 1e3, s, g) for g in GRIPS for d in DELAYS_MS
               for j in JITTERS_MS for s in SCHEMES]
@@ -238,7 +269,10 @@ def _report(bo, runs, skipped) -> None:
           'settled hold, force reversals, ticks the passivity controller shortened the '
           'force. Replies delayed by the latency plus U(0, jitter). Schemes: `off` = no '
           'controller, window bound 1 W (its widest); `window` = the 0.05 W window alone; '
-          '`tdpa` = the default (controller + window).\n')
+          '`tdpa` = the default (controller + window); `transparent` = the transparent '
+          'profile (config/transparent_*.yaml: no coupling damper, the simulator solving '
+          'with its own 1e5 N/m and answering with the body reaction, point contacts, '
+          'pose-stamped steps; the controller and window on).\n')
     rows = [[r['body'], r['grip'], r['delay_ms'], r['jitter_ms'], r['scheme'],
              r['injected_energy_j'] * 1e3, r['max_running_energy_j'] * 1e3, r['peak_force_n'],
              r['hold_velocity_rms_m_s'] * 1e3, r['force_reversals'],

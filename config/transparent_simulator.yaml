@@ -6,6 +6,10 @@
 #   ros2 launch deformable_haptics teleop.launch.py profile:=transparent
 #   ros2 run deformable_haptics simulator --ros-args --params-file simulator.yaml \
 #     --params-file transparent_simulator.yaml
+# For a low-latency link: with 50 ms of reply delay a stylus held with a relaxed grip does
+# not settle on the soft sphere (38-42 mm/s RMS in the hold, the defaults 1.7-2.6 mm/s);
+# the passivity controller keeps the net energy at about zero (benchmarks passivity_delay,
+# scheme transparent).
 # Pair it with transparent_bridge.yaml: the bridge must keep coupling.local_model on (its
 # default) to render the stiff k_c below through its own coupling.
 simulator:

@@ -23,7 +23,7 @@ def quick(tmp_path_factory):
 def test_with_50_ms_and_20_ms_jitter_the_controller_injects_no_net_energy(quick):
     out, results = quick
     runs = {r['scheme']: r for r in results['runs']}
-    assert set(runs) == {'off', 'tdpa'}
+    assert set(runs) == {'off', 'tdpa', 'transparent'}
     on, off = runs['tdpa'], runs['off']
     assert (on['delay_ms'], on['jitter_ms']) == (50.0, 20.0) and on['grip'] == 'loose'
     # The default: no net energy into the hand over the press, at no time, force bounded.
@@ -35,8 +35,14 @@ def test_with_50_ms_and_20_ms_jitter_the_controller_injects_no_net_energy(quick)
     assert off['injected_energy_j'] > 1e-3
     assert off['hold_velocity_rms_m_s'] > 2.0 * on['hold_velocity_rms_m_s']
     assert off['passivity_limited_ticks'] == 0
+    # The transparent profile (no coupling damper, a stiff simulator coupling): the same
+    # controller keeps it from injecting net energy and bounds the force.
+    profile = runs['transparent']
+    assert profile['injected_energy_j'] <= 1e-4
+    assert profile['max_running_energy_j'] <= 1e-4
+    assert profile['peak_force_n'] <= CLAMP_N + 1e-9
     # The benchmark's figure is the servo observer's own sum.
-    for r in (on, off):
+    for r in (on, off, profile):
         assert r['observer_injected_energy_j'] == pytest.approx(r['injected_energy_j'],
                                                                 abs=1e-12)
     for name in ('report.md', 'energy_vs_delay.png', 'press_50ms_20ms.png'):
