@@ -24,6 +24,11 @@ signatures of one function at once, numba issue #4807), and the later tests and 
 node processes load the kernels instead of compiling them. On a warm cache the prewarm
 only loads and ends in seconds. A selection of files or tests, or
 ``DEFORMABLE_HAPTICS_TEST_PREWARM=0``, runs without it, in the usual order.
+
+Hypothesis runs the same examples every time (profile ``repeatable``: derandomized, so a
+green CI run is not a draw; the property tests' counterexamples found so far are pinned
+with ``@example``). ``HYPOTHESIS_PROFILE=explore`` searches new examples, as a separate,
+deliberate run.
 """
 import os
 import subprocess
@@ -32,9 +37,14 @@ import tempfile
 import time
 
 import pytest
+from hypothesis import settings
 
 import node_processes
 from repo_paths import ROOT, TEST_DIR
+
+settings.register_profile('repeatable', derandomize=True, database=None)
+settings.register_profile('explore', derandomize=False)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'repeatable'))
 
 
 @pytest.fixture(autouse=True)

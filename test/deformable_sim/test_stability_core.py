@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from deformable_sim import Material, build_model, shapes, validate_surface
 from deformable_sim.active_region import (ActiveRegionImplicitEuler,
@@ -51,7 +51,16 @@ def test_simulation_recovers_or_raises_and_never_publishes_non_finite(
 @given(seed=st.integers(0, 2 ** 16), amp=st.floats(0.0, 0.25),
        e_inner=st.floats(1.0, 1e5), ratio=st.floats(1e-3, 1.0), dt=st.floats(1e-4, 3e-2),
        kick=st.floats(1e-4, 5e-3))
+# Found by hypothesis in a CI-like run (2026-12-17): a converged step (Newton stops on its
+# own tolerance in 7-9 iterations) raised the energy by 4.5e-7 J = 1.0e-8 of the start.
+@example(seed=0, amp=0.0, e_inner=20133.0, ratio=1.0, dt=0.0234375, kick=0.005)
 def test_damped_free_energy_never_rises_with_implicit(seed, amp, e_inner, ratio, dt, kick):
+    """Backward Euler with Rayleigh damping loses energy, up to the springs' non-convexity:
+    a step changes the energy by -(U's Bregman divergence between the two positions)
+    - |dv|^2_M / 2 - h v^T D v, and for a spring with a rest length U is not convex, so a
+    converged step may give back a little. The bound: no step raises the energy by more
+    than 1e-6 of the start's (the largest rise found, 1.0e-8), and the end is below it.
+    """
     model = _random_model(seed, amp, e_inner, ratio, gravity=False)
     rng = np.random.default_rng(seed)
     state, nxt = model.state(), model.state()
@@ -68,7 +77,8 @@ def test_damped_free_energy_never_rises_with_implicit(seed, amp, e_inner, ratio,
         energy.append(model.energy(state)['total'])
     energy = np.array(energy)
     assert np.all(np.isfinite(energy))
-    assert np.all(np.diff(energy) <= 1e-9 * energy[0])
+    assert np.all(np.diff(energy) <= 1e-6 * energy[0])
+    assert energy[-1] < energy[0]
 
 
 @settings(max_examples=20, deadline=None)
