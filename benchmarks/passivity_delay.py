@@ -63,6 +63,7 @@ import numpy as np
 
 from benchmarks.hand_model import HandDevice, HandParameters, press_reference
 from benchmarks.teleop_cosim import CosimConfig, DelayConfig, TeleopCosim
+from benchmarks.transparency import SCHEMES as TRANSPARENCY_SCHEMES
 from deformable_sim.mesh import load_mesh
 from deformable_sim.model import Material, build_model
 from deformable_sim.scene import Scene
@@ -97,7 +98,6 @@ PROFILE_SCHEME = 'static_k_b0_penalty_stamps'
 
 def _profile():
     """(ServoConfig, simulator coupling [N/m], Scene options, step_time) of the profile."""
-    from benchmarks.transparency import SCHEMES as TRANSPARENCY_SCHEMES
     _, _, servo, k_sim, reply, options = next(s for s in TRANSPARENCY_SCHEMES
                                               if s[0] == PROFILE_SCHEME)
     options = dict(options)

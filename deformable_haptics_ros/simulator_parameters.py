@@ -190,9 +190,10 @@ PARAMETERS = {
                        "pose_stamps: the time between the stamps of the first tool's poses "
                        'the steps answer, within [0.25, 2] / rate_hz, so the body keeps the '
                        "device's time when poses arrive with jitter: on the 300 Hz liver "
-                       'slide 2.1 % RMS off a 4 kHz truth against 3.6 % fixed, benchmarks '
-                       'transparency; backward-Euler integrators only; auto: pose_stamps '
-                       'with those, fixed with the others)', choices=StepTime),
+                       'slide the replies are 2.1 % RMS off a 4 kHz truth, 3.6 % with '
+                       'fixed (benchmarks transparency); backward-Euler integrators only; '
+                       'auto: pose_stamps with those, fixed with the others)',
+                       choices=StepTime),
     'mesh_rate_hz': Param(20.0, 'mesh-state publishing rate when subscribed [Hz]', live=True,
                           lo=0.1, hi=1000.0),
     'diagnostics_rate_hz': Param(1.0, 'diagnostics rate [Hz]', live=True, lo=0.01, hi=100.0),
