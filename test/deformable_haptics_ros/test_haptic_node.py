@@ -167,7 +167,11 @@ def test_a_reply_overtaken_on_the_wire_is_dropped_and_the_newer_one_stays(ros):
             peak[0] = max(peak[0], float(node.runner.latest().force[2]))
 
         _spin_until(nodes, lambda: False, timeout_s=0.3, each=watch)
-        assert pushing() and peak[0] < 0.4 + 1e-6, (node.runner.latest().force, peak)
+        # Still (or again) the newer pose's 0.4 N: waited for, as a stall of this process
+        # longer than input.timeout_s (50 ms, a fresh CI machine compiling kernels beside
+        # it) ramps the force out until answers flow again.
+        assert _spin_until(nodes, pushing, each=watch), (node.runner.latest().force, peak)
+        assert peak[0] < 0.4 + 1e-6, (node.runner.latest().force, peak)
         c = node.counters()
         assert c['proxy_not_our_pose'] == 0 and c['proxy_dropped'] >= 1, c
     finally:
