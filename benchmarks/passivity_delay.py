@@ -21,9 +21,11 @@ Four schemes, everything else equal (the first three differ in the servo only):
 - ``tdpa``: the default: the time-domain passivity controller
   (:mod:`haptic_bridge.passivity`, Hannaford and Ryu 2002) on top of the 0.05 W window;
 - ``transparent``: the transparent profile (config/transparent_*.yaml, the scheme
-  ``static_k_b0_penalty_stamps`` of :mod:`benchmarks.transparency`): no virtual-coupling
+  ``static_k_b0_penalty_lead`` of :mod:`benchmarks.transparency`): no virtual-coupling
   damper, the simulator solving with its own k_c = 1e5 N/m and answering with the
-  body's reaction, point contacts, pose-stamped steps; controller and window as ``tdpa``.
+  body's reaction, point contacts, pose-stamped steps, each answering the point 4 ms
+  ahead of its pose (``tool.lead_s``), the servo blending to a reply in 3 ms; controller
+  and window as ``tdpa``.
 
 Two grips: ``relaxed`` (300 N/m, 2 N s/m, the hand model's default) and ``loose``
 (100 N/m, 0.5 N s/m: a hand barely holding the stylus, the hard case).
@@ -52,6 +54,12 @@ it does not settle on the sphere with 50 ms of reply delay: 37.7 / 42.4 mm/s RMS
 hold (jitter 0 / 20 ms), 8.8 / 2.8 mm/s at 100 ms, where ``tdpa`` with the default
 damper holds 0.9-2.6 mm/s; on the liver 1.7 and 1.2 mm/s (``tdpa`` 3.8 and 0.5). With the
 loose grip both oscillate from 50 ms (45-73 mm/s). The profile is for a low-latency link.
+With the lead and the 3 ms blend (the profile since, same command, 5.8 min): at most
++0.0088 mJ net over a press and +0.0089 mJ running (the liver, loose grip, 50 +- 20 ms),
+every case to 25 ms at or below zero; with the relaxed grip the sphere's hold 0.04-0.42
+mm/s RMS up to 25 ms, 22.1 / 51.0 mm/s at 50 ms (jitter 0 / 20 ms) and 40.5 / 14.3 mm/s
+at 100 ms, the liver 1.86 and 1.76 mm/s (50 and 100 +- 20 ms); the loose grip on the
+sphere 2.2-3.9 mm/s to 10 ms without jitter, 15-66 mm/s beyond.
 """
 from __future__ import annotations
 
@@ -90,19 +98,21 @@ SCHEMES = {
 }
 """Scheme name -> ServoConfig fields that differ from the defaults; None: the transparent
 profile (config/transparent_*.yaml), both nodes' settings as
-:data:`benchmarks.transparency.SCHEMES`' ``static_k_b0_penalty_stamps``."""
+:data:`benchmarks.transparency.SCHEMES`' ``static_k_b0_penalty_lead``."""
 
-PROFILE_SCHEME = 'static_k_b0_penalty_stamps'
+PROFILE_SCHEME = 'static_k_b0_penalty_lead'
 """The transparency scheme the ``transparent`` profile is (test_profiles.py ties them)."""
 
 
 def _profile():
-    """(ServoConfig, simulator coupling [N/m], Scene options, step_time) of the profile."""
+    """(ServoConfig, simulator coupling [N/m], Scene options, step_time, lead [s]) of
+    the profile.
+    """
     _, _, servo, k_sim, reply, options = next(s for s in TRANSPARENCY_SCHEMES
                                               if s[0] == PROFILE_SCHEME)
     options = dict(options)
-    step_time = options.pop('step_time')
-    return servo, k_sim, dict(options, reply_force=reply), step_time
+    step_time, lead_s = options.pop('step_time'), options.pop('lead_s', 0.0)
+    return servo, k_sim, dict(options, reply_force=reply), step_time, lead_s
 
 GRIPS = {
     'relaxed': HandParameters(),
@@ -174,14 +184,14 @@ def run_case(model, case: PressCase) -> dict:
                                 speed_m_per_s=case.speed_m_per_s, hold_s=case.hold_s)
     hand = HandDevice(reference, GRIPS[case.grip])
     if SCHEMES[case.scheme] is None:
-        servo, k_sim, options, step_time = _profile()
+        servo, k_sim, options, step_time, lead_s = _profile()
     else:
-        servo, k_sim, options, step_time = (ServoConfig(**SCHEMES[case.scheme]), None, {},
-                                            STEP_TIME)
+        servo, k_sim, options, step_time, lead_s = (ServoConfig(**SCHEMES[case.scheme]), None,
+                                                    {}, STEP_TIME, 0.0)
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, **options)
     config = CosimConfig(servo=servo,
                          reply_delay=DelayConfig(latency_s=case.delay_s, jitter_s=case.jitter_s),
-                         step_time=step_time)
+                         step_time=step_time, lead_s=lead_s)
     cosim = TeleopCosim(scene, hand, config, sim_coupling_n_per_m=k_sim)
     ticks = int(round((reference.duration_s + case.rest_s) / PERIOD_S))
     record = cosim.run(ticks)
@@ -272,7 +282,8 @@ def _report(bo, runs, skipped) -> None:
           '`tdpa` = the default (controller + window); `transparent` = the transparent '
           'profile (config/transparent_*.yaml: no coupling damper, the simulator solving '
           'with its own 1e5 N/m and answering with the body reaction, point contacts, '
-          'pose-stamped steps; the controller and window on).\n')
+          'pose-stamped steps, each answering the point 4 ms ahead of its pose, a 3 ms '
+          'blend to each reply; the controller and window on).\n')
     rows = [[r['body'], r['grip'], r['delay_ms'], r['jitter_ms'], r['scheme'],
              r['injected_energy_j'] * 1e3, r['max_running_energy_j'] * 1e3, r['peak_force_n'],
              r['hold_velocity_rms_m_s'] * 1e3, r['force_reversals'],

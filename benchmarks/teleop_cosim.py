@@ -45,7 +45,7 @@ from typing import Optional, Protocol
 import numpy as np
 
 from deformable_haptics_common.validation import check_choice, check_int, check_real
-from deformable_sim.step_clock import StepClock, StepTime, check_step_time
+from deformable_sim.step_clock import PosePredictor, StepClock, StepTime, check_step_time
 from haptic_bridge.device import DeviceSample
 from haptic_bridge.servo_core import ServoConfig, ServoCore
 from haptic_bridge.shared import PROXY_SLOTS, pack_contact_model
@@ -197,6 +197,9 @@ class CosimConfig:
         seed: seeds the jitter.
         step_time: :class:`~deformable_sim.step_clock.StepTime` of the simulator's steps
             (AUTO: as ``simulator_node``'s default, resolved for the scene's integrator).
+        lead_s: the simulator answers each pose's point this far after its stamp
+            (:class:`~deformable_sim.step_clock.PosePredictor`, the node's
+            ``tool.lead_s``) [s]; 0: the pose's own point.
     """
 
     servo: ServoConfig = dataclasses.field(default_factory=ServoConfig)
@@ -214,6 +217,7 @@ class CosimConfig:
     free_space_tolerance_m: float = 1e-4
     seed: int = 0
     step_time: StepTime | str = StepTime.FIXED
+    lead_s: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, 'step_time', check_choice('step_time', self.step_time,
@@ -225,6 +229,7 @@ class CosimConfig:
         check_real('sim_input_timeout_s', self.sim_input_timeout_s, lo=0.0, lo_open=True)
         check_real('free_space_tolerance_m', self.free_space_tolerance_m, lo=0.0, hi=0.01)
         check_int('seed', self.seed, lo=0)
+        check_real('lead_s', self.lead_s, lo=0.0, hi=0.05)
         if not isinstance(self.servo, ServoConfig):
             raise TypeError(f'servo must be a ServoConfig, got {type(self.servo).__name__}')
 
@@ -342,6 +347,7 @@ class TeleopCosim:
         dropped_older = 0
         current = (-1, np.full(3, np.nan), np.full(3, np.nan), False)
         clock = StepClock(sim_dt, check_step_time(c.step_time, scene.sim.integrator.kind.value))
+        lead = PosePredictor(c.lead_s)
         sample = self.device.reset(period)
         for i in range(ticks):
             now = i * period
@@ -357,13 +363,17 @@ class TeleopCosim:
                 fresh = latest_pose if t_step - latest_pose_time <= c.sim_input_timeout_s \
                     else None
                 h = clock.advance(None if fresh is None else latest_pose_stamp)
-                reply = scene.step(fresh, None, h)
+                answer = None if fresh is None else lead.predict(fresh, latest_pose_stamp)
+                reply = scene.step(answer, None, h)
                 sim['sim_time_s'][sim_step] = t_step
+                if reply.answered and answer is not fresh and not reply.in_contact:
+                    # as simulator_node: free space answers with the pose sent
+                    reply = dataclasses.replace(reply, proxy_device=fresh.copy())
                 if reply.answered:
                     sim['sim_answered'][sim_step] = True
                     sim['sim_force_n'][sim_step] = reply.force_device
                     sim['sim_proxy_m'][sim_step] = reply.proxy_device
-                    sim['sim_tool_m'][sim_step] = fresh
+                    sim['sim_tool_m'][sim_step] = answer
                     sim['sim_pose_time_s'][sim_step] = latest_pose_stamp
                     self.replies.send(t_step + c.sim_compute_s,
                                       (sim_step, t_step + c.sim_compute_s, fresh.copy(), reply))

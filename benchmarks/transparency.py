@@ -212,6 +212,24 @@ truth's RMS):
   reply's jump on to the hand sooner, and the passivity harness (``benchmarks
   passivity_delay``) has not been run with it. The sphere slide's replies alone are
   3.63 % off (300 Hz backward Euler with the device's position at each step: 2.9 %).
+- *Lead* (2026-12-17): what was left was the replies' age, not their error. A reply is
+  felt 3-7 ms after its pose left (5.2 ms on average on the sphere slide: the pose's
+  transport, the wait for a step, the 1.5 ms step, the reply's transport, the hold to
+  the next reply). Even the truth itself, held from each reply's pose stamp the way the
+  replies are, is 5.31 % RMS off the sphere slide's truth; held from 4 / 5 ms after the
+  stamp, 2.20 / 1.64 %. No local model can take that age out along a path it does not
+  predict (the slide's force changes as the tool crosses the facets, and rings at about
+  50 Hz after each). Scheme ``static_k_b0_penalty_lead`` has the simulator answer the
+  point the hand will be ``LEAD_S`` after the stamp (:class:`~deformable_sim.step_clock.
+  PosePredictor`, the node's ``tool.lead_s``): fed the device path shifted by the lead,
+  the body's state is the unshifted path's a lead later. Scanned on the sphere slide
+  (lead / blend: RMS %): 0 / 10 ms 6.38, 0 / 2 ms 5.40, 3 / 2 ms 4.42, 4 / 2 ms 4.33,
+  5 / 2 ms 4.37, 6 / 2 ms 4.51, 7 / 2 ms 4.70, 5 / 1, 3, 5, 10 ms 4.52, 4.37, 4.53,
+  5.18. With 4 ms and 3 ms, same command as above with ``static_k_b0_penalty_stamps
+  static_k_b0_penalty_lead`` (3.2 min): sphere press_hold 3.45 -> 2.83 % of RMS, slide
+  6.38 -> 4.39 % (2.84 % of peak), liver press_hold 3.13 -> 2.70 %, slide 2.77 -> 2.15 %,
+  the 300 Hz band at most 0.07 % of peak, the liver's penetration 0.0013 mm. The
+  ``transparent`` profile is this scheme.
 """
 from __future__ import annotations
 
@@ -244,6 +262,10 @@ TOOL_RADIUS_M = 0.005
 TRUTH_COUPLING_N_PER_M = 1e6
 STIFF_SIM_COUPLING_N_PER_M = 5000.0
 STIFFER_SIM_COUPLING_N_PER_M = 1e5
+LEAD_S = 0.004
+"""The lead of scheme static_k_b0_penalty_lead (and the profile transparent) [s]."""
+LEAD_BLEND_S = 0.003
+"""Its servo blend time [s]."""
 IMPLICIT_CONTACT_ITERATIONS = 8
 """Scene contact_iterations of the implicit-contact scheme."""
 STAIRCASE_BAND_HZ = (280.0, 320.0)
@@ -300,6 +322,17 @@ SCHEMES = [
      ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
                                 'contact_springs': ContactSprings.PENALTY,
                                 'step_time': StepTime.POSE_STAMPS}),
+    ('static_k_b0_penalty_lead',
+     f'as static_k_b0_penalty_stamps with the simulator answering each pose '
+     f'{1e3 * LEAD_S:g} ms after its stamp (tool.lead_s: the point predicted from the last '
+     f'two poses, deformable_sim.step_clock.PosePredictor) and the servo blending to a '
+     f'reply in {1e3 * LEAD_BLEND_S:g} ms (coupling.local_model_blend_s; the profile '
+     f'transparent)',
+     ServoConfig(damping_ns_per_m=0.0, local_model_blend_s=LEAD_BLEND_S),
+     STIFFER_SIM_COUPLING_N_PER_M,
+     ReplyForce.BODY_REACTION, {'contact_stiffness_horizon_s': math.inf,
+                                'contact_springs': ContactSprings.PENALTY,
+                                'step_time': StepTime.POSE_STAMPS, 'lead_s': LEAD_S}),
     ('static_k_b0_penalty_bdf2',
      'as static_k_b0_penalty with the simulator stepping BDF2 (integrator compiled_bdf2)',
      ServoConfig(damping_ns_per_m=0.0), STIFFER_SIM_COUPLING_N_PER_M,
@@ -490,10 +523,11 @@ def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
     """
     scene_options.setdefault('contact_springs', springs)   # a scheme's own wins
     step_time = scene_options.pop('step_time', StepTime.FIXED)
+    lead_s = scene_options.pop('lead_s', 0.0)
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply, **scene_options)
     config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
                          reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed,
-                         step_time=step_time)
+                         step_time=step_time, lead_s=lead_s)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
                         sim_coupling_n_per_m=sim_coupling)
     return cosim.run(len(traj.positions))
@@ -603,19 +637,43 @@ def measures(traj: Trajectory, force: np.ndarray, truth: np.ndarray,
     return out
 
 
-def reply_error_pct(traj: Trajectory, record, truth: np.ndarray) -> Optional[float]:
-    """The simulator's replies against the truth at the stamps of the poses they answer
-    (time-aligned: no reply age, no servo): RMS of |F_reply - F_truth(stamp)| in % of the
-    truth's RMS over the contact window; None without a reply in it.
+def reply_error_pct(traj: Trajectory, record, truth: np.ndarray,
+                    lead_s: float = 0.0) -> Optional[float]:
+    """The simulator's replies against the truth at the times they answer, the stamps of
+    their poses plus the simulator's ``lead_s`` (time-aligned: no reply age, no servo): RMS
+    of |F_reply - F_truth(stamp + lead)| in % of the truth's RMS over the contact window;
+    None without a reply in it.
     """
     ok = record.sim_answered & np.isfinite(record.sim_pose_time_s)
-    tick = np.clip(np.rint(record.sim_pose_time_s[ok] / PERIOD_S).astype(int), 0,
+    tick = np.clip(np.rint((record.sim_pose_time_s[ok] + lead_s) / PERIOD_S).astype(int), 0,
                    len(truth) - 1)
     inside = _window(truth, truth)
     keep = inside[tick]
     if not keep.any():
         return None
     err = np.linalg.norm(record.sim_force_n[ok][keep] - truth[tick[keep]], axis=1)
+    rms_truth = float(np.sqrt(np.mean(np.sum(truth[inside] ** 2, axis=1))))
+    return finite_or_none(100.0 * float(np.sqrt(np.mean(err ** 2))) / rms_truth)
+
+
+def held_truth_pct(record, truth: np.ndarray, lead_s: float = 0.0) -> Optional[float]:
+    """The age floor: the truth itself held as the replies are, each tick the truth at the
+    time the reply in the servo answers (its pose's stamp plus ``lead_s``), against the
+    truth at the tick: RMS in % of the truth's RMS over the contact window (None without a
+    reply in it). A perfect simulator behind the same delays, without a local model, is
+    this far off.
+    """
+    stamps = record.sim_pose_time_s                 # a reply's sequence is its step's index
+    seq = record.reply_sequence.astype(int)
+    have = (seq >= 0) & (seq < stamps.size)
+    have[have] = np.isfinite(stamps[seq[have]])
+    inside = _window(truth, truth)
+    keep = inside & have
+    if not keep.any():
+        return None
+    tick = np.clip(np.rint((stamps[seq[keep]] + lead_s) / PERIOD_S).astype(int), 0,
+                   len(truth) - 1)
+    err = np.linalg.norm(truth[tick] - truth[keep], axis=1)
     rms_truth = float(np.sqrt(np.mean(np.sum(truth[inside] ** 2, axis=1))))
     return finite_or_none(100.0 * float(np.sqrt(np.mean(err ** 2))) / rms_truth)
 
@@ -682,7 +740,9 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
                            **_options(scheme))
             m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
             m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
-            m['reply_error_pct_of_rms'] = reply_error_pct(traj, rec, truth['force_n'])
+            lead_s = _options(scheme).get('lead_s', 0.0)
+            m['reply_error_pct_of_rms'] = reply_error_pct(traj, rec, truth['force_n'], lead_s)
+            m['held_truth_pct_of_rms'] = held_truth_pct(rec, truth['force_n'], lead_s)
             m['vs_reply_truth'] = measures(traj, rec.force_n, truth['reply_force_n'],
                                            _penetration(rec))
             case['schemes'][name] = m
@@ -757,13 +817,18 @@ def _decomposition(r) -> str:
                          *(_pct(ph.get(p)) for p in PHASES),
                          _pct(m['normal_rms_error_pct_of_rms']),
                          _pct(m['tangential_rms_error_pct_of_rms']),
-                         _pct(m['reply_error_pct_of_rms'])])
+                         _pct(m['reply_error_pct_of_rms']),
+                         _pct(m.get('held_truth_pct_of_rms'))])
     return ("Error decomposition, each in % of the truth's RMS over the contact window: "
             'the RMS error within each phase (press-in, hold, slide), its part along the '
             "rest normal and across it, and the simulator's replies against the truth at "
-            'the stamps of the poses they answer (time-aligned: no reply age, no servo).\n'
+            'the times they answer (the stamps of their poses, plus the lead of a scheme '
+            'with one; time-aligned: no reply age, no servo); held truth: the truth itself '
+            'held as the replies are (each tick, the truth at the time the reply in the '
+            'servo answers), the age floor of a perfect simulator behind the same delays '
+            'without a local model.\n'
             + md_table(['mesh', 'trajectory', 'scheme', 'RMS err [% RMS]', 'press', 'hold',
-                        'slide', 'normal', 'tangential', 'replies'], rows))
+                        'slide', 'normal', 'tangential', 'replies', 'held truth'], rows))
 
 
 def _yes(value, limit) -> str:

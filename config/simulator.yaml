@@ -108,6 +108,8 @@ simulator:
       contact_model_stiffness: one_step
       # (read-only) extra body steps per step that re-solve the contact against the end configuration (implicit contact: at 300 Hz the liver press is 27.7 % RMS off the same at 4 kHz with 0, 3.9 % with 8); each costs one more body step, so the rate must allow it (0: none) [0, 32]
       contact_iterations: 0
+      # (live) answer each pose at the point the hand will be this long after its stamp, predicted from the last two poses (deformable_sim.step_clock.PosePredictor): a reply is felt 3-7 ms after its pose left, and the body's state then is what the hand feels; 0.004 with the transparent profile (benchmarks transparency: the 642-node sphere's slide 6.4 -> 4.4 % RMS off its 4 kHz truth) [s] (0: the pose's own point) [0.0, 0.05]
+      lead_s: 0.0
     contact:
       # (read-only) static Coulomb friction mu_s at the proxy (0: frictionless) [0.0, 10.0]
       friction_static: 0.0

@@ -8,3 +8,6 @@ haptic_bridge:
       # 2.8 %). The device's own damping and the passivity layer (safety.passivity_controller,
       # safety.max_injected_power_w) keep the loop passive.
       damping_ns_per_m: 0.0
+      # Blend to each new reply in 3 ms, not 10: the replies answer the time they are felt
+      # (transparent_simulator.yaml's tool.lead_s), so a slow blend only adds lag.
+      local_model_blend_s: 0.003

@@ -53,7 +53,7 @@ from deformable_haptics_ros.tf_frames import NodeFrames
 from deformable_sim import _numba_cache
 from deformable_sim.mesh import MeshError
 from deformable_sim.scene import Interaction
-from deformable_sim.step_clock import StepClock
+from deformable_sim.step_clock import PosePredictor, StepClock
 from deformable_sim.warmup import compile_kernels
 
 __all__ = ['SimulatorNode', 'ToolEndpoints', 'main', 'PARAMETERS', 'LIVE_PARAMETERS']
@@ -75,6 +75,7 @@ class ToolEndpoints:
             force [N], stamp), or None.
         coupling_announced: the k its bridge announced [N/m]; None: the contract default.
         coupling_dropped: announcements refused.
+        lead: its :class:`PosePredictor` (``tool.lead_s``): the point each step answers.
         pub_proxy, pub_feedback, pub_contact: its reply publishers (``pub_contact`` None
             without the ContactModel type).
     """
@@ -87,6 +88,7 @@ class ToolEndpoints:
         self.wrench_gate = InputGate(spec.topic(contract.TOPIC_WRENCH), **gate)
         self.pose = self.wrench = None
         self.coupling_announced, self.coupling_dropped = None, 0
+        self.lead = PosePredictor(p['tool.lead_s'])
         pub = node.create_publisher
         self.pub_feedback = pub(WrenchStamped, spec.topic(contract.TOPIC_FEEDBACK),
                                 rt.QOS_SENSOR_DATA)
@@ -212,6 +214,8 @@ class SimulatorNode(rt.Node):
                                max_rate_hz=p['input.max_rate_hz'])
         self.dt, self.scene_frame = 1.0 / p['rate_hz'], p['scene_frame']
         self.step_clock.dt_s = self.dt
+        for tool in self.tools:
+            tool.lead.lead_s = p['tool.lead_s']
         self._retime(t for t, (rate, _) in TIMERS.items() if rate in changes)
         if changes:
             self.get_logger().info('parameters set: ' +
@@ -281,9 +285,11 @@ class SimulatorNode(rt.Node):
                 for t in self.tools]
         first = held[0][0]
         h = self.step_clock.advance_ns(None if first is None else conv.stamp_to_ns(first[2]))
-        replies = self.scene.step_tools([(None if pose is None else pose[1],
-                                          None if wrench is None else wrench[1])
-                                         for pose, wrench in held], h)
+        points = [None if pose is None else t.lead.predict_ns(pose[1], conv.stamp_to_ns(pose[2]))
+                  for t, (pose, _) in zip(self.tools, held)]
+        replies = self.scene.step_tools(
+            [(point, None if wrench is None else wrench[1])
+             for point, (_, wrench) in zip(points, held)], h)
         problems = list(dict.fromkeys(r.problem for r in replies if r.problem))
         if problems:
             self.get_logger().error('; '.join(problems), throttle_duration_sec=1.0)
@@ -291,14 +297,20 @@ class SimulatorNode(rt.Node):
         for tool, (pose, wrench), reply in zip(self.tools, held, replies):
             self.frames.on_step(pose, reply, tool.index)       # /tf and markers, per tool
             if reply.answered:
-                self._publish_reply(tool, (pose if contact else wrench)[2], reply)
+                self._publish_reply(tool, pose if contact else wrench, reply)
 
-    def _publish_reply(self, tool: ToolEndpoints, stamp, reply) -> None:
-        """Proxy, feedback and contact model on ``tool``'s topics, stamped ``stamp``."""
-        frame = tool.spec.device_frame
+    def _publish_reply(self, tool: ToolEndpoints, answered, reply) -> None:
+        """Proxy, feedback and contact model on ``tool``'s topics, stamped with the input
+        ``answered`` (receive ns, point or force, stamp) they answer. In free space the
+        proxy is the pose sent, also when the step answered a point ahead of it
+        (``tool.lead_s``): a bridge reads a proxy on its pose as no contact.
+        """
+        frame, stamp = tool.spec.device_frame, answered[2]
+        proxy = reply.proxy_device if reply.in_contact or tool.lead.lead_s == 0.0 \
+            or self.scene.interaction is not Interaction.CONTACT else answered[1]
         msg = tool.proxy_msg           # refilled, not rebuilt: publish() serializes at once
         msg.header.stamp, msg.header.frame_id = stamp, frame
-        tool.pub_proxy.publish(conv.pose_to_ros(msg, reply.proxy_device))
+        tool.pub_proxy.publish(conv.pose_to_ros(msg, proxy))
         fb = tool.feedback_msg
         fb.header.stamp, fb.header.frame_id = stamp, frame
         tool.pub_feedback.publish(conv.wrench_to_ros(fb, reply.force_device))

@@ -261,6 +261,13 @@ PARAMETERS = {
         'configuration (implicit contact: at 300 Hz the liver press is 27.7 % RMS off the '
         'same at 4 kHz with 0, 3.9 % with 8); each costs one more body step, so the rate '
         'must allow it (0: none)', lo=0, hi=32),
+    'tool.lead_s': Param(
+        0.0, 'answer each pose at the point the hand will be this long after its stamp, '
+        'predicted from the last two poses (deformable_sim.step_clock.PosePredictor): a '
+        "reply is felt 3-7 ms after its pose left, and the body's state then is what the "
+        'hand feels; 0.004 with the transparent profile (benchmarks transparency: the '
+        "642-node sphere's slide 6.4 -> 4.4 % RMS off its 4 kHz truth) [s] (0: the pose's "
+        'own point)', live=True, lo=0.0, hi=0.05),
     'contact.friction_static': Param(0.0, 'static Coulomb friction mu_s at the proxy (0: '
                                      'frictionless)', lo=0.0, hi=10.0),
     'contact.friction_kinetic': Param(0.0, 'kinetic Coulomb friction mu_k at the proxy, at '

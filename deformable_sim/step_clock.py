@@ -32,9 +32,12 @@ import math
 from dataclasses import dataclass
 from typing import Optional
 
+import numpy as np
+
 from deformable_haptics_common.validation import check_choice, check_real
 
-__all__ = ['StepTime', 'StepClock', 'VARIABLE_DT_INTEGRATORS', 'check_step_time']
+__all__ = ['StepTime', 'StepClock', 'PosePredictor', 'VARIABLE_DT_INTEGRATORS',
+           'check_step_time']
 
 
 class StepTime(enum.Enum):
@@ -147,3 +150,83 @@ class StepClock:
         """The mode and its counters, for a node's summary and diagnostics."""
         return {'step_time': self.mode.value, 'steps_clamped': self.steps_clamped,
                 'step_clock_resyncs': self.resyncs}
+
+
+class PosePredictor:
+    """The device point ``lead_s`` after a pose's stamp: the body answers where the hand
+    will be when the reply is felt, not where it was when the pose left.
+
+    A reply is felt 3 to 7 ms after the pose it answers was sent (the pose's transport,
+    the wait for the next step, the step, the reply's transport, the servo's hold until
+    the next reply). Fed the device path shifted by ``lead_s``, the body (time-invariant)
+    is, at each step, in the state the unshifted path gives ``lead_s`` later: the reply's
+    time dynamics (a press's viscous part, ringing) are as old as the prediction's error,
+    not as the reply. The prediction is the pose plus the velocity between the last two
+    new poses taken times ``lead_s``; the bridge's local model corrects for the hand's
+    deviation from it along the contact normal (the reply's contact model carries the
+    predicted point as the point it answers).
+
+    Measured (``benchmarks transparency``, scheme ``static_k_b0_penalty_lead``, the
+    642-node sphere's slide at 300 Hz against its 4 kHz truth, replies 5.2 ms old on
+    average when rendered): see that scheme's description for the figures.
+
+    Bounded: no velocity across a gap between stamps over ``max_gap_s`` (a pause, a
+    restarted bridge) or a stamp that goes back, and the lead's displacement is at most
+    ``max_lead_m``. ``lead_s`` = 0 does nothing (the pose is returned as it is).
+
+    Args:
+        lead_s: how far ahead of a pose's stamp to answer [s], in [0, 0.05].
+        max_gap_s: poses further apart give no velocity [s], > 0.
+        max_lead_m: largest displacement of the prediction [m], > 0.
+    """
+
+    def __init__(self, lead_s: float = 0.0, *, max_gap_s: float = 0.02,
+                 max_lead_m: float = 0.005):
+        self.lead_s = check_real('lead_s', lead_s, lo=0.0, hi=0.05)
+        self.max_gap_s = check_real('max_gap_s', max_gap_s, lo=0.0, lo_open=True)
+        self.max_lead_m = check_real('max_lead_m', max_lead_m, lo=0.0, lo_open=True)
+        self.velocity_m_s = np.zeros(3)
+        self.limited = 0             # predictions cut to max_lead_m
+        self._stamp_ns: Optional[int] = None
+        self._position = np.zeros(3)
+        self._out = np.zeros(3)
+
+    def reset(self) -> None:
+        """Forget the poses seen (the next one gives no velocity)."""
+        self._stamp_ns = None
+        self.velocity_m_s[:] = 0.0
+
+    def predict_ns(self, position: np.ndarray, stamp_ns: Optional[int]) -> np.ndarray:
+        """The point ``lead_s`` after the pose ``position`` [m] (3,) stamped ``stamp_ns``
+        [ns] (None: no stamp, no velocity). Returns ``position`` itself with ``lead_s`` 0
+        or a non-finite position, else an internal (3,) array, valid until the next call.
+        """
+        if self.lead_s == 0.0:
+            return position
+        x = np.asarray(position, dtype=float)
+        if x.shape != (3,) or not np.isfinite(x).all():
+            return position           # the scene refuses it with its own message
+        if stamp_ns is None:
+            self.reset()
+        elif stamp_ns != self._stamp_ns:
+            gap_s = (stamp_ns - self._stamp_ns) * 1e-9 if self._stamp_ns is not None else 0.0
+            if 0.0 < gap_s <= self.max_gap_s:
+                np.subtract(x, self._position, out=self.velocity_m_s)
+                self.velocity_m_s *= 1.0 / gap_s
+            else:
+                self.velocity_m_s[:] = 0.0
+            self._stamp_ns = int(stamp_ns)
+            self._position[:] = x
+        out = self._out
+        np.multiply(self.velocity_m_s, self.lead_s, out=out)
+        size = math.sqrt(float(out @ out))
+        if size > self.max_lead_m:
+            out *= self.max_lead_m / size
+            self.limited += 1
+        out += x
+        return out
+
+    def predict(self, position: np.ndarray, stamp_s: Optional[float]) -> np.ndarray:
+        """:meth:`predict_ns` for a stamp in seconds (None or non-finite: no stamp)."""
+        ok = stamp_s is not None and math.isfinite(stamp_s)
+        return self.predict_ns(position, int(round(stamp_s * 1e9)) if ok else None)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from benchmarks.__main__ import main as bench_main
-from benchmarks.transparency import SCHEMES, band_rms
+from benchmarks.transparency import PERIOD_S, SCHEMES, band_rms, held_truth_pct
 
 
 @pytest.fixture(scope='module')
@@ -35,6 +35,7 @@ def test_quick_run_reports_every_scheme_per_case_with_finite_figures(quick_run):
                         'energy_injected_mj', 'tissue_stiffness_n_per_m'):
                 assert math.isfinite(m[key]), key
             assert 0.0 <= m['rms_error_n'] <= m['peak_error_n']
+            assert m['held_truth_pct_of_rms'] >= 0.0
     # The table and the done-when verdict are in the report, with the figure.
     assert '| mesh | trajectory | scheme | truth peak [N] |' in report
     assert 'Done-when' in report and 'transparency.png' in res['figures']
@@ -109,3 +110,25 @@ def test_a_substepped_truth_reads_one_force_per_tick(tmp_path):
     assert not np.allclose(one['force_n'], two['force_n'])
     with pytest.raises(ValueError, match='substeps must be an integer >= 1'):
         ground_truth(model, traj, True, 0)
+
+
+def test_the_held_truth_is_the_truth_at_the_time_each_rendered_reply_answers():
+    """A truth ramping at 1 N/s, each tick rendering the reply to a pose stamped 5 ms
+    earlier: the held truth is 5 mN off throughout; answering 5 ms ahead, not at all.
+    """
+    from types import SimpleNamespace
+    ticks = 400
+    t = np.arange(ticks) * PERIOD_S
+    truth = np.zeros((ticks, 3))
+    truth[:, 2] = 0.01 + t                                   # N, in contact throughout
+    steps = ticks // 5
+    stamps = np.arange(steps) * 5 * PERIOD_S                 # step s answers the pose at 5 s ms
+    sequence = np.maximum(np.arange(ticks) // 5 - 1, -1)     # held: one step behind
+    record = SimpleNamespace(sim_pose_time_s=stamps, reply_sequence=sequence)
+    rms = math.sqrt(np.mean(truth[:, 2] ** 2))
+    ages = t[sequence >= 0] - stamps[sequence[sequence >= 0]]
+    expected = 100.0 * math.sqrt(np.mean(ages ** 2)) / rms   # 1 N/s x the age
+    assert held_truth_pct(record, truth) == pytest.approx(expected, rel=1e-9)
+    assert held_truth_pct(record, truth) > held_truth_pct(record, truth, lead_s=0.005)
+    no_reply = SimpleNamespace(sim_pose_time_s=stamps, reply_sequence=np.full(ticks, -1))
+    assert held_truth_pct(no_reply, truth) is None

@@ -4,7 +4,7 @@
 ``make demo PROFILE=transparent`` load config/transparent_simulator.yaml and
 config/transparent_bridge.yaml after the nodes' own files. Checked without ROS: every
 value is a declared parameter and valid, and the two nodes' settings with the overlays
-are those of the scheme ``static_k_b0_penalty_stamps`` that ``benchmarks transparency``
+are those of the scheme ``static_k_b0_penalty_lead`` that ``benchmarks transparency``
 measures (so the figures quoted for the profile are the profile's).
 """
 import dataclasses
@@ -24,7 +24,7 @@ from deformable_sim.step_clock import StepTime
 from launch_helpers import config_sections
 from repo_paths import CONFIG
 
-SCHEME = next(s for s in transparency.SCHEMES if s[0] == 'static_k_b0_penalty_stamps')
+SCHEME = next(s for s in transparency.SCHEMES if s[0] == 'static_k_b0_penalty_lead')
 NODES = {'simulator': ('simulator.yaml', SIM_PARAMETERS),
          'haptic_bridge': ('haptic_bridge.yaml', BRIDGE_PARAMETERS)}
 
@@ -61,6 +61,7 @@ def test_the_transparent_simulator_is_the_benchmarks_scheme():
     assert ContactModelStiffness(p['tool.contact_model_stiffness']).horizon_s \
         == options['contact_stiffness_horizon_s'] == math.inf
     assert step_time_from(p) is options['step_time'] is StepTime.POSE_STAMPS
+    assert p['tool.lead_s'] == options['lead_s'] > 0.0
     scene = scene_from({**p, 'subdivisions': 1})
     assert scene.reply_force is ReplyForce.BODY_REACTION
     assert scene.contact_springs is ContactSprings.PENALTY

@@ -433,6 +433,62 @@ def test_step_time_pose_stamps_steps_the_body_by_the_poses_stamps(make_node, mod
     assert values['step_time'] == mode
 
 
+def _pose_xyz(node, stamp_ns, xyz):
+    msg = PoseStamped()
+    msg.header.frame_id = 'haptic_base'
+    conv.ns_to_stamp(stamp_ns, msg.header.stamp)
+    conv.pose_to_ros(msg, xyz)
+    node._on_pose(msg)
+
+
+def _answered_points(node):
+    """The device points the scene is asked to answer, one list entry per step."""
+    points, step_tools = [], node.scene.step_tools
+
+    def record(inputs, dt):
+        points.append(None if inputs[0][0] is None else np.array(inputs[0][0], float))
+        return step_tools(inputs, dt)
+    node.scene.step_tools = record
+    return points
+
+
+@pytest.mark.parametrize('live', [False, True])
+def test_tool_lead_answers_the_point_ahead_and_free_space_stays_on_the_pose(make_node, live):
+    args = ('-p', 'subdivisions:=2') + (() if live else ('-p', 'tool.lead_s:=0.004'))
+    node = make_node(*args)
+    if live:
+        [result] = node.set_parameters([rt.Parameter('tool.lead_s', value=0.004)])
+        assert result.successful, result.reason
+    points, proxies = _answered_points(node), []
+    node.pub_proxy.publish = lambda m: proxies.append(conv.point_from_ros(m.pose.position))
+    start = node.get_clock().now().nanoseconds - 100 * MS
+    v = np.array([0.01, 0.0, -0.005])                 # 10 mm/s across, 5 mm/s down
+    sent = []
+    for offset_ms in (0, 3, 7, 10):                   # free space: 20 cm above the body
+        sent.append(np.array([0.0, 0.0, 0.2]) + v * offset_ms * 1e-3)
+        _pose_xyz(node, start + offset_ms * MS, tuple(sent[-1]))
+        node._step()
+    np.testing.assert_allclose(points[0], sent[0], atol=1e-12)      # one pose: no velocity
+    for point, x in zip(points[1:], sent[1:]):
+        np.testing.assert_allclose(point, x + 0.004 * v, atol=1e-9)
+    # Free space: the proxy published is the pose sent (a bridge reads that as no contact).
+    np.testing.assert_allclose(np.array(proxies), np.array(sent), atol=1e-12)
+    assert node.summary()['contact_replies'] == 0
+    # The lead off again: the pose's own point.
+    [result] = node.set_parameters([rt.Parameter('tool.lead_s', value=0.0)])
+    assert result.successful, result.reason
+    _pose_xyz(node, start + 13 * MS, (0.0, 0.0, 0.2))
+    node._step()
+    np.testing.assert_allclose(points[-1], [0.0, 0.0, 0.2], atol=1e-12)
+
+
+def test_tool_lead_out_of_range_is_refused_naming_the_parameter(make_node):
+    node = make_node('-p', 'subdivisions:=2')
+    [result] = node.set_parameters([rt.Parameter('tool.lead_s', value=0.5)])
+    assert not result.successful and 'tool.lead_s' in result.reason
+    assert node.tools[0].lead.lead_s == 0.0
+
+
 def test_step_time_pose_stamps_is_refused_with_bdf2_naming_the_parameter(make_node):
     with pytest.raises(ValueError, match='parameter "step_time".*compiled_bdf2'):
         make_node('-p', 'subdivisions:=2', '-p', 'step_time:=pose_stamps',
