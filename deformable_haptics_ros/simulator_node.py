@@ -106,7 +106,8 @@ class ToolEndpoints:
                 'pose_dropped': dict(self.pose_gate.dropped),
                 'wrench_received': self.wrench_gate.accepted,
                 'wrench_dropped': dict(self.wrench_gate.dropped),
-                'coupling_dropped': self.coupling_dropped}
+                'coupling_dropped': self.coupling_dropped,
+                'lead_limited': self.lead.limited}
 
 
 def _sum_counts(counts: list) -> dict:
@@ -365,7 +366,7 @@ class SimulatorNode(rt.Node):
             for tool, count in zip(self.tools, counts):
                 s['tools'][tool.spec.name].update(count, device_frame=tool.spec.device_frame)
         return {'node': 'simulator', **s, **self.step_clock.summary(),
-                'step_rate_hz': s['steps'] / elapsed,
+                'lead_s': self.tools[0].lead.lead_s, 'step_rate_hz': s['steps'] / elapsed,
                 **_sum_counts(counts), 'publishers': dict(self.peers),
                 'reader_dropped': rt.drop_counts(self), 'elapsed_s': elapsed}
 
@@ -390,7 +391,8 @@ class SimulatorNode(rt.Node):
         values = {k: s[k] for k in ('step_time_ms_median', 'step_time_ms_p99', 'pose_received',
                                     'pose_dropped', 'wrench_dropped', 'contact_replies',
                                     'recent_step_rate_hz', 'publishers', 'reader_dropped',
-                                    'step_time', 'steps_clamped', 'step_clock_resyncs')}
+                                    'step_time', 'steps_clamped', 'step_clock_resyncs',
+                                    'lead_s', 'lead_limited')}
         # From the objects the step uses, so a parameter set shows once applied.
         values.update(self.frames.describe())
         values.update(self.scene.describe(), rate_hz=1.0 / self.dt, coupling_source=(

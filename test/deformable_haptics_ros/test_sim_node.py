@@ -473,7 +473,11 @@ def test_tool_lead_answers_the_point_ahead_and_free_space_stays_on_the_pose(make
         np.testing.assert_allclose(point, x + 0.004 * v, atol=1e-9)
     # Free space: the proxy published is the pose sent (a bridge reads that as no contact).
     np.testing.assert_allclose(np.array(proxies), np.array(sent), atol=1e-12)
-    assert node.summary()['contact_replies'] == 0
+    summary = node.summary()
+    assert summary['contact_replies'] == 0
+    assert summary['lead_s'] == 0.004 and summary['lead_limited'] == 0
+    values = {kv.key: kv.value for kv in node.diagnostics_status().values}
+    assert float(values['lead_s']) == 0.004
     # The lead off again: the pose's own point.
     [result] = node.set_parameters([rt.Parameter('tool.lead_s', value=0.0)])
     assert result.successful, result.reason
