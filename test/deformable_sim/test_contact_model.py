@@ -139,3 +139,14 @@ def test_scene_with_friction_holds_the_proxy_on_a_small_slide(model):
     assert moved_free[0] > 3e-4                       # frictionless: it followed
     assert -pull_stick[0] == pytest.approx(200.0 * 0.0005, rel=0.2)
     assert abs(pull_free[0]) < 0.3 * abs(pull_stick[0])
+
+
+def test_a_local_solve_on_a_non_finite_body_is_refused_with_the_reason(model):
+    q = model.particle_rest_q.copy()
+    node = int(np.argmax(q[:, 2]))
+    stiffness = LocalStiffness(model)
+    ok = stiffness.compliance(q, np.array([node]), np.array([1.0]), DT)
+    assert np.all(np.isfinite(ok)) and np.all(np.linalg.eigvalsh(ok) > 0.0)
+    q[node, 0] = np.nan
+    with pytest.raises(ValueError, match='not positive definite.*non-finite position'):
+        LocalStiffness(model).compliance(q, np.array([node]), np.array([1.0]), DT)
