@@ -229,7 +229,14 @@ truth's RMS):
   static_k_b0_penalty_lead`` (3.2 min): sphere press_hold 3.45 -> 2.83 % of RMS, slide
   6.38 -> 4.39 % (2.84 % of peak), liver press_hold 3.13 -> 2.70 %, slide 2.77 -> 2.15 %,
   the 300 Hz band at most 0.07 % of peak, the liver's penetration 0.0013 mm. The
-  ``transparent`` profile is this scheme.
+  ``transparent`` profile is this scheme. Against the issue's 1 kHz truth (no
+  ``--truth-substeps``): 2.78, 3.99, 2.70 and 2.11 %. The 1.5 ms step time assumed
+  here is not what this machine gives the liver: a contact step of the scheme there
+  takes about 10 ms (2 Newton, 61 PCG iterations), so the node runs it at about 100
+  Hz. Modelled so (``--sim-rate-hz 100 --sim-compute-s 0.008``, same lead and blend,
+  3.2 min): liver press_hold 3.91 % of RMS, slide 4.59 % (``static_k_b0_penalty_stamps``
+  4.67 and 37.3 %, a 0.13 N spike in its slide); the sphere, which runs at 300 Hz, would
+  be 8.49 and 8.16 % there.
 """
 from __future__ import annotations
 
@@ -269,6 +276,8 @@ LEAD_BLEND_S = 0.003
 IMPLICIT_CONTACT_ITERATIONS = 8
 """Scene contact_iterations of the implicit-contact scheme."""
 STAIRCASE_BAND_HZ = (280.0, 320.0)
+"""The simulator's rate's band [Hz] at the default 300 Hz (at another rate, the same
+share of it: :func:`staircase_band`)."""
 STAIRCASE_LIMIT_PCT = 1.0
 """No staircase: the 300 Hz band RMS of the rendered force below this % of the truth's peak."""
 POSE_DELAY = DelayConfig(latency_s=0.0005, jitter_s=0.0005)
@@ -515,7 +524,9 @@ def ground_truth(model, traj: Trajectory, quick: bool, substeps: int = 1,
 
 def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
              reply: ReplyForce = ReplyForce.PROXY, seed: int = 0,
-             springs: ContactSprings = ContactSprings.ISOTROPIC, **scene_options):
+             springs: ContactSprings = ContactSprings.ISOTROPIC, *,
+             sim_rate_hz: float = SIM_RATE_HZ, sim_compute_s: float = SIM_COMPUTE_S,
+             **scene_options):
     """The teleoperation loop's record for one scheme (``reply``: the Scene's reply_force,
     ``springs``: its contact_springs, ``scene_options``: further Scene options, e.g.
     contact_stiffness_horizon_s, integrator, contact_iterations; ``step_time``
@@ -525,8 +536,8 @@ def rendered(model, traj: Trajectory, servo: ServoConfig, sim_coupling,
     step_time = scene_options.pop('step_time', StepTime.FIXED)
     lead_s = scene_options.pop('lead_s', 0.0)
     scene = Scene(model, tool_radius_m=TOOL_RADIUS_M, reply_force=reply, **scene_options)
-    config = CosimConfig(servo=servo, sim_rate_hz=SIM_RATE_HZ, pose_delay=POSE_DELAY,
-                         reply_delay=REPLY_DELAY, sim_compute_s=SIM_COMPUTE_S, seed=seed,
+    config = CosimConfig(servo=servo, sim_rate_hz=sim_rate_hz, pose_delay=POSE_DELAY,
+                         reply_delay=REPLY_DELAY, sim_compute_s=sim_compute_s, seed=seed,
                          step_time=step_time, lead_s=lead_s)
     cosim = TeleopCosim(scene, PrescribedDevice(traj.positions, traj.velocities), config,
                         sim_coupling_n_per_m=sim_coupling)
@@ -591,9 +602,17 @@ def _window(force, truth):
     return mask
 
 
+def staircase_band(sim_rate_hz: float) -> tuple:
+    """The band [Hz] the staircase of a simulator at ``sim_rate_hz`` falls in."""
+    scale = sim_rate_hz / SIM_RATE_HZ
+    return (STAIRCASE_BAND_HZ[0] * scale, STAIRCASE_BAND_HZ[1] * scale)
+
+
 def measures(traj: Trajectory, force: np.ndarray, truth: np.ndarray,
-             penetration_m: float) -> dict:
-    """The figures of one rendered force (N, 3) against the truth (N, 3)."""
+             penetration_m: float, band_hz=STAIRCASE_BAND_HZ) -> dict:
+    """The figures of one rendered force (N, 3) against the truth (N, 3); ``band_hz``: the
+    simulator's rate's band (the staircase).
+    """
     inside = _window(force, truth)
     window = np.flatnonzero(inside)
     window = slice(window[0], window[-1] + 1) if window.size else slice(0, 0)
@@ -615,7 +634,7 @@ def measures(traj: Trajectory, force: np.ndarray, truth: np.ndarray,
     energy = float(np.sum(np.einsum('ij,ij->i', force, traj.velocities)) * PERIOD_S)
     energy_truth = float(np.sum(np.einsum('ij,ij->i', truth, traj.velocities)) * PERIOD_S)
     pct = 100.0 / peak if peak > 0.0 else math.nan
-    stair = band_rms(fn[window], STAIRCASE_BAND_HZ)
+    stair = band_rms(fn[window], band_hz)
     out = {k: finite_or_none(v) for k, v in {
         'truth_peak_n': peak,
         'rms_error_n': rms, 'rms_error_pct_of_peak': rms * pct,
@@ -629,7 +648,7 @@ def measures(traj: Trajectory, force: np.ndarray, truth: np.ndarray,
         'felt_stiffness_n_per_m': _slope(traj.depth[press], fn[press]),
         'tissue_stiffness_n_per_m': _slope(traj.depth[press], tn[press]),
         'staircase_rms_n': stair, 'staircase_pct_of_peak': stair * pct,
-        'truth_staircase_rms_n': band_rms(tn[window], STAIRCASE_BAND_HZ),
+        'truth_staircase_rms_n': band_rms(tn[window], band_hz),
         'penetration_mm': 1e3 * penetration_m,
         'energy_injected_mj': 1e3 * energy, 'truth_energy_mj': 1e3 * energy_truth,
     }.items()}
@@ -688,7 +707,8 @@ def _penetration(record) -> float:
 def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=None,
         schemes=None, truth_substeps: int = 1,
         springs: ContactSprings | str = ContactSprings.ISOTROPIC,
-        truth_contact_iterations: int = 0) -> BenchmarkOutput:
+        truth_contact_iterations: int = 0, sim_rate_hz: float = SIM_RATE_HZ,
+        sim_compute_s: float = SIM_COMPUTE_S) -> BenchmarkOutput:
     springs = ContactSprings(springs)
     bo = BenchmarkOutput('transparency', out, quick=quick)
     names = list(trajectories or (('press_hold', 'tap') if quick else TRAJECTORIES))
@@ -700,15 +720,16 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
     progress = bo.progress(len(cases), cases=len(cases))
     bo.results.update(
         meshes_dir=meshes_dir, skipped=skipped, not_applicable=na,
-        servo_period_s=PERIOD_S, sim_rate_hz=SIM_RATE_HZ, tool_radius_m=TOOL_RADIUS_M,
+        servo_period_s=PERIOD_S, sim_rate_hz=sim_rate_hz, tool_radius_m=TOOL_RADIUS_M,
         pose_delay=dataclasses.asdict(POSE_DELAY), reply_delay=dataclasses.asdict(REPLY_DELAY),
-        sim_compute_s=SIM_COMPUTE_S,
+        sim_compute_s=sim_compute_s,
         truth_integrator=_truth_integrator(quick, truth_substeps, springs)[0],
         truth_options=_truth_integrator(quick, truth_substeps, springs)[1],
         truth_substeps=truth_substeps,
         truth_coupling_n_per_m=TRUTH_COUPLING_N_PER_M, contact_springs=springs.value,
         truth_contact_iterations=truth_contact_iterations,
-        staircase_band_hz=list(STAIRCASE_BAND_HZ), staircase_limit_pct=STAIRCASE_LIMIT_PCT,
+        staircase_band_hz=list(staircase_band(sim_rate_hz)),
+        staircase_limit_pct=STAIRCASE_LIMIT_PCT,
         schemes=[{'name': s[0], 'description': s[1], 'servo': dataclasses.asdict(s[2]),
                   'sim_coupling_n_per_m': s[3], 'reply_force': s[4].value,
                   'contact_stiffness_horizon_s': (
@@ -737,14 +758,16 @@ def run(out: str, quick: bool, meshes_dir: str = DEFAULT_MESHES, trajectories=No
         for scheme in chosen:
             name, _, servo, k_sim, reply = scheme[:5]
             rec = rendered(model, traj, servo, k_sim, reply, springs=springs,
+                           sim_rate_hz=sim_rate_hz, sim_compute_s=sim_compute_s,
                            **_options(scheme))
-            m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec))
+            band = staircase_band(sim_rate_hz)
+            m = measures(traj, rec.force_n, truth['force_n'], _penetration(rec), band)
             m['rendered_stiffness_n_per_m'] = rec.stiffness_n_per_m
             lead_s = _options(scheme).get('lead_s', 0.0)
             m['reply_error_pct_of_rms'] = reply_error_pct(traj, rec, truth['force_n'], lead_s)
             m['held_truth_pct_of_rms'] = held_truth_pct(rec, truth['force_n'], lead_s)
             m['vs_reply_truth'] = measures(traj, rec.force_n, truth['reply_force_n'],
-                                           _penetration(rec))
+                                           _penetration(rec), band)
             case['schemes'][name] = m
             traces[(mesh_name, traj_name)][name] = rec.force_n @ traj.normal
         bo.results['cases'].append(case)
@@ -763,7 +786,7 @@ def _report(bo, chosen, skipped, na):
           "the node's default is pose_stamps, scheme static_k_b0_penalty_stamps), "
           'poses and replies '
           f'{1e3 * POSE_DELAY.latency_s:g} ms + U(0, {1e3 * POSE_DELAY.jitter_s:g} ms) each way, '
-          f'{1e3 * SIM_COMPUTE_S:g} ms step time) against the ground truth: the same '
+          f'{1e3 * r["sim_compute_s"]:g} ms step time) against the ground truth: the same '
           f'trajectory at {1e-3 * r["truth_substeps"] / PERIOD_S:g} kHz with '
           f'{r["truth_integrator"]} ({r["truth_options"]["newton_iterations"]} Newton, '
           'tolerance '
@@ -779,7 +802,8 @@ def _report(bo, chosen, skipped, na):
         '(0.88 N continuous, 4 N s/m damping, 400 N/m nominal stiffness)\n' for s in chosen))
     header = ['mesh', 'trajectory', 'scheme', 'truth peak [N]', 'RMS err [N]',
               'RMS err [% peak]', 'RMS err [% RMS]', 'peak err [N]', 'peak err [% peak]',
-              'felt k [N/m]', 'tissue k [N/m]', '300 Hz RMS [mN]', 'truth 300 Hz [mN]',
+              'felt k [N/m]', 'tissue k [N/m]', f'{r["sim_rate_hz"]:g} Hz RMS [mN]',
+              f'truth {r["sim_rate_hz"]:g} Hz [mN]',
               'penetration [mm]', 'energy [mJ]', 'truth energy [mJ]']
     rows = []
     for case in r['cases']:
@@ -838,7 +862,8 @@ def _yes(value, limit) -> str:
 def _verdict(r) -> str:
     """The issue's done-when on press_hold and slide, per scheme."""
     lines = ["Done-when (press_hold and slide): RMS error <= 5 % (of the truth's RMS and of "
-             f'its peak), 300 Hz band below {STAIRCASE_LIMIT_PCT:g} % of the peak, penetration '
+             f'its peak), {r["sim_rate_hz"]:g} Hz band below {STAIRCASE_LIMIT_PCT:g} % of the '
+             'peak, penetration '
              '< 1 mm on the liver.\n']
     rows = []
     for case in r['cases']:
@@ -900,13 +925,24 @@ def main(argv=None) -> int:
     p.add_argument('--truth-contact-iterations', type=int, default=0,
                    help="the truth Scene's contact_iterations (default 0: the issue's truth; "
                         "8: its contact solved against each step's end configuration)")
+    p.add_argument('--sim-rate-hz', type=float, default=SIM_RATE_HZ,
+                   help="the simulator's step rate in every scheme (default 300: the node's "
+                        'rate_hz; lower: the rate a machine sustains on a mesh)')
+    p.add_argument('--sim-compute-s', type=float, default=SIM_COMPUTE_S,
+                   help="time from a step's start to its reply leaving [s] (default 0.0015; "
+                        'the liver in contact takes about 0.01 here: use 100 Hz with 0.008)')
     args = p.parse_args(argv)
+    if not 1.0 <= args.sim_rate_hz <= 1000.0:
+        p.error(f'--sim-rate-hz must be in [1, 1000], got {args.sim_rate_hz:g}')
+    if not 0.0 <= args.sim_compute_s < 1.0 / args.sim_rate_hz:
+        p.error(f'--sim-compute-s must be in [0, 1 / --sim-rate-hz), got {args.sim_compute_s:g}')
     if args.truth_contact_iterations < 0:
         p.error(f'--truth-contact-iterations must be >= 0, got {args.truth_contact_iterations}')
     if args.truth_substeps < 1:
         p.error(f'--truth-substeps must be >= 1, got {args.truth_substeps}')
     bo = run(args.out, args.quick, args.meshes, args.trajectories, args.schemes,
-             args.truth_substeps, args.contact_springs, args.truth_contact_iterations)
+             args.truth_substeps, args.contact_springs, args.truth_contact_iterations,
+             args.sim_rate_hz, args.sim_compute_s)
     bo.write()
     print('\n'.join(bo.report))
     return 0

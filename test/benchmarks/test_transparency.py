@@ -132,3 +132,16 @@ def test_the_held_truth_is_the_truth_at_the_time_each_rendered_reply_answers():
     assert held_truth_pct(record, truth) > held_truth_pct(record, truth, lead_s=0.005)
     no_reply = SimpleNamespace(sim_pose_time_s=stamps, reply_sequence=np.full(ticks, -1))
     assert held_truth_pct(no_reply, truth) is None
+
+
+def test_the_staircase_band_follows_the_simulators_rate_and_bad_rates_are_refused(tmp_path):
+    from benchmarks.transparency import STAIRCASE_BAND_HZ, main, staircase_band
+    assert staircase_band(300.0) == STAIRCASE_BAND_HZ
+    lo, hi = staircase_band(100.0)
+    assert lo < 100.0 < hi and hi - lo == pytest.approx((STAIRCASE_BAND_HZ[1]
+                                                         - STAIRCASE_BAND_HZ[0]) / 3)
+    for bad in (['--sim-rate-hz', '0.5'], ['--sim-rate-hz', '100', '--sim-compute-s', '0.01'],
+                ['--sim-compute-s', '-0.001']):
+        with pytest.raises(SystemExit) as exit_info:
+            main(['--out', str(tmp_path / 'x'), *bad])
+        assert exit_info.value.code == 2
