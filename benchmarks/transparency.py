@@ -237,6 +237,17 @@ truth's RMS):
   3.2 min): liver press_hold 3.91 % of RMS, slide 4.59 % (``static_k_b0_penalty_stamps``
   4.67 and 37.3 %, a 0.13 N spike in its slide); the sphere, which runs at 300 Hz, would
   be 8.49 and 8.16 % there.
+- *Side contacts* (2026-12-17): the 0.13 N spike came as the slide's contact left: the
+  god-object touched nothing and took the point contacts' push, which points along the
+  surface there, as its normal, and :func:`~deformable_sim.contact_model.turned_stiffness`
+  turned from that normal to itself: the plane across the slide had the membrane's
+  in-plane stiffness (433 N/m against 34 N/m along the normal), and the local model
+  pressed the hand into it for 10 ms. The scene now turns from the surface's own normal
+  (the triangles' around the node nearest the tool). Same commands: at 300 Hz
+  ``static_k_b0_penalty_lead`` sphere 2.83 / 4.40 %, liver 2.67 / 2.21 %
+  (``static_k_b0_penalty_stamps`` 3.47, 6.41, 2.79, 2.74 %); at 100 Hz with 8 ms steps
+  the liver 3.77 / 4.74 % (stamps 4.24 / 7.09 %, its peak error 10.5 mN instead of
+  127 mN), the sphere 8.51 / 7.67 %.
 """
 from __future__ import annotations
 

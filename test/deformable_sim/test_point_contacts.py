@@ -302,18 +302,57 @@ def test_a_turned_contact_plane_keeps_the_tissues_normal_stiffness_not_its_membr
 
 def test_the_penalty_reaction_model_carries_the_turned_stiffness(model):
     """The body-reaction reply with point contacts and no friction: its model's K is the
-    god-object's turned to the reaction's direction.
+    god-object's turned from the surface's normal (around the node nearest the tool) to
+    the reaction's direction.
     """
     device = np.array([0.012, 0.0, RADIUS + 0.001])
     scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_springs='penalty',
                   reply_force='body_reaction')
     for _ in range(30):
         reply = scene.step(device, None, DT)
-    god = scene._contact_model(scene.tools[0], DT)   # the god-object's plane and stiffness
+    tool = scene.tools[0]
+    god = scene._contact_model(tool, DT)   # the god-object's plane and stiffness
+    surface = scene._surface_normal(tool.contact_input[0].nearest_node)
+    assert float(surface @ god.normal) > 0.9
     np.testing.assert_allclose(
         reply.contact.tissue_stiffness_n_per_m,
-        turned_stiffness(god.tissue_stiffness_n_per_m, god.normal, reply.contact.normal),
+        turned_stiffness(god.tissue_stiffness_n_per_m, surface, reply.contact.normal),
         rtol=1e-9, atol=1e-9)
+
+
+def test_a_reaction_along_the_surface_is_not_rendered_with_the_membranes_stiffness(
+        model, monkeypatch):
+    """A reaction turned nearly into the surface (a slide's contact leaving: the body's
+    drag on the tool) gets a plane across the slide; along it the model's stiffness is the
+    tissue's answer to a press along the surface's normal (the triangles' around the node
+    nearest the tool), not the membrane's in-plane stiffness, also when the god-object's
+    own normal is that reaction (its proxy at the device, touching through the margin: it
+    falls back to the contacts' push). With the membrane's the 1 kHz model rendered 0.13 N
+    against a 2 mN truth on the liver at 100 Hz (benchmarks transparency).
+    """
+    import deformable_sim.scene as scene_module
+    top = np.array([0.0, 0.0, RADIUS + 0.005 - 0.001])
+    scene = Scene(model, coupling_stiffness_n_per_m=1e5, contact_springs='penalty',
+                  reply_force='body_reaction')
+    for _ in range(30):
+        scene.step(top, None, DT)
+    tool = scene.tools[0]
+    god = scene._contact_model(tool, DT)
+    along = np.array([1.0, 0.0, 0.05]) / np.linalg.norm([1.0, 0.0, 0.05])
+    build = scene_module.build_contact_model
+
+    def pushed_sideways(*args):
+        out = build(*args)
+        out.normal = along.copy()        # the god-object's fallback: the push's direction
+        return out
+    monkeypatch.setattr(scene_module, 'build_contact_model', pushed_sideways)
+    sideways = scene._contact_model(tool, DT, tool.contact_input[1] + 1e-5 * along)
+    np.testing.assert_allclose(sideways.normal, along, atol=1e-12)
+    membrane = float(along @ god.tissue_stiffness_n_per_m @ along)
+    felt = float(along @ sideways.tissue_stiffness_n_per_m @ along)
+    normal = float(god.normal @ god.tissue_stiffness_n_per_m @ god.normal)
+    assert membrane > 5.0 * normal              # the membrane is stiff along the surface
+    assert 0.0 < felt < 0.5 * membrane
 
 
 # --- one-sided contacts -----------------------------------------------------------------
@@ -431,3 +470,17 @@ def test_a_slide_at_300_hz_keeps_its_point_contact():
     assert untouched > 0                  # the case the margin is for did occur
     smooth = np.convolve(force, np.ones(9) / 9.0, mode='valid')
     assert np.abs(force[4:-4] - smooth).max() < 0.5 * smooth.min()
+
+
+def test_the_surface_normal_around_a_node_is_its_triangles_area_weighted_outward_normal(
+        model):
+    scene = Scene(model)
+    q, tri = model.particle_rest_q, model.tri_indices
+    centre = q.mean(axis=0)
+    for node in (0, int(np.argmax(q[:, 2])), model.particle_count - 1):
+        around = tri[np.any(tri == node, axis=1)]
+        expected = sum(np.cross(q[b] - q[a], q[c] - q[a]) for a, b, c in around)
+        expected /= np.linalg.norm(expected)
+        n = scene._surface_normal(node)
+        np.testing.assert_allclose(n, expected, atol=1e-12)
+        assert float(n @ (q[node] - centre)) > 0.0            # outward
