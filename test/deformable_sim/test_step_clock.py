@@ -90,6 +90,39 @@ def test_bad_settings_are_refused(bad):
         StepClock(**bad)
 
 
+def _press_and_slide():
+    """A 2 mm press then a 1 cm slide across the top of the 162-node phantom over 0.7 s at
+    1 kHz, and the reference: the same 300 Hz steps, each with the device's position at
+    its own time (no pose delay, no jitter).
+
+    Returns:
+        (tick times [s] (N,), positions and velocities (N, 3), a Scene factory, the
+        reference's step times [s] (S,), its tool reaction [N] (S, 3)).
+    """
+    material = Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0))
+    model = build_body(BodySpec(subdivisions=2, size_m=0.05), material)
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    ticks = 700
+    t = np.arange(ticks) * 1e-3
+    depth = np.clip((t - 0.1) / 0.2, 0.0, 1.0) * 0.002 - 0.0005
+    slide = np.clip((t - 0.3) / 0.4, 0.0, 1.0) * 0.01
+    positions = (model.particle_rest_q[top][None] + np.outer(0.005 - depth, [0, 0, 1.0])
+                 + np.outer(slide, [1.0, 0, 0]))
+    velocities = np.gradient(positions, 1e-3, axis=0)
+
+    def scene():
+        return Scene(model, tool_radius_m=0.005, reply_force=ReplyForce.BODY_REACTION,
+                     contact_springs=ContactSprings.PENALTY, coupling_stiffness_n_per_m=1e5)
+
+    fine = scene()
+    step_times = np.arange(0.0, (ticks - 1) * 1e-3, DT)
+    reference = np.zeros((len(step_times), 3))
+    for i, ts in enumerate(step_times):
+        fine.step(np.array([np.interp(ts, t, positions[:, c]) for c in range(3)]), None, DT)
+        reference[i] = tool_reaction(fine.tools[0].control, fine.sim.state.particle_q)
+    return t, positions, velocities, scene, step_times, reference
+
+
 def test_pose_stamped_steps_track_a_fine_truth_closer_than_fixed_ones_under_jitter():
     """Poses at 1 kHz reach a 300 Hz simulator 0.5-1 ms late: with a fixed dt the body
     moves by a jittering 2-5 ms of device motion per 3.33 ms step, and a viscous body's
@@ -97,29 +130,8 @@ def test_pose_stamped_steps_track_a_fine_truth_closer_than_fixed_ones_under_jitt
     stamp stays closer to the same 300 Hz steps given the device's position at their own
     times.
     """
-    material = Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0))
-    model = build_body(BodySpec(subdivisions=2, size_m=0.05), material)
-    top = int(np.argmax(model.particle_rest_q[:, 2]))
-    surface = model.particle_rest_q[top]
-    ticks = 700
-    t = np.arange(ticks) * 1e-3
-    depth = np.clip((t - 0.1) / 0.2, 0.0, 1.0) * 0.002 - 0.0005
-    slide = np.clip((t - 0.3) / 0.4, 0.0, 1.0) * 0.01
-    positions = surface[None] + np.outer(0.005 - depth, [0, 0, 1.0]) + np.outer(slide, [1.0, 0, 0])
-    velocities = np.gradient(positions, 1e-3, axis=0)
-
-    def scene():
-        return Scene(model, tool_radius_m=0.005, reply_force=ReplyForce.BODY_REACTION,
-                     contact_springs=ContactSprings.PENALTY, coupling_stiffness_n_per_m=1e5)
-
-    # The reference: the same 300 Hz steps, each with the device's position at its own
-    # time (no pose delay, no jitter), its reaction interpolated to the poses' stamps.
-    fine = scene()
-    step_times = np.arange(0.0, (ticks - 1) * 1e-3, DT)
-    reference = np.zeros((len(step_times), 3))
-    for i, ts in enumerate(step_times):
-        fine.step(np.array([np.interp(ts, t, positions[:, c]) for c in range(3)]), None, DT)
-        reference[i] = tool_reaction(fine.tools[0].control, fine.sim.state.particle_q)
+    t, positions, velocities, scene, step_times, reference = _press_and_slide()
+    ticks = len(t)
     errors = {}
     for mode in StepTime:
         config = CosimConfig(servo=ServoConfig(damping_ns_per_m=0.0), sim_rate_hz=300.0,
@@ -223,27 +235,8 @@ def test_a_lead_brings_the_felt_force_closer_to_the_bodys_force_at_the_time_it_i
     will be 4 ms after the stamp, the force the servo renders at each tick stays closer to
     the same 300 Hz body given the device's position at each step's own time.
     """
-    material = Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0))
-    model = build_body(BodySpec(subdivisions=2, size_m=0.05), material)
-    top = int(np.argmax(model.particle_rest_q[:, 2]))
-    ticks = 700
-    t = np.arange(ticks) * 1e-3
-    depth = np.clip((t - 0.1) / 0.2, 0.0, 1.0) * 0.002 - 0.0005
-    slide = np.clip((t - 0.3) / 0.4, 0.0, 1.0) * 0.01
-    positions = (model.particle_rest_q[top][None] + np.outer(0.005 - depth, [0, 0, 1.0])
-                 + np.outer(slide, [1.0, 0, 0]))
-    velocities = np.gradient(positions, 1e-3, axis=0)
-
-    def scene():
-        return Scene(model, tool_radius_m=0.005, reply_force=ReplyForce.BODY_REACTION,
-                     contact_springs=ContactSprings.PENALTY, coupling_stiffness_n_per_m=1e5)
-
-    fine = scene()
-    step_times = np.arange(0.0, (ticks - 1) * 1e-3, DT)
-    reference = np.zeros((len(step_times), 3))
-    for i, ts in enumerate(step_times):
-        fine.step(np.array([np.interp(ts, t, positions[:, c]) for c in range(3)]), None, DT)
-        reference[i] = tool_reaction(fine.tools[0].control, fine.sim.state.particle_q)
+    t, positions, velocities, scene, step_times, reference = _press_and_slide()
+    ticks = len(t)
     felt_reference = np.stack([np.interp(t, step_times, reference[:, c]) for c in range(3)], 1)
     inside = np.linalg.norm(felt_reference, axis=1) > 0
     errors = {}
