@@ -247,7 +247,8 @@ truth's RMS):
   ``static_k_b0_penalty_lead`` sphere 2.83 / 4.40 %, liver 2.67 / 2.21 %
   (``static_k_b0_penalty_stamps`` 3.47, 6.41, 2.79, 2.74 %); at 100 Hz with 8 ms steps
   the liver 3.77 / 4.74 % (stamps 4.24 / 7.09 %, its peak error 10.5 mN instead of
-  127 mN), the sphere 8.51 / 7.67 %.
+  127 mN), the sphere 8.51 / 7.67 %; against the 1 kHz truth at 300 Hz 2.78, 3.99, 2.66
+  and 2.16 % (sphere press, slide, liver press, slide).
 """
 from __future__ import annotations
 
