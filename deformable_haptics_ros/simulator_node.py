@@ -307,8 +307,8 @@ class SimulatorNode(rt.Node):
         (``tool.lead_s``): a bridge reads a proxy on its pose as no contact.
         """
         frame, stamp = tool.spec.device_frame, answered[2]
-        proxy = reply.proxy_device if reply.in_contact or tool.lead.lead_s == 0.0 \
-            or self.scene.interaction is not Interaction.CONTACT else answered[1]
+        free = self.scene.interaction is Interaction.CONTACT and not reply.in_contact
+        proxy = answered[1] if free else reply.proxy_device
         msg = tool.proxy_msg           # refilled, not rebuilt: publish() serializes at once
         msg.header.stamp, msg.header.frame_id = stamp, frame
         tool.pub_proxy.publish(conv.pose_to_ros(msg, proxy))

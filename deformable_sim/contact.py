@@ -425,6 +425,17 @@ class ToolContact:
         self.k_coupling = check_real('coupling_stiffness_n_per_m', stiffness_n_per_m, lo=0.0,
                                      lo_open=True)
 
+    def vertex_normal(self, q: np.ndarray, node: int) -> np.ndarray:
+        """The surface's outward normal at ``node`` on positions q [m] (N, 3): the angle-
+        weighted pseudonormal of its triangles (the one the contact query uses), (3,).
+        """
+        tri = self.model.tri_indices
+        t = int(self._vt_idx[self._vt_ptr[node]])
+        out = np.zeros(3)
+        _pseudonormal(q, tri, self._neighbour, self._vt_ptr, self._vt_idx, t,
+                      1 + int(np.flatnonzero(tri[t] == node)[0]), out)
+        return out
+
     def _query(self, q, p, margin: float = 0.0):
         """(contacts, clearance [m]) of a proxy at p (3,) on positions q (N, 3); with
         ``margin`` [m], of a tool that much larger (the hits' depths include it).

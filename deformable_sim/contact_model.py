@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
+from typing import Optional
 
 import numba as nb
 import numpy as np
@@ -140,22 +141,16 @@ def _assemble(q, region, count, local, start, nbr, nbr_spring, si, sj, stiffness
                         a[3 * x + r, 3 * y + c] -= b
 
 
-def _cholesky_solve(a: np.ndarray, b: np.ndarray) -> bool:
-    """b <- A^-1 b for the SPD A (n, n) (its lower triangle read), b (n, m); LAPACK's
-    potrf and potrs (a 192-unknown system factors and solves in 0.4 ms against 2.0 ms
-    for a compiled textbook Cholesky, single-threaded, 2026-12-17).
-
-    Returns False when A is not positive definite.
+def _cholesky_solve(a: np.ndarray, b: np.ndarray) -> Optional[np.ndarray]:
+    """A^-1 b for the SPD A (n, n) (its lower triangle read), b (n, m); LAPACK's potrf and
+    potrs (a 192-unknown system factors and solves in 0.4 ms against 2.0 ms for a compiled
+    textbook Cholesky, single-threaded, 2026-12-17). None when A is not positive definite.
     """
     factor, info = lapack.dpotrf(a, lower=1, clean=0)
     if info != 0:
-        return False
-    solution, info = lapack.dpotrs(factor, b, lower=1, overwrite_b=1)
-    if info != 0:
-        return False
-    if solution is not b:
-        b[...] = solution
-    return True
+        return None
+    solution, info = lapack.dpotrs(factor, b, lower=1)
+    return solution if info == 0 else None
 
 
 class LocalStiffness:
@@ -238,9 +233,9 @@ class LocalStiffness:
             for i in range(r):
                 if rows[i] >= 0:
                     rhs[3 * rows[i]:3 * rows[i] + 3, 3 * i:3 * i + 3] = np.eye(3)
-            sol = rhs.copy()
-            if not np.all(np.isfinite(self._a[:n3, :n3])) or \
-                    not _cholesky_solve(self._a[:n3, :n3], sol):
+            a = self._a[:n3, :n3]
+            sol = _cholesky_solve(a, rhs) if np.all(np.isfinite(a)) else None
+            if sol is None:
                 raise ValueError('the local stiffness system is not positive definite (a '
                                  'spring of zero length, or a non-finite position)')
             g = (rhs.T @ sol).reshape(r, 3, r, 3)

@@ -749,24 +749,11 @@ class Scene:
                 # device), not the membrane's that a tilt would take in.
                 n = pull / size
                 model.tissue_stiffness_n_per_m = turned_stiffness(
-                    model.tissue_stiffness_n_per_m, self._surface_normal(res.nearest_node), n)
+                    model.tissue_stiffness_n_per_m,
+                    tool.contact.vertex_normal(self.sim.state.particle_q, res.nearest_node), n)
                 model.normal = n
                 model.contact_point = model.proxy - tool.contact.radius * model.normal
         return contact_model_to_device(model, tool.transform)
-
-    def _surface_normal(self, node: int) -> np.ndarray:
-        """The area-weighted outward normal of the triangles around ``node`` now, (3,)."""
-        tri = self.model.tri_indices
-        if getattr(self, '_node_triangles', None) is None or self._node_triangles[0] is not tri:
-            order = np.argsort(tri.ravel(), kind='stable')
-            start = np.searchsorted(tri.ravel()[order], np.arange(self.model.particle_count + 1))
-            self._node_triangles = (tri, order // 3, start)
-        _, faces, start = self._node_triangles
-        f = tri[faces[start[node]:start[node + 1]]]
-        q = self.sim.state.particle_q
-        n = np.cross(q[f[:, 1]] - q[f[:, 0]], q[f[:, 2]] - q[f[:, 0]]).sum(axis=0)
-        size = float(np.linalg.norm(n))
-        return n / size if size > 0.0 else n
 
     def set_friction(self, static: float, kinetic: float, tool=None) -> None:
         """Coulomb friction at the proxy (mu_s >= mu_k >= 0; 0, 0: frictionless).

@@ -312,7 +312,8 @@ def test_the_penalty_reaction_model_carries_the_turned_stiffness(model):
         reply = scene.step(device, None, DT)
     tool = scene.tools[0]
     god = scene._contact_model(tool, DT)   # the god-object's plane and stiffness
-    surface = scene._surface_normal(tool.contact_input[0].nearest_node)
+    surface = tool.contact.vertex_normal(scene.sim.state.particle_q,
+                                         tool.contact_input[0].nearest_node)
     assert float(surface @ god.normal) > 0.9
     np.testing.assert_allclose(
         reply.contact.tissue_stiffness_n_per_m,
@@ -472,15 +473,21 @@ def test_a_slide_at_300_hz_keeps_its_point_contact():
     assert np.abs(force[4:-4] - smooth).max() < 0.5 * smooth.min()
 
 
-def test_the_surface_normal_around_a_node_is_its_triangles_area_weighted_outward_normal(
+def test_the_surface_normal_at_a_node_is_its_triangles_angle_weighted_outward_normal(
         model):
     scene = Scene(model)
     q, tri = model.particle_rest_q, model.tri_indices
     centre = q.mean(axis=0)
     for node in (0, int(np.argmax(q[:, 2])), model.particle_count - 1):
-        around = tri[np.any(tri == node, axis=1)]
-        expected = sum(np.cross(q[b] - q[a], q[c] - q[a]) for a, b, c in around)
+        expected = np.zeros(3)
+        for face in tri[np.any(tri == node, axis=1)]:
+            k = int(np.flatnonzero(face == node)[0])
+            a, b, c = q[face[k]], q[face[(k + 1) % 3]], q[face[(k + 2) % 3]]
+            u, w = b - a, c - a
+            angle = math.acos(float(u @ w) / (np.linalg.norm(u) * np.linalg.norm(w)))
+            f = np.cross(q[face[1]] - q[face[0]], q[face[2]] - q[face[0]])
+            expected += angle * f / np.linalg.norm(f)
         expected /= np.linalg.norm(expected)
-        n = scene._surface_normal(node)
+        n = scene.tools[0].contact.vertex_normal(q, node)
         np.testing.assert_allclose(n, expected, atol=1e-12)
         assert float(n @ (q[node] - centre)) > 0.0            # outward
