@@ -54,13 +54,13 @@ it does not settle on the sphere with 50 ms of reply delay: 37.7 / 42.4 mm/s RMS
 hold (jitter 0 / 20 ms), 8.8 / 2.8 mm/s at 100 ms, where ``tdpa`` with the default
 damper holds 0.9-2.6 mm/s; on the liver 1.7 and 1.2 mm/s (``tdpa`` 3.8 and 0.5). With the
 loose grip both oscillate from 50 ms (45-73 mm/s). The profile is for a low-latency link.
-With the lead and the 3 ms blend (the profile since, same command, 5.8 min; rerun
-after the side-contact fix of :mod:`benchmarks.transparency`): at most +0.0087 mJ net
-over a press and +0.0089 mJ running (the liver, loose grip, 100 +- 20 ms), every case to
+With the lead and the 3 ms blend (the profile since, same command, 3.5 min; rerun
+after the side-contact fix of :mod:`benchmarks.transparency`): at most +0.0094 mJ net
+over a press and +0.0095 mJ running (the liver, loose grip, 100 +- 20 ms), every case to
 25 ms below zero; with the relaxed grip the sphere's hold 0.04-0.42 mm/s RMS up to
-25 ms, 21.8 / 51.0 mm/s at 50 ms (jitter 0 / 20 ms) and 40.6 / 14.7 mm/s at 100 ms, the
+25 ms, 21.9 / 51.1 mm/s at 50 ms (jitter 0 / 20 ms) and 40.3 / 14.6 mm/s at 100 ms, the
 liver 1.75 and 1.48 mm/s (50 and 100 +- 20 ms); the loose grip on the sphere 2.2-3.9
-mm/s to 10 ms without jitter, 15-66 mm/s beyond. ``tdpa`` in the same run: at most
+mm/s to 10 ms without jitter, 15-67 mm/s beyond. ``tdpa`` in the same run: at most
 -0.237 mJ, its running energy never above 0; ``off`` up to 75.2 mJ.
 """
 from __future__ import annotations

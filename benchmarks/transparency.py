@@ -243,12 +243,13 @@ truth's RMS):
   turned from that normal to itself: the plane across the slide had the membrane's
   in-plane stiffness (433 N/m against 34 N/m along the normal), and the local model
   pressed the hand into it for 10 ms. The scene now turns from the surface's own normal
-  (the triangles' around the node nearest the tool). Same commands: at 300 Hz
-  ``static_k_b0_penalty_lead`` sphere 2.83 / 4.40 %, liver 2.67 / 2.21 %
-  (``static_k_b0_penalty_stamps`` 3.47, 6.41, 2.79, 2.74 %); at 100 Hz with 8 ms steps
-  the liver 3.77 / 4.74 % (stamps 4.24 / 7.09 %, its peak error 10.5 mN instead of
-  127 mN), the sphere 8.51 / 7.67 %; against the 1 kHz truth at 300 Hz 2.78, 3.99, 2.66
-  and 2.16 % (sphere press, slide, liver press, slide).
+  (:meth:`~deformable_sim.contact.ToolContact.vertex_normal` at the node nearest the tool,
+  the contact query's angle-weighted pseudonormal). Same commands: at 300 Hz
+  ``static_k_b0_penalty_lead`` sphere 2.83 / 4.39 %, liver 2.67 / 2.22 %
+  (``static_k_b0_penalty_stamps`` 3.45, 6.36, 2.81, 2.73 %; 2.0 min); at 100 Hz with
+  8 ms steps the liver 3.79 / 4.75 % (stamps 4.29 / 7.10 %, its peak error 10.5 mN
+  instead of 127 mN), the sphere 8.49 / 7.60 %; against the 1 kHz truth at 300 Hz 2.78,
+  3.98, 2.67 and 2.16 % (sphere press, slide, liver press, slide).
 """
 from __future__ import annotations
 

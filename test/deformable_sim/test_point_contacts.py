@@ -325,7 +325,7 @@ def test_a_reaction_along_the_surface_is_not_rendered_with_the_membranes_stiffne
         model, monkeypatch):
     """A reaction turned nearly into the surface (a slide's contact leaving: the body's
     drag on the tool) gets a plane across the slide; along it the model's stiffness is the
-    tissue's answer to a press along the surface's normal (the triangles' around the node
+    tissue's answer to a press along the surface's normal (the pseudonormal at the node
     nearest the tool), not the membrane's in-plane stiffness, also when the god-object's
     own normal is that reaction (its proxy at the device, touching through the margin: it
     falls back to the contacts' push). With the membrane's the 1 kHz model rendered 0.13 N
