@@ -30,11 +30,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
-from typing import Optional
 
 import numba as nb
 import numpy as np
-from scipy.linalg import lapack
 
 from .model import Model
 
@@ -141,16 +139,43 @@ def _assemble(q, region, count, local, start, nbr, nbr_spring, si, sj, stiffness
                         a[3 * x + r, 3 * y + c] -= b
 
 
-def _cholesky_solve(a: np.ndarray, b: np.ndarray) -> Optional[np.ndarray]:
-    """A^-1 b for the SPD A (n, n) (its lower triangle read), b (n, m); LAPACK's potrf and
-    potrs (a 192-unknown system factors and solves in 0.4 ms against 2.0 ms for a compiled
-    textbook Cholesky, single-threaded, 2026-12-17). None when A is not positive definite.
+@nb.njit(cache=True, nogil=True)
+def _cholesky_solve(a, n, b):
+    """b[:n] <- A^-1 b[:n] for the SPD a[:n, :n] (overwritten by its Cholesky factor).
+
+    Own loops rather than LAPACK: a few hundred unknowns, and no BLAS threads to wait on.
+    LAPACK's potrf/potrs solve a 192-unknown system in 0.4 ms against these loops' 2.0 ms,
+    but OpenBLAS's threads then take the second core from the bridges' servo loops: with
+    two busy processes beside it, the two-bridge system test failed 3 of 4 runs with them
+    and passed 3 of 3 with one OpenBLAS thread (2026-12-17).
+
+    Returns False when A is not positive definite.
     """
-    factor, info = lapack.dpotrf(a, lower=1, clean=0)
-    if info != 0:
-        return None
-    solution, info = lapack.dpotrs(factor, b, lower=1)
-    return solution if info == 0 else None
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= a[j, k] * a[j, k]
+        if d <= 0.0:
+            return False
+        d = math.sqrt(d)
+        a[j, j] = d
+        for i in range(j + 1, n):
+            v = a[i, j]
+            for k in range(j):
+                v -= a[i, k] * a[j, k]
+            a[i, j] = v / d
+    for c in range(b.shape[1]):
+        for i in range(n):
+            v = b[i, c]
+            for k in range(i):
+                v -= a[i, k] * b[k, c]
+            b[i, c] = v / a[i, i]
+        for i in range(n - 1, -1, -1):
+            v = b[i, c]
+            for k in range(i + 1, n):
+                v -= a[k, i] * b[k, c]
+            b[i, c] = v / a[i, i]
+    return True
 
 
 class LocalStiffness:
@@ -160,8 +185,8 @@ class LocalStiffness:
         model: the body.
         rings: spring hops around the attached nodes that move in the local solve.
         max_nodes: most nodes in the local solve (nearest hops first): its dense solve
-            costs (3 max_nodes)^3 / 3 flops, ~0.4 ms at 64 (a deep press touches many
-            nodes; 160 made a 30-40 ms step on a loaded core with a textbook Cholesky).
+            costs (3 max_nodes)^3 / 3 flops, ~2 ms at 64 (a deep press touches many
+            nodes; 160 made a 30-40 ms step on a loaded core).
         refresh: calls a solve is reused for while the attached nodes stay the same.
     """
 
@@ -233,9 +258,9 @@ class LocalStiffness:
             for i in range(r):
                 if rows[i] >= 0:
                     rhs[3 * rows[i]:3 * rows[i] + 3, 3 * i:3 * i + 3] = np.eye(3)
-            a = self._a[:n3, :n3]
-            sol = _cholesky_solve(a, rhs) if np.all(np.isfinite(a)) else None
-            if sol is None:
+            sol = rhs.copy()
+            if not np.all(np.isfinite(self._a[:n3, :n3])) or \
+                    not _cholesky_solve(self._a, n3, sol):
                 raise ValueError('the local stiffness system is not positive definite (a '
                                  'spring of zero length, or a non-finite position)')
             g = (rhs.T @ sol).reshape(r, 3, r, 3)
