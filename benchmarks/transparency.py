@@ -245,11 +245,12 @@ truth's RMS):
   pressed the hand into it for 10 ms. The scene now turns from the surface's own normal
   (:meth:`~deformable_sim.contact.ToolContact.vertex_normal` at the node nearest the tool,
   the contact query's angle-weighted pseudonormal). Same commands: at 300 Hz
-  ``static_k_b0_penalty_lead`` sphere 2.83 / 4.39 %, liver 2.67 / 2.22 %
-  (``static_k_b0_penalty_stamps`` 3.45, 6.36, 2.81, 2.73 %; 2.0 min); at 100 Hz with
+  ``static_k_b0_penalty_lead`` sphere 2.83 / 4.39 %, liver 2.74 / 2.22 % (2.67 with a
+  LAPACK local solve, since reverted) (``static_k_b0_penalty_stamps`` 3.45, 6.36, 2.81,
+  2.73 %; 2.0 min); at 100 Hz with
   8 ms steps the liver 3.79 / 4.75 % (stamps 4.29 / 7.10 %, its peak error 10.5 mN
   instead of 127 mN), the sphere 8.49 / 7.60 %; against the 1 kHz truth at 300 Hz 2.78,
-  3.98, 2.67 and 2.16 % (sphere press, slide, liver press, slide).
+  3.98, 2.67 and 2.16 % (sphere press, slide, liver press, slide; with the LAPACK solve).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 # Overlay on config/simulator.yaml: the simulator's side of the transparent profile, the
 # scheme static_k_b0_penalty_lead of `python -m benchmarks transparency` (measured
-# 2026-12-17 against a 4 kHz truth: liver press-and-hold 2.67 % RMS, slide 2.22 %; the
+# 2026-12-17 against a 4 kHz truth: liver press-and-hold 2.74 % RMS, slide 2.22 %; the
 # 642-node sphere 2.83 and 4.39 %; the defaults' scheme, local_model, is further off:
 # see the benchmark's report). Load it
 # after simulator.yaml (a later file wins):
