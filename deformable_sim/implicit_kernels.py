@@ -55,7 +55,8 @@ __all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 's
            'spring_blocks', 'diagonal_blocks', 'sym_matvec', 'sym_pcg', 'rank_one_correct',
            'jacobi_smooth', 'zero_listed', 'difference', 'add_into', 'spring_rows',
            'gather_rows', 'scatter_rows', 'renumber_listed', 'WARM_CORRECTION',
-           'WARM_VELOCITY_CHANGE', 'backward_euler_step']
+           'WARM_VELOCITY_CHANGE', 'backward_euler_step', 'CoarseWork', 'coarse_work',
+           'no_coarse', 'coordinate_groups', 'coarse_assemble', 'coarse_solve']
 
 
 #: backward_euler_step's first-solve starts (its ``warm_mode``).
@@ -103,6 +104,80 @@ def newton_work(particle_count: int, spring_count: int) -> NewtonWork:
     return NewtonWork(*vec, np.zeros((spring_count, 5)), np.zeros((particle_count, 6)),
                       np.zeros((particle_count, 6)), np.zeros((5, SPRING_BLOCK)),
                       np.zeros(particle_count))
+
+
+class CoarseWork(NamedTuple):
+    """The two-level preconditioner's coarse level (:func:`coarse_assemble`): G groups of
+    nodes, each group's common translation one coarse unknown (3 per group).
+
+    Attributes:
+        label: (N,) int64 group of each node, -1 for a node in no group (a fixed one);
+            (0,) for no coarse level (block Jacobi alone).
+        matrix: (3G, 3G) the Galerkin matrix P^T A P of the Newton system, then (after
+            :func:`coarse_assemble`) its lower Cholesky factor; row 3 a + c is group a, axis c.
+        rhs, sol: (3G,) the restricted residual P^T r and the coarse solution (entry
+            3 a + c: group a, axis c).
+        state: (1,) float64: 1 while the factor is valid, 0 after a failed factorization
+            (the solve then adds nothing: block Jacobi alone).
+        cross: (X,) int64 the springs whose two nodes are not in one group (the others
+            add nothing to P^T A P).
+    """
+
+    label: np.ndarray
+    matrix: np.ndarray
+    rhs: np.ndarray
+    sol: np.ndarray
+    state: np.ndarray
+    cross: np.ndarray
+
+
+def coarse_work(label: np.ndarray, group_count: int, si: np.ndarray,
+                sj: np.ndarray) -> CoarseWork:
+    """Zeroed coarse work for nodes labelled 0..group_count-1 (-1: no group) and the
+    springs (si, sj) of the step (S,).
+    """
+    g = int(group_count)
+    label = np.ascontiguousarray(label, dtype=np.int64)
+    cross = np.flatnonzero(label[si] != label[sj]) if g else np.zeros(0, dtype=np.int64)
+    return CoarseWork(label, np.zeros((3 * g, 3 * g)), np.zeros(3 * g), np.zeros(3 * g),
+                      np.zeros(1), np.ascontiguousarray(cross, dtype=np.int64))
+
+
+def no_coarse() -> CoarseWork:
+    """The empty coarse level: the PCG's preconditioner is block Jacobi alone."""
+    none = np.zeros(0, dtype=np.int64)
+    return coarse_work(none, 0, none, none)
+
+
+def coordinate_groups(positions: np.ndarray, nodes: np.ndarray, group_count: int,
+                      particle_count: int) -> np.ndarray:
+    """(N,) int64 group labels: the listed nodes split by recursive coordinate bisection of
+    their positions (each cut across the widest extent, at the median) into
+    ``group_count`` groups of nearly equal size; nodes not listed get -1.
+
+    Deterministic (a stable sort per cut). group_count must be in [1, len(nodes)].
+    """
+    nodes = np.asarray(nodes, dtype=np.int64)
+    g = int(group_count)
+    if not 1 <= g <= nodes.shape[0]:
+        raise ValueError(f'coarse groups must be between 1 and the {nodes.shape[0]} free '
+                         f'nodes, got {group_count}')
+    label = np.full(int(particle_count), -1, dtype=np.int64)
+    pts = np.asarray(positions, dtype=np.float64)
+    stack = [(nodes, 0, g)]
+    while stack:
+        idx, first, k = stack.pop()
+        if k == 1:
+            label[idx] = first
+            continue
+        x = pts[idx]
+        axis = int(np.argmax(np.ptp(x, axis=0)))
+        srt = idx[np.argsort(x[:, axis], kind='stable')]
+        left = k // 2
+        cut = int(round(srt.shape[0] * left / k))
+        stack.append((srt[:cut], first, left))
+        stack.append((srt[cut:], first + left, k - left))
+    return label
 
 
 # --- one formula each: the per-row and per-spring pieces every kernel below shares ----
@@ -669,6 +744,195 @@ def add_into(nodes, count, a, z):
         z[i, 2] += a[i, 2]
 
 
+# --- the two-level preconditioner's coarse level ---------------------------------------
+# z = D^-1 r + P Ac^-1 P^T r, P: each group's nodes share one translation. Block Jacobi
+# removes the local error and leaves the smooth one, which the few PCG iterations of a
+# haptic step budget cannot: on the 2,194-node liver, 7 block-Jacobi iterations leave
+# 28 % of a Newton system's solution error, 7 with 16 groups 16 %, 3 with 16 groups 31 %
+# (scipy prototype, out of the repository). P^T r and the coarse correction ride in the
+# PCG's existing node passes; the coarse matrix is assembled and factored once per
+# Newton system (3G x 3G, dense).
+
+@nb.njit(**JIT_FAST)
+def _coarse_add_block(m, a, b, x00, x11, x22, x01, x02, x12):
+    """The lower triangle of m (3G x 3G) += the symmetric 3x3 block (x00, x11, x22, x01,
+    x02, x12) at groups (a, b) and, by symmetry, (b, a): the coarse factorization and
+    solve read the lower triangle only.
+    """
+    if a < b:
+        a, b = b, a
+    ra = 3 * a
+    rb = 3 * b
+    if a == b:
+        m[ra, ra] += x00
+        m[ra + 1, ra + 1] += x11
+        m[ra + 2, ra + 2] += x22
+        m[ra + 1, ra] += x01
+        m[ra + 2, ra] += x02
+        m[ra + 2, ra + 1] += x12
+        return
+    m[ra, rb] += x00
+    m[ra + 1, rb + 1] += x11
+    m[ra + 2, rb + 2] += x22
+    m[ra, rb + 1] += x01
+    m[ra + 1, rb] += x01
+    m[ra, rb + 2] += x02
+    m[ra + 2, rb] += x02
+    m[ra + 1, rb + 2] += x12
+    m[ra + 2, rb + 1] += x12
+
+
+@nb.njit(**JIT_FAST)
+def coarse_assemble(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck,
+                    ckt, h2, coarse):
+    """coarse.matrix <- the lower Cholesky factor of P^T A P for the Newton system that
+    :func:`_newton_system` built (A: :func:`_matvec_direction`'s product: the isotropic
+    diagonal, one block per spring, the point contacts' terms and the volume term).
+
+    Springs inside a group add nothing (their Laplacian vanishes on a translation), so
+    only coarse.cross is read; a spring to a node in no group adds its block to its
+    group's diagonal only. ``spring_count`` must be the springs coarse.cross indexes. Sets
+    coarse.state[0] to 1, or to 0 when a pivot is not positive and finite (the coarse
+    correction is then skipped for this system). Does nothing without groups.
+    """
+    c = CoarseWork(*coarse)
+    g = c.rhs.shape[0] // 3
+    if g == 0:
+        return
+    springs = SpringArrays(*springs)
+    w = NewtonWork(*work)
+    m = c.matrix
+    lab = c.label
+    base = w.base
+    sb = w.spring_blocks
+    m[:, :] = 0.0
+    gsum = c.sol                             # scratch: each group's isotropic diagonal
+    gsum[:] = 0.0
+    for t in range(count):
+        i = nodes[t]
+        gsum[lab[i]] += base[i]
+    for a in range(g):
+        d = gsum[a]
+        _coarse_add_block(m, a, a, d, d, d, 0.0, 0.0, 0.0)
+    for t in range(c.cross.shape[0]):
+        s = c.cross[t]
+        a = lab[springs.si[s]]
+        b = lab[springs.sj[s]]
+        x00, x11, x22, x01, x02, x12 = block_entries(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3],
+                                                     sb[s, 4])
+        if a >= 0:
+            _coarse_add_block(m, a, a, x00, x11, x22, x01, x02, x12)
+        if b >= 0:
+            _coarse_add_block(m, b, b, x00, x11, x22, x01, x02, x12)
+        if a >= 0 and b >= 0:
+            _coarse_add_block(m, a, b, -x00, -x11, -x22, -x01, -x02, -x12)
+    for q in range(cn.shape[0]):
+        n0 = cnorm[q, 0]
+        n1 = cnorm[q, 1]
+        n2 = cnorm[q, 2]
+        t_ = h2 * ckt[q]
+        an = h2 * (ck[q] - ckt[q])
+        if t_ == 0.0 and an == 0.0:
+            continue
+        # P^T w: the contact point's weight per group (a triangle spans up to 3 groups)
+        a0 = lab[cn[q, 0]]
+        a1 = lab[cn[q, 1]]
+        a2 = lab[cn[q, 2]]
+        w0 = cw[q, 0] if a0 >= 0 else 0.0
+        w1 = cw[q, 1] if a1 >= 0 else 0.0
+        w2 = cw[q, 2] if a2 >= 0 else 0.0
+        if a1 == a0:
+            w0 += w1
+            w1 = 0.0
+        if a2 == a0:
+            w0 += w2
+            w2 = 0.0
+        elif a2 == a1:
+            w1 += w2
+            w2 = 0.0
+        for u in range(3):
+            au = a0 if u == 0 else (a1 if u == 1 else a2)
+            wu = w0 if u == 0 else (w1 if u == 1 else w2)
+            if au < 0 or wu == 0.0:
+                continue
+            for v in range(u + 1):
+                av = a0 if v == 0 else (a1 if v == 1 else a2)
+                wv = w0 if v == 0 else (w1 if v == 1 else w2)
+                if av < 0 or wv == 0.0:
+                    continue
+                ww = wu * wv
+                _coarse_add_block(m, au, av, ww * (t_ + an * n0 * n0), ww * (t_ + an * n1 * n1),
+                                  ww * (t_ + an * n2 * n2), ww * an * n0 * n1,
+                                  ww * an * n0 * n2, ww * an * n1 * n2)
+    if kh2 > 0.0:
+        gc = c.sol
+        gc[:] = 0.0
+        for t in range(count):
+            i = nodes[t]
+            a = 3 * lab[i]
+            gc[a] += gvol[i, 0]
+            gc[a + 1] += gvol[i, 1]
+            gc[a + 2] += gvol[i, 2]
+        for r in range(3 * g):
+            for q in range(r + 1):
+                m[r, q] += kh2 * gc[r] * gc[q]
+    c.state[0] = 1.0 if _cholesky_lower(m) else 0.0
+
+
+@nb.njit(**JIT_FAST)
+def _cholesky_lower(m):
+    """m <- its lower Cholesky factor in place (the upper triangle is left as it was).
+    Returns False at a pivot that is not positive and finite.
+    """
+    n = m.shape[0]
+    for j in range(n):
+        d = m[j, j]
+        for k in range(j):
+            d -= m[j, k] * m[j, k]
+        if not (d > 0.0 and math.isfinite(d)):
+            return False
+        d = math.sqrt(d)
+        m[j, j] = d
+        inv = 1.0 / d
+        for i in range(j + 1, n):
+            v = m[i, j]
+            for k in range(j):
+                v -= m[i, k] * m[j, k]
+            m[i, j] = v * inv
+    return True
+
+
+@nb.njit(**JIT_FAST)
+def coarse_solve(coarse):
+    """coarse.sol <- Ac^-1 coarse.rhs (the factor :func:`coarse_assemble` left); returns
+    rhs . sol, the coarse term of r . z (0 without a valid factor: sol is then 0).
+    """
+    c = CoarseWork(*coarse)
+    n = c.rhs.shape[0]
+    sol = c.sol
+    if n == 0:
+        return 0.0
+    if c.state[0] == 0.0:
+        sol[:] = 0.0
+        return 0.0
+    m = c.matrix
+    b = c.rhs
+    for i in range(n):                       # L y = b
+        v = b[i]
+        for k in range(i):
+            v -= m[i, k] * sol[k]
+        sol[i] = v / m[i, i]
+    for i in range(n - 1, -1, -1):           # L^T x = y
+        v = sol[i]
+        for k in range(i + 1, n):
+            v -= m[k, i] * sol[k]
+        sol[i] = v / m[i, i]
+    rs = 0.0
+    for i in range(n):
+        rs += b[i] * sol[i]
+    return rs
+
+
 # --- the whole backward-Euler step in one call ---------------------------------------
 # Measured on the 2,194-node liver (2 GHz Xeon): a loop over listed rows that only
 # reduces (a dot product) is vectorised by LLVM with AVX-512 gathers, which this machine
@@ -859,10 +1123,28 @@ def _residual_and_inverse(nodes, count, qd, mass, h, w):
     return math.sqrt(bb)
 
 
+#: The empty coarse level's label and solution (a kernel's "no coarse correction").
+_NO_LABEL = np.zeros(0, dtype=np.int64)
+_NO_SOL = np.zeros(0)
+
+
 @nb.njit(**JIT_FAST)
 def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck,
                       ckt, h2, z, beta, p, y):
-    """p <- z + beta p, then y <- A p in the Laplacian form; returns p . A p.
+    """p <- z + beta p, then y <- A p in the Laplacian form; returns p . A p
+    (:func:`_matvec_two_level` without a coarse correction).
+    """
+    return _matvec_two_level(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw,
+                             cnorm, ck, ckt, h2, z, beta, p, y, _NO_LABEL, _NO_SOL)
+
+
+@nb.njit(**JIT_FAST)
+def _matvec_two_level(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck,
+                      ckt, h2, z, beta, p, y, label, sol):
+    """p <- z + P sol + beta p, then y <- A p in the Laplacian form; returns p . A p.
+
+    label, sol: the coarse level's node groups and solution (:class:`CoarseWork`), so z +
+    P sol is the two-level preconditioned residual; empty: p <- z + beta p.
 
     (A p)_i = base_i p_i + sum over springs s at i of B_s (p_i - p_j) + h^2 kappa g_i (g . p)
     + the point contacts' rank-one terms (:func:`contacts_times`): the same product as
@@ -878,11 +1160,18 @@ def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, 
     sj = springs.sj
     gp = 0.0
     pap = 0.0
+    coarse = label.shape[0] > 0
     for t in range(count):
         i = nodes[t]
         x0 = z[i, 0] + beta * p[i, 0]
         x1 = z[i, 1] + beta * p[i, 1]
         x2 = z[i, 2] + beta * p[i, 2]
+        if coarse:
+            a = label[i]
+            if a >= 0:
+                x0 += sol[3 * a]
+                x1 += sol[3 * a + 1]
+                x2 += sol[3 * a + 2]
         p[i, 0] = x0
         p[i, 1] = x1
         p[i, 2] = x2
@@ -921,8 +1210,27 @@ def _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, 
 
 
 @nb.njit(**JIT_FAST)
-def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z):
-    """x += alpha p; r -= alpha ap; z <- D^-1 r (block Jacobi); returns (|r|, r . z)."""
+def _restrict_row(label, i, r0, r1, r2, crhs):
+    """crhs[label[i]] += (r0, r1, r2) (P^T r, one row) when node i is in a group."""
+    a = label[i]
+    if a >= 0:
+        crhs[3 * a] += r0
+        crhs[3 * a + 1] += r1
+        crhs[3 * a + 2] += r2
+
+
+@nb.njit(**JIT_FAST)
+def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z, coarse):
+    """x += alpha p; r -= alpha ap; z <- D^-1 r (block Jacobi) and, with a coarse level,
+    its solution for P^T r (:func:`coarse_solve`; the product adds P sol to z); returns
+    (|r|, r . z) with r . z the two-level preconditioner's.
+    """
+    c = CoarseWork(*coarse)
+    label = c.label
+    crhs = c.rhs
+    two_level = label.shape[0] > 0
+    if two_level:
+        crhs[:] = 0.0
     rr = 0.0
     rz = 0.0
     for t in range(count):
@@ -936,14 +1244,24 @@ def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z):
         ri, zi = residual_precondition_row(i, r0, r1, r2, dinv, r, z)
         rr += ri
         rz += zi
+        if two_level:
+            _restrict_row(label, i, r0, r1, r2, crhs)
+    if two_level:
+        rz += coarse_solve(coarse)
     return math.sqrt(rr), rz
 
 
 @nb.njit(**JIT_FAST)
-def _start(nodes, count, w, from_zero):
-    """r <- b - A x (x = w.dv, A x in w.ap; from_zero: x <- 0, r <- b), z <- D^-1 r,
-    p <- 0; returns (|r|, r . z).
+def _start(nodes, count, w, from_zero, coarse):
+    """r <- b - A x (x = w.dv, A x in w.ap; from_zero: x <- 0, r <- b), z <- D^-1 r (and
+    the coarse solution, as :func:`_update_precondition`), p <- 0; returns (|r|, r . z).
     """
+    c = CoarseWork(*coarse)
+    label = c.label
+    crhs = c.rhs
+    two_level = label.shape[0] > 0
+    if two_level:
+        crhs[:] = 0.0
     b = w.rhs
     x = w.dv
     r = w.r
@@ -972,14 +1290,21 @@ def _start(nodes, count, w, from_zero):
         ri, zi = residual_precondition_row(i, r0, r1, r2, dinv, r, z)
         rr += ri
         rz += zi
+        if two_level:
+            _restrict_row(label, i, r0, r1, r2, crhs)
+    if two_level:
+        rz += coarse_solve(coarse)
     return math.sqrt(rr), rz
 
 
 @nb.njit(**JIT_FAST)
 def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, ckt, h2,
-              tol, max_iter, ref_norm, bnorm, warm):
+              tol, max_iter, ref_norm, bnorm, warm, coarse):
     """:func:`sym_pcg` (the same iterates, to rounding) on the system
     :func:`_newton_system` built: two node passes and one spring pass per iteration.
+    With a coarse level (:class:`CoarseWork` with groups, factored by
+    :func:`coarse_assemble`) the preconditioner is two-level: block Jacobi plus the
+    coarse correction P Ac^-1 P^T (symmetric positive definite, so still PCG).
 
     Args:
         bnorm: |b| (returned by _newton_system).
@@ -999,24 +1324,25 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnor
         # A x into ap (p <- x on the way; _start zeroes p again).
         _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm,
                           ck, ckt, h2, w.dv, 0.0, w.p, w.ap)
-        rnorm, rz = _start(nodes, count, w, False)
+        rnorm, rz = _start(nodes, count, w, False, coarse)
         if not rnorm < bnorm:
             # The warm start is worse than zero (or non-finite): start from zero.
-            rnorm, rz = _start(nodes, count, w, True)
+            rnorm, rz = _start(nodes, count, w, True, coarse)
     else:
-        rnorm, rz = _start(nodes, count, w, True)
+        rnorm, rz = _start(nodes, count, w, True, coarse)
+    c = CoarseWork(*coarse)
     if rnorm <= tol * scale:
         return 0, rnorm / scale
     beta = 0.0
     it = 0
     while it < max_iter:
         it += 1
-        pap = _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw,
-                                cnorm, ck, ckt, h2, w.z, beta, w.p, w.ap)
+        pap = _matvec_two_level(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw,
+                                cnorm, ck, ckt, h2, w.z, beta, w.p, w.ap, c.label, c.sol)
         if not (pap > 0.0 and math.isfinite(pap)):
             break
         rnorm, rz_new = _update_precondition(nodes, count, rz / pap, w.p, w.ap, w.dv, w.r,
-                                             w.dinv, w.z)
+                                             w.dinv, w.z, coarse)
         if rnorm <= tol * scale:
             break
         beta = rz_new / rz
@@ -1027,7 +1353,7 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnor
 @nb.njit(**JIT_FAST)
 def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs, volume, work,
                         h, newton_iterations, tol, max_iter, step_relative, stats, rows,
-                        warm_mode):
+                        warm_mode, coarse):
     """One backward-Euler step of h [s] in place on (q, qd): ImplicitEuler's Newton loop,
     block-Jacobi PCG, all in one call (no Python between the terms).
 
@@ -1049,6 +1375,8 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
             step left it: its last Newton correction) or WARM_VELOCITY_CHANGE (the last
             step's whole velocity change qd - work.v0, when qd is that step's end
             velocity); either is dropped when it is worse than zero.
+        coarse: :class:`CoarseWork` (its groups make the PCG two-level; its matrix is
+            assembled and factored after each Newton system), or :func:`no_coarse`'s.
     """
     w = NewtonWork(*work)
     vt = VolumeTerm(*volume)
@@ -1074,12 +1402,16 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
                                work, h, rows)
         if k == 0 and step_relative:
             first_norm = bnorm
+        coarse_assemble(nodes, count, springs, spring_count, work, vt.gradient, kh2,
+                        inp.contact_nodes, inp.contact_weight, inp.contact_normal,
+                        inp.contact_active_stiffness, inp.contact_active_tangential_stiffness,
+                        h * h, coarse)
         it, res = fused_pcg(nodes, count, springs, spring_count, work, vt.gradient, kh2,
                             inp.contact_nodes, inp.contact_weight, inp.contact_normal,
                             inp.contact_active_stiffness,
                             inp.contact_active_tangential_stiffness, h * h,
                             tol, max_iter,
-                            first_norm if k > 0 else 0.0, bnorm, k == 0)
+                            first_norm if k > 0 else 0.0, bnorm, k == 0, coarse)
         total_it += it
         if it >= max_iter and res > tol:
             capped += 1

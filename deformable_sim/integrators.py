@@ -596,6 +596,21 @@ class CompiledImplicitEuler(ImplicitEuler):
             icosphere in 58.6 / 76.9 instead of 59.5 / 82.9 ms; the 2,194-node liver's
             arrays fit the L2 cache, its kernels do not get faster, and moving the
             state and control in and out adds 0.03 / 0.05 ms a step.
+        coarse_groups: 0 (default): block-Jacobi PCG. G in [1, ``MAX_COARSE_GROUPS``]: a
+            two-level preconditioner, block Jacobi plus a coarse correction on G groups
+            of free nodes (recursive coordinate bisection of the rest positions), each
+            group's common translation one coarse unknown; the 3G x 3G Galerkin matrix
+            P^T A P is assembled from each Newton system and factored (dense Cholesky,
+            about 40 us for G = 16 on the liver). It removes the smooth error that a few
+            block-Jacobi iterations leave. Measured 2026-12-17 on the 2,194-node liver
+            (dt 1 ms, press and gravity, 150 steps, ``warm_start='velocity_change'``,
+            AMD EPYC, load about 1; min / median per step, error against the converged
+            step): 2 x 7 without groups 1.28 / 1.50 ms, 0.97 % off; 2 x 5 with 16 groups
+            1.33 / 1.41 ms, 0.68 % off; 2 x 4 with 16 groups 1.21 / 1.26 ms, 1.17 %. On
+            the 12,602-node armadillo at 1/300 s (60 steps): 2 x 8 without groups
+            8.75 / 8.93 ms, 1.96 %; with 64 groups 10.8 / 11.2 ms, 0.98 %; 2 x 20 without
+            16.5 / 17.1 ms, 0.60 %. Not the default: the cheaper budget it allows is
+            measured on these meshes only.
     """
 
     kind = IntegratorKind.COMPILED_IMPLICIT_EULER
@@ -611,10 +626,20 @@ class CompiledImplicitEuler(ImplicitEuler):
     #: node_order='auto' renumbers (RCM) models with at least this many nodes.
     RCM_MIN_NODES = 4096
 
+    #: ``coarse_groups`` at most: the coarse matrix is dense, 3G x 3G, factored per Newton
+    #: iteration (G = 64: 192 x 192, about 1.2 M multiply-adds).
+    MAX_COARSE_GROUPS = 64
+
     def _configure(self, *, newton_iterations, cg_tolerance, cg_max_iterations,
-                   step_relative=None, warm_start=None, node_order=None) -> None:
+                   step_relative=None, warm_start=None, node_order=None,
+                   coarse_groups=None) -> None:
         super()._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                            cg_max_iterations=cg_max_iterations)
+        if coarse_groups is not None and coarse_groups != getattr(self, 'coarse_groups', None):
+            self.coarse_groups = check_int('coarse_groups', coarse_groups, lo=0,
+                                           hi=self.MAX_COARSE_GROUPS)
+            if hasattr(self, '_step_stats'):          # after __init__: regroup now
+                self._build_coarse()
         if step_relative is not None:
             self.step_relative = bool(step_relative)
         if warm_start is not None:
@@ -636,17 +661,20 @@ class CompiledImplicitEuler(ImplicitEuler):
 
     def options(self) -> dict:
         return {**super().options(), 'step_relative': self.step_relative,
-                'warm_start': self.warm_start, 'node_order': self.node_order}
+                'warm_start': self.warm_start, 'node_order': self.node_order,
+                'coarse_groups': self.coarse_groups}
 
     def __init__(self, model: Model, *, newton_iterations: int = 2, cg_tolerance: float = 1e-3,
                  cg_max_iterations: int = 50, step_relative: bool = True,
-                 warm_start: str = 'correction', node_order: str = 'auto'):
+                 warm_start: str = 'correction', node_order: str = 'auto',
+                 coarse_groups: int = 0):
         self.step_relative = bool(step_relative)
         self._set_warm_start(warm_start)
         super().__init__(model, newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                          cg_max_iterations=cg_max_iterations)
         self._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
-                        cg_max_iterations=cg_max_iterations, node_order=node_order)
+                        cg_max_iterations=cg_max_iterations, node_order=node_order,
+                        coarse_groups=coarse_groups)
         self._warned_cap = True      # the cap is the budget (see the class docstring)
         # The full set's springs grouped by first node (the build's row loop); a narrower
         # active set (a subclass's) takes the flat loop.
@@ -667,6 +695,7 @@ class CompiledImplicitEuler(ImplicitEuler):
                                            and n >= self.RCM_MIN_NODES)
         if not rcm or n < 2:
             self._order = None
+            self._build_coarse()
             return
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import reverse_cuthill_mckee
@@ -707,6 +736,29 @@ class CompiledImplicitEuler(ImplicitEuler):
         self._r_attach = np.zeros(0, dtype=np.int64)
         self._r_contact = np.zeros((0, 3), dtype=np.int64)
         self._r_no_force = np.zeros((0, 3))
+        self._build_coarse()
+
+    def _build_coarse(self) -> None:
+        """The two-level preconditioner's groups (``coarse_groups``): the free nodes split by
+        recursive coordinate bisection of their rest positions, in the model's numbering
+        and in the step's own (RCM) one. No groups: block Jacobi alone.
+        """
+        self._no_coarse = tuple(ik.no_coarse())
+        groups = getattr(self, 'coarse_groups', 0)
+        free = self.full_set.nodes[:self.full_set.node_count]
+        if groups == 0 or free.shape[0] == 0:
+            self._coarse = self._r_coarse = self._no_coarse
+            return
+        groups = min(groups, int(free.shape[0]))
+        label = ik.coordinate_groups(self.model.particle_rest_q, free, groups,
+                                     self.model.particle_count)
+        sp = self.full_set.springs
+        self._coarse = tuple(ik.coarse_work(label, groups, sp[0], sp[1]))
+        if self._order is None:
+            self._r_coarse = self._coarse
+        else:
+            rs = self._r_set.springs
+            self._r_coarse = tuple(ik.coarse_work(label[self._order], groups, rs[0], rs[1]))
 
     def _renumbered_inputs(self, inputs: tuple) -> tuple:
         """The step's inputs in the step's node numbering (no allocation unless a control
@@ -752,7 +804,8 @@ class CompiledImplicitEuler(ImplicitEuler):
                                    self._r_body, self._renumbered_inputs(inputs),
                                    self._r_volume, self._r_work, h, self._newton_count(),
                                    self.cg_tolerance, self.cg_max_iterations,
-                                   self.step_relative, out, self._r_rows, self._warm_mode)
+                                   self.step_relative, out, self._r_rows, self._warm_mode,
+                                   self._r_coarse)
             ik.scatter_rows(self._order, q, state_out.particle_q)
             ik.scatter_rows(self._order, qd, state_out.particle_qd)
         else:
@@ -762,7 +815,8 @@ class CompiledImplicitEuler(ImplicitEuler):
                                    self.cg_tolerance, self.cg_max_iterations,
                                    self.step_relative, out,
                                    self._spring_rows if a is self.full_set else self._no_rows,
-                                   self._warm_mode)
+                                   self._warm_mode,
+                                   self._coarse if a is self.full_set else self._no_coarse)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         stats = self.stats

@@ -1,0 +1,209 @@
+"""The compiled step's two-level preconditioner (``coarse_groups``): the node groups, the
+coarse (Galerkin) matrix against P^T A P formed densely, its solve, and the step with it
+against the block-Jacobi step: the same converged result, a closer one at a small budget,
+the RCM numbering to rounding, no allocation per step. No timing thresholds.
+"""
+import dataclasses
+import os
+import warnings
+
+import numpy as np
+import pytest
+
+from deformable_sim import Material, build_model, load_mesh, shapes
+from deformable_sim import implicit_kernels as ik
+from deformable_sim.integrators import CompiledImplicitEuler
+from repo_paths import MESHES
+
+LIVER = os.path.join(os.fspath(MESHES), 'liver-smooth.obj')
+
+
+@pytest.fixture(scope='module')
+def sphere():
+    return shapes.irregular_sphere(2, 0.05)
+
+
+def _press(model, force_n=0.5, nodes=10):
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    near = np.argsort(np.linalg.norm(model.particle_rest_q - model.particle_rest_q[top],
+                                     axis=1))[:nodes]
+    ctl = model.control()
+    ctl.set_force(near, (0.0, 0.0, -force_n / nodes))
+    return ctl
+
+
+def _run(integ, model, steps, dt, ctl=None, state=None):
+    s0, s1 = (state or model.state()), model.state()
+    for _ in range(steps):
+        integ.step(s0, s1, dt, ctl)
+        s0, s1 = s1, s0
+    return s0
+
+
+def test_groups_split_the_free_nodes_evenly_and_leave_fixed_nodes_out(sphere):
+    model = build_model(sphere, material=Material.tissue(), fixed_nodes=[0, 1, 2])
+    free = np.setdiff1d(np.arange(model.particle_count), [0, 1, 2])
+    label = ik.coordinate_groups(model.particle_rest_q, free, 7, model.particle_count)
+    assert np.all(label[[0, 1, 2]] == -1)
+    counts = np.bincount(label[free], minlength=7)
+    assert counts.shape == (7,) and counts.max() - counts.min() <= 1
+    # Each group is a compact region: its nodes' mean distance to the group's centroid is
+    # well below the body's to its own (0.40-0.68 of it for 7 groups on this sphere).
+    q = model.particle_rest_q
+    body = np.linalg.norm(q[free] - q[free].mean(axis=0), axis=1).mean()
+    for g in range(7):
+        pts = q[label == g]
+        assert np.linalg.norm(pts - pts.mean(axis=0), axis=1).mean() < 0.75 * body
+    again = ik.coordinate_groups(model.particle_rest_q, free, 7, model.particle_count)
+    assert np.array_equal(label, again)
+    for bad in (0, free.shape[0] + 1):
+        with pytest.raises(ValueError, match='coarse groups'):
+            ik.coordinate_groups(model.particle_rest_q, free, bad, model.particle_count)
+
+
+def test_coarse_matrix_is_the_galerkin_product_of_the_newton_system(sphere):
+    """coarse_assemble's factor L gives L L^T = P^T A P, with A the step's own product
+    applied column by column: fixed nodes, an attachment, two point contacts (one whose
+    triangle spans groups) and the volume term.
+    """
+    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
+                        fixed_nodes=[0, 1, 2])
+    ctl = _press(model)
+    top = int(np.argmax(model.particle_rest_q[:, 2]))
+    ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
+    integ = CompiledImplicitEuler(model, coarse_groups=6)
+    s = _run(integ, model, 5, 1e-3, ctl)
+    label = np.asarray(integ._coarse[0])
+    tris = model.tri_indices
+    spans = [t for t in range(tris.shape[0]) if len(set(label[tris[t]])) == 3]
+    tri = np.asarray([tris[0], tris[spans[0]]])
+    q = model.particle_rest_q
+    ctl = dataclasses.replace(ctl)
+    ctl.set_contacts(tri, [[0.2, 0.3, 0.5], [0.4, 0.4, 0.2]], [[0.0, 0.6, 0.8], [0.0, 0.0, 1.0]],
+                     800.0, [[0.2, 0.3, 0.5] @ q[tri[0]], [0.4, 0.4, 0.2] @ q[tri[1]]],
+                     tangential_stiffness=300.0)
+    inputs = integ._inputs(ctl)
+    a, w, h = integ.full_set, integ.work, 1e-3
+    ik._newton_system(s.particle_q, s.particle_qd, a.nodes, a.node_count, a.springs,
+                      a.spring_count, integ._body, inputs, integ._volume, integ._work, h,
+                      integ._spring_rows)
+    kh2 = h * h * model.volume_stiffness
+    contacts = inputs[6:11] + (h * h,)     # nodes, weights, normals, k_n, k_t
+    ik.coarse_assemble(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
+                       integ._volume_gradient, kh2, *contacts, integ._coarse)
+    assert integ._coarse[4][0] == 1.0
+    groups = int(label.max()) + 1
+    n = model.particle_count
+    prolong = np.zeros((3 * n, 3 * groups))
+    for i in range(n):
+        if label[i] >= 0:
+            prolong[3 * i:3 * i + 3, 3 * label[i]:3 * label[i] + 3] = np.eye(3)
+    product = np.zeros((3 * n, 3 * groups))
+    z, p, y = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    for col in range(3 * groups):
+        z[:] = prolong[:, col].reshape(n, 3)
+        ik._matvec_direction(a.nodes, a.node_count, a.springs, a.spring_count, integ._work,
+                             integ._volume_gradient, kh2, *contacts, z, 0.0, p, y)
+        product[:, col] = y.reshape(-1)
+    galerkin = prolong.T @ product
+    factor = np.tril(integ._coarse[1])
+    assert np.abs(factor @ factor.T - galerkin).max() <= 1e-10 * np.abs(galerkin).max()
+
+
+def test_coarse_solve_inverts_the_factor_and_adds_nothing_after_a_failed_factorization():
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((6, 6))
+    m = x @ x.T + 6 * np.eye(6)
+    none = np.zeros(0, dtype=np.int64)
+    work = ik.coarse_work(np.array([0, 0, 1, 1]), 2, none, none)
+    work.matrix[:] = m
+    assert ik._cholesky_lower(work.matrix)
+    work.state[0] = 1.0
+    work.rhs[:] = rng.standard_normal(6)
+    rs = ik.coarse_solve(tuple(work))
+    assert np.allclose(m @ work.sol, work.rhs, rtol=1e-12, atol=1e-12)
+    assert rs == pytest.approx(float(work.rhs @ work.sol), rel=1e-12)
+    work.matrix[:] = -m                      # not positive definite: the factorization fails
+    assert not ik._cholesky_lower(work.matrix)
+    work.state[0] = 0.0
+    assert ik.coarse_solve(tuple(work)) == 0.0 and not work.sol.any()
+
+
+@pytest.fixture(scope='module')
+def liver_pressed():
+    """(model, control, state): the test liver pressed for 60 steps of 1 ms."""
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', UserWarning)       # not star-shaped: local centres
+        model = build_model(load_mesh(LIVER, scale=0.01), material=Material.tissue())
+    ctl = _press(model)
+    state = _run(CompiledImplicitEuler(model), model, 60, 1e-3, ctl)
+    return model, ctl, state
+
+
+def test_two_level_step_converges_to_the_block_jacobi_step_and_is_closer_on_a_budget(
+        liver_pressed):
+    """Converged, the preconditioner does not change the step; on a 2 x 4 PCG budget the
+    two-level step's velocity change is nearer the converged one than the block-Jacobi
+    step's (RMS over the nodes: 0.16 against 0.30 of the change itself, measured).
+    """
+    model, ctl, state = liver_pressed
+    tight = dict(newton_iterations=4, cg_tolerance=1e-10, cg_max_iterations=2000)
+    ref = _run(CompiledImplicitEuler(model, **tight), model, 1, 1e-3, ctl, state)
+    two = _run(CompiledImplicitEuler(model, coarse_groups=16, **tight), model, 1, 1e-3, ctl,
+               state)
+    move = np.abs(ref.particle_q - state.particle_q).max()
+    assert move > 1e-6
+    assert np.abs(two.particle_q - ref.particle_q).max() <= 1e-7 * move
+    err = {}
+    for groups in (0, 16):
+        integ = CompiledImplicitEuler(model, cg_max_iterations=4, coarse_groups=groups)
+        out = _run(integ, model, 1, 1e-3, ctl, state)
+        assert integ.stats.cg_iterations == 8
+        err[groups] = np.sqrt(np.mean((out.particle_qd - ref.particle_qd) ** 2))
+    change = np.sqrt(np.mean((ref.particle_qd - state.particle_qd) ** 2))
+    assert err[0] > 0.1 * change                  # the budget leaves an error to remove
+    assert err[16] < 0.8 * err[0]
+
+
+def test_two_level_rcm_order_steps_the_model_order_to_rounding(sphere):
+    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
+                        fixed_nodes=[0, 1, 2])
+    ctl = _press(model)
+    opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40, coarse_groups=5)
+    rcm = CompiledImplicitEuler(model, node_order='rcm', **opts)
+    plain = CompiledImplicitEuler(model, node_order='model', **opts)
+    sa, sb = _run(rcm, model, 20, 1e-3, ctl), _run(plain, model, 20, 1e-3, ctl)
+    disp = np.abs(sb.particle_q - model.particle_rest_q).max()
+    assert disp > 1e-5
+    assert np.abs(sa.particle_q - sb.particle_q).max() <= 1e-9 * disp
+    assert rcm.stats.cg_iterations == plain.stats.cg_iterations
+
+
+def test_coarse_groups_option_round_trips_and_refuses_bad_values(sphere):
+    model = build_model(sphere, material=Material.tissue())
+    integ = CompiledImplicitEuler(model, coarse_groups=8)
+    assert integ.options()['coarse_groups'] == 8
+    assert integ.with_model(model).options()['coarse_groups'] == 8
+    integ.set_options(coarse_groups=0)
+    assert integ._coarse[0].shape == (0,)
+    integ.set_options(coarse_groups=4)
+    assert int(np.asarray(integ._coarse[0]).max()) == 3
+    assert CompiledImplicitEuler(model).options()['coarse_groups'] == 0
+    for bad in (-1, CompiledImplicitEuler.MAX_COARSE_GROUPS + 1):
+        with pytest.raises(ValueError, match='coarse_groups'):
+            CompiledImplicitEuler(model, coarse_groups=bad)
+    with pytest.raises(TypeError, match='coarse_groups'):
+        CompiledImplicitEuler(model, coarse_groups=2.5)
+
+
+@pytest.mark.parametrize('node_order', ['model', 'rcm'])
+def test_two_level_step_allocates_nothing(sphere, node_order, grown_bytes):
+    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=1e4))
+    integ = CompiledImplicitEuler(model, node_order=node_order, coarse_groups=8)
+    control = _press(model)
+    q = model.particle_rest_q
+    tri = model.tri_indices[:1]
+    control.set_contacts(tri, [[0.2, 0.3, 0.5]], [[0.0, 0.0, 1.0]], 800.0,
+                         [[0.2, 0.3, 0.5]] @ q[tri[0]] - [0.0, 0.0, 1e-3],
+                         tangential_stiffness=200.0)
+    assert grown_bytes(integ, model, control) < 1024
