@@ -76,6 +76,8 @@ class NewtonWork(NamedTuple):
         (xx, yy, zz, xy, xz, yz). scratch: (5, SPRING_BLOCK) spring-loop buffer.
         base: (N,) the isotropic part of each diagonal block (the diagonal without the
         springs' blocks), read by the compiled step's Laplacian-form product.
+        spring_forces: (S, 3) each spring's pull on its first node [N] (the build's
+        first spring pass; :func:`_newton_system`).
     """
 
     f: np.ndarray
@@ -92,6 +94,7 @@ class NewtonWork(NamedTuple):
     dinv: np.ndarray
     scratch: np.ndarray
     base: np.ndarray
+    spring_forces: np.ndarray
 
     def row_vectors(self) -> tuple:
         """The (N, 3) arrays: rows of nodes outside the integrated set must stay zero."""
@@ -103,7 +106,7 @@ def newton_work(particle_count: int, spring_count: int) -> NewtonWork:
     vec = [np.zeros((particle_count, 3)) for _ in range(9)]
     return NewtonWork(*vec, np.zeros((spring_count, 5)), np.zeros((particle_count, 6)),
                       np.zeros((particle_count, 6)), np.zeros((5, SPRING_BLOCK)),
-                      np.zeros(particle_count))
+                      np.zeros(particle_count), np.zeros((spring_count, 3)))
 
 
 class CoarseWork(NamedTuple):
@@ -1061,9 +1064,20 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
             sym_add(diag, i, b)
             sym_add(diag, j, b)
     else:
-        # Springs grouped by si: node i's sums stay in registers over its row (one load
-        # and store of f[i] and diag[i] per row instead of per spring).
+        # Two passes: each spring's pull and block into fs and sb (no node written), then
+        # the springs grouped by si add them up: node i's sums stay in registers over its
+        # row (one load and store of f[i] and diag[i] per row instead of per spring).
+        fs = w.spring_forces
+        for s in range(spring_count):
+            gx_, gy_, gz_, n0, n1, n2, tt, c = _spring_terms(qk, qd, si[s], sj[s], rl[s],
+                                                             ks[s], beta, stiff_coef, h2)
+            fs[s, 0] = gx_
+            fs[s, 1] = gy_
+            fs[s, 2] = gz_
+            _spring_store(sb, s, n0, n1, n2, tt, c)
         for i in range(rows.shape[0] - 1):
+            if rows[i + 1] == rows[i]:
+                continue
             fx = 0.0
             fy = 0.0
             fz = 0.0
@@ -1075,16 +1089,16 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
             b5 = 0.0
             for s in range(rows[i], rows[i + 1]):
                 j = sj[s]
-                gx_, gy_, gz_, n0, n1, n2, tt, c = _spring_terms(qk, qd, i, j, rl[s], ks[s],
-                                                                 beta, stiff_coef, h2)
+                gx_ = fs[s, 0]
+                gy_ = fs[s, 1]
+                gz_ = fs[s, 2]
                 fx += gx_
                 fy += gy_
                 fz += gz_
                 f[j, 0] -= gx_
                 f[j, 1] -= gy_
                 f[j, 2] -= gz_
-                _spring_store(sb, s, n0, n1, n2, tt, c)
-                b = block_entries(n0, n1, n2, tt, c)
+                b = block_entries(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3], sb[s, 4])
                 b0 += b[0]
                 b1 += b[1]
                 b2 += b[2]
@@ -1092,11 +1106,10 @@ def _newton_system(q, qd, nodes, count, springs, spring_count, body, inputs, vol
                 b4 += b[4]
                 b5 += b[5]
                 sym_add(diag, j, b)
-            if rows[i + 1] > rows[i]:
-                f[i, 0] += fx
-                f[i, 1] += fy
-                f[i, 2] += fz
-                sym_add(diag, i, (b0, b1, b2, b3, b4, b5))
+            f[i, 0] += fx
+            f[i, 1] += fy
+            f[i, 2] += fz
+            sym_add(diag, i, (b0, b1, b2, b3, b4, b5))
     input_forces_add(qk, f, inputs)
     if VolumeTerm(*volume).stiffness > 0.0:
         volume_forces_add(qk, f, volume)       # the O(F) volume pass only with a bulk term
