@@ -9,7 +9,10 @@ spread over the 10 nodes nearest the top node, from rest with gravity.
 Integrators: the library and node default ``CompiledImplicitEuler`` (2 Newton x
 at most 50 PCG iterations, one compiled call per step), a 2 x 10 budget and the
 cheapest budget measured within 1 % on the smooth liver at dt 1 ms (2 x 7 with the
-last step's velocity change as the first solve's start, ``warm_start``), the
+last step's velocity change as the first solve's start, ``warm_start``), two
+budgets with the two-level preconditioner (``coarse_groups``: 2 x 5 with 16 node
+groups, measured 0.68 % off on that liver, and 2 x 8 with 64 groups, 0.98 % on the
+armadillo), the
 previous node setting (ImplicitEuler, 1 Newton, tolerance 1e-3) and the previous
 library default (PrefactoredImplicitEuler, tolerance 1e-4). Step times on a
 shared machine are noisy: the min is what a quiet core gives, the median what
@@ -80,6 +83,12 @@ def _integrators(model, dt):
            ('Compiled 2x10', CompiledImplicitEuler(model, cg_max_iterations=10)),
            ('Compiled 2x7 velocity-change warm start',
             CompiledImplicitEuler(model, cg_max_iterations=7, warm_start='velocity_change')),
+           ('Compiled 2x5 two-level (16 groups), velocity-change warm start',
+            CompiledImplicitEuler(model, cg_max_iterations=5, warm_start='velocity_change',
+                                  coarse_groups=16)),
+           ('Compiled 2x8 two-level (64 groups), velocity-change warm start',
+            CompiledImplicitEuler(model, cg_max_iterations=8, warm_start='velocity_change',
+                                  coarse_groups=64)),
            ('ImplicitEuler 1x tol 1e-3 (old node)', ImplicitEuler(model, cg_tolerance=1e-3))]
     if model.particle_count <= LARGE:
         out.append(('Prefactored 1x tol 1e-4 (old library default)',

@@ -55,6 +55,8 @@ simulator:
     newton_iterations: 2
     # (read-only) compiled_implicit_euler: PCG iterations per Newton iteration at most (a bound on its work per step) [1, 10000]
     cg_max_iterations: 50
+    # (read-only) compiled_implicit_euler / compiled_bdf2: node groups of the two-level PCG preconditioner (0: block Jacobi alone; on the 2,194-node liver at 1 ms, 16 groups with cg_max_iterations 5 are 0.68 % off the converged step against 0.97 % for 7 block-Jacobi iterations, at about the same time: benchmarks real_meshes) [0, 64]
+    coarse_groups: 0
     # (live) relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
     cg_tolerance: 0.001
     # (live) simulation steps per second (dt = 1 / rate_hz) [1.0, 5000.0]

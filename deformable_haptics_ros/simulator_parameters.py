@@ -182,6 +182,12 @@ PARAMETERS = {
     'cg_max_iterations': Param(50, 'compiled_implicit_euler: PCG iterations per Newton '
                                'iteration at most (a bound on its work per step)', lo=1,
                                hi=10_000),
+    'coarse_groups': Param(0, 'compiled_implicit_euler / compiled_bdf2: node groups of the '
+                           'two-level PCG preconditioner (0: block Jacobi alone; on the '
+                           '2,194-node liver at 1 ms, 16 groups with cg_max_iterations 5 are '
+                           '0.68 % off the converged step against 0.97 % for 7 block-Jacobi '
+                           'iterations, at about the same time: benchmarks real_meshes)',
+                           lo=0, hi=64),
     'cg_tolerance': Param(1e-3, 'relative CG residual of the implicit solve (tighter buys no '
                           'accuracy: benchmarks work_precision)', live=True, lo=1e-12, hi=0.1),
     'rate_hz': Param(300.0, 'simulation steps per second (dt = 1 / rate_hz)', live=True,
@@ -389,7 +395,8 @@ def integrator_options_from(p: dict) -> dict:
     kind = NodeIntegrator(p['integrator'])
     if kind in (NodeIntegrator.COMPILED_IMPLICIT_EULER, NodeIntegrator.COMPILED_BDF2):
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance'],
-                'cg_max_iterations': p['cg_max_iterations']}
+                'cg_max_iterations': p['cg_max_iterations'],
+                'coarse_groups': p['coarse_groups']}
     if kind is NodeIntegrator.IMPLICIT_EULER:
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance']}
     return {'max_substeps': p['max_substeps']}
