@@ -56,7 +56,8 @@ __all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 's
            'jacobi_smooth', 'zero_listed', 'difference', 'add_into', 'spring_rows',
            'gather_rows', 'scatter_rows', 'renumber_listed', 'WARM_CORRECTION',
            'WARM_VELOCITY_CHANGE', 'backward_euler_step', 'CoarseWork', 'coarse_work',
-           'no_coarse', 'coordinate_groups', 'coarse_assemble', 'coarse_solve']
+           'no_coarse', 'coordinate_groups', 'coarse_assemble', 'coarse_solve', 'PairWork',
+           'pair_work', 'no_pairs', 'strong_pairs', 'pairs_factor', 'pairs_precondition']
 
 
 #: backward_euler_step's first-solve starts (its ``warm_mode``).
@@ -150,6 +151,67 @@ def no_coarse() -> CoarseWork:
     """The empty coarse level: the PCG's preconditioner is block Jacobi alone."""
     none = np.zeros(0, dtype=np.int64)
     return coarse_work(none, 0, none, none)
+
+
+class PairWork(NamedTuple):
+    """Strongly coupled node pairs whose 6x6 block the preconditioner solves together
+    (:func:`pairs_factor`, :func:`pairs_precondition`).
+
+    Attributes:
+        spring: (P,) int64 the spring joining each pair (its nodes si[s], sj[s]; no node in
+            two pairs, both free); (0,) for none.
+        factor: (P, 21) the lower Cholesky factor of each pair's block [[D_i, -B_s],
+            [-B_s, D_j]] (D: the diagonal blocks, B_s: the spring's), packed by rows, with
+            each pivot stored as its reciprocal; a pair whose block does not factor keeps
+            its two node blocks (a NaN first entry).
+    """
+
+    spring: np.ndarray
+    factor: np.ndarray
+
+
+def pair_work(spring: np.ndarray) -> PairWork:
+    """Pair work for the pairs joined by the springs ``spring`` (P,)."""
+    spring = np.ascontiguousarray(spring, dtype=np.int64)
+    return PairWork(spring, np.zeros((spring.shape[0], 21)))
+
+
+def no_pairs() -> PairWork:
+    """No pairs: the node blocks alone."""
+    return pair_work(np.zeros(0, dtype=np.int64))
+
+
+def strong_pairs(si: np.ndarray, sj: np.ndarray, stiffness: np.ndarray, mass: np.ndarray,
+                 inner_stiffness: np.ndarray, free: np.ndarray, h: float, alpha: float,
+                 beta: float, threshold: float) -> np.ndarray:
+    """(P,) int64 springs that pair their two nodes for the preconditioner at step h [s].
+
+    A spring's strength is its axial block's trace over the geometric mean of its nodes'
+    diagonal traces at rest, (h beta + h^2) k_s / sqrt(D_i D_j) with D_i = m_i (1 + h
+    alpha) + (h beta + h^2) (K_i + the k of the springs at i): in [0, 1), and near 1 the
+    two nodes move as one, where block Jacobi converges slowly. Greedy by strength: the
+    strongest springs above ``threshold`` whose two nodes are free and in no pair yet.
+    """
+    si = np.asarray(si, dtype=np.int64)
+    sj = np.asarray(sj, dtype=np.int64)
+    n = mass.shape[0]
+    coef = h * beta + h * h
+    k = np.asarray(stiffness, dtype=np.float64)
+    diag = mass * (1.0 + h * alpha) + coef * inner_stiffness
+    diag = diag + coef * (np.bincount(si, k, minlength=n) + np.bincount(sj, k, minlength=n))
+    strength = coef * k / np.sqrt(diag[si] * diag[sj])
+    taken = np.ones(n, dtype=bool)
+    taken[np.asarray(free, dtype=np.int64)] = False
+    out = []
+    for s in np.argsort(-strength, kind='stable'):
+        if strength[s] <= threshold:
+            break
+        i, j = si[s], sj[s]
+        if taken[i] or taken[j]:
+            continue
+        taken[i] = taken[j] = True
+        out.append(int(s))
+    return np.asarray(sorted(out), dtype=np.int64)
 
 
 def coordinate_groups(positions: np.ndarray, nodes: np.ndarray, group_count: int,
@@ -936,6 +998,122 @@ def coarse_solve(coarse):
     return rs
 
 
+# --- strongly coupled node pairs ---------------------------------------------------------
+# On the 2,194-node liver at dt 1 ms, 13 springs of strength above 0.5 (354 above 0.3)
+# hold block Jacobi back: solving each such pair's 6x6 block together takes PCG to a
+# relative residual of 1e-3 in 32 (28) iterations instead of 52 (scipy prototype, out of
+# the repository). The pairs' blocks are factored once per Newton system; each PCG
+# iteration solves them after the node pass, on their 2P rows alone.
+
+@nb.njit(**JIT_FAST)
+def _packed(r, c):
+    """Index of entry (r, c), r >= c, of a lower triangle packed by rows."""
+    return r * (r + 1) // 2 + c
+
+
+@nb.njit(**JIT_FAST)
+def pairs_factor(springs, work, pairs):
+    """pairs.factor[p] <- the lower Cholesky factor of pair p's 6x6 block
+    [[diag_i, -B_s], [-B_s, diag_j]] of the Newton system :func:`_newton_system` built (a
+    principal block of A without the point contacts' couplings between nodes); a NaN
+    first entry where it does not factor (that pair then keeps its node blocks).
+    """
+    springs = SpringArrays(*springs)
+    w = NewtonWork(*work)
+    pw = PairWork(*pairs)
+    diag = w.diag
+    sb = w.spring_blocks
+    f = pw.factor
+    for q in range(pw.spring.shape[0]):
+        s = pw.spring[q]
+        i = springs.si[s]
+        j = springs.sj[s]
+        b = block_entries(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3], sb[s, 4])
+        # rows 0-2: node i, 3-5: node j (diag and b: xx, yy, zz, xy, xz, yz)
+        f[q, 0] = diag[i, 0]
+        f[q, 1] = diag[i, 3]
+        f[q, 2] = diag[i, 1]
+        f[q, 3] = diag[i, 4]
+        f[q, 4] = diag[i, 5]
+        f[q, 5] = diag[i, 2]
+        f[q, 6] = -b[0]
+        f[q, 7] = -b[3]
+        f[q, 8] = -b[4]
+        f[q, 9] = diag[j, 0]
+        f[q, 10] = -b[3]
+        f[q, 11] = -b[1]
+        f[q, 12] = -b[5]
+        f[q, 13] = diag[j, 3]
+        f[q, 14] = diag[j, 1]
+        f[q, 15] = -b[4]
+        f[q, 16] = -b[5]
+        f[q, 17] = -b[2]
+        f[q, 18] = diag[j, 4]
+        f[q, 19] = diag[j, 5]
+        f[q, 20] = diag[j, 2]
+        for c in range(6):
+            d = f[q, _packed(c, c)]
+            for k in range(c):
+                d -= f[q, _packed(c, k)] * f[q, _packed(c, k)]
+            if not (d > 0.0 and math.isfinite(d)):
+                f[q, 0] = math.nan
+                break
+            d = 1.0 / math.sqrt(d)
+            f[q, _packed(c, c)] = d                        # the pivot's reciprocal
+            for r in range(c + 1, 6):
+                v = f[q, _packed(r, c)]
+                for k in range(c):
+                    v -= f[q, _packed(r, k)] * f[q, _packed(c, k)]
+                f[q, _packed(r, c)] = v * d
+
+
+@nb.njit(**JIT_FAST)
+def pairs_precondition(springs, pairs, r, z):
+    """z[i], z[j] <- the pair block's solution for (r[i], r[j]) for each pair (where the
+    node pass wrote block Jacobi's); returns the change of r . z.
+    """
+    springs = SpringArrays(*springs)
+    pw = PairWork(*pairs)
+    f = pw.factor
+    drz = 0.0
+    for q in range(pw.spring.shape[0]):
+        if not math.isfinite(f[q, 0]):
+            continue
+        s = pw.spring[q]
+        i = springs.si[s]
+        j = springs.sj[s]
+        b0 = r[i, 0]
+        b1 = r[i, 1]
+        b2 = r[i, 2]
+        b3 = r[j, 0]
+        b4 = r[j, 1]
+        b5 = r[j, 2]
+        drz -= (b0 * z[i, 0] + b1 * z[i, 1] + b2 * z[i, 2] + b3 * z[j, 0] + b4 * z[j, 1]
+                + b5 * z[j, 2])
+        y0 = b0 * f[q, 0]                                  # L y = b
+        y1 = (b1 - f[q, 1] * y0) * f[q, 2]
+        y2 = (b2 - f[q, 3] * y0 - f[q, 4] * y1) * f[q, 5]
+        y3 = (b3 - f[q, 6] * y0 - f[q, 7] * y1 - f[q, 8] * y2) * f[q, 9]
+        y4 = (b4 - f[q, 10] * y0 - f[q, 11] * y1 - f[q, 12] * y2 - f[q, 13] * y3) * f[q, 14]
+        y5 = (b5 - f[q, 15] * y0 - f[q, 16] * y1 - f[q, 17] * y2 - f[q, 18] * y3
+              - f[q, 19] * y4) * f[q, 20]
+        x5 = y5 * f[q, 20]                                 # L^T x = y
+        x4 = (y4 - f[q, 19] * x5) * f[q, 14]
+        x3 = (y3 - f[q, 13] * x4 - f[q, 18] * x5) * f[q, 9]
+        x2 = (y2 - f[q, 8] * x3 - f[q, 12] * x4 - f[q, 17] * x5) * f[q, 5]
+        x1 = (y1 - f[q, 4] * x2 - f[q, 7] * x3 - f[q, 11] * x4 - f[q, 16] * x5) * f[q, 2]
+        x0 = (y0 - f[q, 1] * x1 - f[q, 3] * x2 - f[q, 6] * x3 - f[q, 10] * x4
+              - f[q, 15] * x5) * f[q, 0]
+        z[i, 0] = x0
+        z[i, 1] = x1
+        z[i, 2] = x2
+        z[j, 0] = x3
+        z[j, 1] = x4
+        z[j, 2] = x5
+        drz += b0 * x0 + b1 * x1 + b2 * x2 + b3 * x3 + b4 * x4 + b5 * x5
+    return drz
+
+
 # --- the whole backward-Euler step in one call ---------------------------------------
 # Measured on the 2,194-node liver (2 GHz Xeon): a loop over listed rows that only
 # reduces (a dot product) is vectorised by LLVM with AVX-512 gathers, which this machine
@@ -1233,7 +1411,7 @@ def _restrict_row(label, i, r0, r1, r2, crhs):
 
 
 @nb.njit(**JIT_FAST)
-def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z, coarse):
+def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z, coarse, springs, pairs):
     """x += alpha p; r -= alpha ap; z <- D^-1 r (block Jacobi) and, with a coarse level,
     its solution for P^T r (:func:`coarse_solve`; the product adds P sol to z); returns
     (|r|, r . z) with r . z the two-level preconditioner's.
@@ -1259,13 +1437,14 @@ def _update_precondition(nodes, count, alpha, p, ap, x, r, dinv, z, coarse):
         rz += zi
         if two_level:
             _restrict_row(label, i, r0, r1, r2, crhs)
+    rz += pairs_precondition(springs, pairs, r, z)
     if two_level:
         rz += coarse_solve(coarse)
     return math.sqrt(rr), rz
 
 
 @nb.njit(**JIT_FAST)
-def _start(nodes, count, w, from_zero, coarse):
+def _start(nodes, count, w, from_zero, coarse, springs, pairs):
     """r <- b - A x (x = w.dv, A x in w.ap; from_zero: x <- 0, r <- b), z <- D^-1 r (and
     the coarse solution, as :func:`_update_precondition`), p <- 0; returns (|r|, r . z).
     """
@@ -1305,6 +1484,7 @@ def _start(nodes, count, w, from_zero, coarse):
         rz += zi
         if two_level:
             _restrict_row(label, i, r0, r1, r2, crhs)
+    rz += pairs_precondition(springs, pairs, r, z)
     if two_level:
         rz += coarse_solve(coarse)
     return math.sqrt(rr), rz
@@ -1312,7 +1492,7 @@ def _start(nodes, count, w, from_zero, coarse):
 
 @nb.njit(**JIT_FAST)
 def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm, ck, ckt, h2,
-              tol, max_iter, ref_norm, bnorm, warm, coarse):
+              tol, max_iter, ref_norm, bnorm, warm, coarse, pairs):
     """:func:`sym_pcg` (the same iterates, to rounding) on the system
     :func:`_newton_system` built: two node passes and one spring pass per iteration.
     With a coarse level (:class:`CoarseWork` with groups, factored by
@@ -1337,12 +1517,12 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnor
         # A x into ap (p <- x on the way; _start zeroes p again).
         _matvec_direction(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnorm,
                           ck, ckt, h2, w.dv, 0.0, w.p, w.ap)
-        rnorm, rz = _start(nodes, count, w, False, coarse)
+        rnorm, rz = _start(nodes, count, w, False, coarse, springs, pairs)
         if not rnorm < bnorm:
             # The warm start is worse than zero (or non-finite): start from zero.
-            rnorm, rz = _start(nodes, count, w, True, coarse)
+            rnorm, rz = _start(nodes, count, w, True, coarse, springs, pairs)
     else:
-        rnorm, rz = _start(nodes, count, w, True, coarse)
+        rnorm, rz = _start(nodes, count, w, True, coarse, springs, pairs)
     c = CoarseWork(*coarse)
     if rnorm <= tol * scale:
         return 0, rnorm / scale
@@ -1355,7 +1535,7 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnor
         if not (pap > 0.0 and math.isfinite(pap)):
             break
         rnorm, rz_new = _update_precondition(nodes, count, rz / pap, w.p, w.ap, w.dv, w.r,
-                                             w.dinv, w.z, coarse)
+                                             w.dinv, w.z, coarse, springs, pairs)
         if rnorm <= tol * scale:
             break
         beta = rz_new / rz
@@ -1366,7 +1546,7 @@ def fused_pcg(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw, cnor
 @nb.njit(**JIT_FAST)
 def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs, volume, work,
                         h, newton_iterations, tol, max_iter, step_relative, stats, rows,
-                        warm_mode, coarse):
+                        warm_mode, precond):
     """One backward-Euler step of h [s] in place on (q, qd): ImplicitEuler's Newton loop,
     block-Jacobi PCG, all in one call (no Python between the terms).
 
@@ -1388,9 +1568,15 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
             step left it: its last Newton correction) or WARM_VELOCITY_CHANGE (the last
             step's whole velocity change qd - work.v0, when qd is that step's end
             velocity); either is dropped when it is worse than zero.
-        coarse: :class:`CoarseWork` (its groups make the PCG two-level; its matrix is
-            assembled and factored after each Newton system), or :func:`no_coarse`'s.
+        precond: (coarse, pairs): a :class:`CoarseWork` (its groups make the PCG
+            two-level; its matrix is assembled and factored after each Newton system) or
+            :func:`no_coarse`'s, and a :class:`PairWork` (node pairs whose blocks the
+            preconditioner solves together, factored after each Newton system) or
+            :func:`no_pairs`'s. (One argument for both: numba's dispatcher allocates
+            about 400 bytes per call of a function with 20 or more arguments, measured.)
     """
+    coarse = precond[0]
+    pairs = precond[1]
     w = NewtonWork(*work)
     vt = VolumeTerm(*volume)
     inp = Inputs(*inputs)
@@ -1415,6 +1601,7 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
                                work, h, rows)
         if k == 0 and step_relative:
             first_norm = bnorm
+        pairs_factor(springs, work, pairs)
         coarse_assemble(nodes, count, springs, spring_count, work, vt.gradient, kh2,
                         inp.contact_nodes, inp.contact_weight, inp.contact_normal,
                         inp.contact_active_stiffness, inp.contact_active_tangential_stiffness,
@@ -1424,7 +1611,7 @@ def backward_euler_step(q, qd, nodes, count, springs, spring_count, body, inputs
                             inp.contact_active_stiffness,
                             inp.contact_active_tangential_stiffness, h * h,
                             tol, max_iter,
-                            first_norm if k > 0 else 0.0, bnorm, k == 0, coarse)
+                            first_norm if k > 0 else 0.0, bnorm, k == 0, coarse, pairs)
         total_it += it
         if it >= max_iter and res > tol:
             capped += 1

@@ -632,7 +632,7 @@ class CompiledImplicitEuler(ImplicitEuler):
 
     def _configure(self, *, newton_iterations, cg_tolerance, cg_max_iterations,
                    step_relative=None, warm_start=None, node_order=None,
-                   coarse_groups=None) -> None:
+                   coarse_groups=None, pair_threshold=None) -> None:
         super()._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                            cg_max_iterations=cg_max_iterations)
         if coarse_groups is not None and coarse_groups != getattr(self, 'coarse_groups', None):
@@ -640,6 +640,10 @@ class CompiledImplicitEuler(ImplicitEuler):
                                            hi=self.MAX_COARSE_GROUPS)
             if hasattr(self, '_step_stats'):          # after __init__: regroup now
                 self._build_coarse()
+        if pair_threshold is not None:
+            self.pair_threshold = check_real('pair_threshold', pair_threshold, lo=0.0, hi=1.0)
+            if hasattr(self, '_step_stats'):          # after __init__: paired at the next step
+                self._set_pairs(None, self._no_pairs, self._no_pairs)
         if step_relative is not None:
             self.step_relative = bool(step_relative)
         if warm_start is not None:
@@ -662,19 +666,19 @@ class CompiledImplicitEuler(ImplicitEuler):
     def options(self) -> dict:
         return {**super().options(), 'step_relative': self.step_relative,
                 'warm_start': self.warm_start, 'node_order': self.node_order,
-                'coarse_groups': self.coarse_groups}
+                'coarse_groups': self.coarse_groups, 'pair_threshold': self.pair_threshold}
 
     def __init__(self, model: Model, *, newton_iterations: int = 2, cg_tolerance: float = 1e-3,
                  cg_max_iterations: int = 50, step_relative: bool = True,
                  warm_start: str = 'correction', node_order: str = 'auto',
-                 coarse_groups: int = 0):
+                 coarse_groups: int = 0, pair_threshold: float = 0.0):
         self.step_relative = bool(step_relative)
         self._set_warm_start(warm_start)
         super().__init__(model, newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                          cg_max_iterations=cg_max_iterations)
         self._configure(newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,
                         cg_max_iterations=cg_max_iterations, node_order=node_order,
-                        coarse_groups=coarse_groups)
+                        coarse_groups=coarse_groups, pair_threshold=pair_threshold)
         self._warned_cap = True      # the cap is the budget (see the class docstring)
         # The full set's springs grouped by first node (the build's row loop); a narrower
         # active set (a subclass's) takes the flat loop.
@@ -738,27 +742,67 @@ class CompiledImplicitEuler(ImplicitEuler):
         self._r_no_force = np.zeros((0, 3))
         self._build_coarse()
 
+    def _step_precond(self, h: float, renumbered: bool) -> tuple:
+        """(coarse, pairs) of a full-set step of h [s] (backward_euler_step's ``precond``)
+        in the model's or the step's own (RCM) numbering.
+        """
+        self._step_pairs(h, renumbered)
+        return self._r_precond if renumbered else self._precond
+
+    def _step_pairs(self, h: float, renumbered: bool) -> tuple:
+        """The preconditioner's node pairs (``pair_threshold``) for a full-set step of h [s]
+        in the model's or the step's own (RCM) numbering; found again when h changes (an
+        allocation then, not per step).
+        """
+        if self.pair_threshold <= 0.0:
+            if self._pairs_h is not None:
+                self._set_pairs(None, self._no_pairs, self._no_pairs)
+            return self._no_pairs
+        if self._pairs_h != h:
+            found = {}
+            for label in (('model', 'rcm') if self._order is not None else ('model',)):
+                if label == 'rcm':
+                    a, body = self._r_set, kernels.NodeArrays(*self._r_body)
+                else:
+                    a, body = self.full_set, self.nodes
+                sp = kernels.SpringArrays(*a.springs)
+                springs = ik.strong_pairs(sp.si, sp.sj, sp.stiffness, body.mass,
+                                          body.inner_stiffness, a.nodes[:a.node_count], h,
+                                          body.mass_damping, body.stiffness_damping,
+                                          self.pair_threshold)
+                found[label] = tuple(ik.pair_work(springs))
+            self._set_pairs(h, found['model'], found.get('rcm', found['model']))
+        return self._r_pairs if renumbered else self._pairs
+
+    def _set_pairs(self, h, pairs: tuple, r_pairs: tuple) -> None:
+        """Keep the pairs found for step h (None: none) and the (coarse, pairs) bundles."""
+        self._pairs_h = h
+        self._pairs, self._r_pairs = pairs, r_pairs
+        self._precond = (self._coarse, pairs)
+        self._r_precond = (self._r_coarse, r_pairs)
+
     def _build_coarse(self) -> None:
         """The two-level preconditioner's groups (``coarse_groups``): the free nodes split by
         recursive coordinate bisection of their rest positions, in the model's numbering
         and in the step's own (RCM) one. No groups: block Jacobi alone.
         """
         self._no_coarse = tuple(ik.no_coarse())
+        self._no_pairs = tuple(ik.no_pairs())
+        self._no_precond = (self._no_coarse, self._no_pairs)
         groups = getattr(self, 'coarse_groups', 0)
         free = self.full_set.nodes[:self.full_set.node_count]
-        if groups == 0 or free.shape[0] == 0:
-            self._coarse = self._r_coarse = self._no_coarse
-            return
-        groups = min(groups, int(free.shape[0]))
-        label = ik.coordinate_groups(self.model.particle_rest_q, free, groups,
-                                     self.model.particle_count)
-        sp = self.full_set.springs
-        self._coarse = tuple(ik.coarse_work(label, groups, sp[0], sp[1]))
-        if self._order is None:
-            self._r_coarse = self._coarse
-        else:
-            rs = self._r_set.springs
-            self._r_coarse = tuple(ik.coarse_work(label[self._order], groups, rs[0], rs[1]))
+        self._coarse = self._r_coarse = self._no_coarse
+        if groups > 0 and free.shape[0] > 0:
+            groups = min(groups, int(free.shape[0]))
+            label = ik.coordinate_groups(self.model.particle_rest_q, free, groups,
+                                         self.model.particle_count)
+            sp = self.full_set.springs
+            self._coarse = self._r_coarse = tuple(ik.coarse_work(label, groups, sp[0], sp[1]))
+            if self._order is not None:
+                rs = self._r_set.springs
+                self._r_coarse = tuple(ik.coarse_work(label[self._order], groups, rs[0],
+                                                      rs[1]))
+        self._set_pairs(None, self._no_pairs, self._no_pairs)   # paired at the next step
 
     def _renumbered_inputs(self, inputs: tuple) -> tuple:
         """The step's inputs in the step's node numbering (no allocation unless a control
@@ -805,7 +849,7 @@ class CompiledImplicitEuler(ImplicitEuler):
                                    self._r_volume, self._r_work, h, self._newton_count(),
                                    self.cg_tolerance, self.cg_max_iterations,
                                    self.step_relative, out, self._r_rows, self._warm_mode,
-                                   self._r_coarse)
+                                   self._step_precond(h, True))
             ik.scatter_rows(self._order, q, state_out.particle_q)
             ik.scatter_rows(self._order, qd, state_out.particle_qd)
         else:
@@ -816,7 +860,8 @@ class CompiledImplicitEuler(ImplicitEuler):
                                    self.step_relative, out,
                                    self._spring_rows if a is self.full_set else self._no_rows,
                                    self._warm_mode,
-                                   self._coarse if a is self.full_set else self._no_coarse)
+                                   self._step_precond(h, False) if a is self.full_set
+                                   else self._no_precond)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1
         stats = self.stats

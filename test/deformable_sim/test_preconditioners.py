@@ -1,7 +1,10 @@
-"""The compiled step's two-level preconditioner (``coarse_groups``): the node groups, the
-coarse (Galerkin) matrix against P^T A P formed densely, its solve, and the step with it
-against the block-Jacobi step: the same converged result, a closer one at a small budget,
-the RCM numbering to rounding, no allocation per step. No timing thresholds.
+"""The compiled step's preconditioners beyond block Jacobi: the two-level one
+(``coarse_groups``: the node groups, the coarse (Galerkin) matrix against P^T A P formed
+densely, its solve) and the strongly coupled pairs (``pair_threshold``: the pairs found,
+their 6x6 blocks' factor and solve against dense algebra), and the step with each
+against the block-Jacobi step: the same converged result, a closer one at a small budget
+or fewer iterations to the tolerance, the RCM numbering to rounding, no allocation per
+step. No timing thresholds.
 """
 import dataclasses
 import os
@@ -33,7 +36,11 @@ def _press(model, force_n=0.5, nodes=10):
 
 
 def _run(integ, model, steps, dt, ctl=None, state=None):
-    s0, s1 = (state or model.state()), model.state()
+    """The state after ``steps`` steps from ``state`` (copied: it is left as it was) or rest."""
+    s0, s1 = model.state(), model.state()
+    if state is not None:
+        s0.particle_q[:] = state.particle_q
+        s0.particle_qd[:] = state.particle_qd
     for _ in range(steps):
         integ.step(s0, s1, dt, ctl)
         s0, s1 = s1, s0
@@ -207,3 +214,138 @@ def test_two_level_step_allocates_nothing(sphere, node_order, grown_bytes):
                          [[0.2, 0.3, 0.5]] @ q[tri[0]] - [0.0, 0.0, 1e-3],
                          tangential_stiffness=200.0)
     assert grown_bytes(integ, model, control) < 1024
+
+
+# --- strongly coupled pairs -------------------------------------------------------------
+
+def _strengths(integ, h):
+    """Each spring's strength (ik.strong_pairs's formula, computed here independently)."""
+    sp = integ.springs
+    body = integ.nodes
+    coef = h * body.stiffness_damping + h * h
+    n = body.mass.shape[0]
+    diag = body.mass * (1.0 + h * body.mass_damping) + coef * body.inner_stiffness
+    for s in range(sp.si.shape[0]):
+        diag[sp.si[s]] += coef * sp.stiffness[s]
+        diag[sp.sj[s]] += coef * sp.stiffness[s]
+    assert diag.shape == (n,)
+    return np.array([coef * sp.stiffness[s] / np.sqrt(diag[sp.si[s]] * diag[sp.sj[s]])
+                     for s in range(sp.si.shape[0])])
+
+
+def test_strong_pairs_take_the_strongest_free_springs_once_per_node(liver_pressed):
+    model, _, _ = liver_pressed
+    integ = CompiledImplicitEuler(model)
+    h = 1e-3
+    sp = integ.springs
+    strength = _strengths(integ, h)
+    free = np.arange(model.particle_count)[100:]          # the first 100 nodes held
+    pairs = ik.strong_pairs(sp.si, sp.sj, sp.stiffness, integ.nodes.mass,
+                            integ.nodes.inner_stiffness, free, h, integ.nodes.mass_damping,
+                            integ.nodes.stiffness_damping, 0.3)
+    assert pairs.shape[0] > 10
+    ends = np.concatenate([sp.si[pairs], sp.sj[pairs]]).astype(np.int64)
+    assert np.unique(ends).shape[0] == ends.shape[0]        # no node in two pairs
+    assert ends.min() >= 100                                # held nodes are in none
+    assert strength[pairs].min() > 0.3
+    # The strongest spring between two free nodes is always taken.
+    ok = (sp.si >= 100) & (sp.sj >= 100)
+    assert int(np.flatnonzero(ok)[np.argmax(strength[ok])]) in pairs.tolist()
+    assert strength.max() < 1.0
+
+
+def test_pair_blocks_factor_and_solve_as_dense_algebra(liver_pressed):
+    """pairs_factor's factor L of each pair block gives L L^T = [[D_i, -B], [-B, D_j]],
+    and pairs_precondition overwrites the pairs' rows of z with that block's solution
+    (the other rows untouched) and returns the change of r . z.
+    """
+    model, ctl, state = liver_pressed
+    integ = CompiledImplicitEuler(model, pair_threshold=0.3)
+    h = 1e-3
+    a, w = integ.full_set, integ.work
+    ik._newton_system(state.particle_q, state.particle_qd.copy(), a.nodes, a.node_count,
+                      a.springs, a.spring_count, integ._body, integ._inputs(ctl),
+                      integ._volume, integ._work, h, integ._spring_rows)
+    pairs = integ._step_pairs(h, False)
+    ik.pairs_factor(a.springs, integ._work, pairs)
+    spring, factor = pairs
+    assert spring.shape[0] > 10 and np.all(np.isfinite(factor[:, 0]))
+    rng = np.random.default_rng(5)
+    r = rng.standard_normal(w.r.shape)
+    z = rng.standard_normal(w.r.shape)
+    z0 = z.copy()
+    drz = ik.pairs_precondition(a.springs, pairs, r, z)
+    sym = lambda d: np.array([[d[0], d[3], d[4]], [d[3], d[1], d[5]], [d[4], d[5], d[2]]])
+    touched = np.zeros(model.particle_count, dtype=bool)
+    for q, s in enumerate(spring):
+        i, j = int(integ.springs.si[s]), int(integ.springs.sj[s])
+        n0, n1, n2, tt, c = w.spring_blocks[s]
+        nvec = np.array([n0, n1, n2])
+        b = tt * np.eye(3) + c * np.outer(nvec, nvec)
+        block = np.block([[sym(w.diag[i]), -b], [-b, sym(w.diag[j])]])
+        low = np.zeros((6, 6))
+        low[np.tril_indices(6)] = factor[q]
+        np.fill_diagonal(low, 1.0 / np.diag(low))          # the pivots are reciprocals
+        assert np.abs(low @ low.T - block).max() <= 1e-10 * np.abs(block).max()
+        want = np.linalg.solve(block, np.concatenate([r[i], r[j]]))
+        got = np.concatenate([z[i], z[j]])
+        assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max()
+        touched[[i, j]] = True
+    assert np.array_equal(z[~touched], z0[~touched])
+    assert drz == pytest.approx(float(np.sum(r[touched] * (z[touched] - z0[touched]))),
+                                rel=1e-9)
+
+
+def test_pairs_keep_the_converged_step_and_cut_the_iterations_to_the_tolerance(
+        liver_pressed):
+    """Converged, the pairs do not change the step; at the default budget they reach the
+    PCG tolerance in fewer iterations (measured on this liver: 52 a step on average
+    without, 35 with a threshold of 0.5 and 13 pairs, over 150 pressed steps).
+    """
+    model, ctl, state = liver_pressed
+    tight = dict(newton_iterations=4, cg_tolerance=1e-10, cg_max_iterations=2000)
+    ref = _run(CompiledImplicitEuler(model, **tight), model, 1, 1e-3, ctl, state)
+    paired = _run(CompiledImplicitEuler(model, pair_threshold=0.5, **tight), model, 1, 1e-3,
+                  ctl, state)
+    move = np.abs(ref.particle_q - state.particle_q).max()
+    assert np.abs(paired.particle_q - ref.particle_q).max() <= 1e-7 * move
+    its = {}
+    for threshold in (0.0, 0.5):
+        integ = CompiledImplicitEuler(model, pair_threshold=threshold)
+        s0, s1 = _run(integ, model, 0, 1e-3, ctl, state), model.state()
+        its[threshold] = 0
+        for _ in range(10):
+            its[threshold] += integ.step(s0, s1, 1e-3, ctl).cg_iterations
+            s0, s1 = s1, s0
+    assert its[0.5] < 0.85 * its[0.0]
+
+
+def test_paired_rcm_order_steps_the_model_order_to_rounding(liver_pressed):
+    model, ctl, state = liver_pressed
+    opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40,
+                pair_threshold=0.3)
+    rcm = CompiledImplicitEuler(model, node_order='rcm', **opts)
+    plain = CompiledImplicitEuler(model, node_order='model', **opts)
+    sa = _run(rcm, model, 5, 1e-3, ctl, state)
+    sb = _run(plain, model, 5, 1e-3, ctl, state)
+    assert rcm._r_pairs[0].shape == plain._pairs[0].shape and plain._pairs[0].shape[0] > 10
+    move = np.abs(sb.particle_q - state.particle_q).max()
+    assert np.abs(sa.particle_q - sb.particle_q).max() <= 1e-9 * move
+    assert rcm.stats.cg_iterations == plain.stats.cg_iterations
+
+
+def test_pair_threshold_option_round_trips_and_refuses_bad_values(sphere):
+    model = build_model(sphere, material=Material.tissue())
+    integ = CompiledImplicitEuler(model, pair_threshold=0.4)
+    assert integ.options()['pair_threshold'] == 0.4
+    assert integ.with_model(model).options()['pair_threshold'] == 0.4
+    assert CompiledImplicitEuler(model).options()['pair_threshold'] == 0.0
+    for bad in (-0.1, 1.5, float('nan')):
+        with pytest.raises(ValueError, match='pair_threshold'):
+            CompiledImplicitEuler(model, pair_threshold=bad)
+
+
+def test_paired_step_allocates_nothing_once_paired(liver_pressed, grown_bytes):
+    model, ctl, _ = liver_pressed
+    integ = CompiledImplicitEuler(model, pair_threshold=0.3, coarse_groups=4)
+    assert grown_bytes(integ, model, ctl) < 1024
