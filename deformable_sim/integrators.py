@@ -610,7 +610,20 @@ class CompiledImplicitEuler(ImplicitEuler):
             the 12,602-node armadillo at 1/300 s (60 steps): 2 x 8 without groups
             8.75 / 8.93 ms, 1.96 %; with 64 groups 10.8 / 11.2 ms, 0.98 %; 2 x 20 without
             16.5 / 17.1 ms, 0.60 %. Not the default: the cheaper budget it allows is
-            measured on these meshes only.
+            measured on these meshes only. (Measured before the pairs below.)
+        pair_threshold: springs whose strength at rest (their axial block over the
+            geometric mean of their nodes' diagonals, in [0, 1); :func:`~deformable_sim.
+            implicit_kernels.strong_pairs`) is above this pair their two nodes, greedily,
+            and the preconditioner solves each pair's 6x6 block instead of two 3x3 ones
+            (found again when dt changes; 0: none). Where a short spring joins two light
+            nodes block Jacobi stalls on it: on the 2,194-node liver at dt 1 ms, 58 % of
+            the PCG residual sat on one such node after 11 iterations. Measured
+            2026-12-17 (press, default budget, 60 steps, mean PCG iterations per step and
+            median step time): the liver at 1 ms 56.6 -> 39.7 iterations, 3.91 ->
+            2.93 ms (13 pairs at the default 0.5; 95 pairs at 0.4: 37.6, 2.91 ms); at
+            1/300 s 56.5 -> 39.5, 3.58 -> 2.72 ms; the coarse 139-node liver 17.0 ->
+            13.3; the armadillo (184 pairs, capped at 2 x 50 either way), the irregular
+            642-node sphere and a 10,242-node icosphere (no pairs) unchanged.
     """
 
     kind = IntegratorKind.COMPILED_IMPLICIT_EULER
@@ -671,7 +684,7 @@ class CompiledImplicitEuler(ImplicitEuler):
     def __init__(self, model: Model, *, newton_iterations: int = 2, cg_tolerance: float = 1e-3,
                  cg_max_iterations: int = 50, step_relative: bool = True,
                  warm_start: str = 'correction', node_order: str = 'auto',
-                 coarse_groups: int = 0, pair_threshold: float = 0.0):
+                 coarse_groups: int = 0, pair_threshold: float = 0.5):
         self.step_relative = bool(step_relative)
         self._set_warm_start(warm_start)
         super().__init__(model, newton_iterations=newton_iterations, cg_tolerance=cg_tolerance,

@@ -56,7 +56,8 @@ def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed):
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
     opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40)
-    a = CompiledImplicitEuler(model, step_relative=False, **opts)
+    a = CompiledImplicitEuler(model, step_relative=False, pair_threshold=0.0,  # block Jacobi
+                              **opts)
     b = ImplicitEuler(model, **opts)
     sa, sb = _run(a, model, 20, 1e-3, ctl), _run(b, model, 20, 1e-3, ctl)
     disp = np.abs(sb.particle_q - model.particle_rest_q).max()

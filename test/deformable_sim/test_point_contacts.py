@@ -140,7 +140,8 @@ def test_one_step_solves_the_contact_at_its_end_configuration(model, integrator)
 def test_compiled_and_launch_integrators_agree_with_a_contact(model):
     control = _top_contact(model, k=2000.0, depth=0.002, hold=(0.05, 0.0, 0.0), k_t=500.0)
     runs = []
-    for integ in (CompiledImplicitEuler(model, step_relative=False, node_order='rcm'),
+    for integ in (CompiledImplicitEuler(model, step_relative=False, node_order='rcm',
+                                        pair_threshold=0.0),           # block Jacobi
                   ImplicitEuler(model, newton_iterations=2, cg_tolerance=1e-3,
                                 cg_max_iterations=50)):
         s = State(model.particle_rest_q.copy(), np.zeros((model.particle_count, 3)))

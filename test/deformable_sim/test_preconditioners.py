@@ -163,7 +163,8 @@ def test_two_level_step_converges_to_the_block_jacobi_step_and_is_closer_on_a_bu
     assert np.abs(two.particle_q - ref.particle_q).max() <= 1e-7 * move
     err = {}
     for groups in (0, 16):
-        integ = CompiledImplicitEuler(model, cg_max_iterations=4, coarse_groups=groups)
+        integ = CompiledImplicitEuler(model, cg_max_iterations=4, coarse_groups=groups,
+                                      pair_threshold=0.0)
         out = _run(integ, model, 1, 1e-3, ctl, state)
         assert integ.stats.cg_iterations == 8
         err[groups] = np.sqrt(np.mean((out.particle_qd - ref.particle_qd) ** 2))
@@ -339,7 +340,7 @@ def test_pair_threshold_option_round_trips_and_refuses_bad_values(sphere):
     integ = CompiledImplicitEuler(model, pair_threshold=0.4)
     assert integ.options()['pair_threshold'] == 0.4
     assert integ.with_model(model).options()['pair_threshold'] == 0.4
-    assert CompiledImplicitEuler(model).options()['pair_threshold'] == 0.0
+    assert CompiledImplicitEuler(model).options()['pair_threshold'] == 0.5     # default
     for bad in (-0.1, 1.5, float('nan')):
         with pytest.raises(ValueError, match='pair_threshold'):
             CompiledImplicitEuler(model, pair_threshold=bad)
