@@ -90,7 +90,7 @@ def test_coarse_matrix_is_the_galerkin_product_of_the_newton_system(sphere):
                      800.0, [[0.2, 0.3, 0.5] @ q[tri[0]], [0.4, 0.4, 0.2] @ q[tri[1]]],
                      tangential_stiffness=300.0)
     inputs = integ._inputs(ctl)
-    a, w, h = integ.full_set, integ.work, 1e-3
+    a, h = integ.full_set, 1e-3
     ik._newton_system(s.particle_q, s.particle_qd, a.nodes, a.node_count, a.springs,
                       a.spring_count, integ._body, inputs, integ._volume, integ._work, h,
                       integ._spring_rows)
