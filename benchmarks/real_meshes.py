@@ -12,7 +12,10 @@ cheapest budget measured within 1 % on the smooth liver at dt 1 ms (2 x 7 with t
 last step's velocity change as the first solve's start, ``warm_start``), two
 budgets with the two-level preconditioner (``coarse_groups``: 2 x 5 with 16 node
 groups, measured 0.68 % off on that liver, and 2 x 8 with 64 groups, 0.98 % on the
-armadillo), the
+armadillo), one Newton iteration of 10 two-level PCG iterations with 8 groups
+(measured 0.91 % off on that liver: below the 1.09 % of an exactly solved single
+Newton iteration, because the truncated solve's error partly cancels the
+linearisation's, so its margin to 1 % is thin), the
 previous node setting (ImplicitEuler, 1 Newton, tolerance 1e-3) and the previous
 library default (PrefactoredImplicitEuler, tolerance 1e-4). Step times on a
 shared machine are noisy: the min is what a quiet core gives, the median what
@@ -89,6 +92,9 @@ def _integrators(model, dt):
            ('Compiled 2x8 two-level (64 groups), velocity-change warm start',
             CompiledImplicitEuler(model, cg_max_iterations=8, warm_start='velocity_change',
                                   coarse_groups=64)),
+           ('Compiled 1x10 two-level (8 groups), velocity-change warm start',
+            CompiledImplicitEuler(model, newton_iterations=1, cg_max_iterations=10,
+                                  warm_start='velocity_change', coarse_groups=8)),
            ('ImplicitEuler 1x tol 1e-3 (old node)', ImplicitEuler(model, cg_tolerance=1e-3))]
     if model.particle_count <= LARGE:
         out.append(('Prefactored 1x tol 1e-4 (old library default)',
@@ -315,25 +321,33 @@ TARGETS = {'liver-smooth': (1e-3, 0.01), 'armadillo': (1 / 300, 0.01),
 
 def _targets(results: list) -> str:
     """Per target mesh and scheme C: the default integrator's min / median step against the
-    budget, and its error against the 1 % bound.
+    budget and its error against the bound, and the fastest setting (by median) within the
+    error bound.
     """
     rows = []
     for entry in results:
         goal = TARGETS.get(entry['mesh'])
         if goal is None or entry['scheme'] != Scheme.C.value:
             continue
-        r = entry['integrators'][0]
-        rows.append([entry['mesh'], entry['nodes'], f"{entry['rate_hz']:g}", goal[0] * 1e3,
-                     r['step_min_s'] * 1e3, r['step_median_s'] * 1e3,
-                     100 * r['error_rel_peak'],
-                     'yes' if r['step_median_s'] < goal[0] and r['error_rel_peak'] < goal[1]
-                     else ('min only' if r['step_min_s'] < goal[0]
-                           and r['error_rel_peak'] < goal[1] else 'no')])
+        within = [r for r in entry['integrators'] if r['error_rel_peak'] < goal[1]]
+        best = min(within, key=lambda r: r['step_median_s']) if within else None
+        for which, r in (('default', entry['integrators'][0]), ('fastest within the bound', best)):
+            if r is None:
+                rows.append([entry['mesh'], entry['nodes'], f"{entry['rate_hz']:g}",
+                             goal[0] * 1e3, which, 'none within the bound', '', '', '', 'no'])
+                continue
+            met = ('yes' if r['step_median_s'] < goal[0] and r['error_rel_peak'] < goal[1]
+                   else ('min only' if r['step_min_s'] < goal[0]
+                         and r['error_rel_peak'] < goal[1] else 'no'))
+            rows.append([entry['mesh'], entry['nodes'], f"{entry['rate_hz']:g}", goal[0] * 1e3,
+                         which, r['integrator'], r['step_min_s'] * 1e3,
+                         r['step_median_s'] * 1e3, 100 * r['error_rel_peak'], met])
     if not rows:
         return ''
-    return ('## Targets (scheme C, default integrator)\n\n'
-            + md_table(['mesh', 'nodes', 'rate [Hz]', 'budget [ms]', 'step min [ms]',
-                        'step median [ms]', 'error [% of peak]', 'met'], rows))
+    return ('## Targets (scheme C)\n\n'
+            + md_table(['mesh', 'nodes', 'rate [Hz]', 'budget [ms]', 'row', 'integrator',
+                        'step min [ms]', 'step median [ms]', 'error [% of peak]', 'met'],
+                       rows))
 
 
 def _json_partial(bo: BenchmarkOutput) -> None:
