@@ -30,15 +30,6 @@ def liver_model():
         return build_model(mesh, material=Material.tissue())
 
 
-def _press(model, force_n=0.5, nodes=10):
-    top = int(np.argmax(model.particle_rest_q[:, 2]))
-    near = np.argsort(np.linalg.norm(model.particle_rest_q - model.particle_rest_q[top],
-                                     axis=1))[:nodes]
-    ctl = model.control()
-    ctl.set_force(near, (0.0, 0.0, -force_n / nodes))
-    return ctl
-
-
 def _run(integ, model, steps, dt, ctl=None):
     s0, s1 = model.state(), model.state()
     for _ in range(steps):
@@ -48,11 +39,11 @@ def _run(integ, model, steps, dt, ctl=None):
 
 
 @pytest.mark.parametrize('bulk, fixed', [(0.0, None), (2e4, None), (0.0, [0, 1, 2])])
-def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed):
+def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed, press):
     """Same settings, same iterates: the fused force terms and PCG are ImplicitEuler's."""
     mat = Material.tissue(bulk_modulus_pa=bulk)
     model = build_model(sphere, material=mat, fixed_nodes=fixed)
-    ctl = _press(model)
+    ctl = press(model)
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
     opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40)
@@ -71,26 +62,26 @@ def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed):
         assert np.all(sa.particle_q[fixed] == model.particle_rest_q[fixed])
 
 
-def _pressed_case(sphere):
+def _pressed_case(sphere, press):
     """(model, control, integrator, state) after 5 pressed steps of 1 ms: fixed nodes, an
     attachment and the volume term, the cases the kernel's product and build must cover.
     """
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
                         fixed_nodes=[0, 1, 2])
-    ctl = _press(model)
+    ctl = press(model)
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
     integ = CompiledImplicitEuler(model)
     return model, ctl, integ, _run(integ, model, 5, 1e-3, ctl)
 
 
-def test_laplacian_product_equals_the_block_product(sphere):
+def test_laplacian_product_equals_the_block_product(sphere, press):
     """The step's product (one block per spring, p . A p summed in its passes) is sym_matvec's
     on the diagonal blocks of the same Newton system, with fixed nodes, an attachment, a
     point contact and the volume term.
     """
     from deformable_sim import implicit_kernels as ik
-    model, ctl, integ, s = _pressed_case(sphere)
+    model, ctl, integ, s = _pressed_case(sphere, press)
     a, w, h = integ.full_set, integ.work, 1e-3
     tri = model.tri_indices[:1]
     ctl = dataclasses.replace(ctl)
@@ -130,10 +121,10 @@ def test_free_fall_is_backward_euler_exactly(sphere):
 
 
 @pytest.mark.skipif(not os.path.exists(LIVER), reason='test/data/meshes/liver-smooth.obj absent')
-def test_liver_converges_to_the_reference_and_defaults_stay_within_one_percent(liver_model):
+def test_liver_converges_to_the_reference_and_defaults_stay_within_one_percent(liver_model, press):
     model = liver_model
     dt, steps = 1e-3, 30
-    ctl = _press(model)
+    ctl = press(model)
     ref = _run(ImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-10,
                              cg_max_iterations=20000), model, steps, dt, ctl)
     peak = np.abs(ref.particle_q - model.particle_rest_q).max()
@@ -146,13 +137,13 @@ def test_liver_converges_to_the_reference_and_defaults_stay_within_one_percent(l
     assert rms < 0.01 * peak
 
 
-def test_work_per_step_is_bounded_and_counted(sphere):
+def test_work_per_step_is_bounded_and_counted(sphere, press):
     model = build_model(sphere, material=Material.tissue())
     integ = CompiledImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-12,
                                   cg_max_iterations=4)
     with warnings.catch_warnings():
         warnings.simplefilter('error')          # the cap is the budget: no warning
-        _run(integ, model, 5, 1e-2, _press(model))
+        _run(integ, model, 5, 1e-2, press(model))
     assert integ.stats.newton_iterations <= 3
     assert integ.stats.cg_iterations <= 12
     assert integ.stats.cg_capped >= 1 and integ.capped_steps >= 1
@@ -161,10 +152,10 @@ def test_work_per_step_is_bounded_and_counted(sphere):
 @pytest.mark.parametrize('warm_start, node_order, contact', [
     ('correction', 'auto', False), ('velocity_change', 'rcm', False), ('correction', 'rcm', True),
     ('correction', 'model', True)])
-def test_no_allocation_per_step(sphere, warm_start, node_order, contact, grown_bytes):
+def test_no_allocation_per_step(sphere, warm_start, node_order, contact, grown_bytes, press):
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=1e4))
     integ = CompiledImplicitEuler(model, warm_start=warm_start, node_order=node_order)
-    control = _press(model)
+    control = press(model)
     if contact:                          # a point contact on top of the attachment
         q = model.particle_rest_q
         tri = model.tri_indices[:1]
@@ -214,9 +205,9 @@ def test_prefactored_contact_without_refactoring_equals_a_refactor(sphere):
     assert np.abs(a.particle_q - b.particle_q).max() < 1e-8 * disp
 
 
-def test_step_relative_stops_later_solves_sooner_at_the_same_solution(sphere):
+def test_step_relative_stops_later_solves_sooner_at_the_same_solution(sphere, press):
     model = build_model(sphere, material=Material.tissue())
-    ctl = _press(model)
+    ctl = press(model)
     runs = {}
     for rel in (True, False):
         integ = CompiledImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-5,
@@ -232,12 +223,12 @@ def test_step_relative_stops_later_solves_sooner_at_the_same_solution(sphere):
     assert np.abs(runs[True][0] - runs[False][0]).max() < 1e-3 * disp
 
 
-def test_grouped_spring_rows_build_the_flat_loops_system(sphere):
+def test_grouped_spring_rows_build_the_flat_loops_system(sphere, press):
     """The build's row loop (springs grouped by first node) gives the flat loop's system to
     rounding, with fixed nodes, an attachment and the volume term.
     """
     from deformable_sim import implicit_kernels as ik
-    model, ctl, integ, s = _pressed_case(sphere)
+    model, ctl, integ, s = _pressed_case(sphere, press)
     a, w, h = integ.full_set, integ.work, 1e-3
     inputs = integ._inputs(ctl)
     built = {}
@@ -257,9 +248,9 @@ def test_grouped_spring_rows_build_the_flat_loops_system(sphere):
         ik.spring_rows(np.array([2, 1, 0]), 3)
 
 
-def test_velocity_change_warm_start_reaches_the_same_solution_in_fewer_iterations(sphere):
+def test_velocity_change_warm_start_reaches_the_same_solution_in_fewer_iterations(sphere, press):
     model = build_model(sphere, material=Material.tissue())
-    ctl = _press(model)
+    ctl = press(model)
     runs = {}
     for warm in ('correction', 'velocity_change'):
         tight = CompiledImplicitEuler(model, newton_iterations=3, cg_tolerance=1e-10,
@@ -282,13 +273,13 @@ def test_velocity_change_warm_start_reaches_the_same_solution_in_fewer_iteration
 
 
 @pytest.mark.parametrize('force_all', [False, True])
-def test_rcm_node_order_steps_the_model_order_to_rounding(sphere, force_all):
+def test_rcm_node_order_steps_the_model_order_to_rounding(sphere, force_all, press):
     """The step in its own (reverse Cuthill-McKee) node numbering gives the model-order step:
     fixed nodes, a press (listed rows or every row), two attachments and the volume term.
     """
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
                         fixed_nodes=[0, 1, 2])
-    ctl = _press(model)
+    ctl = press(model)
     if force_all:
         ctl.set_force(np.arange(model.particle_count), (0.0, 0.0, -0.01))
     order = np.argsort(model.particle_rest_q[:, 2])

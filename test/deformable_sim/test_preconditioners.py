@@ -26,15 +26,6 @@ def sphere():
     return shapes.irregular_sphere(2, 0.05)
 
 
-def _press(model, force_n=0.5, nodes=10):
-    top = int(np.argmax(model.particle_rest_q[:, 2]))
-    near = np.argsort(np.linalg.norm(model.particle_rest_q - model.particle_rest_q[top],
-                                     axis=1))[:nodes]
-    ctl = model.control()
-    ctl.set_force(near, (0.0, 0.0, -force_n / nodes))
-    return ctl
-
-
 def _run(integ, model, steps, dt, ctl=None, state=None):
     """The state after ``steps`` steps from ``state`` (copied: it is left as it was) or rest."""
     s0, s1 = model.state(), model.state()
@@ -68,14 +59,14 @@ def test_groups_split_the_free_nodes_evenly_and_leave_fixed_nodes_out(sphere):
             ik.coordinate_groups(model.particle_rest_q, free, bad, model.particle_count)
 
 
-def test_coarse_matrix_is_the_galerkin_product_of_the_newton_system(sphere):
+def test_coarse_matrix_is_the_galerkin_product_of_the_newton_system(sphere, press):
     """coarse_assemble's factor L gives L L^T = P^T A P, with A the step's own product
     applied column by column: fixed nodes, an attachment, two point contacts (one whose
     triangle spans groups) and the volume term.
     """
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
                         fixed_nodes=[0, 1, 2])
-    ctl = _press(model)
+    ctl = press(model)
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
     integ = CompiledImplicitEuler(model, coarse_groups=6)
@@ -137,12 +128,12 @@ def test_coarse_solve_inverts_the_factor_and_adds_nothing_after_a_failed_factori
 
 
 @pytest.fixture(scope='module')
-def liver_pressed():
+def liver_pressed(press):
     """(model, control, state): the test liver pressed for 60 steps of 1 ms."""
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', UserWarning)       # not star-shaped: local centres
         model = build_model(load_mesh(LIVER, scale=0.01), material=Material.tissue())
-    ctl = _press(model)
+    ctl = press(model)
     state = _run(CompiledImplicitEuler(model), model, 60, 1e-3, ctl)
     return model, ctl, state
 
@@ -173,20 +164,6 @@ def test_two_level_step_converges_to_the_block_jacobi_step_and_is_closer_on_a_bu
     assert err[16] < 0.8 * err[0]
 
 
-def test_two_level_rcm_order_steps_the_model_order_to_rounding(sphere):
-    model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
-                        fixed_nodes=[0, 1, 2])
-    ctl = _press(model)
-    opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40, coarse_groups=5)
-    rcm = CompiledImplicitEuler(model, node_order='rcm', **opts)
-    plain = CompiledImplicitEuler(model, node_order='model', **opts)
-    sa, sb = _run(rcm, model, 20, 1e-3, ctl), _run(plain, model, 20, 1e-3, ctl)
-    disp = np.abs(sb.particle_q - model.particle_rest_q).max()
-    assert disp > 1e-5
-    assert np.abs(sa.particle_q - sb.particle_q).max() <= 1e-9 * disp
-    assert rcm.stats.cg_iterations == plain.stats.cg_iterations
-
-
 def test_coarse_groups_option_round_trips_and_refuses_bad_values(sphere):
     model = build_model(sphere, material=Material.tissue())
     integ = CompiledImplicitEuler(model, coarse_groups=8)
@@ -205,10 +182,10 @@ def test_coarse_groups_option_round_trips_and_refuses_bad_values(sphere):
 
 
 @pytest.mark.parametrize('node_order', ['model', 'rcm'])
-def test_two_level_step_allocates_nothing(sphere, node_order, grown_bytes):
+def test_two_level_step_allocates_nothing(sphere, node_order, grown_bytes, press):
     model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=1e4))
     integ = CompiledImplicitEuler(model, node_order=node_order, coarse_groups=8)
-    control = _press(model)
+    control = press(model)
     q = model.particle_rest_q
     tri = model.tri_indices[:1]
     control.set_contacts(tri, [[0.2, 0.3, 0.5]], [[0.0, 0.0, 1.0]], 800.0,
@@ -321,16 +298,31 @@ def test_pairs_keep_the_converged_step_and_cut_the_iterations_to_the_tolerance(
     assert its[0.5] < 0.85 * its[0.0]
 
 
-def test_paired_rcm_order_steps_the_model_order_to_rounding(liver_pressed):
-    model, ctl, state = liver_pressed
-    opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40,
-                pair_threshold=0.3)
+@pytest.mark.parametrize('case', ['two_level', 'paired'])
+def test_preconditioned_rcm_order_steps_the_model_order_to_rounding(case, sphere, press,
+                                                                     liver_pressed):
+    """The step in its own (RCM) numbering with coarse groups (on a sphere with fixed
+    nodes and the volume term) or pairs (on the pressed liver) gives the model order's.
+    """
+    opts = dict(newton_iterations=2, cg_tolerance=1e-6, cg_max_iterations=40)
+    if case == 'two_level':
+        model = build_model(sphere, material=Material.tissue(bulk_modulus_pa=2e4),
+                            fixed_nodes=[0, 1, 2])
+        ctl, state, steps = press(model), model.state(), 20
+        opts.update(coarse_groups=5, pair_threshold=0.0)
+    else:
+        model, ctl, state = liver_pressed
+        steps = 5
+        opts.update(pair_threshold=0.3)
     rcm = CompiledImplicitEuler(model, node_order='rcm', **opts)
     plain = CompiledImplicitEuler(model, node_order='model', **opts)
-    sa = _run(rcm, model, 5, 1e-3, ctl, state)
-    sb = _run(plain, model, 5, 1e-3, ctl, state)
-    assert rcm._r_pairs[0].shape == plain._pairs[0].shape and plain._pairs[0].shape[0] > 10
+    sa = _run(rcm, model, steps, 1e-3, ctl, state)
+    sb = _run(plain, model, steps, 1e-3, ctl, state)
+    if case == 'paired':
+        assert rcm._r_pairs[0].shape == plain._pairs[0].shape
+        assert plain._pairs[0].shape[0] > 10
     move = np.abs(sb.particle_q - state.particle_q).max()
+    assert move > 1e-5
     assert np.abs(sa.particle_q - sb.particle_q).max() <= 1e-9 * move
     assert rcm.stats.cg_iterations == plain.stats.cg_iterations
 
