@@ -609,8 +609,14 @@ class CompiledImplicitEuler(ImplicitEuler):
             1.33 / 1.41 ms, 0.68 % off; 2 x 4 with 16 groups 1.21 / 1.26 ms, 1.17 %. On
             the 12,602-node armadillo at 1/300 s (60 steps): 2 x 8 without groups
             8.75 / 8.93 ms, 1.96 %; with 64 groups 10.8 / 11.2 ms, 0.98 %; 2 x 20 without
-            16.5 / 17.1 ms, 0.60 %. Not the default: the cheaper budget it allows is
-            measured on these meshes only. (Measured before the pairs below.)
+            16.5 / 17.1 ms, 0.60 %. (Measured before the pairs below.) With the pairs
+            (``benchmarks real_meshes --mesh liver-smooth --scheme C``, 2026-12-17):
+            ``newton_iterations=1, cg_max_iterations=10, coarse_groups=8,
+            warm_start='velocity_change'`` steps the liver at 1 ms in 0.86 / 0.89 ms,
+            0.91 % off: the issue's target (under 1 ms within 1 %), with a thin margin,
+            since an exactly solved single Newton iteration is 1.09 % off and the
+            truncated solve's error partly cancels that. Not the default: the cheaper
+            budget it allows is measured on these meshes only.
         pair_threshold: springs whose strength at rest (their axial block over the
             geometric mean of their nodes' diagonals, in [0, 1); :func:`~deformable_sim.
             implicit_kernels.strong_pairs`) is above this pair their two nodes, greedily,
