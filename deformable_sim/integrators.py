@@ -621,7 +621,8 @@ class CompiledImplicitEuler(ImplicitEuler):
             geometric mean of their nodes' diagonals, in [0, 1); :func:`~deformable_sim.
             implicit_kernels.strong_pairs`) is above this pair their two nodes, greedily,
             and the preconditioner solves each pair's 6x6 block instead of two 3x3 ones
-            (found again when dt changes; 0: none). Where a short spring joins two light
+            (found at the first step's dt, again when dt leaves ``PAIR_RESTEP`` of it;
+            0: none). Where a short spring joins two light
             nodes block Jacobi stalls on it: on the 2,194-node liver at dt 1 ms, 58 % of
             the PCG residual sat on one such node after 11 iterations. Measured
             2026-12-17 (press, default budget, 60 steps, mean PCG iterations per step and
@@ -768,16 +769,22 @@ class CompiledImplicitEuler(ImplicitEuler):
         self._step_pairs(h, renumbered)
         return self._r_precond if renumbered else self._precond
 
+    #: The pairs are found again when a step's h leaves [h_p / PAIR_RESTEP, h_p PAIR_RESTEP]
+    #: around the h_p they were found at: steps timed by pose stamps vary h by up to 8x
+    #: (step_clock: [0.25, 2] / rate) and must not re-pair (allocate) at every step.
+    PAIR_RESTEP = 4.0
+
     def _step_pairs(self, h: float, renumbered: bool) -> tuple:
         """The preconditioner's node pairs (``pair_threshold``) for a full-set step of h [s]
-        in the model's or the step's own (RCM) numbering; found again when h changes (an
-        allocation then, not per step).
+        in the model's or the step's own (RCM) numbering; found again when h leaves
+        ``PAIR_RESTEP`` of the h they were found at (an allocation then, not per step).
         """
         if self.pair_threshold <= 0.0:
             if self._pairs_h is not None:
                 self._set_pairs(None, self._no_pairs, self._no_pairs)
             return self._no_pairs
-        if self._pairs_h != h:
+        hp = self._pairs_h
+        if hp is None or not hp / self.PAIR_RESTEP <= h <= hp * self.PAIR_RESTEP:
             found = {}
             for label in (('model', 'rcm') if self._order is not None else ('model',)):
                 if label == 'rcm':

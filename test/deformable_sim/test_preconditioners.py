@@ -342,3 +342,21 @@ def test_paired_step_allocates_nothing_once_paired(liver_pressed, grown_bytes):
     model, ctl, _ = liver_pressed
     integ = CompiledImplicitEuler(model, pair_threshold=0.3, coarse_groups=4)
     assert grown_bytes(integ, model, ctl) < 1024
+
+
+def test_pairs_are_not_found_again_while_the_step_varies_within_the_restep_band(
+        liver_pressed, traced_peak):
+    """Pose-stamped steps vary dt at every step: the pairs found at the first dt serve while
+    dt stays within PAIR_RESTEP of it (no allocation), and are found again beyond.
+    """
+    model, ctl, state = liver_pressed
+    integ = CompiledImplicitEuler(model)
+    s0, s1 = model.state(), model.state()
+    integ.step(s0, s1, 1e-3, ctl)
+    found = integ._pairs
+    dts = iter(np.tile([1e-3, 0.3e-3, 1.9e-3, 0.26e-3, 3.9e-3], 20).tolist())
+    one_array = model.particle_count * 3 * 8          # finding pairs allocates several
+    assert traced_peak(lambda: integ.step(s0, s1, next(dts), ctl), 50) < one_array / 8
+    assert integ._pairs is found and integ._pairs_h == 1e-3
+    integ.step(s0, s1, 5e-3, ctl)
+    assert integ._pairs is not found and integ._pairs_h == 5e-3
