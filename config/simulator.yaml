@@ -55,8 +55,12 @@ simulator:
     newton_iterations: 2
     # (read-only) compiled_implicit_euler: PCG iterations per Newton iteration at most (a bound on its work per step) [1, 10000]
     cg_max_iterations: 50
-    # (read-only) compiled_implicit_euler / compiled_bdf2: node groups of the two-level PCG preconditioner (0: block Jacobi alone; on the 2,194-node liver at 1 ms, 16 groups with cg_max_iterations 5 are 0.68 % off the converged step against 0.97 % for 7 block-Jacobi iterations, at about the same time: benchmarks real_meshes) [0, 64]
+    # (read-only) compiled_implicit_euler / compiled_bdf2: node groups of the two-level PCG preconditioner (0: block Jacobi alone; on the 2,194-node liver at 1 kHz, 8 groups with newton_iterations 1, cg_max_iterations 10 and warm_start velocity_change step in 0.89 ms, 0.91 % off the converged step: benchmarks real_meshes) [0, 64]
     coarse_groups: 0
+    # (read-only) compiled_implicit_euler / compiled_bdf2: springs stronger than this at rest (their axial stiffness over their nodes' diagonals) have their two nodes solved together in the preconditioner (0: none; on the liver at the default budget 57 -> 40 PCG iterations a step) [0.0, 1.0]
+    pair_threshold: 0.5
+    # (read-only) compiled_implicit_euler / compiled_bdf2: where the first Newton solve starts (correction: the last step's last correction; velocity_change: the last step's whole velocity change, fewer iterations at a small budget on real meshes: benchmarks real_meshes): correction, velocity_change
+    warm_start: correction
     # (live) relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
     cg_tolerance: 0.001
     # (live) simulation steps per second (dt = 1 / rate_hz) [1.0, 5000.0]

@@ -129,6 +129,13 @@ class ContactModelStiffness(enum.Enum):
         return None if self is ContactModelStiffness.ONE_STEP else math.inf
 
 
+class WarmStart(enum.Enum):
+    """The compiled integrators' first-solve starts (their ``warm_start``)."""
+
+    CORRECTION = 'correction'
+    VELOCITY_CHANGE = 'velocity_change'
+
+
 class NodeIntegrator(enum.Enum):
     """The integrators the node offers (values: names :func:`make_integrator` takes)."""
 
@@ -184,10 +191,20 @@ PARAMETERS = {
                                hi=10_000),
     'coarse_groups': Param(0, 'compiled_implicit_euler / compiled_bdf2: node groups of the '
                            'two-level PCG preconditioner (0: block Jacobi alone; on the '
-                           '2,194-node liver at 1 ms, 16 groups with cg_max_iterations 5 are '
-                           '0.68 % off the converged step against 0.97 % for 7 block-Jacobi '
-                           'iterations, at about the same time: benchmarks real_meshes)',
+                           '2,194-node liver at 1 kHz, 8 groups with newton_iterations 1, '
+                           'cg_max_iterations 10 and warm_start velocity_change step in '
+                           '0.89 ms, 0.91 % off the converged step: benchmarks real_meshes)',
                            lo=0, hi=64),
+    'pair_threshold': Param(0.5, 'compiled_implicit_euler / compiled_bdf2: springs stronger '
+                            "than this at rest (their axial stiffness over their nodes' "
+                            'diagonals) have their two nodes solved together in the '
+                            'preconditioner (0: none; on the liver at the default budget '
+                            '57 -> 40 PCG iterations a step)', lo=0.0, hi=1.0),
+    'warm_start': Param('correction', 'compiled_implicit_euler / compiled_bdf2: where the '
+                        "first Newton solve starts (correction: the last step's last "
+                        "correction; velocity_change: the last step's whole velocity "
+                        'change, fewer iterations at a small budget on real meshes: '
+                        'benchmarks real_meshes)', choices=WarmStart),
     'cg_tolerance': Param(1e-3, 'relative CG residual of the implicit solve (tighter buys no '
                           'accuracy: benchmarks work_precision)', live=True, lo=1e-12, hi=0.1),
     'rate_hz': Param(300.0, 'simulation steps per second (dt = 1 / rate_hz)', live=True,
@@ -396,7 +413,8 @@ def integrator_options_from(p: dict) -> dict:
     if kind in (NodeIntegrator.COMPILED_IMPLICIT_EULER, NodeIntegrator.COMPILED_BDF2):
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance'],
                 'cg_max_iterations': p['cg_max_iterations'],
-                'coarse_groups': p['coarse_groups']}
+                'coarse_groups': p['coarse_groups'], 'pair_threshold': p['pair_threshold'],
+                'warm_start': WarmStart(p['warm_start']).value}
     if kind is NodeIntegrator.IMPLICIT_EULER:
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance']}
     return {'max_substeps': p['max_substeps']}

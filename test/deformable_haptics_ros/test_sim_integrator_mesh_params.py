@@ -35,7 +35,8 @@ def test_defaults_are_the_compiled_integrator_with_bounded_work():
 def test_integrator_options_per_kind():
     p = _params(cg_max_iterations=7, newton_iterations=3, cg_tolerance=1e-4)
     assert integrator_options_from(p) == {'newton_iterations': 3, 'cg_tolerance': 1e-4,
-                                          'cg_max_iterations': 7, 'coarse_groups': 0}
+                                          'cg_max_iterations': 7, 'coarse_groups': 0,
+                                          'pair_threshold': 0.5, 'warm_start': 'correction'}
     p['integrator'] = 'implicit_euler'
     assert integrator_options_from(p) == {'newton_iterations': 3, 'cg_tolerance': 1e-4}
     scene = scene_from(_params(integrator='implicit_euler', subdivisions=1))
@@ -44,13 +45,17 @@ def test_integrator_options_per_kind():
 
 def test_compiled_bdf2_is_offered_with_the_compiled_options():
     p = _params(integrator='compiled_bdf2', subdivisions=1, cg_max_iterations=9,
-                coarse_groups=4)
+                coarse_groups=4, pair_threshold=0.3, warm_start='velocity_change')
     assert integrator_options_from(p) == {'newton_iterations': 2, 'cg_tolerance': 1e-3,
-                                          'cg_max_iterations': 9, 'coarse_groups': 4}
+                                          'cg_max_iterations': 9, 'coarse_groups': 4,
+                                          'pair_threshold': 0.3,
+                                          'warm_start': 'velocity_change'}
     scene = scene_from(p)
     assert type(scene.sim.integrator) is CompiledBDF2
     assert scene.sim.integrator.cg_max_iterations == 9
-    assert scene.sim.integrator.coarse_groups == 4
+    options = scene.sim.integrator.options()
+    assert (options['coarse_groups'], options['pair_threshold'], options['warm_start']) == (
+        4, 0.3, 'velocity_change')
     for _ in range(3):
         scene.step(np.zeros(3), None, 1.0 / 300.0)
     assert scene.sim.integrator.last_scheme == 'bdf2'
