@@ -23,6 +23,11 @@ here. The row-list vector operations and the smoothing sweeps also serve the
 prefactored preconditioner (:mod:`deformable_sim.prefactored`). Bundles are
 passed as plain tuples (see :mod:`deformable_sim.kernels`).
 
+The fused step's preconditioner is block Jacobi on the 3x3 node blocks, with two
+optional parts that keep it symmetric positive definite: strongly coupled node pairs
+solved as 6x6 blocks (:class:`PairWork`) and a coarse correction on groups of nodes
+(:class:`CoarseWork`, two-level).
+
 Each formula (a spring's block, the 3x3 symmetric inverse, a node's force, ...) is
 written once, as a small compiled helper that takes scalars or single arrays and
 returns a tuple; LLVM inlines it. A bundle (a namedtuple of arrays) is never passed to
