@@ -115,14 +115,14 @@ def test_coarse_solve_inverts_the_factor_and_adds_nothing_after_a_failed_factori
     none = np.zeros(0, dtype=np.int64)
     work = ik.coarse_work(np.array([0, 0, 1, 1]), 2, none, none)
     work.matrix[:] = m
-    assert ik._cholesky_lower(work.matrix)
+    assert ik._cholesky_lower(work.matrix, 6)
     work.state[0] = 1.0
     work.rhs[:] = rng.standard_normal(6)
     rs = ik.coarse_solve(tuple(work))
     assert np.allclose(m @ work.sol, work.rhs, rtol=1e-12, atol=1e-12)
     assert rs == pytest.approx(float(work.rhs @ work.sol), rel=1e-12)
     work.matrix[:] = -m                      # not positive definite: the factorization fails
-    assert not ik._cholesky_lower(work.matrix)
+    assert not ik._cholesky_lower(work.matrix, 6)
     work.state[0] = 0.0
     assert ik.coarse_solve(tuple(work)) == 0.0 and not work.sol.any()
 
