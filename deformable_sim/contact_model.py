@@ -185,8 +185,9 @@ class LocalStiffness:
         model: the body.
         rings: spring hops around the attached nodes that move in the local solve.
         max_nodes: most nodes in the local solve (nearest hops first): its dense solve
-            costs (3 max_nodes)^3 / 3 flops, ~2 ms at 64 (a deep press touches many
-            nodes; 160 made a 30-40 ms step on a loaded core).
+            costs (3 max_nodes)^3 / 3 flops, about 0.5 ms at 64 (a deep press touches
+            many nodes; 160 made a 30-40 ms step on a loaded core with the slower loops
+            before).
         refresh: calls a solve is reused for while the attached nodes stay the same.
     """
 
