@@ -13,7 +13,9 @@ of percent), pressed-node displacement error relative to its peak.
 Settings: semi-implicit Euler, ImplicitEuler over dt x CG tolerance x Newton
 iterations, and CompiledImplicitEuler (the library default) and CompiledBDF2 (the
 same step from BDF2's shifted start: second order) over dt x Newton iterations x
-PCG cap per Newton iteration, in the same run. The report's front table says per
+PCG cap per Newton iteration, and at two small budgets with the two-level
+preconditioner (1 x 10 with 8 groups, 2 x 5 with 16, velocity-change warm start), in
+the same run. The report's front table says per
 scenario which kinds are on the Pareto front and whether an implicit setting
 dominates the explicit one (as fast or faster and as accurate or more).
 
@@ -124,11 +126,18 @@ def _settings(quick: bool):
                 out.append(('implicit_euler', {'cg_tolerance': tol, 'newton_iterations': nw}, dt))
     budgets = [(2, 50)] if quick else [(1, 5), (1, 10), (1, 50), (2, 5), (2, 10), (2, 20),
                                        (2, 50), (3, 50)]
+    # The two-level preconditioner at the small budgets it is for (real_meshes: 1 x 10
+    # with 8 groups steps the liver at 1 kHz within 1 %).
+    two_level = [] if quick else [(1, 10, 8), (2, 5, 16)]
     for kind in ('compiled_implicit_euler', 'compiled_bdf2'):
         for dt in dts:
             for nw, cap in budgets:
                 out.append((kind, {'newton_iterations': nw, 'cg_tolerance': 1e-3,
                                    'cg_max_iterations': cap}, dt))
+            for nw, cap, groups in two_level:
+                out.append((kind, {'newton_iterations': nw, 'cg_tolerance': 1e-3,
+                                   'cg_max_iterations': cap, 'coarse_groups': groups,
+                                   'warm_start': 'velocity_change'}, dt))
     return out
 
 
@@ -170,6 +179,8 @@ def _label(r: dict) -> str:
     o = r['options']
     if 'cg_max_iterations' in o:
         budget = f' {o["newton_iterations"]}x{o["cg_max_iterations"]}'
+        if o.get('coarse_groups'):
+            budget += f' g{o["coarse_groups"]}'
     elif 'cg_tolerance' in o:
         budget = f' {o["newton_iterations"]}x tol{o["cg_tolerance"]:g}'
     else:
@@ -235,7 +246,8 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
             rows.append([sc['name'], r['integrator'], r['dt_s'],
                          r['options'].get('cg_tolerance', ''),
                          r['options'].get('newton_iterations', ''),
-                         r['options'].get('cg_max_iterations', ''), r['wall_s_per_sim_s'],
+                         r['options'].get('cg_max_iterations', ''),
+                         r['options'].get('coarse_groups', ''), r['wall_s_per_sim_s'],
                          r['rms_error_rel_peak'], r['node_error_rel_peak'],
                          r['volume_error_pct_points'], '*' if r['pareto'] else ''])
         kinds = sorted({runs[i]['integrator'] for i in ok})
@@ -264,7 +276,7 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                     for r in results]))
     bo.md('## Runs (* = on the Pareto front of wall time vs RMS error)\n')
     bo.md(md_table(['scenario', 'integrator', 'dt', 'CG tol', 'Newton', 'PCG cap',
-                    'wall s / sim s',
+                    'coarse groups', 'wall s / sim s',
                     'RMS err / peak', 'node err / peak', 'volume err [pct-pt]', 'front'], rows))
     bo.md('## Fronts (implicit settings that dominate the explicit one: as fast or faster '
           'and as accurate or more)\n')
@@ -293,17 +305,19 @@ def _recommend(results: list[dict]) -> dict:
     for sc in results:
         for r in sc['runs']:
             key = (r['integrator'], r['dt_s'], r['options'].get('cg_tolerance'),
-                   r['options'].get('newton_iterations'), r['options'].get('cg_max_iterations'))
+                   r['options'].get('newton_iterations'), r['options'].get('cg_max_iterations'),
+                   r['options'].get('coarse_groups'))
             e = r['rms_error_rel_peak']
             worst, cost = keyed.get(key, (0.0, 0.0))
             keyed[key] = (max(worst, e if e is not None else float('inf')),
                           cost + r['wall_s_per_sim_s'])
 
     def describe(key, worst, cost):
-        name, dt, tol, newton, cap = key
+        name, dt, tol, newton, cap, groups = key
         opts = "substeps='auto'" if name == 'semi_implicit_euler' \
             else f'newton_iterations={newton}, cg_tolerance={tol:g}' + (
-                f', cg_max_iterations={cap}' if cap is not None else '')
+                f', cg_max_iterations={cap}' if cap is not None else '') + (
+                f", coarse_groups={groups}, warm_start='velocity_change'" if groups else '')
         return {'integrator': name, 'dt_s': dt, 'cg_tolerance': tol,
                 'newton_iterations': newton, 'worst_rms_error_rel_peak': worst,
                 'total_wall_s_per_sim_s': cost,
