@@ -34,7 +34,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .implicit_kernels import _cholesky_lower
+from .implicit_kernels import cholesky_lower
 from .kernels import JIT_FAST
 from .model import Model
 
@@ -154,9 +154,10 @@ def _cholesky_solve(a, n, b):
     0.46 ms against 2.98 ms for the column-at-a-time loops before (measured 2026-12-17,
     this machine; LAPACK's potrf/potrs: 0.4 ms).
 
-    Returns False when A is not positive definite.
+    Returns False when A is not positive definite or not finite (a non-finite entry of
+    its lower triangle reaches a pivot).
     """
-    if not _cholesky_lower(a, n):
+    if not cholesky_lower(a, n):
         return False
     m = b.shape[1]
     for i in range(n):                       # L Y = B, a row at a time
@@ -260,8 +261,7 @@ class LocalStiffness:
                 if rows[i] >= 0:
                     rhs[3 * rows[i]:3 * rows[i] + 3, 3 * i:3 * i + 3] = np.eye(3)
             sol = rhs.copy()
-            if not np.all(np.isfinite(self._a[:n3, :n3])) or \
-                    not _cholesky_solve(self._a, n3, sol):
+            if not _cholesky_solve(self._a, n3, sol):       # a non-finite entry fails too
                 raise ValueError('the local stiffness system is not positive definite (a '
                                  'spring of zero length, or a non-finite position)')
             g = (rhs.T @ sol).reshape(r, 3, r, 3)

@@ -62,7 +62,8 @@ __all__ = ['NewtonWork', 'newton_work', 'predicted_position', 'momentum_row', 's
            'gather_rows', 'scatter_rows', 'renumber_listed', 'WARM_CORRECTION',
            'WARM_VELOCITY_CHANGE', 'backward_euler_step', 'CoarseWork', 'coarse_work',
            'no_coarse', 'coordinate_groups', 'coarse_assemble', 'coarse_solve', 'PairWork',
-           'pair_work', 'no_pairs', 'strong_pairs', 'pairs_factor', 'pairs_precondition']
+           'pair_work', 'no_pairs', 'strong_pairs', 'pairs_factor', 'pairs_precondition',
+           'cholesky_lower']
 
 
 #: backward_euler_step's first-solve starts (its ``warm_mode``).
@@ -165,10 +166,10 @@ class PairWork(NamedTuple):
     Attributes:
         spring: (P,) int64 the spring joining each pair (its nodes si[s], sj[s]; no node in
             two pairs, both free); (0,) for none.
-        factor: (P, 21) the lower Cholesky factor of each pair's block [[D_i, -B_s],
-            [-B_s, D_j]] (D: the diagonal blocks, B_s: the spring's), packed by rows, with
-            each pivot stored as its reciprocal; a pair whose block does not factor keeps
-            its two node blocks (a NaN first entry).
+        factor: (P, 6, 6) the lower Cholesky factor of each pair's block [[D_i, -B_s],
+            [-B_s, D_j]] (D: the diagonal blocks, B_s: the spring's; :func:`cholesky_lower`);
+            a pair whose block does not factor keeps its two node blocks (a NaN first
+            entry).
     """
 
     spring: np.ndarray
@@ -178,7 +179,7 @@ class PairWork(NamedTuple):
 def pair_work(spring: np.ndarray) -> PairWork:
     """Pair work for the pairs joined by the springs ``spring`` (P,)."""
     spring = np.ascontiguousarray(spring, dtype=np.int64)
-    return PairWork(spring, np.zeros((spring.shape[0], 21)))
+    return PairWork(spring, np.zeros((spring.shape[0], 6, 6)))
 
 
 def no_pairs() -> PairWork:
@@ -904,34 +905,18 @@ def coarse_assemble(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw
         an = h2 * (ck[q] - ckt[q])
         if t_ == 0.0 and an == 0.0:
             continue
-        # P^T w: the contact point's weight per group (a triangle spans up to 3 groups)
-        a0 = lab[cn[q, 0]]
-        a1 = lab[cn[q, 1]]
-        a2 = lab[cn[q, 2]]
-        w0 = cw[q, 0] if a0 >= 0 else 0.0
-        w1 = cw[q, 1] if a1 >= 0 else 0.0
-        w2 = cw[q, 2] if a2 >= 0 else 0.0
-        if a1 == a0:
-            w0 += w1
-            w1 = 0.0
-        if a2 == a0:
-            w0 += w2
-            w2 = 0.0
-        elif a2 == a1:
-            w1 += w2
-            w2 = 0.0
-        for u in range(3):
-            au = a0 if u == 0 else (a1 if u == 1 else a2)
-            wu = w0 if u == 0 else (w1 if u == 1 else w2)
-            if au < 0 or wu == 0.0:
+        # Node pair (k1, k2) adds w1 w2 C at groups (a1, a2) and at (a2, a1): one block
+        # call for both, or 2 w1 w2 C on the diagonal when both nodes are in one group.
+        for k1 in range(3):
+            a = lab[cn[q, k1]]
+            if a < 0:
                 continue
-            for v in range(u + 1):
-                av = a0 if v == 0 else (a1 if v == 1 else a2)
-                wv = w0 if v == 0 else (w1 if v == 1 else w2)
-                if av < 0 or wv == 0.0:
+            for k2 in range(k1, 3):
+                b = lab[cn[q, k2]]
+                if b < 0:
                     continue
-                ww = wu * wv
-                _coarse_add_block(m, au, av, ww * (t_ + an * n0 * n0), ww * (t_ + an * n1 * n1),
+                ww = cw[q, k1] * cw[q, k2] * (2.0 if k2 != k1 and a == b else 1.0)
+                _coarse_add_block(m, a, b, ww * (t_ + an * n0 * n0), ww * (t_ + an * n1 * n1),
                                   ww * (t_ + an * n2 * n2), ww * an * n0 * n1,
                                   ww * an * n0 * n2, ww * an * n1 * n2)
     if kh2 > 0.0:
@@ -946,11 +931,11 @@ def coarse_assemble(nodes, count, springs, spring_count, work, gvol, kh2, cn, cw
         for r in range(3 * g):
             for q in range(r + 1):
                 m[r, q] += kh2 * gc[r] * gc[q]
-    c.state[0] = 1.0 if _cholesky_lower(m, m.shape[0]) else 0.0
+    c.state[0] = 1.0 if cholesky_lower(m, m.shape[0]) else 0.0
 
 
 @nb.njit(**JIT_FAST)
-def _cholesky_lower(m, n):
+def cholesky_lower(m, n):
     """m[:n, :n] <- its lower Cholesky factor in place (the upper triangle is left as it
     was). Returns False at a pivot that is not positive and finite. (Indexed, not sliced:
     a slice's unknown strides keep the dot products from vectorising, 3.7x slower at 192.)
@@ -1011,12 +996,6 @@ def coarse_solve(coarse):
 # iteration solves them after the node pass, on their 2P rows alone.
 
 @nb.njit(**JIT_FAST)
-def _packed(r, c):
-    """Index of entry (r, c), r >= c, of a lower triangle packed by rows."""
-    return r * (r + 1) // 2 + c
-
-
-@nb.njit(**JIT_FAST)
 def pairs_factor(springs, work, pairs):
     """pairs.factor[p] <- the lower Cholesky factor of pair p's 6x6 block
     [[diag_i, -B_s], [-B_s, diag_j]] of the Newton system :func:`_newton_system` built (a
@@ -1028,48 +1007,31 @@ def pairs_factor(springs, work, pairs):
     pw = PairWork(*pairs)
     diag = w.diag
     sb = w.spring_blocks
-    f = pw.factor
     for q in range(pw.spring.shape[0]):
         s = pw.spring[q]
         i = springs.si[s]
         j = springs.sj[s]
+        f = pw.factor[q]
         b = block_entries(sb[s, 0], sb[s, 1], sb[s, 2], sb[s, 3], sb[s, 4])
-        # rows 0-2: node i, 3-5: node j (diag and b: xx, yy, zz, xy, xz, yz)
-        f[q, 0] = diag[i, 0]
-        f[q, 1] = diag[i, 3]
-        f[q, 2] = diag[i, 1]
-        f[q, 3] = diag[i, 4]
-        f[q, 4] = diag[i, 5]
-        f[q, 5] = diag[i, 2]
-        f[q, 6] = -b[0]
-        f[q, 7] = -b[3]
-        f[q, 8] = -b[4]
-        f[q, 9] = diag[j, 0]
-        f[q, 10] = -b[3]
-        f[q, 11] = -b[1]
-        f[q, 12] = -b[5]
-        f[q, 13] = diag[j, 3]
-        f[q, 14] = diag[j, 1]
-        f[q, 15] = -b[4]
-        f[q, 16] = -b[5]
-        f[q, 17] = -b[2]
-        f[q, 18] = diag[j, 4]
-        f[q, 19] = diag[j, 5]
-        f[q, 20] = diag[j, 2]
-        for c in range(6):
-            d = f[q, _packed(c, c)]
-            for k in range(c):
-                d -= f[q, _packed(c, k)] * f[q, _packed(c, k)]
-            if not (d > 0.0 and math.isfinite(d)):
-                f[q, 0] = math.nan
-                break
-            d = 1.0 / math.sqrt(d)
-            f[q, _packed(c, c)] = d                        # the pivot's reciprocal
-            for r in range(c + 1, 6):
-                v = f[q, _packed(r, c)]
-                for k in range(c):
-                    v -= f[q, _packed(r, k)] * f[q, _packed(c, k)]
-                f[q, _packed(r, c)] = v * d
+        # the lower triangle; rows 0-2: node i, 3-5: node j (xx, yy, zz, xy, xz, yz)
+        for o, d in ((0, diag[i]), (3, diag[j])):
+            f[o, o] = d[0]
+            f[o + 1, o] = d[3]
+            f[o + 1, o + 1] = d[1]
+            f[o + 2, o] = d[4]
+            f[o + 2, o + 1] = d[5]
+            f[o + 2, o + 2] = d[2]
+        f[3, 0] = -b[0]
+        f[3, 1] = -b[3]
+        f[3, 2] = -b[4]
+        f[4, 0] = -b[3]
+        f[4, 1] = -b[1]
+        f[4, 2] = -b[5]
+        f[5, 0] = -b[4]
+        f[5, 1] = -b[5]
+        f[5, 2] = -b[2]
+        if not cholesky_lower(f, 6):
+            f[0, 0] = math.nan
 
 
 @nb.njit(**JIT_FAST)
@@ -1079,10 +1041,10 @@ def pairs_precondition(springs, pairs, r, z):
     """
     springs = SpringArrays(*springs)
     pw = PairWork(*pairs)
-    f = pw.factor
     drz = 0.0
     for q in range(pw.spring.shape[0]):
-        if not math.isfinite(f[q, 0]):
+        f = pw.factor[q]
+        if not math.isfinite(f[0, 0]):
             continue
         s = pw.spring[q]
         i = springs.si[s]
@@ -1095,20 +1057,20 @@ def pairs_precondition(springs, pairs, r, z):
         b5 = r[j, 2]
         drz -= (b0 * z[i, 0] + b1 * z[i, 1] + b2 * z[i, 2] + b3 * z[j, 0] + b4 * z[j, 1]
                 + b5 * z[j, 2])
-        y0 = b0 * f[q, 0]                                  # L y = b
-        y1 = (b1 - f[q, 1] * y0) * f[q, 2]
-        y2 = (b2 - f[q, 3] * y0 - f[q, 4] * y1) * f[q, 5]
-        y3 = (b3 - f[q, 6] * y0 - f[q, 7] * y1 - f[q, 8] * y2) * f[q, 9]
-        y4 = (b4 - f[q, 10] * y0 - f[q, 11] * y1 - f[q, 12] * y2 - f[q, 13] * y3) * f[q, 14]
-        y5 = (b5 - f[q, 15] * y0 - f[q, 16] * y1 - f[q, 17] * y2 - f[q, 18] * y3
-              - f[q, 19] * y4) * f[q, 20]
-        x5 = y5 * f[q, 20]                                 # L^T x = y
-        x4 = (y4 - f[q, 19] * x5) * f[q, 14]
-        x3 = (y3 - f[q, 13] * x4 - f[q, 18] * x5) * f[q, 9]
-        x2 = (y2 - f[q, 8] * x3 - f[q, 12] * x4 - f[q, 17] * x5) * f[q, 5]
-        x1 = (y1 - f[q, 4] * x2 - f[q, 7] * x3 - f[q, 11] * x4 - f[q, 16] * x5) * f[q, 2]
-        x0 = (y0 - f[q, 1] * x1 - f[q, 3] * x2 - f[q, 6] * x3 - f[q, 10] * x4
-              - f[q, 15] * x5) * f[q, 0]
+        y0 = b0 / f[0, 0]                                  # L y = b
+        y1 = (b1 - f[1, 0] * y0) / f[1, 1]
+        y2 = (b2 - f[2, 0] * y0 - f[2, 1] * y1) / f[2, 2]
+        y3 = (b3 - f[3, 0] * y0 - f[3, 1] * y1 - f[3, 2] * y2) / f[3, 3]
+        y4 = (b4 - f[4, 0] * y0 - f[4, 1] * y1 - f[4, 2] * y2 - f[4, 3] * y3) / f[4, 4]
+        y5 = (b5 - f[5, 0] * y0 - f[5, 1] * y1 - f[5, 2] * y2 - f[5, 3] * y3
+              - f[5, 4] * y4) / f[5, 5]
+        x5 = y5 / f[5, 5]                                  # L^T x = y
+        x4 = (y4 - f[5, 4] * x5) / f[4, 4]
+        x3 = (y3 - f[4, 3] * x4 - f[5, 3] * x5) / f[3, 3]
+        x2 = (y2 - f[3, 2] * x3 - f[4, 2] * x4 - f[5, 2] * x5) / f[2, 2]
+        x1 = (y1 - f[2, 1] * x2 - f[3, 1] * x3 - f[4, 1] * x4 - f[5, 1] * x5) / f[1, 1]
+        x0 = (y0 - f[1, 0] * x1 - f[2, 0] * x2 - f[3, 0] * x3 - f[4, 0] * x4
+              - f[5, 0] * x5) / f[0, 0]
         z[i, 0] = x0
         z[i, 1] = x1
         z[i, 2] = x2

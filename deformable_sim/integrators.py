@@ -660,10 +660,11 @@ class CompiledImplicitEuler(ImplicitEuler):
                                            hi=self.MAX_COARSE_GROUPS)
             if hasattr(self, '_step_stats'):          # after __init__: regroup now
                 self._build_coarse()
-        if pair_threshold is not None:
+        if pair_threshold is not None and pair_threshold != getattr(self, 'pair_threshold',
+                                                                    None):
             self.pair_threshold = check_real('pair_threshold', pair_threshold, lo=0.0, hi=1.0)
             if hasattr(self, '_step_stats'):          # after __init__: paired at the next step
-                self._set_pairs(None, self._no_pairs, self._no_pairs)
+                self._set_pairs(None, self._no_pairs)
         if step_relative is not None:
             self.step_relative = bool(step_relative)
         if warm_start is not None:
@@ -762,73 +763,56 @@ class CompiledImplicitEuler(ImplicitEuler):
         self._r_no_force = np.zeros((0, 3))
         self._build_coarse()
 
-    def _step_precond(self, h: float, renumbered: bool) -> tuple:
-        """(coarse, pairs) of a full-set step of h [s] (backward_euler_step's ``precond``)
-        in the model's or the step's own (RCM) numbering.
-        """
-        self._step_pairs(h, renumbered)
-        return self._r_precond if renumbered else self._precond
-
     #: The pairs are found again when a step's h leaves [h_p / PAIR_RESTEP, h_p PAIR_RESTEP]
     #: around the h_p they were found at: steps timed by pose stamps vary h by up to 8x
     #: (step_clock: [0.25, 2] / rate) and must not re-pair (allocate) at every step.
     PAIR_RESTEP = 4.0
 
-    def _step_pairs(self, h: float, renumbered: bool) -> tuple:
-        """The preconditioner's node pairs (``pair_threshold``) for a full-set step of h [s]
-        in the model's or the step's own (RCM) numbering; found again when h leaves
+    def _step_precond(self, h: float) -> tuple:
+        """(coarse, pairs) of a full-set step of h [s] (backward_euler_step's ``precond``), in
+        the step's numbering (the model's, or its own RCM one). The pairs
+        (``pair_threshold``) are found at the first step and again when h leaves
         ``PAIR_RESTEP`` of the h they were found at (an allocation then, not per step).
         """
-        if self.pair_threshold <= 0.0:
-            if self._pairs_h is not None:
-                self._set_pairs(None, self._no_pairs, self._no_pairs)
-            return self._no_pairs
         hp = self._pairs_h
-        if hp is None or not hp / self.PAIR_RESTEP <= h <= hp * self.PAIR_RESTEP:
-            found = {}
-            for label in (('model', 'rcm') if self._order is not None else ('model',)):
-                if label == 'rcm':
-                    a, body = self._r_set, kernels.NodeArrays(*self._r_body)
-                else:
-                    a, body = self.full_set, self.nodes
-                sp = kernels.SpringArrays(*a.springs)
-                springs = ik.strong_pairs(sp.si, sp.sj, sp.stiffness, body.mass,
-                                          body.inner_stiffness, a.nodes[:a.node_count], h,
-                                          body.mass_damping, body.stiffness_damping,
-                                          self.pair_threshold)
-                found[label] = tuple(ik.pair_work(springs))
-            self._set_pairs(h, found['model'], found.get('rcm', found['model']))
-        return self._r_pairs if renumbered else self._pairs
+        if self.pair_threshold > 0.0 and (
+                hp is None or not hp / self.PAIR_RESTEP <= h <= hp * self.PAIR_RESTEP):
+            a, body = ((self._r_set, kernels.NodeArrays(*self._r_body))
+                       if self._order is not None else (self.full_set, self.nodes))
+            sp = kernels.SpringArrays(*a.springs)
+            springs = ik.strong_pairs(sp.si, sp.sj, sp.stiffness, body.mass,
+                                      body.inner_stiffness, a.nodes[:a.node_count], h,
+                                      body.mass_damping, body.stiffness_damping,
+                                      self.pair_threshold)
+            self._set_pairs(h, tuple(ik.pair_work(springs)))
+        return self._precond
 
-    def _set_pairs(self, h, pairs: tuple, r_pairs: tuple) -> None:
-        """Keep the pairs found for step h (None: none) and the (coarse, pairs) bundles."""
+    def _set_pairs(self, h, pairs: tuple) -> None:
+        """Keep the pairs found for step h (None: none yet) and the (coarse, pairs) bundle."""
         self._pairs_h = h
-        self._pairs, self._r_pairs = pairs, r_pairs
+        self._pairs = pairs
         self._precond = (self._coarse, pairs)
-        self._r_precond = (self._r_coarse, r_pairs)
 
     def _build_coarse(self) -> None:
         """The two-level preconditioner's groups (``coarse_groups``): the free nodes split by
-        recursive coordinate bisection of their rest positions, in the model's numbering
-        and in the step's own (RCM) one. No groups: block Jacobi alone.
+        recursive coordinate bisection of their rest positions, in the step's numbering.
+        No groups: block Jacobi alone. The pairs are found again at the next step.
         """
         self._no_coarse = tuple(ik.no_coarse())
         self._no_pairs = tuple(ik.no_pairs())
         self._no_precond = (self._no_coarse, self._no_pairs)
         groups = getattr(self, 'coarse_groups', 0)
         free = self.full_set.nodes[:self.full_set.node_count]
-        self._coarse = self._r_coarse = self._no_coarse
+        self._coarse = self._no_coarse
         if groups > 0 and free.shape[0] > 0:
             groups = min(groups, int(free.shape[0]))
             label = ik.coordinate_groups(self.model.particle_rest_q, free, groups,
                                          self.model.particle_count)
             sp = self.full_set.springs
-            self._coarse = self._r_coarse = tuple(ik.coarse_work(label, groups, sp[0], sp[1]))
             if self._order is not None:
-                rs = self._r_set.springs
-                self._r_coarse = tuple(ik.coarse_work(label[self._order], groups, rs[0],
-                                                      rs[1]))
-        self._set_pairs(None, self._no_pairs, self._no_pairs)   # paired at the next step
+                label, sp = label[self._order], self._r_set.springs
+            self._coarse = tuple(ik.coarse_work(label, groups, sp[0], sp[1]))
+        self._set_pairs(None, self._no_pairs)
 
     def _renumbered_inputs(self, inputs: tuple) -> tuple:
         """The step's inputs in the step's node numbering (no allocation unless a control
@@ -875,7 +859,7 @@ class CompiledImplicitEuler(ImplicitEuler):
                                    self._r_volume, self._r_work, h, self._newton_count(),
                                    self.cg_tolerance, self.cg_max_iterations,
                                    self.step_relative, out, self._r_rows, self._warm_mode,
-                                   self._step_precond(h, True))
+                                   self._step_precond(h))
             ik.scatter_rows(self._order, q, state_out.particle_q)
             ik.scatter_rows(self._order, qd, state_out.particle_qd)
         else:
@@ -886,7 +870,7 @@ class CompiledImplicitEuler(ImplicitEuler):
                                    self.step_relative, out,
                                    self._spring_rows if a is self.full_set else self._no_rows,
                                    self._warm_mode,
-                                   self._step_precond(h, False) if a is self.full_set
+                                   self._step_precond(h) if a is self.full_set
                                    else self._no_precond)
         state_out.time = state_in.time + dt
         state_out.step_count = state_in.step_count + 1

@@ -115,14 +115,14 @@ def test_coarse_solve_inverts_the_factor_and_adds_nothing_after_a_failed_factori
     none = np.zeros(0, dtype=np.int64)
     work = ik.coarse_work(np.array([0, 0, 1, 1]), 2, none, none)
     work.matrix[:] = m
-    assert ik._cholesky_lower(work.matrix, 6)
+    assert ik.cholesky_lower(work.matrix, 6)
     work.state[0] = 1.0
     work.rhs[:] = rng.standard_normal(6)
     rs = ik.coarse_solve(tuple(work))
     assert np.allclose(m @ work.sol, work.rhs, rtol=1e-12, atol=1e-12)
     assert rs == pytest.approx(float(work.rhs @ work.sol), rel=1e-12)
     work.matrix[:] = -m                      # not positive definite: the factorization fails
-    assert not ik._cholesky_lower(work.matrix, 6)
+    assert not ik.cholesky_lower(work.matrix, 6)
     work.state[0] = 0.0
     assert ik.coarse_solve(tuple(work)) == 0.0 and not work.sol.any()
 
@@ -244,10 +244,10 @@ def test_pair_blocks_factor_and_solve_as_dense_algebra(liver_pressed):
     ik._newton_system(state.particle_q, state.particle_qd.copy(), a.nodes, a.node_count,
                       a.springs, a.spring_count, integ._body, integ._inputs(ctl),
                       integ._volume, integ._work, h, integ._spring_rows)
-    pairs = integ._step_pairs(h, False)
+    pairs = integ._step_precond(h)[1]
     ik.pairs_factor(a.springs, integ._work, pairs)
     spring, factor = pairs
-    assert spring.shape[0] > 10 and np.all(np.isfinite(factor[:, 0]))
+    assert spring.shape[0] > 10 and np.all(np.isfinite(factor[:, 0, 0]))
     rng = np.random.default_rng(5)
     r = rng.standard_normal(w.r.shape)
     z = rng.standard_normal(w.r.shape)
@@ -261,9 +261,7 @@ def test_pair_blocks_factor_and_solve_as_dense_algebra(liver_pressed):
         nvec = np.array([n0, n1, n2])
         b = tt * np.eye(3) + c * np.outer(nvec, nvec)
         block = np.block([[sym(w.diag[i]), -b], [-b, sym(w.diag[j])]])
-        low = np.zeros((6, 6))
-        low[np.tril_indices(6)] = factor[q]
-        np.fill_diagonal(low, 1.0 / np.diag(low))          # the pivots are reciprocals
+        low = np.tril(factor[q])
         assert np.abs(low @ low.T - block).max() <= 1e-10 * np.abs(block).max()
         want = np.linalg.solve(block, np.concatenate([r[i], r[j]]))
         got = np.concatenate([z[i], z[j]])
@@ -319,7 +317,7 @@ def test_preconditioned_rcm_order_steps_the_model_order_to_rounding(case, sphere
     sa = _run(rcm, model, steps, 1e-3, ctl, state)
     sb = _run(plain, model, steps, 1e-3, ctl, state)
     if case == 'paired':
-        assert rcm._r_pairs[0].shape == plain._pairs[0].shape
+        assert rcm._pairs[0].shape == plain._pairs[0].shape
         assert plain._pairs[0].shape[0] > 10
     move = np.abs(sb.particle_q - state.particle_q).max()
     assert move > 1e-5
