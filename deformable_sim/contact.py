@@ -53,15 +53,27 @@ def _closest_feature(p, a, b, c, out):
     the point lies on: 0 the interior, 1 + k vertex k, 4 + k edge k (edge k joins
     vertices k and k + 1 mod 3).
     """
-    abx, aby, abz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-    acx, acy, acz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
-    apx, apy, apz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+    return _closest_feature_xyz(p[0], p[1], p[2], a[0], a[1], a[2], b[0], b[1], b[2],
+                                c[0], c[1], c[2], out)
+
+
+@nb.njit(cache=True, nogil=True, inline='always')
+def _closest_feature_xyz(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz, out):
+    """:func:`_closest_feature` on coordinates: p = (px, py, pz), a, b, c likewise.
+
+    The contact query's loop calls this one: a row view q[i] in a compiled loop costs
+    a reference count each (measured: 61 against 11 us for a query of the 4,384-
+    triangle liver that reaches no triangle).
+    """
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
         out[0], out[1], out[2] = 1.0, 0.0, 0.0
         return 1
-    bpx, bpy, bpz = p[0] - b[0], p[1] - b[1], p[2] - b[2]
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
     d3 = abx * bpx + aby * bpy + abz * bpz
     d4 = acx * bpx + acy * bpy + acz * bpz
     if d3 >= 0.0 and d4 <= d3:
@@ -72,7 +84,7 @@ def _closest_feature(p, a, b, c, out):
         v = d1 / (d1 - d3)
         out[0], out[1], out[2] = 1.0 - v, v, 0.0
         return 4
-    cpx, cpy, cpz = p[0] - c[0], p[1] - c[1], p[2] - c[2]
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
     d5 = abx * cpx + aby * cpy + abz * cpz
     d6 = acx * cpx + acy * cpy + acz * cpz
     if d6 >= 0.0 and d5 <= d6:
@@ -104,9 +116,9 @@ def _closest_point(p, a, b, c, out):
 @nb.njit(cache=True, nogil=True, inline='always')
 def _face_normal(q, tri, t):
     """Unit outward normal of triangle t, a tuple (zero if the triangle is degenerate)."""
-    a, b, c = q[tri[t, 0]], q[tri[t, 1]], q[tri[t, 2]]
-    e1x, e1y, e1z = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-    e2x, e2y, e2z = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+    e1x, e1y, e1z = q[b, 0] - q[a, 0], q[b, 1] - q[a, 1], q[b, 2] - q[a, 2]
+    e2x, e2y, e2z = q[c, 0] - q[a, 0], q[c, 1] - q[a, 1], q[c, 2] - q[a, 2]
     fx = e1y * e2z - e1z * e2y
     fy = e1z * e2x - e1x * e2z
     fz = e1x * e2y - e1y * e2x
@@ -144,9 +156,9 @@ def _pseudonormal(q, tri, nbr, vt_ptr, vt_idx, t, feature, out):
             k = 0
             while tri[s, k] != v:
                 k += 1
-            x0, x1, x2 = q[v], q[tri[s, (k + 1) % 3]], q[tri[s, (k + 2) % 3]]
-            ux, uy, uz = x1[0] - x0[0], x1[1] - x0[1], x1[2] - x0[2]
-            wx, wy, wz = x2[0] - x0[0], x2[1] - x0[1], x2[2] - x0[2]
+            i1, i2 = tri[s, (k + 1) % 3], tri[s, (k + 2) % 3]
+            ux, uy, uz = q[i1, 0] - q[v, 0], q[i1, 1] - q[v, 1], q[i1, 2] - q[v, 2]
+            wx, wy, wz = q[i2, 0] - q[v, 0], q[i2, 1] - q[v, 1], q[i2, 2] - q[v, 2]
             lu = math.sqrt(ux * ux + uy * uy + uz * uz)
             lw = math.sqrt(wx * wx + wy * wy + wz * wz)
             if lu == 0.0 or lw == 0.0:
@@ -219,18 +231,21 @@ def _contacts(q, tri, nbr, vt_ptr, vt_idx, p, radius, reach, inside_band, stamp,
     best = np.inf
     best_t, best_feature = -1, 0
     bcx, bcy, bcz = 0.0, 0.0, 0.0
+    px, py, pz = p[0], p[1], p[2]
     for t in range(fc):
-        a = q[tri[t, 0]]
-        dx, dy, dz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+        ia, ib, ic = tri[t, 0], tri[t, 1], tri[t, 2]
+        ax, ay, az = q[ia, 0], q[ia, 1], q[ia, 2]
+        dx, dy, dz = px - ax, py - ay, pz - az
         if dx * dx + dy * dy + dz * dz > reach2:
             continue
-        b = q[tri[t, 1]]
-        c = q[tri[t, 2]]
-        feature = _closest_feature(p, a, b, c, bary)
-        cx = bary[0] * a[0] + bary[1] * b[0] + bary[2] * c[0]
-        cy = bary[0] * a[1] + bary[1] * b[1] + bary[2] * c[1]
-        cz = bary[0] * a[2] + bary[1] * b[2] + bary[2] * c[2]
-        ux, uy, uz = p[0] - cx, p[1] - cy, p[2] - cz
+        bx, by, bz = q[ib, 0], q[ib, 1], q[ib, 2]
+        cx_, cy_, cz_ = q[ic, 0], q[ic, 1], q[ic, 2]
+        feature = _closest_feature_xyz(px, py, pz, ax, ay, az, bx, by, bz, cx_, cy_, cz_,
+                                       bary)
+        cx = bary[0] * ax + bary[1] * bx + bary[2] * cx_
+        cy = bary[0] * ay + bary[1] * by + bary[2] * cy_
+        cz = bary[0] * az + bary[1] * bz + bary[2] * cz_
+        ux, uy, uz = px - cx, py - cy, pz - cz
         dist = math.sqrt(ux * ux + uy * uy + uz * uz)
         if dist < best:
             best, best_t, best_feature = dist, t, feature
@@ -280,9 +295,10 @@ def _contacts(q, tri, nbr, vt_ptr, vt_idx, p, radius, reach, inside_band, stamp,
         if count >= hit_tri.shape[0]:
             break
         if dist > 1e-9 * radius:
-            a, b, c = q[tri[t, 0]], q[tri[t, 1]], q[tri[t, 2]]
+            ia, ib, ic = tri[t, 0], tri[t, 1], tri[t, 2]
             for k in range(3):
-                ck = cand_bary[i, 0] * a[k] + cand_bary[i, 1] * b[k] + cand_bary[i, 2] * c[k]
+                ck = cand_bary[i, 0] * q[ia, k] + cand_bary[i, 1] * q[ib, k] \
+                    + cand_bary[i, 2] * q[ic, k]
                 hit_normal[count, k] = (p[k] - ck) / dist
         else:
             _pseudonormal(q, tri, nbr, vt_ptr, vt_idx, t, feature, normal)
