@@ -142,40 +142,44 @@ def _assemble(q, region, count, local, start, nbr, nbr_spring, si, sj, stiffness
 
 
 @nb.njit(**JIT_FAST)
-def _cholesky_solve(a, n, b):
-    """b[:n] <- A^-1 b[:n] for the SPD a[:n, :n] (overwritten by its Cholesky factor), all
-    of b's columns at once.
+def _trailing_inverse(a, n, m, g, w):
+    """g[:m, :m] <- the trailing m x m block of A^-1 for the SPD a[:n, :n] (overwritten by
+    its Cholesky factor L; w[:m, :m]: scratch). Returns False when A is not positive
+    definite or not finite (a non-finite entry of its lower triangle reaches a pivot).
+
+    With A = L L^T, the trailing block of A^-1 is the inverse of the Schur complement of
+    the leading block, S = L_bb L_bb^T (L_bb: L's trailing m x m block), so it is
+    (L_bb^-1)^T L_bb^-1: the factor and an m x m triangular inverse, no substitution of
+    the n rows (the solve of A X = E before, E the trailing identity columns, cost 3x
+    the factor at n = 192, m = 48).
 
     Own loops rather than LAPACK: a few hundred unknowns, and no BLAS threads to wait on
     (LAPACK's OpenBLAS threads took the second core from the bridges' servo loops: with
     two busy processes beside it, the two-bridge system test failed 3 of 4 runs with them,
-    2026-12-17). The factor's dot products vectorise (fastmath), and the substitutions
-    run a row of b at a time, contiguous: 192 unknowns and 48 right-hand sides solve in
-    0.46 ms against 2.98 ms for the column-at-a-time loops before (measured 2026-12-17,
-    this machine; LAPACK's potrf/potrs: 0.4 ms).
-
-    Returns False when A is not positive definite or not finite (a non-finite entry of
-    its lower triangle reaches a pivot).
+    2026-12-17).
     """
     if not cholesky_lower(a, n):
         return False
-    m = b.shape[1]
-    for i in range(n):                       # L Y = B, a row at a time
+    o = n - m
+    for i in range(m):                        # w <- L_bb^-1 a row at a time (contiguous)
+        for c in range(m):
+            w[i, c] = 0.0
+        w[i, i] = 1.0
         for k in range(i):
-            f = a[i, k]
-            for c in range(m):
-                b[i, c] -= f * b[k, c]
-        inv = 1.0 / a[i, i]
+            f = a[o + i, o + k]
+            for c in range(k + 1):
+                w[i, c] -= f * w[k, c]
+        inv = 1.0 / a[o + i, o + i]
+        for c in range(i + 1):
+            w[i, c] *= inv
+    for i in range(m):                        # g <- w^T w, one row of w at a time
         for c in range(m):
-            b[i, c] *= inv
-    for i in range(n - 1, -1, -1):           # L^T X = Y
-        for k in range(i + 1, n):
-            f = a[k, i]
-            for c in range(m):
-                b[i, c] -= f * b[k, c]
-        inv = 1.0 / a[i, i]
-        for c in range(m):
-            b[i, c] *= inv
+            g[i, c] = 0.0
+    for k in range(m):
+        for i in range(k + 1):
+            f = w[k, i]
+            for c in range(k + 1):
+                g[i, c] += f * w[k, c]
     return True
 
 
@@ -185,10 +189,13 @@ class LocalStiffness:
     Args:
         model: the body.
         rings: spring hops around the attached nodes that move in the local solve.
-        max_nodes: most nodes in the local solve (nearest hops first): its dense solve
-            costs (3 max_nodes)^3 / 3 flops, about 0.5 ms at 64 (a deep press touches
-            many nodes; 160 made a 30-40 ms step on a loaded core with the slower loops
-            before).
+        max_nodes: most nodes in the local solve (nearest hops first): its dense
+            Cholesky factor costs (3 max_nodes)^3 / 3 flops, and the attached nodes'
+            rows of the inverse come from its trailing block (:func:`_trailing_inverse`):
+            :meth:`blocks` with 16 attached nodes at 64 takes 0.54-0.56 ms on the liver,
+            against 0.71-0.80 ms with the solve of all 192 rows before (interleaved,
+            2026-12-17, this machine). A deep press touches many nodes; 160 made a
+            30-40 ms step on a loaded core with the slower loops before.
         refresh: calls a solve is reused for while the attached nodes stay the same.
     """
 
@@ -213,6 +220,8 @@ class LocalStiffness:
         self._mark = np.full(n, -1, dtype=np.int64)
         self._nodes = np.zeros(self.max_nodes, dtype=np.int64)
         self._a = np.zeros((3 * self.max_nodes, 3 * self.max_nodes))
+        self._g = np.zeros((3 * self.max_nodes, 3 * self.max_nodes))
+        self._w = np.zeros((3 * self.max_nodes, 3 * self.max_nodes))
 
     def region(self, seeds: np.ndarray) -> np.ndarray:
         """The free nodes of the local solve around ``seeds`` (R,), a copy."""
@@ -245,7 +254,10 @@ class LocalStiffness:
                         m.particle_fixed, self._mark, self._nodes)
         g = np.zeros((r, 3, r, 3))
         if count:
+            # The attached nodes last: their rows of A^-1 are the trailing block.
             region = self._nodes[:count]
+            attached = np.isin(region, nodes)
+            region = np.concatenate([region[~attached], region[attached]])
             local = self._local
             local[region] = np.arange(count)
             _assemble(q, region, count, local, self._start, self._nbr, self._nbr_spring,
@@ -255,16 +267,16 @@ class LocalStiffness:
                       self._a)
             rows = local[nodes]
             local[region] = -1
-            n3 = 3 * count
-            rhs = np.zeros((n3, 3 * r))
-            for i in range(r):
-                if rows[i] >= 0:
-                    rhs[3 * rows[i]:3 * rows[i] + 3, 3 * i:3 * i + 3] = np.eye(3)
-            sol = rhs.copy()
-            if not _cholesky_solve(self._a, n3, sol):       # a non-finite entry fails too
+            n3, m3 = 3 * count, 3 * int(attached.sum())
+            inverse = self._g[:m3, :m3]
+            if not _trailing_inverse(self._a, n3, m3, self._g, self._w):   # non-finite fails too
                 raise ValueError('the local stiffness system is not positive definite (a '
                                  'spring of zero length, or a non-finite position)')
-            g = (rhs.T @ sol).reshape(r, 3, r, 3)
+            held = rows >= 0                  # fixed attached nodes keep zero rows
+            k = 3 * (rows[held] - (count - m3 // 3))
+            at = (k[:, None] + np.arange(3)).reshape(-1)
+            g[np.ix_(held, range(3), held, range(3))] = \
+                inverse[np.ix_(at, at)].reshape(held.sum(), 3, held.sum(), 3)
         self._cache, self._age = (dt, nodes.copy(), g), 1
         return g
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from deformable_sim.contact_model import LocalStiffness
+from deformable_sim.contact_model import LocalStiffness, _trailing_inverse
 from deformable_sim.friction import CoulombFriction
 from deformable_sim.model import Material
 from deformable_sim.scene import BodySpec, Scene, build_body
@@ -150,3 +150,25 @@ def test_a_local_solve_on_a_non_finite_body_is_refused_with_the_reason(model):
     q[node, 0] = np.nan
     with pytest.raises(ValueError, match='not positive definite.*non-finite position'):
         LocalStiffness(model).compliance(q, np.array([node]), np.array([1.0]), DT)
+
+
+@pytest.mark.parametrize('n, m', [(1, 1), (7, 3), (60, 12), (192, 48), (9, 9)])
+def test_trailing_inverse_is_the_trailing_block_of_the_inverse(n, m):
+    rng = np.random.default_rng(n + m)
+    b = rng.standard_normal((n, n))
+    a = b @ b.T + n * np.eye(n)
+    work = np.full((n + 2, n + 2), np.nan)     # larger than needed, the rest left alone
+    work[:n, :n] = a
+    g, w = np.full((m + 1, m + 1), np.nan), np.zeros((m + 1, m + 1))
+    assert _trailing_inverse(work, n, m, g, w)
+    np.testing.assert_allclose(g[:m, :m], np.linalg.inv(a)[n - m:, n - m:], rtol=1e-10,
+                               atol=1e-12 / n)
+    assert np.isnan(g[m, m])
+
+
+def test_trailing_inverse_refuses_an_indefinite_or_non_finite_matrix():
+    a = np.diag([1.0, -1.0, 2.0])
+    assert not _trailing_inverse(a.copy(), 3, 1, np.zeros((1, 1)), np.zeros((1, 1)))
+    a = np.eye(3)
+    a[2, 1] = np.nan
+    assert not _trailing_inverse(a, 3, 2, np.zeros((2, 2)), np.zeros((2, 2)))
