@@ -150,8 +150,8 @@ def _trailing_inverse(a, n, m, g, w):
     With A = L L^T, the trailing block of A^-1 is the inverse of the Schur complement of
     the leading block, S = L_bb L_bb^T (L_bb: L's trailing m x m block), so it is
     (L_bb^-1)^T L_bb^-1: the factor and an m x m triangular inverse, no substitution of
-    the n rows (the solve of A X = E before, E the trailing identity columns, cost 3x
-    the factor at n = 192, m = 48).
+    the n rows (the solve of A X = E before, E the trailing identity columns, took 1.5x
+    the factor's multiply-adds at n = 192, m = 48).
 
     Own loops rather than LAPACK: a few hundred unknowns, and no BLAS threads to wait on
     (LAPACK's OpenBLAS threads took the second core from the bridges' servo loops: with
