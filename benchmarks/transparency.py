@@ -251,6 +251,15 @@ truth's RMS):
   8 ms steps the liver 3.79 / 4.75 % (stamps 4.29 / 7.10 %, its peak error 10.5 mN
   instead of 127 mN), the sphere 8.49 / 7.60 %; against the 1 kHz truth at 300 Hz 2.78,
   3.98, 2.67 and 2.16 % (sphere press, slide, liver press, slide; with the LAPACK solve).
+- *A smaller simulator step* (2026-12-17, session 26): the scene alone steps the liver's
+  transparent contact at 300 Hz in 2.8 ms median with one Newton iteration of at most 10
+  PCG iterations, 8 node groups and the velocity-change warm start, against 6.3 ms at the
+  defaults (2 x 50), its force 3.8 % RMS off the converged step either way. In the loop
+  it is not good enough: as ``static_k_b0_penalty_lead`` with those options (same command,
+  2.2 min) sphere 8.01 / 7.88 %, liver 8.82 / 9.20 % of RMS, the holds 11-12 % and the
+  peak errors 30-73 % of the peak, against the scheme's 2.83, 4.39, 2.65, 2.22 % in the
+  same run: not taken (a single Newton iteration does not settle the one-sided point
+  contacts' active set).
 """
 from __future__ import annotations
 
