@@ -258,8 +258,8 @@ truth's RMS):
   it is not good enough: as ``static_k_b0_penalty_lead`` with those options (same command,
   2.2 min) sphere 8.01 / 7.88 %, liver 8.82 / 9.20 % of RMS, the holds 11-12 % and the
   peak errors 30-73 % of the peak, against the scheme's 2.83, 4.39, 2.65, 2.22 % in the
-  same run: not taken (a single Newton iteration does not settle the one-sided point
-  contacts' active set).
+  same run: not taken (not examined further; the suspect is one Newton iteration
+  against the one-sided point contacts).
 """
 from __future__ import annotations
 
