@@ -197,15 +197,17 @@ def _beats(s, t, feature_t, dist_t, tol, stamp, query, slot, cand_dist, cand_fea
 
 
 @nb.njit(cache=True, nogil=True)
-def _contacts(q, tri, nbr, vt_ptr, vt_idx, p, radius, reach, inside_band, stamp, slot, query,
-              cand_tri, cand_dist, cand_bary, cand_feature, hit_tri, hit_pen, hit_normal,
-              hit_bary):
+def _contacts(q, tri, nbr, vt_ptr, vt_idx, scan, scan_count, p, radius, reach, inside_band,
+              stamp, slot, query, cand_tri, cand_dist, cand_bary, cand_feature, hit_tri,
+              hit_pen, hit_normal, hit_bary):
     """The proxy's contacts: one per local minimum of the distance to the surface.
 
     Returns (count, clearance = signed distance of p to the surface - radius).
 
-    Every triangle within ``reach`` of p (a bound: its first vertex farther than
-    this is skipped) gives its closest point and the feature that point lies on.
+    Every triangle of scan[:scan_count] (ascending; all of them, or those that can be
+    within ``reach`` of p: :func:`_near_triangles`) within ``reach`` of p (a bound: its
+    first vertex farther than this is skipped) gives its closest point and the feature
+    that point lies on.
     The distance from p to the surface, restricted to the triangles within the
     radius, has a local minimum at a triangle's interior point, and at an edge or
     a vertex only if no triangle around that feature comes closer; each minimum
@@ -223,7 +225,6 @@ def _contacts(q, tri, nbr, vt_ptr, vt_idx, p, radius, reach, inside_band, stamp,
     inside, there is one contact, at the closest point, pushing out along the
     pseudonormal by radius + distance.
     """
-    fc = tri.shape[0]
     bary = np.zeros(3)
     normal = np.zeros(3)
     reach2 = reach * reach
@@ -232,7 +233,8 @@ def _contacts(q, tri, nbr, vt_ptr, vt_idx, p, radius, reach, inside_band, stamp,
     best_t, best_feature = -1, 0
     bcx, bcy, bcz = 0.0, 0.0, 0.0
     px, py, pz = p[0], p[1], p[2]
-    for t in range(fc):
+    for n in range(scan_count):
+        t = scan[n]
         ia, ib, ic = tri[t, 0], tri[t, 1], tri[t, 2]
         ax, ay, az = q[ia, 0], q[ia, 1], q[ia, 2]
         dx, dy, dz = px - ax, py - ay, pz - az
@@ -310,6 +312,25 @@ def _contacts(q, tri, nbr, vt_ptr, vt_idx, p, radius, reach, inside_band, stamp,
             hit_bary[count, k] = cand_bary[i, k]
         count += 1
     return count, best - radius
+
+
+@nb.njit(cache=True, nogil=True)
+def _near_triangles(q, tri, centre, reach, out):
+    """out[:count] <- the triangles (ascending) whose first vertex is within ``reach`` [m]
+    of centre (3,) on positions q (N, 3); returns count. A query at p scans these instead
+    of all triangles while |p - centre| + its own reach <= ``reach``: it skips a triangle
+    only when the first vertex is farther than its reach, so its hits are the same.
+    """
+    r2 = reach * reach
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    count = 0
+    for t in range(tri.shape[0]):
+        i = tri[t, 0]
+        dx, dy, dz = q[i, 0] - cx, q[i, 1] - cy, q[i, 2] - cz
+        if dx * dx + dy * dy + dz * dz <= r2:
+            out[count] = t
+            count += 1
+    return count
 
 
 def _adjacency(tri: np.ndarray, node_count: int):
@@ -427,6 +448,13 @@ class ToolContact:
         self._cand_dist = np.zeros(fc)
         self._cand_bary = np.zeros((fc, 3))
         self._cand_feature = np.zeros(fc, dtype=np.int64)
+        self._all = np.arange(fc, dtype=np.int64)
+        self._near = np.zeros(fc, dtype=np.int64)
+        self._near_count = 0
+        self._near_centre = np.zeros(3)
+        self._near_reach = -1.0
+        """An update's queries scan self._near[:self._near_count], the triangles within
+        self._near_reach of self._near_centre (:meth:`_scan_near`); -1: none, all."""
         self._queries = 0
         self._inside_band = np.inf
 
@@ -459,9 +487,14 @@ class ToolContact:
         radius = self.radius + margin
         reach = self._reach_base + radius + 1e-9
         self._queries += 1
+        scan, scan_count = self._all, self._all.size
+        if self._near_reach >= 0.0:
+            d = p - self._near_centre
+            if math.sqrt(float(d @ d)) + reach <= self._near_reach:
+                scan, scan_count = self._near, self._near_count
         return _contacts(q, self.model.tri_indices, self._neighbour, self._vt_ptr, self._vt_idx,
-                         p, radius, reach, self._inside_band, self._stamp, self._slot,
-                         self._queries,
+                         scan, scan_count, p, radius, reach, self._inside_band, self._stamp,
+                         self._slot, self._queries,
                          self._cand_tri, self._cand_dist, self._cand_bary, self._cand_feature,
                          self._hit_tri, self._hit_pen, self._hit_normal, self._hit_bary)
 
@@ -573,6 +606,29 @@ class ToolContact:
             The contact result (proxy, reaction force, ...).
         """
         d = check_vector('device_point', device_point, (3,))
+        self._scan_near(q, d)
+        try:
+            return self._update(d, q, control, qd, dt, point_contacts)
+        finally:
+            self._near_reach = -1.0            # q may change before the next update
+
+    def _scan_near(self, q: np.ndarray, device: np.ndarray) -> None:
+        """The update's triangles to scan (:func:`_near_triangles`): those a query can
+        reach while its point stays within |device - start| + 2 radius of the proxy's
+        start (the last proxy, or the device); a query farther out scans all of them.
+        """
+        start = device if self.proxy is None else self.proxy
+        travel = float(np.linalg.norm(device - start))
+        if not math.isfinite(travel):
+            return                             # a non-finite proxy: the full scans say so
+        reach = self._reach_base + self.radius + self.contact_margin_m + 1e-9
+        self._near_centre[:] = start
+        self._near_reach = reach + travel + 2.0 * self.radius
+        self._near_count = _near_triangles(q, self.model.tri_indices, self._near_centre,
+                                           self._near_reach, self._near)
+
+    def _update(self, d, q, control, qd, dt, point_contacts) -> ContactResult:
+        """:meth:`update` once the device point d is checked and the scan list is set."""
         previous = self.proxy
         p, count = self._solve_proxy(q, d)
         if self.friction is not None and count and previous is not None:

@@ -143,3 +143,58 @@ def test_targets_follow_the_nodes_motion_across_the_normal_only_when_given_veloc
     still = model.control()                              # no motion: the fixed targets
     ToolContact(model, radius_m=0.005).update(device, q, still, np.zeros_like(q), dt)
     np.testing.assert_array_equal(still.attach_target, fixed.attach_target)
+
+
+def test_near_triangles_are_those_whose_first_vertex_is_within_reach(model):
+    q = model.particle_rest_q
+    tri = model.tri_indices
+    centre = q[0] + np.array([0.0, 0.0, 0.004])
+    for reach in (0.0, 0.004, 0.02, 1.0):
+        out = np.full(tri.shape[0], -1, dtype=np.int64)
+        count = contact._near_triangles(q, tri, centre, reach, out)
+        want = np.flatnonzero(np.sum((q[tri[:, 0]] - centre) ** 2, axis=1) <= reach * reach)
+        np.testing.assert_array_equal(out[:count], want)
+
+
+@pytest.mark.parametrize('point_contacts', [False, True])
+def test_an_updates_scan_list_changes_nothing(model, point_contacts):
+    """Every update scans only the triangles near the proxy's start; the same updates with
+    every query scanning all triangles give the same proxies, forces and contacts, bit for
+    bit: a press, a slide, jumps across and through the body, a deforming surface.
+    """
+    rng = np.random.default_rng(4)
+    q0 = model.particle_rest_q
+    top = q0[np.argmax(q0[:, 2])]
+    path = [top + [0.0, 0.0, 0.008 - 2e-4 * i] for i in range(60)]
+    path += [top + [2e-4 * i, 1e-4 * i, -0.004] for i in range(60)]
+    path += list(q0[rng.integers(0, len(q0), 30)] + 0.01 * rng.standard_normal((30, 3)))
+    runs = []
+    for scan_near in (True, False):
+        tool = ToolContact(model, radius_m=0.005)
+        scanned = []
+        if scan_near:
+            scan = tool._scan_near
+
+            def recorded(q, device):
+                scan(q, device)
+                scanned.append(tool._near_count)
+            tool._scan_near = recorded
+        else:
+            tool._scan_near = lambda q, device: None         # every query scans all
+        control = model.control()
+        run = []
+        for k, device in enumerate(path):
+            q = q0 + 3e-4 * np.sin(0.07 * k + 40.0 * q0)
+            r = tool.update(np.asarray(device, float), q, control,
+                            point_contacts=point_contacts)
+            run.append((r.proxy, r.force_n, r.in_contact, r.triangles, control.attach_nodes,
+                        control.attach_target, control.contact_nodes, control.contact_target,
+                        control.contact_active_stiffness))
+        runs.append(run)
+        assert tool._near_reach < 0.0                 # no list is left for the next q
+        if scan_near:                    # the press and slide scan under half (long edges)
+            assert max(scanned[:120]) < 0.5 * model.tri_indices.shape[0], max(scanned)
+    assert sum(r[2] for r in runs[0]) > 60
+    for a, b in zip(*runs):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
