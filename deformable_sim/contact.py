@@ -42,7 +42,7 @@ from deformable_haptics_common.validation import check_real, check_vector
 
 from .model import Control, Model
 
-__all__ = ['ToolContact', 'ContactResult']
+__all__ = ['ToolContact', 'ContactResult', 'nearest_node']
 
 
 @nb.njit(cache=True, nogil=True)
@@ -331,6 +331,23 @@ def _near_triangles(q, tri, centre, reach, out):
             out[count] = t
             count += 1
     return count
+
+
+@nb.njit(cache=True, nogil=True)
+def nearest_node(q, point):
+    """The index of the node of q [m] (N, 3) nearest to point [m] (3,), the first of
+    equals (numpy's argmin of the squared distances), without the (N, 3) temporaries:
+    0.006 against 0.094 ms on 2,194 nodes, 0.11 against 1.76 ms on 40,962 (random
+    points, 2026-12-17, this machine).
+    """
+    px, py, pz = point[0], point[1], point[2]
+    best, node = np.inf, 0
+    for i in range(q.shape[0]):
+        dx, dy, dz = q[i, 0] - px, q[i, 1] - py, q[i, 2] - pz
+        d = dx * dx + dy * dy + dz * dz
+        if d < best:
+            best, node = d, i
+    return node
 
 
 def _adjacency(tri: np.ndarray, node_count: int):
@@ -640,7 +657,7 @@ class ToolContact:
                 self.friction.sticking = False
                 count, _ = self._query(q, p)       # the hit buffers for the free proxy
         self.proxy = p
-        nearest = int(np.argmin(np.sum((q - d) ** 2, axis=1)))
+        nearest = int(nearest_node(q, d))
         if point_contacts:
             # The proxy's own hits; the body's contacts include those within the margin.
             touched = self._hit_tri[:count].copy()

@@ -59,7 +59,7 @@ from deformable_haptics_common.validation import check_choice, check_int, check_
 
 from .anchors import FloatingAnchors
 from .body import BodySpec, Shape, build_body
-from .contact import ToolContact
+from .contact import ToolContact, nearest_node
 from .contact_model import (ContactModel, LocalStiffness, build_contact_model,
                             contact_model_to_device, turned_stiffness)
 from .friction import CoulombFriction
@@ -827,7 +827,7 @@ class Scene:
                 answers.append(None)
                 continue
             device = tool.transform.point_to_scene(position_device)
-            node = int(np.argmin(np.sum((q - device) ** 2, axis=1)))
+            node = int(nearest_node(q, device))
             force = tool.transform.force_to_scene(force_device)
             control.add_force(node, force)
             answers.append((q[node].copy(), -force, True))

@@ -198,3 +198,13 @@ def test_an_updates_scan_list_changes_nothing(model, point_contacts):
     for a, b in zip(*runs):
         for x, y in zip(a, b):
             np.testing.assert_array_equal(x, y)
+
+
+def test_nearest_node_is_numpys_argmin_first_of_equals():
+    rng = np.random.default_rng(6)
+    q = rng.standard_normal((500, 3))
+    q[40] = q[90]                                   # two equal nearest nodes
+    for point in list(rng.standard_normal((20, 3))) + [q[90], q[40] + 1e-3]:
+        want = int(np.argmin(np.sum((q - point) ** 2, axis=1)))
+        assert contact.nearest_node(q, np.asarray(point, float)) == want
+    assert contact.nearest_node(q, q[90].copy()) == 40
