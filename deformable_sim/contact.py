@@ -315,6 +315,121 @@ def _contacts(q, tri, nbr, vt_ptr, vt_idx, scan, scan_count, p, radius, reach, i
 
 
 @nb.njit(cache=True, nogil=True)
+def _scan_query(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count, near_centre, near_reach,
+                p, radius, reach, inside_band, stamp, slot, query, cand_tri, cand_dist,
+                cand_bary, cand_feature, hit_tri, hit_pen, hit_normal, hit_bary):
+    """:func:`_contacts` of p over near[:near_count] when every triangle p can reach is in
+    it (|p - near_centre| + reach <= near_reach; near_reach < 0: no list), else over all.
+    """
+    scan, scan_count = every, every.size
+    if near_reach >= 0.0:
+        dx, dy, dz = p[0] - near_centre[0], p[1] - near_centre[1], p[2] - near_centre[2]
+        if math.sqrt(dx * dx + dy * dy + dz * dz) + reach <= near_reach:
+            scan, scan_count = near, near_count
+    return _contacts(q, tri, nbr, vt_ptr, vt_idx, scan, scan_count, p, radius, reach,
+                     inside_band, stamp, slot, query, cand_tri, cand_dist, cand_bary,
+                     cand_feature, hit_tri, hit_pen, hit_normal, hit_bary)
+
+
+@nb.njit(cache=True, nogil=True)
+def _proxy_solve(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count, near_centre, near_reach,
+                 device, p, radius, reach, inside_band, k_coupling, k_contact, max_iterations,
+                 stamp, slot, query, cand_tri, cand_dist, cand_bary, cand_feature, hit_tri,
+                 hit_pen, hit_normal, hit_bary):
+    """The god-object proxy from p (3,) towards the device point (3,), in place: p ends
+    at the proxy, the hit buffers hold its contacts. Returns (count, the last query id).
+
+    Free, the centre advances conservatively (a step no longer than its clearance + r / 4
+    cannot take it through the surface); touching, Newton steps on the coupling and the
+    contacts' penalties, each at most r / 2 and 0.9 of the distance to the surface.
+    """
+    query += 1
+    count, clearance = _scan_query(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count,
+                                   near_centre, near_reach, p, radius, reach, inside_band,
+                                   stamp, slot, query, cand_tri, cand_dist, cand_bary,
+                                   cand_feature, hit_tri, hit_pen, hit_normal, hit_bary)
+    for _ in range(max_iterations):
+        tx, ty, tz = device[0] - p[0], device[1] - p[1], device[2] - p[2]
+        dist = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if count == 0:
+            if dist < 1e-12:
+                break
+            # Conservative advancement: the centre is clearance + r from the surface, so
+            # a step shorter than that cannot take it through (a grazing approach that
+            # only stepped by the clearance would stall short of the surface); the
+            # sphere's overlap it may leave is what the Newton steps resolve.
+            advance = max(clearance, 0.0) + 0.25 * radius if math.isfinite(clearance) \
+                else dist
+            step = min(dist, advance)
+            f = step / dist
+            p[0] += tx * f
+            p[1] += ty * f
+            p[2] += tz * f
+            query += 1
+            count, clearance = _scan_query(q, tri, nbr, vt_ptr, vt_idx, every, near,
+                                           near_count, near_centre, near_reach, p, radius,
+                                           reach, inside_band, stamp, slot, query, cand_tri,
+                                           cand_dist, cand_bary, cand_feature, hit_tri,
+                                           hit_pen, hit_normal, hit_bary)
+            if step >= dist and count == 0:
+                break
+            continue
+        # grad = -k_c (device - p) - k_p sum pen n; hess = k_c I + k_p sum n n^T (SPD)
+        g0, g1, g2 = -k_coupling * tx, -k_coupling * ty, -k_coupling * tz
+        a00 = a11 = a22 = k_coupling
+        a01 = a02 = a12 = 0.0
+        for c in range(count):
+            n0, n1, n2 = hit_normal[c, 0], hit_normal[c, 1], hit_normal[c, 2]
+            w = k_contact * hit_pen[c]
+            g0 -= w * n0
+            g1 -= w * n1
+            g2 -= w * n2
+            a00 += k_contact * n0 * n0
+            a11 += k_contact * n1 * n1
+            a22 += k_contact * n2 * n2
+            a01 += k_contact * n0 * n1
+            a02 += k_contact * n0 * n2
+            a12 += k_contact * n1 * n2
+        # step = -hess^-1 grad by Cholesky of the 3 x 3
+        l00 = math.sqrt(a00)
+        l10 = a01 / l00
+        l20 = a02 / l00
+        l11 = math.sqrt(a11 - l10 * l10)
+        l21 = (a12 - l20 * l10) / l11
+        l22 = math.sqrt(a22 - l20 * l20 - l21 * l21)
+        y0 = -g0 / l00
+        y1 = (-g1 - l10 * y0) / l11
+        y2 = (-g2 - l20 * y0 - l21 * y1) / l22
+        s2 = y2 / l22
+        s1 = (y1 - l21 * s2) / l11
+        s0 = (y0 - l10 * s1 - l20 * s2) / l00
+        size = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        # An outside centre moves less than its distance to the surface (clearance + r),
+        # so it never crosses the surface: the proxy cannot tunnel into, or through, a
+        # thin part or a tip, whatever the normals say.
+        limit = 0.5 * radius
+        if clearance >= -radius:
+            limit = min(limit, 0.9 * (clearance + radius))
+        if size > limit:
+            f = limit / size
+            s0 *= f
+            s1 *= f
+            s2 *= f
+        p[0] += s0
+        p[1] += s1
+        p[2] += s2
+        query += 1
+        count, clearance = _scan_query(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count,
+                                       near_centre, near_reach, p, radius, reach,
+                                       inside_band, stamp, slot, query, cand_tri, cand_dist,
+                                       cand_bary, cand_feature, hit_tri, hit_pen, hit_normal,
+                                       hit_bary)
+        if size < 1e-6 * radius:
+            break
+    return count, query
+
+
+@nb.njit(cache=True, nogil=True)
 def _near_triangles(q, tri, centre, reach, out):
     """out[:count] <- the triangles (ascending) whose first vertex is within ``reach`` [m]
     of centre (3,) on positions q (N, 3); returns count. A query at p scans these instead
@@ -502,18 +617,14 @@ class ToolContact:
         ``margin`` [m], of a tool that much larger (the hits' depths include it).
         """
         radius = self.radius + margin
-        reach = self._reach_base + radius + 1e-9
         self._queries += 1
-        scan, scan_count = self._all, self._all.size
-        if self._near_reach >= 0.0:
-            d = p - self._near_centre
-            if math.sqrt(float(d @ d)) + reach <= self._near_reach:
-                scan, scan_count = self._near, self._near_count
-        return _contacts(q, self.model.tri_indices, self._neighbour, self._vt_ptr, self._vt_idx,
-                         scan, scan_count, p, radius, reach, self._inside_band, self._stamp,
-                         self._slot, self._queries,
-                         self._cand_tri, self._cand_dist, self._cand_bary, self._cand_feature,
-                         self._hit_tri, self._hit_pen, self._hit_normal, self._hit_bary)
+        return _scan_query(q, self.model.tri_indices, self._neighbour, self._vt_ptr,
+                           self._vt_idx, self._all, self._near, self._near_count,
+                           self._near_centre, self._near_reach, p, radius,
+                           self._reach_base + radius + 1e-9, self._inside_band, self._stamp,
+                           self._slot, self._queries, self._cand_tri, self._cand_dist,
+                           self._cand_bary, self._cand_feature, self._hit_tri,
+                           self._hit_pen, self._hit_normal, self._hit_bary)
 
     def _solve_proxy(self, q: np.ndarray, device: np.ndarray) -> tuple[np.ndarray, int]:
         fresh = self.proxy is None
@@ -521,43 +632,13 @@ class ToolContact:
         # A proxy that starts at the device may start inside; one that was outside
         # can only be inside within a sweep of the surface (see _contacts).
         self._inside_band = np.inf if fresh else 0.25 * self.radius
-        count, clearance = self._query(q, p)
-        for _ in range(self.max_iterations):
-            to_device = device - p
-            dist = float(np.linalg.norm(to_device))
-            if count == 0:
-                if dist < 1e-12:
-                    break
-                # Conservative advancement: the centre is clearance + r from the surface,
-                # so a step shorter than that cannot take it through (a grazing approach
-                # that only stepped by the clearance would stall short of the surface);
-                # the sphere's overlap it may leave is what the Newton steps resolve.
-                reach = max(clearance, 0.0) + 0.25 * self.radius \
-                    if np.isfinite(clearance) else dist
-                step = min(dist, reach)
-                p = p + to_device * (step / dist)
-                count, clearance = self._query(q, p)
-                if step >= dist and count == 0:
-                    break
-                continue
-            pen = self._hit_pen[:count]
-            normal = self._hit_normal[:count]
-            grad = -self.k_coupling * to_device - self.k_contact * (pen[:, None] * normal).sum(0)
-            hess = self.k_coupling * np.eye(3) + self.k_contact * normal.T @ normal
-            step = -np.linalg.solve(hess, grad)
-            size = float(np.linalg.norm(step))
-            # An outside centre moves less than its distance to the surface
-            # (clearance + r), so it never crosses the surface: the proxy cannot
-            # tunnel into, or through, a thin part or a tip, whatever the normals say.
-            limit = 0.5 * self.radius
-            if clearance >= -self.radius:
-                limit = min(limit, 0.9 * (clearance + self.radius))
-            if size > limit:
-                step *= limit / size
-            p = p + step
-            count, clearance = self._query(q, p)
-            if size < 1e-6 * self.radius:
-                break
+        count, self._queries = _proxy_solve(
+            q, self.model.tri_indices, self._neighbour, self._vt_ptr, self._vt_idx, self._all,
+            self._near, self._near_count, self._near_centre, self._near_reach, device, p,
+            self.radius, self._reach_base + self.radius + 1e-9, self._inside_band,
+            self.k_coupling, self.k_contact, self.max_iterations, self._stamp, self._slot,
+            self._queries, self._cand_tri, self._cand_dist, self._cand_bary,
+            self._cand_feature, self._hit_tri, self._hit_pen, self._hit_normal, self._hit_bary)
         return p, count
 
     def _set_point_contacts(self, q, device, proxy, control: Control) -> bool:
