@@ -331,6 +331,41 @@ def _scan_query(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count, near_centr
                      cand_feature, hit_tri, hit_pen, hit_normal, hit_bary)
 
 
+@nb.njit(cache=True, nogil=True, inline='always')
+def _proxy_newton_step(tx, ty, tz, count, hit_pen, hit_normal, k_coupling, k_contact):
+    """The proxy's Newton step on E = k_c |d - p|^2 / 2 + k_p sum pen^2 / 2, d - p =
+    (tx, ty, tz): -H^-1 g with g = -k_c (d - p) - k_p sum pen n and the SPD
+    H = k_c I + k_p sum n n^T, by a 3 x 3 Cholesky. Returns the step (3-tuple) [m].
+    """
+    g0, g1, g2 = -k_coupling * tx, -k_coupling * ty, -k_coupling * tz
+    a00 = a11 = a22 = k_coupling
+    a01 = a02 = a12 = 0.0
+    for c in range(count):
+        n0, n1, n2 = hit_normal[c, 0], hit_normal[c, 1], hit_normal[c, 2]
+        w = k_contact * hit_pen[c]
+        g0 -= w * n0
+        g1 -= w * n1
+        g2 -= w * n2
+        a00 += k_contact * n0 * n0
+        a11 += k_contact * n1 * n1
+        a22 += k_contact * n2 * n2
+        a01 += k_contact * n0 * n1
+        a02 += k_contact * n0 * n2
+        a12 += k_contact * n1 * n2
+    l00 = math.sqrt(a00)
+    l10 = a01 / l00
+    l20 = a02 / l00
+    l11 = math.sqrt(a11 - l10 * l10)
+    l21 = (a12 - l20 * l10) / l11
+    l22 = math.sqrt(a22 - l20 * l20 - l21 * l21)
+    y0 = -g0 / l00
+    y1 = (-g1 - l10 * y0) / l11
+    y2 = (-g2 - l20 * y0 - l21 * y1) / l22
+    s2 = y2 / l22
+    s1 = (y1 - l21 * s2) / l11
+    return (y0 - l10 * s1 - l20 * s2) / l00, s1, s2
+
+
 @nb.njit(cache=True, nogil=True)
 def _proxy_solve(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count, near_centre, near_reach,
                  device, p, radius, reach, inside_band, k_coupling, k_contact, max_iterations,
@@ -351,7 +386,8 @@ def _proxy_solve(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count, near_cent
     for _ in range(max_iterations):
         tx, ty, tz = device[0] - p[0], device[1] - p[1], device[2] - p[2]
         dist = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if count == 0:
+        free = count == 0
+        if free:
             if dist < 1e-12:
                 break
             # Conservative advancement: the centre is clearance + r from the surface, so
@@ -360,61 +396,24 @@ def _proxy_solve(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count, near_cent
             # sphere's overlap it may leave is what the Newton steps resolve.
             advance = max(clearance, 0.0) + 0.25 * radius if math.isfinite(clearance) \
                 else dist
-            step = min(dist, advance)
-            f = step / dist
-            p[0] += tx * f
-            p[1] += ty * f
-            p[2] += tz * f
-            query += 1
-            count, clearance = _scan_query(q, tri, nbr, vt_ptr, vt_idx, every, near,
-                                           near_count, near_centre, near_reach, p, radius,
-                                           reach, inside_band, stamp, slot, query, cand_tri,
-                                           cand_dist, cand_bary, cand_feature, hit_tri,
-                                           hit_pen, hit_normal, hit_bary)
-            if step >= dist and count == 0:
-                break
-            continue
-        # grad = -k_c (device - p) - k_p sum pen n; hess = k_c I + k_p sum n n^T (SPD)
-        g0, g1, g2 = -k_coupling * tx, -k_coupling * ty, -k_coupling * tz
-        a00 = a11 = a22 = k_coupling
-        a01 = a02 = a12 = 0.0
-        for c in range(count):
-            n0, n1, n2 = hit_normal[c, 0], hit_normal[c, 1], hit_normal[c, 2]
-            w = k_contact * hit_pen[c]
-            g0 -= w * n0
-            g1 -= w * n1
-            g2 -= w * n2
-            a00 += k_contact * n0 * n0
-            a11 += k_contact * n1 * n1
-            a22 += k_contact * n2 * n2
-            a01 += k_contact * n0 * n1
-            a02 += k_contact * n0 * n2
-            a12 += k_contact * n1 * n2
-        # step = -hess^-1 grad by Cholesky of the 3 x 3
-        l00 = math.sqrt(a00)
-        l10 = a01 / l00
-        l20 = a02 / l00
-        l11 = math.sqrt(a11 - l10 * l10)
-        l21 = (a12 - l20 * l10) / l11
-        l22 = math.sqrt(a22 - l20 * l20 - l21 * l21)
-        y0 = -g0 / l00
-        y1 = (-g1 - l10 * y0) / l11
-        y2 = (-g2 - l20 * y0 - l21 * y1) / l22
-        s2 = y2 / l22
-        s1 = (y1 - l21 * s2) / l11
-        s0 = (y0 - l10 * s1 - l20 * s2) / l00
-        size = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
-        # An outside centre moves less than its distance to the surface (clearance + r),
-        # so it never crosses the surface: the proxy cannot tunnel into, or through, a
-        # thin part or a tip, whatever the normals say.
-        limit = 0.5 * radius
-        if clearance >= -radius:
-            limit = min(limit, 0.9 * (clearance + radius))
-        if size > limit:
-            f = limit / size
-            s0 *= f
-            s1 *= f
-            s2 *= f
+            reaches = advance >= dist
+            f = min(dist, advance) / dist
+            s0, s1, s2 = tx * f, ty * f, tz * f
+            size = 0.0
+        else:
+            s0, s1, s2 = _proxy_newton_step(tx, ty, tz, count, hit_pen, hit_normal,
+                                            k_coupling, k_contact)
+            size = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+            # An outside centre moves less than its distance to the surface (clearance +
+            # r), so it never crosses the surface: the proxy cannot tunnel into, or
+            # through, a thin part or a tip, whatever the normals say.
+            limit = 0.5 * radius
+            if clearance >= -radius:
+                limit = min(limit, 0.9 * (clearance + radius))
+            if size > limit:
+                f = limit / size
+                s0, s1, s2 = s0 * f, s1 * f, s2 * f
+            reaches = False
         p[0] += s0
         p[1] += s1
         p[2] += s2
@@ -424,7 +423,7 @@ def _proxy_solve(q, tri, nbr, vt_ptr, vt_idx, every, near, near_count, near_cent
                                        inside_band, stamp, slot, query, cand_tri, cand_dist,
                                        cand_bary, cand_feature, hit_tri, hit_pen, hit_normal,
                                        hit_bary)
-        if size < 1e-6 * radius:
+        if (free and reaches and count == 0) or (not free and size < 1e-6 * radius):
             break
     return count, query
 

@@ -208,3 +208,18 @@ def test_nearest_node_is_numpys_argmin_first_of_equals():
         want = int(np.argmin(np.sum((q - point) ** 2, axis=1)))
         assert contact.nearest_node(q, np.asarray(point, float)) == want
     assert contact.nearest_node(q, q[90].copy()) == 40
+
+
+def test_proxy_newton_step_solves_the_coupling_and_penalty_system():
+    rng = np.random.default_rng(8)
+    for count in (0, 1, 3, 6):
+        normal = rng.standard_normal((8, 3))
+        normal /= np.linalg.norm(normal, axis=1)[:, None]
+        pen = rng.uniform(0.0, 1e-3, 8)
+        to_device = rng.standard_normal(3) * 1e-3
+        k_c, k_p = 200.0, 2000.0
+        grad = -k_c * to_device - k_p * (pen[:count, None] * normal[:count]).sum(0)
+        hess = k_c * np.eye(3) + k_p * normal[:count].T @ normal[:count]
+        step = contact._proxy_newton_step(*to_device, count, pen, normal, k_c, k_p)
+        np.testing.assert_allclose(step, -np.linalg.solve(hess, grad), rtol=1e-12,
+                                   atol=1e-18)
