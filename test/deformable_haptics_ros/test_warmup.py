@@ -79,7 +79,9 @@ def test_no_kernel_compiles_after_the_warm_up_in_any_node_configuration(domain_i
 def test_warm_up_compiles_the_contact_implicit_and_volume_kernels():
     report = warmup.compile_kernels()
     compiled = {name for name, d in warmup.kernel_dispatchers() if d.signatures}
-    for name in ('contact._contacts', 'implicit_kernels.sym_pcg',
+    # The contact query's entry points: _contacts itself is called only from compiled
+    # code (loaded from the cache with its callers, it has no signature of its own).
+    for name in ('contact._proxy_solve', 'contact._scan_query', 'implicit_kernels.sym_pcg',
                  'implicit_kernels.diagonal_blocks', 'kernels.symplectic_euler',
                  'kernels.volume_forces_add', 'kernels.energies', 'volume.volume_kernel',
                  'local_centres._cast'):
