@@ -192,8 +192,8 @@ class LocalStiffness:
         max_nodes: most nodes in the local solve (nearest hops first): its dense
             Cholesky factor costs (3 max_nodes)^3 / 3 flops, and the attached nodes'
             rows of the inverse come from its trailing block (:func:`_trailing_inverse`):
-            :meth:`blocks` with 16 attached nodes at 64 takes 0.54-0.56 ms on the liver,
-            against 0.71-0.80 ms with the solve of all 192 rows before (interleaved,
+            :meth:`blocks` with 16 attached nodes at 64 takes 0.54-0.59 ms on the liver,
+            against 0.68-0.80 ms with the solve of all 192 rows before (interleaved,
             2026-12-17, this machine). A deep press touches many nodes; 160 made a
             30-40 ms step on a loaded core with the slower loops before.
         refresh: calls a solve is reused for while the attached nodes stay the same.
@@ -272,7 +272,8 @@ class LocalStiffness:
             if not _trailing_inverse(self._a, n3, m3, self._g, self._w):   # non-finite fails too
                 raise ValueError('the local stiffness system is not positive definite (a '
                                  'spring of zero length, or a non-finite position)')
-            held = rows >= 0                  # fixed attached nodes keep zero rows
+            held = rows >= 0       # attached nodes outside the solve (fixed, or past
+                                   # max_nodes) keep zero rows
             k = 3 * (rows[held] - (count - m3 // 3))
             at = (k[:, None] + np.arange(3)).reshape(-1)
             g[np.ix_(held, range(3), held, range(3))] = \
