@@ -116,7 +116,10 @@ def _load(meshes_dir, name, filename, sizing):
     return load_mesh(path, scale=value / extent)
 
 
-def _press_control(model, force_n=0.5, nodes=10):
+def _press_control(model, force_n: float = 0.5, nodes: int = 10):
+    """A control pressing ``force_n`` [N] down (-z), spread over the ``nodes`` nodes nearest
+    the model's top node (also the physics-core tests' ``press`` fixture).
+    """
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     near = np.argsort(np.linalg.norm(model.particle_rest_q - model.particle_rest_q[top],
                                      axis=1))[:nodes]

@@ -1,20 +1,9 @@
 """Fixtures shared by the physics-core tests."""
 import tracemalloc
 
-import numpy as np
 import pytest
 
-
-def _press_control(model, force_n: float = 0.5, nodes: int = 10):
-    """A control pressing ``force_n`` [N] down (-z), spread over the ``nodes`` nodes nearest
-    the model's top node.
-    """
-    top = int(np.argmax(model.particle_rest_q[:, 2]))
-    near = np.argsort(np.linalg.norm(model.particle_rest_q - model.particle_rest_q[top],
-                                     axis=1))[:nodes]
-    ctl = model.control()
-    ctl.set_force(near, (0.0, 0.0, -force_n / nodes))
-    return ctl
+from benchmarks.real_meshes import _press_control
 
 
 @pytest.fixture(scope='session')
