@@ -29,6 +29,12 @@ substeps per millisecond on these meshes. The error is therefore the solver
 error of each setting at its dt (RMS node error over the samples, relative
 to the peak displacement), not backward Euler's time-discretisation error.
 
+Settled press (the target meshes, scheme C): the same press from the body at rest
+under gravity (8 converged backward-Euler steps of 0.5 s), as a scene that starts from
+equilibrium, stepped by the default integrator on the whole body and by
+``ActiveRegionCompiledImplicitEuler`` (the same step on the nodes that move, and their
+neighbours), against the converged whole-body step from the same state.
+
 Build time is the second of two builds in the process (the first, with numba's
 JIT and cache load, is the "first build" column). The build case
 ``liver-smooth-x64`` (full runs or ``--mesh``) times what the issue's 268k-triangle
@@ -51,6 +57,7 @@ import numpy as np
 
 from deformable_haptics_common.progress import Progress
 from deformable_sim import Material, Scheme, build_model, load_mesh, shapes
+from deformable_sim.active_region import ActiveRegionCompiledImplicitEuler
 from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler
 from deformable_sim.prefactored import PrefactoredImplicitEuler
 
@@ -214,6 +221,8 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
                              label, factor_s * 1e3, r['step_min_s'] * 1e3,
                              r['step_median_s'] * 1e3, r['step_p99_s'] * 1e3,
                              100 * r['error_rel_peak'], v_grav, v_press, int(capped)])
+            if name in TARGETS and scheme is Scheme.C:
+                entry['settled'] = _settled_press(model, dt, steps, sample_every)
             results.append(entry)
             progress.done(f'{name} {scheme.value}')
             bo.results['runs'] = results
@@ -243,6 +252,7 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
                          'yes' if b['load_s'] + b['build_s'] < BUILD_BUDGET_S else 'no']
                         for b in builds]))
     bo.md(_targets(results))
+    bo.md(_settled(results))
     bo.md(_rigid_gravity(results))
     return bo
 
@@ -351,6 +361,98 @@ def _targets(results: list) -> str:
             + md_table(['mesh', 'nodes', 'rate [Hz]', 'budget [ms]', 'row', 'integrator',
                         'step min [ms]', 'step median [ms]', 'error [% of peak]', 'met'],
                        rows))
+
+
+def _settle(model):
+    """The model at rest under gravity [m], (N, 3): 8 converged backward-Euler steps of 0.5 s
+    from the rest shape (velocities below 1e-12 m/s on the meshes here).
+    """
+    integ = PrefactoredImplicitEuler(model, 0.5, newton_iterations=6, tolerance=1e-12,
+                                     max_iterations=5000)
+    s0, s1 = model.state(), model.state()
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        for _ in range(8):
+            integ.step(s0, s1, 0.5)
+            s0, s1 = s1, s0
+    return s0.particle_q.copy()
+
+
+def _settled_run(model, integ, settled, dt, steps, ctl, sample_every):
+    """Per-step wall times [s], sampled positions and the most active nodes, from rest at
+    ``settled``.
+    """
+    s0, s1 = model.state(), model.state()
+    s0.particle_q[:] = settled
+    if hasattr(integ, 'reset_region'):
+        integ.reset_region()
+    times = np.zeros(steps)
+    samples = []
+    most = 0
+    for k in range(steps):
+        t0 = time.perf_counter()
+        integ.step(s0, s1, dt, ctl)
+        times[k] = time.perf_counter() - t0
+        s0, s1 = s1, s0
+        most = max(most, getattr(integ, 'active_node_count', model.particle_count))
+        if (k + 1) % sample_every == 0:
+            samples.append(s0.particle_q.copy())
+    return times, np.array(samples), most
+
+
+def _settled_press(model, dt, steps, sample_every) -> dict:
+    """The press from a body settled under gravity (a scene that starts from equilibrium, as
+    the active region assumes): the default integrator on the whole body and on the active
+    region, against the converged whole-body step from the same state.
+    """
+    settled = _settle(model)
+    press = _press_control(model)
+    ref = PrefactoredImplicitEuler(model, dt, newton_iterations=4, tolerance=1e-10,
+                                   max_iterations=5000)
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        _, q_ref, _ = _settled_run(model, ref, settled, dt, steps, press, sample_every)
+    peak = max(float(np.abs(q_ref - settled[None]).max()), 1e-30)
+    out = {'peak_displacement_m': peak, 'integrators': []}
+    for label, integ in (
+            ('Compiled 2x50 (default), whole body', CompiledImplicitEuler(model)),
+            ('Active region, compiled 2x50', ActiveRegionCompiledImplicitEuler(model)),
+            ('Active region, compiled 2x8 velocity-change warm start',
+             ActiveRegionCompiledImplicitEuler(model, cg_max_iterations=8,
+                                               warm_start='velocity_change'))):
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore')
+            _settled_run(model, integ, settled, dt, 3, press, 1)     # JIT, warm start
+            times, q, most = _settled_run(model, integ, settled, dt, steps, press,
+                                          sample_every)
+        t = times[3:]
+        err = float(np.sqrt(np.mean(np.sum((q - q_ref) ** 2, axis=2), axis=1)).max()) / peak
+        out['integrators'].append({'integrator': label, 'step_min_s': float(np.min(t)),
+                                   'step_median_s': float(np.median(t)),
+                                   'error_rel_peak': err, 'most_active_nodes': int(most)})
+    return out
+
+
+def _settled(results: list) -> str:
+    """The settled-press table: whole body against the active region, per target mesh."""
+    rows = []
+    for e in results:
+        if 'settled' not in e:
+            continue
+        budget = TARGETS[e['mesh']][0]
+        for r in e['settled']['integrators']:
+            rows.append([e['mesh'], e['nodes'], f"{e['rate_hz']:g}", budget * 1e3,
+                         r['integrator'], r['most_active_nodes'], r['step_min_s'] * 1e3,
+                         r['step_median_s'] * 1e3, 100 * r['error_rel_peak'],
+                         'yes' if r['step_median_s'] < budget else 'no'])
+    if not rows:
+        return ''
+    return ('## Settled body, local press (scheme C): whole body against the active region\n\n'
+            'The same press from the body at rest under gravity; error against the converged '
+            'whole-body step from that state (RMS over all nodes, of the peak displacement).\n\n'
+            + md_table(['mesh', 'nodes', 'rate [Hz]', 'budget [ms]', 'integrator',
+                        'most active nodes', 'step min [ms]', 'step median [ms]',
+                        'error [% of peak]', 'median within budget'], rows))
 
 
 def _json_partial(bo: BenchmarkOutput) -> None:

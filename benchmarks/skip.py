@@ -18,9 +18,10 @@ import time
 import numpy as np
 
 from deformable_sim import Material, build_model, shapes
-from deformable_sim.active_region import (ActiveRegionImplicitEuler,
+from deformable_sim.active_region import (ActiveRegionCompiledImplicitEuler,
+                                          ActiveRegionImplicitEuler,
                                           ActiveRegionSemiImplicitEuler)
-from deformable_sim.integrators import ImplicitEuler, SemiImplicitEuler
+from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler, SemiImplicitEuler
 from deformable_sim.simulation import Simulation
 
 from .common import BenchmarkOutput, finish_axes, md_table, parse_args, subplots, time_call
@@ -121,6 +122,8 @@ def _active_region(n: int, steps: int, material: str) -> list[dict]:
     node = press_node(model)
     out = []
     for full, region, dt in ((ImplicitEuler(model), ActiveRegionImplicitEuler(model), 1e-3),
+                             (CompiledImplicitEuler(model),
+                              ActiveRegionCompiledImplicitEuler(model), 1e-3),
                              (SemiImplicitEuler(model), ActiveRegionSemiImplicitEuler(model),
                               1e-3)):
         res = {}

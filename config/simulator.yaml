@@ -47,19 +47,19 @@ simulator:
       gravity: false
       # (live) volume preservation: bulk modulus [Pa], 0 = off (the paper's model); tissue is nearly incompressible [0.0, 1000000000.0]
       bulk_modulus_pa: 0.0
-    # (read-only) integrator (compiled_implicit_euler: backward Euler in one compiled call per step, faster than implicit_euler at equal settings: benchmarks real_meshes; compiled_bdf2: second-order BDF2 on the same step, about half backward Euler's error on the liver at 1 ms at the same cost, its first step and any step after a state or rate change backward Euler; not with tool.contact_iterations > 0): compiled_implicit_euler, compiled_bdf2, implicit_euler, semi_implicit_euler
+    # (read-only) integrator (compiled_implicit_euler: backward Euler in one compiled call per step, faster than implicit_euler at equal settings: benchmarks real_meshes; compiled_bdf2: second-order BDF2 on the same step, about half backward Euler's error on the liver at 1 ms at the same cost, its first step and any step after a state or rate change backward Euler; not with tool.contact_iterations > 0; active_region_compiled_implicit_euler: the compiled step on the nodes that move or touch the tool, and their neighbours, only (the rest do not move), for a local touch on a large mesh that starts at rest: benchmarks real_meshes, skip): compiled_implicit_euler, compiled_bdf2, active_region_compiled_implicit_euler, implicit_euler, semi_implicit_euler
     integrator: compiled_implicit_euler
     # (read-only) semi_implicit_euler: most substeps per step, a bound on its work (a material and rate_hz that need more are refused; 642 nodes: about 45 us a substep) [1, 10000]
     max_substeps: 100
     # (live) Newton iterations per implicit step (1: linearised backward Euler, about 1 % off the converged step on a real mesh) [1, 20]
     newton_iterations: 2
-    # (read-only) compiled_implicit_euler: PCG iterations per Newton iteration at most (a bound on its work per step) [1, 10000]
+    # (read-only) the compiled integrators: PCG iterations per Newton iteration at most (a bound on its work per step) [1, 10000]
     cg_max_iterations: 50
     # (read-only) compiled_implicit_euler / compiled_bdf2: node groups of the two-level PCG preconditioner (0: block Jacobi alone; on the 2,194-node liver at 1 kHz, 8 groups with newton_iterations 1, cg_max_iterations 10 and warm_start velocity_change step in 0.89 ms, 0.91 % off the converged step: benchmarks real_meshes) [0, 64]
     coarse_groups: 0
     # (read-only) compiled_implicit_euler / compiled_bdf2: springs stronger than this at rest (their axial stiffness over their nodes' diagonals) have their two nodes solved together in the preconditioner (0: none; on the liver at the default budget 57 -> 40 PCG iterations a step) [0.0, 1.0]
     pair_threshold: 0.5
-    # (read-only) compiled_implicit_euler / compiled_bdf2: where the first Newton solve starts (correction: the last step's last correction; velocity_change: the last step's whole velocity change, fewer iterations at a small budget on real meshes: benchmarks real_meshes): correction, velocity_change
+    # (read-only) the compiled integrators: where the first Newton solve starts (correction: the last step's last correction; velocity_change: the last step's whole velocity change, fewer iterations at a small budget on real meshes: benchmarks real_meshes): correction, velocity_change
     warm_start: correction
     # (live) relative CG residual of the implicit solve (tighter buys no accuracy: benchmarks work_precision) [1e-12, 0.1]
     cg_tolerance: 0.001

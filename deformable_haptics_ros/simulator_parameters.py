@@ -141,6 +141,7 @@ class NodeIntegrator(enum.Enum):
 
     COMPILED_IMPLICIT_EULER = 'compiled_implicit_euler'
     COMPILED_BDF2 = 'compiled_bdf2'
+    ACTIVE_REGION_COMPILED_IMPLICIT_EULER = 'active_region_compiled_implicit_euler'
     IMPLICIT_EULER = 'implicit_euler'
     SEMI_IMPLICIT_EULER = 'semi_implicit_euler'
 
@@ -178,7 +179,11 @@ PARAMETERS = {
                         'compiled_bdf2: second-order BDF2 on the same step, about half '
                         "backward Euler's error on the liver at 1 ms at the same cost, its "
                         'first step and any step after a state or rate change backward '
-                        'Euler; not with tool.contact_iterations > 0)',
+                        'Euler; not with tool.contact_iterations > 0; '
+                        'active_region_compiled_implicit_euler: the compiled step on the '
+                        'nodes that move or touch the tool, and their neighbours, only (the '
+                        'rest do not move), for a local touch on a large mesh that starts at '
+                        'rest: benchmarks real_meshes, skip)',
                         choices=NodeIntegrator),
     'max_substeps': Param(100, 'semi_implicit_euler: most substeps per step, a bound on its '
                           'work (a material and rate_hz that need more are refused; 642 nodes: '
@@ -186,7 +191,7 @@ PARAMETERS = {
     'newton_iterations': Param(2, 'Newton iterations per implicit step (1: linearised '
                                'backward Euler, about 1 % off the converged step on a real '
                                'mesh)', live=True, lo=1, hi=20),
-    'cg_max_iterations': Param(50, 'compiled_implicit_euler: PCG iterations per Newton '
+    'cg_max_iterations': Param(50, 'the compiled integrators: PCG iterations per Newton '
                                'iteration at most (a bound on its work per step)', lo=1,
                                hi=10_000),
     'coarse_groups': Param(0, 'compiled_implicit_euler / compiled_bdf2: node groups of the '
@@ -200,7 +205,7 @@ PARAMETERS = {
                             'diagonals) have their two nodes solved together in the '
                             'preconditioner (0: none; on the liver at the default budget '
                             '57 -> 40 PCG iterations a step)', lo=0.0, hi=1.0),
-    'warm_start': Param('correction', 'compiled_implicit_euler / compiled_bdf2: where the '
+    'warm_start': Param('correction', 'the compiled integrators: where the '
                         "first Newton solve starts (correction: the last step's last "
                         "correction; velocity_change: the last step's whole velocity "
                         'change, fewer iterations at a small budget on real meshes: '
@@ -414,6 +419,10 @@ def integrator_options_from(p: dict) -> dict:
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance'],
                 'cg_max_iterations': p['cg_max_iterations'],
                 'coarse_groups': p['coarse_groups'], 'pair_threshold': p['pair_threshold'],
+                'warm_start': WarmStart(p['warm_start']).value}
+    if kind is NodeIntegrator.ACTIVE_REGION_COMPILED_IMPLICIT_EULER:
+        return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance'],
+                'cg_max_iterations': p['cg_max_iterations'],
                 'warm_start': WarmStart(p['warm_start']).value}
     if kind is NodeIntegrator.IMPLICIT_EULER:
         return {'newton_iterations': p['newton_iterations'], 'cg_tolerance': p['cg_tolerance']}

@@ -4,7 +4,8 @@
 answer their integrator's active-set hook
 (:meth:`~deformable_sim.integrators.Integrator._active_set`) so that a step
 visits only the *active* nodes and the springs touching them.
-The active set is: nodes with an external force or an attachment spring,
+The active set is: nodes with an external force, an attachment spring or a point
+contact (its triangle's three nodes),
 nodes moving faster than ``max(speed_m_s, relative * max speed)`` or displaced
 more than ``max(displacement_m, relative * max displacement)`` from where
 they were when the region started, all grown by ``rings`` rings of mesh
@@ -28,12 +29,13 @@ import numpy as np
 
 from deformable_haptics_common.validation import check_int, check_real
 
-from .integrators import ActiveSet, ImplicitEuler, IntegratorKind, SemiImplicitEuler
+from .integrators import (ActiveSet, CompiledImplicitEuler, ImplicitEuler, IntegratorKind,
+                          SemiImplicitEuler)
 from .kernels import Inputs, SpringArrays
 from .model import Model
 
 __all__ = ['RegionPolicy', 'ActiveRegionSemiImplicitEuler', 'ActiveRegionImplicitEuler',
-           'node_adjacency']
+           'ActiveRegionCompiledImplicitEuler', 'node_adjacency']
 
 
 def node_adjacency(particle_count: int, spring_indices: np.ndarray):
@@ -92,7 +94,8 @@ def _update_region(q, qd, q_start, fixed, inputs, adj_ptr, adj, thresholds, ring
                    last_seen, step, mark, frontier, nxt, full, nodes, region, vecs):
     """Recompute the active set in preallocated buffers; returns (node_count, spring_count).
 
-    inputs: the step's Inputs (plain tuple); thresholds: (relative, speed [m/s],
+    inputs: the step's Inputs (plain tuple): its forced rows, attached nodes and point
+    contacts' triangle nodes are seeds; thresholds: (relative, speed [m/s],
     displacement [m]); last_seen[i]: last step node i qualified (seed or within rings
     of one); mark: scratch (N,) int8; full, region: SpringArrays (plain tuples) of all
     springs and of the region's (written here). vecs: (N, 3) work vectors whose rows of
@@ -136,6 +139,8 @@ def _update_region(q, qd, q_start, fixed, inputs, adj_ptr, adj, thresholds, ring
                 nf += 1
     nf = _seed(inputs.force_rows, mark, frontier, nf)
     nf = _seed(inputs.attach_nodes, mark, frontier, nf)
+    for c in range(inputs.contact_nodes.shape[0]):
+        nf = _seed(inputs.contact_nodes[c], mark, frontier, nf)
     for _ in range(rings):
         nn = 0
         for t in range(nf):
@@ -223,13 +228,16 @@ class _RegionMixin:
 
     def _active_set(self, state, inputs) -> ActiveSet:
         force_rows, force_all, attach_nodes = inputs[1], inputs[2], inputs[3]
+        contact_nodes = inputs[6]
         force_update = self._q_start is None
         if force_update:
             self._q_start = state.particle_q.copy()
             self._region_step = 0
         key = (force_all, force_rows.shape[0], attach_nodes.shape[0],
                int(force_rows[0]) if force_rows.shape[0] else -1,
-               int(attach_nodes[0]) if attach_nodes.shape[0] else -1)
+               int(attach_nodes[0]) if attach_nodes.shape[0] else -1,
+               contact_nodes.shape[0],
+               int(contact_nodes[0, 0]) if contact_nodes.shape[0] else -1)
         if key != self._forced_key:
             self._forced_key = key
             force_update = True
@@ -298,5 +306,63 @@ class ActiveRegionImplicitEuler(_RegionMixin, ImplicitEuler):
 
     def _configure(self, *, policy=None, **options) -> None:
         ImplicitEuler._configure(self, **options)
+        if policy is not None:
+            self._set_policy(policy)
+
+
+class ActiveRegionCompiledImplicitEuler(_RegionMixin, CompiledImplicitEuler):
+    """CompiledImplicitEuler on the active region only (see the module docstring): the same
+    compiled backward-Euler step over the region's nodes and the springs touching them,
+    point contacts included (their nodes are seeds, so a tool's contact is always
+    integrated).
+
+    The step runs in the model's node numbering with block-Jacobi PCG (the full-set
+    integrator's RCM numbering, node pairs and coarse groups are for whole-body steps).
+    The volume term is global: its pressure is evaluated over every triangle, but frozen
+    nodes do not move with it, so a press's small whole-body bulge is what the region
+    leaves out. The region grows by ``rings`` rings a step while its edge still moves, so a
+    sustained press spreads over a soft body within a fraction of a second and then costs
+    what the whole body costs; the gain is for a touch that is brief or local (a stiff
+    interior), or a large mesh. Measured 2026-12-17 (``python -m benchmarks real_meshes
+    --mesh liver-smooth --mesh armadillo --mesh icosphere-40962 --scheme C``, its settled
+    press: tissue, at rest under gravity, then 0.5 N spread over the 10 nodes nearest the
+    top; error against the converged whole-body step, RMS over all nodes of the peak
+    displacement; step min / median; AMD EPYC, 2 cores, load below 1): the 40,962-node
+    icosphere at dt 10 ms (20 steps) 4.2 / 12.1 ms, 3.5 % off, at most 6,150 nodes active,
+    against the whole body's 156 / 174 ms, 4.7 % off, at the default budget; at 2 x 8 PCG
+    iterations with ``warm_start='velocity_change'`` 2.6 / 4.4 ms, 7.4 % off (the region's
+    smaller system converges in fewer iterations). The 12,602-node armadillo at 1/300 s
+    (60 steps): at most 12,083 nodes active, 1.3 / 29.2 ms against 23.7 / 37.3 ms, both
+    0.37 % off. The 2,194-node liver at 1 ms: every node active within the 150 steps, no
+    gain.
+
+    Args:
+        model: the body.
+        policy: what makes a node active.
+        newton_iterations, cg_tolerance, cg_max_iterations, step_relative, warm_start: as
+            :class:`~deformable_sim.integrators.CompiledImplicitEuler`.
+    """
+
+    kind = IntegratorKind.ACTIVE_REGION_COMPILED_IMPLICIT_EULER
+    point_contacts = True
+
+    def __init__(self, model: Model, *, policy: RegionPolicy | None = None,
+                 newton_iterations: int = 2, cg_tolerance: float = 1e-3,
+                 cg_max_iterations: int = 50, step_relative: bool = True,
+                 warm_start: str = 'correction'):
+        CompiledImplicitEuler.__init__(self, model, newton_iterations=newton_iterations,
+                                       cg_tolerance=cg_tolerance,
+                                       cg_max_iterations=cg_max_iterations,
+                                       step_relative=step_relative, warm_start=warm_start,
+                                       node_order='model', coarse_groups=0, pair_threshold=0.0)
+        self._init_region(policy)
+
+    def options(self) -> dict:
+        return dict(newton_iterations=self.newton_iterations, cg_tolerance=self.cg_tolerance,
+                    cg_max_iterations=self.cg_max_iterations, step_relative=self.step_relative,
+                    warm_start=self.warm_start, policy=self.policy)
+
+    def _configure(self, *, policy=None, **options) -> None:
+        CompiledImplicitEuler._configure(self, **options)
         if policy is not None:
             self._set_policy(policy)

@@ -57,6 +57,7 @@ class IntegratorKind(enum.StrEnum):
     COMPILED_BDF2 = 'compiled_bdf2'
     ACTIVE_REGION_SEMI_IMPLICIT_EULER = 'active_region_semi_implicit_euler'
     ACTIVE_REGION_IMPLICIT_EULER = 'active_region_implicit_euler'
+    ACTIVE_REGION_COMPILED_IMPLICIT_EULER = 'active_region_compiled_implicit_euler'
 
 
 class SubstepCapExceeded(RuntimeError):
@@ -890,7 +891,8 @@ class CompiledImplicitEuler(ImplicitEuler):
 POINT_CONTACT_KINDS = frozenset({IntegratorKind.SEMI_IMPLICIT_EULER,
                                   IntegratorKind.IMPLICIT_EULER,
                                   IntegratorKind.COMPILED_IMPLICIT_EULER,
-                                  IntegratorKind.COMPILED_BDF2})
+                                  IntegratorKind.COMPILED_BDF2,
+                                  IntegratorKind.ACTIVE_REGION_COMPILED_IMPLICIT_EULER})
 
 
 def make_integrator(kind: IntegratorKind | str, model: Model, **options) -> Integrator:
@@ -914,6 +916,8 @@ def make_integrator(kind: IntegratorKind | str, model: Model, **options) -> Inte
     from . import active_region                                # imports this module
     if kind is IntegratorKind.ACTIVE_REGION_SEMI_IMPLICIT_EULER:
         return active_region.ActiveRegionSemiImplicitEuler(model, **options)
+    if kind is IntegratorKind.ACTIVE_REGION_COMPILED_IMPLICIT_EULER:
+        return active_region.ActiveRegionCompiledImplicitEuler(model, **options)
     return active_region.ActiveRegionImplicitEuler(model, **options)
 
 

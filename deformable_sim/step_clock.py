@@ -53,7 +53,8 @@ class StepTime(enum.Enum):
 
 #: Integrators (IntegratorKind values) that take a different dt each step at no cost.
 VARIABLE_DT_INTEGRATORS = ('compiled_implicit_euler', 'implicit_euler',
-                           'active_region_implicit_euler')
+                           'active_region_implicit_euler',
+                           'active_region_compiled_implicit_euler')
 
 
 def check_step_time(step_time, integrator: Optional[str] = None) -> StepTime:

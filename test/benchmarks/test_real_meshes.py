@@ -29,6 +29,14 @@ def test_quick_run_on_test_data_writes_rows(tmp_path):
             for key in ('step_min_s', 'step_median_s', 'error_rel_peak', 'volume_gravity_pct',
                         'volume_press_pct'):
                 assert math.isfinite(r[key]) and r[key] >= 0, key
+    # The settled press (target meshes, scheme C only): whole body and active region.
+    settled = {e['scheme']: e.get('settled') for e in res['runs']}
+    assert settled['A'] is None and settled['C']['peak_displacement_m'] > 0
+    rows = settled['C']['integrators']
+    assert [r['integrator'].startswith('Active region') for r in rows] == [False, True, True]
+    for r in rows:
+        assert math.isfinite(r['error_rel_peak']) and 0 < r['most_active_nodes'] <= 2194
     report = open(tmp_path / 'report.md').read()
     assert '## Targets' in report and 'liver-smooth' in report
+    assert '## Settled body, local press' in report
 

@@ -8,6 +8,7 @@ import pytest
 from deformable_haptics_ros.node_parameters import check_value
 from deformable_haptics_ros.simulator_parameters import (PARAMETERS, NodeIntegrator,
                                                          integrator_options_from, scene_from)
+from deformable_sim.active_region import ActiveRegionCompiledImplicitEuler
 from deformable_sim.bdf2 import CompiledBDF2
 from deformable_sim.integrators import CompiledImplicitEuler, ImplicitEuler
 from deformable_sim.mesh import MeshError, Parts, Repair
@@ -63,6 +64,24 @@ def test_compiled_bdf2_is_offered_with_the_compiled_options():
         scene_from({**p, 'tool.contact_iterations': 2})
 
 
+def test_the_active_region_integrator_is_offered_with_its_options():
+    p = _params(integrator='active_region_compiled_implicit_euler', subdivisions=2,
+                cg_max_iterations=8, warm_start='velocity_change', coarse_groups=4)
+    # No coarse groups or pairs: the region's step is block-Jacobi PCG.
+    assert integrator_options_from(p) == {'newton_iterations': 2, 'cg_tolerance': 1e-3,
+                                          'cg_max_iterations': 8,
+                                          'warm_start': 'velocity_change'}
+    scene = scene_from(p)
+    integ = scene.sim.integrator
+    assert type(integ) is ActiveRegionCompiledImplicitEuler
+    assert (integ.cg_max_iterations, integ.warm_start) == (8, 'velocity_change')
+    n = scene.model.particle_count
+    for _ in range(3):
+        reply = scene.step(np.array([0.0, 0.0, 0.05]), None, 1.0 / 300.0)   # into the top
+    assert reply.in_contact
+    assert 0 < integ.active_node_count < n          # the touch, not the whole body
+
+
 def test_contact_springs_and_contact_model_stiffness_reach_the_scene():
     scene = scene_from(_params(subdivisions=1))
     assert scene.contact_springs is ContactSprings.ISOTROPIC
@@ -79,6 +98,7 @@ def test_contact_springs_and_contact_model_stiffness_reach_the_scene():
 
 
 @pytest.mark.parametrize('integrator', ['compiled_implicit_euler', 'compiled_bdf2',
+                                        'active_region_compiled_implicit_euler',
                                         'implicit_euler', 'semi_implicit_euler'])
 def test_penalty_contacts_reach_the_scene_with_every_node_integrator(integrator):
     scene = scene_from(_params(subdivisions=1, integrator=integrator,
