@@ -334,7 +334,10 @@ class ActiveRegionCompiledImplicitEuler(_RegionMixin, CompiledImplicitEuler):
     smaller system converges in fewer iterations). The 12,602-node armadillo at 1/300 s
     (60 steps): at most 12,083 nodes active, 1.3 / 29.2 ms against 23.7 / 37.3 ms, both
     0.37 % off. The 2,194-node liver at 1 ms: every node active within the 150 steps, no
-    gain.
+    gain. A stiff interior keeps a press local (``python -m benchmarks skip``, 10,242-node
+    icosphere, E_inner 100 kPa, E_surface 20 Pa, 0.05 N, dt 1 ms, 100 steps): 1.11 ms a
+    step against the whole body's 5.80 ms, 1,323 nodes active on average, 1.2e-8 of the
+    peak displacement apart (RMS).
 
     Args:
         model: the body.
