@@ -2,7 +2,9 @@
 
 Scenarios: gravity settle and a constant-force press on the irregular sphere
 and the breast-like phantom, with the paper's parameters and the stiff
-tissue-like set, and a moving-tool contact. Reference: semi-implicit Euler
+tissue-like set, a moving-tool contact, and (full runs) a press on the real liver
+(``test/data/meshes/liver-smooth.obj``, 2,194 nodes, over 50 ms: its explicit reference
+costs 2.5 s of wall time per simulated millisecond). Reference: semi-implicit Euler
 at a tenth of its stable step (backward Euler is first order and damps, so at
 any affordable dt it is a worse reference); its convergence is shown by the
 difference to the same reference at a fifth of the stable step. Inputs (press,
@@ -29,9 +31,19 @@ than the explicit integrator in the four paper scenarios at 2-5x its cost; on th
 two tissue gravity scenarios and phantom/tissue/press it is under 1 % at 0.45-0.50
 wall s per simulated s, a third to a sixth of the explicit integrator's cost at 7-10x
 its error. The moving tool is 3.1 % off with either.
+
+The liver (full run 2026-12-17, AMD EPYC, load below 1; the whole run took 7 min): eq. 1-2's light
+nodes put its stable explicit step at 0.38 us, so semi-implicit Euler needs 2,899 substeps
+a millisecond and costs 273 wall s per simulated s (0.034 % RMS error); every implicit
+setting at dt = 1 ms runs at 0.6-21 wall s per simulated s and is 2.1-9.6 % off (the
+backward-Euler and BDF2 settings alike: the press's onset in the first 50 ms), so the
+explicit integrator is still on the front, as its accurate end at 13 to 430 times the
+cost, and no implicit setting dominates it there either; at the node's 300 Hz only the
+implicit settings run in real time.
 """
 from __future__ import annotations
 
+import os
 import time
 import warnings
 
@@ -39,10 +51,26 @@ import numpy as np
 
 from deformable_haptics_common.plot_style import finish_axes, series_style, subplots
 from deformable_haptics_common.progress import Progress
-from deformable_sim import Material, build_model, shapes
+from deformable_sim import Material, build_model, load_mesh, shapes
 from deformable_sim.integrators import SemiImplicitEuler, make_integrator
 
 from .common import BenchmarkOutput, md_table, parse_args
+
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+LIVER = os.path.join(REPO, 'test', 'data', 'meshes', 'liver-smooth.obj')
+#: The liver scenario's simulated time [s]: its reference takes 26,090 explicit substeps a
+#: millisecond (2.5 s of wall time each, measured 2026-12-17), so it is shorter than the
+#: generated bodies' 0.2 s.
+LIVER_DURATION_S = 0.05
+
+
+def _liver_scenario() -> dict:
+    """The real liver (2,194 nodes, in cm, scaled by 0.01), tissue, a press at its top node."""
+    mesh = load_mesh(LIVER, scale=0.01)
+    return dict(name='liver/tissue/press', mesh=mesh, fixed=None,
+                node=int(np.argmax(mesh.vertices[:, 2])), material='tissue', kind='press',
+                duration=LIVER_DURATION_S)
 
 
 def _scenarios(quick: bool) -> list[dict]:
@@ -61,13 +89,17 @@ def _scenarios(quick: bool) -> list[dict]:
                                 material=mat, kind=kind))
     out.append(dict(name='sphere/tissue/moving tool', mesh=sphere, fixed=None,
                     node=int(np.argmax(sphere.vertices[:, 2])), material='tissue', kind='tool'))
+    if not quick:
+        out.append(_liver_scenario())
     return out
 
 
 def _build(sc):
     mat = {'paper': Material.paper, 'tissue': Material.tissue}[sc['material']]()
     mat = mat.with_gravity(sc['kind'] == 'gravity')
-    return build_model(sc['mesh'], material=mat, fixed_nodes=sc['fixed'])
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', UserWarning)     # the liver: local centres
+        return build_model(sc['mesh'], material=mat, fixed_nodes=sc['fixed'])
 
 
 def _simulate(model, sc, integ, dt: float, duration: float, sample_dt: float):
@@ -212,10 +244,11 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
     progress = Progress(bo.name, len(scen))
     for ax, sc in zip(axes[0], scen):
         model = _build(sc)
-        q_ref, _ = _simulate(model, sc, SemiImplicitEuler(model, safety=0.1), ref_dt, duration,
-                             sample_dt)
-        q_ref2, _ = _simulate(model, sc, SemiImplicitEuler(model, safety=0.2), ref_dt, duration,
-                              sample_dt)
+        sim_s = sc.get('duration', duration)
+        q_ref, _ = _simulate(model, sc, SemiImplicitEuler(model, safety=0.1, max_substeps=None),
+                             ref_dt, sim_s, sample_dt)
+        q_ref2, _ = _simulate(model, sc, SemiImplicitEuler(model, safety=0.2, max_substeps=None),
+                              ref_dt, sim_s, sample_dt)
         conv = _errors(model, sc, q_ref2, q_ref)
         runs = []
         for name, opts, dt in _settings(quick):
@@ -224,20 +257,21 @@ def run(out: str, quick: bool) -> BenchmarkOutput:
                 warnings.simplefilter('ignore')     # capped solves: the error shows them
                 # Warm-up (JIT) outside the timed run.
                 _simulate(model, sc, integ, dt, 2 * sample_dt, sample_dt)
-                q, wall = _simulate(model, sc, integ, dt, duration, sample_dt)
+                q, wall = _simulate(model, sc, integ, dt, sim_s, sample_dt)
             if not np.all(np.isfinite(q)):
                 err = {'rms_error_rel_peak': None, 'node_error_rel_peak': None,
                        'volume_error_pct_points': None}
             else:
                 err = _errors(model, sc, q, q_ref)
             runs.append({'integrator': name, 'options': opts, 'dt_s': dt,
-                         'wall_s_per_sim_s': wall / duration, **err})
+                         'wall_s_per_sim_s': wall / sim_s, **err})
         ok = [i for i, r in enumerate(runs) if r['rms_error_rel_peak'] is not None]
         front = [ok[i] for i in pareto([(runs[i]['wall_s_per_sim_s'],
                                          runs[i]['rms_error_rel_peak']) for i in ok])]
         for i, r in enumerate(runs):
             r['pareto'] = i in front
         results.append({'scenario': sc['name'], 'nodes': model.particle_count,
+                        'duration_s': sim_s,
                         'reference': {'integrator': 'semi_implicit_euler',
                                       'substep_s': 0.1 * model.stable_dt_explicit(),
                                       'dt_s': ref_dt, 'convergence_vs_2dt': conv},
