@@ -5,11 +5,12 @@ allocation per step. No timing thresholds.
 import numpy as np
 import pytest
 
-from deformable_sim import Control, Material, build_model, shapes
+from deformable_sim import Material, build_model, shapes
 from deformable_sim.active_region import ActiveRegionCompiledImplicitEuler, RegionPolicy
 from deformable_sim.integrators import (POINT_CONTACT_KINDS, CompiledImplicitEuler,
                                         IntegratorKind, make_integrator)
 from deformable_sim.step_clock import VARIABLE_DT_INTEGRATORS
+from point_contact_samples import top_contact
 
 #: Tight solves, so that full and region runs differ by what the region leaves out only.
 TIGHT = dict(newton_iterations=4, cg_tolerance=1e-10, cg_max_iterations=500)
@@ -29,17 +30,10 @@ def _run(integ, model, control, steps=40, dt=1e-3):
     return s0
 
 
-def _top_contact(model, k=2000.0, depth=0.002):
-    """One point contact inside the topmost triangle, ``depth`` [m] deep, normal +z."""
-    q = model.particle_rest_q
-    t = int(np.argmax(q[model.tri_indices].mean(axis=1)[:, 2]))
-    tri = model.tri_indices[t:t + 1]
-    w = np.array([[0.2, 0.3, 0.5]])
-    n = np.array([[0.0, 0.0, 1.0]])
-    control = Control(np.zeros((model.particle_count, 3)))
-    control.set_contacts(tri, w, n, k, (w[0] @ q[tri[0]])[None, :] - depth * n,
-                         np.zeros((1, 3)))
-    return control, tri[0]
+def _contact_and_triangle(model):
+    """:func:`top_contact`'s control (2000 N/m, 2 mm deep) and its triangle's nodes."""
+    control = top_contact(model)
+    return control, control.contact_nodes[0]
 
 
 def test_a_local_press_matches_full_integration_and_freezes_the_far_side(model):
@@ -63,7 +57,7 @@ def test_a_local_press_matches_full_integration_and_freezes_the_far_side(model):
 
 
 def test_a_point_contact_seeds_the_region_and_pushes_like_full_integration(model):
-    control, tri = _top_contact(model)
+    control, tri = _contact_and_triangle(model)
     full = _run(CompiledImplicitEuler(model, **TIGHT), model, control, steps=20)
     region = ActiveRegionCompiledImplicitEuler(model, policy=RegionPolicy(relative=1e-4),
                                                **TIGHT)
@@ -103,7 +97,7 @@ def test_kind_options_and_round_trip(model):
 
 
 def test_no_allocation_per_step(model, grown_bytes):
-    control, _ = _top_contact(model)
+    control, _ = _contact_and_triangle(model)
     control.set_force(0, (0.0, 0.0, -0.01))
     integ = ActiveRegionCompiledImplicitEuler(model, warm_start='velocity_change')
     # Python's own churn (the region key, the stats) stays under a kilobyte; one (N, 3)

@@ -13,6 +13,7 @@ from deformable_sim.integrators import (POINT_CONTACT_KINDS, CompiledImplicitEul
                                         ImplicitEuler, SemiImplicitEuler, make_integrator)
 from deformable_sim.model import Control, Material, State
 from deformable_sim.scene import BodySpec, ContactSprings, Scene, build_body, tool_reaction
+from point_contact_samples import top_contact as _top_contact
 
 RADIUS = 0.05
 DT = 1.0 / 300.0
@@ -22,20 +23,6 @@ DT = 1.0 / 300.0
 def model():
     return build_body(BodySpec(subdivisions=2, size_m=RADIUS),
                       Material.tissue(gravity_m_s2=(0.0, 0.0, 0.0)))
-
-
-def _top_contact(model, k=2000.0, depth=0.002, hold=(0.0, 0.0, 0.0), k_t=0.0):
-    """A control with one point contact inside the topmost triangle, ``depth`` [m] deep."""
-    q = model.particle_rest_q
-    t = int(np.argmax(q[model.tri_indices].mean(axis=1)[:, 2]))
-    tri = model.tri_indices[t:t + 1]
-    w = np.array([[0.2, 0.3, 0.5]])
-    n = np.array([[0.0, 0.0, 1.0]])
-    target = (w[0] @ q[tri[0]])[None, :] - depth * n          # pen(rest) = depth
-    control = Control(np.zeros((model.particle_count, 3)))
-    control.set_contacts(tri, w, n, k, target, np.array([hold], dtype=float),
-                         tangential_stiffness=k_t)
-    return control
 
 
 def test_the_contact_force_is_the_penalty_on_the_contact_point(model):
