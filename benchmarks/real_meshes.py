@@ -135,27 +135,40 @@ def _press_control(model, force_n: float = 0.5, nodes: int = 10):
     return ctl
 
 
-def _run(model, integ, dt, steps, ctl, sample_every):
-    """Per-step wall times [s], sampled positions, max |volume variation| [%]."""
+def _run(model, integ, dt, steps, ctl, sample_every, start_q=None):
+    """Per-step wall times [s], sampled positions, max |volume variation| [%], capped
+    solves and the most active nodes (an active-region integrator's; else all), from rest
+    at the rest shape or at ``start_q`` [m] (N, 3).
+    """
     s0, s1 = model.state(), model.state()
+    if start_q is not None:
+        s0.particle_q[:] = start_q
+    if hasattr(integ, 'reset_region'):
+        integ.reset_region()
     times = np.zeros(steps)
     samples = []
     vmax = 0.0
     capped = 0
+    most = 0
     for k in range(steps):
         t0 = time.perf_counter()
         stats = integ.step(s0, s1, dt, ctl)
         times[k] = time.perf_counter() - t0
         capped += stats.cg_capped
         s0, s1 = s1, s0
+        most = max(most, getattr(integ, 'active_node_count', model.particle_count))
         if (k + 1) % sample_every == 0:
             samples.append(s0.particle_q.copy())
             vmax = max(vmax, abs(model.volume(s0.particle_q) / model.rest_volume - 1) * 100)
-    return times, np.array(samples), vmax, capped
+    return times, np.array(samples), vmax, capped, most
 
 
-def _error(model, q, q_ref):
-    peak = max(float(np.abs(q_ref - model.particle_rest_q[None]).max()), 1e-30)
+def _error(model, q, q_ref, base=None):
+    """Max over the samples of the RMS node error [m] over the peak displacement of q_ref
+    from ``base`` [m] (N, 3) (default: the rest shape).
+    """
+    base = model.particle_rest_q if base is None else base
+    peak = max(float(np.abs(q_ref - base[None]).max()), 1e-30)
     return float(np.sqrt(np.mean(np.sum((q - q_ref) ** 2, axis=2), axis=1)).max()) / peak
 
 
@@ -194,8 +207,8 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
                                            max_iterations=5000)
             with warnings.catch_warnings():
                 warnings.simplefilter('ignore')      # a capped reference is in the table
-                _, q_ref, v_press_ref, ref_capped = _run(model, ref, dt, steps, press,
-                                                         sample_every)
+                _, q_ref, v_press_ref, ref_capped, _ = _run(model, ref, dt, steps, press,
+                                                            sample_every)
             entry = {'mesh': name, 'scheme': scheme.value, 'nodes': model.particle_count,
                      'build_s': build_s, 'first_build_s': first_build_s, 'dt_s': dt,
                      'rate_hz': rate, 'steps': steps,
@@ -206,9 +219,9 @@ def run(out: str, quick: bool, meshes_dir: str, only=None, schemes=None,
                 with warnings.catch_warnings():
                     warnings.simplefilter('ignore')  # capped solves are counted in the table
                     _run(model, integ, dt, 3, press, 1)             # JIT, warm start
-                    times, q, v_press, capped = _run(model, integ, dt, steps, press,
-                                                     sample_every)
-                    _, _, v_grav, _ = _run(model, integ, dt, steps, None, sample_every)
+                    times, q, v_press, capped, _ = _run(model, integ, dt, steps, press,
+                                                        sample_every)
+                    _, _, v_grav, _, _ = _run(model, integ, dt, steps, None, sample_every)
                 t = times[3:]
                 r = {'integrator': label, 'factor_s': factor_s,
                      'step_min_s': float(np.min(t)), 'step_median_s': float(np.median(t)),
@@ -378,28 +391,6 @@ def _settle(model):
     return s0.particle_q.copy()
 
 
-def _settled_run(model, integ, settled, dt, steps, ctl, sample_every):
-    """Per-step wall times [s], sampled positions and the most active nodes, from rest at
-    ``settled``.
-    """
-    s0, s1 = model.state(), model.state()
-    s0.particle_q[:] = settled
-    if hasattr(integ, 'reset_region'):
-        integ.reset_region()
-    times = np.zeros(steps)
-    samples = []
-    most = 0
-    for k in range(steps):
-        t0 = time.perf_counter()
-        integ.step(s0, s1, dt, ctl)
-        times[k] = time.perf_counter() - t0
-        s0, s1 = s1, s0
-        most = max(most, getattr(integ, 'active_node_count', model.particle_count))
-        if (k + 1) % sample_every == 0:
-            samples.append(s0.particle_q.copy())
-    return times, np.array(samples), most
-
-
 def _settled_press(model, dt, steps, sample_every) -> dict:
     """The press from a body settled under gravity (a scene that starts from equilibrium, as
     the active region assumes): the default integrator on the whole body and on the active
@@ -411,7 +402,7 @@ def _settled_press(model, dt, steps, sample_every) -> dict:
                                    max_iterations=5000)
     with warnings.catch_warnings():
         warnings.simplefilter('ignore')
-        _, q_ref, _ = _settled_run(model, ref, settled, dt, steps, press, sample_every)
+        q_ref = _run(model, ref, dt, steps, press, sample_every, settled)[1]
     peak = max(float(np.abs(q_ref - settled[None]).max()), 1e-30)
     out = {'peak_displacement_m': peak, 'integrators': []}
     for label, integ in (
@@ -422,14 +413,14 @@ def _settled_press(model, dt, steps, sample_every) -> dict:
                                                warm_start='velocity_change'))):
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')
-            _settled_run(model, integ, settled, dt, 3, press, 1)     # JIT, warm start
-            times, q, most = _settled_run(model, integ, settled, dt, steps, press,
-                                          sample_every)
+            _run(model, integ, dt, 3, press, 1, settled)             # JIT, warm start
+            times, q, _, _, most = _run(model, integ, dt, steps, press, sample_every,
+                                        settled)
         t = times[3:]
-        err = float(np.sqrt(np.mean(np.sum((q - q_ref) ** 2, axis=2), axis=1)).max()) / peak
         out['integrators'].append({'integrator': label, 'step_min_s': float(np.min(t)),
                                    'step_median_s': float(np.median(t)),
-                                   'error_rel_peak': err, 'most_active_nodes': int(most)})
+                                   'error_rel_peak': _error(model, q, q_ref, settled),
+                                   'most_active_nodes': int(most)})
     return out
 
 
