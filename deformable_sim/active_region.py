@@ -360,10 +360,12 @@ class ActiveRegionCompiledImplicitEuler(_RegionMixin, CompiledImplicitEuler):
                                        node_order='model', coarse_groups=0, pair_threshold=0.0)
         self._init_region(policy)
 
+    #: CompiledImplicitEuler's options that a region step does not use (__init__ fixes them).
+    WHOLE_BODY_OPTIONS = ('node_order', 'coarse_groups', 'pair_threshold')
+
     def options(self) -> dict:
-        return dict(newton_iterations=self.newton_iterations, cg_tolerance=self.cg_tolerance,
-                    cg_max_iterations=self.cg_max_iterations, step_relative=self.step_relative,
-                    warm_start=self.warm_start, policy=self.policy)
+        return {**{k: v for k, v in CompiledImplicitEuler.options(self).items()
+                   if k not in self.WHOLE_BODY_OPTIONS}, 'policy': self.policy}
 
     def _configure(self, *, policy=None, **options) -> None:
         CompiledImplicitEuler._configure(self, **options)

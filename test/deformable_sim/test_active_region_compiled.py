@@ -11,6 +11,7 @@ from deformable_sim.integrators import (POINT_CONTACT_KINDS, CompiledImplicitEul
                                         IntegratorKind, make_integrator)
 from deformable_sim.step_clock import VARIABLE_DT_INTEGRATORS
 from point_contact_samples import top_contact
+from stepping import run_steps
 
 #: Tight solves, so that full and region runs differ by what the region leaves out only.
 TIGHT = dict(newton_iterations=4, cg_tolerance=1e-10, cg_max_iterations=500)
@@ -20,14 +21,6 @@ TIGHT = dict(newton_iterations=4, cg_tolerance=1e-10, cg_max_iterations=500)
 def model():
     mat = Material.tissue(inner_modulus_pa=1e5, surface_modulus_pa=20.0, gravity_m_s2=(0, 0, 0))
     return build_model(shapes.icosphere(3, 0.05), material=mat, centre=(0, 0, 0))
-
-
-def _run(integ, model, control, steps=40, dt=1e-3):
-    s0, s1 = model.state(), model.state()
-    for _ in range(steps):
-        integ.step(s0, s1, dt, control)
-        s0, s1 = s1, s0
-    return s0
 
 
 def _contact_and_triangle(model):
@@ -40,10 +33,10 @@ def test_a_local_press_matches_full_integration_and_freezes_the_far_side(model):
     node = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl = model.control()
     ctl.set_force(node, (0.0, 0.0, -0.05))
-    full = _run(CompiledImplicitEuler(model, **TIGHT), model, ctl)
+    full = run_steps(CompiledImplicitEuler(model, **TIGHT), model, 40, 1e-3, ctl)
     region = ActiveRegionCompiledImplicitEuler(model, policy=RegionPolicy(relative=1e-4),
                                                **TIGHT)
-    part = _run(region, model, ctl)
+    part = run_steps(region, model, 40, 1e-3, ctl)
     peak = np.abs(full.particle_q - model.particle_rest_q).max()
     assert peak > 1e-4
     assert np.abs(full.particle_q - part.particle_q).max() < 1e-3 * peak
@@ -58,7 +51,7 @@ def test_a_local_press_matches_full_integration_and_freezes_the_far_side(model):
 
 def test_a_point_contact_seeds_the_region_and_pushes_like_full_integration(model):
     control, tri = _contact_and_triangle(model)
-    full = _run(CompiledImplicitEuler(model, **TIGHT), model, control, steps=20)
+    full = run_steps(CompiledImplicitEuler(model, **TIGHT), model, 20, 1e-3, control)
     region = ActiveRegionCompiledImplicitEuler(model, policy=RegionPolicy(relative=1e-4),
                                                **TIGHT)
     # The first step: the body is at rest with no force, so only the contact's triangle
@@ -68,7 +61,7 @@ def test_a_point_contact_seeds_the_region_and_pushes_like_full_integration(model
     active = set(region.region.nodes[:region.active_node_count].tolist())
     assert set(tri.tolist()) <= active
     assert len(active) < model.particle_count
-    part = _run(region.with_model(model), model, control, steps=20)
+    part = run_steps(region.with_model(model), model, 20, 1e-3, control)
     push = np.abs(full.particle_q - model.particle_rest_q).max()
     assert push > 1e-5
     assert np.abs(full.particle_q - part.particle_q).max() < 1e-3 * push

@@ -11,6 +11,7 @@ from deformable_sim.bdf2 import CompiledBDF2
 from deformable_sim.integrators import CompiledImplicitEuler, IntegratorKind, make_integrator
 from deformable_sim.scene import Scene
 from deformable_sim.simulation import SleepPolicy, Simulation
+from stepping import run_steps
 
 #: Newton and PCG converged far below the time error, so only the scheme's error is seen.
 TIGHT = dict(newton_iterations=8, cg_tolerance=1e-11, cg_max_iterations=1000,
@@ -42,20 +43,12 @@ def _press(model, force_n=0.5):
     return ctl
 
 
-def _run(integ, model, steps, dt, ctl=None, state=None):
-    s0, s1 = (state or model.state()), model.state()
-    for _ in range(steps):
-        integ.step(s0, s1, dt, ctl)
-        s0, s1 = s1, s0
-    return s0
-
-
 def _observed_orders(kind, model, ctl, dts, ref):
     peak = float(np.abs(ref - model.particle_rest_q).max())
     errs = []
     for dt in dts:
-        q = _run(make_integrator(kind, model, **TIGHT), model, int(round(0.02 / dt)), dt,
-                 ctl).particle_q
+        q = run_steps(make_integrator(kind, model, **TIGHT), model, int(round(0.02 / dt)), dt,
+                      ctl).particle_q
         errs.append(np.sqrt(np.mean(np.sum((q - ref) ** 2, axis=1))) / peak)
     errs = np.array(errs)
     return np.log2(errs[:-1] / errs[1:]), errs
@@ -69,8 +62,8 @@ def test_second_order_against_first_order(tissue):
     """
     ctl = _press(tissue)
     ref_dt = 2e-3 / 64
-    ref = _run(CompiledBDF2(tissue, **TIGHT), tissue, int(round(0.02 / ref_dt)), ref_dt,
-               ctl).particle_q
+    ref = run_steps(CompiledBDF2(tissue, **TIGHT), tissue, int(round(0.02 / ref_dt)), ref_dt,
+                    ctl).particle_q
     dts = (1e-3, 5e-4, 2.5e-4)
     bdf2, bdf2_err = _observed_orders('compiled_bdf2', tissue, ctl, dts, ref)
     be, be_err = _observed_orders('compiled_implicit_euler', tissue, ctl, dts, ref)
@@ -81,7 +74,7 @@ def test_second_order_against_first_order(tissue):
 
 def test_first_step_is_backward_euler(tissue):
     ctl = _press(tissue)
-    s_in = _run(CompiledImplicitEuler(tissue), tissue, 3, 1e-3, ctl)   # a moving state
+    s_in = run_steps(CompiledImplicitEuler(tissue), tissue, 3, 1e-3, ctl)   # a moving state
     bdf2, be = CompiledBDF2(tissue, **TIGHT), CompiledImplicitEuler(tissue, **TIGHT)
     a, b = tissue.state(), tissue.state()
     sa = bdf2.step(s_in, a, 1e-3, ctl)
@@ -114,7 +107,7 @@ def test_bdf2_steps_advance_time_and_work_by_dt(tissue):
 def _started(model, ctl, dt, steps=3):
     """A CompiledBDF2 with a history, and the state it produced last."""
     integ = CompiledBDF2(model, **TIGHT)
-    return integ, _run(integ, model, steps, dt, ctl)
+    return integ, run_steps(integ, model, steps, dt, ctl)
 
 
 def _backward_euler_from(model, state, dt, ctl):
@@ -185,7 +178,7 @@ def test_fixed_nodes_stay(sphere):
     model = build_model(sphere, material=Material.tissue().with_gravity(True),
                         fixed_nodes=fixed)
     integ = CompiledBDF2(model)
-    s = _run(integ, model, 40, 1.0 / 300.0)
+    s = run_steps(integ, model, 40, 1.0 / 300.0)
     assert integ.bdf2_steps == 39
     np.testing.assert_array_equal(s.particle_q[fixed], model.particle_rest_q[fixed])
     np.testing.assert_array_equal(s.particle_qd[fixed], 0.0)
@@ -195,7 +188,7 @@ def test_fixed_nodes_stay(sphere):
 
 def test_rest_stays_at_rest(weightless):
     integ = CompiledBDF2(weightless)
-    s = _run(integ, weightless, 50, 1.0 / 300.0)
+    s = run_steps(integ, weightless, 50, 1.0 / 300.0)
     assert integ.last_scheme == 'bdf2'
     assert np.abs(s.particle_q - weightless.particle_rest_q).max() < 1e-12
     assert np.abs(s.particle_qd).max() < 1e-10
@@ -298,7 +291,7 @@ def test_node_renumbering_of_the_base_step_changes_nothing(sphere):
     fixed = np.arange(0, 162, 9)
     model = build_model(sphere, material=Material.tissue(), fixed_nodes=fixed)
     ctl = _press(model)
-    out = [_run(CompiledBDF2(model, node_order=order, **TIGHT), model, 10, 1.0 / 300.0, ctl)
+    out = [run_steps(CompiledBDF2(model, node_order=order, **TIGHT), model, 10, 1.0 / 300.0, ctl)
            for order in ('model', 'rcm')]
     np.testing.assert_allclose(out[0].particle_q, out[1].particle_q, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(out[1].particle_q[fixed], model.particle_rest_q[fixed])

@@ -13,6 +13,7 @@ from deformable_sim import Material, build_model, load_mesh, shapes
 from deformable_sim.integrators import (CompiledImplicitEuler, ImplicitEuler, IntegratorKind,
                                         default_integrator, make_integrator)
 from repo_paths import MESHES
+from stepping import run_steps
 
 LIVER = os.path.join(os.fspath(MESHES), 'liver-smooth.obj')
 
@@ -30,14 +31,6 @@ def liver_model():
         return build_model(mesh, material=Material.tissue())
 
 
-def _run(integ, model, steps, dt, ctl=None):
-    s0, s1 = model.state(), model.state()
-    for _ in range(steps):
-        integ.step(s0, s1, dt, ctl)
-        s0, s1 = s1, s0
-    return s0
-
-
 @pytest.mark.parametrize('bulk, fixed', [(0.0, None), (2e4, None), (0.0, [0, 1, 2])])
 def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed, press):
     """Same settings, same iterates: the fused force terms and PCG are ImplicitEuler's."""
@@ -50,7 +43,7 @@ def test_fused_step_equals_implicit_euler_launches(sphere, bulk, fixed, press):
     a = CompiledImplicitEuler(model, step_relative=False, pair_threshold=0.0,  # block Jacobi
                               **opts)
     b = ImplicitEuler(model, **opts)
-    sa, sb = _run(a, model, 20, 1e-3, ctl), _run(b, model, 20, 1e-3, ctl)
+    sa, sb = run_steps(a, model, 20, 1e-3, ctl), run_steps(b, model, 20, 1e-3, ctl)
     disp = np.abs(sb.particle_q - model.particle_rest_q).max()
     assert disp > 1e-5
     assert np.abs(sa.particle_q - sb.particle_q).max() <= 1e-9 * disp
@@ -72,7 +65,7 @@ def _pressed_case(sphere, press):
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
     integ = CompiledImplicitEuler(model)
-    return model, ctl, integ, _run(integ, model, 5, 1e-3, ctl)
+    return model, ctl, integ, run_steps(integ, model, 5, 1e-3, ctl)
 
 
 def test_laplacian_product_equals_the_block_product(sphere, press):
@@ -114,7 +107,7 @@ def test_free_fall_is_backward_euler_exactly(sphere):
                          stiffness_damping_s=0.0)
     model = build_model(sphere, material=mat)
     dt, steps = 1e-3, 50
-    s = _run(CompiledImplicitEuler(model), model, steps, dt)
+    s = run_steps(CompiledImplicitEuler(model), model, steps, dt)
     drop = model.particle_rest_q[:, 2] - s.particle_q[:, 2]
     assert np.allclose(drop, 9.81 * dt * dt * steps * (steps + 1) / 2, rtol=1e-9)
     assert s.step_count == steps and s.time == pytest.approx(steps * dt)
@@ -125,14 +118,14 @@ def test_liver_converges_to_the_reference_and_defaults_stay_within_one_percent(l
     model = liver_model
     dt, steps = 1e-3, 30
     ctl = press(model)
-    ref = _run(ImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-10,
-                             cg_max_iterations=20000), model, steps, dt, ctl)
+    ref = run_steps(ImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-10,
+                                  cg_max_iterations=20000), model, steps, dt, ctl)
     peak = np.abs(ref.particle_q - model.particle_rest_q).max()
     assert peak > 1e-4
-    tight = _run(CompiledImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-10,
-                                       cg_max_iterations=20000), model, steps, dt, ctl)
+    tight = run_steps(CompiledImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-10,
+                                            cg_max_iterations=20000), model, steps, dt, ctl)
     assert np.abs(tight.particle_q - ref.particle_q).max() < 1e-6 * peak
-    fast = _run(CompiledImplicitEuler(model), model, steps, dt, ctl)
+    fast = run_steps(CompiledImplicitEuler(model), model, steps, dt, ctl)
     rms = np.sqrt(np.mean(np.sum((fast.particle_q - ref.particle_q) ** 2, axis=1)))
     assert rms < 0.01 * peak
 
@@ -143,7 +136,7 @@ def test_work_per_step_is_bounded_and_counted(sphere, press):
                                   cg_max_iterations=4)
     with warnings.catch_warnings():
         warnings.simplefilter('error')          # the cap is the budget: no warning
-        _run(integ, model, 5, 1e-2, press(model))
+        run_steps(integ, model, 5, 1e-2, press(model))
     assert integ.stats.newton_iterations <= 3
     assert integ.stats.cg_iterations <= 12
     assert integ.stats.cg_capped >= 1 and integ.capped_steps >= 1
@@ -197,8 +190,8 @@ def test_prefactored_contact_without_refactoring_equals_a_refactor(sphere):
     kept = PrefactoredImplicitEuler(model, dt, **opts)
     refactored = PrefactoredImplicitEuler(model, dt, **opts)
     refactored.factor = ConstantPartFactor(model, dt, attachments=(near, k))
-    a = _run(kept, model, 20, dt, ctl)
-    b = _run(refactored, model, 20, dt, ctl)
+    a = run_steps(kept, model, 20, dt, ctl)
+    b = run_steps(refactored, model, 20, dt, ctl)
     assert kept.factor.dt == dt and kept.factor.nnz == refactored.factor.nnz
     disp = np.abs(b.particle_q - model.particle_rest_q).max()
     assert disp > 1e-4
@@ -261,7 +254,7 @@ def test_velocity_change_warm_start_reaches_the_same_solution_in_fewer_iteration
         for _ in range(20):
             its += loose.step(s0, s1, 1e-3, ctl).cg_iterations
             s0, s1 = s1, s0
-        runs[warm] = (_run(tight, model, 20, 1e-3, ctl).particle_q, its)
+        runs[warm] = (run_steps(tight, model, 20, 1e-3, ctl).particle_q, its)
     disp = np.abs(runs['correction'][0] - model.particle_rest_q).max()
     assert disp > 1e-5
     assert np.abs(runs['velocity_change'][0] - runs['correction'][0]).max() < 1e-6 * disp
@@ -291,7 +284,7 @@ def test_rcm_node_order_steps_the_model_order_to_rounding(sphere, force_all, pre
     assert rcm._order is not None and plain._order is None
     assert CompiledImplicitEuler(model)._order is None      # 'auto': too few nodes to pay
     assert sorted(rcm._order.tolist()) == list(range(model.particle_count))
-    sa, sb = _run(rcm, model, 20, 1e-3, ctl), _run(plain, model, 20, 1e-3, ctl)
+    sa, sb = run_steps(rcm, model, 20, 1e-3, ctl), run_steps(plain, model, 20, 1e-3, ctl)
     disp = np.abs(sb.particle_q - model.particle_rest_q).max()
     assert disp > 1e-5
     assert np.abs(sa.particle_q - sb.particle_q).max() <= 1e-9 * disp

@@ -17,6 +17,7 @@ from deformable_sim import Material, build_model, load_mesh, shapes
 from deformable_sim import implicit_kernels as ik
 from deformable_sim.integrators import CompiledImplicitEuler
 from repo_paths import MESHES
+from stepping import run_steps
 
 LIVER = os.path.join(os.fspath(MESHES), 'liver-smooth.obj')
 
@@ -24,18 +25,6 @@ LIVER = os.path.join(os.fspath(MESHES), 'liver-smooth.obj')
 @pytest.fixture(scope='module')
 def sphere():
     return shapes.irregular_sphere(2, 0.05)
-
-
-def _run(integ, model, steps, dt, ctl=None, state=None):
-    """The state after ``steps`` steps from ``state`` (copied: it is left as it was) or rest."""
-    s0, s1 = model.state(), model.state()
-    if state is not None:
-        s0.particle_q[:] = state.particle_q
-        s0.particle_qd[:] = state.particle_qd
-    for _ in range(steps):
-        integ.step(s0, s1, dt, ctl)
-        s0, s1 = s1, s0
-    return s0
 
 
 def test_groups_split_the_free_nodes_evenly_and_leave_fixed_nodes_out(sphere):
@@ -70,7 +59,7 @@ def test_coarse_matrix_is_the_galerkin_product_of_the_newton_system(sphere, pres
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl.set_attachments([top], model.particle_rest_q[top:top + 1] - [0.0, 0.0, 0.002], 500.0)
     integ = CompiledImplicitEuler(model, coarse_groups=6)
-    s = _run(integ, model, 5, 1e-3, ctl)
+    s = run_steps(integ, model, 5, 1e-3, ctl)
     label = np.asarray(integ._coarse[0])
     tris = model.tri_indices
     spans = [t for t in range(tris.shape[0]) if len(set(label[tris[t]])) == 3]
@@ -134,7 +123,7 @@ def liver_pressed(press):
         warnings.simplefilter('ignore', UserWarning)       # not star-shaped: local centres
         model = build_model(load_mesh(LIVER, scale=0.01), material=Material.tissue())
     ctl = press(model)
-    state = _run(CompiledImplicitEuler(model), model, 60, 1e-3, ctl)
+    state = run_steps(CompiledImplicitEuler(model), model, 60, 1e-3, ctl)
     return model, ctl, state
 
 
@@ -146,9 +135,9 @@ def test_two_level_step_converges_to_the_block_jacobi_step_and_is_closer_on_a_bu
     """
     model, ctl, state = liver_pressed
     tight = dict(newton_iterations=4, cg_tolerance=1e-10, cg_max_iterations=2000)
-    ref = _run(CompiledImplicitEuler(model, **tight), model, 1, 1e-3, ctl, state)
-    two = _run(CompiledImplicitEuler(model, coarse_groups=16, **tight), model, 1, 1e-3, ctl,
-               state)
+    ref = run_steps(CompiledImplicitEuler(model, **tight), model, 1, 1e-3, ctl, state)
+    two = run_steps(CompiledImplicitEuler(model, coarse_groups=16, **tight), model, 1, 1e-3, ctl,
+                    state)
     move = np.abs(ref.particle_q - state.particle_q).max()
     assert move > 1e-6
     assert np.abs(two.particle_q - ref.particle_q).max() <= 1e-7 * move
@@ -156,7 +145,7 @@ def test_two_level_step_converges_to_the_block_jacobi_step_and_is_closer_on_a_bu
     for groups in (0, 16):
         integ = CompiledImplicitEuler(model, cg_max_iterations=4, coarse_groups=groups,
                                       pair_threshold=0.0)
-        out = _run(integ, model, 1, 1e-3, ctl, state)
+        out = run_steps(integ, model, 1, 1e-3, ctl, state)
         assert integ.stats.cg_iterations == 8
         err[groups] = np.sqrt(np.mean((out.particle_qd - ref.particle_qd) ** 2))
     change = np.sqrt(np.mean((ref.particle_qd - state.particle_qd) ** 2))
@@ -280,15 +269,15 @@ def test_pairs_keep_the_converged_step_and_cut_the_iterations_to_the_tolerance(
     """
     model, ctl, state = liver_pressed
     tight = dict(newton_iterations=4, cg_tolerance=1e-10, cg_max_iterations=2000)
-    ref = _run(CompiledImplicitEuler(model, **tight), model, 1, 1e-3, ctl, state)
-    paired = _run(CompiledImplicitEuler(model, pair_threshold=0.5, **tight), model, 1, 1e-3,
-                  ctl, state)
+    ref = run_steps(CompiledImplicitEuler(model, **tight), model, 1, 1e-3, ctl, state)
+    paired = run_steps(CompiledImplicitEuler(model, pair_threshold=0.5, **tight), model, 1, 1e-3,
+                       ctl, state)
     move = np.abs(ref.particle_q - state.particle_q).max()
     assert np.abs(paired.particle_q - ref.particle_q).max() <= 1e-7 * move
     its = {}
     for threshold in (0.0, 0.5):
         integ = CompiledImplicitEuler(model, pair_threshold=threshold)
-        s0, s1 = _run(integ, model, 0, 1e-3, ctl, state), model.state()
+        s0, s1 = run_steps(integ, model, 0, 1e-3, ctl, state), model.state()
         its[threshold] = 0
         for _ in range(10):
             its[threshold] += integ.step(s0, s1, 1e-3, ctl).cg_iterations
@@ -314,8 +303,8 @@ def test_preconditioned_rcm_order_steps_the_model_order_to_rounding(case, sphere
         opts.update(pair_threshold=0.3)
     rcm = CompiledImplicitEuler(model, node_order='rcm', **opts)
     plain = CompiledImplicitEuler(model, node_order='model', **opts)
-    sa = _run(rcm, model, steps, 1e-3, ctl, state)
-    sb = _run(plain, model, steps, 1e-3, ctl, state)
+    sa = run_steps(rcm, model, steps, 1e-3, ctl, state)
+    sb = run_steps(plain, model, steps, 1e-3, ctl, state)
     if case == 'paired':
         assert rcm._pairs[0].shape == plain._pairs[0].shape
         assert plain._pairs[0].shape[0] > 10

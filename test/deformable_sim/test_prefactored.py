@@ -17,6 +17,7 @@ from deformable_sim.prefactored import (FactorKind, PrefactoredImplicitEuler,
                                         constant_part_matrix)
 from deformable_sim.simulation import Simulation
 from repo_paths import MESHES
+from stepping import run_steps
 
 pytest.importorskip('cholespy')
 
@@ -27,14 +28,6 @@ TIGHT = dict(newton_iterations=4, tolerance=1e-12, max_iterations=2000)
 @pytest.fixture(scope='module')
 def sphere():
     return shapes.irregular_sphere(2, 0.05)
-
-
-def _run(integ, model, steps, dt, ctl=None):
-    s0, s1 = model.state(), model.state()
-    for _ in range(steps):
-        integ.step(s0, s1, dt, ctl)
-        s0, s1 = s1, s0
-    return s0
 
 
 def test_constant_part_is_the_rest_hessian_along_springs(sphere):
@@ -62,7 +55,7 @@ def test_free_fall_is_half_g_t_squared(sphere, kind):
     model = build_model(sphere, material=mat)
     dt, steps = 1e-3, 100
     integ = PrefactoredImplicitEuler(model, dt, factor_kind=kind, **TIGHT)
-    s = _run(integ, model, steps, dt)
+    s = run_steps(integ, model, steps, dt)
     t = dt * steps
     drop = model.particle_rest_q[:, 2] - s.particle_q[:, 2]
     # Backward Euler: x_n = -g h^2 n (n + 1) / 2 exactly.
@@ -74,9 +67,9 @@ def test_free_fall_is_half_g_t_squared(sphere, kind):
 def test_sag_equilibrium_equals_implicit_euler(sphere, scheme):
     model = build_model(sphere, scheme=scheme, material=Material.tissue())
     dt, steps = 5e-3, 300
-    a = _run(PrefactoredImplicitEuler(model, dt, **TIGHT), model, steps, dt)
-    b = _run(ImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-12, cg_max_iterations=5000),
-             model, steps, dt)
+    a = run_steps(PrefactoredImplicitEuler(model, dt, **TIGHT), model, steps, dt)
+    b = run_steps(ImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-12,
+                                cg_max_iterations=5000), model, steps, dt)
     sag = np.abs(b.particle_q - model.particle_rest_q).max()
     assert sag > 1e-5
     assert np.abs(a.particle_q - b.particle_q).max() < 1e-8 * sag
@@ -89,9 +82,9 @@ def test_converged_trajectory_equals_implicit_euler_with_volume_term_and_fixed_n
     ctl = model.control()
     ctl.set_force(phantom.apex, (0.0, 0.1, -1.0))
     dt = 2e-3
-    a = _run(PrefactoredImplicitEuler(model, dt, **TIGHT), model, 40, dt, ctl)
-    b = _run(ImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-12, cg_max_iterations=5000),
-             model, 40, dt, ctl)
+    a = run_steps(PrefactoredImplicitEuler(model, dt, **TIGHT), model, 40, dt, ctl)
+    b = run_steps(ImplicitEuler(model, newton_iterations=4, cg_tolerance=1e-12,
+                                cg_max_iterations=5000), model, 40, dt, ctl)
     disp = np.abs(b.particle_q - model.particle_rest_q).max()
     assert disp > 1e-4
     assert np.abs(a.particle_q - b.particle_q).max() < 1e-7 * disp
@@ -143,7 +136,7 @@ def test_damped_energy_never_rises(sphere, bulk):
 def test_rest_stays_at_rest(sphere):
     model = build_model(sphere, material=Material.tissue().with_gravity(False))
     integ = PrefactoredImplicitEuler(model, 1e-3)
-    s = _run(integ, model, 20, 1e-3)
+    s = run_steps(integ, model, 20, 1e-3)
     assert np.abs(s.particle_q - model.particle_rest_q).max() < 1e-15
     assert np.abs(s.particle_qd).max() < 1e-12
     assert integ.stats.cg_capped == 0
@@ -259,11 +252,11 @@ def test_real_mesh_liver_matches_implicit_euler_and_explicit_would_exceed_the_ca
     top = int(np.argmax(model.particle_rest_q[:, 2]))
     ctl = model.control()
     ctl.set_force(top, (0.0, 0.0, -0.05))
-    a = _run(PrefactoredImplicitEuler(model, dt, newton_iterations=2, tolerance=1e-11,
-                                      max_iterations=3000), model, 15, dt, ctl)
-    b = _run(ImplicitEuler(model, newton_iterations=2, cg_tolerance=1e-11,
-                           cg_max_iterations=20000),
-             model, 15, dt, ctl)
+    a = run_steps(PrefactoredImplicitEuler(model, dt, newton_iterations=2, tolerance=1e-11,
+                                           max_iterations=3000), model, 15, dt, ctl)
+    b = run_steps(ImplicitEuler(model, newton_iterations=2, cg_tolerance=1e-11,
+                                cg_max_iterations=20000),
+                  model, 15, dt, ctl)
     disp = np.abs(b.particle_q - model.particle_rest_q).max()
     assert disp > 1e-5
     assert np.abs(a.particle_q - b.particle_q).max() < 1e-6 * disp
